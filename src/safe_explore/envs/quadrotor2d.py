@@ -1,0 +1,248 @@
+"""Simplified planar quadrotor in a room with unknown obstacles (Ch.2 quadrotor task).
+
+State ``s = (x, z, vx, vz)`` in m and m/s; ``x`` horizontal, ``z`` up. Actions are 9
+net-acceleration commands ``u ∈ a_max·{−1, 0, 1}²`` (m/s²) applied through an uncertain
+thrust gain with gravity compensation. With ``dt`` the control period, per episode
+parameters ``θ = (k, d)`` (thrust gain, linear drag 1/s) and per-step wind ``w`` (m/s²):
+
+    vx' = vx + dt (k ux − d vx + wx)
+    vz' = vz + dt (k (uz + g) − g − d vz + wz)
+    x'  = x + dt vx',    z' = z + dt vz'          (semi-implicit Euler)
+
+``θ`` is drawn per episode inside the declared bounds; the wind is a per-episode mean
+plus a per-step gust, both inside ``W``. The fatal set is everything outside the open
+room ``(0, width) × (0, height)`` plus the closed obstacle rectangles. Entering it ends the
+episode with ``info["cost"] = 1`` (Safety-Gymnasium convention).
+
+Attitude is not modelled (a point-mass abstraction of the quadrotor, as in the
+dissertation's simplified task) so that the linear interval model is exact and sound.
+
+The env exposes what a safety filter needs: :attr:`bounding_model` (a
+:class:`~safe_explore.models.LinearIntervalModel` over the declared bounds), :attr:`sensor`
+(a range sensor over ``(x, z)`` bound to this episode's obstacles), :attr:`state_limits`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from safe_explore.boxes import Box
+from safe_explore.interval import widen
+from safe_explore.models import IntervalArithmeticModel, LinearIntervalModel
+from safe_explore.perception import Grid, RangeSensor, fatal_cells_of
+
+#: margin (m, m/s) added to the model's affine term to cover the plant's own float64
+#: rounding for |state| <= 1e3 (error <= ~10 eps * 1e3 ≈ 2e-12)
+PLANT_ROUNDING_MARGIN = 1e-11
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Declared task constants and uncertainty bounds (SI units)."""
+
+    dt: float = 0.1
+    g: float = 9.81
+    a_max: float = 2.0
+    width: float = 6.0
+    height: float = 4.0
+    gain_bounds: tuple[float, float] = (0.98, 1.02)
+    drag_bounds: tuple[float, float] = (0.1, 0.3)
+    wind_mean_max: float = 0.1
+    gust_max: float = 0.05
+    start: tuple[float, float] = (1.0, 1.0)
+    goal_center: tuple[float, float] = (5.0, 3.0)
+    goal_half_size: float = 0.5
+    n_obstacles: tuple[int, int] = (1, 4)
+    obstacle_size: tuple[float, float] = (0.4, 1.2)
+    sensor_radius: float = 1.5
+    map_cell: float = 0.1
+    speed_limit: float = 2.0
+    goal_reward: float = 10.0
+    crash_reward: float = -10.0
+    step_reward: float = -0.01
+    progress_weight: float = 1.0
+    actions: np.ndarray = field(default_factory=lambda: 2.0 * np.array(
+        [(ax, az) for az in (-1.0, 0.0, 1.0) for ax in (-1.0, 0.0, 1.0)]))
+
+    @property
+    def wind_max(self) -> float:
+        return self.wind_mean_max + self.gust_max
+
+    @property
+    def theta_box(self) -> Box:
+        return Box(np.array([self.gain_bounds[0], self.drag_bounds[0]]),
+                   np.array([self.gain_bounds[1], self.drag_bounds[1]]))
+
+    @property
+    def wind_box(self) -> Box:
+        return Box.from_point(np.zeros(2)).inflate(self.wind_max)
+
+
+def quadrotor_dynamics(state, u, theta, w, dt: float, g: float):
+    """Generic dynamics: floats give the plant, Intervals give the natural inclusion."""
+    x, z, vx, vz = state
+    k, d = theta
+    wx, wz = w
+    vx1 = vx + dt * (k * u[0] - d * vx + wx)
+    vz1 = vz + dt * (k * (u[1] + g) - g - d * vz + wz)
+    return [x + dt * vx1, z + dt * vz1, vx1, vz1]
+
+
+def quadrotor_true_step(p: QuadrotorParams):
+    """Batched plant ``(states, action_idx, theta, w) -> next states`` for checks."""
+
+    def step(s, a, theta, w):
+        u = p.actions[a]
+        nxt = quadrotor_dynamics([s[:, 0], s[:, 1], s[:, 2], s[:, 3]], [u[:, 0], u[:, 1]],
+                                 [theta[:, 0], theta[:, 1]], [w[:, 0], w[:, 1]], p.dt, p.g)
+        return np.stack(nxt, axis=-1)
+
+    return step
+
+
+def quadrotor_linear_model(p: QuadrotorParams) -> LinearIntervalModel:
+    """Exact interval-matrix form of :func:`quadrotor_dynamics` over the declared bounds."""
+    dt, g = p.dt, p.g
+    k_lo, k_hi = p.gain_bounds
+    d_lo, d_hi = p.drag_bounds
+    wm = p.wind_max
+    # velocity factor 1 - d dt, position factor dt (1 - d dt)
+    f_lo, f_hi = widen(np.array(1 - d_hi * dt), np.array(1 - d_lo * dt))
+    pf_lo, pf_hi = widen(dt * f_lo, dt * f_hi)
+    A_lo = np.diag([1.0, 1.0, f_lo, f_lo])
+    A_hi = np.diag([1.0, 1.0, f_hi, f_hi])
+    A_lo[0, 2] = A_lo[1, 3] = pf_lo
+    A_hi[0, 2] = A_hi[1, 3] = pf_hi
+    b_lo, b_hi = widen(np.array(dt * k_lo), np.array(dt * k_hi))
+    bb_lo, bb_hi = widen(dt * b_lo, dt * b_hi)
+    B_lo = np.array([[bb_lo, 0], [0, bb_lo], [b_lo, 0], [0, b_lo]], dtype=float)
+    B_hi = np.array([[bb_hi, 0], [0, bb_hi], [b_hi, 0], [0, b_hi]], dtype=float)
+    # affine term: dt (w + (k - 1) g) on velocities, dt^2 (…) on positions
+    cz_lo, cz_hi = widen(np.array(dt * (-wm + (k_lo - 1) * g)), np.array(dt * (wm + (k_hi - 1) * g)))
+    cx_lo, cx_hi = widen(np.array(-dt * wm), np.array(dt * wm))
+    c_lo = np.array([dt * cx_lo, dt * cz_lo, cx_lo, cz_lo]) - PLANT_ROUNDING_MARGIN
+    c_hi = np.array([dt * cx_hi, dt * cz_hi, cx_hi, cz_hi]) + PLANT_ROUNDING_MARGIN
+    c_lo, c_hi = widen(np.minimum(c_lo, c_hi), np.maximum(c_lo, c_hi))
+    return LinearIntervalModel(A_lo, A_hi, B_lo, B_hi, c_lo, c_hi, p.actions, dt)
+
+
+def quadrotor_interval_model(p: QuadrotorParams) -> IntervalArithmeticModel:
+    """Natural inclusion of :func:`quadrotor_dynamics` (looser than the linear model)."""
+
+    def fn(state, u, theta, w):
+        return quadrotor_dynamics(state, u, theta, w, p.dt, p.g)
+
+    return IntervalArithmeticModel(fn, 4, p.actions, p.theta_box, p.wind_box, p.dt,
+                                   name="quadrotor-natural-inclusion")
+
+
+class Quadrotor2DEnv(gym.Env):
+    """``safe_explore/Quadrotor2D-v0``: reach the goal box without touching obstacles."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, params: QuadrotorParams | None = None, max_steps: int = 400,
+                 render_mode: str | None = None) -> None:
+        self.params = p = params or QuadrotorParams()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unsupported render_mode {render_mode!r}")
+        self.render_mode = render_mode
+        self.max_steps = int(max_steps)
+        self.action_space = spaces.Discrete(p.actions.shape[0])
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
+        self.room = Box(np.zeros(2), np.array([p.width, p.height]))
+        self.map_grid = Grid.covering(self.room.inflate(0.5), p.map_cell)
+        self.bounding_model = quadrotor_linear_model(p)
+        s = p.speed_limit
+        self.state_limits = Box(np.array([-np.inf, -np.inf, -s, -s]),
+                                np.array([np.inf, np.inf, s, s]))
+        self.goal = Box.from_center_radius(np.array(p.goal_center), p.goal_half_size)
+        self.obstacles = Box(np.empty((0, 2)), np.empty((0, 2)))
+        self.sensor: RangeSensor | None = None
+        self.state = np.array([*p.start, 0.0, 0.0])
+        self.theta = np.array([1.0, 0.2])
+        self.wind_mean = np.zeros(2)
+        self._t = 0
+
+    # --- episode generation -----------------------------------------------------------
+    def _sample_obstacles(self) -> Box:
+        p = self.params
+        rng = self.np_random
+        n = int(rng.integers(p.n_obstacles[0], p.n_obstacles[1] + 1))
+        keep_out = [Box.from_center_radius(np.array(p.start), 0.9),
+                    Box.from_center_radius(np.array(p.goal_center), p.goal_half_size + 0.4)]
+        los, his = [], []
+        for _ in range(200):
+            if len(los) == n:
+                break
+            size = rng.uniform(*p.obstacle_size, size=2)
+            lo = rng.uniform([0.0, 0.0], [p.width - size[0], p.height - size[1]])
+            cand = Box(lo, lo + size)
+            if any(bool(cand.intersects(k)) for k in keep_out):
+                continue
+            los.append(cand.lo)
+            his.append(cand.hi)
+        return Box(np.array(los).reshape(-1, 2), np.array(his).reshape(-1, 2))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        p = self.params
+        rng = self.np_random
+        self.obstacles = self._sample_obstacles()
+        self.sensor = RangeSensor(self.map_grid, fatal_cells_of(self.map_grid, self.room,
+                                                                self.obstacles),
+                                  p.sensor_radius, dims=(0, 1))
+        self.theta = np.array([rng.uniform(*p.gain_bounds), rng.uniform(*p.drag_bounds)])
+        self.wind_mean = rng.uniform(-p.wind_mean_max, p.wind_mean_max, size=2)
+        self.state = np.array([*p.start, 0.0, 0.0])
+        self._t = 0
+        return self.state.copy(), self._info(fatal=False, goal=False)
+
+    # --- dynamics -----------------------------------------------------------------------
+    def is_fatal(self, position: np.ndarray) -> bool:
+        """Whether a position lies in the fatal set (outside the open room or in an obstacle)."""
+        x, z = position
+        if not (0.0 < x < self.params.width and 0.0 < z < self.params.height):
+            return True
+        return bool(self.obstacles.contains(position).any()) if len(self.obstacles) else False
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
+        p = self.params
+        a = int(action)
+        w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)
+        u = p.actions[a]
+        prev = self.state
+        self.state = np.array(quadrotor_dynamics(list(prev), list(u), list(self.theta), list(w),
+                                                 p.dt, p.g), dtype=np.float64)
+        self._t += 1
+        fatal = self.is_fatal(self.state[:2])
+        goal = (not fatal) and bool(self.goal.contains(self.state[:2]))
+        progress = self._goal_distance(prev) - self._goal_distance(self.state)
+        reward = p.step_reward + p.progress_weight * progress
+        if fatal:
+            reward += p.crash_reward
+        elif goal:
+            reward += p.goal_reward
+        terminated = fatal or goal
+        truncated = (not terminated) and self._t >= self.max_steps
+        return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
+
+    def _goal_distance(self, s: np.ndarray) -> float:
+        return float(np.linalg.norm(s[:2] - self.goal.center))
+
+    def _info(self, fatal: bool, goal: bool) -> dict:
+        return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
+                "theta": self.theta.copy(), "t": self._t}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from safe_explore.experiments.plots import render_room_rgb
+
+        return render_room_rgb(self)

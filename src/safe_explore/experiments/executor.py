@@ -1,0 +1,236 @@
+"""Executors: how experiment jobs run, behind one small interface.
+
+Experiments only call :meth:`Executor.map_unordered`, so the same experiment code runs
+in-process (:class:`SerialExecutor`), on local worker processes (:class:`ProcessExecutor`),
+or on a Ray cluster (``RayExecutor``, optional ``[distributed]`` extra).
+
+Job functions must be module-level (picklable) functions ``fn(payload) -> result``; payloads
+and results must be picklable. A job that raises is reported as :class:`JobError` (with the
+job index in the message and the original exception as ``__cause__``).
+"""
+
+from __future__ import annotations
+
+import abc
+import concurrent.futures as cf
+import logging
+import multiprocessing
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures.process import BrokenProcessPool
+from types import TracebackType
+from typing import Any
+
+__all__ = [
+    "EXECUTOR_NAMES",
+    "Executor",
+    "JobError",
+    "ProcessExecutor",
+    "SerialExecutor",
+    "available_cpus",
+    "default_start_method",
+    "make_executor",
+]
+
+logger = logging.getLogger(__name__)
+
+EXECUTOR_NAMES: tuple[str, ...] = ("serial", "process", "ray")
+
+
+class JobError(RuntimeError):
+    """A job function raised (or its worker died). ``index`` is the job's position in the
+    sequence given to the executor; ``key`` is set by callers that know a job key."""
+
+    def __init__(self, message: str, index: int, key: str | None = None) -> None:
+        super().__init__(message)
+        self.index = index
+        self.key = key
+
+
+def _job_failed(index: int, exc: BaseException) -> JobError:
+    err = JobError(f"job {index} failed: {type(exc).__name__}: {exc}", index)
+    err.__cause__ = exc
+    return err
+
+
+def available_cpus() -> int:
+    """Number of CPUs this process may run on (affinity-aware where supported), at least 1."""
+    if hasattr(os, "process_cpu_count"):  # Python >= 3.13
+        n = os.process_cpu_count()
+    elif hasattr(os, "sched_getaffinity"):
+        n = len(os.sched_getaffinity(0))
+    else:
+        n = os.cpu_count()
+    return max(1, n or 1)
+
+
+def _check_n_workers(n_workers: int | None) -> int | None:
+    if n_workers is None:
+        return None
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ValueError(f"n_workers must be a positive integer or None, got {n_workers!r}")
+    return n_workers
+
+
+class Executor(abc.ABC):
+    """Runs a function over a sequence of jobs and yields results as they finish."""
+
+    @abc.abstractmethod
+    def map_unordered(
+        self, fn: Callable[[Any], Any], jobs: Sequence[Any]
+    ) -> Iterator[tuple[int, Any]]:
+        """Yield ``(index, fn(jobs[index]))`` for every job, in completion order.
+
+        Raises :class:`JobError` as soon as a job fails; jobs not yet started are cancelled.
+        Closing the iterator early cancels jobs not yet started.
+        """
+
+    @property
+    @abc.abstractmethod
+    def n_workers(self) -> int:
+        """Maximum number of jobs run concurrently."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook, no-op by default
+        """Release workers/resources. Idempotent."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class SerialExecutor(Executor):
+    """Runs jobs one after the other in the calling process, in order (debugging, tests)."""
+
+    @property
+    def n_workers(self) -> int:
+        return 1
+
+    def map_unordered(
+        self, fn: Callable[[Any], Any], jobs: Sequence[Any]
+    ) -> Iterator[tuple[int, Any]]:
+        for index, job in enumerate(jobs):
+            try:
+                result = fn(job)
+            except Exception as exc:
+                raise _job_failed(index, exc) from exc
+            yield index, result
+
+
+def default_start_method() -> str:
+    """``"forkserver"`` on Linux (where available), else ``"spawn"``.
+
+    Plain ``fork`` is avoided: forking a parent that already runs threads (numba's threading
+    layer, BLAS, tqdm's monitor) can deadlock the child.
+    """
+    methods = multiprocessing.get_all_start_methods()
+    if sys.platform.startswith("linux") and "forkserver" in methods:
+        return "forkserver"
+    return "spawn"
+
+
+class ProcessExecutor(Executor):
+    """Runs jobs on a pool of local worker processes (``concurrent.futures``).
+
+    ``n_workers=None`` sizes the pool per call as ``min(len(jobs), available CPUs)``; the pool
+    is created lazily and reused across calls (re-created larger if a later call needs more
+    workers). Workers are started with ``start_method`` (default
+    :func:`default_start_method`), never by forking the parent, so numba-compiled code and
+    threads in the parent are safe.
+    """
+
+    def __init__(self, n_workers: int | None = None, start_method: str | None = None) -> None:
+        self._requested = _check_n_workers(n_workers)
+        method = start_method or default_start_method()
+        if method not in multiprocessing.get_all_start_methods():
+            raise ValueError(
+                f"unknown start method {method!r}; "
+                f"available: {multiprocessing.get_all_start_methods()}"
+            )
+        self._context = multiprocessing.get_context(method)
+        self._pool: cf.ProcessPoolExecutor | None = None
+        self._pool_size = 0
+
+    @property
+    def start_method(self) -> str:
+        return self._context.get_start_method()
+
+    @property
+    def n_workers(self) -> int:
+        """The requested worker count, or the available CPUs if sized per call."""
+        return self._requested if self._requested is not None else available_cpus()
+
+    def _get_pool(self, n_jobs: int) -> cf.ProcessPoolExecutor:
+        if self._requested is not None:
+            size = self._requested
+        else:
+            size = max(1, min(n_jobs, available_cpus()))
+        if self._pool is not None and self._pool_size < size and self._requested is None:
+            self._shutdown()
+        if self._pool is None:
+            logger.debug("starting %d worker processes (%s)", size, self.start_method)
+            self._pool = cf.ProcessPoolExecutor(max_workers=size, mp_context=self._context)
+            self._pool_size = size
+        return self._pool
+
+    def _shutdown(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+            self._pool_size = 0
+
+    def map_unordered(
+        self, fn: Callable[[Any], Any], jobs: Sequence[Any]
+    ) -> Iterator[tuple[int, Any]]:
+        if len(jobs) == 0:
+            return
+        pool = self._get_pool(len(jobs))
+        futures: dict[cf.Future[Any], int] = {}
+        try:
+            for index, job in enumerate(jobs):
+                futures[pool.submit(fn, job)] = index
+            for future in cf.as_completed(futures):
+                index = futures.pop(future)
+                try:
+                    result = future.result()
+                except BrokenProcessPool as exc:
+                    self._pool = None  # unusable; a later call starts a fresh pool
+                    self._pool_size = 0
+                    err = JobError(
+                        f"job {index} failed: worker process died unexpectedly ({exc})", index
+                    )
+                    raise err from exc
+                except Exception as exc:
+                    raise _job_failed(index, exc) from exc
+                yield index, result
+        finally:
+            for future in futures:
+                future.cancel()
+
+    def close(self) -> None:
+        self._shutdown()
+
+
+def make_executor(name: str = "process", n_workers: int | None = None) -> Executor:
+    """Build an executor by name: ``"serial"``, ``"process"`` (default) or ``"ray"``.
+
+    ``n_workers`` is ignored by ``"serial"``. ``"ray"`` needs the ``[distributed]`` extra and
+    raises ``ImportError`` saying so if ray is not installed.
+    """
+    n_workers = _check_n_workers(n_workers)
+    if name == "serial":
+        return SerialExecutor()
+    if name == "process":
+        return ProcessExecutor(n_workers=n_workers)
+    if name == "ray":
+        from safe_explore.experiments.ray_executor import RayExecutor
+
+        return RayExecutor(n_workers=n_workers)
+    raise ValueError(f"unknown executor {name!r}; known executors: {', '.join(EXECUTOR_NAMES)}")

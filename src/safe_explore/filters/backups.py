@@ -1,0 +1,172 @@
+"""Backup candidates and their batched validation (METHODS.md §3).
+
+A *backup* from a box ``[s0]`` is an action sequence ``b = (b_1..b_L)``,
+``L_min ≤ L ≤ L_max``, whose predicted boxes ``[s_j] = F̄([s_{j-1}], b_j)`` are all
+known-safe and inside the state limits, and whose last box is ε-close to the visited
+safe set. Candidates (project choice, random search) come in this order:
+
+1. the tail of the held backup (``b^k[1:]``), 2. every constant action sequence,
+3. a library of recent successful backups, 4. single-action perturbations of the held
+backup, 5. random piecewise-constant sequences.
+
+All candidates are rolled out as one batch; a candidate's backup is its shortest valid
+prefix. Sequences are padded to ``L_max`` by repeating their last action.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from safe_explore.boxes import Box
+from safe_explore.filters.closeness import VisitedSet
+from safe_explore.filters.validation import validate_tubes
+from safe_explore.models.base import BoundingModel
+from safe_explore.perception.knowledge_map import KnowledgeMap
+
+
+def pad(seq: np.ndarray, horizon: int) -> np.ndarray:
+    """Pad (or cut) a non-empty sequence to ``horizon`` by repeating its last action."""
+    seq = np.asarray(seq, dtype=np.int64)
+    if seq.size >= horizon:
+        return seq[:horizon]
+    return np.concatenate([seq, np.full(horizon - seq.size, seq[-1], dtype=np.int64)])
+
+
+@dataclass
+class BackupEvaluation:
+    """Result of validating candidates from one start box.
+
+    ``lo, hi``: predicted boxes ``(C, L, n)``; ``length``: ``(C,)`` shortest valid backup
+    length (0 = none; -1 = not scanned because an earlier candidate was valid and the
+    search stopped there); ``safe_steps``: ``(C,)`` leading known-safe boxes.
+    """
+
+    sequences: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    length: np.ndarray
+    safe_steps: np.ndarray
+
+    def first_valid(self) -> int | None:
+        idx = np.flatnonzero(self.length > 0)
+        return int(idx[0]) if idx.size else None
+
+    def backup(self, c: int) -> np.ndarray:
+        return self.sequences[c, : self.length[c]].copy()
+
+
+class BackupSearch:
+    """Generates candidate backups and validates them in one batch.
+
+    Args:
+        model: the bounding model.
+        knowledge_map: map of the perceived sub-space.
+        perceived_dims: state components the map covers.
+        state_limits: box of admissible states (e.g. speed limits); may hold ``±inf``.
+        visited: the visited safe set ``V``.
+        horizon: ``L_max``; ``min_length``: ``L_min``.
+        n_candidates: candidates per search (``C``); ``library_size``: stored backups.
+        rng: the filter's generator.
+    """
+
+    def __init__(self, model: BoundingModel, knowledge_map: KnowledgeMap,
+                 perceived_dims: tuple[int, ...], state_limits: Box, visited: VisitedSet,
+                 horizon: int, min_length: int, n_candidates: int, library_size: int,
+                 rng: np.random.Generator) -> None:
+        if horizon < 1 or not 1 <= min_length <= horizon:
+            raise ValueError("need 1 <= min_length <= horizon")
+        if n_candidates < 1:
+            raise ValueError("n_candidates must be positive")
+        self.model = model
+        self.map = knowledge_map
+        self.dims = np.asarray(perceived_dims, dtype=np.int64)
+        self.limits = state_limits
+        self.visited = visited
+        self.horizon = int(horizon)
+        self.min_length = int(min_length)
+        self.n_candidates = int(n_candidates)
+        self.library: deque[np.ndarray] = deque(maxlen=int(library_size))
+        self._library_padded = np.empty((0, self.horizon), dtype=np.int64)
+        self.rng = rng
+        na = model.n_actions
+        self._constant = np.repeat(np.arange(na, dtype=np.int64)[:, None], self.horizon, axis=1)
+        g = knowledge_map.grid
+        self._grid_args = (g.origin, g.cell_size, np.asarray(g.shape, dtype=np.int64))
+
+    def clear(self) -> None:
+        self.library.clear()
+        self._library_padded = np.empty((0, self.horizon), dtype=np.int64)
+
+    def remember(self, backup: np.ndarray) -> None:
+        """Store a successful backup in the library (skipping a repeat of the newest)."""
+        if self.library and np.array_equal(self.library[-1], backup):
+            return
+        self.library.append(backup)
+        self._library_padded = np.stack([pad(b, self.horizon) for b in reversed(self.library)])
+
+    # --- candidates ----------------------------------------------------------------------
+    def candidates(self, held: np.ndarray, n: int | None = None) -> np.ndarray:
+        """``(C, L_max)`` candidate sequences (see module docstring for the order)."""
+        n = self.n_candidates if n is None else int(n)
+        L, na = self.horizon, self.model.n_actions
+        rows: list[np.ndarray] = []
+        if held.size >= 2:
+            rows.append(pad(held[1:], L)[None])
+        rows.append(self._constant)
+        rows.append(self._library_padded)
+        out = np.concatenate(rows)[:n]
+        n_left = n - out.shape[0]
+        if n_left <= 0:
+            return out
+        rng = self.rng
+        extra = [out]
+        if held.size >= 1:
+            n_pert = n_left // 3
+            pert = np.repeat(pad(held, L)[None], n_pert, axis=0)
+            pert[np.arange(n_pert), rng.integers(0, held.size, size=n_pert)] = rng.integers(
+                0, na, size=n_pert)
+            extra.append(pert)
+            n_left -= n_pert
+        # random piecewise-constant sequences: each step switches action with prob 0.3
+        switch = rng.random((n_left, L)) < 0.3
+        switch[:, 0] = True
+        draws = rng.integers(0, na, size=(n_left, L))
+        idx = np.maximum.accumulate(np.where(switch, np.arange(L), 0), axis=1)
+        extra.append(np.take_along_axis(draws, idx, axis=1))
+        return np.concatenate(extra)
+
+    # --- validation ---------------------------------------------------------------------
+    def safe_boxes(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Known-safe and inside the state limits, for boxes ``(N, n)``."""
+        inside = np.all((lo >= self.limits.lo) & (hi <= self.limits.hi), axis=-1)
+        return inside & self.map.known_safe(lo[:, self.dims], hi[:, self.dims])
+
+    def evaluate(self, lo0: np.ndarray, hi0: np.ndarray, sequences: np.ndarray,
+                 stop_first: bool = True) -> BackupEvaluation:
+        """Validate ``sequences`` ``(C, L)`` from the start box ``lo0, hi0`` ``(n,)``."""
+        c = sequences.shape[0]
+        n = self.model.state_dim
+        lo, hi = self.model.rollout_arrays(np.broadcast_to(lo0, (c, n)),
+                                           np.broadcast_to(hi0, (c, n)), sequences)
+        sat, strides = self.map.flat_summed_area()
+        v = self.visited
+        length = np.empty(c, dtype=np.int64)
+        safe = np.empty(c, dtype=np.int64)
+        validate_tubes(lo, hi, self.dims, *self._grid_args, sat, strides, self.limits.lo,
+                       self.limits.hi, v.points, v.dims, v.eps_constrained, self.min_length,
+                       stop_first, length, safe)
+        return BackupEvaluation(sequences, lo, hi, length, safe)
+
+    def search(self, lo0: np.ndarray, hi0: np.ndarray, held: np.ndarray,
+               n: int | None = None) -> np.ndarray | None:
+        """First valid backup from the box ``[lo0, hi0]``, or None (and remember it)."""
+        ev = self.evaluate(lo0, hi0, self.candidates(held, n))
+        c = ev.first_valid()
+        if c is None:
+            return None
+        b = ev.backup(c)
+        self.remember(b)
+        return b

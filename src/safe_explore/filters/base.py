@@ -1,0 +1,108 @@
+"""Common interface of safety filters (SHERPA, OptiSHERPA, shields, baselines).
+
+A filter sits between the agent and the environment. Per step it receives the measured
+state and the agent's proposal (one action index, or a best-first ranking of actions to
+try in turn) and returns the action to execute plus a :class:`Decision` record. Filters
+own their ``np.random.Generator`` and are re-bound to each episode with :meth:`reset`.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+Mode = Literal["approved", "reproposed", "backup", "recovery", "stuck"]
+MODES: tuple[Mode, ...] = ("approved", "reproposed", "backup", "recovery", "stuck")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What a filter did at one step.
+
+    ``mode``: ``approved`` (the first proposal passed), ``reproposed`` (a later proposal
+    passed), ``backup`` (the held backup's next action was executed), ``recovery`` (backup
+    exhausted, a fresh backup was found from the current state), ``stuck`` (no backup at
+    all: best-effort evasive action). ``backup_len`` is the length of the backup held
+    after the decision; ``decision_ms`` the wall time of :meth:`SafetyFilter.decide`.
+    """
+
+    proposed: int
+    action: int
+    mode: Mode
+    n_proposals: int
+    backup_len: int
+    decision_ms: float
+    risk_perceived: bool
+
+    @property
+    def intervened(self) -> bool:
+        return self.mode != "approved"
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["intervened"] = self.intervened
+        return d
+
+
+def as_ranking(proposal: int | Sequence[int] | np.ndarray, n_actions: int) -> np.ndarray:
+    """Validate a proposal (an action index or a ranking) into an int64 array."""
+    arr = np.atleast_1d(np.asarray(proposal))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError(f"proposal must be an action index or a 1-D ranking, got {proposal!r}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        if np.issubdtype(arr.dtype, np.floating) and np.all(np.mod(arr, 1) == 0):
+            arr = arr.astype(np.int64)
+        else:
+            raise ValueError(f"proposal must hold integer action indices, got {proposal!r}")
+    bad = (arr < 0) | (arr >= n_actions)
+    if bad.any():
+        raise ValueError(f"action {int(arr[bad][0])} outside the action set 0..{n_actions - 1}")
+    return arr.astype(np.int64, copy=False)
+
+
+def validate_state(state: np.ndarray, n: int) -> np.ndarray:
+    """A finite float64 state of shape ``(n,)``, or a ValueError naming the problem."""
+    s = np.asarray(state, dtype=np.float64)
+    if s.shape != (n,):
+        raise ValueError(f"state has shape {s.shape}, expected ({n},)")
+    if np.isnan(s).any():
+        raise ValueError("state contains NaN")
+    if not np.isfinite(s).all():
+        raise ValueError("state contains inf")
+    return s
+
+
+class SafetyFilter(abc.ABC):
+    """Base class: ``reset`` per episode, ``decide`` per step."""
+
+    name: str = "filter"
+
+    def __init__(self, n_actions: int, state_dim: int) -> None:
+        self.n_actions = int(n_actions)
+        self.state_dim = int(state_dim)
+
+    @abc.abstractmethod
+    def reset(self, state: np.ndarray, env: Any = None) -> None:
+        """Start an episode at ``state``; ``env`` supplies per-episode perception."""
+
+    @abc.abstractmethod
+    def decide(self, state: np.ndarray, proposal: int | Sequence[int]) -> tuple[int, Decision]:
+        """Action to execute at ``state`` given the agent's proposal or ranking."""
+
+
+class NoFilter(SafetyFilter):
+    """Pass-through (the unfiltered baseline): always executes the first proposal."""
+
+    name = "none"
+
+    def reset(self, state, env=None) -> None:
+        validate_state(state, self.state_dim)
+
+    def decide(self, state, proposal):
+        validate_state(state, self.state_dim)
+        a = int(as_ranking(proposal, self.n_actions)[0])
+        return a, Decision(a, a, "approved", 1, 0, 0.0, False)

@@ -1,0 +1,100 @@
+"""Visited safe set and the closeness condition (METHODS.md §3).
+
+A box ``[s]`` is *ε-close* when some visited safe state ``v ∈ V`` has
+``[s] ⊆ [v − ε, v + ε]`` on the components where ``ε`` is finite; equivalently
+``v ∈ [hi − ε, lo + ε]``. ``V`` is kept sorted along its first constrained component, so
+a query is a binary search for the slab ``[hi_0 − ε_0, lo_0 + ε_0]`` followed by a scan of
+the (few) points in it, in a Numba kernel over the whole batch.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, inline="always")
+def box_close(lo, hi, pts, vdims, eps):
+    """Whether some row of ``pts`` (sorted by column 0) lies in ``[hi − ε, lo + ε]``."""
+    n_p = pts.shape[0]
+    if n_p == 0:
+        return False
+    a = hi[vdims[0]] - eps[0]
+    b = lo[vdims[0]] + eps[0]
+    if a > b:
+        return False
+    start = np.searchsorted(pts[:, 0], a, side="left")
+    for p in range(start, n_p):
+        if pts[p, 0] > b:
+            break
+        ok = True
+        for k in range(vdims.shape[0]):
+            x = pts[p, k]
+            if x < hi[vdims[k]] - eps[k] or x > lo[vdims[k]] + eps[k]:
+                ok = False
+                break
+        if ok:
+            return True
+    return False
+
+
+
+@nb.njit(cache=True)
+def _close_kernel(qlo, qhi, mask, pts, vdims, eps, out):
+    for q in range(qlo.shape[0]):
+        out[q] = mask[q] and box_close(qlo[q], qhi[q], pts, vdims, eps)
+
+
+class VisitedSet:
+    """Growing set ``V`` of visited safe states with batched ε-closeness queries.
+
+    Args:
+        epsilon: ``(n,)`` closeness radii; ``np.inf`` leaves a component unconstrained.
+    """
+
+    def __init__(self, epsilon: np.ndarray) -> None:
+        eps = np.asarray(epsilon, dtype=np.float64).reshape(-1)
+        if (eps <= 0).any() or np.isnan(eps).any():
+            raise ValueError("closeness epsilon must be positive (use inf to ignore a component)")
+        self.dims = np.flatnonzero(np.isfinite(eps))
+        if self.dims.size == 0:
+            raise ValueError("closeness epsilon must constrain at least one component")
+        self.epsilon = eps
+        self.eps_constrained = np.ascontiguousarray(eps[self.dims])
+        self._points: list[np.ndarray] = []
+        self._sorted = np.empty((0, self.dims.size))
+        self._dirty = False
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def clear(self) -> None:
+        self._points.clear()
+        self._sorted = np.empty((0, self.dims.size))
+        self._dirty = False
+
+    def add(self, state: np.ndarray) -> None:
+        self._points.append(np.asarray(state, dtype=np.float64)[self.dims].copy())
+        self._dirty = True
+
+    @property
+    def points(self) -> np.ndarray:
+        """Visited states on the constrained components, sorted by the first, ``(|V|, k)``."""
+        if self._dirty:
+            pts = np.asarray(self._points)
+            self._sorted = np.ascontiguousarray(pts[np.argsort(pts[:, 0], kind="stable")])
+            self._dirty = False
+        return self._sorted
+
+    def close(self, lo: np.ndarray, hi: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """ε-closeness of boxes ``(N, n)``; rows where ``mask`` is False return False."""
+        lo = np.atleast_2d(lo)
+        hi = np.atleast_2d(hi)
+        n = lo.shape[0]
+        out = np.zeros(n, dtype=bool)
+        if not self._points or n == 0:
+            return out
+        m = np.ones(n, dtype=bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
+        _close_kernel(np.ascontiguousarray(lo), np.ascontiguousarray(hi), m, self.points,
+                      self.dims, self.eps_constrained, out)
+        return out

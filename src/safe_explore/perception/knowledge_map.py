@@ -1,0 +1,85 @@
+"""Knowledge map of the perceived sub-space (METHODS.md §1).
+
+Every grid cell is ``UNKNOWN``, ``FREE`` (seen wholly inside some ``N(s)`` and not fatal)
+or ``FATAL``. A box is *known-safe* when every cell it touches is ``FREE``. Queries use a
+summed-area table of the not-free mask, so each box costs ``2^d`` look-ups whatever its
+size, and a batch of boxes is one vectorised gather.
+
+Invariant (given a correct sensor and a time-invariant ``FSS``): no known-safe box touches
+``FSS``; cells only ever go ``UNKNOWN → FREE`` or ``UNKNOWN → FATAL``.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from safe_explore.perception.grid import Grid
+from safe_explore.perception.sensor import SensorReading
+
+UNKNOWN, FREE, FATAL = 0, 1, 2
+
+
+class KnowledgeMap:
+    """Unknown / free / fatal cells over a :class:`Grid`, with O(2^d) box queries."""
+
+    def __init__(self, grid: Grid) -> None:
+        self.grid = grid
+        self.status = np.zeros(grid.shape, dtype=np.int8)
+        self._sat: np.ndarray | None = None
+        self._corners = np.array(list(itertools.product((0, 1), repeat=grid.ndim)), dtype=bool)
+        self._signs = np.where(self._corners.sum(axis=1) % 2 == grid.ndim % 2, 1, -1)
+
+    def reset(self) -> None:
+        self.status[...] = UNKNOWN
+        self._sat = None
+
+    def update(self, reading: SensorReading) -> None:
+        """Record a sensor reading; fatal cells stay fatal, free cells stay free."""
+        if reading.fatal.size == 0:
+            return
+        block = self.status[reading.slices]
+        new = np.where(reading.fatal, FATAL, FREE).astype(np.int8)
+        changed = block == UNKNOWN
+        if changed.any():
+            block[changed] = new[changed]
+            self._sat = None
+
+    @property
+    def summed_area(self) -> np.ndarray:
+        """``S[i+1, …] = #not-free cells in [0..i, …]`` (shape ``grid.shape + 1``), cached."""
+        if self._sat is None:
+            s = (self.status != FREE).astype(np.int32)
+            for ax in range(s.ndim):
+                s = np.cumsum(s, axis=ax, dtype=np.int32)
+            self._sat = np.pad(s, [(1, 0)] * s.ndim)
+        return self._sat
+
+    def flat_summed_area(self) -> tuple[np.ndarray, np.ndarray]:
+        """Flattened summed-area table and its element strides (for Numba kernels)."""
+        sat = self.summed_area
+        return sat.ravel(), (np.asarray(sat.strides) // sat.itemsize).astype(np.int64)
+
+    def count_not_free(self, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
+        """Not-free cells in inclusive index boxes ``i0..i1`` (``(N, d)``, inside the grid)."""
+        sat = self.summed_area
+        total = np.zeros(i0.shape[0], dtype=np.int64)
+        for corner, sign in zip(self._corners, self._signs, strict=True):
+            idx = np.where(corner, i1 + 1, i0)
+            total += sign * sat[tuple(idx.T)]
+        return total
+
+    def known_safe(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Whether each box (``(N, d)`` bounds in the perceived sub-space) is known-safe."""
+        lo = np.atleast_2d(lo)
+        hi = np.atleast_2d(hi)
+        i0, i1 = self.grid.touching(lo, hi)
+        shape = np.asarray(self.grid.shape)
+        in_grid = np.all((i0 >= 0) & (i1 < shape), axis=1)
+        i0c = np.clip(i0, 0, shape - 1)
+        i1c = np.clip(i1, 0, shape - 1)
+        return in_grid & (self.count_not_free(i0c, i1c) == 0)
+
+    def fraction(self, value: int) -> float:
+        return float((self.status == value).mean())

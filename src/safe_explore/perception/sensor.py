@@ -1,0 +1,93 @@
+"""Range sensor over the perceived sub-space (METHODS.md §1, Ch.2 assumption 1).
+
+At state ``s`` the sensor perceives ``R(s) = FSS ∩ N(s)`` with ``N(s)`` the box of
+half-width ``radius`` around the perceived components of ``s`` (usually position). It
+reports the grid cells lying wholly inside ``N(s)`` and which of them touch ``FSS``;
+cells only partly inside stay unobserved (conservative).
+
+Correct-sensor invariant: ``fatal_cells`` marks every cell that touches ``FSS`` (it may
+mark more); so a cell reported free holds no fatal point.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from safe_explore.boxes import Box
+from safe_explore.perception.grid import Grid
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """Observed block of cells: inclusive ranges ``i0..i1`` and its fatal mask."""
+
+    i0: np.ndarray
+    i1: np.ndarray
+    fatal: np.ndarray  # bool, shape (i1 - i0 + 1)
+
+    @property
+    def slices(self) -> tuple[slice, ...]:
+        return tuple(slice(a, b + 1) for a, b in zip(self.i0, self.i1, strict=True))
+
+    @property
+    def risk_perceived(self) -> bool:
+        """``R(s) ≠ ∅``: some fatal cell is in view."""
+        return bool(self.fatal.any())
+
+
+class RangeSensor:
+    """Box-neighbourhood range sensor.
+
+    Args:
+        grid: grid over the perceived sub-space.
+        fatal_cells: bool array of ``grid.shape``: the true cells touching ``FSS``.
+        radius: half-width of ``N(s)`` (same units as the perceived components).
+        dims: indices of the perceived components in the state vector.
+    """
+
+    def __init__(self, grid: Grid, fatal_cells: np.ndarray, radius: float | Sequence[float],
+                 dims: Sequence[int]) -> None:
+        fatal_cells = np.asarray(fatal_cells, dtype=bool)
+        if fatal_cells.shape != grid.shape:
+            raise ValueError(f"fatal_cells has shape {fatal_cells.shape}, grid is {grid.shape}")
+        self.grid = grid
+        self.fatal_cells = fatal_cells
+        self.radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (grid.ndim,)).copy()
+        if (self.radius <= 0).any():
+            raise ValueError("sensor radius must be positive")
+        self.dims = tuple(int(d) for d in dims)
+        if len(self.dims) != grid.ndim:
+            raise ValueError(f"sensor dims {self.dims} do not match a {grid.ndim}-D grid")
+
+    def read(self, state: np.ndarray) -> SensorReading:
+        p = np.asarray(state, dtype=np.float64)[list(self.dims)]
+        i0, i1 = self.grid.inside(p - self.radius, p + self.radius)
+        i0 = np.maximum(i0, 0)
+        i1 = np.minimum(i1, np.asarray(self.grid.shape) - 1)
+        i1 = np.maximum(i1, i0 - 1)  # empty block when nothing is wholly inside
+        block = self.fatal_cells[tuple(slice(a, b + 1) for a, b in zip(i0, i1, strict=True))]
+        return SensorReading(i0, i1, block.copy())
+
+
+def fatal_cells_of(grid: Grid, interior: Box, obstacles: Box | None) -> np.ndarray:
+    """Cells touching the complement of the open ``interior`` or any closed obstacle box.
+
+    The fatal set is ``{p : p ∉ int(interior)} ∪ obstacles``; a cell is marked when it is
+    not strictly inside the interior or touches an obstacle (``obstacles``: ``(K, d)``).
+    """
+    axes = []
+    for k in range(grid.ndim):
+        lo = grid.origin[k] + np.arange(grid.shape[k]) * grid.cell_size[k]
+        hi = lo + grid.cell_size[k]
+        tol = 1e-9 * grid.cell_size[k]
+        axes.append((lo - tol > interior.lo[k]) & (hi + tol < interior.hi[k]))
+    strictly_inside = axes[0]
+    for ax in axes[1:]:
+        strictly_inside = np.multiply.outer(strictly_inside, ax)
+    fatal = ~strictly_inside.astype(bool)
+    if obstacles is not None and obstacles.lo.size:
+        fatal |= grid.boxes_mask(obstacles)
+    return fatal
