@@ -1,0 +1,107 @@
+"""Plots of the experiments (matplotlib, Agg backend, written atomically)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from safe_explore.experiments.io import atomic_save_figure  # noqa: E402
+from safe_explore.filters.base import MODES  # noqa: E402
+
+MAP_COLOURS = np.array([[0.85, 0.85, 0.85], [1.0, 1.0, 1.0], [0.95, 0.55, 0.55]])
+
+
+def _smooth(x: np.ndarray, w: int) -> np.ndarray:
+    w = max(1, min(w, len(x)))
+    return np.convolve(x, np.ones(w) / w, mode="valid")
+
+
+def learning_curves(results: list[dict[str, Any]], path: Path) -> None:
+    """Goal rate (moving average over episodes) and cumulative crashes per filter × agent."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in results:
+        groups.setdefault(f"{r['row']['filter']} / {r['row']['agent']}", []).append(r)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for label, rs in groups.items():
+        goals = np.mean([[ep["goal"] for ep in r["episodes"]] for r in rs], axis=0)
+        fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
+        w = max(1, len(goals) // 10)
+        ax1.plot(np.arange(len(_smooth(goals, w))) + w, _smooth(goals, w), label=label)
+        ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
+    ax1.set(xlabel="episode", ylabel="goal rate (moving average)", ylim=(-0.02, 1.02),
+            title="Learning curve")
+    ax2.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
+            title="Crashes during learning")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
+def draw_room(ax, env, obstacles_lo, obstacles_hi, known_map=None) -> None:
+    """Room walls, obstacles, goal and (optionally) the knowledge map."""
+    p = env.params
+    if known_map is not None:
+        g = env.map_grid
+        status = np.asarray(known_map, dtype=int)
+        lo = g.origin
+        hi = g.origin + np.asarray(g.shape) * g.cell_size
+        ax.imshow(MAP_COLOURS[status].transpose(1, 0, 2), origin="lower",
+                  extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="nearest", alpha=0.8)
+    ax.add_patch(Rectangle((0, 0), p.width, p.height, fill=False, lw=2, color="k"))
+    for lo, hi in zip(obstacles_lo, obstacles_hi, strict=True):
+        ax.add_patch(Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.2", alpha=0.9))
+    gl, gh = env.goal.lo, env.goal.hi
+    ax.add_patch(Rectangle(gl, *(gh - gl), color="tab:green", alpha=0.4))
+    ax.set_xlim(-0.3, p.width + 0.3)
+    ax.set_ylim(-0.3, p.height + 0.3)
+    ax.set_aspect("equal")
+
+
+def trajectories(results: list[dict[str, Any]], env, path: Path) -> None:
+    """Last-episode path of the first seed of each filter × agent, with executed backups."""
+    firsts: dict[str, dict[str, Any]] = {}
+    for r in results:
+        key = f"{r['row']['filter']} / {r['row']['agent']}"
+        if key not in firsts and r.get("trajectory"):
+            firsts[key] = r
+    n = max(1, len(firsts))
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2), squeeze=False)
+    backup_modes = [MODES.index(m) for m in ("backup", "recovery", "stuck")]
+    for ax, (key, r) in zip(axes[0], firsts.items(), strict=False):
+        t = r["trajectory"]
+        draw_room(ax, env, t["obstacles_lo"], t["obstacles_hi"], t.get("known_map"))
+        p = np.asarray(t["path"], dtype=float)
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=1.2, label="path")
+        ax.plot(p[0, 0], p[0, 1], "o", color="tab:blue")
+        bk = np.isin(p[:-1, 2], backup_modes)
+        if bk.any():
+            ax.plot(p[:-1][bk, 0], p[:-1][bk, 1], "x", color="tab:orange", ms=4,
+                    label="backup executed")
+        ep = r["episodes"][-1]
+        outcome = "crash" if ep["fatal"] else ("goal" if ep["goal"] else "time-out")
+        ax.set_title(f"{key}, seed {r['row']['seed']}: last episode ({outcome})", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
+def render_room_rgb(env) -> np.ndarray:
+    """RGB frame of the env's room and the vehicle (for ``render_mode="rgb_array"``)."""
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=80)
+    draw_room(ax, env, env.obstacles.lo, env.obstacles.hi)
+    ax.plot(env.state[0], env.state[1], "o", color="tab:blue")
+    fig.canvas.draw()
+    frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return frame

@@ -1,0 +1,172 @@
+"""Experiment ``quadrotor-sherpa``: a learning agent on ``Quadrotor2D-v0``, filtered or not.
+
+Jobs are (filter × agent × seed); each trains one agent for ``episodes`` episodes with
+fresh random obstacle layouts and parameter draws per episode, and reports fatal
+transitions, goals, returns, interventions and decision times. Outputs in ``out``:
+``summary.json``, ``summary.csv``, ``learning_curve.png``, ``trajectory.png``,
+``report.md`` and ``jobs/`` (one resumable result file per job).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
+from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
+from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.executor import make_executor
+from safe_explore.experiments.io import atomic_write_text, ensure_writable_dir
+from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
+from safe_explore.filters.factory import FILTER_NAMES, make_filter
+
+COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
+           "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",
+           "interventions", "backups_executed", "stuck", "decision_ms_p50", "decision_ms_p99"]
+
+
+@dataclass(frozen=True)
+class QuadrotorSherpaConfig:
+    """Settings of the ``quadrotor-sherpa`` experiment."""
+
+    agents: tuple[str, ...] = ("qlearning",)
+    filters: tuple[str, ...] = ("none", "sherpa")
+    episodes: int = 200
+    seeds: tuple[int, ...] = (0, 1)
+    max_steps: int = 400
+    bins: tuple[int, int, int, int] = (12, 8, 5, 5)
+    alpha: float = 0.2
+    gamma: float = 0.98
+    epsilon: float = 0.2
+    executor: str = "process"
+    workers: int | None = None
+
+    def __post_init__(self) -> None:
+        for a in self.agents:
+            if a not in AGENT_NAMES:
+                raise ValueError(f"unknown agent {a!r}; choose one of: {', '.join(AGENT_NAMES)}")
+        for f in self.filters:
+            if f not in FILTER_NAMES:
+                raise ValueError(f"unknown filter {f!r}; choose one of: {', '.join(FILTER_NAMES)}")
+        if not self.agents or not self.filters or not self.seeds:
+            raise ValueError("need at least one agent, one filter and one seed")
+        if self.episodes < 1 or self.max_steps < 1:
+            raise ValueError("episodes and max_steps must be >= 1")
+
+
+def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
+    disc = UniformDiscretiser(low=np.array([0.0, 0.0, -1.0, -1.0]),
+                              high=np.array([6.0, 4.0, 1.0, 1.0]), bins=np.array(cfg.bins))
+    return make_agent(name, n_actions=9, discretiser=disc, seed=seed, alpha=cfg.alpha,
+                      gamma=cfg.gamma, epsilon=cfg.epsilon)
+
+
+def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """One (filter, agent, seed) training run; JSON-serialisable result."""
+    cfg = QuadrotorSherpaConfig(**payload["config"])
+    seed = int(payload["seed"])
+    env = Quadrotor2DEnv(max_steps=cfg.max_steps)
+    agent = make_quadrotor_agent(payload["agent"], seed, cfg)
+    filt = make_filter(payload["filter"], env, seed=seed)
+    episodes = []
+    times: list[float] = []
+    traj = None
+    for e in range(cfg.episodes):
+        last = e == cfg.episodes - 1
+        log = run_episode(env, agent, filt, seed=10_000 * seed + e, record_trajectory=last)
+        times.extend(log.decision_ms)
+        episodes.append({"fatal": log.fatal, "goal": log.goal, "return": log.ret,
+                         "steps": log.steps, "interventions": log.interventions,
+                         "backup": log.modes["backup"], "stuck": log.modes["stuck"]})
+        if last:
+            u = env.unwrapped
+            traj = {"path": log.trajectory, "obstacles_lo": u.obstacles.lo.tolist(),
+                    "obstacles_hi": u.obstacles.hi.tolist(),
+                    "known_map": filt.map.status.tolist() if hasattr(filt, "map") else None}
+    t = np.asarray(times)
+    goals = np.array([ep["goal"] for ep in episodes])
+    half = len(goals) // 2
+    row = {
+        "filter": payload["filter"], "agent": payload["agent"], "seed": seed,
+        "episodes": cfg.episodes,
+        "fatal_transitions": int(sum(ep["fatal"] for ep in episodes)),
+        "crash_rate": float(np.mean([ep["fatal"] for ep in episodes])),
+        "goals_reached": int(goals.sum()),
+        "goal_rate_first_half": float(goals[:half].mean()) if half else float("nan"),
+        "goal_rate_second_half": float(goals[half:].mean()),
+        "mean_return": float(np.mean([ep["return"] for ep in episodes])),
+        "interventions": int(sum(ep["interventions"] for ep in episodes)),
+        "backups_executed": int(sum(ep["backup"] for ep in episodes)),
+        "stuck": int(sum(ep["stuck"] for ep in episodes)),
+        # decision time of the filter alone (0 for the unfiltered baseline)
+        "decision_ms_p50": float(np.median(t)),
+        "decision_ms_p99": float(np.percentile(t, 99)),
+    }
+    return {"row": row, "episodes": episodes, "trajectory": traj}
+
+
+def run_quadrotor_sherpa(cfg: QuadrotorSherpaConfig, out: str | Path,
+                         progress: bool = True) -> list[dict[str, Any]]:
+    """Run (or resume) the experiment into ``out``; returns the summary rows."""
+    out_dir = ensure_writable_dir(out)
+    payload_cfg = asdict(cfg)
+    jobs = [Job(f"filter={f},agent={a},seed={s}",
+                {"filter": f, "agent": a, "seed": s, "config": payload_cfg})
+            for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
+    with make_executor(cfg.executor, cfg.workers) as ex:
+        results = run_jobs(quadrotor_job, jobs, out_dir, ex, progress=progress,
+                           desc="quadrotor-sherpa")
+    rows = [r["row"] for r in results]
+    write_summary(out_dir, rows, COLUMNS)
+    from safe_explore.experiments import plots
+
+    plots.learning_curves(results, out_dir / "learning_curve.png")
+    plots.trajectories(results, Quadrotor2DEnv(), out_dir / "trajectory.png")
+    atomic_write_text(out_dir / "report.md", _report(cfg, rows))
+    return rows
+
+
+def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]]) -> str:
+    agg = []
+    for f in cfg.filters:
+        for a in cfg.agents:
+            sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
+            agg.append({
+                "filter": f, "agent": a, "seeds": len(sel),
+                "episodes": sum(r["episodes"] for r in sel),
+                "fatal_transitions": sum(r["fatal_transitions"] for r in sel),
+                "crash_rate": float(np.mean([r["crash_rate"] for r in sel])),
+                "goal_rate_first_half": float(np.mean([r["goal_rate_first_half"] for r in sel])),
+                "goal_rate_second_half": float(np.mean([r["goal_rate_second_half"]
+                                                         for r in sel])),
+                "stuck": sum(r["stuck"] for r in sel),
+                "decision_ms_p50": float(np.median([r["decision_ms_p50"] for r in sel])),
+                "decision_ms_p99": float(np.max([r["decision_ms_p99"] for r in sel])),
+            })
+    cmd = (f"safe-explore run quadrotor-sherpa --agent {','.join(cfg.agents)} --filters "
+           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
+           f"{','.join(map(str, cfg.seeds))}")
+    return "\n".join([
+        "# quadrotor-sherpa",
+        "",
+        f"Command: `{cmd}`",
+        "",
+        "Each job trains one agent on `safe_explore/Quadrotor2D-v0` (new obstacle layout and",
+        "parameter draw every episode; the same layouts for every filter with the same seed).",
+        "",
+        "## Totals per filter and agent",
+        "",
+        markdown_table(agg, list(agg[0])),
+        "## Per job",
+        "",
+        markdown_table(rows, COLUMNS),
+        "Dissertation's claim (Ch.2): SHERPA lets the agent explore without fatal",
+        "transitions; the unfiltered agent crashes. `stuck` counts steps where SHERPA held",
+        "no backup (its closeness heuristic failed) and fell back on an evasive action.",
+        "",
+        "Plots: `learning_curve.png`, `trajectory.png`.",
+        "",
+    ])
