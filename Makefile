@@ -1,0 +1,37 @@
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
+
+.PHONY: demo test test-all bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e .
+	touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(TEST_STAMP)
+
+# main job: a SHERPA-filtered Q-learning agent on the quadrotor task (a few minutes)
+demo: $(STAMP)
+	$(BIN)/safe-explore run quadrotor-sherpa --agent qlearning --filters none,sherpa \
+		--episodes 150 --seeds 2 --out results/demo
+
+test: $(TEST_STAMP)
+	$(BIN)/python -m pytest -m "not slow" -q
+
+test-all: $(TEST_STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_sherpa.py --json results/bench_sherpa.json
+
+lint: $(TEST_STAMP)
+	$(BIN)/ruff check src tests benchmarks
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

@@ -1,0 +1,272 @@
+"""Single-core throughput and latency benchmarks of the bounding models and SHERPA.
+
+Measures, on one core (numba, OpenMP and OpenBLAS limited to one thread):
+
+1. bounding-model box-steps per second (batched ``step_arrays``), linear and interval model;
+2. backup candidates (sequences of ``horizon`` steps) validated per second by
+   ``BackupSearch.evaluate``;
+3. SHERPA decision time (median, p99) in closed loop on the quadrotor with a random proposal,
+   and the number of fatal transitions seen (expected 0).
+
+Usage::
+
+    python benchmarks/bench_sherpa.py [--json results/bench_sherpa.json] [--quick] [--check]
+
+The script exits 0 even when a target is missed (``MISSED`` in the ``met`` column), unless
+``--check`` is given, in which case it exits 1 on any missed target. See benchmarks/README.md.
+"""
+
+import os
+
+# One core: must be set before numpy (and numba) are imported.
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import datetime as _dt  # noqa: E402
+import gc  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import Counter  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+try:
+    import safe_explore  # noqa: F401
+except ImportError:  # running from a checkout without PYTHONPATH=src
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+import numba  # noqa: E402
+
+from safe_explore.envs import (  # noqa: E402
+    Quadrotor2DEnv,
+    QuadrotorParams,
+    quadrotor_interval_model,
+    quadrotor_linear_model,
+)
+from safe_explore.experiments.io import atomic_write_json  # noqa: E402
+from safe_explore.filters import Sherpa, SherpaConfig  # noqa: E402
+
+# --- sizes (full run; --quick divides them by ~10) ------------------------------------------
+N_LINEAR = 1_000_000
+N_INTERVAL = 100_000
+REPEATS = 5
+EVAL_CALLS = 2_000  # evaluate() calls per repetition
+N_EPISODES = 20  # closed-loop episodes, the first one is a warm-up (excluded)
+N_CANDIDATES = 64
+HORIZON = 20
+
+# --- targets: (comparison, bound) ------------------------------------------------------------
+TARGETS: dict[str, tuple[str, float]] = {
+    "linear_box_steps_per_s": (">=", 1_000_000.0),
+    "decision_ms_median": ("<=", 0.5),
+    "decision_ms_p99": ("<=", 5.0),
+}
+
+
+def best_of(fn: Callable[[], Any], repeats: int) -> float:
+    """Best wall time (s) of ``repeats`` calls of ``fn``, with the garbage collector off."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    finally:
+        if was_enabled:
+            gc.enable()
+    return min(times)
+
+
+def random_boxes(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random boxes ``(n, 4)`` (lo <= hi) over the quadrotor's room and speed range."""
+    rng = np.random.default_rng(seed)
+    p = QuadrotorParams()
+    centre_lo = np.array([0.0, 0.0, -p.speed_limit, -p.speed_limit])
+    centre_hi = np.array([p.width, p.height, p.speed_limit, p.speed_limit])
+    lo = rng.uniform(centre_lo, centre_hi, size=(n, 4))
+    hi = lo + rng.uniform(0.0, 0.2, size=(n, 4))
+    return np.ascontiguousarray(lo), np.ascontiguousarray(hi)
+
+
+def bench_model(model: Any, n: int, repeats: int) -> dict[str, Any]:
+    lo, hi = random_boxes(n)
+    actions = np.random.default_rng(0).integers(0, 9, n).astype(np.int64)
+    t0 = time.perf_counter()
+    out_lo, out_hi = model.step_arrays(lo, hi, actions)  # warm-up (numba compile / caches)
+    warmup_s = time.perf_counter() - t0
+    assert out_lo.shape == (n, 4) and bool(np.all(out_lo <= out_hi))
+    best = best_of(lambda: model.step_arrays(lo, hi, actions), repeats)
+    return {"n_boxes": n, "repeats": repeats, "best_s": best, "warmup_s": warmup_s,
+            "box_steps_per_s": n / best}
+
+
+def make_filter(seed: int = 0) -> tuple[Quadrotor2DEnv, Sherpa, np.ndarray]:
+    env = Quadrotor2DEnv()
+    obs, _ = env.reset(seed=seed)
+    f = Sherpa.from_env(env, SherpaConfig(seed=0, n_candidates=N_CANDIDATES, horizon=HORIZON))
+    f.reset(obs, env)
+    return env, f, obs
+
+
+def bench_evaluate(calls: int, repeats: int) -> dict[str, Any]:
+    _, f, obs = make_filter()
+    f.perceive(obs)
+    f.visited.add(obs)
+    cands = f.search.candidates(np.empty(0, np.int64))
+    assert cands.shape == (N_CANDIDATES, HORIZON), cands.shape
+    ev = f.search.evaluate(obs, obs, cands, stop_first=False)  # warm-up
+
+    def run() -> None:
+        for _ in range(calls):
+            f.search.evaluate(obs, obs, cands, stop_first=False)
+
+    best = best_of(run, repeats)
+    per_batch = best / calls
+    return {"n_candidates": int(cands.shape[0]), "horizon": int(cands.shape[1]),
+            "calls_per_repeat": calls, "repeats": repeats, "best_s": best,
+            "batch_ms": per_batch * 1e3, "candidates_per_s": cands.shape[0] / per_batch,
+            "box_steps_per_s": cands.size / per_batch,
+            "n_valid_in_batch": int((ev.length > 0).sum())}
+
+
+def bench_decide(episodes: int) -> dict[str, Any]:
+    env, f, _ = make_filter()
+    rng = np.random.default_rng(0)
+    times: list[float] = []
+    modes: Counter[str] = Counter()
+    fatal = 0
+    steps = 0
+    goals = 0
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=ep)
+        f.reset(obs, env)
+        while True:
+            act, rec = f.decide(obs, int(rng.integers(9)))
+            obs, _r, term, trunc, info = env.step(act)
+            fatal += int(info["cost"] > 0)
+            if ep > 0:  # episode 0 is the warm-up (numba compile)
+                times.append(rec.decision_ms)
+                modes[rec.mode] += 1
+                steps += 1
+            if term or trunc:
+                goals += int(bool(info.get("goal_reached", False)))
+                break
+    t = np.asarray(times)
+    return {"episodes": episodes, "warmup_episodes": 1, "measured_decisions": steps,
+            "decision_ms_median": float(np.median(t)) if t.size else float("nan"),
+            "decision_ms_p99": float(np.percentile(t, 99)) if t.size else float("nan"),
+            "decision_ms_mean": float(t.mean()) if t.size else float("nan"),
+            "decision_ms_max": float(t.max()) if t.size else float("nan"),
+            "fatal_transitions": fatal, "goals_reached": goals, "modes": dict(modes)}
+
+
+def machine_info() -> dict[str, Any]:
+    try:
+        affinity: int | None = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        affinity = None
+    return {"platform": platform.platform(), "machine": platform.machine(),
+            "processor": platform.processor(), "python": platform.python_version(),
+            "python_implementation": platform.python_implementation(),
+            "numpy": np.__version__, "numba": numba.__version__,
+            "cpu_count": os.cpu_count(), "cpus_available": affinity,
+            "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "thread_env": {k: os.environ.get(k) for k in (
+                "NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                "MKL_NUM_THREADS")}}
+
+
+def row(name: str, value: float, unit: str) -> dict[str, Any]:
+    target = TARGETS.get(name)
+    met: bool | None = None
+    if target is not None:
+        op, bound = target
+        met = bool(value >= bound) if op == ">=" else bool(value <= bound)
+    return {"metric": name, "value": value, "unit": unit,
+            "target": None if target is None else f"{target[0]} {fmt_value(target[1])}",
+            "met": met}
+
+
+def fmt_value(v: float) -> str:
+    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e15):
+        return f"{int(v):,}"
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    return f"{v:.4g}"
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    header = ("metric", "value", "unit", "target", "met")
+    cells = [header] + [
+        (r["metric"], fmt_value(r["value"]), r["unit"], r["target"] or "-",
+         "-" if r["met"] is None else ("yes" if r["met"] else "MISSED")) for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(header))]
+    sep = "-+-".join("-" * w for w in widths)
+    for i, c in enumerate(cells):
+        print(" | ".join(s.ljust(w) if j != 1 else s.rjust(w)
+                         for j, (s, w) in enumerate(zip(c, widths, strict=True))))
+        if i == 0:
+            print(sep)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
+    ap.add_argument("--quick", action="store_true", help="~10x smaller sizes (smoke test)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    args = ap.parse_args(argv)
+
+    div = 10 if args.quick else 1
+    n_lin, n_int = N_LINEAR // div, N_INTERVAL // div
+    calls, episodes = max(1, EVAL_CALLS // div), max(2, N_EPISODES // div)
+    started = _dt.datetime.now(_dt.UTC)
+    t_start = time.perf_counter()
+
+    lin = bench_model(quadrotor_linear_model(QuadrotorParams()), n_lin, REPEATS)
+    itv = bench_model(quadrotor_interval_model(QuadrotorParams()), n_int, REPEATS)
+    ev = bench_evaluate(calls, REPEATS)
+    dec = bench_decide(episodes)
+
+    rows = [
+        row("linear_box_steps_per_s", lin["box_steps_per_s"], "box-steps/s"),
+        row("interval_box_steps_per_s", itv["box_steps_per_s"], "box-steps/s"),
+        row("candidates_per_s", ev["candidates_per_s"], f"seqs/s (L={HORIZON})"),
+        row("evaluate_batch_ms", ev["batch_ms"], f"ms/{N_CANDIDATES} cands"),
+        row("decision_ms_median", dec["decision_ms_median"], "ms"),
+        row("decision_ms_p99", dec["decision_ms_p99"], "ms"),
+        row("fatal_transitions", dec["fatal_transitions"], "count"),
+    ]
+    print_table(rows)
+    print(f"\n{dec['measured_decisions']} decisions over {episodes - 1} measured episodes "
+          f"(+1 warm-up); modes: {dec['modes']}")
+    if dec["fatal_transitions"]:
+        print(f"WARNING: {dec['fatal_transitions']} fatal transition(s) seen (expected 0)")
+    missed = [r["metric"] for r in rows if r["met"] is False]
+    if missed:
+        print("targets missed: " + ", ".join(missed))
+
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out, {
+            "benchmark": "bench_sherpa", "timestamp": started.isoformat(timespec="seconds"),
+            "elapsed_s": time.perf_counter() - t_start, "quick": bool(args.quick),
+            "argv": sys.argv[1:] if argv is None else list(argv),
+            "machine": machine_info(),
+            "metrics": rows, "all_targets_met": not missed,
+            "details": {"linear_model": lin, "interval_model": itv, "evaluate": ev,
+                        "decide": dec},
+        })
+        print(f"results written to {out}")
+    return 1 if (args.check and missed) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
