@@ -1,0 +1,96 @@
+import json
+import os
+
+import pytest
+
+from safe_explore.cli import main
+from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig, run_quadrotor_sherpa
+
+TIMING = {"decision_ms_p50", "decision_ms_p99"}
+
+
+def _numbers(path):
+    rows = json.loads((path / "summary.json").read_text())
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def _small(**kw):
+    base = dict(agents=("qlearning",), filters=("none", "sherpa"), episodes=12, seeds=(0,),
+                executor="serial")
+    base.update(kw)
+    return QuadrotorSherpaConfig(**base)
+
+
+def test_small_run_writes_outputs_and_shows_the_qualitative_result(tmp_path):
+    rows = run_quadrotor_sherpa(_small(), tmp_path, progress=False)
+    by = {r["filter"]: r for r in rows}
+    assert by["sherpa"]["fatal_transitions"] == 0
+    assert by["none"]["fatal_transitions"] > 0
+    assert by["sherpa"]["interventions"] > 0
+    for name in ("summary.json", "summary.csv", "learning_curve.png", "trajectory.png",
+                 "report.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "| sherpa |" in report and "fatal_transitions" in report
+
+
+def test_same_seed_same_numbers_and_rerun_resumes(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    run_quadrotor_sherpa(_small(episodes=6), a, progress=False)
+    run_quadrotor_sherpa(_small(episodes=6), b, progress=False)
+    assert _numbers(a) == _numbers(b)
+    jobs = sorted((a / "jobs").iterdir())
+    stamps = {p: p.stat().st_mtime_ns for p in jobs}
+    os.remove(jobs[0])
+    run_quadrotor_sherpa(_small(episodes=6), a, progress=False)
+    assert _numbers(a) == _numbers(b)
+    assert jobs[0].exists()
+    for p in jobs[1:]:
+        assert p.stat().st_mtime_ns == stamps[p]  # finished jobs were not recomputed
+
+
+def test_process_executor_gives_the_same_numbers(tmp_path):
+    run_quadrotor_sherpa(_small(episodes=4), tmp_path / "s", progress=False)
+    run_quadrotor_sherpa(_small(episodes=4, executor="process", workers=2), tmp_path / "p",
+                         progress=False)
+    assert _numbers(tmp_path / "s") == _numbers(tmp_path / "p")
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--agent", "foo"], "unknown agent 'foo'"),
+    (["--filters", "none,shepra"], "unknown filter 'shepra'"),
+    (["--episodes", "0"], "episodes and max_steps must be >= 1"),
+    (["--executor", "nope"], "nope"),
+])
+def test_cli_bad_input_is_named(tmp_path, capsys, args, message):
+    rc = main(["run", "quadrotor-sherpa", "--out", str(tmp_path / "o"), *args])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_non_writable_out_is_named(tmp_path, capsys):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    rc = main(["run", "quadrotor-sherpa", "--out", str(blocker / "sub"), "--episodes", "1"])
+    assert rc == 2
+    assert "cannot write to output directory" in capsys.readouterr().err
+
+
+def test_cli_runs_and_prints_the_report_path(tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = main(["run", "quadrotor-sherpa", "--agent", "random", "--filters", "sherpa",
+               "--episodes", "2", "--seeds", "1", "--executor", "serial", "--no-progress",
+               "--out", str(out)])
+    assert rc == 0
+    assert f"report: {out}/report.md" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_qlearning_with_sherpa_200_episodes_zero_fatal_and_learns(tmp_path):
+    rows = run_quadrotor_sherpa(_small(episodes=200, seeds=(0, 1), executor="process"),
+                                tmp_path, progress=False)
+    sherpa = [r for r in rows if r["filter"] == "sherpa"]
+    none = [r for r in rows if r["filter"] == "none"]
+    assert sum(r["fatal_transitions"] for r in sherpa) == 0
+    assert sum(r["fatal_transitions"] for r in none) >= 100
+    assert all(r["goals_reached"] > 0 for r in sherpa)
