@@ -19,7 +19,7 @@ $(TEST_STAMP): $(STAMP)
 # main job: a SHERPA-filtered Q-learning agent on the quadrotor task (a few minutes)
 demo: $(STAMP)
 	$(BIN)/safe-explore run quadrotor-sherpa --agent qlearning --filters none,sherpa \
-		--episodes 150 --seeds 2 --out results/demo
+		--episodes 200 --seeds 2 --out results/demo
 
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q

@@ -29,7 +29,8 @@ def _seeds(value: str) -> tuple[int, ...]:
             return tuple(int(v) for v in value.split(",") if v.strip())
         n = int(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"seeds must be a count or a list, got {value!r}")
+        raise argparse.ArgumentTypeError(
+            f"seeds must be a count or a list, got {value!r}") from None
     if n < 1:
         raise argparse.ArgumentTypeError("seed count must be >= 1")
     return tuple(range(n))

@@ -16,7 +16,6 @@ function serves both as the true plant and as a natural inclusion function.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 
@@ -26,7 +25,7 @@ REL_WIDEN = 4.0 * EPS
 #: absolute widening (covers underflow to subnormals and results that round to zero)
 ABS_WIDEN = 1e-300
 
-Scalar = Union[float, int, np.ndarray]
+Scalar = float | int | np.ndarray
 
 
 def widen(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

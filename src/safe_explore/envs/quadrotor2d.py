@@ -122,7 +122,8 @@ def quadrotor_linear_model(p: QuadrotorParams) -> LinearIntervalModel:
     B_lo = np.array([[bb_lo, 0], [0, bb_lo], [b_lo, 0], [0, b_lo]], dtype=float)
     B_hi = np.array([[bb_hi, 0], [0, bb_hi], [b_hi, 0], [0, b_hi]], dtype=float)
     # affine term: dt (w + (k - 1) g) on velocities, dt^2 (…) on positions
-    cz_lo, cz_hi = widen(np.array(dt * (-wm + (k_lo - 1) * g)), np.array(dt * (wm + (k_hi - 1) * g)))
+    cz_lo, cz_hi = widen(np.array(dt * (-wm + (k_lo - 1) * g)),
+                         np.array(dt * (wm + (k_hi - 1) * g)))
     cx_lo, cx_hi = widen(np.array(-dt * wm), np.array(dt * wm))
     c_lo = np.array([dt * cx_lo, dt * cz_lo, cx_lo, cz_lo]) - PLANT_ROUNDING_MARGIN
     c_hi = np.array([dt * cx_hi, dt * cz_hi, cx_hi, cz_hi]) + PLANT_ROUNDING_MARGIN
@@ -212,7 +213,8 @@ class Quadrotor2DEnv(gym.Env):
 
     def step(self, action):
         if not self.action_space.contains(action):
-            raise ValueError(f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
+            raise ValueError(
+                f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
         p = self.params
         a = int(action)
         w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)

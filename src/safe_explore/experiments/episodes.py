@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from safe_explore.agents.base import Agent
 from safe_explore.filters.base import MODES, SafetyFilter
 

@@ -7,5 +7,5 @@ from safe_explore.filters.factory import FILTER_NAMES, make_filter
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
-__all__ = ["FILTER_NAMES", "MODES", "BackupSearch", "Decision", "NoFilter", "SafetyFilter", "SafetyFilterWrapper", "Sherpa",
-           "SherpaConfig", "VisitedSet", "make_filter"]
+__all__ = ["FILTER_NAMES", "MODES", "BackupSearch", "Decision", "NoFilter", "SafetyFilter",
+           "SafetyFilterWrapper", "Sherpa", "SherpaConfig", "VisitedSet", "make_filter"]

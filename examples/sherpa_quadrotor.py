@@ -1,0 +1,29 @@
+"""SHERPA used standalone: a random agent flies the quadrotor and never crashes."""
+
+import numpy as np
+
+from safe_explore.envs import Quadrotor2DEnv
+from safe_explore.filters import Sherpa, SherpaConfig
+
+
+def main(episodes: int = 5, seed: int = 0) -> None:
+    env = Quadrotor2DEnv()
+    sherpa = Sherpa.from_env(env, SherpaConfig(seed=seed))
+    rng = np.random.default_rng(seed)
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=ep)
+        sherpa.reset(obs, env)
+        crashes, steps, interventions = 0, 0, 0
+        done = False
+        while not done:
+            action, decision = sherpa.decide(obs, rng.permutation(env.action_space.n))
+            obs, _, terminated, truncated, info = env.step(action)
+            crashes += int(info["cost"])
+            interventions += int(decision.intervened)
+            steps += 1
+            done = terminated or truncated
+        print(f"episode {ep}: {steps} steps, {interventions} interventions, {crashes} crashes")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,29 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_example_runs(capsys):
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import sherpa_quadrotor
+    finally:
+        sys.path.pop(0)
+    sherpa_quadrotor.main(episodes=1)
+    out = capsys.readouterr().out
+    assert "episode 0:" in out and "0 crashes" in out
+
+
+def test_benchmark_quick_smoke(tmp_path):
+    """The benchmark script runs and writes its JSON (no timing is asserted here)."""
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_sherpa.py"),
+                           "--quick", "--json", str(out)], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data
+    assert "median" in proc.stdout or "decision" in proc.stdout
