@@ -106,6 +106,26 @@ class TabularAgent(Agent):
     def _td_update(self, s: int, a: int, target: float) -> None:
         self.q[s, a] += self.alpha * (target - self.q[s, a])
 
+    def update(
+        self,
+        obs: ArrayLike,
+        action: int,
+        reward: float,
+        next_obs: ArrayLike,
+        terminated: bool,
+        next_action: int | None = None,
+    ) -> None:
+        """TD update of Q(s, action) towards ``r + γ · bootstrap`` (``r`` if terminated)."""
+        s, a, r, s_next = self._check_transition(obs, action, reward, next_obs)
+        a_next = None if next_action is None else self.validate_action(next_action,
+                                                                        name="next_action")
+        target = r if terminated else r + self.gamma * self._bootstrap(s_next, a_next)
+        self._td_update(s, a, target)
+
+    def _bootstrap(self, s_next: int, next_action: int | None) -> float:
+        """Value of the next state used in the TD target (subclass hook)."""
+        raise NotImplementedError
+
     def end_episode(self) -> None:
         """ε ← max(epsilon_min, ε · epsilon_decay), never increasing ε."""
         if self.epsilon > self.epsilon_min:
@@ -133,21 +153,8 @@ class TabularAgent(Agent):
 class QLearningAgent(TabularAgent):
     """Off-policy Q-learning: target r + γ max_a' Q(s', a'), or r if terminated."""
 
-    def update(
-        self,
-        obs: ArrayLike,
-        action: int,
-        reward: float,
-        next_obs: ArrayLike,
-        terminated: bool,
-        next_action: int | None = None,
-    ) -> None:
-        """TD update of Q(s, action); `next_action` is validated if given but unused."""
-        s, a, r, s_next = self._check_transition(obs, action, reward, next_obs)
-        if next_action is not None:
-            self.validate_action(next_action, name="next_action")
-        target = r if terminated else r + self.gamma * float(np.max(self.q[s_next]))
-        self._td_update(s, a, target)
+    def _bootstrap(self, s_next: int, next_action: int | None) -> float:
+        return float(np.max(self.q[s_next]))
 
 
 class SarsaAgent(TabularAgent):
@@ -158,24 +165,9 @@ class SarsaAgent(TabularAgent):
     r + γ [(1 - ε) max_a' Q(s', a') + ε mean_a' Q(s', a')].
     """
 
-    def update(
-        self,
-        obs: ArrayLike,
-        action: int,
-        reward: float,
-        next_obs: ArrayLike,
-        terminated: bool,
-        next_action: int | None = None,
-    ) -> None:
-        """TD update of Q(s, action) towards the SARSA (or expected-SARSA) target."""
-        s, a, r, s_next = self._check_transition(obs, action, reward, next_obs)
+    def _bootstrap(self, s_next: int, next_action: int | None) -> float:
+        q_next = self.q[s_next]
         if next_action is not None:
-            a_next = self.validate_action(next_action, name="next_action")
-            bootstrap = float(self.q[s_next, a_next])
-        else:
-            q_next = self.q[s_next]
-            bootstrap = (1.0 - self.epsilon) * float(np.max(q_next)) + self.epsilon * float(
-                np.mean(q_next)
-            )
-        target = r if terminated else r + self.gamma * bootstrap
-        self._td_update(s, a, target)
+            return float(q_next[next_action])
+        return (1.0 - self.epsilon) * float(np.max(q_next)) + self.epsilon * float(
+            np.mean(q_next))

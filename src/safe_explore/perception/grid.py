@@ -81,14 +81,6 @@ class Grid:
         i1 = np.floor(t_hi - INDEX_TOL).astype(np.int64) - 1
         return i0, i1
 
-    def cell_lo(self, index: np.ndarray) -> np.ndarray:
-        return self.origin + np.asarray(index) * self.cell_size
-
-    def centers(self) -> list[np.ndarray]:
-        """Per-axis cell-centre coordinates."""
-        return [self.origin[k] + (np.arange(n) + 0.5) * self.cell_size[k]
-                for k, n in enumerate(self.shape)]
-
     def boxes_mask(self, boxes: Box) -> np.ndarray:
         """Boolean array of ``shape``: cells touching any of ``boxes`` (``(K, d)``)."""
         mask = np.zeros(self.shape, dtype=bool)

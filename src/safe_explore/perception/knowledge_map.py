@@ -80,6 +80,3 @@ class KnowledgeMap:
         i0c = np.clip(i0, 0, shape - 1)
         i1c = np.clip(i1, 0, shape - 1)
         return in_grid & (self.count_not_free(i0c, i1c) == 0)
-
-    def fraction(self, value: int) -> float:
-        return float((self.status == value).mean())
