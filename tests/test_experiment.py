@@ -61,11 +61,44 @@ def test_process_executor_gives_the_same_numbers(tmp_path):
     (["--filters", "none,shepra"], "unknown filter 'shepra'"),
     (["--episodes", "0"], "episodes and max_steps must be >= 1"),
     (["--executor", "nope"], "nope"),
+    (["--episodes", "many"], "setting 'episodes' expects int, got 'many'"),
+    (["--set", "alpah=0.1"], "unknown setting 'alpah'"),
+    (["--set", "alpha"], "--set expects KEY=VALUE"),
+    (["--config", "/nonexistent.toml"], "cannot read config file"),
+    (["run-this"], "unrecognized arguments"),
 ])
 def test_cli_bad_input_is_named(tmp_path, capsys, args, message):
-    rc = main(["run", "quadrotor-sherpa", "--out", str(tmp_path / "o"), *args])
+    try:
+        rc = main(["run", "quadrotor-sherpa", "--out", str(tmp_path / "o"), *args])
+    except SystemExit as exc:  # argparse usage errors
+        rc = exc.code
     assert rc == 2
     assert message in capsys.readouterr().err
+
+
+def test_cli_malformed_config_file_is_named(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("episodes = [1,\n")
+    rc = main(["run", "quadrotor-sherpa", "--out", str(tmp_path / "o"), "--config", str(bad)])
+    assert rc == 2 and "malformed config file" in capsys.readouterr().err
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text('{"episodes": 2.5}')
+    rc = main(["run", "quadrotor-sherpa", "--out", str(tmp_path / "o"), "--config", str(wrong)])
+    assert rc == 2 and "setting 'episodes' expects int" in capsys.readouterr().err
+
+
+def test_cli_config_file_and_set_reach_the_config(tmp_path):
+    from safe_explore.cli import _options, build_parser
+    from safe_explore.experiments.registry import make_config
+
+    f = tmp_path / "c.toml"
+    f.write_text('agents = ["random"]\nepisodes = 3\n')
+    args = build_parser().parse_args(["run", "quadrotor-sherpa", "--out", "x", "--config",
+                                      str(f), "--episodes", "5", "--seeds", "3",
+                                      "--set", "alpha=0.5"])
+    cfg = make_config(QuadrotorSherpaConfig, _options(args))
+    assert cfg.agents == ("random",) and cfg.episodes == 5 and cfg.seeds == (0, 1, 2)
+    assert cfg.alpha == 0.5
 
 
 def test_cli_non_writable_out_is_named(tmp_path, capsys):

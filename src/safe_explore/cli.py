@@ -1,8 +1,8 @@
 """Command-line interface: ``safe-explore run EXPERIMENT [options]``.
 
-A thin layer: it parses options into an experiment's config dataclass, calls the library
-function, and prints where the report is. Errors in user input exit with status 2 and a
-message naming the problem.
+A thin layer: it turns options (and an optional TOML/JSON ``--config`` file) into the
+experiment's config dataclass, calls the library function, and prints where the report
+is. Bad input exits with status 2 and a message naming the problem.
 """
 
 from __future__ import annotations
@@ -12,28 +12,31 @@ import logging
 import sys
 from collections.abc import Sequence
 
-EXPERIMENTS = ("quadrotor-sherpa",)
+from safe_explore.experiments.registry import (
+    EXPERIMENTS,
+    get_experiment,
+    load_config_file,
+    make_config,
+)
+
+#: CLI option -> config field (passed only when given)
+_OPTION_FIELDS = {"agent": "agents", "filters": "filters", "episodes": "episodes",
+                  "seeds": "seeds", "max_steps": "max_steps", "executor": "executor",
+                  "workers": "workers"}
 
 
-def _csv(value: str) -> tuple[str, ...]:
-    items = tuple(v.strip() for v in value.split(",") if v.strip())
-    if not items:
-        raise argparse.ArgumentTypeError("expected a comma-separated list")
-    return items
-
-
-def _seeds(value: str) -> tuple[int, ...]:
-    """``N`` means seeds ``0..N-1``; ``a,b,c`` lists them."""
+def _seeds(value: str) -> str:
+    """``N`` means seeds ``0..N-1``; ``a,b,c`` lists them (returned as a list string)."""
+    if "," in value:
+        return value
     try:
-        if "," in value:
-            return tuple(int(v) for v in value.split(",") if v.strip())
         n = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"seeds must be a count or a list, got {value!r}") from None
     if n < 1:
         raise argparse.ArgumentTypeError("seed count must be >= 1")
-    return tuple(range(n))
+    return ",".join(str(i) for i in range(n))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,43 +46,49 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="list the experiments")
     run = sub.add_parser("run", help="run an experiment")
     run.add_argument("experiment", help=f"one of: {', '.join(EXPERIMENTS)}")
-    run.add_argument("--agent", type=_csv, default=("qlearning",),
-                     help="agents, comma-separated: qlearning, sarsa, random")
-    run.add_argument("--filters", type=_csv, default=("none", "sherpa"),
-                     help="filters, comma-separated: none, sherpa")
-    run.add_argument("--episodes", type=int, default=200, help="episodes per job")
-    run.add_argument("--seeds", type=_seeds, default=(0, 1), help="a count N or a list a,b,c")
-    run.add_argument("--max-steps", type=int, default=400, help="episode step limit")
     run.add_argument("--out", required=True, help="results folder (resumed if it exists)")
-    run.add_argument("--executor", default="process", help="process (default), serial or ray")
-    run.add_argument("--workers", type=int, default=None, help="parallel jobs")
+    run.add_argument("--config", help="TOML or JSON file of settings (options override it)")
+    run.add_argument("--agent", help="agents, comma-separated (e.g. qlearning,sarsa,random)")
+    run.add_argument("--filters", help="filters, comma-separated (e.g. none,sherpa)")
+    run.add_argument("--episodes", help="episodes per job")
+    run.add_argument("--seeds", type=_seeds, help="a count N (seeds 0..N-1) or a list a,b,c")
+    run.add_argument("--max-steps", dest="max_steps", help="episode step limit")
+    run.add_argument("--executor", help="process (default), serial or ray")
+    run.add_argument("--workers", help="parallel jobs")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="any other setting of the experiment's config (repeatable)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
 
+def _options(args: argparse.Namespace) -> dict[str, object]:
+    options: dict[str, object] = load_config_file(args.config) if args.config else {}
+    for opt, field in _OPTION_FIELDS.items():
+        value = getattr(args, opt)
+        if value is not None:
+            options[field] = value
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        options[key.strip()] = value.strip()
+    return options
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     if args.command == "list":
-        print("\n".join(EXPERIMENTS))
+        for e in EXPERIMENTS.values():
+            print(f"{e.name:24s} {e.summary}")
         return 0
-    if args.experiment not in EXPERIMENTS:
-        parser.error(f"unknown experiment {args.experiment!r}; choose one of: "
-                     f"{', '.join(EXPERIMENTS)}")
     from safe_explore.experiments.executor import JobError
-    from safe_explore.experiments.quadrotor_sherpa import (
-        QuadrotorSherpaConfig,
-        run_quadrotor_sherpa,
-    )
 
     try:
-        cfg = QuadrotorSherpaConfig(agents=args.agent, filters=args.filters,
-                                    episodes=args.episodes, seeds=args.seeds,
-                                    max_steps=args.max_steps, executor=args.executor,
-                                    workers=args.workers)
-        rows = run_quadrotor_sherpa(cfg, args.out, progress=not args.no_progress)
+        exp = get_experiment(args.experiment)
+        cfg = make_config(exp.config_cls(), _options(args))
+        rows = exp.run_fn()(cfg, args.out, progress=not args.no_progress)
     except (ValueError, ImportError) as exc:
         print(f"safe-explore: error: {exc}", file=sys.stderr)
         return 2
@@ -87,8 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"safe-explore: a job failed: {exc}", file=sys.stderr)
         return 1
     for r in rows:
-        print(f"{r['filter']:>8} {r['agent']:>10} seed {r['seed']}: "
-              f"{r['fatal_transitions']} fatal, {r['goals_reached']}/{r['episodes']} goals")
+        label = " ".join(f"{k}={r[k]}" for k in ("filter", "agent", "seed") if k in r)
+        figures = ", ".join(f"{k}={r[k]}" for k in ("fatal_transitions", "goals_reached")
+                            if k in r)
+        print(f"{label}: {figures}")
     print(f"report: {args.out}/report.md")
     return 0
 
