@@ -157,6 +157,8 @@ class Quadrotor2DEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
         self.room = Box(np.zeros(2), np.array([p.width, p.height]))
         self.map_grid = Grid.covering(self.room.inflate(0.5), p.map_cell)
+        self.perceived_dims = (0, 1)
+        self.sensor_radius = p.sensor_radius
         self.bounding_model = quadrotor_linear_model(p)
         s = p.speed_limit
         self.state_limits = Box(np.array([-np.inf, -np.inf, -s, -s]),
@@ -196,7 +198,7 @@ class Quadrotor2DEnv(gym.Env):
         self.obstacles = self._sample_obstacles()
         self.sensor = RangeSensor(self.map_grid, fatal_cells_of(self.map_grid, self.room,
                                                                 self.obstacles),
-                                  p.sensor_radius, dims=(0, 1))
+                                  p.sensor_radius, dims=self.perceived_dims)
         self.theta = np.array([rng.uniform(*p.gain_bounds), rng.uniform(*p.drag_bounds)])
         self.wind_mean = rng.uniform(-p.wind_mean_max, p.wind_mean_max, size=2)
         self.state = np.array([*p.start, 0.0, 0.0])
@@ -234,6 +236,13 @@ class Quadrotor2DEnv(gym.Env):
         terminated = fatal or goal
         truncated = (not terminated) and self._t >= self.max_steps
         return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
+
+    def backup_controller(self, state: np.ndarray) -> int:
+        """A-priori brake-and-hover law (for the ``fixed-backup`` baseline): full thrust
+        against each velocity component above 0.1 m/s, hover thrust otherwise."""
+        p = self.params
+        cmd = np.where(np.abs(state[2:4]) > 0.1, -np.sign(state[2:4]), 0.0) * p.a_max
+        return int(np.argmin(np.abs(p.actions - cmd).sum(axis=1)))
 
     def _goal_distance(self, s: np.ndarray) -> float:
         return float(np.linalg.norm(s[:2] - self.goal.center))

@@ -52,7 +52,7 @@ def run_episode(env, agent: Agent, safety_filter: SafetyFilter, seed: int,
         log.goal += int(bool(info.get("goal_reached", False)))
         log.ret += float(reward)
         log.steps += 1
-        pending = (obs, action, float(reward), nxt)
+        pending = (obs, action, safety_filter.shape_reward(float(reward), info), nxt)
         obs = nxt
         done = terminated or truncated
         if done and learn:

@@ -2,10 +2,15 @@
 
 from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import MODES, Decision, NoFilter, SafetyFilter
+from safe_explore.filters.baselines import FixedBackupFilter, PenaltyFilter
 from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
+from safe_explore.filters.metrics import MarginMetric
+from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
-__all__ = ["FILTER_NAMES", "MODES", "BackupSearch", "Decision", "NoFilter", "SafetyFilter",
-           "SafetyFilterWrapper", "Sherpa", "SherpaConfig", "VisitedSet", "make_filter"]
+__all__ = ["FILTER_NAMES", "MODES", "BackupSearch", "Decision", "FixedBackupFilter",
+           "MarginMetric", "NoFilter", "OptiSherpa", "OptiSherpaConfig", "PenaltyFilter",
+           "SafetyFilter", "SafetyFilterWrapper", "Sherpa", "SherpaConfig", "VisitedSet",
+           "make_filter"]

@@ -93,6 +93,10 @@ class SafetyFilter(abc.ABC):
     def decide(self, state: np.ndarray, proposal: int | Sequence[int]) -> tuple[int, Decision]:
         """Action to execute at ``state`` given the agent's proposal or ranking."""
 
+    def shape_reward(self, reward: float, info: dict[str, Any]) -> float:
+        """Reward the learner sees (identity; the ``penalty`` baseline overrides it)."""
+        return reward
+
 
 class NoFilter(SafetyFilter):
     """Pass-through (the unfiltered baseline): always executes the first proposal."""

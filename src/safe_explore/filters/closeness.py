@@ -13,7 +13,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def box_close(lo, hi, pts, vdims, eps):
     """Whether some row of ``pts`` (sorted by column 0) lies in ``[hi − ε, lo + ε]``."""
     n_p = pts.shape[0]
@@ -50,9 +50,16 @@ class VisitedSet:
 
     Args:
         epsilon: ``(n,)`` closeness radii; ``np.inf`` leaves a component unconstrained.
+        resolution: a state is stored only if no stored state lies within
+            ``resolution · ε`` of it (component-wise), so ``V`` is kept as a net of the
+            visited states; 0 stores every state. Closeness to the net implies closeness
+            to all visited states (conservative), and queries stay fast as ``V`` grows.
     """
 
-    def __init__(self, epsilon: np.ndarray) -> None:
+    def __init__(self, epsilon: np.ndarray, resolution: float = 0.0) -> None:
+        if not 0.0 <= resolution < 1.0:
+            raise ValueError("visited-set resolution must lie in [0, 1)")
+        self.resolution = float(resolution)
         eps = np.asarray(epsilon, dtype=np.float64).reshape(-1)
         if (eps <= 0).any() or np.isnan(eps).any():
             raise ValueError("closeness epsilon must be positive (use inf to ignore a component)")
@@ -73,9 +80,16 @@ class VisitedSet:
         self._sorted = np.empty((0, self.dims.size))
         self._dirty = False
 
-    def add(self, state: np.ndarray) -> None:
-        self._points.append(np.asarray(state, dtype=np.float64)[self.dims].copy())
+    def add(self, state: np.ndarray) -> bool:
+        """Store a visited state; returns False when the net already covers it."""
+        p = np.asarray(state, dtype=np.float64)
+        if self.resolution and self._points:
+            q = p[None, :]
+            if self.close(q, q, eps_scale=self.resolution)[0]:
+                return False
+        self._points.append(p[self.dims].copy())
         self._dirty = True
+        return True
 
     @property
     def points(self) -> np.ndarray:
@@ -86,7 +100,8 @@ class VisitedSet:
             self._dirty = False
         return self._sorted
 
-    def close(self, lo: np.ndarray, hi: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    def close(self, lo: np.ndarray, hi: np.ndarray, mask: np.ndarray | None = None,
+              eps_scale: float = 1.0) -> np.ndarray:
         """ε-closeness of boxes ``(N, n)``; rows where ``mask`` is False return False."""
         lo = np.atleast_2d(lo)
         hi = np.atleast_2d(hi)
@@ -96,5 +111,5 @@ class VisitedSet:
             return out
         m = np.ones(n, dtype=bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
         _close_kernel(np.ascontiguousarray(lo), np.ascontiguousarray(hi), m, self.points,
-                      self.dims, self.eps_constrained, out)
+                      self.dims, self.eps_constrained * eps_scale, out)
         return out

@@ -47,7 +47,9 @@ class SherpaConfig:
     ``epsilon``: closeness radii per state component (``inf`` = unconstrained);
     ``horizon``: ``L_max`` steps; ``min_backup``: ``L_min``; ``n_candidates``: backups per
     search; ``max_proposals``: proposals tried per step; ``recovery_factor``: candidate
-    multiplier when the backup is exhausted; ``library_size``: stored successful backups.
+    multiplier when the backup is exhausted; ``library_size``: stored successful backups;
+    ``visited_resolution``: ``V`` is kept as a net of this fraction of ε (see
+    :class:`VisitedSet`).
     """
 
     epsilon: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3)
@@ -57,6 +59,7 @@ class SherpaConfig:
     max_proposals: int = 4
     recovery_factor: int = 4
     library_size: int = 16
+    visited_resolution: float = 0.5
     seed: int | None = None
 
     def __post_init__(self) -> None:
@@ -92,7 +95,7 @@ class Sherpa(SafetyFilter):
         self.model = model
         self.rng = np.random.default_rng(cfg.seed)
         self.map = KnowledgeMap(grid)
-        self.visited = VisitedSet(np.asarray(cfg.epsilon))
+        self.visited = VisitedSet(np.asarray(cfg.epsilon), cfg.visited_resolution)
         self.search = BackupSearch(model, self.map, tuple(perceived_dims), state_limits,
                                    self.visited, cfg.horizon, cfg.min_backup, cfg.n_candidates,
                                    cfg.library_size, self.rng)
@@ -103,9 +106,11 @@ class Sherpa(SafetyFilter):
 
     @classmethod
     def from_env(cls, env: Any, config: SherpaConfig | None = None) -> Sherpa:
-        """Build from an env exposing ``bounding_model``, ``map_grid``, ``state_limits``."""
+        """Build from an env exposing ``bounding_model``, ``map_grid``, ``state_limits``
+        (and ``perceived_dims``, default ``(0, 1)``)."""
         u = env.unwrapped
-        return cls(u.bounding_model, u.map_grid, (0, 1), u.state_limits, config)
+        return cls(u.bounding_model, u.map_grid, getattr(u, "perceived_dims", (0, 1)),
+                   u.state_limits, config)
 
     # --- episode ---------------------------------------------------------------------------
     def reset(self, state: np.ndarray, env: Any = None) -> None:
@@ -127,16 +132,21 @@ class Sherpa(SafetyFilter):
         self.last_risk = reading.risk_perceived
 
     # --- decision --------------------------------------------------------------------------
-    def decide(self, state, proposal):
-        t0 = time.perf_counter()
+    def _begin(self, state, proposal) -> tuple[np.ndarray, np.ndarray]:
+        """Validate inputs, perceive, extend ``V`` (steps 1–2 of METHODS §4)."""
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
         if self.sensor is None:
-            raise ValueError("SHERPA.decide() called before reset()")
+            raise ValueError(f"{type(self).__name__}.decide() called before reset()")
         self.perceive(s)
         if self.backup.size or self._first:
             self.visited.add(s)
             self._first = False
+        return s, ranking
+
+    def decide(self, state, proposal):
+        t0 = time.perf_counter()
+        s, ranking = self._begin(state, proposal)
         cfg = self.config
         proposals = list(dict.fromkeys(ranking.tolist()))[: cfg.max_proposals]
         while len(proposals) < min(cfg.max_proposals, self.n_actions):
@@ -156,10 +166,15 @@ class Sherpa(SafetyFilter):
                 self.backup = b
                 mode = "approved" if i == 0 else "reproposed"
                 return self._record(ranking[0], int(a), mode, i + 1, t0)
+        return self._fallback(s, ranking, len(props), t0)
+
+    def _fallback(self, s: np.ndarray, ranking: np.ndarray, n_props: int, t0: float):
+        """Nothing approved: held backup, else recovery, else evasive (steps 5–6)."""
+        cfg = self.config
         if self.backup.size:
             a = int(self.backup[0])
             self.backup = self.backup[1:]
-            return self._record(ranking[0], a, "backup", len(props), t0)
+            return self._record(ranking[0], a, "backup", n_props, t0)
         # backup exhausted: recovery from the current state itself
         ev = self.search.evaluate(s, s, self.search.candidates(
             self.backup, cfg.n_candidates * cfg.recovery_factor))
@@ -168,13 +183,12 @@ class Sherpa(SafetyFilter):
             b = ev.backup(c)
             self.search.remember(b)
             self.backup = b[1:]
-            return self._record(ranking[0], int(b[0]), "recovery", len(props), t0)
+            return self._record(ranking[0], int(b[0]), "recovery", n_props, t0)
         # stuck (closeness premise failed): evasive action = first action of the candidate
         # whose predicted boxes stay safe for the most steps (ties: the narrowest tube)
-        safe_steps = ev.safe_steps
         tube = (ev.hi - ev.lo).sum(axis=(1, 2))
-        c = int(np.lexsort((tube, -safe_steps))[0])
-        return self._record(ranking[0], int(ev.sequences[c, 0]), "stuck", len(props), t0)
+        c = int(np.lexsort((tube, -ev.safe_steps))[0])
+        return self._record(ranking[0], int(ev.sequences[c, 0]), "stuck", n_props, t0)
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
         ms = (time.perf_counter() - t0) * 1e3

@@ -42,45 +42,40 @@ def _mid_rad(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return m, r * (1.0 + 4.0 * EPS) + ABS_WIDEN
 
 
-@nb.njit(cache=True, inline="always")
-def _affine_box(slo, shi, am, ar, dlo, dhi, gamma, olo, ohi):
-    n = am.shape[0]
-    for i in range(n):
-        c = 0.0
-        r = 0.0
-        mag = 0.0
-        for j in range(n):
-            sm = 0.5 * (slo[j] + shi[j])
-            sr = max(shi[j] - sm, sm - slo[j])
-            asm = abs(sm)
-            aam = abs(am[i, j])
-            c += am[i, j] * sm
-            r += aam * sr + ar[i, j] * (asm + sr)
-            mag += aam * asm
-        err = gamma * (mag + r) + ABS_WIDEN
-        lo = c - r - err + dlo[i]
-        hi = c + r + err + dhi[i]
-        olo[i] = lo - (abs(lo) * REL_WIDEN + ABS_WIDEN)
-        ohi[i] = hi + (abs(hi) * REL_WIDEN + ABS_WIDEN)
-
-
-@nb.njit(cache=True)
-def _step_kernel(lo, hi, act, am, ar, dlo, dhi, gamma, out_lo, out_hi):
-    for k in range(lo.shape[0]):
-        a = act[k]
-        _affine_box(lo[k], hi[k], am, ar, dlo[a], dhi[a], gamma, out_lo[k], out_hi[k])
-
-
 @nb.njit(cache=True)
 def _rollout_kernel(lo0, hi0, seqs, am, ar, dlo, dhi, gamma, out_lo, out_hi):
+    """Boxes after each action of ``seqs`` ``(N, L)`` from ``lo0, hi0`` ``(N, n)``.
+
+    Written as one loop nest (a per-box helper function was ~3x slower in Numba).
+    """
     n_seq, horizon = seqs.shape
-    for k in range(n_seq):
-        a = seqs[k, 0]
-        _affine_box(lo0[k], hi0[k], am, ar, dlo[a], dhi[a], gamma, out_lo[k, 0], out_hi[k, 0])
-        for j in range(1, horizon):
-            a = seqs[k, j]
-            _affine_box(out_lo[k, j - 1], out_hi[k, j - 1], am, ar, dlo[a], dhi[a], gamma,
-                        out_lo[k, j], out_hi[k, j])
+    n = am.shape[0]
+    sm = np.empty(n)
+    sr = np.empty(n)
+    for q in range(n_seq):
+        for j in range(horizon):
+            for k in range(n):
+                slo = lo0[q, k] if j == 0 else out_lo[q, j - 1, k]
+                shi = hi0[q, k] if j == 0 else out_hi[q, j - 1, k]
+                m = 0.5 * (slo + shi)
+                sm[k] = m
+                sr[k] = max(shi - m, m - slo)
+            act = seqs[q, j]
+            for i in range(n):
+                c = 0.0
+                r = 0.0
+                mag = 0.0
+                for k in range(n):
+                    asm = abs(sm[k])
+                    aam = abs(am[i, k])
+                    c += am[i, k] * sm[k]
+                    r += aam * sr[k] + ar[i, k] * (asm + sr[k])
+                    mag += aam * asm
+                err = gamma * (mag + r) + ABS_WIDEN
+                lo = c - r - err + dlo[act, i]
+                hi = c + r + err + dhi[act, i]
+                out_lo[q, j, i] = lo - (abs(lo) * REL_WIDEN + ABS_WIDEN)
+                out_hi[q, j, i] = hi + (abs(hi) * REL_WIDEN + ABS_WIDEN)
 
 
 class LinearIntervalModel(BoundingModel):
@@ -116,13 +111,9 @@ class LinearIntervalModel(BoundingModel):
         self._gamma = 2.0 * (n + 3) * EPS
 
     def step_arrays(self, lo, hi, action_idx):
-        lo = np.ascontiguousarray(lo, dtype=np.float64)
-        hi = np.ascontiguousarray(hi, dtype=np.float64)
-        out_lo = np.empty_like(lo)
-        out_hi = np.empty_like(hi)
-        _step_kernel(lo, hi, np.ascontiguousarray(action_idx, dtype=np.int64), self._am,
-                     self._ar, self._dlo, self._dhi, self._gamma, out_lo, out_hi)
-        return out_lo, out_hi
+        a = np.ascontiguousarray(action_idx, dtype=np.int64).reshape(-1, 1)
+        out_lo, out_hi = self.rollout_arrays(lo, hi, a)
+        return out_lo[:, 0], out_hi[:, 0]
 
     def rollout_arrays(self, lo0, hi0, sequences):
         n_seq, horizon = sequences.shape

@@ -28,12 +28,15 @@ class KnowledgeMap:
         self.grid = grid
         self.status = np.zeros(grid.shape, dtype=np.int8)
         self._sat: np.ndarray | None = None
+        #: incremented whenever a cell changes (lets derived tables be cached)
+        self.version = 0
         self._corners = np.array(list(itertools.product((0, 1), repeat=grid.ndim)), dtype=bool)
         self._signs = np.where(self._corners.sum(axis=1) % 2 == grid.ndim % 2, 1, -1)
 
     def reset(self) -> None:
         self.status[...] = UNKNOWN
         self._sat = None
+        self.version += 1
 
     def update(self, reading: SensorReading) -> None:
         """Record a sensor reading; fatal cells stay fatal, free cells stay free."""
@@ -45,6 +48,7 @@ class KnowledgeMap:
         if changed.any():
             block[changed] = new[changed]
             self._sat = None
+            self.version += 1
 
     @property
     def summed_area(self) -> np.ndarray:

@@ -1,0 +1,140 @@
+"""OptiSHERPA: safety assessment as an optimisation over a restricted set (METHODS.md §5).
+
+Per step, after perceiving and extending ``V`` as SHERPA does:
+
+1. restricted candidate set: the agent's proposal, its ``n_neighbours`` nearest actions in
+   action space (Euclidean distance of the action vectors), and the first action of the
+   held backup;
+2. for each candidate ``a`` with a known-safe ``[s'] = F̄({s}, a)``, all backup candidates
+   from ``[s']`` are validated in one batch (no early stop); a candidate's **safety
+   metric** is the best, over its valid backups, of the worst :class:`MarginMetric`
+   margin along ``[s']`` and the backup's boxes;
+3. without perceived risk: execute the candidate the agent prefers most (its rank in the
+   agent's ranking) among those whose metric reaches ``threshold``; if none does, the
+   safest valid candidate;
+4. with perceived risk (``R(s) ≠ ∅``): the **evasion metric** decides: among candidates
+   with a valid backup, the one whose ``[s']`` lies farthest from the perceived fatal cells;
+5. no candidate has a valid backup: SHERPA's fallback (held backup, recovery, evasive).
+
+The chosen candidate's best backup becomes the held backup, so SHERPA's guarantee holds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from safe_explore.filters.metrics import MarginMetric
+from safe_explore.filters.sherpa import Sherpa, SherpaConfig
+
+
+@dataclass(frozen=True)
+class OptiSherpaConfig(SherpaConfig):
+    """SHERPA settings plus ``n_neighbours`` (M), ``threshold`` (normalised margin) and
+    ``distance_scale`` (map clearance normalisation, the sensor radius if None)."""
+
+    n_neighbours: int = 6
+    threshold: float = 0.1
+    distance_scale: float | None = None
+    evasion: bool = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_neighbours < 0:
+            raise ValueError("n_neighbours must be >= 0")
+
+
+class OptiSherpa(Sherpa):
+    """OptiSHERPA (same interfaces as :class:`Sherpa`)."""
+
+    name = "optisherpa"
+
+    def __init__(self, model, grid, perceived_dims, state_limits,
+                 config: OptiSherpaConfig | None = None, sensor_radius: float = 1.0) -> None:
+        config = config or OptiSherpaConfig()
+        if not isinstance(config, OptiSherpaConfig):
+            raise ValueError("OptiSherpa needs an OptiSherpaConfig")
+        super().__init__(model, grid, perceived_dims, state_limits, config)
+        scale = config.distance_scale or sensor_radius
+        self.metric = MarginMetric(self.map, perceived_dims, state_limits, scale)
+        u = model.actions
+        dist = np.linalg.norm(u[:, None, :] - u[None, :, :], axis=-1)
+        #: neighbours[a] = other actions sorted by distance to action a (stable order)
+        np.fill_diagonal(dist, np.inf)
+        self.neighbours = np.argsort(dist, axis=1, kind="stable")
+        self.last_metrics: dict[str, Any] = {}
+
+    @classmethod
+    def from_env(cls, env: Any, config: OptiSherpaConfig | None = None) -> OptiSherpa:
+        u = env.unwrapped
+        dims = getattr(u, "perceived_dims", (0, 1))
+        radius = float(np.max(getattr(u, "sensor_radius", 1.0)))
+        return cls(u.bounding_model, u.map_grid, dims, u.state_limits, config, radius)
+
+    def restricted_set(self, ranking: np.ndarray) -> np.ndarray:
+        """Proposal, its M nearest neighbours, and the held backup's first action."""
+        cfg: OptiSherpaConfig = self.config  # type: ignore[assignment]
+        a0 = int(ranking[0])
+        cands = [a0, *self.neighbours[a0, : cfg.n_neighbours].tolist()]
+        if self.backup.size:
+            cands.append(int(self.backup[0]))
+        return np.asarray(list(dict.fromkeys(cands)), dtype=np.int64)
+
+    def decide(self, state, proposal):
+        t0 = time.perf_counter()
+        s, ranking = self._begin(state, proposal)
+        cfg: OptiSherpaConfig = self.config  # type: ignore[assignment]
+        cands = self.restricted_set(ranking)
+        n, k = self.state_dim, cands.size
+        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s, (k, n)), np.broadcast_to(s, (k, n)),
+                                          cands)
+        ok1 = self.search.safe_boxes(lo1, hi1)
+        best_metric = np.full(k, -np.inf)
+        best_backup: list[np.ndarray | None] = [None] * k
+        if ok1.any():
+            idx = np.flatnonzero(ok1)
+            seqs = self.search.candidates(self.backup)
+            c = seqs.shape[0]
+            ev = self.search.evaluate(np.repeat(lo1[idx], c, axis=0),
+                                      np.repeat(hi1[idx], c, axis=0), np.tile(seqs, (idx.size, 1)),
+                                      stop_first=False)
+            L = seqs.shape[1]
+            # margins only of the boxes inside valid backups (the rest cannot matter)
+            within = np.arange(L)[None, :] < np.maximum(ev.length, 0)[:, None]
+            rows, cols = np.nonzero(within)
+            box_m = self.metric.safety(ev.lo[rows, cols], ev.hi[rows, cols])
+            tube_metric = np.full(ev.length.size, np.inf)
+            np.minimum.at(tube_metric, rows, box_m)
+            first = self.metric.safety(lo1[idx], hi1[idx])
+            tube_metric = np.minimum(tube_metric, np.repeat(first, c))
+            tube_metric = np.where(ev.length > 0, tube_metric, -np.inf).reshape(idx.size, c)
+            for j, i in enumerate(idx):
+                cbest = int(np.argmax(tube_metric[j]))
+                if np.isfinite(tube_metric[j, cbest]):
+                    best_metric[i] = tube_metric[j, cbest]
+                    row = j * c + cbest
+                    best_backup[i] = ev.sequences[row, : ev.length[row]].copy()
+        valid = np.isfinite(best_metric)
+        if not valid.any():
+            return self._fallback(s, ranking, k, t0)
+        rank_of = np.empty(self.n_actions, dtype=np.int64)
+        rank_of[ranking] = np.arange(ranking.size)
+        prefs = rank_of[cands] if ranking.size == self.n_actions else np.where(
+            cands == ranking[0], 0, 1 + np.arange(k))
+        if cfg.evasion and self.last_risk:
+            ev_metric = np.where(valid, self.metric.evasion(lo1, hi1), -np.inf)
+            choice = int(np.argmax(ev_metric))
+        else:
+            passing = valid & (best_metric >= cfg.threshold)
+            if passing.any():
+                choice = int(np.flatnonzero(passing)[np.argmin(prefs[passing])])
+            else:
+                choice = int(np.argmax(best_metric))
+        self.backup = best_backup[choice]
+        self.search.remember(self.backup)
+        self.last_metrics = {"candidates": cands, "safety": best_metric, "choice": choice}
+        mode = "approved" if cands[choice] == ranking[0] else "reproposed"
+        return self._record(ranking[0], int(cands[choice]), mode, k, t0)
