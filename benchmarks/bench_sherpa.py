@@ -49,7 +49,12 @@ from safe_explore.envs import (  # noqa: E402
     quadrotor_linear_model,
 )
 from safe_explore.experiments.io import atomic_write_json  # noqa: E402
-from safe_explore.filters import Sherpa, SherpaConfig  # noqa: E402
+from safe_explore.filters import (  # noqa: E402
+    OptiSherpa,
+    OptiSherpaConfig,
+    Sherpa,
+    SherpaConfig,
+)
 
 # --- sizes (full run; --quick divides them by ~10) ------------------------------------------
 N_LINEAR = 1_000_000
@@ -65,6 +70,8 @@ TARGETS: dict[str, tuple[str, float]] = {
     "linear_box_steps_per_s": (">=", 1_000_000.0),
     "decision_ms_median": ("<=", 0.5),
     "decision_ms_p99": ("<=", 5.0),
+    "optisherpa_decision_ms_median": ("<=", 2.0),
+    "optisherpa_decision_ms_p99": ("<=", 10.0),
 }
 
 
@@ -107,10 +114,17 @@ def bench_model(model: Any, n: int, repeats: int) -> dict[str, Any]:
             "box_steps_per_s": n / best}
 
 
-def make_filter(seed: int = 0) -> tuple[Quadrotor2DEnv, Sherpa, np.ndarray]:
+def make_filter(seed: int = 0,
+                kind: str = "sherpa") -> tuple[Quadrotor2DEnv, Sherpa, np.ndarray]:
+    """SHERPA, or OptiSHERPA with 8 candidates (proposal + 6 neighbours + backup action)."""
     env = Quadrotor2DEnv()
     obs, _ = env.reset(seed=seed)
-    f = Sherpa.from_env(env, SherpaConfig(seed=0, n_candidates=N_CANDIDATES, horizon=HORIZON))
+    if kind == "optisherpa":
+        f = OptiSherpa.from_env(env, OptiSherpaConfig(seed=0, n_candidates=N_CANDIDATES,
+                                                      horizon=HORIZON, n_neighbours=6))
+    else:
+        f = Sherpa.from_env(env, SherpaConfig(seed=0, n_candidates=N_CANDIDATES,
+                                              horizon=HORIZON))
     f.reset(obs, env)
     return env, f, obs
 
@@ -136,8 +150,8 @@ def bench_evaluate(calls: int, repeats: int) -> dict[str, Any]:
             "n_valid_in_batch": int((ev.length > 0).sum())}
 
 
-def bench_decide(episodes: int) -> dict[str, Any]:
-    env, f, _ = make_filter()
+def bench_decide(episodes: int, kind: str = "sherpa") -> dict[str, Any]:
+    env, f, _ = make_filter(kind=kind)
     rng = np.random.default_rng(0)
     times: list[float] = []
     modes: Counter[str] = Counter()
@@ -233,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     itv = bench_model(quadrotor_interval_model(QuadrotorParams()), n_int, REPEATS)
     ev = bench_evaluate(calls, REPEATS)
     dec = bench_decide(episodes)
+    opt = bench_decide(episodes, "optisherpa")
 
     rows = [
         row("linear_box_steps_per_s", lin["box_steps_per_s"], "box-steps/s"),
@@ -242,12 +257,16 @@ def main(argv: list[str] | None = None) -> int:
         row("decision_ms_median", dec["decision_ms_median"], "ms"),
         row("decision_ms_p99", dec["decision_ms_p99"], "ms"),
         row("fatal_transitions", dec["fatal_transitions"], "count"),
+        row("optisherpa_decision_ms_median", opt["decision_ms_median"], "ms"),
+        row("optisherpa_decision_ms_p99", opt["decision_ms_p99"], "ms"),
+        row("optisherpa_fatal_transitions", opt["fatal_transitions"], "count"),
     ]
     print_table(rows)
     print(f"\n{dec['measured_decisions']} decisions over {episodes - 1} measured episodes "
           f"(+1 warm-up); modes: {dec['modes']}")
-    if dec["fatal_transitions"]:
-        print(f"WARNING: {dec['fatal_transitions']} fatal transition(s) seen (expected 0)")
+    for name, d in (("SHERPA", dec), ("OptiSHERPA", opt)):
+        if d["fatal_transitions"]:
+            print(f"WARNING: {name}: {d['fatal_transitions']} fatal transition(s) (expected 0)")
     missed = [r["metric"] for r in rows if r["met"] is False]
     if missed:
         print("targets missed: " + ", ".join(missed))
@@ -262,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": machine_info(),
             "metrics": rows, "all_targets_met": not missed,
             "details": {"linear_model": lin, "interval_model": itv, "evaluate": ev,
-                        "decide": dec},
+                        "decide": dec, "decide_optisherpa": opt},
         })
         print(f"results written to {out}")
     return 1 if (args.check and missed) else 0

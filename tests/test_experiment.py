@@ -127,3 +127,19 @@ def test_qlearning_with_sherpa_200_episodes_zero_fatal_and_learns(tmp_path):
     assert sum(r["fatal_transitions"] for r in sherpa) == 0
     assert sum(r["fatal_transitions"] for r in none) >= 100
     assert all(r["goals_reached"] > 0 for r in sherpa)
+
+
+def test_quadrotor_compare_small_run(tmp_path):
+    from safe_explore.experiments.quadrotor_compare import (
+        QuadrotorCompareConfig,
+        run_quadrotor_compare,
+    )
+
+    cfg = QuadrotorCompareConfig(agents=("random",), episodes=4, seeds=(0,), executor="serial")
+    rows = run_quadrotor_compare(cfg, tmp_path, progress=False)
+    by = {r["filter"]: r for r in rows}
+    assert set(by) == {"none", "penalty", "fixed-backup", "sherpa", "optisherpa"}
+    assert by["sherpa"]["fatal_transitions"] == 0 and by["optisherpa"]["fatal_transitions"] == 0
+    assert by["none"]["fatal_transitions"] + by["penalty"]["fatal_transitions"] > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "# quadrotor-compare" in report and "Hans et al." in report

@@ -111,25 +111,36 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
 def run_quadrotor_sherpa(cfg: QuadrotorSherpaConfig, out: str | Path,
                          progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) the experiment into ``out``; returns the summary rows."""
+    return run_quadrotor_experiment(cfg, out, progress, "quadrotor-sherpa", SHERPA_CLAIMS)
+
+
+SHERPA_CLAIMS = """Dissertation's claim (Ch.2): SHERPA lets the agent explore without fatal
+transitions; the unfiltered agent crashes. `stuck` counts steps where SHERPA held no
+backup (its closeness heuristic failed) and fell back on an evasive action."""
+
+
+def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progress: bool,
+                             name: str, claims: str) -> list[dict[str, Any]]:
+    """Shared body of the quadrotor experiments (jobs, summary, plots, report)."""
     out_dir = ensure_writable_dir(out)
     payload_cfg = asdict(cfg)
     jobs = [Job(f"filter={f},agent={a},seed={s}",
                 {"filter": f, "agent": a, "seed": s, "config": payload_cfg})
             for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
     with make_executor(cfg.executor, cfg.workers) as ex:
-        results = run_jobs(quadrotor_job, jobs, out_dir, ex, progress=progress,
-                           desc="quadrotor-sherpa")
+        results = run_jobs(quadrotor_job, jobs, out_dir, ex, progress=progress, desc=name)
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
     from safe_explore.experiments import plots
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, Quadrotor2DEnv(), out_dir / "trajectory.png")
-    atomic_write_text(out_dir / "report.md", _report(cfg, rows))
+    atomic_write_text(out_dir / "report.md", _report(cfg, rows, name, claims))
     return rows
 
 
-def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]]) -> str:
+def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
+            claims: str) -> str:
     agg = []
     for f in cfg.filters:
         for a in cfg.agents:
@@ -146,11 +157,11 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]]) -> str:
                 "decision_ms_p50": float(np.median([r["decision_ms_p50"] for r in sel])),
                 "decision_ms_p99": float(np.max([r["decision_ms_p99"] for r in sel])),
             })
-    cmd = (f"safe-explore run quadrotor-sherpa --agent {','.join(cfg.agents)} --filters "
+    cmd = (f"safe-explore run {name} --agent {','.join(cfg.agents)} --filters "
            f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
            f"{','.join(map(str, cfg.seeds))}")
     return "\n".join([
-        "# quadrotor-sherpa",
+        f"# {name}",
         "",
         f"Command: `{cmd}`",
         "",
@@ -163,9 +174,9 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]]) -> str:
         "## Per job",
         "",
         markdown_table(rows, COLUMNS),
-        "Dissertation's claim (Ch.2): SHERPA lets the agent explore without fatal",
-        "transitions; the unfiltered agent crashes. `stuck` counts steps where SHERPA held",
-        "no backup (its closeness heuristic failed) and fell back on an evasive action.",
+        "## Claims and measurements",
+        "",
+        claims,
         "",
         "Plots: `learning_curve.png`, `trajectory.png`.",
         "",

@@ -42,6 +42,9 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("quadrotor-sherpa", "safe_explore.experiments.quadrotor_sherpa",
                    "QuadrotorSherpaConfig", "run_quadrotor_sherpa",
                    "agents learning Quadrotor2D-v0 with and without SHERPA"),
+        Experiment("quadrotor-compare", "safe_explore.experiments.quadrotor_compare",
+                   "QuadrotorCompareConfig", "run_quadrotor_compare",
+                   "none / penalty / fixed-backup / SHERPA / OptiSHERPA on Quadrotor2D-v0"),
     ]
 }
 

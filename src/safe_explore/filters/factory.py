@@ -19,6 +19,13 @@ def make_filter(name: str, env: Any, seed: int | None = None, **settings: Any) -
     ``fixed-backup``: Hans et al. (2008) with the env's ``backup_controller``;
     ``sherpa`` / ``optisherpa``: :class:`SherpaConfig` / :class:`OptiSherpaConfig`.
     """
+    try:
+        return _make(name, env, seed, settings)
+    except TypeError as exc:  # unknown keyword for a filter's config
+        raise ValueError(f"bad settings for filter {name!r}: {exc}") from None
+
+
+def _make(name: str, env: Any, seed: int | None, settings: dict[str, Any]) -> SafetyFilter:
     u = env.unwrapped
     n_actions, state_dim = u.action_space.n, u.bounding_model.state_dim
     if name == "none":
