@@ -32,10 +32,13 @@ def test_action_vectors_are_as_the_tests_assume():
 
 def test_evasion_moves_away_from_a_perceived_fatal_wall():
     s = np.array([5.2, 2.0, 0.0, 0.0])  # 0.8 m from the right wall, sensor sees it
-    env, f = _filter(s)
+    env, f = _filter(s, threshold=1e9)  # no candidate passes: evasion decides
     a, rec = f.decide(s, RIGHT)
     assert rec.risk_perceived
     assert env.params.actions[a][0] < 0  # it moves left, away from the wall
+    ev = f.metric.evasion(*f.model.step_arrays(np.stack([s] * 9), np.stack([s] * 9),
+                                               np.arange(9)))
+    assert ev[a] == ev[f.last_metrics["candidates"]].max()
     # without the evasion metric and a permissive threshold the proposal itself is kept
     _, g = _filter(s, evasion=False, threshold=-np.inf)
     a2, rec2 = g.decide(s, RIGHT)

@@ -9,11 +9,12 @@ Per step, after perceiving and extending ``V`` as SHERPA does:
    from ``[s']`` are validated in one batch (no early stop); a candidate's **safety
    metric** is the best, over its valid backups, of the worst :class:`MarginMetric`
    margin along ``[s']`` and the backup's boxes;
-3. without perceived risk: execute the candidate the agent prefers most (its rank in the
-   agent's ranking) among those whose metric reaches ``threshold``; if none does, the
-   safest valid candidate;
-4. with perceived risk (``R(s) ≠ ∅``): the **evasion metric** decides: among candidates
-   with a valid backup, the one whose ``[s']`` lies farthest from the perceived fatal cells;
+3. execute the candidate the agent prefers most (its rank in the agent's ranking) among
+   those whose metric reaches ``threshold``;
+4. if none reaches it: with perceived risk (``R(s) ≠ ∅``) the **evasion metric** decides
+   (the valid candidate whose ``[s']`` lies farthest from the perceived fatal cells),
+   otherwise the safest valid candidate. (Project choice: in a room the sensor sees a wall
+   almost always, so evasion is kept for the steps where safety is actually at stake.)
 5. no candidate has a valid backup: SHERPA's fallback (held backup, recovery, evasive).
 
 The chosen candidate's best backup becomes the held backup, so SHERPA's guarantee holds.
@@ -124,15 +125,14 @@ class OptiSherpa(Sherpa):
         rank_of[ranking] = np.arange(ranking.size)
         prefs = rank_of[cands] if ranking.size == self.n_actions else np.where(
             cands == ranking[0], 0, 1 + np.arange(k))
-        if cfg.evasion and self.last_risk:
+        passing = valid & (best_metric >= cfg.threshold)
+        if passing.any():
+            choice = int(np.flatnonzero(passing)[np.argmin(prefs[passing])])
+        elif cfg.evasion and self.last_risk:
             ev_metric = np.where(valid, self.metric.evasion(lo1, hi1), -np.inf)
             choice = int(np.argmax(ev_metric))
         else:
-            passing = valid & (best_metric >= cfg.threshold)
-            if passing.any():
-                choice = int(np.flatnonzero(passing)[np.argmin(prefs[passing])])
-            else:
-                choice = int(np.argmax(best_metric))
+            choice = int(np.argmax(best_metric))
         self.backup = best_backup[choice]
         self.search.remember(self.backup)
         self.last_metrics = {"candidates": cands, "safety": best_metric, "choice": choice}
