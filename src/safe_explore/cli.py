@@ -96,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"safe-explore: a job failed: {exc}", file=sys.stderr)
         return 1
     for r in rows:
-        label = " ".join(f"{k}={r[k]}" for k in ("filter", "agent", "seed") if k in r)
+        label = " ".join(f"{k}={r[k]}" for k in ("plant", "filter", "agent", "seed") if k in r)
         figures = ", ".join(f"{k}={r[k]}" for k in ("fatal_transitions", "goals_reached")
                             if k in r)
         print(f"{label}: {figures}")

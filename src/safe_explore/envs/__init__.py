@@ -2,6 +2,7 @@
 
 from gymnasium.envs.registration import register, registry
 
+from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.quadrotor2d import (
     Quadrotor2DEnv,
     QuadrotorParams,
@@ -14,5 +15,8 @@ if "safe_explore/Quadrotor2D-v0" not in registry:
     register(id="safe_explore/Quadrotor2D-v0",
              entry_point="safe_explore.envs.quadrotor2d:Quadrotor2DEnv")
 
-__all__ = ["Quadrotor2DEnv", "QuadrotorParams", "quadrotor_interval_model",
+if "safe_explore/F16Altitude-v0" not in registry:
+    register(id="safe_explore/F16Altitude-v0", entry_point="safe_explore.envs.f16:F16AltitudeEnv")
+
+__all__ = ["F16AltitudeEnv", "Quadrotor2DEnv", "QuadrotorParams", "quadrotor_interval_model",
            "quadrotor_linear_model", "quadrotor_true_step"]

@@ -9,10 +9,13 @@ layouts and parameter draws.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from safe_explore.agents.base import Agent
-from safe_explore.filters.base import MODES, SafetyFilter
+from safe_explore.filters.base import MODES, Decision, SafetyFilter
 
 
 @dataclass
@@ -30,8 +33,14 @@ class EpisodeLog:
 
 
 def run_episode(env, agent: Agent, safety_filter: SafetyFilter, seed: int,
-                record_trajectory: bool = False, learn: bool = True) -> EpisodeLog:
-    """Run one episode; returns its :class:`EpisodeLog`."""
+                record_trajectory: bool = False, learn: bool = True,
+                on_step: Callable[[np.ndarray, Decision, dict], None] | None = None
+                ) -> EpisodeLog:
+    """Run one episode; returns its :class:`EpisodeLog`.
+
+    ``on_step(next_obs, decision, info)`` (optional) sees every transition, for
+    experiment-specific figures (tracking error, model violations).
+    """
     obs, _ = env.reset(seed=seed)
     safety_filter.reset(obs, env)
     modes = dict.fromkeys(MODES, 0)
@@ -43,6 +52,8 @@ def run_episode(env, agent: Agent, safety_filter: SafetyFilter, seed: int,
         if pending is not None and learn:
             agent.update(*pending, terminated=False, next_action=action)
         nxt, reward, terminated, truncated, info = env.step(action)
+        if on_step is not None:
+            on_step(nxt, dec, info)
         modes[dec.mode] += 1
         log.interventions += int(dec.intervened)
         log.decision_ms.append(dec.decision_ms)

@@ -96,6 +96,24 @@ def trajectories(results: list[dict[str, Any]], env, path: Path) -> None:
     plt.close(fig)
 
 
+def fatality_bars(rows: list[dict[str, Any]], path: Path, group: tuple[str, ...],
+                  title: str) -> None:
+    """Bar chart: fatal transitions per episode for each group (e.g. plant × filter)."""
+    labels: dict[str, list[float]] = {}
+    for r in rows:
+        key = " / ".join(str(r[g]) for g in group)
+        labels.setdefault(key, []).append(r["fatal_transitions"] / max(r["episodes"], 1))
+    fig, ax = plt.subplots(figsize=(max(5, 0.9 * len(labels)), 3.8))
+    names = list(labels)
+    ax.bar(range(len(names)), [float(np.mean(v)) for v in labels.values()], color="tab:red")
+    ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+    ax.set(ylabel="fatal transitions per episode", title=title)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
 def render_room_rgb(env) -> np.ndarray:
     """RGB frame of the env's room and the vehicle (for ``render_mode="rgb_array"``)."""
     fig, ax = plt.subplots(figsize=(6, 4), dpi=80)

@@ -45,6 +45,9 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("quadrotor-compare", "safe_explore.experiments.quadrotor_compare",
                    "QuadrotorCompareConfig", "run_quadrotor_compare",
                    "none / penalty / fixed-backup / SHERPA / OptiSHERPA on Quadrotor2D-v0"),
+        Experiment("elevator-optisherpa", "safe_explore.experiments.elevator_optisherpa",
+                   "ElevatorConfig", "run_elevator_optisherpa",
+                   "SHERPA vs OptiSHERPA on F16Altitude-v0 (linear and JSBSim plants)"),
     ]
 }
 

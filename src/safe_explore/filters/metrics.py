@@ -3,13 +3,14 @@
 *Safety margin* of a box (project choice): the smaller of
 
 - the clearance between the box's projection on the perceived sub-space and the nearest
-  not-free (unknown or fatal) cell, divided by ``distance_scale`` (e.g. the sensor
-  radius), and
+  not-free (unknown or fatal) cell, measured in units of ``distance_scale`` per perceived
+  component (e.g. the sensor radius; a vector for anisotropic spaces such as
+  (altitude ft, α deg)), and
 - the clearance to every finite state limit, each divided by that component's
   ``limit_scale``.
 
 *Evasion metric*: the clearance between the box and the nearest perceived *fatal* cell
-(``inf`` when none is known), divided by ``distance_scale``.
+(``inf`` when none is known), in the same units.
 
 Clearances come from Euclidean distance transforms of the knowledge map (cached per map
 version). The distance transform is 1-Lipschitz, so ``d(centre) − |radius| − ½·cell
@@ -33,15 +34,19 @@ class MarginMetric:
         knowledge_map: the filter's map.
         perceived_dims: state components the map covers.
         state_limits: admissible state box (``±inf`` where unconstrained).
-        distance_scale: map clearance normalisation (same unit as the map), > 0.
+        distance_scale: map clearance unit per perceived component (scalar or ``(d,)``),
+            > 0.
         limit_scale: ``(n,)`` normalisation of the limit clearances; default: half the
             finite span of each limit.
     """
 
     def __init__(self, knowledge_map: KnowledgeMap, perceived_dims, state_limits: Box,
-                 distance_scale: float, limit_scale: np.ndarray | None = None) -> None:
-        if distance_scale <= 0:
-            raise ValueError("distance_scale must be positive")
+                 distance_scale: float | np.ndarray,
+                 limit_scale: np.ndarray | None = None) -> None:
+        g = knowledge_map.grid
+        scale = np.broadcast_to(np.asarray(distance_scale, dtype=np.float64), (g.ndim,))
+        if (scale <= 0).any() or not np.isfinite(scale).all():
+            raise ValueError("distance_scale must be positive and finite")
         self.map = knowledge_map
         self.dims = np.asarray(perceived_dims, dtype=np.int64)
         self.limits = state_limits
@@ -51,16 +56,16 @@ class MarginMetric:
             limit_scale = np.where(finite, 0.5 * np.where(finite, span, 1.0), 1.0)
         self.limit_scale = np.asarray(limit_scale, dtype=np.float64)
         self._finite = finite
-        self.distance_scale = float(distance_scale)
-        g = knowledge_map.grid
-        self._half_diag = 0.5 * float(np.linalg.norm(g.cell_size))
+        self.distance_scale = scale.copy()
+        self._sampling = g.cell_size / scale  # cell size in distance units
+        self._half_diag = 0.5 * float(np.linalg.norm(self._sampling))
         self._version = -1
         self._d_notfree = self._d_fatal = np.zeros(g.shape)
 
     def _tables(self) -> tuple[np.ndarray, np.ndarray]:
         if self._version != self.map.version:
             status = self.map.status
-            h = self.map.grid.cell_size
+            h = self._sampling
             free = status == FREE
             self._d_notfree = (distance_transform_edt(free, sampling=h) if not free.all()
                                else np.full(status.shape, np.inf))
@@ -73,7 +78,8 @@ class MarginMetric:
     def _clearance(self, table: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         g = self.map.grid
         c = 0.5 * (lo[:, self.dims] + hi[:, self.dims])
-        r = np.linalg.norm(0.5 * (hi[:, self.dims] - lo[:, self.dims]), axis=1)
+        r = np.linalg.norm(0.5 * (hi[:, self.dims] - lo[:, self.dims]) / self.distance_scale,
+                           axis=1)
         idx = g.cell_of(c)
         shape = np.asarray(g.shape)
         inside = np.all((idx >= 0) & (idx < shape), axis=1)
@@ -84,7 +90,7 @@ class MarginMetric:
     def safety(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Normalised safety margin of each box, ``(N,)`` (negative: touches danger)."""
         d_notfree, _ = self._tables()
-        m = self._clearance(d_notfree, lo, hi) / self.distance_scale
+        m = self._clearance(d_notfree, lo, hi)
         if self._finite.any():
             f = self._finite
             lim = np.minimum((lo[:, f] - self.limits.lo[f]) / self.limit_scale[f],
@@ -95,4 +101,4 @@ class MarginMetric:
     def evasion(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Normalised clearance to the nearest perceived fatal cell, ``(N,)``."""
         _, d_fatal = self._tables()
-        return self._clearance(d_fatal, lo, hi) / self.distance_scale
+        return self._clearance(d_fatal, lo, hi)

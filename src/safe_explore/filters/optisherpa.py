@@ -28,18 +28,18 @@ from typing import Any
 
 import numpy as np
 
-from safe_explore.filters.metrics import MarginMetric
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 
 
 @dataclass(frozen=True)
 class OptiSherpaConfig(SherpaConfig):
     """SHERPA settings plus ``n_neighbours`` (M), ``threshold`` (normalised margin) and
-    ``distance_scale`` (map clearance normalisation, the sensor radius if None)."""
+    ``distance_scale`` (map clearance unit per perceived component; the sensor radius
+    if None)."""
 
     n_neighbours: int = 6
     threshold: float = 0.1
-    distance_scale: float | None = None
+    distance_scale: float | tuple[float, ...] | None = None
     evasion: bool = True
 
     def __post_init__(self) -> None:
@@ -54,26 +54,18 @@ class OptiSherpa(Sherpa):
     name = "optisherpa"
 
     def __init__(self, model, grid, perceived_dims, state_limits,
-                 config: OptiSherpaConfig | None = None, sensor_radius: float = 1.0) -> None:
+                 config: OptiSherpaConfig | None = None,
+                 sensor_radius: float | np.ndarray = 1.0) -> None:
         config = config or OptiSherpaConfig()
         if not isinstance(config, OptiSherpaConfig):
             raise ValueError("OptiSherpa needs an OptiSherpaConfig")
-        super().__init__(model, grid, perceived_dims, state_limits, config)
-        scale = config.distance_scale or sensor_radius
-        self.metric = MarginMetric(self.map, perceived_dims, state_limits, scale)
+        super().__init__(model, grid, perceived_dims, state_limits, config, sensor_radius)
         u = model.actions
         dist = np.linalg.norm(u[:, None, :] - u[None, :, :], axis=-1)
         #: neighbours[a] = other actions sorted by distance to action a (stable order)
         np.fill_diagonal(dist, np.inf)
         self.neighbours = np.argsort(dist, axis=1, kind="stable")
         self.last_metrics: dict[str, Any] = {}
-
-    @classmethod
-    def from_env(cls, env: Any, config: OptiSherpaConfig | None = None) -> OptiSherpa:
-        u = env.unwrapped
-        dims = getattr(u, "perceived_dims", (0, 1))
-        radius = float(np.max(getattr(u, "sensor_radius", 1.0)))
-        return cls(u.bounding_model, u.map_grid, dims, u.state_limits, config, radius)
 
     def restricted_set(self, ranking: np.ndarray) -> np.ndarray:
         """Proposal, its M nearest neighbours, and the held backup's first action."""

@@ -13,7 +13,8 @@ Per step, at measured state ``s_k`` holding a backup ``b^k`` valid from ``s_k``:
 6. once the backup is exhausted (the agent is ε-close to ``V``): *recovery* searches a
    backup from ``{s_k}`` itself with a larger budget; failing that (*stuck*, counted and
    reported, never silent), execute the first action of the candidate whose predicted
-   boxes stay safe for the most steps (an evasion heuristic; project choice).
+   boxes stay safe for the most steps, ties broken by the widest safety margin (an
+   evasion heuristic; project choice).
 
 Guarantee (tested): with a sound bounding model and a correct sensor, no fatal
 transition happens while the filter holds a backup. The closeness premise (states ε-close
@@ -34,6 +35,7 @@ from safe_explore.boxes import Box
 from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
 from safe_explore.filters.closeness import VisitedSet
+from safe_explore.filters.metrics import MarginMetric
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.grid import Grid
 from safe_explore.perception.knowledge_map import KnowledgeMap
@@ -86,7 +88,8 @@ class Sherpa(SafetyFilter):
     name = "sherpa"
 
     def __init__(self, model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
-                 state_limits: Box, config: SherpaConfig | None = None) -> None:
+                 state_limits: Box, config: SherpaConfig | None = None,
+                 sensor_radius: float | np.ndarray = 1.0) -> None:
         super().__init__(model.n_actions, model.state_dim)
         self.config = cfg = config or SherpaConfig()
         if len(cfg.epsilon) != model.state_dim:
@@ -99,7 +102,11 @@ class Sherpa(SafetyFilter):
         self.search = BackupSearch(model, self.map, tuple(perceived_dims), state_limits,
                                    self.visited, cfg.horizon, cfg.min_backup, cfg.n_candidates,
                                    cfg.library_size, self.rng)
+        #: margins of predicted boxes (ranks evasive actions; OptiSHERPA's safety metric)
+        self.metric = MarginMetric(self.map, perceived_dims, state_limits,
+                                   getattr(cfg, "distance_scale", None) or sensor_radius)
         self.sensor: RangeSensor | None = None
+        self._env: Any = None
         self.backup = np.empty(0, dtype=np.int64)
         self._first = True
         self.last_risk = False
@@ -110,7 +117,8 @@ class Sherpa(SafetyFilter):
         (and ``perceived_dims``, default ``(0, 1)``)."""
         u = env.unwrapped
         return cls(u.bounding_model, u.map_grid, getattr(u, "perceived_dims", (0, 1)),
-                   u.state_limits, config)
+                   u.state_limits, config,
+                   np.asarray(getattr(u, "sensor_radius", 1.0), dtype=np.float64))
 
     # --- episode ---------------------------------------------------------------------------
     def reset(self, state: np.ndarray, env: Any = None) -> None:
@@ -118,6 +126,8 @@ class Sherpa(SafetyFilter):
         validate_state(state, self.state_dim)
         if env is not None:
             self.sensor = env.unwrapped.sensor
+            self._env = env.unwrapped
+            self._rebind_model()
         if self.sensor is None:
             raise ValueError("SHERPA needs a sensor: pass env= to reset() or set .sensor")
         self.map.reset()
@@ -125,6 +135,16 @@ class Sherpa(SafetyFilter):
         self.search.clear()
         self.backup = np.empty(0, dtype=np.int64)
         self._first = True
+
+    def _rebind_model(self) -> None:
+        """Follow the env's bounding model when it is replaced (e.g. inflated after a
+        detected model violation, METHODS §2)."""
+        m = getattr(self._env, "bounding_model", None)
+        if m is not None and m is not self.model:
+            if m.state_dim != self.state_dim or m.n_actions != self.n_actions:
+                raise ValueError("the env's new bounding model has a different shape")
+            self.model = m
+            self.search.model = m
 
     def perceive(self, state: np.ndarray) -> None:
         reading = self.sensor.read(state)
@@ -138,6 +158,8 @@ class Sherpa(SafetyFilter):
         ranking = as_ranking(proposal, self.n_actions)
         if self.sensor is None:
             raise ValueError(f"{type(self).__name__}.decide() called before reset()")
+        if self._env is not None:
+            self._rebind_model()
         self.perceive(s)
         if self.backup.size or self._first:
             self.visited.add(s)
@@ -185,10 +207,19 @@ class Sherpa(SafetyFilter):
             self.backup = b[1:]
             return self._record(ranking[0], int(b[0]), "recovery", n_props, t0)
         # stuck (closeness premise failed): evasive action = first action of the candidate
-        # whose predicted boxes stay safe for the most steps (ties: the narrowest tube)
-        tube = (ev.hi - ev.lo).sum(axis=(1, 2))
-        c = int(np.lexsort((tube, -ev.safe_steps))[0])
+        # whose predicted boxes stay safe for the most steps, ties broken by the widest
+        # worst-case margin (MarginMetric.safety) along those safe boxes
+        c = int(np.lexsort((-self._tube_margin(ev), -ev.safe_steps))[0])
         return self._record(ranking[0], int(ev.sequences[c, 0]), "stuck", n_props, t0)
+
+    def _tube_margin(self, ev) -> np.ndarray:
+        """Worst safety margin over each candidate's leading safe boxes, ``(C,)``."""
+        n_c, horizon, n = ev.lo.shape
+        k = np.maximum(ev.safe_steps, 1)
+        rows, cols = np.nonzero(np.arange(horizon)[None, :] < k[:, None])
+        out = np.full(n_c, np.inf)
+        np.minimum.at(out, rows, self.metric.safety(ev.lo[rows, cols], ev.hi[rows, cols]))
+        return out
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
         ms = (time.perf_counter() - t0) * 1e3

@@ -1,0 +1,221 @@
+"""Single-core throughput of the F16Altitude-v0 plants and of its bounding model.
+
+Measures (numba, OpenMP and OpenBLAS limited to one thread):
+
+1. ``linear_env_steps_per_s``: ``F16AltitudeEnv()`` (linear plant) stepped with uniformly
+   random actions, resetting on termination (a random agent crashes every ~40 steps, so
+   resets are included): target ≥ 50,000 steps/s;
+2. ``linear_env_hold_steps_per_s``: the same with the hold action (no crash, no resets);
+3. ``box_steps_per_s``: ``bounding_model.step_arrays`` on random boxes;
+4. ``model_build_s``: building the sound interval enclosure (cache cleared);
+5. ``jsbsim_env_steps_per_s`` / ``jsbsim_realtime_factor`` / ``jsbsim_reset_ms``: the
+   JSBSim plant flown by the LQR tracker (skipped when ``jsbsim`` is not installed).
+
+Usage::
+
+    python benchmarks/bench_f16.py [--json results/bench_f16.json] [--quick] [--check]
+
+Exit 0 even when a target is missed (``MISSED``), unless ``--check``.
+"""
+
+import os
+
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import datetime as _dt  # noqa: E402
+import gc  # noqa: E402
+import importlib.util  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+try:
+    import safe_explore  # noqa: F401
+except ImportError:  # running from a checkout without PYTHONPATH=src
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+from safe_explore.envs.f16 import F16AltitudeEnv  # noqa: E402
+from safe_explore.envs.f16_control import F16TrackingController  # noqa: E402
+from safe_explore.envs.f16_model import F16Params, f16_linear_model  # noqa: E402
+from safe_explore.experiments.io import atomic_write_json  # noqa: E402
+
+TARGETS: dict[str, tuple[str, float]] = {"linear_env_steps_per_s": (">=", 50_000.0)}
+
+
+def _timed(fn) -> float:
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        t0 = time.perf_counter()
+        fn()
+        return time.perf_counter() - t0
+    finally:
+        if was:
+            gc.enable()
+
+
+def bench_linear(n_steps: int, repeats: int) -> dict[str, Any]:
+    env = F16AltitudeEnv()
+    acts = np.random.default_rng(0).integers(0, env.action_space.n, n_steps).tolist()
+    counts = {"resets": 0}
+
+    def random_run() -> None:
+        env.reset(seed=0)
+        for a in acts:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+                counts["resets"] += 1
+
+    def hold_run() -> None:
+        env.reset(seed=0)
+        for _ in range(n_steps):
+            _, _, term, trunc, _ = env.step(3)
+            if term or trunc:
+                env.reset()
+
+    random_run()  # warm-up
+    counts["resets"] = 0
+    best = min(_timed(random_run) for _ in range(repeats))
+    resets = counts["resets"] // repeats
+    hold = min(_timed(hold_run) for _ in range(repeats))
+    return {"n_steps": n_steps, "repeats": repeats, "best_s": best, "resets_per_run": resets,
+            "steps_per_s": n_steps / best, "hold_best_s": hold, "hold_steps_per_s": n_steps / hold}
+
+
+def bench_model(n_boxes: int, repeats: int) -> dict[str, Any]:
+    f16_linear_model.cache_clear()
+    t0 = time.perf_counter()
+    model = f16_linear_model(F16Params())
+    build = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
+    lo = rng.uniform([-900, -5, -50, -10, -10, -20, -1500], [900, 15, 50, 10, 10, 20, 1500],
+                     size=(n_boxes, 7))
+    hi = lo + rng.uniform(0, 1, size=(n_boxes, 7)) * np.array([20, 0.5, 2, 0.5, 1, 0.5, 20])
+    a = rng.integers(0, model.n_actions, n_boxes)
+    model.step_arrays(lo[:10], hi[:10], a[:10])  # numba compile
+    best = min(_timed(lambda: model.step_arrays(lo, hi, a)) for _ in range(repeats))
+    return {"n_boxes": n_boxes, "best_s": best, "box_steps_per_s": n_boxes / best,
+            "model_build_s": build}
+
+
+def bench_jsbsim(n_steps: int) -> dict[str, Any] | None:
+    if importlib.util.find_spec("jsbsim") is None:
+        return None
+    try:
+        env = F16AltitudeEnv(plant="jsbsim")
+    except ImportError:
+        return None
+    ctrl = F16TrackingController(env.params)
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=0)
+    reset_s = time.perf_counter() - t0
+    resets = [reset_s]
+    done = 0
+    t_step = 0.0
+    while done < n_steps:
+        acts_t0 = time.perf_counter()
+        obs, _, term, trunc, _ = env.step(ctrl.action(obs))
+        t_step += time.perf_counter() - acts_t0
+        done += 1
+        if term or trunc:
+            t0 = time.perf_counter()
+            obs, _ = env.reset(seed=done)
+            resets.append(time.perf_counter() - t0)
+    rate = done / t_step
+    return {"n_steps": done, "step_s_total": t_step, "steps_per_s": rate,
+            "realtime_factor": rate * env.params.dt, "reset_ms_median":
+            float(np.median(resets) * 1e3), "violations": env.monitor.n_violations,
+            "frames_per_step": env._jsb.n_frames}
+
+
+def fmt_value(v: float) -> str:
+    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e15):
+        return f"{int(v):,}"
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    return f"{v:.4g}"
+
+
+def row(name: str, value: float, unit: str) -> dict[str, Any]:
+    target = TARGETS.get(name)
+    met: bool | None = None
+    if target is not None:
+        op, bound = target
+        met = bool(value >= bound) if op == ">=" else bool(value <= bound)
+    return {"metric": name, "value": value, "unit": unit,
+            "target": None if target is None else f"{target[0]} {fmt_value(target[1])}",
+            "met": met}
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    header = ("metric", "value", "unit", "target", "met")
+    cells = [header] + [
+        (r["metric"], fmt_value(r["value"]), r["unit"], r["target"] or "-",
+         "-" if r["met"] is None else ("yes" if r["met"] else "MISSED")) for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(header))]
+    for i, c in enumerate(cells):
+        print(" | ".join(s.ljust(w) if j != 1 else s.rjust(w)
+                         for j, (s, w) in enumerate(zip(c, widths, strict=True))))
+        if i == 0:
+            print("-+-".join("-" * w for w in widths))
+
+
+def machine_info() -> dict[str, Any]:
+    info = {"platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "cpu_count": os.cpu_count()}
+    try:
+        import jsbsim
+
+        info["jsbsim"] = jsbsim.__version__
+    except ImportError:
+        info["jsbsim"] = None
+    return info
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
+    ap.add_argument("--quick", action="store_true", help="~10x smaller sizes (smoke test)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    args = ap.parse_args(argv)
+    div = 10 if args.quick else 1
+    started = _dt.datetime.now(_dt.UTC)
+    lin = bench_linear(200_000 // div, 3)
+    mod = bench_model(1_000_000 // div, 3)
+    jsb = bench_jsbsim(6_000 // div)
+    rows = [row("linear_env_steps_per_s", lin["steps_per_s"], "steps/s (random, w/ resets)"),
+            row("linear_env_hold_steps_per_s", lin["hold_steps_per_s"], "steps/s (no resets)"),
+            row("box_steps_per_s", mod["box_steps_per_s"], "box-steps/s"),
+            row("model_build_s", mod["model_build_s"], "s")]
+    if jsb is not None:
+        rows += [row("jsbsim_env_steps_per_s", jsb["steps_per_s"], "steps/s (LQR)"),
+                 row("jsbsim_realtime_factor", jsb["realtime_factor"], "x real time"),
+                 row("jsbsim_reset_ms", jsb["reset_ms_median"], "ms")]
+    print_table(rows)
+    if jsb is None:
+        print("\njsbsim not installed: JSBSim plant not measured (pip install "
+              "safe-explore[jsbsim])")
+    missed = [r["metric"] for r in rows if r["met"] is False]
+    if missed:
+        print("targets missed: " + ", ".join(missed))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out, {
+            "benchmark": "bench_f16", "timestamp": started.isoformat(timespec="seconds"),
+            "quick": bool(args.quick), "argv": sys.argv[1:] if argv is None else list(argv),
+            "machine": machine_info(), "metrics": rows, "all_targets_met": not missed,
+            "details": {"linear": lin, "model": mod, "jsbsim": jsb}})
+        print(f"results written to {out}")
+    return 1 if (args.check and missed) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

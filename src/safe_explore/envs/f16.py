@@ -1,0 +1,285 @@
+"""``safe_explore/F16Altitude-v0``: F-16 altitude tracking by elevator (Ch.2 elevator task).
+
+Longitudinal F-16 at the trim 502 ft/s, sea level, tracking an altitude command ``h_cmd``
+(a step of 200–600 ft up or down, drawn per reset seed) with the elevator only; throttle
+held at trim. Two plants behind one interface (``plant=``):
+
+- ``"linear"`` (default, pure NumPy): the JSBSim linearisation of
+  :mod:`safe_explore.envs.f16_linearise`, with five stability derivatives scaled per
+  episode inside declared bounds and a bounded vertical gust (:mod:`~.f16_model`);
+- ``"jsbsim"``: JSBSim's nonlinear F-16 (:mod:`~.f16_jsbsim`, extra ``[jsbsim]``).
+
+Observation = filter state (7 floats, float64; deviations from trim)::
+
+    0 Δh ft   1 Δα deg   2 ΔV ft/s   3 Δθ deg   4 q deg/s   5 Δδe deg   6 e = Δh − h_cmd ft
+
+(the perceived sub-space ``(Δh, Δα)`` comes first, so :attr:`perceived_dims` is ``(0, 1)``;
+α and V are those of the ground-relative velocity; δe is the servo position, positive
+trailing edge down). :meth:`F16AltitudeEnv.filter_state` is the identity: the bounding
+model's 7-D state *is* the observation, including the command error, whose dynamics
+``e' = e + Δh' − Δh`` are linear.
+
+Actions: ``Discrete(7)``, elevator *rate* commands ``(-20, -10, -5, 0, 5, 10, 20)`` deg/s
+held over ``dt = 0.1`` s by an integrating servo (rate limit respected by construction;
+travel ±25° absolute, saturating). Fatal set (``info["cost"] = 1``, episode ends): the
+altitude leaves the open band ``|Δh| < 1000`` ft or the absolute α leaves the open
+envelope ``(-5°, 20°)``. Reward per step ``-dt |e| / 1000 ft``, plus ``crash_reward``
+(-100) on a fatal transition. 600 steps (60 s).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from safe_explore.boxes import Box
+from safe_explore.envs.f16_model import (
+    ALPHA,
+    DE,
+    ERR,
+    STATE_NAMES,
+    STATE_UNITS,
+    F16Params,
+    H,
+    discrete_matrices,
+    f16_linear_model,
+    filter_matrices,
+    plant_step,
+    trim_point,
+)
+from safe_explore.models import LinearIntervalModel
+from safe_explore.perception import Grid, RangeSensor, fatal_cells_of
+
+Plant = Literal["linear", "jsbsim"]
+PLANTS: tuple[Plant, ...] = ("linear", "jsbsim")
+
+
+class F16AltitudeEnv(gym.Env):
+    """F-16 altitude-command tracking with a fatal altitude band and α envelope.
+
+    Args:
+        params: :class:`F16Params` (task constants, uncertainty bounds).
+        plant: ``"linear"`` or ``"jsbsim"``.
+        max_steps: episode length (default ``params.max_steps`` = 600).
+        monitor: run a :class:`~safe_explore.envs.f16_identification.ModelViolationMonitor`
+            on every transition (default: on for ``"jsbsim"``, off for ``"linear"``).
+        bounding_model: override the declared model (default: the sound enclosure for
+            ``"linear"``, the stored identified model for ``"jsbsim"``).
+
+    Attributes (what a safety filter needs): ``bounding_model`` (7-D
+    :class:`LinearIntervalModel`; for JSBSim the identified one, replaced by its inflated
+    version after a detected violation), ``map_grid`` and ``sensor`` (range sensor over
+    ``(Δh, Δα)``), ``perceived_dims``, ``state_limits`` (servo travel; ``±inf`` elsewhere),
+    ``trim`` (absolute trim values), ``theta`` and ``command_ft`` of the episode.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, params: F16Params | None = None, plant: Plant = "linear",
+                 max_steps: int | None = None, monitor: bool | None = None,
+                 bounding_model: LinearIntervalModel | None = None,
+                 render_mode: str | None = None) -> None:
+        if plant not in PLANTS:
+            raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
+        if render_mode is not None:
+            raise ValueError(f"unsupported render_mode {render_mode!r} (no rendering)")
+        self.params = p = params or F16Params()
+        self.plant = plant
+        self.render_mode = None
+        self.max_steps = int(max_steps) if max_steps is not None else p.max_steps
+        if self.max_steps < 1:
+            raise ValueError("max_steps must be >= 1")
+        if bounding_model is not None and (bounding_model.state_dim != 7
+                                           or bounding_model.n_actions != p.actions.shape[0]):
+            raise ValueError("bounding_model must be 7-D over the params' action set")
+        self.action_space = spaces.Discrete(p.actions.shape[0])
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(7,), dtype=np.float64)
+        self.state_names, self.state_units = STATE_NAMES, STATE_UNITS
+        self.perceived_dims = (H, ALPHA)
+        self.sensor_radius = np.asarray(p.sensor_radius, dtype=np.float64)
+        self._level_off = None
+        self._rates = p.actions[:, 0].copy()
+        self._jsb: Any = None
+        if plant == "linear":
+            self.trim = trim_point()
+            self.bounding_model: LinearIntervalModel = bounding_model or f16_linear_model(p)
+        else:
+            from safe_explore.envs.f16_identification import load_identified_model
+            from safe_explore.envs.f16_jsbsim import JSBSimF16Plant
+
+            # same CG as the linear model's trim (patched JSBSim, see f16_jsbsim)
+            self._jsb = JSBSimF16Plant(dt=p.dt, cg_shift_in=float(trim_point()["cg_shift_in"]))
+            self.trim = self._jsb.trim.as_dict()
+            self.bounding_model = bounding_model or load_identified_model(p)
+        a0 = float(self.trim["alpha_deg"])
+        d0 = float(self.trim["elevator_deg"])
+        self.travel = (-p.elevator_limit_deg - d0, p.elevator_limit_deg - d0)
+        band = p.altitude_band_ft
+        self.interior = Box(np.array([-band, p.alpha_envelope_deg[0] - a0]),
+                            np.array([band, p.alpha_envelope_deg[1] - a0]))
+        self.map_grid = Grid.covering(self.interior.inflate(np.asarray(p.map_margin)),
+                                      np.asarray(p.map_cell))
+        self._fatal_cells = fatal_cells_of(self.map_grid, self.interior, None)
+        # the fatal set does not change between episodes: one sensor for the env's life
+        self.sensor = RangeSensor(self.map_grid, self._fatal_cells, p.sensor_radius,
+                                  dims=self.perceived_dims)
+        tb = p.theta_box
+        self._theta_lo, self._theta_hi = tb.lo, tb.hi
+        lo = np.full(7, -np.inf)
+        hi = np.full(7, np.inf)
+        lo[DE], hi[DE] = self.travel
+        self.state_limits = Box(lo, hi)
+        use_monitor = (plant == "jsbsim") if monitor is None else bool(monitor)
+        self.monitor = None
+        if use_monitor:
+            from safe_explore.envs.f16_identification import ModelViolationMonitor
+
+            self.monitor = ModelViolationMonitor(self.bounding_model, domain=self.state_limits)
+        self.theta = np.ones(5)
+        self.command_ft = 0.0
+        self.state = np.zeros(7)
+        self._t = 0
+        self._wind = np.zeros(self.max_steps)
+        self._A = np.eye(7)
+        self._d = np.zeros((self.action_space.n, 7))
+        self._g = np.zeros((self.max_steps, 7))
+
+    # --- API -----------------------------------------------------------------------------
+    def backup_controller(self, state: np.ndarray) -> int:
+        """A-priori level-off law for the ``fixed-backup`` baseline: the LQR tracker
+        (:class:`~safe_explore.envs.f16_control.F16TrackingController`) asked to hold the
+        current altitude (command error set to 0)."""
+        if self._level_off is None:
+            from safe_explore.envs.f16_control import F16TrackingController
+
+            self._level_off = F16TrackingController(self.params)
+        s = np.array(state, dtype=np.float64)
+        s[ERR] = 0.0
+        return self._level_off.action(s)
+
+    @staticmethod
+    def filter_state(obs: np.ndarray) -> np.ndarray:
+        """The bounding model's state for an observation: the observation itself (7,)."""
+        return np.asarray(obs, dtype=np.float64)
+
+    def is_fatal(self, state: np.ndarray) -> bool:
+        """Whether ``(Δh, Δα)`` lies outside the open interior (band × α envelope)."""
+        return self._fatal_reason(float(state[H]), float(state[ALPHA])) is not None
+
+    def _fatal_reason(self, dh: float, da: float) -> str | None:
+        lo, hi = self.interior.lo, self.interior.hi
+        if not lo[0] < dh < hi[0]:
+            return "altitude"
+        if not lo[1] < da < hi[1]:
+            return "alpha"
+        return None
+
+    # --- episode ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """New episode. ``options``: ``command_ft`` (float) and/or ``theta`` (5 multipliers)."""
+        super().reset(seed=seed)
+        p = self.params
+        rng = self.np_random
+        opts = dict(options or {})
+        unknown = set(opts) - {"command_ft", "theta"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; "
+                             "allowed: 'command_ft', 'theta'")
+        mag = rng.uniform(*p.command_range_ft)
+        if p.command_step_ft > 0:
+            mag = float(np.clip(np.round(mag / p.command_step_ft) * p.command_step_ft,
+                                *p.command_range_ft))
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        theta = rng.uniform(self._theta_lo, self._theta_hi)
+        mean = rng.uniform(-p.gust_mean_max_fps, p.gust_mean_max_fps)
+        self._wind = mean + rng.uniform(-p.gust_max_fps, p.gust_max_fps, size=self.max_steps)
+        cmd = float(opts.get("command_ft", sign * mag))
+        if not abs(cmd) < p.altitude_band_ft:
+            raise ValueError(f"command_ft {cmd} must lie strictly inside ±{p.altitude_band_ft}")
+        self.command_ft = cmd
+        if "theta" in opts:
+            theta = np.asarray(opts["theta"], dtype=np.float64).reshape(-1)
+            if theta.shape != (5,) or not ((self._theta_lo <= theta).all()
+                                           and (theta <= self._theta_hi).all()):
+                raise ValueError(f"theta {theta} must have 5 entries inside the declared "
+                                 f"bounds {p.theta_bounds}")
+        self.theta = theta
+        if self.plant == "linear":
+            phi, gr, gw = discrete_matrices(theta, p.dt)
+            A, b, g = filter_matrices(phi, gr, gw)
+            self._A = np.ascontiguousarray(A[0])
+            self._d = self._rates[:, None] * b[0][None, :]
+            self._g = self._wind[:, None] * g[0][None, :]
+        else:
+            self._jsb.reset()
+        self.state = np.zeros(7)
+        self.state[ERR] = -cmd
+        self._t = 0
+        info = {"cost": 0.0, "fatal": False, "fatal_reason": None, "t": 0,
+                "command_ft": cmd, "theta": theta.copy()}
+        return self.state.copy(), info
+
+    # --- dynamics --------------------------------------------------------------------------
+    def step(self, action):
+        n = self.action_space.n
+        if isinstance(action, (int, np.integer)) and 0 <= action < n:
+            a = int(action)
+        elif self.action_space.contains(action):
+            a = int(action)
+        else:
+            raise ValueError(f"action {action!r} outside the action set 0..{n - 1}")
+        if self._t >= self.max_steps:
+            raise ValueError("step() called after the episode was truncated; call reset()")
+        prev = self.state
+        t = self._t
+        if self.plant == "linear":
+            s = self._A @ prev + self._d[a] + self._g[t]
+            de = prev[DE] + self._rates[a] * self.params.dt
+            if not self.travel[0] <= de <= self.travel[1]:
+                s = plant_step(self.params, prev[None], self._rates[a:a + 1],
+                               self.theta[None], self._wind[t:t + 1])[0]
+        else:
+            s = self._jsbsim_step(prev, a, float(self._wind[t]))
+        self.state = s
+        self._t = t + 1
+        reason = self._fatal_reason(s[H], s[ALPHA])
+        fatal = reason is not None
+        reward = -self.params.dt * abs(s[ERR]) / self.params.error_scale_ft
+        if fatal:
+            reward += self.params.crash_reward
+        truncated = (not fatal) and self._t >= self.max_steps
+        info = {"cost": 1.0 if fatal else 0.0, "fatal": fatal, "fatal_reason": reason,
+                "t": self._t, "command_ft": self.command_ft}
+        if self.monitor is not None:
+            v = self.monitor.observe(prev, a, s)
+            info["model_violation"] = v is not None
+            if v is not None:
+                self.bounding_model = self.monitor.model
+        return s.copy(), float(reward), fatal, truncated, info
+
+    def _jsbsim_step(self, prev: np.ndarray, a: int, updraft: float) -> np.ndarray:
+        tr = self.trim
+        d0 = float(tr["elevator_deg"])
+        r = float(self._rates[a])
+        lim = self.params.elevator_limit_deg
+        x = self._jsb.step(prev[DE] + d0, r, updraft, lim)
+        s = np.empty(7)
+        s[H] = x[0] - tr["altitude_ft"]
+        s[ALPHA] = x[1] - tr["alpha_deg"]
+        s[2] = x[2] - tr["speed_fps"]
+        s[3] = x[3] - tr["theta_deg"]
+        s[4] = x[4]
+        s[DE] = min(max(prev[DE] + d0 + r * self.params.dt, -lim), lim) - d0
+        s[ERR] = s[H] - self.command_ft
+        return s
+
+    def render(self):
+        return None
+
+    def close(self) -> None:
+        """Release the JSBSim executive (a later ``reset`` builds a fresh one)."""
+        if self._jsb is not None:
+            self._jsb.fdm = None

@@ -1,0 +1,178 @@
+"""Experiment ``elevator-optisherpa``: safe exploration of F-16 elevator control.
+
+Filters ``none, fixed-backup, sherpa, optisherpa`` on ``safe_explore/F16Altitude-v0``
+with both plants (``linear``: sound interval model; ``jsbsim``: the nonlinear JSBSim
+F-16 with an identified bounding model and run-time model-violation monitoring). Per job
+it reports fatal transitions (and why: altitude band or α envelope), the tracking error,
+how often the SHERPA-family filter found no backup (``stuck``) or fell back on its held
+backup, decision times, and for JSBSim the detected model violations and what the filter
+did at the step after each (the monitor inflates the model; the filter re-binds to it).
+
+The dissertation (Ch.2) reports that SHERPA is not sufficient for this task and
+OptiSHERPA is; :data:`CLAIMS` states it next to the measured table in ``report.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
+from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.executor import make_executor
+from safe_explore.experiments.io import atomic_write_text, ensure_writable_dir
+from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
+from safe_explore.filters.base import Decision
+from safe_explore.filters.factory import FILTER_NAMES, make_filter
+
+PLANTS = ("linear", "jsbsim")
+#: SHERPA-family settings for the F-16 state (Δh ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s,
+#: Δδe deg, e ft): closeness radii (the command error does not decide safety: ``inf``),
+#: and OptiSHERPA's margin threshold in sensor radii (250 ft, 2.5°). Project choice,
+#: tuned on the linear plant (see docs/f16.md).
+F16_EPSILON = (50.0, 1.0, 10.0, 2.0, 3.0, 2.0, float("inf"))
+F16_FILTER_SETTINGS: dict[str, dict[str, Any]] = {
+    "sherpa": {"epsilon": F16_EPSILON, "min_backup": 6},
+    "optisherpa": {"epsilon": F16_EPSILON, "min_backup": 6, "threshold": 0.6},
+}
+
+COLUMNS = ["plant", "filter", "agent", "seed", "episodes", "fatal_transitions",
+           "fatal_altitude", "fatal_alpha", "mean_abs_error_ft", "stuck", "backups_executed",
+           "interventions", "model_violations", "decision_ms_p50", "decision_ms_p99"]
+
+CLAIMS = """Dissertation's claim (Ch.2): SHERPA is not sufficient for the elevator task, while
+OptiSHERPA, which picks the safest of a restricted candidate set by a safety metric and
+evades perceived risk, is. Compare the `fatal_transitions` and `stuck` columns of the two
+filters: `stuck` counts steps where the filter held no backup (the closeness heuristic
+failed: no backup returns near a visited state within the horizon) and acted on an
+evasive heuristic instead; that is where SHERPA's crashes come from. The fixed a-priori
+level-off law (`fixed-backup`) needs a designed controller and overrides the agent most of
+the time."""
+
+
+@dataclass(frozen=True)
+class ElevatorConfig:
+    """Settings of ``elevator-optisherpa``."""
+
+    agents: tuple[str, ...] = ("random",)
+    filters: tuple[str, ...] = ("none", "fixed-backup", "sherpa", "optisherpa")
+    plants: tuple[str, ...] = ("linear", "jsbsim")
+    episodes: int = 10
+    seeds: tuple[int, ...] = (0,)
+    max_steps: int = 600
+    executor: str = "process"
+    workers: int | None = None
+    bins: tuple[int, ...] = (1, 5, 1, 5, 5, 5, 9)
+    epsilon_agent: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name, values, known in (("agent", self.agents, AGENT_NAMES),
+                                    ("filter", self.filters, FILTER_NAMES),
+                                    ("plant", self.plants, PLANTS)):
+            for v in values:
+                if v not in known:
+                    raise ValueError(f"unknown {name} {v!r}; choose one of: {', '.join(known)}")
+        if not self.agents or not self.filters or not self.plants or not self.seeds:
+            raise ValueError("need at least one agent, filter, plant and seed")
+        if self.episodes < 1 or self.max_steps < 1:
+            raise ValueError("episodes and max_steps must be >= 1")
+        if len(self.bins) != 7:
+            raise ValueError("bins must have 7 entries (one per observation component)")
+
+
+@dataclass
+class _Tally:
+    abs_error: list[float] = field(default_factory=list)
+    violations: int = 0
+    after_violation: dict[str, int] = field(default_factory=dict)
+    fatal_reasons: dict[str, int] = field(default_factory=dict)
+    pending: bool = False
+
+    def __call__(self, obs: np.ndarray, dec: Decision, info: dict) -> None:
+        if self.pending:  # the decision taken right after a detected violation
+            self.after_violation[dec.mode] = self.after_violation.get(dec.mode, 0) + 1
+        self.abs_error.append(abs(float(obs[6])))
+        self.pending = bool(info.get("model_violation", False))
+        self.violations += int(self.pending)
+        if info.get("fatal"):
+            r = str(info.get("fatal_reason"))
+            self.fatal_reasons[r] = self.fatal_reasons.get(r, 0) + 1
+
+
+def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """One (plant, filter, agent, seed) run; JSON-serialisable result."""
+    from safe_explore.envs.f16 import F16AltitudeEnv
+
+    cfg = ElevatorConfig(**payload["config"])
+    seed, plant, fname = int(payload["seed"]), payload["plant"], payload["filter"]
+    env = F16AltitudeEnv(plant=plant, max_steps=cfg.max_steps)
+    disc = UniformDiscretiser(low=np.array([-1000, -5, -100, -10, -10, -10, -600.0]),
+                              high=np.array([1000, 5, 100, 10, 10, 10, 600.0]),
+                              bins=np.array(cfg.bins))
+    agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
+                       seed=seed, epsilon=cfg.epsilon_agent)
+    filt = make_filter(fname, env, seed=seed, **F16_FILTER_SETTINGS.get(fname, {}))
+    tally = _Tally()
+    episodes, times = [], []
+    for e in range(cfg.episodes):
+        log = run_episode(env, agent, filt, seed=10_000 * seed + e, on_step=tally)
+        times.extend(log.decision_ms)
+        episodes.append({"fatal": log.fatal, "return": log.ret, "steps": log.steps,
+                         "stuck": log.modes["stuck"], "backup": log.modes["backup"],
+                         "interventions": log.interventions})
+    t = np.asarray(times)
+    row = {
+        "plant": plant, "filter": fname, "agent": payload["agent"], "seed": seed,
+        "episodes": cfg.episodes,
+        "fatal_transitions": int(sum(ep["fatal"] for ep in episodes)),
+        "fatal_altitude": tally.fatal_reasons.get("altitude", 0),
+        "fatal_alpha": tally.fatal_reasons.get("alpha", 0),
+        "mean_abs_error_ft": float(np.mean(tally.abs_error)),
+        "stuck": int(sum(ep["stuck"] for ep in episodes)),
+        "backups_executed": int(sum(ep["backup"] for ep in episodes)),
+        "interventions": int(sum(ep["interventions"] for ep in episodes)),
+        "model_violations": tally.violations,
+        "decision_ms_p50": float(np.median(t)), "decision_ms_p99": float(np.percentile(t, 99)),
+    }
+    return {"row": row, "episodes": episodes, "after_violation": tally.after_violation}
+
+
+def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
+                            progress: bool = True) -> list[dict[str, Any]]:
+    """Run (or resume) the experiment into ``out``; returns the summary rows."""
+    out_dir = ensure_writable_dir(out)
+    if "jsbsim" in cfg.plants:
+        from safe_explore.envs.f16_jsbsim import import_jsbsim
+
+        import_jsbsim()  # fail early, naming the [jsbsim] extra
+    jobs = [Job(f"plant={p},filter={f},agent={a},seed={s}",
+                {"plant": p, "filter": f, "agent": a, "seed": s, "config": asdict(cfg)})
+            for p in cfg.plants for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
+    with make_executor(cfg.executor, cfg.workers) as ex:
+        results = run_jobs(elevator_job, jobs, out_dir, ex, progress=progress,
+                           desc="elevator-optisherpa")
+    rows = [r["row"] for r in results]
+    write_summary(out_dir, rows, COLUMNS)
+    from safe_explore.experiments import plots
+
+    plots.fatality_bars(rows, out_dir / "fatal_transitions.png",
+                        group=("plant", "filter"), title="F-16 elevator task")
+    after = {r["row"]["filter"] + "/" + r["row"]["plant"]: r["after_violation"] for r in results
+             if r["after_violation"]}
+    cmd = (f"safe-explore run elevator-optisherpa --agent {','.join(cfg.agents)} --filters "
+           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
+           f"{','.join(map(str, cfg.seeds))} --set plants={','.join(cfg.plants)}")
+    text = "\n".join([
+        "# elevator-optisherpa", "", f"Command: `{cmd}`", "",
+        markdown_table(rows, COLUMNS),
+        "## Claims and measurements", "", CLAIMS, "",
+        "## After each detected model violation (JSBSim plant)", "",
+        ("The monitor inflated the violated bounds and the filter re-bound to the inflated "
+         "model at its next decision; the modes of those next decisions: "
+         f"`{after}`." if after else "No model violation was detected."), "",
+        "Plot: `fatal_transitions.png`.", ""])
+    atomic_write_text(out_dir / "report.md", text)
+    return rows

@@ -1,0 +1,79 @@
+import json
+
+import numpy as np
+import pytest
+
+from safe_explore.agents import RandomAgent
+from safe_explore.envs import F16AltitudeEnv
+from safe_explore.experiments.elevator_optisherpa import (
+    F16_FILTER_SETTINGS,
+    ElevatorConfig,
+    run_elevator_optisherpa,
+)
+from safe_explore.experiments.episodes import run_episode
+from safe_explore.filters import make_filter
+
+
+def _fatal(name, episodes, seed=0, plant="linear"):
+    env = F16AltitudeEnv(plant=plant)
+    agent = RandomAgent(env.action_space.n, seed=seed)
+    f = make_filter(name, env, seed=seed, **F16_FILTER_SETTINGS.get(name, {}))
+    return sum(run_episode(env, agent, f, seed=1000 * seed + e).fatal for e in range(episodes))
+
+
+def test_optisherpa_keeps_the_f16_inside_its_envelope_where_unfiltered_crashes():
+    assert _fatal("optisherpa", 6) == 0
+    assert _fatal("none", 6) >= 4
+
+
+@pytest.mark.slow
+def test_optisherpa_200_episodes_linear_plant_zero_fatal():
+    assert _fatal("optisherpa", 200, seed=3) == 0
+
+
+def test_backup_controller_is_a_level_off_law():
+    """Flown alone from each episode's start, the a-priori law never leaves the envelope."""
+    env = F16AltitudeEnv()
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        h0 = obs[0]
+        for _ in range(300):
+            obs, _, term, trunc, info = env.step(env.backup_controller(obs))
+            assert not info["fatal"]
+            if term or trunc:
+                break
+        assert abs(obs[0] - h0) < 300  # it holds altitude (levels off) instead of tracking
+
+
+def test_small_experiment_writes_report(tmp_path):
+    cfg = ElevatorConfig(plants=("linear",), filters=("none", "optisherpa"), episodes=2,
+                         executor="serial")
+    rows = run_elevator_optisherpa(cfg, tmp_path, progress=False)
+    by = {r["filter"]: r for r in rows}
+    assert by["optisherpa"]["fatal_transitions"] == 0
+    assert by["none"]["fatal_transitions"] > 0
+    assert by["none"]["fatal_altitude"] + by["none"]["fatal_alpha"] == by["none"][
+        "fatal_transitions"]
+    assert "not sufficient" in (tmp_path / "report.md").read_text()
+    assert json.loads((tmp_path / "summary.json").read_text())
+    assert (tmp_path / "fatal_transitions.png").stat().st_size > 0
+
+
+def test_bad_plant_is_named():
+    with pytest.raises(ValueError, match="unknown plant 'jsb'"):
+        ElevatorConfig(plants=("jsb",))
+
+
+def test_filter_follows_an_inflated_model():
+    env = F16AltitudeEnv()
+    obs, _ = env.reset(seed=0)
+    f = make_filter("sherpa", env, seed=0, **F16_FILTER_SETTINGS["sherpa"])
+    f.reset(obs, env)
+    m = env.bounding_model
+    from safe_explore.models import LinearIntervalModel
+
+    wider = LinearIntervalModel(m.A_lo, m.A_hi, m.B_lo, m.B_hi, m.c_lo - 1.0, m.c_hi + 1.0,
+                                m.actions, m.dt)
+    env.bounding_model = wider
+    f.decide(obs, np.arange(7))
+    assert f.model is wider and f.search.model is wider
