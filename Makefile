@@ -27,8 +27,10 @@ test: $(TEST_STAMP)
 test-all: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_sherpa.py --json results/bench_sherpa.json
+	$(BIN)/python benchmarks/bench_f16.py --json results/bench_f16.json
+	$(BIN)/python benchmarks/bench_graphs.py --json results/bench_graphs.json
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -1,0 +1,427 @@
+"""Benchmarks of the graph methods (METHODS.md §6), on one core.
+
+1. hypergraph generation, hyperedges per second, standard vs accelerated, on the 4-D
+   quadrotor linear model (and a check that both give identical look-up matrices);
+2. pruning time and peak scratch memory (tracemalloc, bytes per hyperedge beyond the
+   look-up matrices) for 10^4, 10^5, 10^6 and 10^7 vertices x 9 actions, with the log-log
+   slope of time against vertices: a 4-D graph (quadrotor, 2-D position + 2-D velocity)
+   and a 2-D graph (double integrator with 9 actions);
+3. incremental re-pruning on corridor-like moving envelopes (2-D position + 2-D velocity
+   grid): a position band shifting by one cell per update, and a local wall bump moving
+   along the corridor; each update is checked against pruning from scratch;
+4. the double-integrator anchor (pruned set vs the analytic viability kernel) and, when
+   ``hj_reachability`` (with a CPU ``jax``) is importable, its viability kernel on the
+   same grid: wall time of each and agreement. The pruned graph is sound by construction
+   (an inner approximation); the HJ grid solution is a numerical approximation, not sound.
+
+Usage::
+
+    python benchmarks/bench_graphs.py [--json results/bench_graphs.json] [--quick] [--check]
+
+``--quick`` stops the pruning series at 10^5 vertices and uses smaller grids elsewhere.
+The script exits 0 even when a target is missed (``MISSED``), unless ``--check``.
+"""
+
+import os
+
+# One core: must be set before numpy, numba (and jax) are imported.
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
+                      "intra_op_parallelism_threads=1")
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import argparse  # noqa: E402
+import datetime as _dt  # noqa: E402
+import gc  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import tracemalloc  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+try:
+    import safe_explore  # noqa: F401
+except ImportError:  # running from a checkout without PYTHONPATH=src
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+import numba  # noqa: E402
+
+from safe_explore.envs import QuadrotorParams, quadrotor_linear_model  # noqa: E402
+from safe_explore.experiments.io import atomic_write_json  # noqa: E402
+from safe_explore.graphs import (  # noqa: E402
+    GraphSettings,
+    OnlinePruner,
+    cell_centers,
+    double_integrator_grid,
+    double_integrator_kernel_study,
+    double_integrator_model,
+    double_integrator_pruned,
+    envelope_from_predicate,
+    generate_hypergraph,
+    in_kernel,
+    prune,
+)
+from safe_explore.perception.grid import Grid  # noqa: E402
+
+TARGETS: dict[str, tuple[str, float]] = {
+    "gen_standard_edges_per_s": (">=", 1e6),
+    "gen_accelerated_edges_per_s": (">=", 1e7),
+    "gen_identical": (">=", 1.0),
+    "prune4d_1e6_s": ("<=", 2.0),
+    "prune4d_slope": ("<=", 1.15),
+    "prune4d_bytes_per_edge": ("<=", 16.0),
+    "prune2d_1e6_s": ("<=", 2.0),
+    "prune2d_slope": ("<=", 1.15),
+    "prune2d_bytes_per_edge": ("<=", 16.0),
+    "corridor_shift_update_ms_median": ("<=", 20.0),
+    "corridor_bump_update_ms_median": ("<=", 20.0),
+    "online_mismatches": ("<=", 0.0),
+    "anchor_violations": ("<=", 0.0),
+}
+
+
+def best_of(fn: Callable[[], Any], repeats: int) -> float:
+    """Best wall time (s) of ``repeats`` calls of ``fn``, garbage collector off."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    finally:
+        if was:
+            gc.enable()
+    return min(times)
+
+
+def quad_grid(n_pos: tuple[int, int], n_vel: int) -> Grid:
+    """Room 6 m x 4 m (positions), speeds in [-2, 2] m/s (velocities)."""
+    nx, nz = n_pos
+    return Grid(np.array([0.0, 0.0, -2.0, -2.0]),
+                np.array([6.0 / nx, 4.0 / nz, 4.0 / n_vel, 4.0 / n_vel]), (nx, nz, n_vel, n_vel))
+
+
+# --- 1. generation ----------------------------------------------------------------------------
+def bench_generation(quick: bool) -> dict[str, Any]:
+    model = quadrotor_linear_model(QuadrotorParams())
+    grid = quad_grid((12, 8), 12) if quick else quad_grid((24, 16), 24)
+    std_s = GraphSettings(method="standard")
+    acc_s = GraphSettings(method="accelerated")
+    generate_hypergraph(model, quad_grid((3, 3), 3), std_s)  # warm-up (numba)
+    generate_hypergraph(model, quad_grid((3, 3), 3), acc_s)
+    std = generate_hypergraph(model, grid, std_s)
+    acc = generate_hypergraph(model, grid, acc_s)
+    same = bool(np.array_equal(std.lo, acc.lo) and np.array_equal(std.hi, acc.hi)
+                and np.array_equal(std.out, acc.out))
+    t_std = best_of(lambda: generate_hypergraph(model, grid, std_s), 2 if not quick else 3)
+    t_acc = best_of(lambda: generate_hypergraph(model, grid, acc_s), 5)
+    return {"grid": list(grid.shape), "vertices": grid.n_cells, "edges": std.n_edges,
+            "standard_s": t_std, "accelerated_s": t_acc,
+            "standard_edges_per_s": std.n_edges / t_std,
+            "accelerated_edges_per_s": acc.n_edges / t_acc, "identical": same,
+            "accelerated_used": acc.model_description["generation"]}
+
+
+# --- 2. pruning scaling -----------------------------------------------------------------------
+def _measure_prune(graph, env, repeats: int) -> dict[str, Any]:
+    prune(graph, env)  # warm-up at this size (page faults of fresh arrays)
+    t = best_of(lambda: prune(graph, env), repeats)
+    gc.collect()
+    tracemalloc.start()
+    p = prune(graph, env)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    lut = graph.lo.nbytes + graph.hi.nbytes + graph.out.nbytes
+    return {"vertices": graph.n_vertices, "edges": graph.n_edges, "seconds": t,
+            "peak_bytes": peak, "bytes_per_edge": peak / graph.n_edges,
+            "lookup_bytes_per_edge": lut / graph.n_edges, "alive": p.n_alive,
+            "envelope": int(env.sum()), "max_level": p.max_level}
+
+
+def _slope(rows: list[dict[str, Any]]) -> float:
+    v = np.log([r["vertices"] for r in rows])
+    t = np.log([r["seconds"] for r in rows])
+    return float(np.polyfit(v, t, 1)[0]) if len(rows) > 1 else float("nan")
+
+
+def bench_prune_4d(quick: bool) -> dict[str, Any]:
+    model = quadrotor_linear_model(QuadrotorParams(dt=0.3))
+    sizes = (10, 18) if quick else (10, 18, 32, 56)
+    rows = []
+    for n in sizes:
+        grid = quad_grid((n, n), n)
+        graph = generate_hypergraph(model, grid)
+        env = envelope_from_predicate(grid, lambda c: np.hypot(c[:, 2], c[:, 3]) < 1.8)
+        rows.append(_measure_prune(graph, env, 1 if grid.n_cells > 2_000_000 else 3) | {"n": n})
+        del graph, env
+        gc.collect()
+    return {"rows": rows, "slope": _slope(rows)}
+
+
+def bench_prune_2d(quick: bool) -> dict[str, Any]:
+    sizes = (100, 316) if quick else (100, 316, 1000, 3162)
+    rows = []
+    for n in sizes:
+        grid = double_integrator_grid(n)
+        model = double_integrator_model(1.5 * float(np.sqrt(grid.cell_size[0])), n_actions=9)
+        graph = generate_hypergraph(model, grid)
+        env = np.ones(grid.n_cells, dtype=bool)
+        rows.append(_measure_prune(graph, env, 1 if grid.n_cells > 2_000_000 else 3) | {"n": n})
+        del graph, env
+        gc.collect()
+    return {"rows": rows, "slope": _slope(rows)}
+
+
+def _row_at(rows: list[dict[str, Any]], vertices: float) -> dict[str, Any]:
+    return min(rows, key=lambda r: abs(np.log(r["vertices"] / vertices)))
+
+
+# --- 3. corridor re-pruning -------------------------------------------------------------------
+CORRIDOR_GRIDS = {"small": (12, 20, 10, 8), "medium": (16, 24, 12, 9)}
+
+
+def bench_corridor(size: str) -> dict[str, Any]:
+    """Lateral position band (z) shifting by one cell; then a moving wall bump."""
+    model = quadrotor_linear_model(QuadrotorParams(dt=0.3))
+    nx, nz, nv, width = CORRIDOR_GRIDS[size]
+    grid = Grid(np.array([0.0, 0.0, -2.0, -2.0]),
+                np.array([9.0 / nx, 8.0 / nz, 4.0 / nv, 4.0 / nv]), (nx, nz, nv, nv))
+    graph = generate_hypergraph(model, grid)
+    c = cell_centers(grid)
+    ix = np.floor((c[:, 0] - grid.origin[0]) / grid.cell_size[0]).astype(int)
+    iz = np.floor((c[:, 1] - grid.origin[1]) / grid.cell_size[1]).astype(int)
+
+    def band(k: int) -> np.ndarray:
+        return (iz >= k) & (iz < k + width)
+
+    def bump(j: int, k0: int = 2) -> np.ndarray:  # upper wall one cell lower over 3 x-cells
+        lower = (ix >= j) & (ix < j + 3) & (iz == k0 + width - 1)
+        return band(k0) & ~lower
+
+    out: dict[str, Any] = {"grid": list(grid.shape), "vertices": grid.n_cells,
+                           "edges": graph.n_edges, "band_cells": width,
+                           "control_period_s": model.dt}
+    mismatches = 0
+    for name, seq, start in (
+            ("shift", [*range(3, nz - width), *range(nz - width - 2, 1, -1)], band(2)),
+            ("bump", [*range(0, nx - 3), *range(nx - 5, -1, -1)], bump(0))):
+        make = band if name == "shift" else bump
+        op = OnlinePruner(graph, start)
+        times, scratch = [], []
+        for k in seq:
+            env = make(k)
+            times.append(op.update(env))
+            t0 = time.perf_counter()
+            ref = prune(graph, env)
+            scratch.append(time.perf_counter() - t0)
+            p = op.pruned
+            mismatches += int(not (np.array_equal(ref.alive_vertex, p.alive_vertex)
+                                   and np.array_equal(ref.alive_edge, p.alive_edge)
+                                   and np.array_equal(ref.level, p.level)))
+        t = np.asarray(times) * 1e3
+        out[name] = {"updates": len(seq), "update_ms_median": float(np.median(t)),
+                     "update_ms_p95": float(np.percentile(t, 95)), "update_ms_max": float(t.max()),
+                     "scratch_ms_median": float(np.median(scratch) * 1e3),
+                     "alive_last": op.pruned.n_alive, "envelope_last": int(op.envelope.sum()),
+                     "last_stats": op.last_stats}
+    out["mismatches"] = mismatches
+    return out
+
+
+# --- 4. anchor and HJ reachability ------------------------------------------------------------
+def bench_hj(ns: tuple[int, ...]) -> dict[str, Any]:
+    try:
+        import hj_reachability as hj
+        import jax
+        import jax.numpy as jnp
+    except Exception as exc:  # noqa: BLE001 - any import problem means: skip with a note
+        return {"skipped": f"hj_reachability not importable ({type(exc).__name__}: {exc}); "
+                           "pip install hj-reachability jax to run this row"}
+
+    class DoubleIntegrator(hj.ControlAndDisturbanceAffineDynamics):
+        def __init__(self, u_max: float = 1.0) -> None:
+            super().__init__("max", "min", hj.sets.Box(jnp.array([-u_max]), jnp.array([u_max])),
+                             hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+
+        def open_loop_dynamics(self, state, time):
+            return jnp.array([state[1], 0.0])
+
+        def control_jacobian(self, state, time):
+            return jnp.array([[0.0], [1.0]])
+
+        def disturbance_jacobian(self, state, time):
+            return jnp.array([[0.0], [0.0]])
+
+    rows = []
+    for n in ns:
+        t0 = time.perf_counter()
+        pruned, tm = double_integrator_pruned(n)
+        graph_s = time.perf_counter() - t0
+        grid = pruned.graph.grid
+        h = grid.cell_size
+        m = max(4, n // 8)  # HJ nodes at the cell centres, domain padded by m nodes per side
+        lo = grid.origin + h / 2 - m * h
+        hi = grid.origin + (np.asarray(grid.shape) - 0.5 + m) * h
+        hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+            hj.sets.Box(jnp.array(lo), jnp.array(hi)), tuple(np.asarray(grid.shape) + 2 * m))
+        l0 = jnp.minimum(1.0 - jnp.abs(hgrid.states[..., 0]), 1.5 - jnp.abs(hgrid.states[..., 1]))
+        settings = hj.SolverSettings.with_accuracy(
+            "high", hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+        times = []
+        for _ in range(2):  # the first call includes JIT compilation
+            t0 = time.perf_counter()
+            v = hj.step(settings, DoubleIntegrator(), hgrid, 0.0, l0, -5.0, progress_bar=False)
+            v = np.asarray(jax.block_until_ready(v))
+            times.append(time.perf_counter() - t0)
+        hj_viable = (v[m:-m, m:-m] >= 0).reshape(-1)
+        kern = in_kernel(cell_centers(grid))
+        alive = pruned.alive_vertex
+        rows.append({"n": n, "graph_s": graph_s, "graph_generate_s": tm["generate_s"],
+                     "graph_prune_s": tm["prune_s"], "hj_first_call_s": times[0],
+                     "hj_s": times[1], "agreement": float(np.mean(hj_viable == alive)),
+                     "hj_vs_analytic": float(np.mean(hj_viable == kern)),
+                     "graph_vs_analytic": float(np.mean(alive == kern)),
+                     "hj_viable_outside_kernel": int((hj_viable & ~kern).sum()),
+                     "graph_alive_outside_kernel": int((alive & ~kern).sum()),
+                     "hj_horizon_s": 5.0, "hj_accuracy": "high"})
+    return {"rows": rows, "note": "pruned graph: sound by construction (inner approximation "
+            "of the kernel); HJ grid solution: numerical approximation, not sound"}
+
+
+# --- output -----------------------------------------------------------------------------------
+def row(name: str, value: float, unit: str) -> dict[str, Any]:
+    target = TARGETS.get(name)
+    met: bool | None = None
+    if target is not None:
+        op, bound = target
+        met = bool(value >= bound) if op == ">=" else bool(value <= bound)
+    return {"metric": name, "value": value, "unit": unit,
+            "target": None if target is None else f"{target[0]} {fmt_value(target[1])}",
+            "met": met}
+
+
+def fmt_value(v: float) -> str:
+    if isinstance(v, bool):
+        return str(int(v))
+    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e15):
+        return f"{int(v):,}"
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    return f"{v:.4g}"
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    header = ("metric", "value", "unit", "target", "met")
+    cells = [header] + [
+        (r["metric"], fmt_value(r["value"]), r["unit"], r["target"] or "-",
+         "-" if r["met"] is None else ("yes" if r["met"] else "MISSED")) for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(header))]
+    for i, c in enumerate(cells):
+        print(" | ".join(s.ljust(w) if j != 1 else s.rjust(w)
+                         for j, (s, w) in enumerate(zip(c, widths, strict=True))))
+        if i == 0:
+            print("-+-".join("-" * w for w in widths))
+
+
+def machine_info() -> dict[str, Any]:
+    return {"platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "numba": numba.__version__, "cpu_count": os.cpu_count(),
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+            "numba_threads": numba.config.NUMBA_NUM_THREADS}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (pruning up to 10^5)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    ap.add_argument("--skip-hj", action="store_true", help="skip the hj_reachability row")
+    args = ap.parse_args(argv)
+    started = _dt.datetime.now(_dt.UTC)
+    t_start = time.perf_counter()
+
+    gen = bench_generation(args.quick)
+    p4 = bench_prune_4d(args.quick)
+    p2 = bench_prune_2d(args.quick)
+    cor = bench_corridor("small" if args.quick else "medium")
+    cor_small = cor if args.quick else bench_corridor("small")
+    anchor = double_integrator_kernel_study((51, 101) if args.quick else (51, 101, 201, 401))
+    hj_res = ({"skipped": "--skip-hj given"} if args.skip_hj
+              else bench_hj((51,) if args.quick else (51, 101)))
+
+    rows = [
+        row("gen_standard_edges_per_s", gen["standard_edges_per_s"], "hyperedges/s"),
+        row("gen_accelerated_edges_per_s", gen["accelerated_edges_per_s"], "hyperedges/s"),
+        row("gen_identical", float(gen["identical"]), "bool"),
+    ]
+    for tag, res in (("prune4d", p4), ("prune2d", p2)):
+        for r in res["rows"]:
+            rows.append(row(f"{tag}_V{r['vertices']}_s", r["seconds"], "s"))
+        for r in res["rows"]:
+            rows.append(row(f"{tag}_V{r['vertices']}_bytes_per_edge", r["bytes_per_edge"], "B"))
+        if not args.quick:
+            rows.append(row(f"{tag}_1e6_s", _row_at(res["rows"], 1e6)["seconds"], "s"))
+        rows.append(row(f"{tag}_slope", res["slope"], "log-log"))
+        rows.append(row(f"{tag}_bytes_per_edge", max(r["bytes_per_edge"] for r in res["rows"]),
+                        "B (max)"))
+    for name in ("shift", "bump"):
+        c = cor[name]
+        rows.append(row(f"corridor_{name}_update_ms_median", c["update_ms_median"], "ms"))
+        rows.append(row(f"corridor_{name}_update_ms_max", c["update_ms_max"], "ms"))
+        rows.append(row(f"corridor_{name}_scratch_ms_median", c["scratch_ms_median"], "ms"))
+    if not args.quick:
+        for name in ("shift", "bump"):
+            rows.append(row(f"corridor_small_{name}_update_ms_median",
+                            cor_small[name]["update_ms_median"], "ms"))
+            rows.append(row(f"corridor_small_{name}_update_ms_max",
+                            cor_small[name]["update_ms_max"], "ms"))
+    rows.append(row("online_mismatches", cor["mismatches"] + (
+        0 if args.quick else cor_small["mismatches"]), "updates"))
+    for r in anchor:
+        rows.append(row(f"anchor_fraction_{r['n']}", r["fraction"], "of kernel area"))
+    rows.append(row("anchor_violations", sum(r["violations"] for r in anchor), "cells"))
+    for r in hj_res.get("rows", []):
+        n = r["n"]
+        rows.append(row(f"hj_{n}_graph_s", r["graph_s"], "s (generate+prune)"))
+        rows.append(row(f"hj_{n}_hj_s", r["hj_s"], "s (after JIT)"))
+        rows.append(row(f"hj_{n}_agreement", r["agreement"], "cell fraction"))
+        rows.append(row(f"hj_{n}_hj_vs_analytic", r["hj_vs_analytic"], "cell fraction"))
+        rows.append(row(f"hj_{n}_graph_vs_analytic", r["graph_vs_analytic"], "cell fraction"))
+    print_table(rows)
+    print(f"\ngeneration grid {gen['grid']} ({gen['edges']:,} hyperedges), accelerated path: "
+          f"{gen['accelerated_used']}")
+    for c in (cor, cor_small) if not args.quick else (cor,):
+        print(f"corridor grid {c['grid']} ({c['vertices']:,} vertices, {c['edges']:,} edges), "
+              f"band {c['band_cells']} cells, control period {c['control_period_s']} s")
+    if "skipped" in hj_res:
+        print(f"hj_reachability row skipped: {hj_res['skipped']}")
+    else:
+        print(f"hj_reachability: {hj_res['note']}")
+    missed = [r["metric"] for r in rows if r["met"] is False]
+    if missed:
+        print("targets missed: " + ", ".join(missed))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out, {
+            "benchmark": "bench_graphs", "timestamp": started.isoformat(timespec="seconds"),
+            "elapsed_s": time.perf_counter() - t_start, "quick": bool(args.quick),
+            "argv": sys.argv[1:] if argv is None else list(argv), "machine": machine_info(),
+            "metrics": rows, "all_targets_met": not missed,
+            "details": {"generation": gen, "prune_4d": p4, "prune_2d": p2, "corridor": cor,
+                        "corridor_small": cor_small, "anchor": anchor,
+                        "hj_reachability": hj_res},
+        })
+        print(f"results written to {out}")
+    return 1 if (args.check and missed) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Saving and loading graphs as ``.npz`` with verified metadata (METHODS.md §6).
+
+File layout (format ``safe_explore.graphs``, version 1): the arrays ``lo``, ``hi``,
+``out`` (a :class:`Hypergraph`) and, for a :class:`PrunedGraph`, ``envelope``,
+``alive_vertex``, ``alive_edge``, ``level``; plus ``metadata``, a 0-d unicode array
+holding JSON: grid origin / cell size / shape, ``n_actions``, ``actions``, ``dt``, the
+model description, each array's dtype, shape and SHA-256 (over dtype, shape and bytes),
+and ``sha256``, the SHA-256 of the canonical JSON of everything else in the metadata.
+Files are read with ``allow_pickle=False``; any mismatch (hash, dtype, shape, missing or
+extra array, unknown format) raises ValueError naming the problem. Writes are atomic
+(temporary file + rename).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safe_explore.experiments.io import to_jsonable
+from safe_explore.perception.grid import Grid
+
+from .hypergraph import Hypergraph
+from .pruning import PrunedGraph
+
+FORMAT = "safe_explore.graphs"
+VERSION = 1
+GRAPH_ARRAYS = ("lo", "hi", "out")
+PRUNED_ARRAYS = ("envelope", "alive_vertex", "alive_edge", "level")
+
+
+def array_sha256(name: str, arr: np.ndarray) -> str:
+    """SHA-256 of an array's name, dtype, shape and C-order bytes."""
+    a = np.ascontiguousarray(arr)
+    h = hashlib.sha256()
+    h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+    h.update(memoryview(a).cast("B"))
+    return h.hexdigest()
+
+
+def _canonical(meta: dict[str, Any]) -> bytes:
+    body = {k: v for k, v in meta.items() if k != "sha256"}
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
+
+
+def _arrays_of(obj: PrunedGraph | Hypergraph) -> tuple[Hypergraph, dict[str, np.ndarray]]:
+    if isinstance(obj, PrunedGraph):
+        g = obj.graph
+        arrays = {n: getattr(g, n) for n in GRAPH_ARRAYS}
+        arrays.update({n: getattr(obj, n) for n in PRUNED_ARRAYS})
+        return g, arrays
+    if isinstance(obj, Hypergraph):
+        return obj, {n: getattr(obj, n) for n in GRAPH_ARRAYS}
+    raise ValueError(f"save_graph() needs a PrunedGraph or Hypergraph, got {type(obj).__name__}")
+
+
+def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph) -> Path:
+    """Write ``pruned`` (or a bare hypergraph) to ``path`` (``.npz``) atomically."""
+    graph, arrays = _arrays_of(pruned)
+    meta: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION,
+        "kind": "pruned" if isinstance(pruned, PrunedGraph) else "hypergraph",
+        "grid": {"origin": graph.grid.origin.tolist(),
+                 "cell_size": graph.grid.cell_size.tolist(),
+                 "shape": list(graph.grid.shape)},
+        "n_actions": graph.n_actions,
+        "actions": None if graph.actions is None else graph.actions.tolist(),
+        "dt": graph.dt,
+        "model_description": to_jsonable(graph.model_description),
+        "arrays": {n: {"dtype": np.ascontiguousarray(a).dtype.str, "shape": list(a.shape),
+                       "sha256": array_sha256(n, a)} for n, a in arrays.items()},
+    }
+    meta["sha256"] = hashlib.sha256(_canonical(meta)).hexdigest()
+    dest = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name[:100]}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, metadata=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return dest
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
+    """The metadata dict of a saved graph (verified against its own ``sha256``)."""
+    with np.load(path, allow_pickle=False) as z:
+        return _metadata(z, path)
+
+
+def _metadata(z, path) -> dict[str, Any]:
+    if "metadata" not in z.files:
+        raise ValueError(f"{path}: not a saved graph (no metadata array)")
+    try:
+        meta = json.loads(str(z["metadata"][()]))
+    except (json.JSONDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: metadata is not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: unknown format {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise ValueError(f"{path}: unsupported version {meta.get('version')!r}")
+    if meta.get("sha256") != hashlib.sha256(_canonical(meta)).hexdigest():
+        raise ValueError(f"{path}: metadata sha256 mismatch (metadata modified or corrupt)")
+    return meta
+
+
+def load_graph(path: str | os.PathLike) -> PrunedGraph | Hypergraph:
+    """Read a graph written by :func:`save_graph`, verifying every hash (ValueError)."""
+    with np.load(path, allow_pickle=False) as z:
+        meta = _metadata(z, path)
+        names = GRAPH_ARRAYS + (PRUNED_ARRAYS if meta.get("kind") == "pruned" else ())
+        recorded = meta.get("arrays", {})
+        extra = sorted(set(z.files) - set(names) - {"metadata"})
+        if extra or set(recorded) != set(names):
+            raise ValueError(f"{path}: unexpected array set (extra {extra}, recorded "
+                             f"{sorted(recorded)}, expected {list(names)})")
+        arrays: dict[str, np.ndarray] = {}
+        for n in names:
+            if n not in z.files:
+                raise ValueError(f"{path}: array {n!r} is missing")
+            a = z[n]
+            rec = recorded[n]
+            if a.dtype.str != rec["dtype"] or list(a.shape) != rec["shape"]:
+                raise ValueError(f"{path}: array {n!r} has dtype {a.dtype.str} shape "
+                                 f"{list(a.shape)}, metadata says {rec['dtype']} {rec['shape']}")
+            if array_sha256(n, a) != rec["sha256"]:
+                raise ValueError(f"{path}: array {n!r} does not match its recorded sha256 "
+                                 "(the file was modified or is corrupt)")
+            arrays[n] = a
+    g = meta["grid"]
+    grid = Grid(np.asarray(g["origin"]), np.asarray(g["cell_size"]), tuple(g["shape"]))
+    actions = None if meta["actions"] is None else np.asarray(meta["actions"])
+    graph = Hypergraph(grid, int(meta["n_actions"]), arrays["lo"], arrays["hi"], arrays["out"],
+                       float(meta["dt"]), meta["model_description"], actions)
+    if meta.get("kind") != "pruned":
+        return graph
+    return PrunedGraph(graph, arrays["envelope"], arrays["alive_vertex"], arrays["alive_edge"],
+                       arrays["level"])
