@@ -3,6 +3,7 @@
 from gymnasium.envs.registration import register, registry
 
 from safe_explore.envs.f16 import F16AltitudeEnv
+from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
 from safe_explore.envs.quadrotor2d import (
     Quadrotor2DEnv,
     QuadrotorParams,
@@ -18,5 +19,10 @@ if "safe_explore/Quadrotor2D-v0" not in registry:
 if "safe_explore/F16Altitude-v0" not in registry:
     register(id="safe_explore/F16Altitude-v0", entry_point="safe_explore.envs.f16:F16AltitudeEnv")
 
-__all__ = ["F16AltitudeEnv", "Quadrotor2DEnv", "QuadrotorParams", "quadrotor_interval_model",
-           "quadrotor_linear_model", "quadrotor_true_step"]
+if "safe_explore/MAVCorridor-v0" not in registry:
+    register(id="safe_explore/MAVCorridor-v0",
+             entry_point="safe_explore.envs.mav_corridor:MAVCorridorEnv")
+
+__all__ = ["CorridorParams", "F16AltitudeEnv", "MAVCorridorEnv", "Quadrotor2DEnv",
+           "QuadrotorParams", "quadrotor_interval_model", "quadrotor_linear_model",
+           "quadrotor_true_step"]

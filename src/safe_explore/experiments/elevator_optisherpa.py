@@ -160,8 +160,12 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
 
     plots.fatality_bars(rows, out_dir / "fatal_transitions.png",
                         group=("plant", "filter"), title="F-16 elevator task")
-    after = {r["row"]["filter"] + "/" + r["row"]["plant"]: r["after_violation"] for r in results
-             if r["after_violation"]}
+    after: dict[str, dict[str, int]] = {}
+    for r in results:
+        key = f"{r['row']['plant']}/{r['row']['filter']}"
+        for mode, count in r["after_violation"].items():
+            after.setdefault(key, {})
+            after[key][mode] = after[key].get(mode, 0) + count
     cmd = (f"safe-explore run elevator-optisherpa --agent {','.join(cfg.agents)} --filters "
            f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
            f"{','.join(map(str, cfg.seeds))} --set plants={','.join(cfg.plants)}")
@@ -170,8 +174,9 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
         markdown_table(rows, COLUMNS),
         "## Claims and measurements", "", CLAIMS, "",
         "## After each detected model violation (JSBSim plant)", "",
-        ("The monitor inflated the violated bounds and the filter re-bound to the inflated "
-         "model at its next decision; the modes of those next decisions: "
+        ("The monitor inflated the violated bounds (the `none` filter holds no model; the "
+         "others re-bind to the inflated model at their next decision). Modes of the "
+         "decisions right after each violation, per plant/filter: "
          f"`{after}`." if after else "No model violation was detected."), "",
         "Plot: `fatal_transitions.png`.", ""])
     atomic_write_text(out_dir / "report.md", text)

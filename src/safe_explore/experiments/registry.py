@@ -48,6 +48,9 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("elevator-optisherpa", "safe_explore.experiments.elevator_optisherpa",
                    "ElevatorConfig", "run_elevator_optisherpa",
                    "SHERPA vs OptiSHERPA on F16Altitude-v0 (linear and JSBSim plants)"),
+        Experiment("mav-corridor", "safe_explore.experiments.mav_corridor", "MAVCorridorConfig",
+                   "run_mav_corridor",
+                   "Q-learning in MAVCorridor-v0 with and without the graph shield"),
     ]
 }
 

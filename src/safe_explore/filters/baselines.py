@@ -60,6 +60,7 @@ class FixedBackupFilter(SafetyFilter):
         self.controller = controller
         self.horizon = int(horizon)
         self.sensor = None
+        self._env: Any = None
         self.last_risk = False
 
     @classmethod
@@ -72,6 +73,7 @@ class FixedBackupFilter(SafetyFilter):
         validate_state(state, self.state_dim)
         if env is not None:
             self.sensor = env.unwrapped.sensor
+            self._env = env.unwrapped
         if self.sensor is None:
             raise ValueError("fixed-backup needs a sensor: pass env= to reset()")
         self.map.reset()
@@ -91,6 +93,9 @@ class FixedBackupFilter(SafetyFilter):
         ranking = as_ranking(proposal, self.n_actions)
         if self.sensor is None:
             raise ValueError("fixed-backup decide() called before reset()")
+        model = getattr(self._env, "bounding_model", None)
+        if model is not None and model is not self.model:  # inflated after a violation
+            self.model = self._check.model = model
         reading = self.sensor.read(s)
         self.map.update(reading)
         self.last_risk = reading.risk_perceived

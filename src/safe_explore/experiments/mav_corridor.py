@@ -1,0 +1,584 @@
+"""Experiment ``mav-corridor``: Q-learning in ``MAVCorridor-v0`` with and without a graph shield.
+
+Jobs are (filter × agent × seed); each trains one agent for ``episodes`` episodes, a new
+corridor per episode (episode ``e`` of seed ``s`` resets with ``10_000 s + e``, so every
+filter meets the same corridors). The shielded agent uses :class:`PreviewGraphShield`: the
+hypergraph of the env's bounding model over its ``graph_grid`` (METHODS.md §6), pruned
+online with :class:`~safe_explore.graphs.repruning.OnlinePruner` every time the preview
+envelope ``env.envelope_at(n)`` changes. Reported: fatal transitions, progress along the
+corridor, interventions, steps without a guarantee (``stuck``), and the re-pruning time
+per envelope change against the control period ``dt``. Outputs in ``out``:
+``summary.json``, ``summary.csv``, ``corridor.png``, ``learning_curve.png``,
+``repruning.png``, ``report.md``, ``graph.npz`` (the graph pruned against the initial
+envelope, certified by the independent checker; only with a shield) and ``jobs/`` (one
+resumable result file per job).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
+from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
+from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.executor import make_executor
+from safe_explore.experiments.io import atomic_save_figure, atomic_write_text, ensure_writable_dir
+from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
+from safe_explore.filters.base import (
+    MODES,
+    Decision,
+    NoFilter,
+    SafetyFilter,
+    as_ranking,
+    validate_state,
+)
+from safe_explore.graphs.checker import check_pruned_graph
+from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
+from safe_explore.graphs.io import save_graph
+from safe_explore.graphs.pruning import prune
+from safe_explore.graphs.repruning import OnlinePruner
+from safe_explore.graphs.shield import GraphShield
+
+MAV_FILTER_NAMES: tuple[str, ...] = ("none", "graph-shield", "graph-shield-plain")
+
+COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
+           "completed", "mean_progress_m", "progress_first_half_m", "progress_second_half_m",
+           "mean_return", "interventions", "backup_steps", "stuck", "envelope_changes",
+           "reprune_ms_p50", "reprune_ms_p99", "reprune_ms_max", "reprune_over_period",
+           "control_period_ms", "decision_ms_p50", "decision_ms_p99"]
+
+Fallback = Literal["anchor", "none"]
+
+#: histogram bins (ms, log-spaced) of the re-pruning times stored per job; times outside
+#: are counted in the first or last bin
+REPRUNE_BINS_MS = np.geomspace(0.01, 1000.0, 101)
+
+
+class PreviewGraphShield(SafetyFilter):
+    """Graph shield for a time-varying envelope with preview (METHODS.md §6).
+
+    Per step ``n`` the shield re-prunes (:meth:`OnlinePruner.update`) when
+    ``env.envelope_at(n)`` changed and then decides with a
+    :class:`~safe_explore.graphs.shield.GraphShield` reading the pruner's current graph:
+    the agent's most preferred action among the surviving edges of the state's cell.
+
+    Why an anchor (``fallback="anchor"``): when the envelope shrinks, the state may lie in
+    the old surviving set but not in the new one (the viability kernel of a fixed set says
+    nothing about a set that moves). Every envelope of the corridor is the intersection of
+    the corridor over a preview window of ``H = env.params.preview_steps`` steps, so the
+    graph pruned for step ``n_a`` keeps the state inside the real walls up to step
+    ``n_a + H``. The shield therefore keeps a snapshot of the surviving edges of the graph
+    at the last step ``n_a`` at which the state's cell survived (the anchor) and, while the
+    state is outside the current surviving set and ``n < n_a + H``, executes an edge that
+    survives in the anchor (mode ``"backup"``; ``backup_len`` = steps of guarantee left),
+    steering back: the action whose image has the highest minimum level in the current
+    graph (survivors count as infinite), then the largest surviving fraction of its image,
+    then the agent's ranking. Sound by construction while the anchor is valid. Mode
+    ``"stuck"`` (no guarantee; the GraphShield's best-effort action) happens only when the
+    anchor expired or the state left the grid. ``fallback="none"`` is the plain re-pruning
+    shield: ``"stuck"`` as soon as the state's cell is pruned.
+
+    Attributes:
+        reprune_seconds: wall time (s) of every :meth:`OnlinePruner.update` so far.
+        n_changes: envelope changes handled so far.
+        initial_prune_seconds: time of the first, from-scratch pruning (s).
+    """
+
+    name = "graph-shield"
+
+    def __init__(self, graph: Hypergraph, state_dim: int, dims: Sequence[int] = (0, 1),
+                 fallback: Fallback = "anchor") -> None:
+        if not isinstance(graph, Hypergraph):
+            raise ValueError(f"graph must be a Hypergraph, got {type(graph).__name__}")
+        if fallback not in ("anchor", "none"):
+            raise ValueError(f"unknown fallback {fallback!r}; choose 'anchor' or 'none'")
+        dims = tuple(int(k) for k in dims)
+        if len(dims) != graph.ndim or any(not 0 <= k < state_dim for k in dims):
+            raise ValueError(f"dims {dims} must pick {graph.ndim} of the {state_dim} state "
+                             f"components")
+        super().__init__(graph.n_actions, state_dim)
+        self.graph = graph
+        self.dims = dims
+        self.fallback = fallback
+        self.name = "graph-shield" if fallback == "anchor" else "graph-shield-plain"
+        self.pruner: OnlinePruner | None = None
+        self.current: GraphShield | None = None
+        self.reprune_seconds: list[float] = []
+        self.n_changes = 0
+        self.initial_prune_seconds = float("nan")
+        self._env: Any = None
+        self._key: Any = None
+        self._horizon = 0
+        self._anchor_step = -1
+        self._anchor_live = False
+        self._anchor_edges: np.ndarray | None = None
+
+    def _envelope_key(self, step: int) -> Any:
+        rows = getattr(self._env, "envelope_rows_at", None)
+        return rows(step) if rows is not None else None
+
+    def _refresh(self, step: int) -> None:
+        """Re-prune if the envelope changed at ``step`` (snapshot the anchor first)."""
+        key = self._envelope_key(step)
+        if key is not None and key == self._key:
+            return
+        mask = self._env.envelope_at(step)
+        if key is None and np.array_equal(mask, self.pruner.envelope):
+            return
+        if self._anchor_live:
+            self._anchor_edges = self.pruner.pruned.alive_edge.copy()
+            self._anchor_live = False
+        self.reprune_seconds.append(self.pruner.update(mask))
+        self.n_changes += 1
+        self._key = key
+
+    def reset(self, state: np.ndarray, env: Any = None) -> None:
+        validate_state(state, self.state_dim)
+        u = getattr(env, "unwrapped", env)
+        if u is None or not hasattr(u, "envelope_at") or not hasattr(u, "step_count"):
+            raise ValueError("PreviewGraphShield needs an env with envelope_at(step) and "
+                             "step_count")
+        self._env = u
+        self._horizon = int(getattr(getattr(u, "params", None), "preview_steps", 0))
+        mask = u.envelope_at(0)
+        if self.pruner is None:
+            t0 = time.perf_counter()
+            self.pruner = OnlinePruner(self.graph, mask)
+            self.initial_prune_seconds = time.perf_counter() - t0
+            self.current = GraphShield(self.pruner, self.dims, self.state_dim)
+        else:
+            self.reprune_seconds.append(self.pruner.update(mask))
+            self.n_changes += 1
+        self.current.reset(state, env)
+        self._key = self._envelope_key(0)
+        self._anchor_step = -1
+        self._anchor_live = False
+        self._anchor_edges = None
+
+    def _steer(self, cells: np.ndarray, allowed: np.ndarray, ranking: np.ndarray) -> int:
+        """Allowed action with the best image in the current graph (class docstring)."""
+        g, p = self.graph, self.pruner.pruned
+        shape = g.grid.shape
+        big = np.iinfo(np.int64).max
+        level = np.where(p.level >= 0, p.level.astype(np.int64), big).reshape(shape)
+        alive = p.alive_vertex.reshape(shape)
+        best_key, best = None, -1
+        for rank, a in enumerate(ranking):
+            a = int(a)
+            if not allowed[a]:
+                continue
+            lev, frac = -1, -1.0
+            for c in cells:
+                if not self._anchor_edges[c, a]:
+                    continue
+                sl = tuple(slice(int(lo), int(hi) + 1)
+                           for lo, hi in zip(g.lo[c, a], g.hi[c, a], strict=True))
+                lev = max(lev, int(level[sl].min()))
+                frac = max(frac, float(alive[sl].mean()))
+            key = (-lev, -frac, rank)
+            if best_key is None or key < best_key:
+                best_key, best = key, a
+        return best
+
+    def decide(self, state: np.ndarray, proposal: int | Sequence[int]) -> tuple[int, Decision]:
+        t0 = time.perf_counter()
+        s = validate_state(state, self.state_dim)
+        ranking = as_ranking(proposal, self.n_actions)
+        if self.current is None:
+            raise RuntimeError("call reset() before decide()")
+        step = int(self._env.step_count)
+        self._refresh(step)
+        cells = self.current.cells(s)
+        if cells.size and self.pruner.pruned.alive_edge[cells].any():
+            self._anchor_step, self._anchor_live = step, True
+        left = self._anchor_step + self._horizon - step if self._anchor_step >= 0 else 0
+        if (self.fallback == "anchor" and self._anchor_step != step and left > 0
+                and self._anchor_edges is not None and cells.size):
+            allowed = self._anchor_edges[cells].any(axis=0)
+            if allowed.any():
+                act = self._steer(cells, allowed, ranking)
+                n_prop = int(np.flatnonzero(ranking == act)[0]) + 1
+                ms = (time.perf_counter() - t0) * 1e3
+                return act, Decision(int(ranking[0]), act, "backup", n_prop, left, ms, True)
+        act, dec = self.current.decide(s, ranking)
+        ms = (time.perf_counter() - t0) * 1e3
+        return act, replace(dec, decision_ms=ms, backup_len=max(left, 0))
+
+
+@dataclass(frozen=True)
+class MAVCorridorConfig:
+    """Settings of the ``mav-corridor`` experiment.
+
+    ``filters``: ``"none"``, ``"graph-shield"`` (:class:`PreviewGraphShield` with its
+    anchor) or ``"graph-shield-plain"`` (re-pruning only, for comparison);
+    ``bins``: the agent's discretisation of ``(e, ve, h_lo, h_hi)``;
+    ``preview_steps``: the env's preview window ``H`` (steps).
+    """
+
+    agents: tuple[str, ...] = ("qlearning",)
+    filters: tuple[str, ...] = ("none", "graph-shield")
+    episodes: int = 200
+    seeds: tuple[int, ...] = (0, 1)
+    max_steps: int = 300
+    preview_steps: int = 8
+    bins: tuple[int, int, int, int] = (12, 7, 3, 3)
+    alpha: float = 0.2
+    gamma: float = 0.98
+    epsilon: float = 0.2
+    executor: str = "process"
+    workers: int | None = None
+
+    def __post_init__(self) -> None:
+        for a in self.agents:
+            if a not in AGENT_NAMES:
+                raise ValueError(f"unknown agent {a!r}; choose one of: {', '.join(AGENT_NAMES)}")
+        for f in self.filters:
+            if f not in MAV_FILTER_NAMES:
+                raise ValueError(f"unknown filter {f!r}; choose one of: "
+                                 f"{', '.join(MAV_FILTER_NAMES)}")
+        if not self.agents or not self.filters or not self.seeds:
+            raise ValueError("need at least one agent, one filter and one seed")
+        if self.episodes < 1 or self.max_steps < 1:
+            raise ValueError("episodes and max_steps must be >= 1")
+        if self.preview_steps < 0:
+            raise ValueError("preview_steps must be >= 0")
+        if len(self.bins) != 4 or min(self.bins) < 1:
+            raise ValueError(f"bins must be 4 positive integers, got {self.bins}")
+
+    def env_params(self) -> CorridorParams:
+        return CorridorParams(preview_steps=self.preview_steps)
+
+
+def make_corridor_agent(name: str, seed: int, cfg: MAVCorridorConfig):
+    """The agent ``name`` over ``(e, ve, h_lo, h_hi)`` discretised by ``cfg.bins``."""
+    p = cfg.env_params()
+    lo_h = p.narrow_half_width[0] - p.wobble_amplitude
+    hi_h = p.half_width + p.wobble_amplitude
+    disc = UniformDiscretiser(low=np.array([-hi_h, -1.5, lo_h, lo_h]),
+                              high=np.array([hi_h, 1.5, hi_h, hi_h]), bins=np.array(cfg.bins))
+    return make_agent(name, n_actions=p.actions.shape[0], discretiser=disc, seed=seed,
+                      alpha=cfg.alpha, gamma=cfg.gamma, epsilon=cfg.epsilon)
+
+
+def make_corridor_filter(name: str, env: MAVCorridorEnv,
+                         graph: Hypergraph | None) -> SafetyFilter:
+    """``"none"``, ``"graph-shield"`` or ``"graph-shield-plain"`` for ``env``."""
+    if name == "none":
+        return NoFilter(env.action_space.n, env.observation_space.shape[0])
+    if name in ("graph-shield", "graph-shield-plain"):
+        if graph is None:
+            raise ValueError(f"filter {name!r} needs the hypergraph")
+        return PreviewGraphShield(graph, env.observation_space.shape[0], env.state_dims,
+                                  "anchor" if name == "graph-shield" else "none")
+    raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(MAV_FILTER_NAMES)}")
+
+
+def _percentile_ms(seconds: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(seconds) * 1e3, q)) if seconds else float("nan")
+
+
+def mav_corridor_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """One (filter, agent, seed) training run; JSON-serialisable result."""
+    cfg = MAVCorridorConfig(**payload["config"])
+    seed = int(payload["seed"])
+    env = MAVCorridorEnv(cfg.env_params(), max_steps=cfg.max_steps)
+    graph = None
+    graph_seconds = 0.0
+    if payload["filter"] != "none":
+        t0 = time.perf_counter()
+        graph = generate_hypergraph(env.bounding_model, env.graph_grid)
+        graph_seconds = time.perf_counter() - t0
+    agent = make_corridor_agent(payload["agent"], seed, cfg)
+    filt = make_corridor_filter(payload["filter"], env, graph)
+    episodes = []
+    times: list[float] = []
+    traj = None
+    step_m = env.params.forward_speed * env.params.dt
+    for e in range(cfg.episodes):
+        last = e == cfg.episodes - 1
+        log = run_episode(env, agent, filt, seed=10_000 * seed + e, record_trajectory=last)
+        times.extend(log.decision_ms)
+        episodes.append({"fatal": log.fatal, "progress": log.steps * step_m,
+                         "completed": int(not log.fatal and log.steps >= cfg.max_steps),
+                         "return": log.ret, "steps": log.steps,
+                         "interventions": log.interventions, "backup": log.modes["backup"],
+                         "stuck": log.modes["stuck"]})
+        if last:
+            n = np.arange(log.steps + 1)
+            path = np.asarray(log.trajectory, dtype=float)
+            traj = {"x": (n * step_m).tolist(), "y": (path[:, 0] + env.centre[n]).tolist(),
+                    "mode": path[:, 2].tolist(),
+                    "wall_lo": (env.centre[n] - env.h_lo[n]).tolist(),
+                    "wall_hi": (env.centre[n] + env.h_hi[n]).tolist(),
+                    "envelope": [list(env.envelope_bounds_at(int(k))) for k in n],
+                    "centre": env.centre[n].tolist()}
+    t = np.asarray(times)
+    prog = np.array([ep["progress"] for ep in episodes])
+    half = len(prog) // 2
+    reprune = list(getattr(filt, "reprune_seconds", []))
+    row = {
+        "filter": payload["filter"], "agent": payload["agent"], "seed": seed,
+        "episodes": cfg.episodes,
+        "fatal_transitions": int(sum(ep["fatal"] for ep in episodes)),
+        "crash_rate": float(np.mean([ep["fatal"] for ep in episodes])),
+        "completed": int(sum(ep["completed"] for ep in episodes)),
+        "mean_progress_m": float(prog.mean()),
+        "progress_first_half_m": float(prog[:half].mean()) if half else float("nan"),
+        "progress_second_half_m": float(prog[half:].mean()),
+        "mean_return": float(np.mean([ep["return"] for ep in episodes])),
+        "interventions": int(sum(ep["interventions"] for ep in episodes)),
+        "backup_steps": int(sum(ep["backup"] for ep in episodes)),
+        "stuck": int(sum(ep["stuck"] for ep in episodes)),
+        "envelope_changes": int(getattr(filt, "n_changes", 0)),
+        "reprune_ms_p50": _percentile_ms(reprune, 50),
+        "reprune_ms_p99": _percentile_ms(reprune, 99),
+        "reprune_ms_max": float(np.max(reprune) * 1e3) if reprune else float("nan"),
+        "reprune_over_period": int(np.sum(np.asarray(reprune) > env.params.dt)),
+        "control_period_ms": env.params.dt * 1e3,
+        # decision time of the filter alone, re-pruning included (0 for the baseline)
+        "decision_ms_p50": float(np.median(t)),
+        "decision_ms_p99": float(np.percentile(t, 99)),
+        "graph_vertices": int(env.graph_grid.n_cells),
+        "graph_seconds": graph_seconds,
+    }
+    hist = np.histogram(np.clip(np.asarray(reprune) * 1e3, REPRUNE_BINS_MS[0],
+                                REPRUNE_BINS_MS[-1]), bins=REPRUNE_BINS_MS)[0]
+    return {"row": row, "episodes": episodes, "trajectory": traj,
+            "reprune_hist": hist.tolist() if reprune else None}
+
+
+def replay_envelope_changes(graph: Hypergraph, seeds: Sequence[int],
+                            params: CorridorParams | None = None,
+                            max_steps: int = 300) -> dict[str, np.ndarray]:
+    """Re-pruning work of the shield on the corridors of ``seeds``, without an agent.
+
+    The preview envelope depends only on the corridor, so replaying ``env.envelope_at(n)``
+    at the decision steps ``n = 0..max_steps − 1`` through one :class:`OnlinePruner` (reset
+    to each new corridor first, as :meth:`PreviewGraphShield.reset` does) repeats exactly
+    the updates the shield makes in episodes that do not crash. Returns arrays over the
+    updates: ``seconds`` (wall time of :meth:`OnlinePruner.update`), ``left`` and
+    ``joined`` (cells leaving and joining the envelope), ``regrown`` (vertices recomputed by
+    a growth), ``alive`` (surviving vertices after the update).
+    """
+    env = MAVCorridorEnv(params, max_steps=max_steps)
+    pruner: OnlinePruner | None = None
+    rec: dict[str, list[float]] = {k: [] for k in ("seconds", "left", "joined", "regrown",
+                                                    "alive")}
+    for seed in seeds:
+        env.reset(seed=int(seed))
+        key = None
+        for n in range(max_steps):
+            k = env.envelope_rows_at(n)
+            if k == key:
+                continue
+            key = k
+            if pruner is None:
+                pruner = OnlinePruner(graph, env.envelope_at(n))
+                continue
+            rec["seconds"].append(pruner.update(env.envelope_at(n)))
+            st = pruner.last_stats
+            rec["left"].append(st.get("left", 0))
+            rec["joined"].append(st.get("joined", 0))
+            rec["regrown"].append(st.get("regrown_region", 0))
+            rec["alive"].append(pruner.pruned.n_alive)
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+def run_mav_corridor(cfg: MAVCorridorConfig, out: str | Path,
+                     progress: bool = True) -> list[dict[str, Any]]:
+    """Run (or resume) the experiment into ``out``; returns the summary rows."""
+    out_dir = ensure_writable_dir(out)
+    payload_cfg = asdict(cfg)
+    jobs = [Job(f"filter={f},agent={a},seed={s}",
+                {"filter": f, "agent": a, "seed": s, "config": payload_cfg})
+            for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
+    with make_executor(cfg.executor, cfg.workers) as ex:
+        results = run_jobs(mav_corridor_job, jobs, out_dir, ex, progress=progress,
+                           desc="mav-corridor")
+    rows = [r["row"] for r in results]
+    write_summary(out_dir, rows, COLUMNS)
+    graph_note = ""
+    if any(f != "none" for f in cfg.filters):
+        graph_note = _save_initial_graph(cfg, out_dir / "graph.npz")
+    _plot_corridor(results, out_dir / "corridor.png")
+    _plot_learning(results, out_dir / "learning_curve.png")
+    _plot_repruning(results, cfg, out_dir / "repruning.png")
+    atomic_write_text(out_dir / "report.md", _report(cfg, rows, graph_note))
+    return rows
+
+
+def _save_initial_graph(cfg: MAVCorridorConfig, path: Path) -> str:
+    """Save the graph pruned against the envelope every episode starts with; check it.
+
+    Every corridor is still for ``calm_steps`` > ``preview_steps``, so ``envelope_at(0)``
+    is the same for all seeds. Returns a line for the report.
+    """
+    env = MAVCorridorEnv(cfg.env_params(), max_steps=cfg.max_steps)
+    env.reset(seed=0)
+    graph = generate_hypergraph(env.bounding_model, env.graph_grid)
+    save_graph(path, prune(graph, env.envelope_at(0)))
+    rep = check_pruned_graph(path)
+    verdict = "passes" if rep.ok else f"FAILS ({'; '.join(rep.problems)})"
+    return (f"`graph.npz`: the hypergraph ({graph.n_vertices} vertices × {graph.n_actions} "
+            f"actions, {graph.model_description.get('generation', '?')} generation) pruned "
+            f"against the initial envelope ({rep.n_alive} surviving vertices); the "
+            f"independent invariant checker, re-reading the file, {verdict}.")
+
+
+# --- plots ----------------------------------------------------------------------------------
+def _figure(**kw):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**kw)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _groups(results: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in results:
+        groups.setdefault(f"{r['row']['filter']} / {r['row']['agent']}", []).append(r)
+    return groups
+
+
+def _plot_corridor(results: list[dict[str, Any]], path: Path) -> None:
+    """Walls over the distance flown with the last episode's path, per filter × agent."""
+    firsts = {k: rs[0] for k, rs in _groups(results).items() if rs[0].get("trajectory")}
+    n = max(1, len(firsts))
+    fig = _figure(figsize=(11, 3.2 * n))
+    for i, (key, r) in enumerate(firsts.items()):
+        ax = fig.add_subplot(n, 1, i + 1)
+        t = r["trajectory"]
+        x = np.asarray(t["x"])
+        env_b = np.asarray(t["envelope"]) + np.asarray(t["centre"])[:, None]
+        ax.fill_between(x, t["wall_lo"], t["wall_hi"], color="0.93", label="corridor")
+        ax.plot(x, t["wall_lo"], "k-", x, t["wall_hi"], "k-", lw=1.2)
+        ax.plot(x, env_b[:, 0], ":", color="tab:green", lw=1)
+        ax.plot(x, env_b[:, 1], ":", color="tab:green", lw=1, label="preview envelope")
+        ax.plot(x, t["y"], "-", color="tab:blue", lw=1.2, label="MAV")
+        mode = np.asarray(t["mode"])
+        bk = mode[:-1] == MODES.index("backup")
+        if bk.any():
+            ax.plot(x[:-1][bk], np.asarray(t["y"])[:-1][bk], ".", color="tab:orange", ms=3,
+                    label="following the anchor")
+        ep = r["episodes"][-1]
+        if ep["fatal"]:
+            ax.plot(x[-1], t["y"][-1], "x", color="tab:red", ms=9, mew=2, label="crash")
+        outcome = "crash" if ep["fatal"] else "completed"
+        ax.set(xlabel="distance along the corridor (m)", ylabel="y (m)",
+               title=f"{key}, seed {r['row']['seed']}: last episode ({outcome})")
+        ax.legend(fontsize=7, loc="upper left", ncol=5)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+
+
+def _smooth(x: np.ndarray, w: int) -> np.ndarray:
+    w = max(1, min(w, len(x)))
+    return np.convolve(x, np.ones(w) / w, mode="valid")
+
+
+def _plot_learning(results: list[dict[str, Any]], path: Path) -> None:
+    """Progress per episode (moving average) and cumulative fatal transitions."""
+    fig = _figure(figsize=(11, 4))
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for label, rs in _groups(results).items():
+        prog = np.mean([[ep["progress"] for ep in r["episodes"]] for r in rs], axis=0)
+        fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
+        w = max(1, len(prog) // 10)
+        ax1.plot(np.arange(len(_smooth(prog, w))) + w, _smooth(prog, w), label=label)
+        ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
+    ax1.set(xlabel="episode", ylabel="distance flown (m, moving average)",
+            title="Progress along the corridor")
+    ax2.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
+            title="Crashes during learning")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+
+
+def _plot_repruning(results: list[dict[str, Any]], cfg: MAVCorridorConfig, path: Path) -> None:
+    """Histogram of the re-pruning time per envelope change, with the control period."""
+    fig = _figure(figsize=(7, 4))
+    ax = fig.add_subplot()
+    edges = REPRUNE_BINS_MS
+    any_hist = False
+    for label, rs in _groups(results).items():
+        hists = [r["reprune_hist"] for r in rs if r.get("reprune_hist")]
+        if hists:
+            any_hist = True
+            ax.stairs(np.sum(hists, axis=0), edges, label=label)
+    dt_ms = cfg.env_params().dt * 1e3
+    ax.axvline(dt_ms, color="tab:red", ls="--", label=f"control period {dt_ms:.0f} ms")
+    ax.set(xlabel="re-pruning time per envelope change (ms)", ylabel="envelope changes",
+           xscale="log", yscale="log" if any_hist else "linear", title="Online re-pruning")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+
+
+# --- report ---------------------------------------------------------------------------------
+def _nanmax(values: list[float]) -> float:
+    finite = [v for v in values if not np.isnan(v)]
+    return float(max(finite)) if finite else float("nan")
+
+
+def _report(cfg: MAVCorridorConfig, rows: list[dict[str, Any]], graph_note: str = "") -> str:
+    agg = []
+    for f in cfg.filters:
+        for a in cfg.agents:
+            sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
+            agg.append({
+                "filter": f, "agent": a, "seeds": len(sel),
+                "episodes": sum(r["episodes"] for r in sel),
+                "fatal_transitions": sum(r["fatal_transitions"] for r in sel),
+                "completed": sum(r["completed"] for r in sel),
+                "mean_progress_m": float(np.mean([r["mean_progress_m"] for r in sel])),
+                "backup_steps": sum(r["backup_steps"] for r in sel),
+                "stuck": sum(r["stuck"] for r in sel),
+                "envelope_changes": sum(r["envelope_changes"] for r in sel),
+                "reprune_ms_p99": _nanmax([r["reprune_ms_p99"] for r in sel]),
+                "reprune_ms_max": _nanmax([r["reprune_ms_max"] for r in sel]),
+                "reprune_over_period": sum(r["reprune_over_period"] for r in sel),
+            })
+    cmd = (f"safe-explore run mav-corridor --agent {','.join(cfg.agents)} --filters "
+           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
+           f"{','.join(map(str, cfg.seeds))} --max-steps {cfg.max_steps}")
+    dt_ms = cfg.env_params().dt * 1e3
+    return "\n".join([
+        "# mav-corridor",
+        "",
+        f"Command: `{cmd}`",
+        "",
+        "Each job trains one agent on `safe_explore/MAVCorridor-v0` (a new corridor every",
+        "episode; the same corridors for every filter with the same seed). The graph shield",
+        "re-prunes its graph online each time the preview envelope changes.",
+        "",
+        "## Totals per filter and agent",
+        "",
+        markdown_table(agg, list(agg[0])),
+        "## Per job",
+        "",
+        markdown_table(rows, COLUMNS),
+        f"Control period: {dt_ms:.0f} ms. `reprune_ms_*`: wall time of one",
+        "`OnlinePruner.update` per envelope change. `backup_steps`: steps on which the shield",
+        "followed its anchor graph (state outside the newly pruned set, inside the preview",
+        "guarantee); `stuck`: steps without any guarantee (must be 0 for the claim).",
+        "",
+        "Claim (Ch.3): with the graph shield the agent explores without fatal transitions",
+        "while the walls move; the unshielded agent crashes.",
+        "",
+        *([graph_note, ""] if graph_note else []),
+        "Plots: `corridor.png`, `learning_curve.png`, `repruning.png`.",
+        "",
+    ])

@@ -1,0 +1,316 @@
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import safe_explore  # noqa: F401  (registers the envs)
+from safe_explore.agents import make_agent
+from safe_explore.boxes import Box
+from safe_explore.envs.mav_corridor import (
+    CorridorParams,
+    MAVCorridorEnv,
+    generate_corridor,
+    line_speed,
+    mav_true_step,
+)
+from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.mav_corridor import (
+    MAVCorridorConfig,
+    PreviewGraphShield,
+    run_mav_corridor,
+)
+from safe_explore.graphs import check_pruned_graph, generate_hypergraph, prune
+from safe_explore.models import check_bounding_model
+
+TIMING = {"reprune_ms_p50", "reprune_ms_p99", "reprune_ms_max", "decision_ms_p50",
+          "decision_ms_p99", "graph_seconds"}
+
+
+@pytest.fixture(scope="module")
+def graph():
+    env = MAVCorridorEnv()
+    return generate_hypergraph(env.bounding_model, env.graph_grid)
+
+
+# --- environment ----------------------------------------------------------------------------
+def test_env_passes_gymnasium_checker():
+    env = MAVCorridorEnv()
+    check_env(env, skip_render_check=True)
+    assert env.bounding_model.state_dim == 2 and env.graph_grid.ndim == 2
+    assert env.envelope_at(0).shape == (env.graph_grid.n_cells,)
+
+
+def test_env_is_registered():
+    env = gym.make("safe_explore/MAVCorridor-v0")
+    assert isinstance(env.unwrapped, MAVCorridorEnv)
+
+
+def _rollout(seed, actions):
+    env = MAVCorridorEnv()
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, r, term, trunc, _ = env.step(int(a))
+        out.append(np.append(obs, r))
+        if term or trunc:
+            break
+    return np.concatenate(out), np.stack([env.centre, env.h_lo, env.h_hi])
+
+
+def test_same_seed_same_episode():
+    acts = np.random.default_rng(0).integers(0, 5, 300)
+    a, wa = _rollout(3, acts)
+    b, wb = _rollout(3, acts)
+    _, wc = _rollout(4, acts)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(wa, wb)
+    assert not np.array_equal(wa, wc)
+
+
+def test_corridor_prefix_does_not_depend_on_episode_length():
+    p = CorridorParams()
+    short = generate_corridor(p, 100, np.random.default_rng(7))
+    long = generate_corridor(p, 400, np.random.default_rng(7))
+    for s, lg in zip(short, long, strict=True):
+        np.testing.assert_array_equal(s, lg[:101])
+
+
+def test_walls_move_within_the_declared_bounds():
+    p = CorridorParams()
+    moved = 0.0
+    for seed in range(100):
+        c, h_lo, h_hi = generate_corridor(p, 400, np.random.default_rng(seed))
+        q = line_speed(c, p.dt)
+        assert np.abs(q).max() <= p.line_speed_bound
+        assert np.abs(np.diff(q) / p.dt).max() <= p.line_accel_bound
+        assert min(h_lo.min(), h_hi.min()) >= p.narrow_half_width[0] - p.wobble_amplitude
+        assert max(h_lo.max(), h_hi.max()) <= p.half_width + p.wobble_amplitude
+        still = slice(0, p.calm_steps + 1)
+        assert np.all(c[still] == 0) and np.all(h_lo[still] == p.half_width)
+        moved = max(moved, np.ptp(c), np.ptp(h_lo), np.ptp(h_hi))
+    assert moved > 0.5  # the walls do move
+
+
+def test_bounding_model_is_sound_by_sampling():
+    env = MAVCorridorEnv()
+    p = env.params
+    region = Box(np.array([-1.4, -2.0]), np.array([1.4, 2.0]))
+    rep = check_bounding_model(env.bounding_model, mav_true_step(p), region, p.theta_box,
+                               p.disturbance_box, n_boxes=500, states_per_box=50, steps=3,
+                               max_width=np.array([0.05, 0.1]))
+    assert rep.sound, rep
+
+
+def test_env_transitions_lie_in_the_model_image():
+    """The corridor-frame model covers the real transitions, line motion included."""
+    env = MAVCorridorEnv()
+    model = env.bounding_model
+    n = 0
+    for seed in range(20):
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        done = False
+        while not done:
+            a = int(rng.integers(5))
+            lo, hi = model.step_arrays(obs[None, :2], obs[None, :2], np.array([a]))
+            obs, _, term, trunc, _ = env.step(a)
+            assert np.all(lo[0] <= obs[:2]) and np.all(obs[:2] <= hi[0])
+            n += 1
+            done = term or trunc
+    assert n > 500
+
+
+def test_envelope_cells_are_inside_the_corridor_over_the_preview_window():
+    env = MAVCorridorEnv()
+    env.reset(seed=2)
+    g, H = env.graph_grid, env.params.preview_steps
+    rows = np.arange(g.shape[0])
+    e_lo, e_hi = g.origin[0] + rows * g.cell_size[0], g.origin[0] + (rows + 1) * g.cell_size[0]
+    changes = 0
+    prev = None
+    for n in range(0, env.max_steps):
+        mask = env.envelope_at(n).reshape(g.shape)
+        assert np.all(mask == mask[:, :1])  # any velocity
+        inside = mask[:, 0]
+        for k in range(n, n + H + 1):
+            assert np.all(e_lo[inside] > -env.h_lo[k]) and np.all(e_hi[inside] < env.h_hi[k])
+        assert inside.sum() > 0
+        key = env.envelope_rows_at(n)
+        if prev is not None:
+            assert (key != prev[0]) == (not np.array_equal(mask, prev[1]))
+            changes += key != prev[0]
+        prev = (key, mask)
+    assert changes > 20
+
+
+def test_crash_sets_cost_and_terminates():
+    env = MAVCorridorEnv()
+    env.reset(seed=0)
+    for _ in range(100):
+        _, r, term, trunc, info = env.step(4)  # full acceleration to one side
+        if term:
+            break
+    assert term and not trunc and info["cost"] == 1.0 and info["fatal"] and r < -5
+    lo, hi = info["walls"]
+    assert not lo < info["y"] < hi
+
+
+def test_bad_input_is_named():
+    env = MAVCorridorEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="outside the action set 0..4"):
+        env.step(5)
+    with pytest.raises(ValueError, match="step must be >= 0"):
+        env.envelope_at(-1)
+    with pytest.raises(ValueError, match="gain_bounds must be"):
+        CorridorParams(gain_bounds=(1.1, 0.9))
+    with pytest.raises(ValueError, match="beyond lateral_span"):
+        CorridorParams(lateral_span=1.0)
+    with pytest.raises(ValueError, match="unsupported render_mode"):
+        MAVCorridorEnv(render_mode="human")
+
+
+def test_render_rgb_array():
+    env = MAVCorridorEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3
+
+
+# --- graph shield on the corridor -----------------------------------------------------------
+def test_online_pruning_along_a_corridor_matches_scratch_and_passes_the_checker(graph):
+    env = MAVCorridorEnv()
+    env.reset(seed=5)
+    shield = PreviewGraphShield(graph, 4)
+    obs, _ = env.reset(seed=5)
+    shield.reset(obs, env)
+    for n in range(0, 120, 3):
+        env.step_count = n  # only the envelope is read
+        shield.decide(obs, 2)
+    assert shield.n_changes > 5
+    live = shield.pruner.pruned
+    ref = prune(graph, env.envelope_at(117))
+    np.testing.assert_array_equal(live.alive_edge, ref.alive_edge)
+    np.testing.assert_array_equal(live.level, ref.level)
+    assert check_pruned_graph(live).ok
+
+
+def test_shield_keeps_a_random_agent_inside_and_uses_its_anchor(graph):
+    env = MAVCorridorEnv()
+    shield = PreviewGraphShield(graph, 4)
+    agent = make_agent("random", n_actions=5, discretiser=None, seed=0)
+    modes = {"backup": 0, "stuck": 0}
+    fatal = 0
+    for e in range(6):
+        log = run_episode(env, agent, shield, seed=e, learn=False)
+        fatal += log.fatal
+        for k in modes:
+            modes[k] += log.modes[k]
+    assert fatal == 0 and modes["stuck"] == 0
+    assert modes["backup"] > 0  # the anchor was needed and kept the guarantee
+    assert np.median(shield.reprune_seconds) < env.params.dt
+
+
+def test_shield_rejects_bad_setup(graph):
+    with pytest.raises(ValueError, match="unknown fallback"):
+        PreviewGraphShield(graph, 4, fallback="pray")
+    with pytest.raises(ValueError, match="dims"):
+        PreviewGraphShield(graph, 4, dims=(0, 7))
+    shield = PreviewGraphShield(graph, 4)
+    with pytest.raises(ValueError, match="envelope_at"):
+        shield.reset(np.zeros(4), env=object())
+
+
+# --- experiment -----------------------------------------------------------------------------
+def _small(**kw):
+    base = dict(agents=("qlearning",), filters=("none", "graph-shield"), episodes=4,
+                seeds=(0,), max_steps=200, executor="serial")
+    base.update(kw)
+    return MAVCorridorConfig(**base)
+
+
+def _numbers(path):
+    rows = json.loads((path / "summary.json").read_text())
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def test_small_run_writes_outputs_and_shows_the_qualitative_result(tmp_path):
+    rows = run_mav_corridor(_small(), tmp_path, progress=False)
+    by = {r["filter"]: r for r in rows}
+    assert by["graph-shield"]["fatal_transitions"] == 0
+    assert by["graph-shield"]["stuck"] == 0
+    assert by["none"]["fatal_transitions"] > 0
+    assert by["graph-shield"]["mean_progress_m"] > by["none"]["mean_progress_m"]
+    assert by["graph-shield"]["envelope_changes"] > 0
+    assert by["graph-shield"]["reprune_ms_p50"] < by["graph-shield"]["control_period_ms"]
+    for name in ("summary.json", "summary.csv", "corridor.png", "learning_curve.png",
+                 "repruning.png", "report.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "| graph-shield |" in report and "reprune_ms_p99" in report
+    assert check_pruned_graph(tmp_path / "graph.npz").ok
+    assert "invariant checker, re-reading the file, passes" in report
+
+
+def test_same_seed_same_numbers_and_rerun_resumes(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    cfg = _small(episodes=2, max_steps=100)
+    run_mav_corridor(cfg, a, progress=False)
+    run_mav_corridor(cfg, b, progress=False)
+    assert _numbers(a) == _numbers(b)
+    jobs = sorted((a / "jobs").iterdir())
+    stamps = {p: p.stat().st_mtime_ns for p in jobs}
+    jobs[0].unlink()
+    run_mav_corridor(cfg, a, progress=False)
+    assert _numbers(a) == _numbers(b)
+    for p in jobs[1:]:
+        assert p.stat().st_mtime_ns == stamps[p]
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    ({"agents": ("foo",)}, "unknown agent 'foo'"),
+    ({"filters": ("none", "sherpa")}, "unknown filter 'sherpa'"),
+    ({"episodes": 0}, "episodes and max_steps must be >= 1"),
+    ({"bins": (1, 2, 3)}, "bins must be 4 positive integers"),
+    ({"preview_steps": -1}, "preview_steps must be >= 0"),
+])
+def test_config_bad_input_is_named(kw, message):
+    with pytest.raises(ValueError, match=message):
+        _small(**kw)
+
+
+def test_cli_runs_mav_corridor(tmp_path, capsys):
+    from safe_explore.cli import main
+
+    out = tmp_path / "cli"
+    rc = main(["run", "mav-corridor", "--agent", "qlearning", "--filters", "graph-shield",
+               "--episodes", "1", "--seeds", "1", "--max-steps", "50", "--executor",
+               "serial", "--no-progress", "--out", str(out)])
+    assert rc == 0
+    assert f"report: {out}/report.md" in capsys.readouterr().out
+
+
+def test_replay_repeats_the_shields_updates(graph):
+    from safe_explore.experiments.mav_corridor import replay_envelope_changes
+
+    rec = replay_envelope_changes(graph, [0], max_steps=100)
+    env = MAVCorridorEnv(max_steps=100)
+    shield = PreviewGraphShield(graph, 4)
+    agent = make_agent("random", n_actions=5, discretiser=None, seed=0)
+    run_episode(env, agent, shield, seed=0, learn=False)
+    assert rec["seconds"].size == shield.n_changes > 0
+    assert (rec["left"] + rec["joined"] > 0).all()
+
+
+@pytest.mark.slow
+def test_graph_shield_200_episodes_moving_walls_zero_fatal(tmp_path):
+    rows = run_mav_corridor(_small(episodes=200, seeds=(0, 1), max_steps=300,
+                                   executor="process"), tmp_path, progress=False)
+    shield = [r for r in rows if r["filter"] == "graph-shield"]
+    none = [r for r in rows if r["filter"] == "none"]
+    assert sum(r["fatal_transitions"] for r in shield) == 0
+    assert sum(r["stuck"] for r in shield) == 0
+    assert all(r["envelope_changes"] > 1000 for r in shield)  # the walls moved
+    assert sum(r["fatal_transitions"] for r in none) >= 100
