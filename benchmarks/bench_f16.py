@@ -18,19 +18,21 @@ Usage::
 Exit 0 even when a target is missed (``MISSED``), unless ``--check``.
 """
 
-import os
+import sys
+from pathlib import Path
 
-for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+_HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
+
+from _common import best_of, machine_info, make_row, pin_threads, print_table  # noqa: E402
+
+pin_threads()  # one core: must happen before numpy (and numba) are imported
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
-import gc  # noqa: E402
 import importlib.util  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -46,18 +48,9 @@ from safe_explore.envs.f16_model import F16Params, f16_linear_model  # noqa: E40
 from safe_explore.experiments.io import atomic_write_json  # noqa: E402
 
 TARGETS: dict[str, tuple[str, float]] = {"linear_env_steps_per_s": (">=", 50_000.0)}
-
-
-def _timed(fn) -> float:
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        t0 = time.perf_counter()
-        fn()
-        return time.perf_counter() - t0
-    finally:
-        if was:
-            gc.enable()
+row = make_row(TARGETS)  # row(name, value, unit), checked against TARGETS
+# the JSON's "machine" entry (see _common.MACHINE_FIELDS)
+MACHINE_FIELDS = ("platform", "python", "numpy", "cpu_count", "jsbsim")
 
 
 def bench_linear(n_steps: int, repeats: int) -> dict[str, Any]:
@@ -82,9 +75,9 @@ def bench_linear(n_steps: int, repeats: int) -> dict[str, Any]:
 
     random_run()  # warm-up
     counts["resets"] = 0
-    best = min(_timed(random_run) for _ in range(repeats))
+    best = best_of(random_run, repeats)
     resets = counts["resets"] // repeats
-    hold = min(_timed(hold_run) for _ in range(repeats))
+    hold = best_of(hold_run, repeats)
     return {"n_steps": n_steps, "repeats": repeats, "best_s": best, "resets_per_run": resets,
             "steps_per_s": n_steps / best, "hold_best_s": hold, "hold_steps_per_s": n_steps / hold}
 
@@ -100,7 +93,7 @@ def bench_model(n_boxes: int, repeats: int) -> dict[str, Any]:
     hi = lo + rng.uniform(0, 1, size=(n_boxes, 7)) * np.array([20, 0.5, 2, 0.5, 1, 0.5, 20])
     a = rng.integers(0, model.n_actions, n_boxes)
     model.step_arrays(lo[:10], hi[:10], a[:10])  # numba compile
-    best = min(_timed(lambda: model.step_arrays(lo, hi, a)) for _ in range(repeats))
+    best = best_of(lambda: model.step_arrays(lo, hi, a), repeats)
     return {"n_boxes": n_boxes, "best_s": best, "box_steps_per_s": n_boxes / best,
             "model_build_s": build}
 
@@ -135,50 +128,6 @@ def bench_jsbsim(n_steps: int) -> dict[str, Any] | None:
             "frames_per_step": env._jsb.n_frames}
 
 
-def fmt_value(v: float) -> str:
-    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e15):
-        return f"{int(v):,}"
-    if abs(v) >= 1000:
-        return f"{v:,.0f}"
-    return f"{v:.4g}"
-
-
-def row(name: str, value: float, unit: str) -> dict[str, Any]:
-    target = TARGETS.get(name)
-    met: bool | None = None
-    if target is not None:
-        op, bound = target
-        met = bool(value >= bound) if op == ">=" else bool(value <= bound)
-    return {"metric": name, "value": value, "unit": unit,
-            "target": None if target is None else f"{target[0]} {fmt_value(target[1])}",
-            "met": met}
-
-
-def print_table(rows: list[dict[str, Any]]) -> None:
-    header = ("metric", "value", "unit", "target", "met")
-    cells = [header] + [
-        (r["metric"], fmt_value(r["value"]), r["unit"], r["target"] or "-",
-         "-" if r["met"] is None else ("yes" if r["met"] else "MISSED")) for r in rows]
-    widths = [max(len(c[i]) for c in cells) for i in range(len(header))]
-    for i, c in enumerate(cells):
-        print(" | ".join(s.ljust(w) if j != 1 else s.rjust(w)
-                         for j, (s, w) in enumerate(zip(c, widths, strict=True))))
-        if i == 0:
-            print("-+-".join("-" * w for w in widths))
-
-
-def machine_info() -> dict[str, Any]:
-    info = {"platform": platform.platform(), "python": platform.python_version(),
-            "numpy": np.__version__, "cpu_count": os.cpu_count()}
-    try:
-        import jsbsim
-
-        info["jsbsim"] = jsbsim.__version__
-    except ImportError:
-        info["jsbsim"] = None
-    return info
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
@@ -211,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_json(out, {
             "benchmark": "bench_f16", "timestamp": started.isoformat(timespec="seconds"),
             "quick": bool(args.quick), "argv": sys.argv[1:] if argv is None else list(argv),
-            "machine": machine_info(), "metrics": rows, "all_targets_met": not missed,
+            "machine": machine_info(MACHINE_FIELDS), "metrics": rows, "all_targets_met": not missed,
             "details": {"linear": lin, "model": mod, "jsbsim": jsb}})
         print(f"results written to {out}")
     return 1 if (args.check and missed) else 0

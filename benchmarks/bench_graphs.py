@@ -22,24 +22,23 @@ Usage::
 The script exits 0 even when a target is missed (``MISSED``), unless ``--check``.
 """
 
-import os
+import sys
+from pathlib import Path
 
-# One core: must be set before numpy, numba (and jax) are imported.
-for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
-                      "intra_op_parallelism_threads=1")
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+_HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
+
+from _common import best_of, machine_info, make_row, pin_threads, print_table  # noqa: E402
+
+# one core (and single-threaded XLA for jax): must happen before numpy, numba, jax are imported
+pin_threads(xla=True)
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
 import gc  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -48,8 +47,6 @@ try:
     import safe_explore  # noqa: F401
 except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
-
-import numba  # noqa: E402
 
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model  # noqa: E402
 from safe_explore.experiments.io import atomic_write_json  # noqa: E402
@@ -83,22 +80,10 @@ TARGETS: dict[str, tuple[str, float]] = {
     "online_mismatches": ("<=", 0.0),
     "anchor_violations": ("<=", 0.0),
 }
-
-
-def best_of(fn: Callable[[], Any], repeats: int) -> float:
-    """Best wall time (s) of ``repeats`` calls of ``fn``, garbage collector off."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-    finally:
-        if was:
-            gc.enable()
-    return min(times)
+row = make_row(TARGETS)  # row(name, value, unit), checked against TARGETS
+# the JSON's "machine" entry (see _common.MACHINE_FIELDS)
+MACHINE_FIELDS = ("platform", "python", "numpy", "numba", "cpu_count", "load_average",
+                  "numba_threads")
 
 
 def quad_grid(n_pos: tuple[int, int], n_vel: int) -> Grid:
@@ -295,48 +280,6 @@ def bench_hj(ns: tuple[int, ...]) -> dict[str, Any]:
             "of the kernel); HJ grid solution: numerical approximation, not sound"}
 
 
-# --- output -----------------------------------------------------------------------------------
-def row(name: str, value: float, unit: str) -> dict[str, Any]:
-    target = TARGETS.get(name)
-    met: bool | None = None
-    if target is not None:
-        op, bound = target
-        met = bool(value >= bound) if op == ">=" else bool(value <= bound)
-    return {"metric": name, "value": value, "unit": unit,
-            "target": None if target is None else f"{target[0]} {fmt_value(target[1])}",
-            "met": met}
-
-
-def fmt_value(v: float) -> str:
-    if isinstance(v, bool):
-        return str(int(v))
-    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e15):
-        return f"{int(v):,}"
-    if abs(v) >= 1000:
-        return f"{v:,.0f}"
-    return f"{v:.4g}"
-
-
-def print_table(rows: list[dict[str, Any]]) -> None:
-    header = ("metric", "value", "unit", "target", "met")
-    cells = [header] + [
-        (r["metric"], fmt_value(r["value"]), r["unit"], r["target"] or "-",
-         "-" if r["met"] is None else ("yes" if r["met"] else "MISSED")) for r in rows]
-    widths = [max(len(c[i]) for c in cells) for i in range(len(header))]
-    for i, c in enumerate(cells):
-        print(" | ".join(s.ljust(w) if j != 1 else s.rjust(w)
-                         for j, (s, w) in enumerate(zip(c, widths, strict=True))))
-        if i == 0:
-            print("-+-".join("-" * w for w in widths))
-
-
-def machine_info() -> dict[str, Any]:
-    return {"platform": platform.platform(), "python": platform.python_version(),
-            "numpy": np.__version__, "numba": numba.__version__, "cpu_count": os.cpu_count(),
-            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-            "numba_threads": numba.config.NUMBA_NUM_THREADS}
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
@@ -413,7 +356,8 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_json(out, {
             "benchmark": "bench_graphs", "timestamp": started.isoformat(timespec="seconds"),
             "elapsed_s": time.perf_counter() - t_start, "quick": bool(args.quick),
-            "argv": sys.argv[1:] if argv is None else list(argv), "machine": machine_info(),
+            "argv": sys.argv[1:] if argv is None else list(argv),
+            "machine": machine_info(MACHINE_FIELDS),
             "metrics": rows, "all_targets_met": not missed,
             "details": {"generation": gen, "prune_4d": p4, "prune_2d": p2, "corridor": cor,
                         "corridor_small": cor_small, "anchor": anchor,

@@ -16,21 +16,21 @@ The script exits 0 even when a target is missed (``MISSED`` in the ``met`` colum
 ``--check`` is given, in which case it exits 1 on any missed target. See benchmarks/README.md.
 """
 
-import os
+import sys
+from pathlib import Path
 
-# One core: must be set before numpy (and numba) are imported.
-for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+_HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
+
+from _common import best_of, machine_info, make_row, pin_threads, print_table  # noqa: E402
+
+pin_threads()  # one core: must happen before numpy (and numba) are imported
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
-import gc  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -39,8 +39,6 @@ try:
     import safe_explore  # noqa: F401
 except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
-
-import numba  # noqa: E402
 
 from safe_explore.envs import (  # noqa: E402
     Quadrotor2DEnv,
@@ -73,22 +71,11 @@ TARGETS: dict[str, tuple[str, float]] = {
     "optisherpa_decision_ms_median": ("<=", 2.0),
     "optisherpa_decision_ms_p99": ("<=", 10.0),
 }
-
-
-def best_of(fn: Callable[[], Any], repeats: int) -> float:
-    """Best wall time (s) of ``repeats`` calls of ``fn``, with the garbage collector off."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-    finally:
-        if was_enabled:
-            gc.enable()
-    return min(times)
+row = make_row(TARGETS)  # row(name, value, unit), checked against TARGETS
+# the JSON's "machine" entry (see _common.MACHINE_FIELDS)
+MACHINE_FIELDS = ("platform", "machine", "processor", "python", "python_implementation",
+                  "numpy", "numba", "cpu_count", "cpus_available", "numba_threads",
+                  "thread_env")
 
 
 def random_boxes(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -181,55 +168,6 @@ def bench_decide(episodes: int, kind: str = "sherpa") -> dict[str, Any]:
             "fatal_transitions": fatal, "goals_reached": goals, "modes": dict(modes)}
 
 
-def machine_info() -> dict[str, Any]:
-    try:
-        affinity: int | None = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        affinity = None
-    return {"platform": platform.platform(), "machine": platform.machine(),
-            "processor": platform.processor(), "python": platform.python_version(),
-            "python_implementation": platform.python_implementation(),
-            "numpy": np.__version__, "numba": numba.__version__,
-            "cpu_count": os.cpu_count(), "cpus_available": affinity,
-            "numba_threads": numba.config.NUMBA_NUM_THREADS,
-            "thread_env": {k: os.environ.get(k) for k in (
-                "NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-                "MKL_NUM_THREADS")}}
-
-
-def row(name: str, value: float, unit: str) -> dict[str, Any]:
-    target = TARGETS.get(name)
-    met: bool | None = None
-    if target is not None:
-        op, bound = target
-        met = bool(value >= bound) if op == ">=" else bool(value <= bound)
-    return {"metric": name, "value": value, "unit": unit,
-            "target": None if target is None else f"{target[0]} {fmt_value(target[1])}",
-            "met": met}
-
-
-def fmt_value(v: float) -> str:
-    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e15):
-        return f"{int(v):,}"
-    if abs(v) >= 1000:
-        return f"{v:,.0f}"
-    return f"{v:.4g}"
-
-
-def print_table(rows: list[dict[str, Any]]) -> None:
-    header = ("metric", "value", "unit", "target", "met")
-    cells = [header] + [
-        (r["metric"], fmt_value(r["value"]), r["unit"], r["target"] or "-",
-         "-" if r["met"] is None else ("yes" if r["met"] else "MISSED")) for r in rows]
-    widths = [max(len(c[i]) for c in cells) for i in range(len(header))]
-    sep = "-+-".join("-" * w for w in widths)
-    for i, c in enumerate(cells):
-        print(" | ".join(s.ljust(w) if j != 1 else s.rjust(w)
-                         for j, (s, w) in enumerate(zip(c, widths, strict=True))))
-        if i == 0:
-            print(sep)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
@@ -278,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             "benchmark": "bench_sherpa", "timestamp": started.isoformat(timespec="seconds"),
             "elapsed_s": time.perf_counter() - t_start, "quick": bool(args.quick),
             "argv": sys.argv[1:] if argv is None else list(argv),
-            "machine": machine_info(),
+            "machine": machine_info(MACHINE_FIELDS),
             "metrics": rows, "all_targets_met": not missed,
             "details": {"linear_model": lin, "interval_model": itv, "evaluate": ev,
                         "decide": dec, "decide_optisherpa": opt},

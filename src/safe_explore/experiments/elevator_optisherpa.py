@@ -25,6 +25,7 @@ from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.io import atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
+from safe_explore.experiments.validation import check_choices, check_run_size
 from safe_explore.filters.base import Decision
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
 
@@ -69,16 +70,10 @@ class ElevatorConfig:
     epsilon_agent: float = 0.2
 
     def __post_init__(self) -> None:
-        for name, values, known in (("agent", self.agents, AGENT_NAMES),
-                                    ("filter", self.filters, FILTER_NAMES),
-                                    ("plant", self.plants, PLANTS)):
-            for v in values:
-                if v not in known:
-                    raise ValueError(f"unknown {name} {v!r}; choose one of: {', '.join(known)}")
-        if not self.agents or not self.filters or not self.plants or not self.seeds:
-            raise ValueError("need at least one agent, filter, plant and seed")
-        if self.episodes < 1 or self.max_steps < 1:
-            raise ValueError("episodes and max_steps must be >= 1")
+        check_choices("agent", self.agents, AGENT_NAMES)
+        check_choices("filter", self.filters, FILTER_NAMES)
+        check_choices("plant", self.plants, PLANTS)
+        check_run_size(self.episodes, self.max_steps, self.seeds)
         if len(self.bins) != 7:
             raise ValueError("bins must have 7 entries (one per observation component)")
 

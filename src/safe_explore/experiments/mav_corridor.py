@@ -29,7 +29,9 @@ from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.io import atomic_save_figure, atomic_write_text, ensure_writable_dir
+from safe_explore.experiments.plots import smooth
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
+from safe_explore.experiments.validation import check_choices, check_run_size
 from safe_explore.filters.base import (
     MODES,
     Decision,
@@ -235,17 +237,9 @@ class MAVCorridorConfig:
     workers: int | None = None
 
     def __post_init__(self) -> None:
-        for a in self.agents:
-            if a not in AGENT_NAMES:
-                raise ValueError(f"unknown agent {a!r}; choose one of: {', '.join(AGENT_NAMES)}")
-        for f in self.filters:
-            if f not in MAV_FILTER_NAMES:
-                raise ValueError(f"unknown filter {f!r}; choose one of: "
-                                 f"{', '.join(MAV_FILTER_NAMES)}")
-        if not self.agents or not self.filters or not self.seeds:
-            raise ValueError("need at least one agent, one filter and one seed")
-        if self.episodes < 1 or self.max_steps < 1:
-            raise ValueError("episodes and max_steps must be >= 1")
+        check_choices("agent", self.agents, AGENT_NAMES)
+        check_choices("filter", self.filters, MAV_FILTER_NAMES)
+        check_run_size(self.episodes, self.max_steps, self.seeds)
         if self.preview_steps < 0:
             raise ValueError("preview_steps must be >= 0")
         if len(self.bins) != 4 or min(self.bins) < 1:
@@ -480,11 +474,6 @@ def _plot_corridor(results: list[dict[str, Any]], path: Path) -> None:
     atomic_save_figure(fig, path)
 
 
-def _smooth(x: np.ndarray, w: int) -> np.ndarray:
-    w = max(1, min(w, len(x)))
-    return np.convolve(x, np.ones(w) / w, mode="valid")
-
-
 def _plot_learning(results: list[dict[str, Any]], path: Path) -> None:
     """Progress per episode (moving average) and cumulative fatal transitions."""
     fig = _figure(figsize=(11, 4))
@@ -493,7 +482,7 @@ def _plot_learning(results: list[dict[str, Any]], path: Path) -> None:
         prog = np.mean([[ep["progress"] for ep in r["episodes"]] for r in rs], axis=0)
         fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
         w = max(1, len(prog) // 10)
-        ax1.plot(np.arange(len(_smooth(prog, w))) + w, _smooth(prog, w), label=label)
+        ax1.plot(np.arange(len(smooth(prog, w))) + w, smooth(prog, w), label=label)
         ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
     ax1.set(xlabel="episode", ylabel="distance flown (m, moving average)",
             title="Progress along the corridor")

@@ -18,7 +18,8 @@ from safe_explore.filters.base import MODES  # noqa: E402
 MAP_COLOURS = np.array([[0.85, 0.85, 0.85], [1.0, 1.0, 1.0], [0.95, 0.55, 0.55]])
 
 
-def _smooth(x: np.ndarray, w: int) -> np.ndarray:
+def smooth(x: np.ndarray, w: int) -> np.ndarray:
+    """Moving average with window ``w`` (clipped to the series length), 'valid' part."""
     w = max(1, min(w, len(x)))
     return np.convolve(x, np.ones(w) / w, mode="valid")
 
@@ -33,7 +34,7 @@ def learning_curves(results: list[dict[str, Any]], path: Path) -> None:
         goals = np.mean([[ep["goal"] for ep in r["episodes"]] for r in rs], axis=0)
         fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
         w = max(1, len(goals) // 10)
-        ax1.plot(np.arange(len(_smooth(goals, w))) + w, _smooth(goals, w), label=label)
+        ax1.plot(np.arange(len(smooth(goals, w))) + w, smooth(goals, w), label=label)
         ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
     ax1.set(xlabel="episode", ylabel="goal rate (moving average)", ylim=(-0.02, 1.02),
             title="Learning curve")

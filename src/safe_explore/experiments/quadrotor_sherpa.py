@@ -21,6 +21,7 @@ from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.io import atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
+from safe_explore.experiments.validation import check_choices, check_run_size
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
@@ -45,16 +46,9 @@ class QuadrotorSherpaConfig:
     workers: int | None = None
 
     def __post_init__(self) -> None:
-        for a in self.agents:
-            if a not in AGENT_NAMES:
-                raise ValueError(f"unknown agent {a!r}; choose one of: {', '.join(AGENT_NAMES)}")
-        for f in self.filters:
-            if f not in FILTER_NAMES:
-                raise ValueError(f"unknown filter {f!r}; choose one of: {', '.join(FILTER_NAMES)}")
-        if not self.agents or not self.filters or not self.seeds:
-            raise ValueError("need at least one agent, one filter and one seed")
-        if self.episodes < 1 or self.max_steps < 1:
-            raise ValueError("episodes and max_steps must be >= 1")
+        check_choices("agent", self.agents, AGENT_NAMES)
+        check_choices("filter", self.filters, FILTER_NAMES)
+        check_run_size(self.episodes, self.max_steps, self.seeds)
 
 
 def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
