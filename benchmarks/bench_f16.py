@@ -128,6 +128,40 @@ def bench_jsbsim(n_steps: int) -> dict[str, Any] | None:
             "frames_per_step": env._jsb.n_frames}
 
 
+def bench_filters(episodes: int) -> dict[str, Any]:
+    """SHERPA and OptiSHERPA decision time on the linear plant (random proposals).
+
+    Settings from ``elevator_optisherpa.F16_FILTER_SETTINGS``; OptiSHERPA evaluates 8
+    candidates (proposal, 6 neighbours, backup action) × 64 backups × horizon 20. Episode 0
+    is a warm-up (Numba compilation) and is not timed.
+    """
+    from safe_explore.experiments.elevator_optisherpa import F16_FILTER_SETTINGS
+    from safe_explore.filters import make_filter
+
+    out: dict[str, Any] = {}
+    for name in ("sherpa", "optisherpa"):
+        env = F16AltitudeEnv()
+        f = make_filter(name, env, seed=0, **F16_FILTER_SETTINGS[name])
+        rng = np.random.default_rng(0)
+        times, fatal = [], 0
+        for ep in range(episodes + 1):
+            obs, _ = env.reset(seed=ep)
+            f.reset(obs, env)
+            done = False
+            while not done:
+                a, rec = f.decide(obs, rng.permutation(env.action_space.n))
+                obs, _, term, trunc, info = env.step(a)
+                fatal += int(info["cost"] > 0)
+                if ep:
+                    times.append(rec.decision_ms)
+                done = term or trunc
+        t = np.asarray(times)
+        out[name] = {"episodes": episodes, "decisions": int(t.size), "fatal_transitions": fatal,
+                     "decision_ms_median": float(np.median(t)),
+                     "decision_ms_p99": float(np.percentile(t, 99))}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
@@ -139,10 +173,15 @@ def main(argv: list[str] | None = None) -> int:
     lin = bench_linear(200_000 // div, 3)
     mod = bench_model(1_000_000 // div, 3)
     jsb = bench_jsbsim(6_000 // div)
+    filt = bench_filters(1 if args.quick else 5)
     rows = [row("linear_env_steps_per_s", lin["steps_per_s"], "steps/s (random, w/ resets)"),
             row("linear_env_hold_steps_per_s", lin["hold_steps_per_s"], "steps/s (no resets)"),
             row("box_steps_per_s", mod["box_steps_per_s"], "box-steps/s"),
-            row("model_build_s", mod["model_build_s"], "s")]
+            row("model_build_s", mod["model_build_s"], "s"),
+            row("sherpa_decision_ms_median", filt["sherpa"]["decision_ms_median"], "ms"),
+            row("sherpa_decision_ms_p99", filt["sherpa"]["decision_ms_p99"], "ms"),
+            row("optisherpa_decision_ms_median", filt["optisherpa"]["decision_ms_median"], "ms"),
+            row("optisherpa_decision_ms_p99", filt["optisherpa"]["decision_ms_p99"], "ms")]
     if jsb is not None:
         rows += [row("jsbsim_env_steps_per_s", jsb["steps_per_s"], "steps/s (LQR)"),
                  row("jsbsim_realtime_factor", jsb["realtime_factor"], "x real time"),
@@ -161,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             "benchmark": "bench_f16", "timestamp": started.isoformat(timespec="seconds"),
             "quick": bool(args.quick), "argv": sys.argv[1:] if argv is None else list(argv),
             "machine": machine_info(MACHINE_FIELDS), "metrics": rows, "all_targets_met": not missed,
-            "details": {"linear": lin, "model": mod, "jsbsim": jsb}})
+            "details": {"linear": lin, "model": mod, "jsbsim": jsb, "filters": filt}})
         print(f"results written to {out}")
     return 1 if (args.check and missed) else 0
 
