@@ -37,7 +37,7 @@ PLANTS = ("linear", "jsbsim")
 F16_EPSILON = (50.0, 1.0, 10.0, 2.0, 3.0, 2.0, float("inf"))
 F16_FILTER_SETTINGS: dict[str, dict[str, Any]] = {
     "sherpa": {"epsilon": F16_EPSILON, "min_backup": 6},
-    "optisherpa": {"epsilon": F16_EPSILON, "min_backup": 6, "threshold": 0.6},
+    "optisherpa": {"epsilon": F16_EPSILON, "min_backup": 6, "threshold": 0.8},
 }
 
 COLUMNS = ["plant", "filter", "agent", "seed", "episodes", "fatal_transitions",
