@@ -13,6 +13,7 @@ from safe_explore.graphs.anchor import (
 from safe_explore.graphs.checker import CheckReport, check_pruned_graph
 from safe_explore.graphs.hypergraph import GraphSettings, Hypergraph, generate_hypergraph
 from safe_explore.graphs.io import load_graph, save_graph
+from safe_explore.graphs.preview_shield import PreviewGraphShield
 from safe_explore.graphs.pruning import (
     LEVEL_ALIVE,
     PrunedGraph,
@@ -37,6 +38,7 @@ __all__ = [
     "GraphShield",
     "Hypergraph",
     "OnlinePruner",
+    "PreviewGraphShield",
     "PrunedGraph",
     "cell_boxes",
     "cell_centers",
