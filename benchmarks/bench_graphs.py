@@ -77,6 +77,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "prune2d_bytes_per_edge": ("<=", 16.0),
     "corridor_shift_update_ms_median": ("<=", 20.0),
     "corridor_bump_update_ms_median": ("<=", 20.0),
+    "mav_task_update_ms_p99": ("<=", 20.0),
     "online_mismatches": ("<=", 0.0),
     "anchor_violations": ("<=", 0.0),
 }
@@ -220,6 +221,23 @@ def bench_corridor(size: str) -> dict[str, Any]:
     return out
 
 
+def bench_mav_task(seeds: int) -> dict[str, Any]:
+    """Re-pruning on the MAV corridor *task* itself (``MAVCorridor-v0``): the updates the
+    shield makes, replayed without an agent (``replay_envelope_changes``)."""
+    from safe_explore.envs.mav_corridor import MAVCorridorEnv
+    from safe_explore.experiments.mav_corridor import replay_envelope_changes
+
+    env = MAVCorridorEnv()
+    env.reset(seed=0)
+    graph = generate_hypergraph(env.bounding_model, env.graph_grid)
+    rec = replay_envelope_changes(graph, range(seeds))
+    t = rec["seconds"] * 1e3
+    return {"seeds": seeds, "vertices": graph.n_vertices, "updates": int(t.size),
+            "control_period_ms": env.params.dt * 1e3,
+            "update_ms_median": float(np.median(t)), "update_ms_p99": float(np.percentile(t, 99)),
+            "update_ms_max": float(t.max())}
+
+
 # --- 4. anchor and HJ reachability ------------------------------------------------------------
 def bench_hj(ns: tuple[int, ...]) -> dict[str, Any]:
     try:
@@ -295,6 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     p2 = bench_prune_2d(args.quick)
     cor = bench_corridor("small" if args.quick else "medium")
     cor_small = cor if args.quick else bench_corridor("small")
+    mav = bench_mav_task(2 if args.quick else 20)
     anchor = double_integrator_kernel_study((51, 101) if args.quick else (51, 101, 201, 401))
     hj_res = ({"skipped": "--skip-hj given"} if args.skip_hj
               else bench_hj((51,) if args.quick else (51, 101)))
@@ -325,6 +344,9 @@ def main(argv: list[str] | None = None) -> int:
                             cor_small[name]["update_ms_median"], "ms"))
             rows.append(row(f"corridor_small_{name}_update_ms_max",
                             cor_small[name]["update_ms_max"], "ms"))
+    rows.append(row("mav_task_update_ms_median", mav["update_ms_median"], "ms"))
+    rows.append(row("mav_task_update_ms_p99", mav["update_ms_p99"], "ms"))
+    rows.append(row("mav_task_update_ms_max", mav["update_ms_max"], "ms"))
     rows.append(row("online_mismatches", cor["mismatches"] + (
         0 if args.quick else cor_small["mismatches"]), "updates"))
     for r in anchor:
@@ -342,7 +364,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{gen['accelerated_used']}")
     for c in (cor, cor_small) if not args.quick else (cor,):
         print(f"corridor grid {c['grid']} ({c['vertices']:,} vertices, {c['edges']:,} edges), "
-              f"band {c['band_cells']} cells, control period {c['control_period_s']} s")
+              f"band {c['band_cells']} cells, control period {c['control_period_s']} s "
+              "(synthetic stress test: the whole band moves every update)")
+    print(f"MAV corridor task: {mav['vertices']:,} vertices, {mav['updates']} envelope changes "
+          f"over {mav['seeds']} corridors, control period {mav['control_period_ms']:.0f} ms")
     if "skipped" in hj_res:
         print(f"hj_reachability row skipped: {hj_res['skipped']}")
     else:
@@ -360,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": machine_info(MACHINE_FIELDS),
             "metrics": rows, "all_targets_met": not missed,
             "details": {"generation": gen, "prune_4d": p4, "prune_2d": p2, "corridor": cor,
+                        "mav_task": mav,
                         "corridor_small": cor_small, "anchor": anchor,
                         "hj_reachability": hj_res},
         })
