@@ -161,3 +161,34 @@ MACHINE_FIELDS: dict[str, Callable[[], Any]] = {
 def machine_info(fields: Iterable[str]) -> dict[str, Any]:
     """The ``machine`` entry of a results JSON: the named ``MACHINE_FIELDS``, in that order."""
     return {name: MACHINE_FIELDS[name]() for name in fields}
+
+
+def finish(benchmark: str, rows: list[Row], args: Any, argv: list[str] | None,
+           started: Any, machine_fields: Iterable[str], details: dict[str, Any],
+           t_start: float | None = None) -> int:
+    """Report missed targets, write the results JSON (``--json``), return the exit code.
+
+    ``started``: the run's start ``datetime``; ``t_start``: its ``perf_counter`` value
+    (adds ``elapsed_s``). Exit code 1 only with ``--check`` and a missed target.
+    """
+    import sys
+    from pathlib import Path
+
+    from safe_explore.experiments.io import atomic_write_json
+
+    missed = [r["metric"] for r in rows if r["met"] is False]
+    if missed:
+        print("targets missed: " + ", ".join(missed))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        record: dict[str, Any] = {
+            "benchmark": benchmark, "timestamp": started.isoformat(timespec="seconds"),
+            "quick": bool(args.quick), "argv": sys.argv[1:] if argv is None else list(argv),
+            "machine": machine_info(machine_fields), "metrics": rows,
+            "all_targets_met": not missed, "details": details}
+        if t_start is not None:
+            record["elapsed_s"] = time.perf_counter() - t_start
+        atomic_write_json(out, record)
+        print(f"results written to {out}")
+    return 1 if (args.check and missed) else 0

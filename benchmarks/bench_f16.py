@@ -25,7 +25,7 @@ _HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
 if _HERE not in sys.path:
     sys.path.insert(0, _HERE)
 
-from _common import best_of, machine_info, make_row, pin_threads, print_table  # noqa: E402
+from _common import best_of, finish, make_row, pin_threads, print_table  # noqa: E402
 
 pin_threads()  # one core: must happen before numpy (and numba) are imported
 
@@ -45,7 +45,6 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
 from safe_explore.envs.f16 import F16AltitudeEnv  # noqa: E402
 from safe_explore.envs.f16_control import F16TrackingController  # noqa: E402
 from safe_explore.envs.f16_model import F16Params, f16_linear_model  # noqa: E402
-from safe_explore.experiments.io import atomic_write_json  # noqa: E402
 
 TARGETS: dict[str, tuple[str, float]] = {"linear_env_steps_per_s": (">=", 50_000.0)}
 row = make_row(TARGETS)  # row(name, value, unit), checked against TARGETS
@@ -190,19 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     if jsb is None:
         print("\njsbsim not installed: JSBSim plant not measured (pip install "
               "safe-explore[jsbsim])")
-    missed = [r["metric"] for r in rows if r["met"] is False]
-    if missed:
-        print("targets missed: " + ", ".join(missed))
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out, {
-            "benchmark": "bench_f16", "timestamp": started.isoformat(timespec="seconds"),
-            "quick": bool(args.quick), "argv": sys.argv[1:] if argv is None else list(argv),
-            "machine": machine_info(MACHINE_FIELDS), "metrics": rows, "all_targets_met": not missed,
-            "details": {"linear": lin, "model": mod, "jsbsim": jsb, "filters": filt}})
-        print(f"results written to {out}")
-    return 1 if (args.check and missed) else 0
+    return finish("bench_f16", rows, args, argv, started, MACHINE_FIELDS,
+                  {"linear": lin, "model": mod, "jsbsim": jsb, "filters": filt})
 
 
 if __name__ == "__main__":

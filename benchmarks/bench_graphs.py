@@ -29,7 +29,7 @@ _HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
 if _HERE not in sys.path:
     sys.path.insert(0, _HERE)
 
-from _common import best_of, machine_info, make_row, pin_threads, print_table  # noqa: E402
+from _common import best_of, finish, make_row, pin_threads, print_table  # noqa: E402
 
 # one core (and single-threaded XLA for jax): must happen before numpy, numba, jax are imported
 pin_threads(xla=True)
@@ -49,7 +49,6 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model  # noqa: E402
-from safe_explore.experiments.io import atomic_write_json  # noqa: E402
 from safe_explore.graphs import (  # noqa: E402
     GraphSettings,
     OnlinePruner,
@@ -372,25 +371,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hj_reachability row skipped: {hj_res['skipped']}")
     else:
         print(f"hj_reachability: {hj_res['note']}")
-    missed = [r["metric"] for r in rows if r["met"] is False]
-    if missed:
-        print("targets missed: " + ", ".join(missed))
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out, {
-            "benchmark": "bench_graphs", "timestamp": started.isoformat(timespec="seconds"),
-            "elapsed_s": time.perf_counter() - t_start, "quick": bool(args.quick),
-            "argv": sys.argv[1:] if argv is None else list(argv),
-            "machine": machine_info(MACHINE_FIELDS),
-            "metrics": rows, "all_targets_met": not missed,
-            "details": {"generation": gen, "prune_4d": p4, "prune_2d": p2, "corridor": cor,
-                        "mav_task": mav,
-                        "corridor_small": cor_small, "anchor": anchor,
-                        "hj_reachability": hj_res},
-        })
-        print(f"results written to {out}")
-    return 1 if (args.check and missed) else 0
+    return finish("bench_graphs", rows, args, argv, started, MACHINE_FIELDS,
+                  {"generation": gen, "prune_4d": p4, "prune_2d": p2, "corridor": cor,
+                   "mav_task": mav, "corridor_small": cor_small, "anchor": anchor,
+                   "hj_reachability": hj_res}, t_start=t_start)
 
 
 if __name__ == "__main__":

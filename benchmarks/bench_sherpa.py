@@ -23,7 +23,7 @@ _HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
 if _HERE not in sys.path:
     sys.path.insert(0, _HERE)
 
-from _common import best_of, machine_info, make_row, pin_threads, print_table  # noqa: E402
+from _common import best_of, finish, make_row, pin_threads, print_table  # noqa: E402
 
 pin_threads()  # one core: must happen before numpy (and numba) are imported
 
@@ -46,7 +46,6 @@ from safe_explore.envs import (  # noqa: E402
     quadrotor_interval_model,
     quadrotor_linear_model,
 )
-from safe_explore.experiments.io import atomic_write_json  # noqa: E402
 from safe_explore.filters import (  # noqa: E402
     OptiSherpa,
     OptiSherpaConfig,
@@ -205,24 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, d in (("SHERPA", dec), ("OptiSHERPA", opt)):
         if d["fatal_transitions"]:
             print(f"WARNING: {name}: {d['fatal_transitions']} fatal transition(s) (expected 0)")
-    missed = [r["metric"] for r in rows if r["met"] is False]
-    if missed:
-        print("targets missed: " + ", ".join(missed))
-
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out, {
-            "benchmark": "bench_sherpa", "timestamp": started.isoformat(timespec="seconds"),
-            "elapsed_s": time.perf_counter() - t_start, "quick": bool(args.quick),
-            "argv": sys.argv[1:] if argv is None else list(argv),
-            "machine": machine_info(MACHINE_FIELDS),
-            "metrics": rows, "all_targets_met": not missed,
-            "details": {"linear_model": lin, "interval_model": itv, "evaluate": ev,
-                        "decide": dec, "decide_optisherpa": opt},
-        })
-        print(f"results written to {out}")
-    return 1 if (args.check and missed) else 0
+    return finish("bench_sherpa", rows, args, argv, started, MACHINE_FIELDS,
+                  {"linear_model": lin, "interval_model": itv, "evaluate": ev,
+                   "decide": dec, "decide_optisherpa": opt}, t_start=t_start)
 
 
 if __name__ == "__main__":

@@ -20,18 +20,18 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
+from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.io import atomic_save_figure, atomic_write_text, ensure_writable_dir
-from safe_explore.experiments.plots import smooth
+from safe_explore.experiments.plots import group_results, learning_curves
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
-from safe_explore.experiments.validation import check_choices, check_run_size
+from safe_explore.experiments.validation import TabularExperimentConfig
 from safe_explore.filters.base import (
     MODES,
     NoFilter,
@@ -58,7 +58,7 @@ REPRUNE_BINS_MS = np.geomspace(0.01, 1000.0, 101)
 
 
 @dataclass(frozen=True)
-class MAVCorridorConfig:
+class MAVCorridorConfig(TabularExperimentConfig):
     """Settings of the ``mav-corridor`` experiment.
 
     ``filters``: ``"none"``, ``"graph-shield"`` (:class:`PreviewGraphShield` with its
@@ -67,23 +67,15 @@ class MAVCorridorConfig:
     ``preview_steps``: the env's preview window ``H`` (steps).
     """
 
-    agents: tuple[str, ...] = ("qlearning",)
+    FILTER_NAMES: ClassVar[tuple[str, ...]] = MAV_FILTER_NAMES
+
     filters: tuple[str, ...] = ("none", "graph-shield")
-    episodes: int = 200
-    seeds: tuple[int, ...] = (0, 1)
     max_steps: int = 300
-    preview_steps: int = 8
     bins: tuple[int, int, int, int] = (12, 7, 3, 3)
-    alpha: float = 0.2
-    gamma: float = 0.98
-    epsilon: float = 0.2
-    executor: str = "process"
-    workers: int | None = None
+    preview_steps: int = 8
 
     def __post_init__(self) -> None:
-        check_choices("agent", self.agents, AGENT_NAMES)
-        check_choices("filter", self.filters, MAV_FILTER_NAMES)
-        check_run_size(self.episodes, self.max_steps, self.seeds)
+        super().__post_init__()
         if self.preview_steps < 0:
             raise ValueError("preview_steps must be >= 0")
         if len(self.bins) != 4 or min(self.bins) < 1:
@@ -245,7 +237,9 @@ def run_mav_corridor(cfg: MAVCorridorConfig, out: str | Path,
     if any(f != "none" for f in cfg.filters):
         graph_note = _save_initial_graph(cfg, out_dir / "graph.npz")
     _plot_corridor(results, out_dir / "corridor.png")
-    _plot_learning(results, out_dir / "learning_curve.png")
+    learning_curves(results, out_dir / "learning_curve.png", metric="progress",
+                    ylabel="distance flown (m, moving average)",
+                    title="Progress along the corridor", ylim=None)
     _plot_repruning(results, cfg, out_dir / "repruning.png")
     atomic_write_text(out_dir / "report.md", _report(cfg, rows, graph_note))
     return rows
@@ -279,16 +273,9 @@ def _figure(**kw):
     return fig
 
 
-def _groups(results: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for r in results:
-        groups.setdefault(f"{r['row']['filter']} / {r['row']['agent']}", []).append(r)
-    return groups
-
-
 def _plot_corridor(results: list[dict[str, Any]], path: Path) -> None:
     """Walls over the distance flown with the last episode's path, per filter × agent."""
-    firsts = {k: rs[0] for k, rs in _groups(results).items() if rs[0].get("trajectory")}
+    firsts = {k: rs[0] for k, rs in group_results(results).items() if rs[0].get("trajectory")}
     n = max(1, len(firsts))
     fig = _figure(figsize=(11, 3.2 * n))
     for i, (key, r) in enumerate(firsts.items()):
@@ -318,34 +305,13 @@ def _plot_corridor(results: list[dict[str, Any]], path: Path) -> None:
     atomic_save_figure(fig, path)
 
 
-def _plot_learning(results: list[dict[str, Any]], path: Path) -> None:
-    """Progress per episode (moving average) and cumulative fatal transitions."""
-    fig = _figure(figsize=(11, 4))
-    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    for label, rs in _groups(results).items():
-        prog = np.mean([[ep["progress"] for ep in r["episodes"]] for r in rs], axis=0)
-        fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
-        w = max(1, len(prog) // 10)
-        ax1.plot(np.arange(len(smooth(prog, w))) + w, smooth(prog, w), label=label)
-        ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
-    ax1.set(xlabel="episode", ylabel="distance flown (m, moving average)",
-            title="Progress along the corridor")
-    ax2.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
-            title="Crashes during learning")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    atomic_save_figure(fig, path)
-
-
 def _plot_repruning(results: list[dict[str, Any]], cfg: MAVCorridorConfig, path: Path) -> None:
     """Histogram of the re-pruning time per envelope change, with the control period."""
     fig = _figure(figsize=(7, 4))
     ax = fig.add_subplot()
     edges = REPRUNE_BINS_MS
     any_hist = False
-    for label, rs in _groups(results).items():
+    for label, rs in group_results(results).items():
         hists = [r["reprune_hist"] for r in rs if r.get("reprune_hist")]
         if hists:
             any_hist = True

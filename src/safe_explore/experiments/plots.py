@@ -24,20 +24,29 @@ def smooth(x: np.ndarray, w: int) -> np.ndarray:
     return np.convolve(x, np.ones(w) / w, mode="valid")
 
 
-def learning_curves(results: list[dict[str, Any]], path: Path) -> None:
-    """Goal rate (moving average over episodes) and cumulative crashes per filter × agent."""
+def group_results(results: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Job results grouped by ``"filter / agent"`` (seeds pooled), in first-seen order."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in results:
         groups.setdefault(f"{r['row']['filter']} / {r['row']['agent']}", []).append(r)
+    return groups
+
+
+def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "goal",
+                    ylabel: str = "goal rate (moving average)", title: str = "Learning curve",
+                    ylim: tuple[float, float] | None = (-0.02, 1.02)) -> None:
+    """Per-episode ``metric`` (moving average, mean over seeds) and cumulative crashes per
+    filter × agent; ``results[i]["episodes"]`` are dicts with ``metric`` and ``"fatal"``."""
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for label, rs in groups.items():
-        goals = np.mean([[ep["goal"] for ep in r["episodes"]] for r in rs], axis=0)
+    for label, rs in group_results(results).items():
+        values = np.mean([[ep[metric] for ep in r["episodes"]] for r in rs], axis=0)
         fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
-        w = max(1, len(goals) // 10)
-        ax1.plot(np.arange(len(smooth(goals, w))) + w, smooth(goals, w), label=label)
+        w = max(1, len(values) // 10)
+        ax1.plot(np.arange(len(smooth(values, w))) + w, smooth(values, w), label=label)
         ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
-    ax1.set(xlabel="episode", ylabel="goal rate (moving average)", ylim=(-0.02, 1.02),
-            title="Learning curve")
+    ax1.set(xlabel="episode", ylabel=ylabel, title=title)
+    if ylim is not None:
+        ax1.set_ylim(*ylim)
     ax2.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
             title="Crashes during learning")
     for ax in (ax1, ax2):
@@ -71,10 +80,10 @@ def draw_room(ax, env, obstacles_lo, obstacles_hi, known_map=None) -> None:
 def trajectories(results: list[dict[str, Any]], env, path: Path) -> None:
     """Last-episode path of the first seed of each filter × agent, with executed backups."""
     firsts: dict[str, dict[str, Any]] = {}
-    for r in results:
-        key = f"{r['row']['filter']} / {r['row']['agent']}"
-        if key not in firsts and r.get("trajectory"):
-            firsts[key] = r
+    for key, rs in group_results(results).items():
+        with_path = [r for r in rs if r.get("trajectory")]
+        if with_path:
+            firsts[key] = with_path[0]
     n = max(1, len(firsts))
     fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2), squeeze=False)
     backup_modes = [MODES.index(m) for m in ("backup", "recovery", "stuck")]

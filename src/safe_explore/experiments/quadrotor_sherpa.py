@@ -11,17 +11,17 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
+from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.io import atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
-from safe_explore.experiments.validation import check_choices, check_run_size
+from safe_explore.experiments.validation import TabularExperimentConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
@@ -30,25 +30,13 @@ COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_ra
 
 
 @dataclass(frozen=True)
-class QuadrotorSherpaConfig:
+class QuadrotorSherpaConfig(TabularExperimentConfig):
     """Settings of the ``quadrotor-sherpa`` experiment."""
 
-    agents: tuple[str, ...] = ("qlearning",)
-    filters: tuple[str, ...] = ("none", "sherpa")
-    episodes: int = 200
-    seeds: tuple[int, ...] = (0, 1)
-    max_steps: int = 400
-    bins: tuple[int, int, int, int] = (12, 8, 5, 5)
-    alpha: float = 0.2
-    gamma: float = 0.98
-    epsilon: float = 0.2
-    executor: str = "process"
-    workers: int | None = None
+    FILTER_NAMES: ClassVar[tuple[str, ...]] = FILTER_NAMES
 
-    def __post_init__(self) -> None:
-        check_choices("agent", self.agents, AGENT_NAMES)
-        check_choices("filter", self.filters, FILTER_NAMES)
-        check_run_size(self.episodes, self.max_steps, self.seeds)
+    filters: tuple[str, ...] = ("none", "sherpa")
+    bins: tuple[int, int, int, int] = (12, 8, 5, 5)
 
 
 def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
