@@ -11,7 +11,8 @@ def test_registered_env_passes_gymnasium_checker():
     env = gym.make("safe_explore/Quadrotor2D-v0")
     check_env(env.unwrapped, skip_render_check=True)
     assert env.unwrapped.bounding_model.state_dim == 4
-    assert env.unwrapped.sensor is not None or env.reset(seed=0)
+    env.reset(seed=0)
+    assert env.unwrapped.sensor.fatal_cells.any()  # walls at least
 
 
 def _rollout(seed, actions):

@@ -66,5 +66,9 @@ def test_box_validation_and_predicates():
     assert np.allclose(b.volume, 1.0)
     assert b[1].batch_shape == ()
     assert b.project([1]).dim == 1
+    inner = Box(np.array([0.2, 0.2]), np.array([0.8, 0.8]))
+    assert b.contains_box(inner).all() and not inner.contains_box(b[0])
+    h = inner.hull(other)
+    assert np.allclose(h.lo, [0.2, 0.2]) and np.allclose(h.hi, [2.0, 2.0])
     inflated = Box.from_point(np.zeros(2)).inflate(0.5)
     assert inflated.lo[0] < -0.5 and inflated.hi[0] > 0.5

@@ -57,13 +57,6 @@ class Box:
             raise ValueError("box radius must be non-negative")
         return cls(*widen(c - r, c + r))
 
-    @classmethod
-    def from_intervals(cls, components: Sequence[Interval]) -> Box:
-        """Stack per-component intervals (each of shape ``batch``) into a box."""
-        lo = np.stack(np.broadcast_arrays(*[c.lo for c in components]), axis=-1)
-        hi = np.stack(np.broadcast_arrays(*[c.hi for c in components]), axis=-1)
-        return cls.unchecked(lo, hi)
-
     # --- derived quantities -------------------------------------------------------
     @property
     def dim(self) -> int:
@@ -130,9 +123,3 @@ class Box:
         if (m < 0).any():
             raise ValueError("inflation margin must be non-negative")
         return Box(*widen(self.lo - m, self.hi + m))
-
-    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """``n`` uniform points of an unbatched box, shape ``(n, dim)``."""
-        if self.batch_shape:
-            raise ValueError("sample() needs an unbatched box")
-        return rng.uniform(self.lo, self.hi, size=(n, self.dim))
