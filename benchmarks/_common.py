@@ -174,7 +174,7 @@ def finish(benchmark: str, rows: list[Row], args: Any, argv: list[str] | None,
     import sys
     from pathlib import Path
 
-    from safe_explore.experiments.io import atomic_write_json
+    from safe_explore.io import atomic_write_json
 
     missed = [r["metric"] for r in rows if r["met"] is False]
     if missed:

@@ -49,10 +49,10 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model  # noqa: E402
+from safe_explore.geometry.tiling import cell_centers  # noqa: E402
 from safe_explore.graphs import (  # noqa: E402
     GraphSettings,
     OnlinePruner,
-    cell_centers,
     double_integrator_grid,
     double_integrator_kernel_study,
     double_integrator_model,
@@ -62,7 +62,7 @@ from safe_explore.graphs import (  # noqa: E402
     in_kernel,
     prune,
 )
-from safe_explore.perception.grid import Grid  # noqa: E402
+from safe_explore.geometry.grid import Grid  # noqa: E402
 
 TARGETS: dict[str, tuple[str, float]] = {
     "gen_standard_edges_per_s": (">=", 1e6),

@@ -15,14 +15,9 @@ from scipy.linalg import expm
 from safe_explore.boxes import Box
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.f16_control import F16TrackingController
-from safe_explore.envs.f16_identification import (
-    ModelViolationError,
-    ModelViolationMonitor,
-    containment_excess,
-    identify_interval_model,
-    load_identified_model,
-)
 from safe_explore.envs.f16_linearise import STEVENS_LEWIS_EIGS, load_linear_data
+from safe_explore.models.identification import containment_excess, identify_interval_model
+from safe_explore.models.monitor import ModelViolationError, ModelViolationMonitor
 from safe_explore.envs.f16_model import (
     DE,
     ERR,
@@ -32,6 +27,7 @@ from safe_explore.envs.f16_model import (
     expm_batch,
     f16_linear_model,
     f16_true_step,
+    load_identified_model,
     sampled_hull,
 )
 from safe_explore.models import LinearIntervalModel, check_bounding_model

@@ -13,10 +13,10 @@ from safe_explore.envs.f16 import F16AltitudeEnv  # noqa: E402
 from safe_explore.envs.f16_control import F16TrackingController  # noqa: E402
 from safe_explore.envs.f16_identification import (  # noqa: E402
     collect_f16_transitions,
-    containment_excess,
     identify_f16,
 )
 from safe_explore.envs.f16_linearise import linearise_jsbsim, load_linear_data  # noqa: E402
+from safe_explore.models.identification import containment_excess  # noqa: E402
 from safe_explore.envs.f16_model import (  # noqa: E402
     F16Params,
     discrete_matrices,

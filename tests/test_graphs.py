@@ -10,29 +10,25 @@ import pytest
 
 from safe_explore.boxes import Box
 from safe_explore.envs import QuadrotorParams, quadrotor_interval_model, quadrotor_linear_model
+from safe_explore.geometry.tiling import cell_boxes, cell_centers, flat_index, locate, multi_index
 from safe_explore.graphs import (
     LEVEL_ALIVE,
     GraphSettings,
     Hypergraph,
     PrunedGraph,
-    cell_boxes,
-    cell_centers,
     check_pruned_graph,
     double_integrator_kernel_study,
     double_integrator_model,
     envelope_from_boxes,
     envelope_from_predicate,
-    flat_index,
     generate_hypergraph,
     load_graph,
-    locate,
-    multi_index,
     prune,
     save_graph,
 )
 from safe_explore.graphs.hypergraph import index_dtype
 from safe_explore.models import LinearIntervalModel
-from safe_explore.perception.grid import Grid
+from safe_explore.geometry.grid import Grid
 
 
 # --- helpers ----------------------------------------------------------------------------------

@@ -10,11 +10,11 @@ from hypothesis import strategies as st
 
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model
 from safe_explore.filters import SafetyFilterWrapper
+from safe_explore.filters import GraphShield
+from safe_explore.geometry.tiling import cell_centers
 from safe_explore.graphs import (
-    GraphShield,
     Hypergraph,
     OnlinePruner,
-    cell_centers,
     check_pruned_graph,
     double_integrator_model,
     double_integrator_pruned,
@@ -22,7 +22,7 @@ from safe_explore.graphs import (
     generate_hypergraph,
     prune,
 )
-from safe_explore.perception.grid import Grid
+from safe_explore.geometry.grid import Grid
 
 
 def random_graph(rng: np.random.Generator) -> Hypergraph:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import safe_explore  # noqa: F401  (registers the envs)
+import safe_explore.envs  # noqa: F401  (registers the envs)
 from safe_explore.agents import make_agent
 from safe_explore.boxes import Box
 from safe_explore.envs.mav_corridor import (

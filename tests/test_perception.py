@@ -3,7 +3,8 @@ import pytest
 
 from safe_explore.boxes import Box
 from safe_explore.envs import Quadrotor2DEnv
-from safe_explore.perception import FATAL, FREE, Grid, KnowledgeMap, RangeSensor, fatal_cells_of
+from safe_explore.geometry import Grid
+from safe_explore.perception import FATAL, FREE, KnowledgeMap, RangeSensor, fatal_cells_of
 
 
 def _brute_not_free(status, i0, i1):

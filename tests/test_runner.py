@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from safe_explore.experiments import executor as executor_mod
-from safe_explore.experiments import io as io_mod
+from safe_explore import io as io_mod
 from safe_explore.experiments.executor import (
     Executor,
     JobError,
@@ -25,7 +25,7 @@ from safe_explore.experiments.executor import (
     SerialExecutor,
     make_executor,
 )
-from safe_explore.experiments.io import (
+from safe_explore.io import (
     OutputDirError,
     atomic_save_figure,
     atomic_write_csv,

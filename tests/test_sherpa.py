@@ -2,7 +2,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import safe_explore  # noqa: F401
+import safe_explore.envs  # noqa: F401  (registers the envs)
 from safe_explore.agents import RandomAgent
 from safe_explore.envs import Quadrotor2DEnv
 from safe_explore.experiments.episodes import run_episode

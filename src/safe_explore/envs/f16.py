@@ -50,8 +50,9 @@ from safe_explore.envs.f16_model import (
     plant_step,
     trim_point,
 )
+from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
-from safe_explore.perception import Grid, RangeSensor, fatal_cells_of
+from safe_explore.perception import RangeSensor, fatal_cells_of
 
 Plant = Literal["linear", "jsbsim"]
 PLANTS: tuple[Plant, ...] = ("linear", "jsbsim")
@@ -64,7 +65,7 @@ class F16AltitudeEnv(gym.Env):
         params: :class:`F16Params` (task constants, uncertainty bounds).
         plant: ``"linear"`` or ``"jsbsim"``.
         max_steps: episode length (default ``params.max_steps`` = 600).
-        monitor: run a :class:`~safe_explore.envs.f16_identification.ModelViolationMonitor`
+        monitor: run a :class:`~safe_explore.models.monitor.ModelViolationMonitor`
             on every transition (default: on for ``"jsbsim"``, off for ``"linear"``).
         bounding_model: override the declared model (default: the sound enclosure for
             ``"linear"``, the stored identified model for ``"jsbsim"``).
@@ -107,8 +108,8 @@ class F16AltitudeEnv(gym.Env):
             self.trim = trim_point()
             self.bounding_model: LinearIntervalModel = bounding_model or f16_linear_model(p)
         else:
-            from safe_explore.envs.f16_identification import load_identified_model
             from safe_explore.envs.f16_jsbsim import JSBSimF16Plant
+            from safe_explore.envs.f16_model import load_identified_model
 
             # same CG as the linear model's trim (patched JSBSim, see f16_jsbsim)
             self._jsb = JSBSimF16Plant(dt=p.dt, cg_shift_in=float(trim_point()["cg_shift_in"]))
@@ -135,7 +136,7 @@ class F16AltitudeEnv(gym.Env):
         use_monitor = (plant == "jsbsim") if monitor is None else bool(monitor)
         self.monitor = None
         if use_monitor:
-            from safe_explore.envs.f16_identification import ModelViolationMonitor
+            from safe_explore.models.monitor import ModelViolationMonitor
 
             self.monitor = ModelViolationMonitor(self.bounding_model, domain=self.state_limits)
         self.theta = np.ones(5)

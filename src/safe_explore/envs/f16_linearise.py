@@ -150,7 +150,7 @@ def default_data_path() -> Path:
 
 def write_linear_data(path: str | Path | None = None) -> Path:
     """Regenerate the data file (atomically)."""
-    from safe_explore.experiments.io import atomic_write_json
+    from safe_explore.io import atomic_write_json
 
     out = Path(path) if path is not None else default_data_path()
     out.parent.mkdir(parents=True, exist_ok=True)

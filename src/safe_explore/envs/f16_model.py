@@ -32,17 +32,20 @@ lies inside the travel, hence so does every true successor).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from importlib import resources
 from itertools import product
+from pathlib import Path
 
 import numpy as np
 
 from safe_explore.boxes import Box
 from safe_explore.interval import EPS, widen
-from safe_explore.models import LinearIntervalModel
+from safe_explore.models.linear import LinearIntervalModel
 
 #: env state order → index in the data's ``(V, α, θ, q, h)``
 _PERM = (4, 1, 0, 2, 3)
@@ -372,3 +375,35 @@ def f16_true_step(params: F16Params) -> Callable[..., np.ndarray]:
         return plant_step(params, s, rates[np.asarray(a)], theta, np.asarray(w)[:, 0])
 
     return step
+
+
+# --- the stored identified model of the JSBSim plant ------------------------------------
+#: file (in ``safe_explore/data``) of the identified model
+IDENTIFIED_DATA_FILE = "f16_jsbsim_identified.json"
+
+
+def default_identified_path() -> Path:
+    return Path(str(resources.files("safe_explore").joinpath("data", IDENTIFIED_DATA_FILE)))
+
+
+@lru_cache(maxsize=4)
+def _read(path: str) -> str:
+    return Path(path).read_text()
+
+
+def load_identified_model(params: F16Params | None = None, path: str | Path | None = None
+                          ) -> LinearIntervalModel:
+    """The stored JSBSim model; ``params`` must match its ``dt`` and action set."""
+    p = params or F16Params()
+    f = Path(path) if path is not None else default_identified_path()
+    if not f.is_file():
+        raise FileNotFoundError(f"identified F-16 model {f} is missing; regenerate it with "
+                                "`python -m safe_explore.envs.f16_identification`")
+    rec = json.loads(_read(str(f)))
+    if abs(rec["dt"] - p.dt) > 1e-12 or not np.array_equal(np.asarray(rec["actions"]),
+                                                            p.actions):
+        raise ValueError(f"{f} was identified for dt={rec['dt']} and actions "
+                         f"{rec['actions']}; these params differ: regenerate it with "
+                         "write_identified_model() for the new settings")
+    return LinearIntervalModel(rec["A_lo"], rec["A_hi"], rec["B_lo"], rec["B_hi"], rec["c_lo"],
+                               rec["c_hi"], p.actions, p.dt)

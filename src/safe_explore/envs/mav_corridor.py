@@ -51,9 +51,9 @@ from gymnasium import spaces
 
 from safe_explore.boxes import Box
 from safe_explore.envs.quadrotor2d import PLANT_ROUNDING_MARGIN
+from safe_explore.geometry import Grid
 from safe_explore.interval import widen
 from safe_explore.models import LinearIntervalModel
-from safe_explore.perception import Grid
 
 #: margin (m) by which a cell must lie inside the corridor to count in the envelope; it
 #: covers the float64 rounding of the cell bounds ``origin + i·h`` and of ``e = y − c``

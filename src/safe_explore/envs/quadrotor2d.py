@@ -31,9 +31,10 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_explore.boxes import Box
+from safe_explore.geometry import Grid
 from safe_explore.interval import widen
 from safe_explore.models import IntervalArithmeticModel, LinearIntervalModel
-from safe_explore.perception import Grid, RangeSensor, fatal_cells_of
+from safe_explore.perception import RangeSensor, fatal_cells_of
 
 #: margin (m, m/s) added to the model's affine term to cover the plant's own float64
 #: rounding for |state| <= 1e3 (error <= ~10 eps * 1e3 ≈ 2e-12)
@@ -254,6 +255,6 @@ class Quadrotor2DEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from safe_explore.experiments.plots import render_room_rgb
+        from safe_explore.envs.room_drawing import render_room_rgb
 
         return render_room_rgb(self)

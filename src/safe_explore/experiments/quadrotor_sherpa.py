@@ -19,7 +19,7 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
-from safe_explore.experiments.io import atomic_write_text, ensure_writable_dir
+from safe_explore.io import atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
 from safe_explore.experiments.validation import TabularExperimentConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter

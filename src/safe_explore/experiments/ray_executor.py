@@ -11,7 +11,7 @@ import logging
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from safe_explore.experiments.executor import Executor, JobError, _check_n_workers
+from safe_explore.experiments.executor_base import Executor, JobError, _check_n_workers
 
 __all__ = ["RAY_MISSING_MESSAGE", "RayExecutor"]
 

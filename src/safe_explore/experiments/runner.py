@@ -23,7 +23,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from safe_explore.experiments.executor import Executor, JobError
-from safe_explore.experiments.io import (
+from safe_explore.io import (
     atomic_write_csv,
     atomic_write_json,
     atomic_write_text,
@@ -130,7 +130,7 @@ def run_jobs(
     written to ``out_dir/jobs/`` as each job finishes. Returns the results in the order of
     ``jobs``, always as read back from JSON (so fresh and resumed runs return equal values).
 
-    Raises ``ValueError`` for duplicate keys, :class:`~safe_explore.experiments.io.OutputDirError`
+    Raises ``ValueError`` for duplicate keys, :class:`~safe_explore.io.OutputDirError`
     if the directory is not writable, and :class:`JobError` (naming the job's index in ``jobs``
     and its key) if a job fails or returns a non-dict; results finished before that are kept.
     """

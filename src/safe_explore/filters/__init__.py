@@ -1,16 +1,18 @@
-"""Safety filters (METHODS.md §3–5) and their Gymnasium wrapper."""
+"""Safety filters (SHERPA, OptiSHERPA, baselines, graph shields) and their Gymnasium wrapper."""
 
 from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import MODES, Decision, NoFilter, SafetyFilter
 from safe_explore.filters.baselines import FixedBackupFilter, PenaltyFilter
 from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
+from safe_explore.filters.graph_shield import GraphShield
 from safe_explore.filters.metrics import MarginMetric
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
+from safe_explore.filters.preview_shield import PreviewGraphShield
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 __all__ = ["FILTER_NAMES", "MODES", "BackupSearch", "Decision", "FixedBackupFilter",
-           "MarginMetric", "NoFilter", "OptiSherpa", "OptiSherpaConfig", "PenaltyFilter",
+           "GraphShield", "MarginMetric", "NoFilter", "OptiSherpa", "OptiSherpaConfig", "PenaltyFilter", "PreviewGraphShield",
            "SafetyFilter", "SafetyFilterWrapper", "Sherpa", "SherpaConfig", "VisitedSet",
            "make_filter"]

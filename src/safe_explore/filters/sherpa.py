@@ -37,7 +37,7 @@ from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, valida
 from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.metrics import MarginMetric
 from safe_explore.models.base import BoundingModel
-from safe_explore.perception.grid import Grid
+from safe_explore.geometry.grid import Grid
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import RangeSensor
 

@@ -20,7 +20,7 @@ import math
 import numba as nb
 import numpy as np
 
-from safe_explore.perception.grid import INDEX_TOL
+from safe_explore.geometry.grid import INDEX_TOL
 
 
 @nb.njit(cache=True)

@@ -1,6 +1,6 @@
 """Hypergraph of a bounding model over a tiling, as look-up matrices (METHODS.md §6).
 
-Vertex ``v`` = grid cell (flat C-order index, :mod:`safe_explore.graphs.tiling`);
+Vertex ``v`` = grid cell (flat C-order index, :mod:`safe_explore.geometry.tiling`);
 hyperedge ``(v, a)`` = the cells that the closed image box ``F̄(cell_v, a)`` touches, stored
 as inclusive per-dimension index ranges ``lo[v, a, :] .. hi[v, a, :]``, computed with the
 conservative rounding of :meth:`Grid.touching`. The ranges are clipped to the grid (so
@@ -37,9 +37,9 @@ import numpy as np
 from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.linear import LinearIntervalModel
-from safe_explore.perception.grid import INDEX_TOL, Grid
+from safe_explore.geometry.grid import INDEX_TOL, Grid
 
-from .tiling import cell_bounds_1d, multi_cell_bounds, multi_index
+from safe_explore.geometry.tiling import cell_bounds_1d, multi_cell_bounds, multi_index
 
 logger = logging.getLogger(__name__)
 

@@ -55,7 +55,7 @@ from .pruning import (
     init_edges,
     prune,
 )
-from .tiling import strides
+from safe_explore.geometry.tiling import strides
 
 _INF = np.iinfo(np.int32).max
 _IN_R = np.uint8(2)  # vertex in the recomputed region of a growth

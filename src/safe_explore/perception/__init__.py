@@ -1,8 +1,7 @@
-"""Risk perception: grids, the range sensor and the knowledge map (METHODS.md §1)."""
+"""Risk perception: the range sensor and the knowledge map (METHODS.md §1)."""
 
-from safe_explore.perception.grid import Grid
 from safe_explore.perception.knowledge_map import FATAL, FREE, UNKNOWN, KnowledgeMap
 from safe_explore.perception.sensor import RangeSensor, SensorReading, fatal_cells_of
 
-__all__ = ["FATAL", "FREE", "UNKNOWN", "Grid", "KnowledgeMap", "RangeSensor", "SensorReading",
+__all__ = ["FATAL", "FREE", "UNKNOWN", "KnowledgeMap", "RangeSensor", "SensorReading",
            "fatal_cells_of"]

@@ -15,7 +15,7 @@ import itertools
 
 import numpy as np
 
-from safe_explore.perception.grid import Grid
+from safe_explore.geometry.grid import Grid
 from safe_explore.perception.sensor import SensorReading
 
 UNKNOWN, FREE, FATAL = 0, 1, 2

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from safe_explore.boxes import Box
-from safe_explore.perception.grid import Grid
+from safe_explore.geometry.grid import Grid
 
 
 @dataclass(frozen=True)

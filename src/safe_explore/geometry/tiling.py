@@ -1,4 +1,4 @@
-"""Tiling helpers on :class:`~safe_explore.perception.grid.Grid` (METHODS.md §6).
+"""Tiling helpers on :class:`~safe_explore.geometry.grid.Grid` (METHODS.md §6).
 
 A vertex of the graph is a cell of an evenly spaced grid. Cells are numbered by their
 *flat index* in C order (the last grid axis varies fastest), so ``flat = Σ_k i_k ·
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from safe_explore.boxes import Box
-from safe_explore.perception.grid import Grid
+from safe_explore.geometry.grid import Grid
 
 
 def strides(grid: Grid) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
 from safe_explore.graphs.hypergraph import Hypergraph
 from safe_explore.graphs.repruning import OnlinePruner
-from safe_explore.graphs.shield import GraphShield
+from safe_explore.filters.graph_shield import GraphShield
 
 Fallback = Literal["anchor", "none"]
 
@@ -27,7 +27,7 @@ class PreviewGraphShield(SafetyFilter):
 
     Per step ``n`` the shield re-prunes (:meth:`OnlinePruner.update`) when
     ``env.envelope_at(n)`` changed and then decides with a
-    :class:`~safe_explore.graphs.shield.GraphShield` reading the pruner's current graph:
+    :class:`~safe_explore.filters.graph_shield.GraphShield` reading the pruner's current graph:
     the agent's most preferred action among the surviving edges of the state's cell.
 
     Why an anchor (``fallback="anchor"``): when the envelope shrinks, the state may lie in

@@ -33,9 +33,9 @@ import numpy as np
 
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
 
-from .pruning import PrunedGraph
-from .repruning import OnlinePruner
-from .tiling import locate, strides
+from safe_explore.graphs.pruning import PrunedGraph
+from safe_explore.graphs.repruning import OnlinePruner
+from safe_explore.geometry.tiling import locate, strides
 
 
 class GraphShield(SafetyFilter):

@@ -1,0 +1,200 @@
+"""Set-membership identification of interval-linear models from observed transitions.
+
+Identify ``[A], [B], [c]`` from observed transitions: the smallest bounds consistent with
+all data plus a stated margin. :func:`identify_interval_model`, per state component ``i``:
+a linear programme (HiGHS) finds midpoint–radius rows ``[a_i] = a_m ± a_r``, ``[b_i]``,
+``[c_i]`` of least mean predicted width over the data such that every observed successor
+lies in its predicted interval (the smallest consistent bounds, width measured on the
+data); the residuals actually computed in float64 then fix ``[c_i]`` so that containment
+holds whatever the LP's tolerance; every radius is finally multiplied by ``1 + margin``
+(the stated margin) and a rounding floor is added. ``method="chebyshev"`` is the
+point-matrix special case (minimax fit, ``[c_i]`` = residual hull). Known structure (zero
+entries, exactly known rows) can be imposed. SciPy is imported only when a fit runs.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from typing import Literal
+
+import numpy as np
+
+from safe_explore.interval import EPS, widen
+from safe_explore.models.linear import LinearIntervalModel
+
+logger = logging.getLogger(__name__)
+
+Transitions = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _as_transitions(transitions: Transitions, n_actions: int) -> Transitions:
+    try:
+        s, a, s1 = transitions
+    except (TypeError, ValueError) as exc:
+        raise ValueError("transitions must be (states (N, n), action indices (N,), "
+                         "next states (N, n))") from exc
+    s = np.asarray(s, dtype=np.float64)
+    s1 = np.asarray(s1, dtype=np.float64)
+    a = np.asarray(a)
+    if s.ndim != 2 or s1.shape != s.shape or a.shape != (s.shape[0],):
+        raise ValueError(f"transition arrays have inconsistent shapes {s.shape}, {a.shape}, "
+                         f"{s1.shape}")
+    if s.shape[0] == 0:
+        raise ValueError("need at least one transition")
+    if not (np.isfinite(s).all() and np.isfinite(s1).all()):
+        raise ValueError("transitions contain non-finite states")
+    if not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() >= n_actions:
+        raise ValueError(f"action indices must be integers in 0..{n_actions - 1}")
+    return s, a.astype(np.int64), s1
+
+
+def _lp(c: np.ndarray, A_ub: np.ndarray, b_ub: np.ndarray, bounds: list) -> np.ndarray:
+    from scipy.optimize import linprog
+
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if not res.success:
+        raise RuntimeError(f"identification LP failed: {res.message}")
+    return res.x
+
+
+def chebyshev_fit(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``β`` minimising ``max_k |y_k − X_k β|`` (LP, HiGHS); columns are rescaled first."""
+    n_obs, n_var = X.shape
+    scale = np.abs(X).max(axis=0)
+    scale[scale == 0] = 1.0
+    Xs = X / scale
+    ys = float(np.abs(y).max()) or 1.0
+    yn = y / ys
+    c = np.zeros(n_var + 1)
+    c[-1] = 1.0
+    ones = np.ones((n_obs, 1))
+    x = _lp(c, np.block([[Xs, -ones], [-Xs, -ones]]), np.concatenate([yn, -yn]),
+            [(None, None)] * n_var + [(0, None)])
+    return x[:n_var] / scale * ys
+
+
+def interval_fit(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Midpoint–radius fit ``y_k ∈ X_k β_m ± |X_k| β_r + (c_m ± c_r)`` of least mean width.
+
+    LP (HiGHS): minimise ``mean_k(|X_k| β_r + c_r)`` subject to containment of every
+    ``y_k``, ``β_r, c_r ≥ 0``. Returns ``(β_m, β_r, c_m, c_r)``.
+    """
+    n_obs, q = X.shape
+    scale = np.abs(X).max(axis=0)
+    scale[scale == 0] = 1.0
+    P = X / scale
+    aP = np.abs(P)
+    ys = float(np.abs(y).max()) or 1.0
+    yn = y / ys
+    one = np.ones((n_obs, 1))
+    # y − P βm − cm ≤ |P| βr + cr   and   −(y − P βm − cm) ≤ |P| βr + cr
+    A_ub = np.block([[-P, -aP, -one, -one], [P, -aP, one, -one]])
+    cost = np.concatenate([np.zeros(q), aP.mean(axis=0), [0.0, 1.0]])
+    bounds = [(None, None)] * q + [(0, None)] * q + [(None, None), (0, None)]
+    x = _lp(cost, A_ub, np.concatenate([-yn, yn]), bounds)
+    return x[:q] / scale * ys, x[q:2 * q] / scale * ys, float(x[2 * q] * ys), \
+        float(x[2 * q + 1] * ys)
+
+
+def identify_interval_model(
+    transitions: Transitions,
+    actions: np.ndarray,
+    margin: float | np.ndarray = 0.1,
+    *,
+    dt: float = 1.0,
+    method: Literal["interval", "chebyshev"] = "interval",
+    abs_margin: float | np.ndarray = 0.0,
+    regressors: np.ndarray | None = None,
+    known: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> LinearIntervalModel:
+    """Identify ``s' ∈ [A] s + [B] u(a) + [c]`` from transitions (set membership).
+
+    Per state component ``i`` (row):
+
+    - ``method="interval"`` (default): midpoint–radius rows ``[a_i] = a_m ± a_r``,
+      ``[b_i]``, ``[c_i]`` of least mean predicted width over the data that contain every
+      transition (:func:`interval_fit`): the smallest consistent bounds in that sense;
+    - ``method="chebyshev"``: point ``a_i, b_i`` of least worst-case residual
+      (:func:`chebyshev_fit`), ``[c_i]`` the residual hull.
+
+    Containment is then enforced on the residuals actually computed in float64 (so it
+    holds whatever the LP tolerance), every radius is multiplied by ``1 + margin`` and a
+    rounding floor plus ``abs_margin`` is added to ``[c_i]``.
+
+    Args:
+        transitions: ``(states (N, n), action indices (N,), next states (N, n))``.
+        actions: ``(n_actions, m)`` action vectors ``u(a)``.
+        margin: relative inflation of the radii (scalar or ``(n,)``), ``≥ 0``.
+        dt: control period (metadata of the model).
+        abs_margin: absolute inflation of ``[c]`` (scalar or ``(n,)``).
+        regressors: optional bool ``(n, n)``: ``regressors[i, j]`` allows ``s'_i`` to
+            depend on ``s_j`` (default all); inputs and the constant are always allowed.
+        known: ``{i: (a_i (n,), b_i (m,))}`` rows with known point ``A, B``; only
+            ``[c_i]`` (residual hull) is fitted.
+    Returns:
+        :class:`LinearIntervalModel` whose box contains every training transition.
+    """
+    actions = np.asarray(actions, dtype=np.float64)
+    if actions.ndim != 2:
+        raise ValueError(f"actions must have shape (n_actions, m), got {actions.shape}")
+    if method not in ("interval", "chebyshev"):
+        raise ValueError(f"method must be 'interval' or 'chebyshev', got {method!r}")
+    s, a, s1 = _as_transitions(transitions, actions.shape[0])
+    n, m = s.shape[1], actions.shape[1]
+    margin = np.broadcast_to(np.asarray(margin, dtype=np.float64), (n,))
+    abs_margin = np.broadcast_to(np.asarray(abs_margin, dtype=np.float64), (n,))
+    if (margin < 0).any() or (abs_margin < 0).any() or not np.isfinite(margin).all():
+        raise ValueError("margins must be finite and non-negative")
+    mask = np.ones((n, n), bool) if regressors is None else np.asarray(regressors, bool)
+    if mask.shape != (n, n):
+        raise ValueError(f"regressors must have shape ({n}, {n}), got {mask.shape}")
+    known = dict(known or {})
+    u = actions[a]
+    phi = np.concatenate([s, u], axis=1)  # (N, n + m)
+    W_m = np.zeros((n, n + m))  # midpoints of [A | B]
+    W_r = np.zeros((n, n + m))  # radii
+    for i in range(n):
+        if i in known:
+            ai, bi = (np.asarray(v, dtype=np.float64) for v in known[i])
+            if ai.shape != (n,) or bi.shape != (m,):
+                raise ValueError(f"known row {i} needs shapes ({n},) and ({m},)")
+            W_m[i] = np.concatenate([ai, bi])
+            continue
+        cols = np.concatenate([np.flatnonzero(mask[i]), n + np.arange(m)])
+        if method == "chebyshev":
+            beta = chebyshev_fit(np.concatenate([phi[:, cols], np.ones((len(s), 1))], 1),
+                                 s1[:, i])
+            W_m[i, cols] = beta[:-1]
+        else:
+            bm, br, _cm, _cr = interval_fit(phi[:, cols], s1[:, i])
+            W_m[i, cols], W_r[i, cols] = bm, br
+    W_r = W_r * (1.0 + margin[:, None])
+    aphi = np.abs(phi)
+    resid = s1 - phi @ W_m.T
+    spread = aphi @ W_r.T  # state/input-dependent half-width
+    # [c] must cover resid ∓ spread for every transition (computed, hence LP-proof)
+    r_lo = (resid + spread).min(axis=0)
+    r_hi = (resid - spread).max(axis=0)
+    r_lo = np.minimum(r_lo, r_hi)
+    cm = 0.5 * (r_lo + r_hi)
+    cr = 0.5 * (r_hi - r_lo) * (1.0 + margin)
+    # floor: the float64 rounding of these residuals (|s'| + |W||φ|, a few eps)
+    mag = (np.abs(s1) + aphi @ (np.abs(W_m) + W_r).T).max(axis=0)
+    floor = 8.0 * (n + m + 2) * EPS * mag + abs_margin
+    c_lo, c_hi = widen(cm - cr - floor, cm + cr + floor)
+    A_lo, A_hi = widen(W_m[:, :n] - W_r[:, :n], W_m[:, :n] + W_r[:, :n])
+    B_lo, B_hi = widen(W_m[:, n:] - W_r[:, n:], W_m[:, n:] + W_r[:, n:])
+    exact = W_r == 0  # keep point entries exact (no widening of known structure)
+    A_lo[exact[:, :n]] = A_hi[exact[:, :n]] = W_m[:, :n][exact[:, :n]]
+    B_lo[exact[:, n:]] = B_hi[exact[:, n:]] = W_m[:, n:][exact[:, n:]]
+    return LinearIntervalModel(A_lo, A_hi, B_lo, B_hi, c_lo, c_hi, actions, dt)
+
+
+def containment_excess(model: LinearIntervalModel, states: np.ndarray, action_idx: np.ndarray,
+                       next_states: np.ndarray) -> np.ndarray:
+    """``(N, n)`` distance of each observed successor outside its predicted box (0 inside)."""
+    s = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    s1 = np.atleast_2d(np.asarray(next_states, dtype=np.float64))
+    lo, hi = model.step_arrays(s, s, np.atleast_1d(np.asarray(action_idx, dtype=np.int64)))
+    return np.maximum(np.maximum(lo - s1, s1 - hi), 0.0)
