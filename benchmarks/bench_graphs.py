@@ -49,6 +49,7 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model  # noqa: E402
+from safe_explore.geometry.grid import Grid  # noqa: E402
 from safe_explore.geometry.tiling import cell_centers  # noqa: E402
 from safe_explore.graphs import (  # noqa: E402
     GraphSettings,
@@ -62,7 +63,6 @@ from safe_explore.graphs import (  # noqa: E402
     in_kernel,
     prune,
 )
-from safe_explore.geometry.grid import Grid  # noqa: E402
 
 TARGETS: dict[str, tuple[str, float]] = {
     "gen_standard_edges_per_s": (">=", 1e6),

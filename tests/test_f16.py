@@ -16,8 +16,6 @@ from safe_explore.boxes import Box
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.f16_control import F16TrackingController
 from safe_explore.envs.f16_linearise import STEVENS_LEWIS_EIGS, load_linear_data
-from safe_explore.models.identification import containment_excess, identify_interval_model
-from safe_explore.models.monitor import ModelViolationError, ModelViolationMonitor
 from safe_explore.envs.f16_model import (
     DE,
     ERR,
@@ -31,6 +29,8 @@ from safe_explore.envs.f16_model import (
     sampled_hull,
 )
 from safe_explore.models import LinearIntervalModel, check_bounding_model
+from safe_explore.models.identification import containment_excess, identify_interval_model
+from safe_explore.models.monitor import ModelViolationError, ModelViolationMonitor
 
 ENV_ID = "safe_explore/F16Altitude-v0"
 if ENV_ID not in registry:  # the package registers it once envs/__init__.py names it

@@ -16,12 +16,12 @@ from safe_explore.envs.f16_identification import (  # noqa: E402
     identify_f16,
 )
 from safe_explore.envs.f16_linearise import linearise_jsbsim, load_linear_data  # noqa: E402
-from safe_explore.models.identification import containment_excess  # noqa: E402
 from safe_explore.envs.f16_model import (  # noqa: E402
     F16Params,
     discrete_matrices,
     filter_matrices,
 )
+from safe_explore.models.identification import containment_excess  # noqa: E402
 
 
 @pytest.fixture(scope="module")

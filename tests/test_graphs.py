@@ -10,6 +10,7 @@ import pytest
 
 from safe_explore.boxes import Box
 from safe_explore.envs import QuadrotorParams, quadrotor_interval_model, quadrotor_linear_model
+from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import cell_boxes, cell_centers, flat_index, locate, multi_index
 from safe_explore.graphs import (
     LEVEL_ALIVE,
@@ -28,7 +29,6 @@ from safe_explore.graphs import (
 )
 from safe_explore.graphs.hypergraph import index_dtype
 from safe_explore.models import LinearIntervalModel
-from safe_explore.geometry.grid import Grid
 
 
 # --- helpers ----------------------------------------------------------------------------------

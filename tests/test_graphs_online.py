@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model
-from safe_explore.filters import SafetyFilterWrapper
-from safe_explore.filters import GraphShield
+from safe_explore.filters import GraphShield, SafetyFilterWrapper
+from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import cell_centers
 from safe_explore.graphs import (
     Hypergraph,
@@ -22,7 +22,6 @@ from safe_explore.graphs import (
     generate_hypergraph,
     prune,
 )
-from safe_explore.geometry.grid import Grid
 
 
 def random_graph(rng: np.random.Generator) -> Hypergraph:

@@ -16,22 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safe_explore.experiments import executor as executor_mod
 from safe_explore import io as io_mod
+from safe_explore.experiments import executor as executor_mod
 from safe_explore.experiments.executor import (
     Executor,
     JobError,
     ProcessExecutor,
     SerialExecutor,
     make_executor,
-)
-from safe_explore.io import (
-    OutputDirError,
-    atomic_save_figure,
-    atomic_write_csv,
-    atomic_write_json,
-    atomic_write_text,
-    ensure_writable_dir,
 )
 from safe_explore.experiments.runner import (
     Job,
@@ -40,6 +32,14 @@ from safe_explore.experiments.runner import (
     markdown_table,
     run_jobs,
     write_summary,
+)
+from safe_explore.io import (
+    OutputDirError,
+    atomic_save_figure,
+    atomic_write_csv,
+    atomic_write_json,
+    atomic_write_text,
+    ensure_writable_dir,
 )
 
 # --------------------------------------------------------------------------- job functions

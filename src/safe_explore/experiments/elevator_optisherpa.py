@@ -23,11 +23,11 @@ import numpy as np
 from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
-from safe_explore.io import atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
 from safe_explore.experiments.validation import check_choices, check_run_size
 from safe_explore.filters.base import Decision
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
+from safe_explore.io import atomic_write_text, ensure_writable_dir
 
 PLANTS = ("linear", "jsbsim")
 #: SHERPA-family settings for the F-16 state (Δh ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s,

@@ -28,7 +28,6 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
-from safe_explore.io import atomic_save_figure, atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.plots import group_results, learning_curves
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
 from safe_explore.experiments.validation import TabularExperimentConfig
@@ -37,12 +36,13 @@ from safe_explore.filters.base import (
     NoFilter,
     SafetyFilter,
 )
+from safe_explore.filters.preview_shield import PreviewGraphShield
 from safe_explore.graphs.checker import check_pruned_graph
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
 from safe_explore.graphs.io import save_graph
-from safe_explore.filters.preview_shield import PreviewGraphShield
 from safe_explore.graphs.pruning import prune
 from safe_explore.graphs.repruning import OnlinePruner
+from safe_explore.io import atomic_save_figure, atomic_write_text, ensure_writable_dir
 
 MAV_FILTER_NAMES: tuple[str, ...] = ("none", "graph-shield", "graph-shield-plain")
 

@@ -19,10 +19,10 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.executor import make_executor
-from safe_explore.io import atomic_write_text, ensure_writable_dir
 from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
 from safe_explore.experiments.validation import TabularExperimentConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
+from safe_explore.io import atomic_write_text, ensure_writable_dir
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
            "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",

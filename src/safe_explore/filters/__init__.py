@@ -12,7 +12,23 @@ from safe_explore.filters.preview_shield import PreviewGraphShield
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
-__all__ = ["FILTER_NAMES", "MODES", "BackupSearch", "Decision", "FixedBackupFilter",
-           "GraphShield", "MarginMetric", "NoFilter", "OptiSherpa", "OptiSherpaConfig", "PenaltyFilter", "PreviewGraphShield",
-           "SafetyFilter", "SafetyFilterWrapper", "Sherpa", "SherpaConfig", "VisitedSet",
-           "make_filter"]
+__all__ = [
+    "BackupSearch",
+    "Decision",
+    "FILTER_NAMES",
+    "FixedBackupFilter",
+    "GraphShield",
+    "MODES",
+    "MarginMetric",
+    "NoFilter",
+    "OptiSherpa",
+    "OptiSherpaConfig",
+    "PenaltyFilter",
+    "PreviewGraphShield",
+    "SafetyFilter",
+    "SafetyFilterWrapper",
+    "Sherpa",
+    "SherpaConfig",
+    "VisitedSet",
+    "make_filter",
+]

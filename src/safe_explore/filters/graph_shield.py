@@ -32,10 +32,9 @@ from typing import Any
 import numpy as np
 
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
-
+from safe_explore.geometry.tiling import locate, strides
 from safe_explore.graphs.pruning import PrunedGraph
 from safe_explore.graphs.repruning import OnlinePruner
-from safe_explore.geometry.tiling import locate, strides
 
 
 class GraphShield(SafetyFilter):

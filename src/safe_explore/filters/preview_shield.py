@@ -15,9 +15,9 @@ from typing import Any, Literal
 import numpy as np
 
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
+from safe_explore.filters.graph_shield import GraphShield
 from safe_explore.graphs.hypergraph import Hypergraph
 from safe_explore.graphs.repruning import OnlinePruner
-from safe_explore.filters.graph_shield import GraphShield
 
 Fallback = Literal["anchor", "none"]
 

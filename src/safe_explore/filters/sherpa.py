@@ -36,8 +36,8 @@ from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
 from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.metrics import MarginMetric
-from safe_explore.models.base import BoundingModel
 from safe_explore.geometry.grid import Grid
+from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import RangeSensor
 

@@ -34,13 +34,13 @@ from typing import Any
 
 import numpy as np
 
+from safe_explore.geometry.grid import Grid
+from safe_explore.geometry.tiling import cell_centers
 from safe_explore.interval import widen
 from safe_explore.models.linear import LinearIntervalModel
-from safe_explore.geometry.grid import Grid
 
 from .hypergraph import GraphSettings, generate_hypergraph
 from .pruning import PrunedGraph, envelope_from_predicate, prune
-from safe_explore.geometry.tiling import cell_centers
 
 
 def double_integrator_model(dt: float, u_max: float = 1.0, n_actions: int = 5,

@@ -34,12 +34,11 @@ from typing import Any, Literal
 import numba as nb
 import numpy as np
 
+from safe_explore.geometry.grid import INDEX_TOL, Grid
+from safe_explore.geometry.tiling import cell_bounds_1d, multi_cell_bounds, multi_index
 from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.linear import LinearIntervalModel
-from safe_explore.geometry.grid import INDEX_TOL, Grid
-
-from safe_explore.geometry.tiling import cell_bounds_1d, multi_cell_bounds, multi_index
 
 logger = logging.getLogger(__name__)
 

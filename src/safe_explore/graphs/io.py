@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from safe_explore.io import to_jsonable
 from safe_explore.geometry.grid import Grid
+from safe_explore.io import to_jsonable
 
 from .hypergraph import Hypergraph
 from .pruning import PrunedGraph

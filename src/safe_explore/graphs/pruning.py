@@ -39,9 +39,9 @@ import numpy as np
 
 from safe_explore.boxes import Box
 from safe_explore.geometry.grid import Grid
+from safe_explore.geometry.tiling import cell_bounds_1d, cell_centers, strides
 
 from .hypergraph import Hypergraph
-from safe_explore.geometry.tiling import cell_bounds_1d, cell_centers, strides
 
 #: level of a vertex that survives pruning (METHODS §6 records levels of pruned vertices)
 LEVEL_ALIVE = -1

@@ -40,6 +40,8 @@ import time
 import numba as nb
 import numpy as np
 
+from safe_explore.geometry.tiling import strides
+
 from .hypergraph import Hypergraph
 from .pruning import (
     LEVEL_ALIVE,
@@ -55,7 +57,6 @@ from .pruning import (
     init_edges,
     prune,
 )
-from safe_explore.geometry.tiling import strides
 
 _INF = np.iinfo(np.int32).max
 _IN_R = np.uint8(2)  # vertex in the recomputed region of a growth
