@@ -1,10 +1,17 @@
-"""Resumable job runner shared by all experiments.
+"""Resumable job runner shared by all experiments; resume cannot silently reuse stale results.
 
-Each :class:`Job` has a unique string key (e.g. ``"filter=sherpa,agent=qlearning,seed=3"``)
-and a picklable payload. :func:`run_jobs` stores each job's result atomically as
-``out_dir/jobs/<encoded key>.json`` (``{"key": ..., "result": ...}``) the moment it arrives,
-and skips jobs whose result file already exists and is valid, so an interrupted run can be
-restarted and only recomputes unfinished jobs.
+Each :class:`Job` has a unique string key (e.g. ``"filter=sherpa,agent=qlearning,seed=3"``),
+a picklable payload and a settings *fingerprint* (by default :func:`fingerprint` of the
+payload: a SHA-256 of its canonical JSON together with ``safe_explore.__version__``).
+:func:`run_jobs` stores each job's result atomically as ``out_dir/jobs/<encoded key>.json``
+(``{"key": ..., "fingerprint": ..., "package_version": ..., "result": ...}``) the moment it
+arrives, so an interrupted run can be restarted and only recomputes unfinished jobs.
+
+A stored result is reused only when both its key and its fingerprint match the job. A stored
+file with another fingerprint, or with none (written by an older version), is a *mismatch*:
+by default (``on_mismatch="refuse"``) :func:`run_jobs` raises :class:`ResumeMismatchError`
+before running anything; with ``on_mismatch="rerun"`` the mismatched jobs are recomputed and
+their files overwritten. Corrupt or unreadable files are logged and recomputed.
 """
 
 from __future__ import annotations
@@ -13,15 +20,17 @@ import hashlib
 import json
 import logging
 import re
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 from urllib.parse import unquote
 
 import numpy as np
 from tqdm.auto import tqdm
 
+import safe_explore
 from safe_explore.experiments.executor import Executor, JobError
 from safe_explore.io import (
     atomic_write_csv,
@@ -29,11 +38,15 @@ from safe_explore.io import (
     atomic_write_text,
     dumps_json,
     ensure_writable_dir,
+    to_jsonable,
 )
 
 __all__ = [
     "JOBS_SUBDIR",
+    "ON_MISMATCH_CHOICES",
     "Job",
+    "ResumeMismatchError",
+    "fingerprint",
     "job_filename",
     "key_from_filename",
     "markdown_table",
@@ -45,16 +58,85 @@ logger = logging.getLogger(__name__)
 
 JOBS_SUBDIR = "jobs"
 
+#: allowed values of ``run_jobs(on_mismatch=...)``
+ON_MISMATCH_CHOICES: tuple[str, ...] = ("refuse", "rerun")
+OnMismatch = Literal["refuse", "rerun"]
+
+_SHOW_KEYS = 3  # mismatched keys named in a ResumeMismatchError
+
 _SAFE_CHARS = re.compile(r"[A-Za-z0-9=.,_-]")
 _MAX_STEM = 200  # bytes; keeps "<stem>.json" and its temp-file name within NAME_MAX (255)
 
 
+class ResumeMismatchError(ValueError):
+    """A results folder holds stored job results computed with other settings."""
+
+
 @dataclass(frozen=True)
 class Job:
-    """One unit of work: a unique, human-readable ``key`` and a picklable ``payload``."""
+    """One unit of work: a unique, human-readable ``key`` and a picklable ``payload``.
+
+    ``fingerprint`` identifies the settings the result depends on; None (the default) means
+    :func:`fingerprint` of ``payload``. Set it explicitly when the payload is not JSON-able or
+    holds things the result does not depend on (e.g. the number of workers).
+    """
 
     key: str
     payload: Any
+    fingerprint: str | None = None
+
+
+def _canonical(obj: Any) -> Any:
+    """``obj`` (already :func:`to_jsonable`) with every mapping key a str, as JSON writes it."""
+    if isinstance(obj, dict):
+        out: dict[str, Any] = {}
+        for key, value in obj.items():
+            name = key if isinstance(key, str) else json.dumps(key)
+            if name in out:
+                raise ValueError(f"settings hold two keys that both read {name!r} in JSON")
+            out[name] = _canonical(value)
+        return out
+    if isinstance(obj, list):
+        return [_canonical(v) for v in obj]
+    return obj
+
+
+def fingerprint(obj: Any) -> str:
+    """SHA-256 hex digest of the settings ``obj`` together with ``safe_explore.__version__``.
+
+    The digest is taken over the canonical JSON (sorted keys, no whitespace, ASCII) of
+    ``{"package_version": safe_explore.__version__, "settings": obj}`` after
+    :func:`~safe_explore.io.to_jsonable` (numpy scalars/arrays become numbers/lists, tuples
+    lists, paths strings, non-str mapping keys their JSON spelling). Non-finite floats are
+    written as the tokens ``NaN``, ``Infinity`` and ``-Infinity`` (as :func:`dumps_json` and
+    ``json`` do), so they are deterministic and distinct from the strings ``"nan"``/``"inf"``.
+    Note that ``1`` and ``1.0`` (and ``0.0`` and ``-0.0``) give different digests.
+    Raises ``TypeError`` if ``obj`` is not JSON-serialisable.
+    """
+    doc = _canonical(
+        to_jsonable({"package_version": safe_explore.__version__, "settings": obj})
+    )
+    text = json.dumps(
+        doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=True
+    )
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def _job_fingerprint(index: int, job: Job) -> str:
+    if job.fingerprint is not None:
+        if not isinstance(job.fingerprint, str) or not job.fingerprint:
+            raise TypeError(
+                f"job {index} (key={job.key!r}): fingerprint must be a non-empty str or None, "
+                f"got {job.fingerprint!r}"
+            )
+        return job.fingerprint
+    try:
+        return fingerprint(job.payload)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(
+            f"job {index} (key={job.key!r}): cannot fingerprint its payload ({exc}); "
+            "give the Job an explicit fingerprint=..."
+        ) from exc
 
 
 def job_filename(key: str) -> str:
@@ -90,8 +172,9 @@ def key_from_filename(name: str) -> str:
     return unquote(stem, errors="strict")
 
 
-def _load_result(path: Path, key: str) -> dict[str, Any] | None:
-    """The stored result for ``key`` at ``path``, or None if missing, corrupt or mismatched."""
+def _load_result(path: Path, key: str) -> tuple[dict[str, Any], Any] | None:
+    """``(result, stored fingerprint)`` for ``key`` at ``path``, or None if missing, corrupt
+    or holding another key. The fingerprint is None for files written before fingerprints."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -112,7 +195,25 @@ def _load_result(path: Path, key: str) -> dict[str, Any] | None:
             "job file %s holds key %r, expected %r; recomputing", path, data.get("key"), key
         )
         return None
-    return data["result"]
+    return data["result"], data.get("fingerprint")
+
+
+def _mismatch_message(
+    desc: str, jobs_dir: Path, mismatched: list[str], n_legacy: int, n_jobs: int
+) -> str:
+    shown = ", ".join(repr(k) for k in mismatched[:_SHOW_KEYS])
+    if len(mismatched) > _SHOW_KEYS:
+        shown += f", and {len(mismatched) - _SHOW_KEYS} more"
+    legacy = ""
+    if n_legacy:
+        legacy = f" ({n_legacy} of them have no fingerprint: written by an older version)"
+    return (
+        f"{desc}: {len(mismatched)} of {n_jobs} jobs have stored results in {jobs_dir} that "
+        f"were computed with other settings{legacy}: {shown}. The results folder holds "
+        "results of other settings, so they are not reused. To recompute these jobs and "
+        "overwrite their stored results, pass --on-mismatch rerun (CLI) or "
+        'on_mismatch="rerun" (Python); or choose another --out folder.'
+    )
 
 
 def run_jobs(
@@ -122,18 +223,34 @@ def run_jobs(
     executor: Executor,
     progress: bool = True,
     desc: str = "jobs",
+    on_mismatch: OnMismatch = "refuse",
 ) -> list[dict[str, Any]]:
     """Run ``fn(job.payload)`` for every job not already finished in ``out_dir``; resumable.
 
     ``fn`` must be a module-level (picklable) function returning a JSON-serialisable dict
     (numpy scalars/arrays allowed; they are stored as plain numbers/lists). Results are
-    written to ``out_dir/jobs/`` as each job finishes. Returns the results in the order of
-    ``jobs``, always as read back from JSON (so fresh and resumed runs return equal values).
+    written to ``out_dir/jobs/`` as each job finishes, with the job's fingerprint
+    (``job.fingerprint``, or :func:`fingerprint` of its payload) and the package version.
+    Returns the results in the order of ``jobs``, always as read back from JSON (so fresh and
+    resumed runs return equal values).
 
-    Raises ``ValueError`` for duplicate keys, :class:`~safe_explore.io.OutputDirError`
-    if the directory is not writable, and :class:`JobError` (naming the job's index in ``jobs``
-    and its key) if a job fails or returns a non-dict; results finished before that are kept.
+    A stored result is reused only if its key and fingerprint both match. Stored results with
+    another fingerprint (or none) are mismatches: ``on_mismatch="refuse"`` (default) raises
+    :class:`ResumeMismatchError` before any job runs; ``"rerun"`` recomputes them and
+    overwrites their files. When results are reused, ``"{desc}: resumed N of M jobs from
+    {out_dir}"`` is printed to stderr (whatever ``progress`` is).
+
+    Raises ``ValueError`` for duplicate keys or an unknown ``on_mismatch``, ``TypeError`` for
+    a payload that cannot be fingerprinted (set ``Job.fingerprint``),
+    :class:`~safe_explore.io.OutputDirError` if the directory is not writable, and
+    :class:`JobError` (naming the job's index in ``jobs`` and its key) if a job fails or
+    returns a non-dict; results finished before that are kept.
     """
+    if on_mismatch not in ON_MISMATCH_CHOICES:
+        raise ValueError(
+            f"on_mismatch must be one of {', '.join(map(repr, ON_MISMATCH_CHOICES))}, "
+            f"got {on_mismatch!r}"
+        )
     seen: set[str] = set()
     for job in jobs:
         if not isinstance(job, Job):
@@ -141,18 +258,53 @@ def run_jobs(
         if job.key in seen:
             raise ValueError(f"duplicate job key {job.key!r}")
         seen.add(job.key)
-    paths = [Path(out_dir) / JOBS_SUBDIR / job_filename(job.key) for job in jobs]
+    fingerprints = [_job_fingerprint(i, job) for i, job in enumerate(jobs)]
+    jobs_dir = Path(out_dir) / JOBS_SUBDIR
+    paths = [jobs_dir / job_filename(job.key) for job in jobs]
     if len(set(paths)) != len(paths):  # only possible via truncated names colliding
         raise ValueError("job keys map to colliding file names; shorten the keys")
-    ensure_writable_dir(Path(out_dir) / JOBS_SUBDIR)
+    ensure_writable_dir(jobs_dir)
 
-    results: list[dict[str, Any] | None] = [
-        _load_result(p, job.key) for p, job in zip(paths, jobs, strict=True)
-    ]
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    mismatched: list[int] = []
+    n_legacy = 0
+    n_stored = 0
+    for i, (path, job) in enumerate(zip(paths, jobs, strict=True)):
+        loaded = _load_result(path, job.key)
+        if loaded is None:
+            continue
+        n_stored += 1
+        result, stored_fp = loaded
+        if stored_fp == fingerprints[i]:
+            results[i] = result
+        else:
+            mismatched.append(i)
+            n_legacy += stored_fp is None
+    if mismatched:
+        keys = [jobs[i].key for i in mismatched]
+        if on_mismatch == "refuse":
+            raise ResumeMismatchError(
+                _mismatch_message(desc, jobs_dir, keys, n_legacy, len(jobs))
+            )
+        logger.warning(
+            "%s: rerunning %d jobs whose stored results in %s have other settings: %s",
+            desc, len(mismatched), jobs_dir, keys,
+        )
+        print(
+            f"{desc}: {len(mismatched)} of {n_stored} stored jobs had other settings; "
+            "rerunning them",
+            file=sys.stderr,
+            flush=True,
+        )
     todo = [i for i, r in enumerate(results) if r is None]
     n_done = len(jobs) - len(todo)
     if n_done:
         logger.info("%s: %d of %d jobs already finished in %s", desc, n_done, len(jobs), out_dir)
+        print(
+            f"{desc}: resumed {n_done} of {len(jobs)} jobs from {out_dir}",
+            file=sys.stderr,
+            flush=True,
+        )
 
     with tqdm(
         total=len(jobs),
@@ -174,7 +326,7 @@ def run_jobs(
                     except JobError as exc:
                         raise _with_job_key(exc, todo, jobs) from (exc.__cause__ or exc)
                     i = todo[sub_index]
-                    results[i] = _store_result(paths[i], jobs[i].key, i, result)
+                    results[i] = _store_result(paths[i], jobs[i].key, i, result, fingerprints[i])
                     bar.update(1)
             finally:
                 close = getattr(finished, "close", None)
@@ -195,7 +347,9 @@ def _with_job_key(exc: JobError, todo: list[int], jobs: list[Job]) -> JobError:
     return JobError(f"job {i} (key={key!r}) failed: {detail}", i, key)
 
 
-def _store_result(path: Path, key: str, index: int, result: Any) -> dict[str, Any]:
+def _store_result(
+    path: Path, key: str, index: int, result: Any, job_fingerprint: str
+) -> dict[str, Any]:
     if not isinstance(result, Mapping):
         raise JobError(
             f"job {index} (key={key!r}) returned {type(result).__name__}, expected a dict",
@@ -203,7 +357,14 @@ def _store_result(path: Path, key: str, index: int, result: Any) -> dict[str, An
             key,
         )
     try:
-        text = dumps_json({"key": key, "result": result})
+        text = dumps_json(
+            {
+                "key": key,
+                "fingerprint": job_fingerprint,
+                "package_version": safe_explore.__version__,
+                "result": result,
+            }
+        )
     except (TypeError, ValueError) as exc:
         err = JobError(f"job {index} (key={key!r}) returned a non-JSON result: {exc}", index, key)
         raise err from exc
