@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import safe_explore
+import safe_explore._version
 from safe_explore.experiments.executor import SerialExecutor
 from safe_explore.experiments.runner import (
     ON_MISMATCH_CHOICES,
@@ -120,7 +120,7 @@ def test_fingerprint_non_finite_floats_are_deterministic() -> None:
 def test_fingerprint_changes_with_package_version(monkeypatch) -> None:
     settings = {"episodes": 10}
     before = fingerprint(settings)
-    monkeypatch.setattr(safe_explore, "__version__", "999.0.0")
+    monkeypatch.setattr(safe_explore._version, "__version__", "999.0.0")
     after = fingerprint(settings)
     assert after != before
     monkeypatch.undo()
@@ -233,7 +233,7 @@ def test_legacy_file_without_fingerprint_is_a_mismatch(out, marker_dir, capsys) 
 def test_package_version_change_is_a_mismatch(out, marker_dir, monkeypatch) -> None:
     jobs = make_jobs(marker_dir, [1.0, 2.0])
     run(jobs, out)
-    monkeypatch.setattr(safe_explore, "__version__", "999.0.0")
+    monkeypatch.setattr(safe_explore._version, "__version__", "999.0.0")
     with pytest.raises(ResumeMismatchError, match="2 of 2 jobs"):
         run(jobs, out)
     assert calls(marker_dir) == [0, 1]

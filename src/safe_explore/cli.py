@@ -22,7 +22,7 @@ from safe_explore.experiments.registry import (
 #: CLI option -> config field (passed only when given)
 _OPTION_FIELDS = {"agent": "agents", "filters": "filters", "episodes": "episodes",
                   "seeds": "seeds", "max_steps": "max_steps", "executor": "executor",
-                  "workers": "workers"}
+                  "workers": "workers", "on_mismatch": "on_mismatch"}
 
 
 def _seeds(value: str) -> str:
@@ -55,8 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--max-steps", dest="max_steps", help="episode step limit")
     run.add_argument("--executor", help="process (default), serial or ray")
     run.add_argument("--workers", help="parallel jobs")
+    run.add_argument("--on-mismatch", dest="on_mismatch", choices=("refuse", "rerun"),
+                     help="when --out holds jobs computed with other settings: refuse "
+                          "(default) or rerun them")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                     help="any other setting of the experiment's config (repeatable)")
+                     help="any other setting of the experiment's config, a filter's with a "
+                          "dot (sherpa.horizon=30, optisherpa.threshold=0.5); repeatable")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 

@@ -53,6 +53,17 @@ from safe_explore.envs.f16_model import (
 from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
+from safe_explore.spec import INFO_MODEL_UPDATE, INFO_READING, SafetySpec
+
+#: SHERPA-family settings for the F-16 state (Δh ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s,
+#: Δδe deg, e ft): closeness radii (the command error does not decide safety: ``inf``),
+#: and OptiSHERPA's margin threshold in sensor radii (250 ft, 2.5°). Project choice,
+#: tuned on the linear plant (see docs/f16.md).
+F16_EPSILON = (50.0, 1.0, 10.0, 2.0, 3.0, 2.0, float("inf"))
+F16_FILTER_PRESETS: dict[str, dict[str, Any]] = {
+    "sherpa": {"epsilon": F16_EPSILON, "min_backup": 6},
+    "optisherpa": {"epsilon": F16_EPSILON, "min_backup": 6, "threshold": 0.8},
+}
 
 Plant = Literal["linear", "jsbsim"]
 PLANTS: tuple[Plant, ...] = ("linear", "jsbsim")
@@ -70,11 +81,14 @@ class F16AltitudeEnv(gym.Env):
         bounding_model: override the declared model (default: the sound enclosure for
             ``"linear"``, the stored identified model for ``"jsbsim"``).
 
-    Attributes (what a safety filter needs): ``bounding_model`` (7-D
-    :class:`LinearIntervalModel`; for JSBSim the identified one, replaced by its inflated
-    version after a detected violation), ``map_grid`` and ``sensor`` (range sensor over
-    ``(Δh, Δα)``), ``perceived_dims``, ``state_limits`` (servo travel; ``±inf`` elsewhere),
-    ``trim`` (absolute trim values), ``theta`` and ``command_ft`` of the episode.
+    What a safety filter may assume is :meth:`safety_spec`: the 7-D bounding model (for
+    JSBSim the identified one), the servo-travel state limits (``±inf`` elsewhere), the map
+    grid of ``(Δh, Δα)``, the sensor radius and :data:`F16_FILTER_PRESETS`. Every ``info``
+    carries the sensor's reading at the new state (``"sensor_reading"``); when the monitor
+    detects a violation it inflates the model, the env uses it from then on
+    (:attr:`bounding_model`) and that step's ``info["model_update"]`` hands it to the
+    filter. Other attributes: ``trim`` (absolute trim values), ``theta`` and
+    ``command_ft`` of the episode.
     """
 
     metadata = {"render_modes": []}
@@ -149,6 +163,14 @@ class F16AltitudeEnv(gym.Env):
         self._g = np.zeros((self.max_steps, 7))
 
     # --- API -----------------------------------------------------------------------------
+    def safety_spec(self) -> SafetySpec:
+        """What a safety filter may assume about this task (see the class docstring)."""
+        return SafetySpec(model=self.bounding_model, state_limits=self.state_limits,
+                          dt=self.params.dt, map_grid=self.map_grid,
+                          perceived_dims=self.perceived_dims, sensor_radius=self.sensor_radius,
+                          presets=F16_FILTER_PRESETS, backup_controller=self.backup_controller,
+                          name=f"safe_explore/F16Altitude-v0 ({self.plant} plant)")
+
     def backup_controller(self, state: np.ndarray) -> int:
         """A-priori level-off law for the ``fixed-backup`` baseline: the LQR tracker
         (:class:`~safe_explore.envs.f16_control.F16TrackingController`) asked to hold the
@@ -220,7 +242,8 @@ class F16AltitudeEnv(gym.Env):
         self.state[ERR] = -cmd
         self._t = 0
         info = {"cost": 0.0, "fatal": False, "fatal_reason": None, "t": 0,
-                "command_ft": cmd, "theta": theta.copy()}
+                "command_ft": cmd, "theta": theta.copy(),
+                INFO_READING: self.sensor.read(self.state)}
         return self.state.copy(), info
 
     # --- dynamics --------------------------------------------------------------------------
@@ -253,12 +276,14 @@ class F16AltitudeEnv(gym.Env):
             reward += self.params.crash_reward
         truncated = (not fatal) and self._t >= self.max_steps
         info = {"cost": 1.0 if fatal else 0.0, "fatal": fatal, "fatal_reason": reason,
-                "t": self._t, "command_ft": self.command_ft}
+                "t": self._t, "command_ft": self.command_ft,
+                INFO_READING: self.sensor.read(s)}
         if self.monitor is not None:
             v = self.monitor.observe(prev, a, s)
             info["model_violation"] = v is not None
-            if v is not None:
+            if self.monitor.model is not self.bounding_model:  # inflated after a violation
                 self.bounding_model = self.monitor.model
+                info[INFO_MODEL_UPDATE] = self.bounding_model
         return s.copy(), float(reward), fatal, truncated, info
 
     def _jsbsim_step(self, prev: np.ndarray, a: int, updraft: float) -> np.ndarray:

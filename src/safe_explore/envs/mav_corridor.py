@@ -36,6 +36,11 @@ the cells whose closed ``e`` extent lies inside the corridor at *every* step of 
 therefore stays inside the real walls up to step ``n + preview_steps`` even without being
 re-pruned; re-pruning at each change of the envelope extends that horizon.
 
+:meth:`MAVCorridorEnv.safety_spec` is what a graph filter may assume (the graph model,
+``graph_grid`` over ``(e, ve)``, the observation components that form the graph state);
+``info["envelope"]`` carries ``envelope_at(n)`` at reset and at every step where it
+changed.
+
 Observation: ``(e, ve, h_lo[n], h_hi[n])`` (m, m/s, m, m); the graph state is
 ``obs[list(state_dims)] = (e, ve)``. Reward per step: ``progress_weight · V dt`` (metres
 flown) ``− effort_weight · (u / a_max)²``, plus ``crash_reward`` on the fatal step.
@@ -54,6 +59,7 @@ from safe_explore.envs.quadrotor2d import PLANT_ROUNDING_MARGIN
 from safe_explore.geometry import Grid
 from safe_explore.interval import widen
 from safe_explore.models import LinearIntervalModel
+from safe_explore.spec import INFO_ENVELOPE, SafetySpec
 
 #: margin (m) by which a cell must lie inside the corridor to count in the envelope; it
 #: covers the float64 rounding of the cell bounds ``origin + i·h`` and of ``e = y − c``
@@ -354,6 +360,17 @@ class MAVCorridorEnv(gym.Env):
         self.theta = np.array([1.0, 0.2])
         self.wind_mean = 0.0
         self.step_count = 0
+        self._envelope_rows = (0, -1)
+
+    def safety_spec(self) -> SafetySpec:
+        """What a (graph) safety filter may assume about this task."""
+        g = self.graph_grid
+        lo = g.origin
+        hi = g.origin + np.asarray(g.shape) * g.cell_size
+        return SafetySpec(model=self.bounding_model, state_limits=Box(lo, hi),
+                          dt=self.params.dt, graph_grid=g, graph_dims=self.state_dims,
+                          observation_dim=self.observation_space.shape[0],
+                          name="safe_explore/MAVCorridor-v0")
 
     # --- corridor and envelope ------------------------------------------------------
     def _clamp(self, step: int) -> int:
@@ -410,7 +427,10 @@ class MAVCorridorEnv(gym.Env):
         self.wind_mean = float(rng.uniform(-p.wind_mean_max, p.wind_mean_max))
         self.state = np.array([self.centre[0], 0.0])
         self.step_count = 0
-        return self._obs(), self._info(fatal=False)
+        self._envelope_rows = self.envelope_rows_at(0)
+        info = self._info(fatal=False)
+        info[INFO_ENVELOPE] = self.envelope_at(0)
+        return self._obs(), info
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -430,7 +450,12 @@ class MAVCorridorEnv(gym.Env):
         if fatal:
             reward += p.crash_reward
         truncated = (not fatal) and self.step_count >= self.max_steps
-        return self._obs(), float(reward), fatal, truncated, self._info(fatal)
+        info = self._info(fatal)
+        rows = self.envelope_rows_at(self.step_count)
+        if rows != self._envelope_rows:
+            self._envelope_rows = rows
+            info[INFO_ENVELOPE] = self.envelope_at(self.step_count)
+        return self._obs(), float(reward), fatal, truncated, info
 
     @property
     def progress(self) -> float:

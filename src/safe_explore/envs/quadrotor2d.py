@@ -17,14 +17,16 @@ episode with ``info["cost"] = 1`` (Safety-Gymnasium convention).
 Attitude is not modelled (a point-mass abstraction of the quadrotor, as in the
 dissertation's simplified task) so that the linear interval model is exact and sound.
 
-The env exposes what a safety filter needs: :attr:`bounding_model` (a
-:class:`~safe_explore.models.LinearIntervalModel` over the declared bounds), :attr:`sensor`
-(a range sensor over ``(x, z)`` bound to this episode's obstacles), :attr:`state_limits`.
+What a safety filter may assume is :meth:`Quadrotor2DEnv.safety_spec` (the linear interval
+model over the declared bounds, the speed limits, the map grid of ``(x, z)``, the sensor
+radius and the filter presets :data:`QUADROTOR_FILTER_PRESETS`); every ``info`` carries
+the range sensor's reading at the new state under ``"sensor_reading"``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -35,6 +37,13 @@ from safe_explore.geometry import Grid
 from safe_explore.interval import widen
 from safe_explore.models import IntervalArithmeticModel, LinearIntervalModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
+from safe_explore.spec import INFO_READING, SafetySpec
+
+#: filter settings known to suit the task: closeness radii 0.3 m and 0.3 m/s
+QUADROTOR_FILTER_PRESETS: dict[str, dict[str, Any]] = {
+    "sherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
+    "optisherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
+}
 
 #: margin (m, m/s) added to the model's affine term to cover the plant's own float64
 #: rounding for |state| <= 1e3 (error <= ~10 eps * 1e3 ≈ 2e-12)
@@ -159,7 +168,6 @@ class Quadrotor2DEnv(gym.Env):
         self.room = Box(np.zeros(2), np.array([p.width, p.height]))
         self.map_grid = Grid.covering(self.room.inflate(0.5), p.map_cell)
         self.perceived_dims = (0, 1)
-        self.sensor_radius = p.sensor_radius
         self.bounding_model = quadrotor_linear_model(p)
         s = p.speed_limit
         self.state_limits = Box(np.array([-np.inf, -np.inf, -s, -s]),
@@ -171,6 +179,16 @@ class Quadrotor2DEnv(gym.Env):
         self.theta = np.array([1.0, 0.2])
         self.wind_mean = np.zeros(2)
         self._t = 0
+
+    def safety_spec(self) -> SafetySpec:
+        """What a safety filter may assume about this task (see the module docstring)."""
+        p = self.params
+        return SafetySpec(model=self.bounding_model, state_limits=self.state_limits, dt=p.dt,
+                          map_grid=self.map_grid, perceived_dims=self.perceived_dims,
+                          sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
+                          presets=QUADROTOR_FILTER_PRESETS,
+                          backup_controller=self.backup_controller,
+                          name="safe_explore/Quadrotor2D-v0")
 
     # --- episode generation -----------------------------------------------------------
     def _sample_obstacles(self) -> Box:
@@ -250,7 +268,8 @@ class Quadrotor2DEnv(gym.Env):
 
     def _info(self, fatal: bool, goal: bool) -> dict:
         return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
-                "theta": self.theta.copy(), "t": self._t}
+                "theta": self.theta.copy(), "t": self._t,
+                INFO_READING: self.sensor.read(self.state)}
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -14,31 +14,30 @@ OptiSHERPA is; :data:`CLAIMS` states it next to the measured table in ``report.m
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from safe_explore.agents import AGENT_NAMES, UniformDiscretiser, make_agent
+from safe_explore.agents import UniformDiscretiser, make_agent
+from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
+from safe_explore.experiments.config import (
+    ExperimentConfig,
+    check_choices,
+    run_experiment,
+    settings_field,
+)
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.executor import make_executor
-from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
-from safe_explore.experiments.validation import check_choices, check_run_size
-from safe_explore.filters.base import Decision
+from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
-from safe_explore.io import atomic_write_text, ensure_writable_dir
+from safe_explore.filters.optisherpa import OptiSherpaConfig
+from safe_explore.filters.sherpa import SherpaConfig
+from safe_explore.filters.wrapper import SafetyFilterWrapper
+from safe_explore.io import atomic_write_text
 
 PLANTS = ("linear", "jsbsim")
-#: SHERPA-family settings for the F-16 state (Δh ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s,
-#: Δδe deg, e ft): closeness radii (the command error does not decide safety: ``inf``),
-#: and OptiSHERPA's margin threshold in sensor radii (250 ft, 2.5°). Project choice,
-#: tuned on the linear plant (see docs/f16.md).
-F16_EPSILON = (50.0, 1.0, 10.0, 2.0, 3.0, 2.0, float("inf"))
-F16_FILTER_SETTINGS: dict[str, dict[str, Any]] = {
-    "sherpa": {"epsilon": F16_EPSILON, "min_backup": 6},
-    "optisherpa": {"epsilon": F16_EPSILON, "min_backup": 6, "threshold": 0.8},
-}
 
 COLUMNS = ["plant", "filter", "agent", "seed", "episodes", "fatal_transitions",
            "fatal_altitude", "fatal_alpha", "mean_abs_error_ft", "stuck", "backups_executed",
@@ -55,8 +54,12 @@ the time."""
 
 
 @dataclass(frozen=True)
-class ElevatorConfig:
-    """Settings of ``elevator-optisherpa``."""
+class ElevatorConfig(ExperimentConfig):
+    """Settings of ``elevator-optisherpa`` (filter settings included; defaults: the F-16
+    presets, :data:`~safe_explore.envs.f16.F16_FILTER_PRESETS`)."""
+
+    FILTER_NAMES: ClassVar[tuple[str, ...]] = FILTER_NAMES
+    JOB_AXES: ClassVar[tuple[str, ...]] = ("plants", "filters", "agents", "seeds")
 
     agents: tuple[str, ...] = ("random",)
     filters: tuple[str, ...] = ("none", "fixed-backup", "sherpa", "optisherpa")
@@ -64,16 +67,15 @@ class ElevatorConfig:
     episodes: int = 10
     seeds: tuple[int, ...] = (0,)
     max_steps: int = 600
-    executor: str = "process"
-    workers: int | None = None
     bins: tuple[int, ...] = (1, 5, 1, 5, 5, 5, 9)
-    epsilon_agent: float = 0.2
+    sherpa: SherpaConfig = settings_field("sherpa", F16_FILTER_PRESETS)
+    optisherpa: OptiSherpaConfig = settings_field("optisherpa", F16_FILTER_PRESETS)
+    fixed_backup: FixedBackupConfig = settings_field("fixed-backup", F16_FILTER_PRESETS)
+    penalty: PenaltyConfig = settings_field("penalty", F16_FILTER_PRESETS)
 
     def __post_init__(self) -> None:
-        check_choices("agent", self.agents, AGENT_NAMES)
-        check_choices("filter", self.filters, FILTER_NAMES)
+        super().__post_init__()
         check_choices("plant", self.plants, PLANTS)
-        check_run_size(self.episodes, self.max_steps, self.seeds)
         if len(self.bins) != 7:
             raise ValueError("bins must have 7 entries (one per observation component)")
 
@@ -86,9 +88,10 @@ class _Tally:
     fatal_reasons: dict[str, int] = field(default_factory=dict)
     pending: bool = False
 
-    def __call__(self, obs: np.ndarray, dec: Decision, info: dict) -> None:
+    def __call__(self, obs: np.ndarray, dec: dict[str, Any], info: dict) -> None:
         if self.pending:  # the decision taken right after a detected violation
-            self.after_violation[dec.mode] = self.after_violation.get(dec.mode, 0) + 1
+            mode = dec["mode"]
+            self.after_violation[mode] = self.after_violation.get(mode, 0) + 1
         self.abs_error.append(abs(float(obs[6])))
         self.pending = bool(info.get("model_violation", False))
         self.violations += int(self.pending)
@@ -99,21 +102,21 @@ class _Tally:
 
 def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
     """One (plant, filter, agent, seed) run; JSON-serialisable result."""
-    from safe_explore.envs.f16 import F16AltitudeEnv
-
-    cfg = ElevatorConfig(**payload["config"])
+    cfg: ElevatorConfig = payload["config"]
     seed, plant, fname = int(payload["seed"]), payload["plant"], payload["filter"]
-    env = F16AltitudeEnv(plant=plant, max_steps=cfg.max_steps)
+    base = F16AltitudeEnv(plant=plant, max_steps=cfg.max_steps)
+    filt = make_filter(fname, base.safety_spec(), cfg.filter_config(fname), seed=seed)
+    env = SafetyFilterWrapper(base, filt)
     disc = UniformDiscretiser(low=np.array([-1000, -5, -100, -10, -10, -10, -600.0]),
                               high=np.array([1000, 5, 100, 10, 10, 10, 600.0]),
                               bins=np.array(cfg.bins))
     agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
-                       seed=seed, epsilon=cfg.epsilon_agent)
-    filt = make_filter(fname, env, seed=seed, **F16_FILTER_SETTINGS.get(fname, {}))
+                       seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,
+                       epsilon=cfg.exploration_rate)
     tally = _Tally()
     episodes, times = [], []
     for e in range(cfg.episodes):
-        log = run_episode(env, agent, filt, seed=10_000 * seed + e, on_step=tally)
+        log = run_episode(env, agent, seed=10_000 * seed + e, on_step=tally)
         times.extend(log.decision_ms)
         episodes.append({"fatal": log.fatal, "return": log.ret, "steps": log.steps,
                          "stuck": log.modes["stuck"], "backup": log.modes["backup"],
@@ -138,17 +141,14 @@ def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
 def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
                             progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) the experiment into ``out``; returns the summary rows."""
-    out_dir = ensure_writable_dir(out)
     if "jsbsim" in cfg.plants:
         from safe_explore.envs.f16_jsbsim import import_jsbsim
 
         import_jsbsim()  # fail early, naming the [jsbsim] extra
-    jobs = [Job(f"plant={p},filter={f},agent={a},seed={s}",
-                {"plant": p, "filter": f, "agent": a, "seed": s, "config": asdict(cfg)})
-            for p in cfg.plants for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
-    with make_executor(cfg.executor, cfg.workers) as ex:
-        results = run_jobs(elevator_job, jobs, out_dir, ex, progress=progress,
-                           desc="elevator-optisherpa")
+    axes = {"plant": cfg.plants, "filter": cfg.filters, "agent": cfg.agents,
+            "seed": cfg.seeds}
+    out_dir, results = run_experiment(cfg, elevator_job, axes, out, progress,
+                                      "elevator-optisherpa")
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
     from safe_explore.experiments import plots
@@ -166,6 +166,7 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
            f"{','.join(map(str, cfg.seeds))} --set plants={','.join(cfg.plants)}")
     text = "\n".join([
         "# elevator-optisherpa", "", f"Command: `{cmd}`", "",
+        "Every setting, filter settings included, as resolved for this run: `config.json`.", "",
         markdown_table(rows, COLUMNS),
         "## Claims and measurements", "", CLAIMS, "",
         "## After each detected model violation (JSBSim plant)", "",

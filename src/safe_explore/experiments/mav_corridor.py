@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -26,23 +26,23 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
+from safe_explore.experiments.config import ExperimentConfig, run_experiment
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.plots import group_results, learning_curves
-from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
-from safe_explore.experiments.validation import TabularExperimentConfig
+from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.base import (
     MODES,
     NoFilter,
     SafetyFilter,
 )
 from safe_explore.filters.preview_shield import PreviewGraphShield
+from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.graphs.checker import check_pruned_graph
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
 from safe_explore.graphs.io import save_graph
 from safe_explore.graphs.pruning import prune
 from safe_explore.graphs.repruning import OnlinePruner
-from safe_explore.io import atomic_save_figure, atomic_write_text, ensure_writable_dir
+from safe_explore.io import atomic_save_figure, atomic_write_text
 
 MAV_FILTER_NAMES: tuple[str, ...] = ("none", "graph-shield", "graph-shield-plain")
 
@@ -58,7 +58,7 @@ REPRUNE_BINS_MS = np.geomspace(0.01, 1000.0, 101)
 
 
 @dataclass(frozen=True)
-class MAVCorridorConfig(TabularExperimentConfig):
+class MAVCorridorConfig(ExperimentConfig):
     """Settings of the ``mav-corridor`` experiment.
 
     ``filters``: ``"none"``, ``"graph-shield"`` (:class:`PreviewGraphShield` with its
@@ -93,19 +93,21 @@ def make_corridor_agent(name: str, seed: int, cfg: MAVCorridorConfig):
     disc = UniformDiscretiser(low=np.array([-hi_h, -1.5, lo_h, lo_h]),
                               high=np.array([hi_h, 1.5, hi_h, hi_h]), bins=np.array(cfg.bins))
     return make_agent(name, n_actions=p.actions.shape[0], discretiser=disc, seed=seed,
-                      alpha=cfg.alpha, gamma=cfg.gamma, epsilon=cfg.epsilon)
+                      alpha=cfg.alpha, gamma=cfg.gamma, epsilon=cfg.exploration_rate)
 
 
 def make_corridor_filter(name: str, env: MAVCorridorEnv,
                          graph: Hypergraph | None) -> SafetyFilter:
     """``"none"``, ``"graph-shield"`` or ``"graph-shield-plain"`` for ``env``."""
+    spec = env.safety_spec()
     if name == "none":
-        return NoFilter(env.action_space.n, env.observation_space.shape[0])
+        return NoFilter.from_spec(spec)
     if name in ("graph-shield", "graph-shield-plain"):
         if graph is None:
             raise ValueError(f"filter {name!r} needs the hypergraph")
-        return PreviewGraphShield(graph, env.observation_space.shape[0], env.state_dims,
-                                  "anchor" if name == "graph-shield" else "none")
+        return PreviewGraphShield.from_spec(spec, graph,
+                                            "anchor" if name == "graph-shield" else "none",
+                                            preview_steps=env.params.preview_steps)
     raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(MAV_FILTER_NAMES)}")
 
 
@@ -115,7 +117,7 @@ def _percentile_ms(seconds: list[float], q: float) -> float:
 
 def mav_corridor_job(payload: dict[str, Any]) -> dict[str, Any]:
     """One (filter, agent, seed) training run; JSON-serialisable result."""
-    cfg = MAVCorridorConfig(**payload["config"])
+    cfg: MAVCorridorConfig = payload["config"]
     seed = int(payload["seed"])
     env = MAVCorridorEnv(cfg.env_params(), max_steps=cfg.max_steps)
     graph = None
@@ -126,13 +128,14 @@ def mav_corridor_job(payload: dict[str, Any]) -> dict[str, Any]:
         graph_seconds = time.perf_counter() - t0
     agent = make_corridor_agent(payload["agent"], seed, cfg)
     filt = make_corridor_filter(payload["filter"], env, graph)
+    filtered = SafetyFilterWrapper(env, filt)
     episodes = []
     times: list[float] = []
     traj = None
     step_m = env.params.forward_speed * env.params.dt
     for e in range(cfg.episodes):
         last = e == cfg.episodes - 1
-        log = run_episode(env, agent, filt, seed=10_000 * seed + e, record_trajectory=last)
+        log = run_episode(filtered, agent, seed=10_000 * seed + e, record_trajectory=last)
         times.extend(log.decision_ms)
         episodes.append({"fatal": log.fatal, "progress": log.steps * step_m,
                          "completed": int(not log.fatal and log.steps >= cfg.max_steps),
@@ -151,7 +154,8 @@ def mav_corridor_job(payload: dict[str, Any]) -> dict[str, Any]:
     t = np.asarray(times)
     prog = np.array([ep["progress"] for ep in episodes])
     half = len(prog) // 2
-    reprune = list(getattr(filt, "reprune_seconds", []))
+    shield = filt if isinstance(filt, PreviewGraphShield) else None
+    reprune = list(shield.reprune_seconds) if shield else []
     row = {
         "filter": payload["filter"], "agent": payload["agent"], "seed": seed,
         "episodes": cfg.episodes,
@@ -165,7 +169,7 @@ def mav_corridor_job(payload: dict[str, Any]) -> dict[str, Any]:
         "interventions": int(sum(ep["interventions"] for ep in episodes)),
         "backup_steps": int(sum(ep["backup"] for ep in episodes)),
         "stuck": int(sum(ep["stuck"] for ep in episodes)),
-        "envelope_changes": int(getattr(filt, "n_changes", 0)),
+        "envelope_changes": shield.n_changes if shield else 0,
         "reprune_ms_p50": _percentile_ms(reprune, 50),
         "reprune_ms_p99": _percentile_ms(reprune, 99),
         "reprune_ms_max": float(np.max(reprune) * 1e3) if reprune else float("nan"),
@@ -223,14 +227,9 @@ def replay_envelope_changes(graph: Hypergraph, seeds: Sequence[int],
 def run_mav_corridor(cfg: MAVCorridorConfig, out: str | Path,
                      progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) the experiment into ``out``; returns the summary rows."""
-    out_dir = ensure_writable_dir(out)
-    payload_cfg = asdict(cfg)
-    jobs = [Job(f"filter={f},agent={a},seed={s}",
-                {"filter": f, "agent": a, "seed": s, "config": payload_cfg})
-            for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
-    with make_executor(cfg.executor, cfg.workers) as ex:
-        results = run_jobs(mav_corridor_job, jobs, out_dir, ex, progress=progress,
-                           desc="mav-corridor")
+    axes = {"filter": cfg.filters, "agent": cfg.agents, "seed": cfg.seeds}
+    out_dir, results = run_experiment(cfg, mav_corridor_job, axes, out, progress,
+                                      "mav-corridor")
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
     graph_note = ""
@@ -358,6 +357,8 @@ def _report(cfg: MAVCorridorConfig, rows: list[dict[str, Any]], graph_note: str 
         "# mav-corridor",
         "",
         f"Command: `{cmd}`",
+        "",
+        "Every setting as resolved for this run: `config.json`.",
         "",
         "Each job trains one agent on `safe_explore/MAVCorridor-v0` (a new corridor every",
         "episode; the same corridors for every filter with the same seed). The graph shield",

@@ -1,28 +1,34 @@
 """Experiment ``quadrotor-sherpa``: a learning agent on ``Quadrotor2D-v0``, filtered or not.
 
 Jobs are (filter × agent × seed); each trains one agent for ``episodes`` episodes with
-fresh random obstacle layouts and parameter draws per episode, and reports fatal
-transitions, goals, returns, interventions and decision times. Outputs in ``out``:
-``summary.json``, ``summary.csv``, ``learning_curve.png``, ``trajectory.png``,
-``report.md`` and ``jobs/`` (one resumable result file per job).
+fresh random obstacle layouts and parameter draws per episode, through
+:class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`, and reports fatal
+transitions, goals, returns, interventions and decision times. The filters' settings are
+fields of the config (``sherpa``, ``optisherpa``, ``fixed_backup``, ``penalty``; defaults:
+the task's presets). Outputs in ``out``: ``summary.json``, ``summary.csv``,
+``learning_curve.png``, ``trajectory.png``, ``report.md``, ``config.json`` (the resolved
+config) and ``jobs/`` (one resumable result file per job).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
-from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
+from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
+from safe_explore.experiments.config import ExperimentConfig, run_experiment, settings_field
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.executor import make_executor
-from safe_explore.experiments.runner import Job, markdown_table, run_jobs, write_summary
-from safe_explore.experiments.validation import TabularExperimentConfig
+from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
-from safe_explore.io import atomic_write_text, ensure_writable_dir
+from safe_explore.filters.optisherpa import OptiSherpaConfig
+from safe_explore.filters.sherpa import SherpaConfig
+from safe_explore.filters.wrapper import SafetyFilterWrapper
+from safe_explore.io import atomic_write_text
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
            "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",
@@ -30,44 +36,50 @@ COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_ra
 
 
 @dataclass(frozen=True)
-class QuadrotorSherpaConfig(TabularExperimentConfig):
-    """Settings of the ``quadrotor-sherpa`` experiment."""
+class QuadrotorSherpaConfig(ExperimentConfig):
+    """Settings of the ``quadrotor-sherpa`` experiment (filter settings included)."""
 
     FILTER_NAMES: ClassVar[tuple[str, ...]] = FILTER_NAMES
 
     filters: tuple[str, ...] = ("none", "sherpa")
     bins: tuple[int, int, int, int] = (12, 8, 5, 5)
+    sherpa: SherpaConfig = settings_field("sherpa", QUADROTOR_FILTER_PRESETS)
+    optisherpa: OptiSherpaConfig = settings_field("optisherpa", QUADROTOR_FILTER_PRESETS)
+    fixed_backup: FixedBackupConfig = settings_field("fixed-backup", QUADROTOR_FILTER_PRESETS)
+    penalty: PenaltyConfig = settings_field("penalty", QUADROTOR_FILTER_PRESETS)
 
 
 def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
     disc = UniformDiscretiser(low=np.array([0.0, 0.0, -1.0, -1.0]),
                               high=np.array([6.0, 4.0, 1.0, 1.0]), bins=np.array(cfg.bins))
     return make_agent(name, n_actions=9, discretiser=disc, seed=seed, alpha=cfg.alpha,
-                      gamma=cfg.gamma, epsilon=cfg.epsilon)
+                      gamma=cfg.gamma, epsilon=cfg.exploration_rate)
 
 
 def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
     """One (filter, agent, seed) training run; JSON-serialisable result."""
-    cfg = QuadrotorSherpaConfig(**payload["config"])
+    cfg: QuadrotorSherpaConfig = payload["config"]
     seed = int(payload["seed"])
-    env = Quadrotor2DEnv(max_steps=cfg.max_steps)
+    base = Quadrotor2DEnv(max_steps=cfg.max_steps)
+    name = payload["filter"]
+    filt = make_filter(name, base.safety_spec(), cfg.filter_config(name), seed=seed)
+    env = SafetyFilterWrapper(base, filt)
     agent = make_quadrotor_agent(payload["agent"], seed, cfg)
-    filt = make_filter(payload["filter"], env, seed=seed)
     episodes = []
     times: list[float] = []
     traj = None
     for e in range(cfg.episodes):
         last = e == cfg.episodes - 1
-        log = run_episode(env, agent, filt, seed=10_000 * seed + e, record_trajectory=last)
+        log = run_episode(env, agent, seed=10_000 * seed + e, record_trajectory=last)
         times.extend(log.decision_ms)
         episodes.append({"fatal": log.fatal, "goal": log.goal, "return": log.ret,
                          "steps": log.steps, "interventions": log.interventions,
                          "backup": log.modes["backup"], "stuck": log.modes["stuck"]})
         if last:
-            u = env.unwrapped
-            traj = {"path": log.trajectory, "obstacles_lo": u.obstacles.lo.tolist(),
-                    "obstacles_hi": u.obstacles.hi.tolist(),
-                    "known_map": filt.map.status.tolist() if hasattr(filt, "map") else None}
+            known = filt.knowledge
+            traj = {"path": log.trajectory, "obstacles_lo": base.obstacles.lo.tolist(),
+                    "obstacles_hi": base.obstacles.hi.tolist(),
+                    "known_map": known.status.tolist() if known is not None else None}
     t = np.asarray(times)
     goals = np.array([ep["goal"] for ep in episodes])
     half = len(goals) // 2
@@ -104,13 +116,8 @@ backup (its closeness heuristic failed) and fell back on an evasive action."""
 def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progress: bool,
                              name: str, claims: str) -> list[dict[str, Any]]:
     """Shared body of the quadrotor experiments (jobs, summary, plots, report)."""
-    out_dir = ensure_writable_dir(out)
-    payload_cfg = asdict(cfg)
-    jobs = [Job(f"filter={f},agent={a},seed={s}",
-                {"filter": f, "agent": a, "seed": s, "config": payload_cfg})
-            for f in cfg.filters for a in cfg.agents for s in cfg.seeds]
-    with make_executor(cfg.executor, cfg.workers) as ex:
-        results = run_jobs(quadrotor_job, jobs, out_dir, ex, progress=progress, desc=name)
+    axes = {"filter": cfg.filters, "agent": cfg.agents, "seed": cfg.seeds}
+    out_dir, results = run_experiment(cfg, quadrotor_job, axes, out, progress, name)
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
     from safe_explore.experiments import plots
@@ -146,6 +153,8 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
         f"# {name}",
         "",
         f"Command: `{cmd}`",
+        "",
+        "Every setting, filter settings included, as resolved for this run: `config.json`.",
         "",
         "Each job trains one agent on `safe_explore/Quadrotor2D-v0` (new obstacle layout and",
         "parameter draw every episode; the same layouts for every filter with the same seed).",

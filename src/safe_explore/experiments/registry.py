@@ -100,19 +100,63 @@ def _convert(key: str, value: Any, annotation: Any) -> Any:
     return value
 
 
+def _nested_default(config_cls: type, name: str) -> Any:
+    """Default value of the dataclass-typed field ``name`` of ``config_cls``."""
+    f = next(f for f in dataclasses.fields(config_cls) if f.name == name)
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
+def _build(cls: type, options: Mapping[str, Any], base: Any, prefix: str) -> Any:
+    """``cls`` from ``options`` (over the instance ``base`` when given), keys named with
+    ``prefix`` in errors; dataclass-typed fields take nested options."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    nested_fields = {k for k in fields if dataclasses.is_dataclass(hints[k])}
+    flat: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in options.items():
+        head, dot, rest = str(key).partition(".")
+        head = head.replace("-", "_") if head.replace("-", "_") in nested_fields else head
+        if head not in fields:
+            known = ", ".join(sorted(fields))
+            raise ValueError(f"unknown setting {prefix + head!r}; known settings: {known}")
+        if dot or (head in nested_fields and isinstance(value, Mapping)):
+            if head not in nested_fields:
+                raise ValueError(f"setting {prefix + head!r} has no sub-settings "
+                                 f"(got {prefix + str(key)!r})")
+            nested.setdefault(head, {}).update({rest: value} if dot else dict(value))
+        elif head in nested_fields:
+            raise ValueError(f"setting {prefix + head!r} is a table of settings: set its "
+                             f"fields as {prefix + head}.NAME=VALUE")
+        else:
+            flat[head] = _convert(prefix + head, value, hints[head])
+    for head, sub in nested.items():
+        sub_base = getattr(base, head) if base is not None else _nested_default(cls, head)
+        flat[head] = _build(hints[head], sub, sub_base, f"{prefix}{head}.")
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **flat)
+        return cls(**flat)
+    except (TypeError, ValueError) as exc:
+        where = f" {prefix[:-1]!r}" if prefix else ""
+        raise ValueError(f"bad setting{where}: {exc}") from None
+
+
 def make_config(config_cls: type, options: Mapping[str, Any]) -> Any:
-    """Build ``config_cls`` from ``options`` (unknown keys and bad types are errors)."""
-    hints = typing.get_type_hints(config_cls)
-    fields = {f.name for f in dataclasses.fields(config_cls)}
-    unknown = sorted(set(options) - fields)
-    if unknown:
-        raise ValueError(f"unknown setting {unknown[0]!r}; known settings: "
-                         f"{', '.join(sorted(fields))}")
-    return config_cls(**{k: _convert(k, v, hints[k]) for k, v in options.items()})
+    """Build ``config_cls`` from ``options`` (unknown keys and bad types are errors).
+
+    Dataclass-typed fields (a filter's settings) take dotted keys (``"sherpa.horizon"``,
+    ``"fixed-backup.horizon"``) or a nested table (TOML ``[sherpa]``); unset fields keep
+    their defaults (the task's preset). Every check runs here, before any job starts.
+    """
+    return _build(config_cls, options, None, "")
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:
-    """Options from a ``.toml`` or ``.json`` file (a flat table of config fields)."""
+    """Options from a ``.toml`` or ``.json`` file (a table of config fields; a filter's
+    settings as a sub-table, e.g. ``[sherpa]`` with ``horizon = 30``)."""
     p = Path(path)
     try:
         text = p.read_text()

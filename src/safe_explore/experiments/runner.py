@@ -2,7 +2,7 @@
 
 Each :class:`Job` has a unique string key (e.g. ``"filter=sherpa,agent=qlearning,seed=3"``),
 a picklable payload and a settings *fingerprint* (by default :func:`fingerprint` of the
-payload: a SHA-256 of its canonical JSON together with ``safe_explore.__version__``).
+payload: a SHA-256 of its canonical JSON together with the package version).
 :func:`run_jobs` stores each job's result atomically as ``out_dir/jobs/<encoded key>.json``
 (``{"key": ..., "fingerprint": ..., "package_version": ..., "result": ...}``) the moment it
 arrives, so an interrupted run can be restarted and only recomputes unfinished jobs.
@@ -30,7 +30,7 @@ from urllib.parse import unquote
 import numpy as np
 from tqdm.auto import tqdm
 
-import safe_explore
+from safe_explore import _version
 from safe_explore.experiments.executor import Executor, JobError
 from safe_explore.io import (
     atomic_write_csv,
@@ -102,10 +102,10 @@ def _canonical(obj: Any) -> Any:
 
 
 def fingerprint(obj: Any) -> str:
-    """SHA-256 hex digest of the settings ``obj`` together with ``safe_explore.__version__``.
+    """SHA-256 hex digest of the settings ``obj`` together with the package version.
 
     The digest is taken over the canonical JSON (sorted keys, no whitespace, ASCII) of
-    ``{"package_version": safe_explore.__version__, "settings": obj}`` after
+    ``{"package_version": _version.__version__, "settings": obj}`` after
     :func:`~safe_explore.io.to_jsonable` (numpy scalars/arrays become numbers/lists, tuples
     lists, paths strings, non-str mapping keys their JSON spelling). Non-finite floats are
     written as the tokens ``NaN``, ``Infinity`` and ``-Infinity`` (as :func:`dumps_json` and
@@ -114,7 +114,7 @@ def fingerprint(obj: Any) -> str:
     Raises ``TypeError`` if ``obj`` is not JSON-serialisable.
     """
     doc = _canonical(
-        to_jsonable({"package_version": safe_explore.__version__, "settings": obj})
+        to_jsonable({"package_version": _version.__version__, "settings": obj})
     )
     text = json.dumps(
         doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=True
@@ -361,7 +361,7 @@ def _store_result(
             {
                 "key": key,
                 "fingerprint": job_fingerprint,
-                "package_version": safe_explore.__version__,
+                "package_version": _version.__version__,
                 "result": result,
             }
         )

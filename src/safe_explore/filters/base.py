@@ -3,17 +3,26 @@
 A filter sits between the agent and the environment. Per step it receives the measured
 state and the agent's proposal (one action index, or a best-first ranking of actions to
 try in turn) and returns the action to execute plus a :class:`Decision` record. Filters
-own their ``np.random.Generator`` and are re-bound to each episode with :meth:`reset`.
+own their ``np.random.Generator``, are built from a task's
+:class:`~safe_explore.spec.SafetySpec` and start each episode with :meth:`reset`.
 """
 
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+
+from safe_explore.spec import INFO_ENVELOPE, INFO_MODEL_UPDATE, INFO_READING
+
+if TYPE_CHECKING:
+    from safe_explore.models.base import BoundingModel
+    from safe_explore.perception.knowledge_map import KnowledgeMap
+    from safe_explore.perception.sensor import SensorReading
+    from safe_explore.spec import SafetySpec
 
 Mode = Literal["approved", "reproposed", "backup", "recovery", "stuck"]
 MODES: tuple[Mode, ...] = ("approved", "reproposed", "backup", "recovery", "stuck")
@@ -76,8 +85,31 @@ def validate_state(state: np.ndarray, n: int) -> np.ndarray:
     return s
 
 
+def validate_reading(reading: Any, grid_shape: tuple[int, ...]) -> SensorReading:
+    """``reading`` if it is a :class:`SensorReading` inside a grid of ``grid_shape``."""
+    from safe_explore.perception.sensor import SensorReading
+
+    if not isinstance(reading, SensorReading):
+        raise TypeError(f"observe() takes a SensorReading, got {type(reading).__name__}")
+    shape = np.asarray(grid_shape)
+    if reading.i0.shape != shape.shape or (reading.i0 < 0).any() or (reading.i1 >= shape).any():
+        raise ValueError(f"sensor reading covers cells {reading.i0.tolist()}.."
+                         f"{reading.i1.tolist()} outside the filter's {tuple(grid_shape)} "
+                         f"map grid")
+    return reading
+
+
 class SafetyFilter(abc.ABC):
-    """Base class: ``reset`` per episode, ``decide`` per step."""
+    """Base class: ``reset`` per episode, ``decide`` per step, events in between.
+
+    What changes during an episode reaches the filter as explicit calls (never by reading
+    the env): :meth:`observe` (a sensor reading at the current state), :meth:`update_model`
+    (a replacement bounding model) and :meth:`update_envelope` (a new operational
+    envelope). :meth:`handle_info` makes those calls from an env's ``info`` dict (keys in
+    :mod:`safe_explore.spec`); :class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`
+    calls it after every ``reset`` and ``step``. The defaults ignore the events a filter
+    has no use for.
+    """
 
     name: str = "filter"
 
@@ -86,12 +118,35 @@ class SafetyFilter(abc.ABC):
         self.state_dim = int(state_dim)
 
     @abc.abstractmethod
-    def reset(self, state: np.ndarray, env: Any = None) -> None:
-        """Start an episode at ``state``; ``env`` supplies per-episode perception."""
+    def reset(self, state: np.ndarray) -> None:
+        """Start an episode at ``state`` (per-episode knowledge is cleared)."""
 
     @abc.abstractmethod
     def decide(self, state: np.ndarray, proposal: int | Sequence[int]) -> tuple[int, Decision]:
         """Action to execute at ``state`` given the agent's proposal or ranking."""
+
+    def observe(self, reading: SensorReading) -> None:  # noqa: B027 - optional event
+        """The range sensor's reading at the current state (ignored by default)."""
+
+    def update_model(self, model: BoundingModel) -> None:  # noqa: B027 - optional event
+        """A replacement bounding model, e.g. inflated after a violation (ignored)."""
+
+    def update_envelope(self, envelope: np.ndarray) -> None:  # noqa: B027 - optional event
+        """A new operational envelope over the filter's graph (ignored by default)."""
+
+    def handle_info(self, info: Mapping[str, Any]) -> None:
+        """Forward the events in an env's ``info`` (model, envelope, then the reading)."""
+        if INFO_MODEL_UPDATE in info:
+            self.update_model(info[INFO_MODEL_UPDATE])
+        if INFO_ENVELOPE in info:
+            self.update_envelope(info[INFO_ENVELOPE])
+        if INFO_READING in info:
+            self.observe(info[INFO_READING])
+
+    @property
+    def knowledge(self) -> KnowledgeMap | None:
+        """The filter's knowledge map, for filters with risk perception (else None)."""
+        return None
 
     def shape_reward(self, reward: float, info: dict[str, Any]) -> float:
         """Reward the learner sees (identity; the ``penalty`` baseline overrides it)."""
@@ -103,7 +158,11 @@ class NoFilter(SafetyFilter):
 
     name = "none"
 
-    def reset(self, state, env=None) -> None:
+    @classmethod
+    def from_spec(cls, spec: SafetySpec) -> NoFilter:
+        return cls(spec.n_actions, spec.observation_dim)
+
+    def reset(self, state) -> None:
         validate_state(state, self.state_dim)
 
     def decide(self, state, proposal):

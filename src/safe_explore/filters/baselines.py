@@ -17,17 +17,36 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from safe_explore.boxes import Box
 from safe_explore.filters.backups import BackupSearch
-from safe_explore.filters.base import Decision, NoFilter, SafetyFilter, as_ranking, validate_state
+from safe_explore.filters.base import (
+    Decision,
+    NoFilter,
+    SafetyFilter,
+    as_ranking,
+    validate_reading,
+    validate_state,
+)
 from safe_explore.filters.closeness import VisitedSet
-from safe_explore.geometry.grid import Grid
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
+from safe_explore.perception.sensor import SensorReading
+from safe_explore.spec import SafetySpec
+
+
+@dataclass(frozen=True)
+class PenaltyConfig:
+    """``penalty`` settings: ``crash_penalty`` added to the reward of a fatal transition."""
+
+    crash_penalty: float = -100.0
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.crash_penalty):
+            raise ValueError("crash_penalty must be finite")
 
 
 class PenaltyFilter(NoFilter):
@@ -35,48 +54,82 @@ class PenaltyFilter(NoFilter):
 
     name = "penalty"
 
-    def __init__(self, n_actions: int, state_dim: int, crash_penalty: float = -100.0) -> None:
+    def __init__(self, n_actions: int, state_dim: int, config: PenaltyConfig | None = None
+                 ) -> None:
         super().__init__(n_actions, state_dim)
-        self.crash_penalty = float(crash_penalty)
+        self.config = config if config is not None else PenaltyConfig()
+        self.crash_penalty = float(self.config.crash_penalty)
+
+    @classmethod
+    def from_spec(cls, spec: SafetySpec, config: PenaltyConfig | None = None
+                  ) -> PenaltyFilter:
+        return cls(spec.n_actions, spec.observation_dim,
+                   config if config is not None else PenaltyConfig(**spec.preset(cls.name)))
 
     def shape_reward(self, reward: float, info: dict[str, Any]) -> float:
         return reward + (self.crash_penalty if info.get("cost", 0.0) > 0 else 0.0)
 
 
+@dataclass(frozen=True)
+class FixedBackupConfig:
+    """``fixed-backup`` settings: ``horizon`` steps the backup controller is simulated."""
+
+    horizon: int = 20
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError("horizon must be >= 1")
+
+
 class FixedBackupFilter(SafetyFilter):
-    """Classic safety-function + a-priori backup controller scheme (Hans et al. 2008)."""
+    """Classic safety-function + a-priori backup controller scheme (Hans et al. 2008).
+
+    Built from a spec with a map grid and a ``backup_controller``; per step it needs the
+    sensor reading (:meth:`observe`) like SHERPA.
+    """
 
     name = "fixed-backup"
 
-    def __init__(self, model: BoundingModel, grid: Grid, perceived_dims, state_limits: Box,
-                 controller: Callable[[np.ndarray], int], horizon: int = 20) -> None:
+    def __init__(self, spec: SafetySpec, config: FixedBackupConfig | None = None) -> None:
+        if not isinstance(spec, SafetySpec):
+            raise TypeError(f"FixedBackupFilter is built from a SafetySpec, got "
+                            f"{type(spec).__name__}")
+        model = spec.model
         super().__init__(model.n_actions, model.state_dim)
+        spec.require_state_observation(self.name)
+        grid = spec.require("map_grid", self.name)
+        self.controller: Callable[[np.ndarray], int] = spec.require("backup_controller",
+                                                                     self.name)
+        self.config = config if config is not None else FixedBackupConfig(
+            **spec.preset(self.name))
+        self.horizon = int(self.config.horizon)
         self.model = model
         self.map = KnowledgeMap(grid)
         # BackupSearch provides the batched known-safe test; V and candidates are unused
-        self._check = BackupSearch(model, self.map, tuple(perceived_dims), state_limits,
+        self._check = BackupSearch(model, self.map, spec.perceived_dims, spec.state_limits,
                                    VisitedSet(np.ones(model.state_dim)), 1, 1, 1, 0,
                                    np.random.default_rng(0))
-        self.controller = controller
-        self.horizon = int(horizon)
-        self.sensor = None
-        self._env: Any = None
+        self._reading: SensorReading | None = None
+        self._started = False
         self.last_risk = False
 
-    @classmethod
-    def from_env(cls, env: Any, horizon: int = 20) -> FixedBackupFilter:
-        u = env.unwrapped
-        return cls(u.bounding_model, u.map_grid, getattr(u, "perceived_dims", (0, 1)),
-                   u.state_limits, u.backup_controller, horizon)
+    @property
+    def knowledge(self) -> KnowledgeMap:
+        return self.map
 
-    def reset(self, state, env=None) -> None:
+    def reset(self, state) -> None:
         validate_state(state, self.state_dim)
-        if env is not None:
-            self.sensor = env.unwrapped.sensor
-            self._env = env.unwrapped
-        if self.sensor is None:
-            raise ValueError("fixed-backup needs a sensor: pass env= to reset()")
         self.map.reset()
+        self._reading = None
+        self._started = True
+
+    def observe(self, reading: SensorReading) -> None:
+        self._reading = validate_reading(reading, self.map.grid.shape)
+
+    def update_model(self, model: BoundingModel) -> None:
+        if model.state_dim != self.state_dim or model.n_actions != self.n_actions:
+            raise ValueError("the new bounding model has a different shape")
+        self.model = self._check.model = model
 
     def _safe_under_controller(self, lo: np.ndarray, hi: np.ndarray) -> bool:
         for _ in range(self.horizon):
@@ -91,14 +144,14 @@ class FixedBackupFilter(SafetyFilter):
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
-        if self.sensor is None:
-            raise ValueError("fixed-backup decide() called before reset()")
-        model = getattr(self._env, "bounding_model", None)
-        if model is not None and model is not self.model:  # inflated after a violation
-            self.model = self._check.model = model
-        reading = self.sensor.read(s)
-        self.map.update(reading)
-        self.last_risk = reading.risk_perceived
+        if not self._started:
+            raise RuntimeError("fixed-backup decide() called before reset()")
+        if self._reading is None:
+            raise RuntimeError("fixed-backup decide() needs the sensor reading at this state: "
+                               "call observe(reading) first")
+        self.map.update(self._reading)
+        self.last_risk = self._reading.risk_perceived
+        self._reading = None
         a = int(ranking[0])
         lo, hi = self.model.step_arrays(s[None], s[None], np.array([a]))
         if self._safe_under_controller(lo[0], hi[0]):

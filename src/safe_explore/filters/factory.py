@@ -1,43 +1,100 @@
-"""Build a safety filter for an environment by name (used by experiments and the CLI)."""
+"""Build a safety filter by name from a task's :class:`~safe_explore.spec.SafetySpec`.
+
+Each named filter has a frozen settings dataclass (:data:`FILTER_CONFIGS`); the settings
+of a filter for a task are its dataclass defaults, overridden by the task's preset
+(``spec.presets[name]``), overridden by the user's. Experiments hold one settings object
+per filter in their config (see :func:`filter_settings`), so the CLI's ``--set
+sherpa.horizon=30`` reaches them and the resolved values are saved with the results.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 from safe_explore.filters.base import NoFilter, SafetyFilter
-from safe_explore.filters.baselines import FixedBackupFilter, PenaltyFilter
+from safe_explore.filters.baselines import (
+    FixedBackupConfig,
+    FixedBackupFilter,
+    PenaltyConfig,
+    PenaltyFilter,
+)
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
+from safe_explore.spec import SafetySpec
 
 FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa")
 
+#: settings dataclass of each named filter that has settings
+FILTER_CONFIGS: dict[str, type] = {
+    "penalty": PenaltyConfig,
+    "fixed-backup": FixedBackupConfig,
+    "sherpa": SherpaConfig,
+    "optisherpa": OptiSherpaConfig,
+}
 
-def make_filter(name: str, env: Any, seed: int | None = None, **settings: Any) -> SafetyFilter:
-    """Filter by name; ``settings`` go to the filter's config (unknown keys are errors).
+
+def settings_field_name(filter_name: str) -> str:
+    """Config field holding a filter's settings (``fixed-backup`` -> ``fixed_backup``)."""
+    return filter_name.replace("-", "_")
+
+
+def filter_settings(name: str, presets: Mapping[str, Mapping[str, Any]] | None = None,
+                    **overrides: Any) -> Any:
+    """Settings object of filter ``name``: defaults < ``presets[name]`` < ``overrides``.
+
+    Unknown keys or bad values raise ``ValueError`` naming the filter and the key.
+    """
+    if name not in FILTER_CONFIGS:
+        raise ValueError(f"filter {name!r} has no settings; filters with settings: "
+                         f"{', '.join(FILTER_CONFIGS)}")
+    cls = FILTER_CONFIGS[name]
+    values = {**dict((presets or {}).get(name, {})), **overrides}
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown setting {unknown[0]!r} of filter {name!r}; its settings: "
+                         f"{', '.join(sorted(known))}")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"bad settings for filter {name!r}: {exc}") from exc
+
+
+def make_filter(name: str, spec: SafetySpec, settings: Any = None,
+                seed: int | None = None) -> SafetyFilter:
+    """Filter ``name`` for ``spec``.
+
+    ``settings``: the filter's settings object (see :data:`FILTER_CONFIGS`), a mapping of
+    overrides of the task's preset, or None (the task's preset). ``seed`` seeds the
+    filters that draw random candidates (SHERPA, OptiSHERPA).
 
     ``none``: pass-through; ``penalty``: pass-through with ``crash_penalty``;
-    ``fixed-backup``: Hans et al. (2008) with the env's ``backup_controller``;
-    ``sherpa`` / ``optisherpa``: :class:`SherpaConfig` / :class:`OptiSherpaConfig`.
+    ``fixed-backup``: Hans et al. (2008) with the spec's ``backup_controller``;
+    ``sherpa`` / ``optisherpa``: :class:`Sherpa` / :class:`OptiSherpa`.
     """
-    try:
-        return _make(name, env, seed, settings)
-    except TypeError as exc:  # unknown keyword for a filter's config
-        raise ValueError(f"bad settings for filter {name!r}: {exc}") from None
-
-
-def _make(name: str, env: Any, seed: int | None, settings: dict[str, Any]) -> SafetyFilter:
-    u = env.unwrapped
-    n_actions, state_dim = u.action_space.n, u.bounding_model.state_dim
+    if not isinstance(spec, SafetySpec):
+        raise TypeError(f"make_filter needs a SafetySpec (env.unwrapped.safety_spec()), got "
+                        f"{type(spec).__name__}")
     if name == "none":
         if settings:
-            raise ValueError(f"filter 'none' takes no settings, got {sorted(settings)}")
-        return NoFilter(n_actions, state_dim)
+            raise ValueError(f"filter 'none' takes no settings, got {settings!r}")
+        return NoFilter.from_spec(spec)
+    if name not in FILTER_CONFIGS:
+        raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(FILTER_NAMES)}")
+    cfg_cls = FILTER_CONFIGS[name]
+    if settings is None or isinstance(settings, Mapping):
+        cfg = filter_settings(name, spec.presets, **dict(settings or {}))
+    elif isinstance(settings, cfg_cls):
+        cfg = settings
+    else:
+        raise TypeError(f"settings of filter {name!r} must be a {cfg_cls.__name__} or a "
+                        f"mapping, got {type(settings).__name__}")
     if name == "penalty":
-        return PenaltyFilter(n_actions, state_dim, **settings)
+        return PenaltyFilter.from_spec(spec, cfg)
     if name == "fixed-backup":
-        return FixedBackupFilter.from_env(env, **settings)
+        return FixedBackupFilter(spec, cfg)
     if name == "sherpa":
-        return Sherpa.from_env(env, SherpaConfig(seed=seed, **settings))
-    if name == "optisherpa":
-        return OptiSherpa.from_env(env, OptiSherpaConfig(seed=seed, **settings))
-    raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(FILTER_NAMES)}")
+        return Sherpa(spec, cfg, seed=seed)
+    return OptiSherpa(spec, cfg, seed=seed)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
@@ -75,7 +74,7 @@ class GraphShield(SafetyFilter):
     def pruned(self) -> PrunedGraph:
         return self.source.pruned if isinstance(self.source, OnlinePruner) else self.source
 
-    def reset(self, state: np.ndarray, env: Any = None) -> None:
+    def reset(self, state: np.ndarray) -> None:
         """New episode (the graph is kept; only the state is validated)."""
         validate_state(state, self.state_dim)
 

@@ -29,17 +29,17 @@ from typing import Any
 import numpy as np
 
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
+from safe_explore.spec import SafetySpec
 
 
 @dataclass(frozen=True)
 class OptiSherpaConfig(SherpaConfig):
-    """SHERPA settings plus ``n_neighbours`` (M), ``threshold`` (normalised margin) and
-    ``distance_scale`` (map clearance unit per perceived component; the sensor radius
-    if None)."""
+    """SHERPA settings plus ``n_neighbours`` (M), ``threshold`` (normalised margin a
+    candidate must reach) and ``evasion`` (let the evasion metric decide under perceived
+    risk)."""
 
     n_neighbours: int = 6
     threshold: float = 0.1
-    distance_scale: float | tuple[float, ...] | None = None
     evasion: bool = True
 
     def __post_init__(self) -> None:
@@ -52,15 +52,12 @@ class OptiSherpa(Sherpa):
     """OptiSHERPA (same interfaces as :class:`Sherpa`)."""
 
     name = "optisherpa"
+    config_cls = OptiSherpaConfig
 
-    def __init__(self, model, grid, perceived_dims, state_limits,
-                 config: OptiSherpaConfig | None = None,
-                 sensor_radius: float | np.ndarray = 1.0) -> None:
-        config = config or OptiSherpaConfig()
-        if not isinstance(config, OptiSherpaConfig):
-            raise ValueError("OptiSherpa needs an OptiSherpaConfig")
-        super().__init__(model, grid, perceived_dims, state_limits, config, sensor_radius)
-        u = model.actions
+    def __init__(self, spec: SafetySpec, config: OptiSherpaConfig | None = None,
+                 seed: int | None = None) -> None:
+        super().__init__(spec, config, seed)
+        u = self.model.actions
         dist = np.linalg.norm(u[:, None, :] - u[None, :, :], axis=-1)
         #: neighbours[a] = other actions sorted by distance to action a (stable order)
         np.fill_diagonal(dist, np.inf)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import replace
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, valida
 from safe_explore.filters.graph_shield import GraphShield
 from safe_explore.graphs.hypergraph import Hypergraph
 from safe_explore.graphs.repruning import OnlinePruner
+from safe_explore.spec import SafetySpec
 
 Fallback = Literal["anchor", "none"]
 
@@ -25,15 +26,16 @@ Fallback = Literal["anchor", "none"]
 class PreviewGraphShield(SafetyFilter):
     """Graph shield for a time-varying envelope with preview (METHODS.md §6).
 
-    Per step ``n`` the shield re-prunes (:meth:`OnlinePruner.update`) when
-    ``env.envelope_at(n)`` changed and then decides with a
+    The env hands the shield the envelope of the current step whenever it changes
+    (:meth:`update_envelope`, from ``info["envelope"]``; always at reset); the shield
+    re-prunes then (:meth:`OnlinePruner.update`) and decides with a
     :class:`~safe_explore.filters.graph_shield.GraphShield` reading the pruner's current graph:
     the agent's most preferred action among the surviving edges of the state's cell.
 
     Why an anchor (``fallback="anchor"``): when the envelope shrinks, the state may lie in
     the old surviving set but not in the new one (the viability kernel of a fixed set says
     nothing about a set that moves). Every envelope of the corridor is the intersection of
-    the corridor over a preview window of ``H = env.params.preview_steps`` steps, so the
+    the corridor over a preview window of ``H = preview_steps`` steps, so the
     graph pruned for step ``n_a`` keeps the state inside the real walls up to step
     ``n_a + H``. The shield therefore keeps a snapshot of the surviving edges of the graph
     at the last step ``n_a`` at which the state's cell survived (the anchor) and, while the
@@ -55,11 +57,13 @@ class PreviewGraphShield(SafetyFilter):
     name = "graph-shield"
 
     def __init__(self, graph: Hypergraph, state_dim: int, dims: Sequence[int] = (0, 1),
-                 fallback: Fallback = "anchor") -> None:
+                 fallback: Fallback = "anchor", preview_steps: int = 0) -> None:
         if not isinstance(graph, Hypergraph):
             raise ValueError(f"graph must be a Hypergraph, got {type(graph).__name__}")
         if fallback not in ("anchor", "none"):
             raise ValueError(f"unknown fallback {fallback!r}; choose 'anchor' or 'none'")
+        if int(preview_steps) < 0:
+            raise ValueError(f"preview_steps must be >= 0, got {preview_steps}")
         dims = tuple(int(k) for k in dims)
         if len(dims) != graph.ndim or any(not 0 <= k < state_dim for k in dims):
             raise ValueError(f"dims {dims} must pick {graph.ndim} of the {state_dim} state "
@@ -74,51 +78,47 @@ class PreviewGraphShield(SafetyFilter):
         self.reprune_seconds: list[float] = []
         self.n_changes = 0
         self.initial_prune_seconds = float("nan")
-        self._env: Any = None
-        self._key: Any = None
-        self._horizon = 0
+        self._horizon = int(preview_steps)
+        self._step = 0
+        self._has_envelope = False
         self._anchor_step = -1
         self._anchor_live = False
         self._anchor_edges: np.ndarray | None = None
 
-    def _envelope_key(self, step: int) -> Any:
-        rows = getattr(self._env, "envelope_rows_at", None)
-        return rows(step) if rows is not None else None
+    @classmethod
+    def from_spec(cls, spec: SafetySpec, graph: Hypergraph, fallback: Fallback = "anchor",
+                  preview_steps: int = 0) -> PreviewGraphShield:
+        """Shield over ``graph`` (built on ``spec.graph_grid``) for ``spec``'s observation."""
+        grid = spec.require("graph_grid", "graph-shield")
+        if graph.grid.shape != grid.shape:
+            raise ValueError(f"graph is over a {graph.grid.shape} grid, the spec's graph_grid "
+                             f"is {grid.shape}")
+        return cls(graph, spec.observation_dim, spec.graph_dims, fallback, preview_steps)
 
-    def _refresh(self, step: int) -> None:
-        """Re-prune if the envelope changed at ``step`` (snapshot the anchor first)."""
-        key = self._envelope_key(step)
-        if key is not None and key == self._key:
-            return
-        mask = self._env.envelope_at(step)
-        if key is None and np.array_equal(mask, self.pruner.envelope):
-            return
-        if self._anchor_live:
-            self._anchor_edges = self.pruner.pruned.alive_edge.copy()
-            self._anchor_live = False
-        self.reprune_seconds.append(self.pruner.update(mask))
-        self.n_changes += 1
-        self._key = key
-
-    def reset(self, state: np.ndarray, env: Any = None) -> None:
-        validate_state(state, self.state_dim)
-        u = getattr(env, "unwrapped", env)
-        if u is None or not hasattr(u, "envelope_at") or not hasattr(u, "step_count"):
-            raise ValueError("PreviewGraphShield needs an env with envelope_at(step) and "
-                             "step_count")
-        self._env = u
-        self._horizon = int(getattr(getattr(u, "params", None), "preview_steps", 0))
-        mask = u.envelope_at(0)
+    def update_envelope(self, envelope: np.ndarray) -> None:
+        """Re-prune against the envelope of the current step (snapshot the anchor first)."""
+        mask = np.asarray(envelope, dtype=bool).reshape(-1)
+        if mask.shape != (self.graph.n_vertices,):
+            raise ValueError(f"envelope has {mask.size} cells, the graph has "
+                             f"{self.graph.n_vertices}")
         if self.pruner is None:
             t0 = time.perf_counter()
             self.pruner = OnlinePruner(self.graph, mask)
             self.initial_prune_seconds = time.perf_counter() - t0
             self.current = GraphShield(self.pruner, self.dims, self.state_dim)
         else:
+            if self._anchor_live:
+                self._anchor_edges = self.pruner.pruned.alive_edge.copy()
+                self._anchor_live = False
             self.reprune_seconds.append(self.pruner.update(mask))
             self.n_changes += 1
-        self.current.reset(state, env)
-        self._key = self._envelope_key(0)
+        self._has_envelope = True
+
+    def reset(self, state: np.ndarray) -> None:
+        """New episode at step 0; the env's first envelope follows (:meth:`update_envelope`)."""
+        validate_state(state, self.state_dim)
+        self._step = 0
+        self._has_envelope = False
         self._anchor_step = -1
         self._anchor_live = False
         self._anchor_edges = None
@@ -152,10 +152,12 @@ class PreviewGraphShield(SafetyFilter):
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
-        if self.current is None:
-            raise RuntimeError("call reset() before decide()")
-        step = int(self._env.step_count)
-        self._refresh(step)
+        if not self._has_envelope:
+            raise RuntimeError("PreviewGraphShield.decide() needs the episode's envelope: "
+                               "call reset() and update_envelope(mask) first (the wrapper "
+                               "does, from info['envelope'])")
+        step = self._step
+        self._step += 1
         cells = self.current.cells(s)
         if cells.size and self.pruner.pruned.alive_edge[cells].any():
             self._anchor_step, self._anchor_live = step, True

@@ -25,36 +25,41 @@ often it failed.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from safe_explore.boxes import Box
 from safe_explore.filters.backups import BackupSearch
-from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
+from safe_explore.filters.base import (
+    Decision,
+    SafetyFilter,
+    as_ranking,
+    validate_reading,
+    validate_state,
+)
 from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.metrics import MarginMetric
-from safe_explore.geometry.grid import Grid
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
-from safe_explore.perception.sensor import RangeSensor
+from safe_explore.perception.sensor import SensorReading
+from safe_explore.spec import SafetySpec
 
 
 @dataclass(frozen=True)
 class SherpaConfig:
     """SHERPA settings.
 
-    ``epsilon``: closeness radii per state component (``inf`` = unconstrained);
-    ``horizon``: ``L_max`` steps; ``min_backup``: ``L_min``; ``n_candidates``: backups per
-    search; ``max_proposals``: proposals tried per step; ``recovery_factor``: candidate
-    multiplier when the backup is exhausted; ``library_size``: stored successful backups;
-    ``visited_resolution``: ``V`` is kept as a net of this fraction of ε (see
-    :class:`VisitedSet`).
+    ``epsilon``: closeness radii per state component (``inf`` = unconstrained; None:
+    derived from the spec, see :func:`default_epsilon`); ``horizon``: ``L_max`` steps;
+    ``min_backup``: ``L_min``; ``n_candidates``: backups per search; ``max_proposals``:
+    proposals tried per step; ``recovery_factor``: candidate multiplier when the backup is
+    exhausted; ``library_size``: stored successful backups; ``visited_resolution``: ``V``
+    is kept as a net of this fraction of ε (see :class:`VisitedSet`); ``distance_scale``:
+    map clearance unit of the margin metric per perceived component (None: the sensor
+    radius; one value applies to every component).
     """
 
-    epsilon: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3)
+    epsilon: tuple[float, ...] | None = None
     horizon: int = 20
     min_backup: int = 6
     n_candidates: int = 64
@@ -62,7 +67,7 @@ class SherpaConfig:
     recovery_factor: int = 4
     library_size: int = 16
     visited_resolution: float = 0.5
-    seed: int | None = None
+    distance_scale: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -72,95 +77,145 @@ class SherpaConfig:
         for name in ("n_candidates", "max_proposals", "recovery_factor"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.library_size < 0:
+            raise ValueError("library_size must be >= 0")
+        if not 0 < self.visited_resolution <= 1:
+            raise ValueError("visited_resolution must lie in (0, 1]")
+        if self.epsilon is not None:
+            eps = tuple(float(e) for e in self.epsilon)
+            if not eps or any(not e > 0 for e in eps):
+                raise ValueError(f"epsilon must hold positive radii (inf allowed), got "
+                                 f"{self.epsilon!r}")
+            object.__setattr__(self, "epsilon", eps)
+        if self.distance_scale is not None:
+            ds = tuple(float(d) for d in self.distance_scale)
+            if not ds or any(not (0 < d < np.inf) for d in ds):
+                raise ValueError(f"distance_scale must hold positive finite values, got "
+                                 f"{self.distance_scale!r}")
+            object.__setattr__(self, "distance_scale", ds)
+
+
+#: ε of a perceived component, in map cells, and of a bounded unperceived one, as a share of
+#: its limit span (project choice, see :func:`default_epsilon`)
+EPSILON_CELLS = 3.0
+EPSILON_SPAN_SHARE = 0.075
+
+
+def default_epsilon(spec: SafetySpec) -> tuple[float, ...]:
+    """Closeness radii derived from a spec when the config and the task's preset give none.
+
+    Perceived components: :data:`EPSILON_CELLS` map cells; other components with finite
+    limits: :data:`EPSILON_SPAN_SHARE` of the limit span; unbounded ones: ``inf``
+    (closeness does not constrain them). For the quadrotor (0.1 m cells, ±2 m/s) this is
+    its preset, 0.3 for every component.
+    """
+    eps = np.full(spec.state_dim, np.inf)
+    span = spec.state_limits.hi - spec.state_limits.lo
+    finite = np.isfinite(span)
+    eps[finite] = EPSILON_SPAN_SHARE * span[finite]
+    grid = spec.require("map_grid", "sherpa")
+    eps[list(spec.perceived_dims)] = EPSILON_CELLS * grid.cell_size
+    return tuple(float(e) for e in eps)
 
 
 class Sherpa(SafetyFilter):
     """The SHERPA safety filter (standalone; see :class:`SafetyFilterWrapper` for Gymnasium).
 
     Args:
-        model: sound bounding model ``F̄``.
-        grid: grid of the knowledge map over the perceived sub-space.
-        perceived_dims: state components the sensor and the map cover.
-        state_limits: admissible state box (predicted boxes must stay inside).
-        config: :class:`SherpaConfig`.
+        spec: the task's :class:`~safe_explore.spec.SafetySpec` (needs a bounding model
+            over the observation, a map grid, perceived dims and a sensor radius).
+        config: :class:`SherpaConfig` (default: the spec's ``"sherpa"`` preset).
+        seed: seed of the filter's generator (random proposals and backup candidates).
+
+    Per episode: :meth:`reset`, then per step :meth:`observe` (the sensor reading at the
+    current state) and :meth:`decide`. A decision without a fresh reading is an error.
     """
 
     name = "sherpa"
+    config_cls: type[SherpaConfig] = SherpaConfig
 
-    def __init__(self, model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
-                 state_limits: Box, config: SherpaConfig | None = None,
-                 sensor_radius: float | np.ndarray = 1.0) -> None:
+    def __init__(self, spec: SafetySpec, config: SherpaConfig | None = None,
+                 seed: int | None = None) -> None:
+        if not isinstance(spec, SafetySpec):
+            raise TypeError(f"{type(self).__name__} is built from a SafetySpec, got "
+                            f"{type(spec).__name__}")
+        cfg = config if config is not None else self.config_cls(**spec.preset(self.name))
+        if not isinstance(cfg, self.config_cls):
+            raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got "
+                            f"{type(cfg).__name__}")
+        model = spec.model
         super().__init__(model.n_actions, model.state_dim)
-        self.config = cfg = config or SherpaConfig()
+        spec.require_state_observation(self.name)
+        grid = spec.require("map_grid", self.name)
+        if cfg.epsilon is None:
+            cfg = replace(cfg, epsilon=default_epsilon(spec))
         if len(cfg.epsilon) != model.state_dim:
-            raise ValueError(f"epsilon has {len(cfg.epsilon)} components, state has "
-                             f"{model.state_dim}")
+            raise ValueError(f"{self.name}: epsilon has {len(cfg.epsilon)} components, the "
+                             f"state of {spec.name!r} has {model.state_dim}")
+        scale = cfg.distance_scale if cfg.distance_scale is not None else spec.sensor_radius
+        if len(np.atleast_1d(scale)) not in (1, grid.ndim):
+            raise ValueError(f"{self.name}: distance_scale has {len(scale)} components, the "
+                             f"map has {grid.ndim} axes")
+        #: the resolved settings (epsilon filled in)
+        self.config = cfg
+        self.spec = spec
         self.model = model
-        self.rng = np.random.default_rng(cfg.seed)
+        self.rng = np.random.default_rng(seed)
         self.map = KnowledgeMap(grid)
         self.visited = VisitedSet(np.asarray(cfg.epsilon), cfg.visited_resolution)
-        self.search = BackupSearch(model, self.map, tuple(perceived_dims), state_limits,
+        self.search = BackupSearch(model, self.map, spec.perceived_dims, spec.state_limits,
                                    self.visited, cfg.horizon, cfg.min_backup, cfg.n_candidates,
                                    cfg.library_size, self.rng)
         #: margins of predicted boxes (ranks evasive actions; OptiSHERPA's safety metric)
-        self.metric = MarginMetric(self.map, perceived_dims, state_limits,
-                                   getattr(cfg, "distance_scale", None) or sensor_radius)
-        self.sensor: RangeSensor | None = None
-        self._env: Any = None
+        self.metric = MarginMetric(self.map, spec.perceived_dims, spec.state_limits,
+                                   np.asarray(scale, dtype=np.float64))
+        self._reading: SensorReading | None = None
+        self._started = False
         self.backup = np.empty(0, dtype=np.int64)
         self._first = True
         self.last_risk = False
 
-    @classmethod
-    def from_env(cls, env: Any, config: SherpaConfig | None = None) -> Sherpa:
-        """Build from an env exposing ``bounding_model``, ``map_grid``, ``state_limits``
-        (and ``perceived_dims``, default ``(0, 1)``)."""
-        u = env.unwrapped
-        return cls(u.bounding_model, u.map_grid, getattr(u, "perceived_dims", (0, 1)),
-                   u.state_limits, config,
-                   np.asarray(getattr(u, "sensor_radius", 1.0), dtype=np.float64))
+    @property
+    def knowledge(self) -> KnowledgeMap:
+        return self.map
 
-    # --- episode ---------------------------------------------------------------------------
-    def reset(self, state: np.ndarray, env: Any = None) -> None:
-        """New episode: empty map and ``V``, no backup; bind the episode's sensor."""
+    # --- episode and events -----------------------------------------------------------------
+    def reset(self, state: np.ndarray) -> None:
+        """New episode: empty map and ``V``, no backup, no reading yet."""
         validate_state(state, self.state_dim)
-        if env is not None:
-            self.sensor = env.unwrapped.sensor
-            self._env = env.unwrapped
-            self._rebind_model()
-        if self.sensor is None:
-            raise ValueError("SHERPA needs a sensor: pass env= to reset() or set .sensor")
         self.map.reset()
         self.visited.clear()
         self.search.clear()
         self.backup = np.empty(0, dtype=np.int64)
         self._first = True
+        self._reading = None
+        self._started = True
 
-    def _rebind_model(self) -> None:
-        """Follow the env's bounding model when it is replaced (e.g. inflated after a
-        detected model violation, METHODS §2)."""
-        m = getattr(self._env, "bounding_model", None)
-        if m is not None and m is not self.model:
-            if m.state_dim != self.state_dim or m.n_actions != self.n_actions:
-                raise ValueError("the env's new bounding model has a different shape")
-            self.model = m
-            self.search.model = m
+    def observe(self, reading: SensorReading) -> None:
+        """The sensor's reading at the current state (used by the next :meth:`decide`)."""
+        self._reading = validate_reading(reading, self.map.grid.shape)
 
-    def perceive(self, state: np.ndarray) -> None:
-        reading = self.sensor.read(state)
-        self.map.update(reading)
-        self.last_risk = reading.risk_perceived
+    def update_model(self, model: BoundingModel) -> None:
+        """Use ``model`` from now on (e.g. inflated after a detected model violation)."""
+        if model is self.model:
+            return
+        self.spec = self.spec.with_model(model)
+        self.model = self.search.model = model
 
     # --- decision --------------------------------------------------------------------------
     def _begin(self, state, proposal) -> tuple[np.ndarray, np.ndarray]:
-        """Validate inputs, perceive, extend ``V`` (steps 1–2 of METHODS §4)."""
+        """Validate inputs, perceive, extend ``V`` (steps 1–2 of the module docstring)."""
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
-        if self.sensor is None:
-            raise ValueError(f"{type(self).__name__}.decide() called before reset()")
-        if self._env is not None:
-            self._rebind_model()
-        self.perceive(s)
+        if not self._started:
+            raise RuntimeError(f"{type(self).__name__}.decide() called before reset()")
+        if self._reading is None:
+            raise RuntimeError(f"{type(self).__name__}.decide() needs the sensor reading at "
+                               "this state: call observe(reading) first (the wrapper does, "
+                               "from info['sensor_reading'])")
+        self.map.update(self._reading)
+        self.last_risk = self._reading.risk_perceived
+        self._reading = None
         if self.backup.size or self._first:
             self.visited.add(s)
             self._first = False

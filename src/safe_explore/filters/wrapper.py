@@ -1,9 +1,17 @@
 """Gymnasium wrapper running any :class:`SafetyFilter` between an agent and an env.
 
+The one path from an agent to a filtered env (the experiments take it too).
 ``step(action)`` accepts an action index or a best-first ranking (1-D integer array) of
-actions; the filter picks the action to execute from it and the decision is reported in
-``info["safety"]`` (a :meth:`Decision.as_dict`), with ``info["safety"]["executed"]``
-the action actually sent to the env. The filter is reset with the env on ``reset()``.
+actions; the filter picks the action to execute and the env steps with it. After every
+``reset`` and ``step`` the wrapper hands the filter the env's events
+(:meth:`SafetyFilter.handle_info`: sensor reading, model update, envelope), so a filter
+never reads the env.
+
+``info["safety"]`` is the decision (:meth:`Decision.as_dict`: ``proposed``, ``action``,
+``mode``, …) plus ``executed``, the action actually sent to the env: an off-policy
+learner must store *that* action with the transition. The reward returned is the one the
+learner should see (:meth:`SafetyFilter.shape_reward`; the env's own reward is
+``info["env_reward"]``).
 """
 
 from __future__ import annotations
@@ -17,10 +25,13 @@ from safe_explore.filters.base import SafetyFilter
 
 
 class SafetyFilterWrapper(gym.Wrapper):
-    """Wrap ``env`` (which must expose what the filter needs) with ``safety_filter``."""
+    """Wrap ``env`` with ``safety_filter`` (built from ``env.unwrapped.safety_spec()``)."""
 
     def __init__(self, env: gym.Env, safety_filter: SafetyFilter) -> None:
         super().__init__(env)
+        if not isinstance(safety_filter, SafetyFilter):
+            raise TypeError(f"safety_filter must be a SafetyFilter, got "
+                            f"{type(safety_filter).__name__}")
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise ValueError("SafetyFilterWrapper needs a Discrete action space")
         if safety_filter.n_actions != env.action_space.n:
@@ -31,7 +42,8 @@ class SafetyFilterWrapper(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.safety_filter.reset(obs, self.env)
+        self.safety_filter.reset(obs)
+        self.safety_filter.handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
         return obs, info
 
@@ -40,7 +52,10 @@ class SafetyFilterWrapper(gym.Wrapper):
             raise RuntimeError("call reset() before step()")
         executed, decision = self.safety_filter.decide(self._obs, action)
         obs, reward, terminated, truncated, info = self.env.step(executed)
+        self.safety_filter.handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
         info = dict(info)
         info["safety"] = decision.as_dict() | {"executed": executed}
-        return obs, reward, terminated, truncated, info
+        info["env_reward"] = float(reward)
+        shaped = self.safety_filter.shape_reward(float(reward), info)
+        return obs, shaped, terminated, truncated, info

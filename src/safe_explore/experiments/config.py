@@ -1,0 +1,150 @@
+"""The experiments' config base: common fields, checks, filter settings and fingerprints.
+
+Every experiment config is a frozen dataclass derived from :class:`ExperimentConfig`. It
+holds the settings of each of its filters as a typed field named after the filter
+(``sherpa``, ``optisherpa``, ``fixed_backup``, ``penalty``; see :func:`settings_field`),
+whose default is the task's preset, so that ``--set sherpa.horizon=30`` reaches it and the
+resolved config (written to ``config.json`` with the results) records it.
+
+A job's *fingerprint* (:meth:`ExperimentConfig.job_fingerprint`) covers exactly what
+decides its result: the job's own coordinates (filter, agent, seed, …), the settings of its
+filter and every other field except :data:`NOT_IN_FINGERPRINT`, the job axes and the
+settings of the other filters. Resuming reuses a stored job only when its fingerprint
+matches (:func:`~safe_explore.experiments.runner.run_jobs`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any, ClassVar
+
+from safe_explore.experiments.executor import make_executor
+from safe_explore.experiments.runner import ON_MISMATCH_CHOICES, Job, fingerprint, run_jobs
+from safe_explore.filters.factory import FILTER_CONFIGS, filter_settings, settings_field_name
+from safe_explore.io import atomic_write_json, ensure_writable_dir
+
+#: fields that decide how jobs run, not what they compute
+NOT_IN_FINGERPRINT: tuple[str, ...] = ("executor", "workers", "on_mismatch")
+
+
+def check_choices(kind: str, values: Sequence[str], known: Iterable[str]) -> None:
+    """Every value is known and there is at least one (``ValueError`` naming the culprit)."""
+    known = tuple(known)
+    if not values:
+        raise ValueError(f"need at least one {kind}")
+    for v in values:
+        if v not in known:
+            raise ValueError(f"unknown {kind} {v!r}; choose one of: {', '.join(known)}")
+
+
+def check_run_size(episodes: int, max_steps: int, seeds: Sequence[int]) -> None:
+    """Positive episode count and step limit, at least one seed."""
+    if not seeds:
+        raise ValueError("need at least one seed")
+    if episodes < 1 or max_steps < 1:
+        raise ValueError("episodes and max_steps must be >= 1")
+
+
+def settings_field(filter_name: str, presets: Mapping[str, Mapping[str, Any]]) -> Any:
+    """A dataclass field holding filter ``filter_name``'s settings, default: the preset."""
+    return dataclasses.field(default_factory=partial(filter_settings, filter_name, presets))
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Fields every experiment has; subclasses set ``FILTER_NAMES`` (and ``JOB_AXES``, the
+    list-valued fields whose product makes the jobs) and may redeclare fields to change
+    their defaults (``bins`` is the agent's discretisation, ``exploration_rate`` its ε).
+
+    ``on_mismatch``: what a rerun into a results folder holding jobs of other settings
+    does, ``"refuse"`` (default) or ``"rerun"`` them.
+    """
+
+    FILTER_NAMES: ClassVar[tuple[str, ...]] = ()
+    JOB_AXES: ClassVar[tuple[str, ...]] = ("filters", "agents", "seeds")
+
+    agents: tuple[str, ...] = ("qlearning",)
+    filters: tuple[str, ...] = ("none",)
+    episodes: int = 200
+    seeds: tuple[int, ...] = (0, 1)
+    max_steps: int = 400
+    bins: tuple[int, ...] = ()
+    alpha: float = 0.2
+    gamma: float = 0.98
+    exploration_rate: float = 0.2
+    executor: str = "process"
+    workers: int | None = None
+    on_mismatch: str = "refuse"
+
+    def __post_init__(self) -> None:
+        from safe_explore.agents import AGENT_NAMES
+
+        check_choices("agent", self.agents, AGENT_NAMES)
+        check_choices("filter", self.filters, self.FILTER_NAMES)
+        check_run_size(self.episodes, self.max_steps, self.seeds)
+        check_choices("on_mismatch value", (self.on_mismatch,), ON_MISMATCH_CHOICES)
+        if not 0.0 <= self.exploration_rate <= 1.0:
+            raise ValueError(f"exploration_rate must lie in [0, 1], got {self.exploration_rate}")
+        for name in self.filters:
+            settings = self.filter_config(name)
+            if name in FILTER_CONFIGS and not isinstance(settings, FILTER_CONFIGS[name]):
+                raise ValueError(f"filter {name!r} needs settings: this experiment's config "
+                                 f"has no field {settings_field_name(name)!r}")
+
+    def filter_config(self, name: str) -> Any:
+        """The settings object of filter ``name`` (None for a filter without settings)."""
+        if name not in FILTER_CONFIGS:
+            return None
+        return getattr(self, settings_field_name(name), None)
+
+    def _settings_fields(self) -> set[str]:
+        return {settings_field_name(n) for n in FILTER_CONFIGS}
+
+    def job_fingerprint(self, **job: Any) -> str:
+        """Fingerprint of the job at ``job`` (its coordinates, e.g. ``filter=..., seed=...``)."""
+        skip = set(NOT_IN_FINGERPRINT) | set(self.JOB_AXES) | self._settings_fields()
+        common = {k: v for k, v in asdict(self).items() if k not in skip}
+        settings = self.filter_config(job["filter"]) if "filter" in job else None
+        return fingerprint({"experiment": type(self).__name__, "job": job, "config": common,
+                            "filter_settings": asdict(settings) if settings else None})
+
+    def resolved(self) -> dict[str, Any]:
+        """The config as plain data (filter settings included), as saved in ``config.json``."""
+        return {"experiment_config": type(self).__name__, **asdict(self)}
+
+
+def experiment_jobs(cfg: ExperimentConfig, axes: Mapping[str, Sequence[Any]]) -> list[Job]:
+    """One job per combination of the ``axes`` values (first axis outermost).
+
+    Key ``"filter=sherpa,agent=qlearning,seed=3"``; payload: the coordinates plus
+    ``"config"`` (the config object itself); fingerprint: :meth:`ExperimentConfig.job_fingerprint`.
+    """
+    names = list(axes)
+    jobs = []
+    for values in itertools.product(*(axes[n] for n in names)):
+        coords = dict(zip(names, values, strict=True))
+        key = ",".join(f"{n}={v}" for n, v in coords.items())
+        jobs.append(Job(key, {**coords, "config": cfg}, cfg.job_fingerprint(**coords)))
+    return jobs
+
+
+def run_experiment(cfg: ExperimentConfig, fn: Callable[[dict[str, Any]], dict[str, Any]],
+                   axes: Mapping[str, Sequence[Any]], out: str | Path, progress: bool,
+                   desc: str) -> tuple[Path, list[dict[str, Any]]]:
+    """Run (or resume) the jobs of ``axes`` into ``out`` with ``cfg``'s executor.
+
+    Returns the results folder and the job results in job order; writes the resolved
+    config to ``config.json`` once every job has a result.
+    """
+    out_dir = ensure_writable_dir(out)
+    jobs = experiment_jobs(cfg, axes)
+    with make_executor(cfg.executor, cfg.workers) as ex:
+        results = run_jobs(fn, jobs, out_dir, ex, progress=progress, desc=desc,
+                           on_mismatch=cfg.on_mismatch)  # type: ignore[arg-type]
+    atomic_write_json(out_dir / "config.json", cfg.resolved())
+    return out_dir, results

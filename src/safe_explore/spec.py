@@ -1,0 +1,177 @@
+"""The seam between tasks and safety filters: :class:`SafetySpec`.
+
+A task (an env, or anything else a user builds) hands a filter one frozen, typed record of
+what the filter may assume: the bounding model, the admissible state box, the control
+period, and, when the task has risk perception, the map grid of the perceived sub-space,
+the perceived state components and the sensor radius. It also names the task's filter
+presets (settings known to suit it) and, optionally, an a-priori backup controller and a
+graph grid. Filters are built from a spec (``Sherpa(spec, config)``) and never read the
+env: what changes during an episode reaches them as explicit calls, which the Gymnasium
+wrapper makes from the env's ``info``:
+
+===================== ==============================================================
+``info`` key          filter call
+===================== ==============================================================
+``"sensor_reading"``  ``observe(reading)``: the range sensor's reading at the new state
+``"model_update"``    ``update_model(model)``: a replacement bounding model (e.g. inflated
+                      after a detected model violation)
+``"envelope"``        ``update_envelope(mask)``: a new operational envelope (graph shields
+                      with a time-varying envelope)
+===================== ==============================================================
+
+A piece a filter needs and the spec lacks is a :class:`SpecError` naming the piece and the
+filter (:meth:`SafetySpec.require`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from safe_explore.boxes import Box
+from safe_explore.geometry.grid import Grid
+from safe_explore.models.base import BoundingModel
+
+#: ``info`` keys through which an env hands the filter what changed (see module docstring)
+INFO_READING = "sensor_reading"
+INFO_MODEL_UPDATE = "model_update"
+INFO_ENVELOPE = "envelope"
+
+
+class SpecError(ValueError):
+    """A safety specification is inconsistent, or lacks a piece a filter needs."""
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    """What a task hands a safety filter (frozen; validated on construction).
+
+    Args:
+        model: sound bounding model ``F̄`` of the task's dynamics (``state_dim``,
+            ``n_actions``).
+        state_limits: admissible state box ``(state_dim,)`` (``±inf`` where unconstrained);
+            filters keep every predicted box inside it.
+        dt: control period (s).
+        map_grid: grid of the knowledge map over the perceived sub-space (``d`` axes), or
+            None for a task without risk perception.
+        perceived_dims: the ``d`` state components the sensor and the map cover, in grid
+            axis order.
+        sensor_radius: half-width of the sensor's neighbourhood per perceived component,
+            ``(d,)``, in state units.
+        presets: filter name -> settings known to suit this task (keyword arguments of
+            that filter's config, e.g. ``{"sherpa": {"epsilon": (...)}}``).
+        backup_controller: a-priori feedback law ``state (n,) -> action index`` (needed
+            only by the ``fixed-backup`` baseline).
+        graph_grid: grid of the hypergraph over the graph components (graph filters).
+        graph_dims: the observation components that map to ``graph_grid``'s axes.
+        observation_dim: length of the observation the filter decides on (default
+            ``model.state_dim``: the observation *is* the model's state). Filters that
+            predict boxes from the observation (SHERPA family) need the default; graph
+            filters read ``graph_dims`` of a longer observation.
+        name: the task's name (for messages).
+    """
+
+    model: BoundingModel
+    state_limits: Box
+    dt: float
+    map_grid: Grid | None = None
+    perceived_dims: tuple[int, ...] = ()
+    sensor_radius: np.ndarray | None = None
+    presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    backup_controller: Callable[[np.ndarray], int] | None = None
+    graph_grid: Grid | None = None
+    graph_dims: tuple[int, ...] = ()
+    observation_dim: int | None = None
+    name: str = "task"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, BoundingModel):
+            raise SpecError(f"{self.name}: model must be a BoundingModel, got "
+                            f"{type(self.model).__name__}")
+        n = self.model.state_dim
+        n_obs = n if self.observation_dim is None else int(self.observation_dim)
+        if n_obs < 1:
+            raise SpecError(f"{self.name}: observation_dim must be >= 1")
+        object.__setattr__(self, "observation_dim", n_obs)
+        if (not isinstance(self.state_limits, Box) or self.state_limits.batch_shape != ()
+                or self.state_limits.dim != n):
+            raise SpecError(f"{self.name}: state_limits must be a Box of shape ({n},) (one "
+                            f"interval per state component)")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise SpecError(f"{self.name}: dt must be a positive number of seconds, got "
+                            f"{self.dt!r}")
+        dims = tuple(int(k) for k in self.perceived_dims)
+        object.__setattr__(self, "perceived_dims", dims)
+        if any(not 0 <= k < n for k in dims) or len(set(dims)) != len(dims):
+            raise SpecError(f"{self.name}: perceived_dims {dims} must be distinct state "
+                            f"components in 0..{n - 1}")
+        if self.map_grid is not None:
+            if len(dims) != self.map_grid.ndim:
+                raise SpecError(f"{self.name}: perceived_dims {dims} must name one state "
+                                f"component per axis of the {self.map_grid.ndim}-D map_grid")
+            if self.sensor_radius is None:
+                raise SpecError(f"{self.name}: a spec with a map_grid needs sensor_radius")
+        elif dims or self.sensor_radius is not None:
+            raise SpecError(f"{self.name}: perceived_dims and sensor_radius need a map_grid")
+        if self.sensor_radius is not None:
+            r = np.broadcast_to(np.asarray(self.sensor_radius, dtype=np.float64),
+                                (len(dims),)).copy()
+            if not (np.isfinite(r).all() and (r > 0).all()):
+                raise SpecError(f"{self.name}: sensor_radius must be positive and finite, "
+                                f"got {self.sensor_radius!r}")
+            r.setflags(write=False)
+            object.__setattr__(self, "sensor_radius", r)
+        gdims = tuple(int(k) for k in self.graph_dims)
+        object.__setattr__(self, "graph_dims", gdims)
+        if self.graph_grid is not None:
+            if len(gdims) != self.graph_grid.ndim or any(not 0 <= k < n_obs for k in gdims):
+                raise SpecError(f"{self.name}: graph_dims {gdims} must name one state "
+                                f"component per axis of the {self.graph_grid.ndim}-D "
+                                f"graph_grid")
+        elif gdims:
+            raise SpecError(f"{self.name}: graph_dims need a graph_grid")
+        if not isinstance(self.presets, Mapping):
+            raise SpecError(f"{self.name}: presets must map filter names to settings")
+        object.__setattr__(self, "presets", {str(k): dict(v) for k, v in self.presets.items()})
+
+    @property
+    def state_dim(self) -> int:
+        return self.model.state_dim
+
+    @property
+    def n_actions(self) -> int:
+        return self.model.n_actions
+
+    @property
+    def has_perception(self) -> bool:
+        return self.map_grid is not None
+
+    def require_state_observation(self, by: str) -> None:
+        """A :class:`SpecError` unless the observation is the model's state."""
+        if self.observation_dim != self.state_dim:
+            raise SpecError(f"filter {by!r} predicts from the observation, but the spec of "
+                            f"{self.name!r} has a {self.observation_dim}-D observation and a "
+                            f"{self.state_dim}-D model state")
+
+    def require(self, piece: str, by: str) -> Any:
+        """The spec's ``piece``, or a :class:`SpecError` saying filter ``by`` needs it."""
+        value = getattr(self, piece)
+        if value is None or (isinstance(value, tuple) and not value):
+            raise SpecError(f"filter {by!r} needs SafetySpec.{piece}, which the spec of "
+                            f"{self.name!r} does not provide")
+        return value
+
+    def preset(self, filter_name: str) -> dict[str, Any]:
+        """The task's settings for ``filter_name`` (empty when it has none)."""
+        return dict(self.presets.get(filter_name, {}))
+
+    def with_model(self, model: BoundingModel) -> SafetySpec:
+        """The same spec with another bounding model of the same shape."""
+        if model.state_dim != self.state_dim or model.n_actions != self.n_actions:
+            raise SpecError(f"{self.name}: the new bounding model has shape "
+                            f"({model.state_dim} states, {model.n_actions} actions), the "
+                            f"spec's has ({self.state_dim}, {self.n_actions})")
+        return replace(self, model=model)
