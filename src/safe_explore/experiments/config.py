@@ -25,8 +25,14 @@ from typing import Any, ClassVar
 
 from safe_explore.experiments.executor import make_executor
 from safe_explore.experiments.runner import ON_MISMATCH_CHOICES, Job, fingerprint, run_jobs
-from safe_explore.filters.factory import FILTER_CONFIGS, filter_settings, settings_field_name
+from safe_explore.filters.factory import (
+    FILTER_CONFIGS,
+    filter_settings,
+    make_filter,
+    settings_field_name,
+)
 from safe_explore.io import atomic_write_json, ensure_writable_dir
+from safe_explore.spec import SafetySpec
 
 #: fields that decide how jobs run, not what they compute
 NOT_IN_FINGERPRINT: tuple[str, ...] = ("executor", "workers", "on_mismatch")
@@ -102,6 +108,26 @@ class ExperimentConfig:
             return None
         return getattr(self, settings_field_name(name), None)
 
+    def task_spec(self) -> SafetySpec | None:
+        """The task's spec, against which the filter settings are checked before any job
+        starts (None: nothing to check)."""
+        return None
+
+    def check_filters(self) -> None:
+        """Build every filter of the run once from :meth:`task_spec` (``ValueError`` naming
+        the filter, e.g. an ε of the wrong length), so bad settings fail before any job."""
+        spec = self.task_spec()
+        if spec is None:
+            return
+        for name in self.filters:
+            if name not in FILTER_CONFIGS:
+                continue
+            try:
+                make_filter(name, spec, self.filter_config(name), seed=0)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"settings of filter {name!r} do not fit the task: "
+                                 f"{exc}") from exc
+
     def _settings_fields(self) -> set[str]:
         return {settings_field_name(n) for n in FILTER_CONFIGS}
 
@@ -141,6 +167,7 @@ def run_experiment(cfg: ExperimentConfig, fn: Callable[[dict[str, Any]], dict[st
     Returns the results folder and the job results in job order; writes the resolved
     config to ``config.json`` once every job has a result.
     """
+    cfg.check_filters()
     out_dir = ensure_writable_dir(out)
     jobs = experiment_jobs(cfg, axes)
     with make_executor(cfg.executor, cfg.workers) as ex:

@@ -36,6 +36,7 @@ from safe_explore.filters.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.io import atomic_write_text
+from safe_explore.spec import SafetySpec
 
 PLANTS = ("linear", "jsbsim")
 
@@ -78,6 +79,10 @@ class ElevatorConfig(ExperimentConfig):
         check_choices("plant", self.plants, PLANTS)
         if len(self.bins) != 7:
             raise ValueError("bins must have 7 entries (one per observation component)")
+
+    def task_spec(self) -> SafetySpec:
+        """The linear plant's spec (the JSBSim plant's has the same shapes)."""
+        return F16AltitudeEnv(plant="linear", max_steps=self.max_steps).safety_spec()
 
 
 @dataclass

@@ -29,6 +29,7 @@ from safe_explore.filters.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.io import atomic_write_text
+from safe_explore.spec import SafetySpec
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
            "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",
@@ -47,6 +48,9 @@ class QuadrotorSherpaConfig(ExperimentConfig):
     optisherpa: OptiSherpaConfig = settings_field("optisherpa", QUADROTOR_FILTER_PRESETS)
     fixed_backup: FixedBackupConfig = settings_field("fixed-backup", QUADROTOR_FILTER_PRESETS)
     penalty: PenaltyConfig = settings_field("penalty", QUADROTOR_FILTER_PRESETS)
+
+    def task_spec(self) -> SafetySpec:
+        return Quadrotor2DEnv(max_steps=self.max_steps).safety_spec()
 
 
 def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
