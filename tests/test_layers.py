@@ -39,6 +39,7 @@ PKG = "safe_explore"
 
 #: module (or package prefix) -> layer; a module's layer is its longest matching prefix
 LAYERS: dict[str, int] = {
+    "safe_explore._version": 0,
     "safe_explore.interval": 0,
     "safe_explore.boxes": 0,
     "safe_explore.geometry": 0,
@@ -63,6 +64,11 @@ LOW_LAYER_IMPORTS = ["safe_explore", "safe_explore.boxes", "safe_explore.interva
                      "safe_explore.geometry", "safe_explore.geometry.tiling", "safe_explore.io",
                      "safe_explore.models", "safe_explore.perception", "safe_explore.graphs"]
 FORBIDDEN = ("gymnasium", "scipy")
+#: numba's own ``__init__`` imports bare ``scipy`` (and these private helpers) to check its
+#: version whenever SciPy is installed; what must never load is a SciPy *subpackage*
+#: (optimize, ndimage, linalg, ...), which only the layers using them may pull in
+ALLOWED = ("scipy", "scipy.version", "scipy.__config__")
+ALLOWED_PREFIX = "scipy._"
 ENV_ID = "safe_explore/Quadrotor2D-v0"
 
 Graph = Mapping[str, Iterable[str]]
@@ -349,7 +355,8 @@ def test_low_layers_do_not_load_gymnasium_or_scipy():
     code = (f"import importlib, json, sys\n"
             f"for m in {LOW_LAYER_IMPORTS!r}:\n"
             f"    importlib.import_module(m)\n"
-            f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {FORBIDDEN!r})\n"
+            f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {FORBIDDEN!r}\n"
+            f"             and m not in {ALLOWED!r} and not m.startswith({ALLOWED_PREFIX!r}))\n"
             f"print(json.dumps({{'file': sys.modules['safe_explore'].__file__, 'bad': bad}}))\n")
     proc = _python(code)
     assert proc.returncode == 0, f"importing the low layers failed:\n{proc.stderr[-3000:]}"
