@@ -174,3 +174,17 @@ def test_one_name_for_the_exploration_rate():
         assert "exploration_rate" in names
         assert not names & {"epsilon", "epsilon_agent"}, exp.name
     assert MAVCorridorConfig().exploration_rate == 0.2
+
+
+def test_make_filter_keeps_the_original_error():
+    from safe_explore.envs import Quadrotor2DEnv
+    from safe_explore.filters import make_filter
+
+    spec = Quadrotor2DEnv().safety_spec()
+    with pytest.raises(ValueError, match="unknown setting 'horizn' of filter 'sherpa'"):
+        make_filter("sherpa", spec, {"horizn": 3})
+    with pytest.raises(ValueError, match="bad settings for filter 'sherpa'") as err:
+        make_filter("sherpa", spec, {"horizon": "thirty"})
+    assert isinstance(err.value.__cause__, TypeError)  # chained, not hidden
+    with pytest.raises(TypeError, match="needs a SafetySpec"):
+        make_filter("sherpa", Quadrotor2DEnv())
