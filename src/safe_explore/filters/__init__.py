@@ -2,9 +2,14 @@
 
 from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import MODES, Decision, NoFilter, SafetyFilter
-from safe_explore.filters.baselines import FixedBackupFilter, PenaltyFilter
+from safe_explore.filters.baselines import (
+    FixedBackupConfig,
+    FixedBackupFilter,
+    PenaltyConfig,
+    PenaltyFilter,
+)
 from safe_explore.filters.closeness import VisitedSet
-from safe_explore.filters.factory import FILTER_NAMES, make_filter
+from safe_explore.filters.factory import FILTER_CONFIGS, FILTER_NAMES, filter_settings, make_filter
 from safe_explore.filters.graph_shield import GraphShield
 from safe_explore.filters.metrics import MarginMetric
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
@@ -13,6 +18,10 @@ from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 __all__ = [
+    "FILTER_CONFIGS",
+    "FixedBackupConfig",
+    "PenaltyConfig",
+    "filter_settings",
     "BackupSearch",
     "Decision",
     "FILTER_NAMES",
