@@ -16,11 +16,8 @@ from safe_explore.envs.mav_corridor import (
     mav_true_step,
 )
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.mav_corridor import (
-    MAVCorridorConfig,
-    PreviewGraphShield,
-    run_mav_corridor,
-)
+from safe_explore.experiments.mav_corridor import MAVCorridorConfig, run_mav_corridor
+from safe_explore.filters import PreviewGraphShield, SafetyFilterWrapper
 from safe_explore.graphs import check_pruned_graph, generate_hypergraph, prune
 from safe_explore.models import check_bounding_model
 
@@ -32,6 +29,12 @@ TIMING = {"reprune_ms_p50", "reprune_ms_p99", "reprune_ms_max", "decision_ms_p50
 def graph():
     env = MAVCorridorEnv()
     return generate_hypergraph(env.bounding_model, env.graph_grid)
+
+
+def make_shield(env, graph, fallback="anchor"):
+    """The experiment's shield for ``env``: from its spec, with its preview window."""
+    return PreviewGraphShield.from_spec(env.safety_spec(), graph, fallback,
+                                        preview_steps=env.params.preview_steps)
 
 
 # --- environment ----------------------------------------------------------------------------
@@ -183,11 +186,15 @@ def test_render_rgb_array():
 def test_online_pruning_along_a_corridor_matches_scratch_and_passes_the_checker(graph):
     env = MAVCorridorEnv()
     env.reset(seed=5)
-    shield = PreviewGraphShield(graph, 4)
-    obs, _ = env.reset(seed=5)
-    shield.reset(obs, env)
+    shield = PreviewGraphShield(graph, 4, preview_steps=env.params.preview_steps)
+    obs, info = env.reset(seed=5)
+    shield.reset(obs)
+    shield.handle_info(info)  # the reset's envelope: the first, from-scratch pruning
+    key = env.envelope_rows_at(0)
     for n in range(0, 120, 3):
-        env.step_count = n  # only the envelope is read
+        if env.envelope_rows_at(n) != key:  # the envelope of step n, fed when it changed
+            key = env.envelope_rows_at(n)
+            shield.update_envelope(env.envelope_at(n))
         shield.decide(obs, 2)
     assert shield.n_changes > 5
     live = shield.pruner.pruned
@@ -199,12 +206,13 @@ def test_online_pruning_along_a_corridor_matches_scratch_and_passes_the_checker(
 
 def test_shield_keeps_a_random_agent_inside_and_uses_its_anchor(graph):
     env = MAVCorridorEnv()
-    shield = PreviewGraphShield(graph, 4)
+    shield = make_shield(env, graph)
+    filtered = SafetyFilterWrapper(env, shield)
     agent = make_agent("random", n_actions=5, discretiser=None, seed=0)
     modes = {"backup": 0, "stuck": 0}
     fatal = 0
     for e in range(6):
-        log = run_episode(env, agent, shield, seed=e, learn=False)
+        log = run_episode(filtered, agent, seed=e, learn=False)
         fatal += log.fatal
         for k in modes:
             modes[k] += log.modes[k]
@@ -218,9 +226,65 @@ def test_shield_rejects_bad_setup(graph):
         PreviewGraphShield(graph, 4, fallback="pray")
     with pytest.raises(ValueError, match="dims"):
         PreviewGraphShield(graph, 4, dims=(0, 7))
+    with pytest.raises(ValueError, match="preview_steps"):
+        PreviewGraphShield(graph, 4, preview_steps=-1)
     shield = PreviewGraphShield(graph, 4)
-    with pytest.raises(ValueError, match="envelope_at"):
-        shield.reset(np.zeros(4), env=object())
+    shield.reset(np.zeros(4))
+    with pytest.raises(RuntimeError, match="needs the episode's envelope"):
+        shield.decide(np.zeros(4), 2)  # no envelope was fed
+    with pytest.raises(ValueError, match="envelope has 3 cells"):
+        shield.update_envelope(np.ones(3, dtype=bool))
+    small = MAVCorridorEnv(CorridorParams(cell_size=(0.05, 0.1)))
+    with pytest.raises(ValueError, match="graph_grid"):
+        PreviewGraphShield.from_spec(small.safety_spec(), graph)
+
+
+def test_env_reports_envelope_changes_and_the_wrapper_feeds_every_one(graph):
+    """``info["envelope"]``: at reset and exactly on the steps whose row range changed;
+    the shield behind the wrapper re-prunes once per such event (the very first builds
+    its pruner from scratch instead)."""
+    env = MAVCorridorEnv(max_steps=120)
+    events = []  # envelope events per episode, reset included
+    for seed in (0, 1):
+        obs, info = env.reset(seed=seed)
+        assert "envelope" in info
+        np.testing.assert_array_equal(info["envelope"], env.envelope_at(0))
+        n_events, key = 1, env.envelope_rows_at(0)
+        rng = np.random.default_rng(seed)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(int(rng.integers(5)))
+            rows = env.envelope_rows_at(env.step_count)
+            assert ("envelope" in info) == (rows != key), env.step_count
+            if rows != key:
+                np.testing.assert_array_equal(info["envelope"], env.envelope_at(env.step_count))
+                n_events += 1
+            key = rows
+            done = term or trunc
+        events.append(n_events)
+    assert min(events) > 5
+
+    shield = make_shield(env, graph)
+    filtered = SafetyFilterWrapper(env, shield)
+    agent = make_agent("random", n_actions=5, discretiser=None, seed=0)
+    for episode, seed in enumerate((0, 1, 2)):
+        before = shield.n_changes
+        obs, info = filtered.reset(seed=seed)
+        # the first envelope builds the pruner; a later episode's reset re-prunes once
+        assert shield.n_changes == before + (episode > 0)
+        n_events = 1
+        done = False
+        while not done:
+            obs, _, term, trunc, info = filtered.step(agent.rank_actions(obs))
+            assert info["cost"] == 0.0
+            n_events += "envelope" in info
+            # every event re-prunes at once, against the envelope of the env's step
+            assert shield.n_changes - before == n_events - (episode == 0)
+            np.testing.assert_array_equal(shield.pruner.envelope,
+                                          env.envelope_at(env.step_count))
+            done = term or trunc
+        assert n_events > 5
+    assert len(shield.reprune_seconds) == shield.n_changes
 
 
 # --- experiment -----------------------------------------------------------------------------
@@ -298,9 +362,9 @@ def test_replay_repeats_the_shields_updates(graph):
 
     rec = replay_envelope_changes(graph, [0], max_steps=100)
     env = MAVCorridorEnv(max_steps=100)
-    shield = PreviewGraphShield(graph, 4)
+    shield = make_shield(env, graph)
     agent = make_agent("random", n_actions=5, discretiser=None, seed=0)
-    run_episode(env, agent, shield, seed=0, learn=False)
+    run_episode(SafetyFilterWrapper(env, shield), agent, seed=0, learn=False)
     assert rec["seconds"].size == shield.n_changes > 0
     assert (rec["left"] + rec["joined"] > 0).all()
 
