@@ -241,8 +241,9 @@ def test_shield_rejects_bad_setup(graph):
 
 def test_env_reports_envelope_changes_and_the_wrapper_feeds_every_one(graph):
     """``info["envelope"]``: at reset and exactly on the steps whose row range changed;
-    the shield behind the wrapper re-prunes once per such event (the very first builds
-    its pruner from scratch instead)."""
+    the shield behind the wrapper re-prunes once per such event, at its next decision (the
+    very first builds its pruner from scratch instead; one arriving with the last step of
+    an episode is dropped at the next reset)."""
     env = MAVCorridorEnv(max_steps=120)
     events = []  # envelope events per episode, reset included
     for seed in (0, 1):
@@ -270,18 +271,18 @@ def test_env_reports_envelope_changes_and_the_wrapper_feeds_every_one(graph):
     for episode, seed in enumerate((0, 1, 2)):
         before = shield.n_changes
         obs, info = filtered.reset(seed=seed)
-        # the first envelope builds the pruner; a later episode's reset re-prunes once
-        assert shield.n_changes == before + (episode > 0)
+        assert shield.n_changes == before  # applied at the first decision, not at once
         n_events = 1
         done = False
         while not done:
+            decided_at = env.step_count
             obs, _, term, trunc, info = filtered.step(agent.rank_actions(obs))
             assert info["cost"] == 0.0
-            n_events += "envelope" in info
-            # every event re-prunes at once, against the envelope of the env's step
+            # every event so far was applied at this decision (the very first one builds
+            # the pruner instead of re-pruning), against the envelope of the decision step
             assert shield.n_changes - before == n_events - (episode == 0)
-            np.testing.assert_array_equal(shield.pruner.envelope,
-                                          env.envelope_at(env.step_count))
+            np.testing.assert_array_equal(shield.pruner.envelope, env.envelope_at(decided_at))
+            n_events += "envelope" in info
             done = term or trunc
         assert n_events > 5
     assert len(shield.reprune_seconds) == shield.n_changes

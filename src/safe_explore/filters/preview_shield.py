@@ -80,7 +80,8 @@ class PreviewGraphShield(SafetyFilter):
         self.initial_prune_seconds = float("nan")
         self._horizon = int(preview_steps)
         self._step = 0
-        self._has_envelope = False
+        self._pending: np.ndarray | None = None  # envelope to re-prune against
+        self._awaiting = True  # no envelope yet this episode
         self._anchor_step = -1
         self._anchor_live = False
         self._anchor_edges: np.ndarray | None = None
@@ -96,29 +97,37 @@ class PreviewGraphShield(SafetyFilter):
         return cls(graph, spec.observation_dim, spec.graph_dims, fallback, preview_steps)
 
     def update_envelope(self, envelope: np.ndarray) -> None:
-        """Re-prune against the envelope of the current step (snapshot the anchor first)."""
+        """The envelope of the current step; the shield re-prunes against it at its next
+        :meth:`decide` (so an envelope that arrives with the episode's last step costs
+        nothing, and the decision time includes the re-pruning it needs)."""
         mask = np.asarray(envelope, dtype=bool).reshape(-1)
         if mask.shape != (self.graph.n_vertices,):
             raise ValueError(f"envelope has {mask.size} cells, the graph has "
                              f"{self.graph.n_vertices}")
+        self._pending = mask
+        self._awaiting = False
+
+    def _apply_envelope(self) -> None:
+        """Re-prune against the pending envelope (snapshot the anchor first)."""
+        mask, self._pending = self._pending, None
         if self.pruner is None:
             t0 = time.perf_counter()
             self.pruner = OnlinePruner(self.graph, mask)
             self.initial_prune_seconds = time.perf_counter() - t0
             self.current = GraphShield(self.pruner, self.dims, self.state_dim)
-        else:
-            if self._anchor_live:
-                self._anchor_edges = self.pruner.pruned.alive_edge.copy()
-                self._anchor_live = False
-            self.reprune_seconds.append(self.pruner.update(mask))
-            self.n_changes += 1
-        self._has_envelope = True
+            return
+        if self._anchor_live:
+            self._anchor_edges = self.pruner.pruned.alive_edge.copy()
+            self._anchor_live = False
+        self.reprune_seconds.append(self.pruner.update(mask))
+        self.n_changes += 1
 
     def reset(self, state: np.ndarray) -> None:
         """New episode at step 0; the env's first envelope follows (:meth:`update_envelope`)."""
         validate_state(state, self.state_dim)
         self._step = 0
-        self._has_envelope = False
+        self._pending = None  # an envelope left from the last episode's final step
+        self._awaiting = True
         self._anchor_step = -1
         self._anchor_live = False
         self._anchor_edges = None
@@ -152,10 +161,12 @@ class PreviewGraphShield(SafetyFilter):
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
-        if not self._has_envelope:
+        if self._awaiting:
             raise RuntimeError("PreviewGraphShield.decide() needs the episode's envelope: "
                                "call reset() and update_envelope(mask) first (the wrapper "
                                "does, from info['envelope'])")
+        if self._pending is not None:
+            self._apply_envelope()
         step = self._step
         self._step += 1
         cells = self.current.cells(s)
