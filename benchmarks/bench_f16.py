@@ -130,26 +130,30 @@ def bench_jsbsim(n_steps: int) -> dict[str, Any] | None:
 def bench_filters(episodes: int) -> dict[str, Any]:
     """SHERPA and OptiSHERPA decision time on the linear plant (random proposals).
 
-    Settings from ``elevator_optisherpa.F16_FILTER_SETTINGS``; OptiSHERPA evaluates 8
-    candidates (proposal, 6 neighbours, backup action) × 64 backups × horizon 20. Episode 0
-    is a warm-up (Numba compilation) and is not timed.
+    Settings: the F-16 presets (``safe_explore.envs.f16.F16_FILTER_PRESETS``, carried by
+    ``env.safety_spec()``); OptiSHERPA evaluates 8 candidates (proposal, 6 neighbours,
+    backup action) × 64 backups × horizon 20. The filter is driven standalone: ``reset`` and
+    ``handle_info`` after each env reset, ``decide`` then ``handle_info`` per step (the
+    sensor reading reaches it through ``info``). Episode 0 is a warm-up (Numba
+    compilation) and is not timed.
     """
-    from safe_explore.experiments.elevator_optisherpa import F16_FILTER_SETTINGS
     from safe_explore.filters import make_filter
 
     out: dict[str, Any] = {}
     for name in ("sherpa", "optisherpa"):
         env = F16AltitudeEnv()
-        f = make_filter(name, env, seed=0, **F16_FILTER_SETTINGS[name])
+        f = make_filter(name, env.safety_spec(), seed=0)
         rng = np.random.default_rng(0)
         times, fatal = [], 0
         for ep in range(episodes + 1):
-            obs, _ = env.reset(seed=ep)
-            f.reset(obs, env)
+            obs, info = env.reset(seed=ep)
+            f.reset(obs)
+            f.handle_info(info)
             done = False
             while not done:
                 a, rec = f.decide(obs, rng.permutation(env.action_space.n))
                 obs, _, term, trunc, info = env.step(a)
+                f.handle_info(info)
                 fatal += int(info["cost"] > 0)
                 if ep:
                     times.append(rec.decision_ms)

@@ -6,19 +6,19 @@ import pytest
 from safe_explore.agents import RandomAgent
 from safe_explore.envs import F16AltitudeEnv
 from safe_explore.experiments.elevator_optisherpa import (
-    F16_FILTER_SETTINGS,
     ElevatorConfig,
     run_elevator_optisherpa,
 )
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.filters import make_filter
+from safe_explore.filters import SafetyFilterWrapper, make_filter
 
 
 def _fatal(name, episodes, seed=0, plant="linear"):
-    env = F16AltitudeEnv(plant=plant)
-    agent = RandomAgent(env.action_space.n, seed=seed)
-    f = make_filter(name, env, seed=seed, **F16_FILTER_SETTINGS.get(name, {}))
-    return sum(run_episode(env, agent, f, seed=1000 * seed + e).fatal for e in range(episodes))
+    base = F16AltitudeEnv(plant=plant)
+    agent = RandomAgent(base.action_space.n, seed=seed)
+    # settings None: the F-16 presets (F16_FILTER_PRESETS) carried by the env's spec
+    env = SafetyFilterWrapper(base, make_filter(name, base.safety_spec(), seed=seed))
+    return sum(run_episode(env, agent, seed=1000 * seed + e).fatal for e in range(episodes))
 
 
 def test_optisherpa_keeps_the_f16_inside_its_envelope_where_unfiltered_crashes():
@@ -66,14 +66,16 @@ def test_bad_plant_is_named():
 
 def test_filter_follows_an_inflated_model():
     env = F16AltitudeEnv()
-    obs, _ = env.reset(seed=0)
-    f = make_filter("sherpa", env, seed=0, **F16_FILTER_SETTINGS["sherpa"])
-    f.reset(obs, env)
+    obs, info = env.reset(seed=0)
+    f = make_filter("sherpa", env.safety_spec(), seed=0)
+    f.reset(obs)
+    f.handle_info(info)
     m = env.bounding_model
     from safe_explore.models import LinearIntervalModel
 
     wider = LinearIntervalModel(m.A_lo, m.A_hi, m.B_lo, m.B_hi, m.c_lo - 1.0, m.c_hi + 1.0,
                                 m.actions, m.dt)
-    env.bounding_model = wider
+    # the event an env's monitor emits after inflating its model (info["model_update"])
+    f.handle_info({"model_update": wider})
     f.decide(obs, np.arange(7))
     assert f.model is wider and f.search.model is wider

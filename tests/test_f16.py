@@ -28,6 +28,7 @@ from safe_explore.envs.f16_model import (
     load_identified_model,
     sampled_hull,
 )
+from safe_explore.filters import SafetyFilterWrapper, Sherpa
 from safe_explore.models import LinearIntervalModel, check_bounding_model
 from safe_explore.models.identification import containment_excess, identify_interval_model
 from safe_explore.models.monitor import ModelViolationError, ModelViolationMonitor
@@ -342,3 +343,55 @@ def test_env_monitor_reports_in_info():
         if term or trunc:
             break
     assert e.monitor.n_violations == 0 and e.monitor.n_checked > 0
+
+
+
+HOLD_FIRST = np.array([3, 2, 4, 1, 5, 0, 6])  # ranking: hold the elevator, then small rates
+
+
+def test_model_violation_reaches_the_filter_as_model_update():
+    """Monitored linear plant, SHERPA through the wrapper. With the sound model no step says
+    ``"model_update"``; with a too-tight model (no room for the gust) the monitor flags and
+    inflates it, that step's ``info["model_update"]`` carries the inflated model and the
+    wrapper re-binds the filter to it."""
+
+    def filtered(bounding_model=None):
+        base = F16AltitudeEnv(monitor=True, bounding_model=bounding_model)
+        filt = Sherpa(base.safety_spec(), seed=0)
+        return SafetyFilterWrapper(base, filt), filt
+
+    # no violation: no event, the filter keeps the env's (unchanged) model
+    env, filt = filtered()
+    sound = env.unwrapped.bounding_model
+    _, info = env.reset(seed=0)
+    assert "model_update" not in info
+    for _ in range(100):
+        _, _, term, trunc, info = env.step(HOLD_FIRST)
+        assert info["model_violation"] is False and "model_update" not in info
+        if term or trunc:
+            break
+    assert env.unwrapped.monitor.n_violations == 0 and env.unwrapped.monitor.n_checked > 0
+    assert filt.model is sound and env.unwrapped.bounding_model is sound
+
+    # a deliberately too-tight model: violations reach the filter as model updates
+    mid = 0.5 * (sound.c_lo + sound.c_hi)  # the affine term without the gust's width
+    tight = LinearIntervalModel(sound.A_lo, sound.A_hi, sound.B_lo, sound.B_hi, mid, mid,
+                                sound.actions, sound.dt)
+    env, filt = filtered(tight)
+    _, info = env.reset(seed=0)
+    assert "model_update" not in info and filt.model is tight
+    updates = 0
+    for _ in range(100):
+        _, _, term, trunc, info = env.step(HOLD_FIRST)
+        if "model_update" in info:
+            updates += 1
+            assert info["model_violation"] is True
+            assert info["model_update"] is env.unwrapped.bounding_model
+        else:
+            assert info["model_violation"] is False
+        assert filt.model is env.unwrapped.bounding_model  # re-bound at the same step
+        if term or trunc:
+            break
+    assert updates > 0 and updates == env.unwrapped.monitor.n_inflations
+    assert filt.model is env.unwrapped.bounding_model and filt.model is not tight
+    assert filt.search.model is filt.model
