@@ -76,3 +76,16 @@ def test_sensor_reads_only_cells_wholly_inside_and_map_never_downgrades():
     assert km.status[5, 5] == FATAL and km.status[4, 4] == FREE
     with pytest.raises(ValueError, match="fatal_cells has shape"):
         RangeSensor(g, np.zeros((3, 3), bool), 1.0, (0, 1))
+
+
+def test_reading_is_cut_on_first_access_from_its_own_episode_and_compares_by_value():
+    env = Quadrotor2DEnv()
+    _, info = env.reset(seed=3)
+    deferred = info["sensor_reading"]
+    eager = env.sensor.read(env.state)
+    _ = eager.fatal  # resolve now
+    env.reset(seed=4)  # a new layout (and a new sensor) before the first reading is read
+    assert deferred == eager  # still the reading of the episode it was taken in
+    assert deferred != env.sensor.read(np.array([3.0, 2.0, 0.0, 0.0]))
+    explicit = type(eager)(eager.i0, eager.i1, eager.fatal)
+    assert explicit == eager and explicit.risk_perceived == eager.risk_perceived

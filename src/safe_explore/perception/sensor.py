@@ -12,7 +12,6 @@ mark more); so a cell reported free holds no fatal point.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,13 +19,51 @@ from safe_explore.boxes import Box
 from safe_explore.geometry.grid import Grid
 
 
-@dataclass(frozen=True)
 class SensorReading:
-    """Observed block of cells: inclusive ranges ``i0..i1`` and its fatal mask."""
+    """Observed block of cells: inclusive index ranges ``i0..i1`` ``(d,)`` and its fatal
+    mask ``fatal`` (bool, shape ``i1 - i0 + 1``; empty when no cell is wholly in view).
 
-    i0: np.ndarray
-    i1: np.ndarray
-    fatal: np.ndarray  # bool, shape (i1 - i0 + 1)
+    Read-only. :meth:`RangeSensor.read` returns a reading whose block is cut from the
+    sensor's mask on first access (an env can put a reading in every ``info`` at almost no
+    cost when nobody looks at it); the mask it cuts from is the one of the sensor that read
+    it, so a reading stays true to the episode it was taken in.
+    """
+
+    __slots__ = ("_fatal", "_i0", "_i1", "_position", "_sensor")
+
+    def __init__(self, i0: np.ndarray, i1: np.ndarray, fatal: np.ndarray) -> None:
+        self._i0 = np.asarray(i0, dtype=np.int64)
+        self._i1 = np.asarray(i1, dtype=np.int64)
+        self._fatal = np.asarray(fatal, dtype=bool)
+        self._sensor: RangeSensor | None = None
+        self._position: np.ndarray | None = None
+
+    @classmethod
+    def _deferred(cls, sensor: RangeSensor, position: np.ndarray) -> SensorReading:
+        r = cls.__new__(cls)
+        r._sensor, r._position = sensor, position
+        r._i0 = r._i1 = r._fatal = None
+        return r
+
+    def _resolve(self) -> None:
+        if self._sensor is not None:
+            self._i0, self._i1, self._fatal = self._sensor._block(self._position)
+            self._sensor = self._position = None
+
+    @property
+    def i0(self) -> np.ndarray:
+        self._resolve()
+        return self._i0
+
+    @property
+    def i1(self) -> np.ndarray:
+        self._resolve()
+        return self._i1
+
+    @property
+    def fatal(self) -> np.ndarray:
+        self._resolve()
+        return self._fatal
 
     @property
     def slices(self) -> tuple[slice, ...]:
@@ -36,6 +73,18 @@ class SensorReading:
     def risk_perceived(self) -> bool:
         """``R(s) ≠ ∅``: some fatal cell is in view."""
         return bool(self.fatal.any())
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SensorReading):
+            return NotImplemented
+        return (np.array_equal(self.i0, other.i0) and np.array_equal(self.i1, other.i1)
+                and np.array_equal(self.fatal, other.fatal))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return (f"SensorReading(i0={self.i0.tolist()}, i1={self.i1.tolist()}, "
+                f"fatal cells={int(self.fatal.sum())})")
 
 
 class RangeSensor:
@@ -59,17 +108,21 @@ class RangeSensor:
         if (self.radius <= 0).any():
             raise ValueError("sensor radius must be positive")
         self.dims = tuple(int(d) for d in dims)
+        self._dims = list(self.dims)
         if len(self.dims) != grid.ndim:
             raise ValueError(f"sensor dims {self.dims} do not match a {grid.ndim}-D grid")
 
     def read(self, state: np.ndarray) -> SensorReading:
-        p = np.asarray(state, dtype=np.float64)[list(self.dims)]
+        """The reading at ``state`` (its block is cut on first access)."""
+        return SensorReading._deferred(self, np.asarray(state, dtype=np.float64)[self._dims])
+
+    def _block(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         i0, i1 = self.grid.inside(p - self.radius, p + self.radius)
         i0 = np.maximum(i0, 0)
         i1 = np.minimum(i1, np.asarray(self.grid.shape) - 1)
         i1 = np.maximum(i1, i0 - 1)  # empty block when nothing is wholly inside
         block = self.fatal_cells[tuple(slice(a, b + 1) for a, b in zip(i0, i1, strict=True))]
-        return SensorReading(i0, i1, block.copy())
+        return i0, i1, block.copy()
 
 
 def fatal_cells_of(grid: Grid, interior: Box, obstacles: Box | None) -> np.ndarray:
