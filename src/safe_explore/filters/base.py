@@ -58,7 +58,12 @@ class Decision:
 
 
 def as_ranking(proposal: int | Sequence[int] | np.ndarray, n_actions: int) -> np.ndarray:
-    """Validate a proposal (an action index or a ranking) into an int64 array."""
+    """Validate a proposal (an action index or a ranking) into an int64 array.
+
+    A ranking lists distinct actions, most preferred first; it may be shorter than
+    ``n_actions``. A repeated action is a ValueError (a full-length ranking with a repeat
+    would leave some action unranked).
+    """
     arr = np.atleast_1d(np.asarray(proposal))
     if arr.ndim != 1 or arr.size == 0:
         raise ValueError(f"proposal must be an action index or a 1-D ranking, got {proposal!r}")
@@ -70,6 +75,12 @@ def as_ranking(proposal: int | Sequence[int] | np.ndarray, n_actions: int) -> np
     bad = (arr < 0) | (arr >= n_actions)
     if bad.any():
         raise ValueError(f"action {int(arr[bad][0])} outside the action set 0..{n_actions - 1}")
+    if arr.size > 1:
+        _, first = np.unique(arr, return_index=True)
+        if first.size < arr.size:
+            repeat = np.ones(arr.size, dtype=bool)
+            repeat[first] = False  # True at every later occurrence of an action
+            raise ValueError(f"ranking repeats action {int(arr[np.argmax(repeat)])}")
     return arr.astype(np.int64, copy=False)
 
 

@@ -3,7 +3,8 @@
 *Safety margin* of a box (project choice): the smaller of
 
 - the clearance between the box's projection on the perceived sub-space and the nearest
-  not-free (unknown or fatal) cell, measured in units of ``distance_scale`` per perceived
+  not-free (unknown or fatal) cell or the grid's edge (a lower bound, see *Bound*),
+  measured in units of ``distance_scale`` per perceived
   component (e.g. the sensor radius; a vector for anisotropic spaces such as
   (altitude ft, α deg)), and
 - the clearance to every finite state limit, each divided by that component's
@@ -12,10 +13,27 @@
 *Evasion metric*: the clearance between the box and the nearest perceived *fatal* cell
 (``inf`` when none is known), in the same units.
 
-Clearances come from Euclidean distance transforms of the knowledge map (cached per map
-version). The distance transform is 1-Lipschitz, so ``d(centre) − |radius| − ½·cell
-diagonal`` lower-bounds the clearance of the whole box. Metrics rank candidates; they are
-not what makes the filter safe (the backups are).
+*Bound.* Clearances come from Euclidean distance transforms of the knowledge map's cells
+(cached per map version), in distance units (cell size divided by ``distance_scale``).
+For a box with centre ``c`` (perceived projection) and radius ``r = ‖half-widths /
+distance_scale‖``, let ``C`` be the cell holding ``c``, ``D`` the table value at ``C`` (the
+distance from ``C``'s centre to the nearest target cell's *centre*) and ``δ`` the cell
+diagonal in distance units. The metric is ``D − r − δ``. It is a sound lower bound of the
+distance between the box and every target cell's closed box: for ``x`` in the box and
+``y`` in a target cell ``N``, ``‖x − y‖ ≥ ‖p_C − p_N‖ − ‖x − p_C‖ − ‖y − p_N‖ ≥
+D − (r + δ/2) − δ/2``, since ``x`` lies within ``r`` of ``c``, ``c`` within ``δ/2`` of
+``C``'s centre ``p_C``, and ``y`` within ``δ/2`` of ``N``'s centre ``p_N``. (Subtracting
+only ``δ/2`` over-estimates, e.g. for a point near a corner shared with a target cell.)
+
+*Grid edge.* Outside the grid nothing is known, so for the safety margin it counts as not
+free: the not-free table is computed on the status padded with one ring of not-free
+cells. Every point of the grid's outer boundary lies in a ring cell's closed box, so the
+bound above also lower-bounds the clearance to the outside. The evasion metric measures
+distance to *perceived fatal* cells only; outside the grid is not perceived fatal, so its
+table has no ring (and is ``inf`` while no fatal cell is known). A box whose centre lies
+outside the grid gets ``-inf`` for both.
+
+Metrics rank candidates; they are not what makes the filter safe (the backups are).
 """
 
 from __future__ import annotations
@@ -58,7 +76,8 @@ class MarginMetric:
         self._finite = finite
         self.distance_scale = scale.copy()
         self._sampling = g.cell_size / scale  # cell size in distance units
-        self._half_diag = 0.5 * float(np.linalg.norm(self._sampling))
+        #: cell diagonal in distance units (subtracted in full, see the module docstring)
+        self._diag = float(np.linalg.norm(self._sampling))
         self._version = -1
         self._d_notfree = self._d_fatal = np.zeros(g.shape)
 
@@ -66,9 +85,11 @@ class MarginMetric:
         if self._version != self.map.version:
             status = self.map.status
             h = self._sampling
-            free = status == FREE
-            self._d_notfree = (distance_transform_edt(free, sampling=h) if not free.all()
-                               else np.full(status.shape, np.inf))
+            # one ring of not-free cells: the outside of the grid is unknown
+            free = np.pad(status == FREE, 1, constant_values=False)
+            inner = tuple(slice(1, -1) for _ in range(status.ndim))
+            self._d_notfree = distance_transform_edt(free, sampling=h)[inner]
+            # no ring: outside the grid is not perceived fatal
             fatal = status == FATAL
             self._d_fatal = (distance_transform_edt(~fatal, sampling=h) if fatal.any()
                              else np.full(status.shape, np.inf))
@@ -84,7 +105,7 @@ class MarginMetric:
         shape = np.asarray(g.shape)
         inside = np.all((idx >= 0) & (idx < shape), axis=1)
         idx = np.clip(idx, 0, shape - 1)
-        d = table[tuple(idx.T)] - r - self._half_diag
+        d = table[tuple(idx.T)] - r - self._diag
         return np.where(inside, d, -np.inf)
 
     def safety(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
