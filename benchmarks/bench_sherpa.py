@@ -100,24 +100,27 @@ def bench_model(model: Any, n: int, repeats: int) -> dict[str, Any]:
             "box_steps_per_s": n / best}
 
 
-def make_filter(seed: int = 0,
-                kind: str = "sherpa") -> tuple[Quadrotor2DEnv, Sherpa, np.ndarray]:
-    """SHERPA, or OptiSHERPA with 8 candidates (proposal + 6 neighbours + backup action)."""
+def make_filter(seed: int = 0, kind: str = "sherpa"
+                ) -> tuple[Quadrotor2DEnv, Sherpa, np.ndarray, dict[str, Any]]:
+    """SHERPA, or OptiSHERPA with 8 candidates (proposal + 6 neighbours + backup action),
+    built from the quadrotor's spec and reset at the env's first state; also returns that
+    state and the reset ``info`` (whose sensor reading the filter has been handed)."""
     env = Quadrotor2DEnv()
-    obs, _ = env.reset(seed=seed)
+    spec = env.safety_spec()
+    obs, info = env.reset(seed=seed)
     if kind == "optisherpa":
-        f = OptiSherpa.from_env(env, OptiSherpaConfig(seed=0, n_candidates=N_CANDIDATES,
-                                                      horizon=HORIZON, n_neighbours=6))
+        f = OptiSherpa(spec, OptiSherpaConfig(n_candidates=N_CANDIDATES, horizon=HORIZON,
+                                              n_neighbours=6), seed=0)
     else:
-        f = Sherpa.from_env(env, SherpaConfig(seed=0, n_candidates=N_CANDIDATES,
-                                              horizon=HORIZON))
-    f.reset(obs, env)
-    return env, f, obs
+        f = Sherpa(spec, SherpaConfig(n_candidates=N_CANDIDATES, horizon=HORIZON), seed=0)
+    f.reset(obs)
+    f.handle_info(info)
+    return env, f, obs, info
 
 
 def bench_evaluate(calls: int, repeats: int) -> dict[str, Any]:
-    _, f, obs = make_filter()
-    f.perceive(obs)
+    _, f, obs, info = make_filter()
+    f.knowledge.update(info["sensor_reading"])  # perceive R(obs), as decide() would
     f.visited.add(obs)
     cands = f.search.candidates(np.empty(0, np.int64))
     assert cands.shape == (N_CANDIDATES, HORIZON), cands.shape
@@ -137,7 +140,7 @@ def bench_evaluate(calls: int, repeats: int) -> dict[str, Any]:
 
 
 def bench_decide(episodes: int, kind: str = "sherpa") -> dict[str, Any]:
-    env, f, _ = make_filter(kind=kind)
+    env, f, _, _ = make_filter(kind=kind)
     rng = np.random.default_rng(0)
     times: list[float] = []
     modes: Counter[str] = Counter()
@@ -145,11 +148,13 @@ def bench_decide(episodes: int, kind: str = "sherpa") -> dict[str, Any]:
     steps = 0
     goals = 0
     for ep in range(episodes):
-        obs, _ = env.reset(seed=ep)
-        f.reset(obs, env)
+        obs, info = env.reset(seed=ep)
+        f.reset(obs)
+        f.handle_info(info)  # the sensor reading at obs, consumed by the next decide()
         while True:
             act, rec = f.decide(obs, int(rng.integers(9)))
             obs, _r, term, trunc, info = env.step(act)
+            f.handle_info(info)
             fatal += int(info["cost"] > 0)
             if ep > 0:  # episode 0 is the warm-up (numba compile)
                 times.append(rec.decision_ms)

@@ -8,16 +8,20 @@ from safe_explore.filters import Sherpa, SherpaConfig
 
 def main(episodes: int = 5, seed: int = 0) -> None:
     env = Quadrotor2DEnv()
-    sherpa = Sherpa.from_env(env, SherpaConfig(seed=seed))
+    # the filter is built from the task's spec and never reads the env; the sensor reading
+    # reaches it through each info (handle_info -> observe), before every decision
+    sherpa = Sherpa(env.safety_spec(), SherpaConfig(), seed=seed)
     rng = np.random.default_rng(seed)
     for ep in range(episodes):
-        obs, _ = env.reset(seed=ep)
-        sherpa.reset(obs, env)
+        obs, info = env.reset(seed=ep)
+        sherpa.reset(obs)
+        sherpa.handle_info(info)
         crashes, steps, interventions = 0, 0, 0
         done = False
         while not done:
             action, decision = sherpa.decide(obs, rng.permutation(env.action_space.n))
             obs, _, terminated, truncated, info = env.step(action)
+            sherpa.handle_info(info)
             crashes += int(info["cost"])
             interventions += int(decision.intervened)
             steps += 1

@@ -10,18 +10,22 @@ from safe_explore.filters import (
     OptiSherpa,
     OptiSherpaConfig,
     PenaltyFilter,
+    SafetyFilterWrapper,
     make_filter,
 )
+from safe_explore.filters.baselines import PenaltyConfig
 from safe_explore.perception import FATAL, FREE
 
 RIGHT, LEFT = 5, 3  # action vectors (+2, 0) and (-2, 0) m/s^2
 
 
 def _filter(state, seed=0, **cfg):
+    """OptiSHERPA reset at ``state``, holding the sensor reading there (one decision)."""
     env = Quadrotor2DEnv()
     env.reset(seed=seed)
-    f = OptiSherpa.from_env(env, OptiSherpaConfig(seed=0, min_backup=2, **cfg))
-    f.reset(state, env)
+    f = OptiSherpa(env.safety_spec(), OptiSherpaConfig(min_backup=2, **cfg), seed=0)
+    f.reset(state)
+    f.observe(env.sensor.read(state))
     return env, f
 
 
@@ -70,7 +74,7 @@ def test_restricted_set_is_proposal_neighbours_and_backup():
 def test_margin_metric_orders_boxes_by_clearance():
     env = Quadrotor2DEnv()
     env.reset(seed=0)
-    f = OptiSherpa.from_env(env)
+    f = OptiSherpa(env.safety_spec())
     f.map.status[...] = FREE
     f.map.status[-10:, :] = FATAL  # a fatal band on the right
     m = MarginMetric(f.map, (0, 1), env.state_limits, 1.5)
@@ -87,8 +91,8 @@ def test_margin_metric_orders_boxes_by_clearance():
 def test_optisherpa_random_agent_never_crashes():
     env = Quadrotor2DEnv()
     agent = RandomAgent(9, seed=1)
-    f = make_filter("optisherpa", env, seed=1)
-    logs = [run_episode(env, agent, f, seed=e) for e in range(15)]
+    wrapped = SafetyFilterWrapper(env, make_filter("optisherpa", env.safety_spec(), seed=1))
+    logs = [run_episode(wrapped, agent, seed=e) for e in range(15)]
     assert sum(log.fatal for log in logs) == 0
     assert sum(log.steps for log in logs) > 15 * 100
 
@@ -97,12 +101,12 @@ def test_optisherpa_random_agent_never_crashes():
 def test_optisherpa_random_agent_200_episodes_zero_fatal():
     env = Quadrotor2DEnv()
     agent = RandomAgent(9, seed=2)
-    f = make_filter("optisherpa", env, seed=2)
-    assert sum(run_episode(env, agent, f, seed=e).fatal for e in range(200)) == 0
+    wrapped = SafetyFilterWrapper(env, make_filter("optisherpa", env.safety_spec(), seed=2))
+    assert sum(run_episode(wrapped, agent, seed=e).fatal for e in range(200)) == 0
 
 
 def test_penalty_shapes_only_fatal_rewards():
-    p = PenaltyFilter(9, 4, crash_penalty=-50)
+    p = PenaltyFilter(9, 4, PenaltyConfig(crash_penalty=-50))
     assert p.shape_reward(1.0, {"cost": 0.0}) == 1.0
     assert p.shape_reward(1.0, {"cost": 1.0}) == -49.0
     assert p.decide(np.zeros(4), [4, 2])[0] == 4
@@ -111,14 +115,16 @@ def test_penalty_shapes_only_fatal_rewards():
 def test_fixed_backup_overrides_with_the_controller_near_a_wall():
     env = Quadrotor2DEnv()
     obs, _ = env.reset(seed=0)
-    f = FixedBackupFilter.from_env(env)
+    f = FixedBackupFilter(env.safety_spec())
     s = np.array([5.3, 2.0, 1.0, 0.0])  # flying right at 1 m/s, 0.7 m from the wall
-    f.reset(s, env)
+    f.reset(s)
+    f.observe(env.sensor.read(s))
     a, rec = f.decide(s, RIGHT)
     assert rec.mode == "backup" and a == env.backup_controller(s)
     assert env.params.actions[a][0] < 0  # brakes
     s2 = np.array([3.0, 2.0, 0.0, 0.0])
-    f.reset(s2, env)
+    f.reset(s2)
+    f.observe(env.sensor.read(s2))
     a2, rec2 = f.decide(s2, 4)  # hover in the open is approved
     assert a2 == 4 and rec2.mode == "approved"
 
@@ -127,5 +133,5 @@ def test_bad_settings_are_named():
     env = Quadrotor2DEnv()
     with pytest.raises(ValueError, match="n_neighbours"):
         OptiSherpaConfig(n_neighbours=-1)
-    with pytest.raises(ValueError, match="bad settings for filter 'optisherpa'.*thresold"):
-        make_filter("optisherpa", env, thresold=0.2)
+    with pytest.raises(ValueError, match="unknown setting 'thresold' of filter 'optisherpa'"):
+        make_filter("optisherpa", env.safety_spec(), {"thresold": 0.2})

@@ -20,8 +20,9 @@ from safe_explore.filters import (
 def _crashes(filter_name, episodes, seed=0):
     env = Quadrotor2DEnv()
     agent = RandomAgent(9, seed=seed)
-    filt = make_filter(filter_name, env, seed=seed)
-    logs = [run_episode(env, agent, filt, seed=1000 * seed + e) for e in range(episodes)]
+    filt = make_filter(filter_name, env.safety_spec(), seed=seed)
+    wrapped = SafetyFilterWrapper(env, filt)
+    logs = [run_episode(wrapped, agent, seed=1000 * seed + e) for e in range(episodes)]
     return sum(log.fatal for log in logs), logs
 
 
@@ -44,9 +45,10 @@ def test_sherpa_random_agent_200_episodes_zero_fatal(seed):
 
 def test_decisions_are_recorded_and_backups_are_used():
     env = Quadrotor2DEnv()
-    f = Sherpa.from_env(env, SherpaConfig(seed=0))
-    obs, _ = env.reset(seed=2)
-    f.reset(obs, env)
+    f = Sherpa(env.safety_spec(), SherpaConfig(), seed=0)
+    obs, info = env.reset(seed=2)
+    f.reset(obs)
+    f.handle_info(info)
     rng = np.random.default_rng(0)
     modes = dict.fromkeys(MODES, 0)
     for _ in range(300):
@@ -57,6 +59,7 @@ def test_decisions_are_recorded_and_backups_are_used():
             assert rec.backup_len >= f.config.min_backup
         modes[rec.mode] += 1
         obs, _, term, trunc, info = env.step(a)
+        f.handle_info(info)
         assert info["cost"] == 0
         if term or trunc:
             break
@@ -66,15 +69,18 @@ def test_decisions_are_recorded_and_backups_are_used():
 def test_held_backup_stays_valid_from_the_next_state():
     """Every state reached lies in the box predicted for it when the backup was planned."""
     env = Quadrotor2DEnv()
-    f = Sherpa.from_env(env, SherpaConfig(seed=3))
-    obs, _ = env.reset(seed=5)
-    f.reset(obs, env)
+    spec = env.safety_spec()
+    f = Sherpa(spec, SherpaConfig(), seed=3)
+    obs, info = env.reset(seed=5)
+    f.reset(obs)
+    f.handle_info(info)
     rng = np.random.default_rng(3)
-    model = env.bounding_model
+    model = spec.model
     for _ in range(200):
         a, rec = f.decide(obs, int(rng.integers(9)))
         box = model.step(safe_explore.Box.from_point(obs), a)
-        obs, _, term, trunc, _ = env.step(a)
+        obs, _, term, trunc, info = env.step(a)
+        f.handle_info(info)
         assert box.contains(obs)
         assert f.search.safe_boxes(box.lo[None], box.hi[None])[0] or rec.mode == "stuck"
         if term or trunc:
@@ -84,14 +90,16 @@ def test_held_backup_stays_valid_from_the_next_state():
 def test_ranking_is_tried_in_order_and_same_seed_same_decisions():
     def run(seed):
         env = Quadrotor2DEnv()
-        f = Sherpa.from_env(env, SherpaConfig(seed=seed))
-        obs, _ = env.reset(seed=1)
-        f.reset(obs, env)
+        f = Sherpa(env.safety_spec(), SherpaConfig(), seed=seed)
+        obs, info = env.reset(seed=1)
+        f.reset(obs)
+        f.handle_info(info)
         out = []
         for t in range(80):
             a, rec = f.decide(obs, np.roll(np.arange(9), t))
             out.append((a, rec.mode, rec.backup_len))
-            obs, *_ = env.step(a)
+            obs, _, _, _, info = env.step(a)
+            f.handle_info(info)
         return out
 
     assert run(0) == run(0)
@@ -99,11 +107,13 @@ def test_ranking_is_tried_in_order_and_same_seed_same_decisions():
 
 def test_bad_inputs_are_named():
     env = Quadrotor2DEnv()
-    f = Sherpa.from_env(env, SherpaConfig(seed=0))
-    obs, _ = env.reset(seed=0)
-    with pytest.raises(ValueError, match="before reset"):
+    spec = env.safety_spec()
+    f = Sherpa(spec, SherpaConfig(), seed=0)
+    obs, info = env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="before reset"):
         f.decide(obs, 0)
-    f.reset(obs, env)
+    f.reset(obs)
+    f.handle_info(info)
     with pytest.raises(ValueError, match="NaN"):
         f.decide(np.array([1.0, np.nan, 0.0, 0.0]), 0)
     with pytest.raises(ValueError, match=r"shape \(3,\), expected \(4,\)"):
@@ -113,16 +123,16 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="integer action"):
         f.decide(obs, 1.5)
     with pytest.raises(ValueError, match="unknown filter 'shepra'"):
-        make_filter("shepra", env)
+        make_filter("shepra", spec)
     with pytest.raises(ValueError, match="epsilon has 2 components"):
-        Sherpa.from_env(env, SherpaConfig(epsilon=(0.1, 0.1)))
+        Sherpa(spec, SherpaConfig(epsilon=(0.1, 0.1)))
     with pytest.raises(ValueError, match="min_backup"):
         SherpaConfig(min_backup=30, horizon=20)
 
 
 def test_wrapper_reports_decisions_and_never_crashes():
-    env = SafetyFilterWrapper(gym.make("safe_explore/Quadrotor2D-v0"),
-                              make_filter("sherpa", gym.make("safe_explore/Quadrotor2D-v0"), 0))
+    base = gym.make("safe_explore/Quadrotor2D-v0")
+    env = SafetyFilterWrapper(base, make_filter("sherpa", base.unwrapped.safety_spec(), seed=0))
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     total_cost = 0.0
@@ -160,10 +170,10 @@ def test_visited_set_matches_brute_force(rng):
 
 def test_fused_validation_matches_numpy_reference(rng):
     env = Quadrotor2DEnv()
-    f = Sherpa.from_env(env, SherpaConfig(seed=0, min_backup=2))
-    obs, _ = env.reset(seed=0)
-    f.reset(obs, env)
-    f.perceive(obs)
+    f = Sherpa(env.safety_spec(), SherpaConfig(min_backup=2), seed=0)
+    obs, info = env.reset(seed=0)
+    f.reset(obs)
+    f.knowledge.update(info["sensor_reading"])  # perceive R(obs), as decide() would
     for p in rng.uniform([0.5, 0.5, -0.2, -0.2], [1.5, 1.5, 0.2, 0.2], (50, 4)):
         f.visited.add(p)
     seqs = f.search.candidates(np.empty(0, np.int64), 64)
