@@ -38,13 +38,6 @@ class SensorReading:
         self._sensor: RangeSensor | None = None
         self._position: np.ndarray | None = None
 
-    @classmethod
-    def _deferred(cls, sensor: RangeSensor, position: np.ndarray) -> SensorReading:
-        r = cls.__new__(cls)
-        r._sensor, r._position = sensor, position
-        r._i0 = r._i1 = r._fatal = None
-        return r
-
     def _resolve(self) -> None:
         if self._sensor is not None:
             self._i0, self._i1, self._fatal = self._sensor._block(self._position)
@@ -114,9 +107,14 @@ class RangeSensor:
 
     def read(self, state: np.ndarray) -> SensorReading:
         """The reading at ``state`` (its block is cut on first access)."""
-        return SensorReading._deferred(self, np.asarray(state, dtype=np.float64)[self._dims])
+        r = SensorReading.__new__(SensorReading)
+        r._sensor = self
+        r._position = np.array(state, dtype=np.float64)
+        r._i0 = None
+        return r
 
-    def _block(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _block(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        p = state[self._dims]
         i0, i1 = self.grid.inside(p - self.radius, p + self.radius)
         i0 = np.maximum(i0, 0)
         i1 = np.minimum(i1, np.asarray(self.grid.shape) - 1)
