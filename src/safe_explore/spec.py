@@ -45,9 +45,10 @@ class SpecError(ValueError):
     """A safety specification is inconsistent, or lacks a piece a filter needs."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SafetySpec:
-    """What a task hands a safety filter (frozen; validated on construction).
+    """What a task hands a safety filter (frozen; validated on construction; compared by
+    identity, since it holds arrays and a model).
 
     Args:
         model: sound bounding model ``F̄`` of the task's dynamics (``state_dim``,
