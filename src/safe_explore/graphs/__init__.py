@@ -43,3 +43,4 @@ __all__ = [
     "prune",
     "save_graph",
 ]
+from .metrics import OperativeMetric, ProximityMetric, fatal_vertices, graph_metric  # noqa: E402,F401
