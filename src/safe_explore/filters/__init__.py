@@ -10,6 +10,7 @@ from safe_explore.filters.baselines import (
 )
 from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.factory import FILTER_CONFIGS, FILTER_NAMES, filter_settings, make_filter
+from safe_explore.filters.graph_metric import GraphMetricConfig, GraphMetricFilter
 from safe_explore.filters.graph_shield import GraphShield
 from safe_explore.filters.metrics import MarginMetric
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
@@ -26,6 +27,8 @@ __all__ = [
     "Decision",
     "FILTER_NAMES",
     "FixedBackupFilter",
+    "GraphMetricConfig",
+    "GraphMetricFilter",
     "GraphShield",
     "MODES",
     "MarginMetric",

@@ -1,0 +1,300 @@
+"""Graph-metric filter: OptiSHERPA's metric-driven choice on a hypergraph (dissertation Ch. 5).
+
+The filter holds a :class:`~safe_explore.graphs.hypergraph.Hypergraph` of the task's bounding
+model over a grid of (part of) the observation, a knowledge map of the perceived sub-space
+and a graph safety metric (:func:`~safe_explore.graphs.metrics.graph_metric`: ``operative``
+or ``proximity``; higher is safer). Per step:
+
+1. :meth:`GraphMetricFilter.observe` records the sensor reading in the knowledge map; when
+   new FATAL map cells appeared, the graph vertices they touch
+   (:func:`~safe_explore.graphs.metrics.fatal_vertices`) are handed to ``metric.update``
+   (incremental: only the vertices whose value changes are touched);
+2. :meth:`GraphMetricFilter.decide` locates the cell(s) whose closed box contains the state
+   (:func:`~safe_explore.geometry.tiling.locate`; several on a shared face) and reads the
+   *edge safety* of every action, the least metric over the action's image cells
+   (``metric.edge_safety``), taking the minimum over the cells containing the state
+   (pessimistic); then
+
+   * ``approved``: the agent's first proposal has edge safety ``>= threshold``;
+   * ``reproposed``: a later action of the agent's ranking (:func:`as_ranking`) is the first
+     one that passes;
+   * no ranked action passes: the action with the best edge safety over the whole action
+     set is executed (ties: the agent's ranking order, then the lowest index). The record's
+     mode is ``backup`` when that action is not the proposal — read it as *the filter's own
+     fallback choice overrode the agent* (no backup sequence is held: ``backup_len`` is
+     0) — and ``approved`` when the best action is the proposal itself (the agent's action
+     is executed unchanged; :attr:`GraphMetricFilter.n_below` counts these steps too);
+   * ``stuck``: the state is outside the graph grid; the proposal is executed
+     (:attr:`GraphMetricFilter.n_stuck` counts these steps).
+
+``risk_perceived`` in the record is the last reading's: it perceived a fatal cell.
+
+**No guarantee is claimed.** Unknown cells are not fatal in the metric (it ranks risk for
+exploration, it does not certify), a threshold is a heuristic, and the fallback may pick
+an action whose edge safety is 0. For a certified filter use
+:class:`~safe_explore.filters.graph_shield.GraphShield` or SHERPA.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from safe_explore.filters.base import (
+    Decision,
+    SafetyFilter,
+    as_ranking,
+    validate_reading,
+    validate_state,
+)
+from safe_explore.geometry.grid import Grid
+from safe_explore.geometry.tiling import cell_bounds_1d, locate
+from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
+from safe_explore.graphs.metrics import METRIC_KINDS, GraphMetric, fatal_vertices, graph_metric
+from safe_explore.graphs.pruning import as_envelope
+from safe_explore.models.base import BoundingModel
+from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap
+from safe_explore.perception.sensor import SensorReading
+from safe_explore.spec import SafetySpec
+
+#: default threshold per metric (project choice). ``operative``: the least pruning level of
+#: the successor's cells, i.e. the successor can be kept in ``E \\ fatal`` for at least that
+#: many graph steps (states counted from the successor, one control period ``dt`` each);
+#: ``proximity``: the successor's cells are at least that many graph steps (worst action and
+#: outcome) away from the bad set. On the quadrotor's 0.5 m / 0.5 m/s graph the operative
+#: metric ranges over 1..8 and the proximity metric over 1..4.
+DEFAULT_THRESHOLDS: dict[str, float] = {"operative": 3.0, "proximity": 2.0}
+
+
+@dataclass(frozen=True)
+class GraphMetricConfig:
+    """Settings of :class:`GraphMetricFilter`.
+
+    ``metric``: ``"operative"`` or ``"proximity"`` (:data:`METRIC_KINDS`); ``threshold``:
+    least edge safety an action needs to pass (finite; None: :data:`DEFAULT_THRESHOLDS` of
+    the metric, operative 3 steps, proximity 2 steps).
+    """
+
+    metric: str = "operative"
+    threshold: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.metric not in METRIC_KINDS:
+            raise ValueError(f"unknown metric {self.metric!r}; choose one of "
+                             f"{', '.join(METRIC_KINDS)}")
+        t = DEFAULT_THRESHOLDS[self.metric] if self.threshold is None else self.threshold
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise ValueError(f"threshold must be a finite number, got {self.threshold!r}") \
+                from None
+        if not np.isfinite(t):
+            raise ValueError(f"threshold must be finite, got {self.threshold!r}")
+        object.__setattr__(self, "threshold", t)
+
+
+class GraphMetricFilter(SafetyFilter):
+    """Metric-driven filter on a hypergraph (module docstring; no safety guarantee).
+
+    Args:
+        spec: the task's :class:`~safe_explore.spec.SafetySpec`; it needs a map grid,
+            perceived dims and a sensor radius (risk perception).
+        graph: hypergraph of ``spec.model`` (same ``n_actions`` and ``dt``) over a grid of
+            observation components ``dims``.
+        envelope: operational envelope over the graph, bool ``(V,)`` or grid-shaped (None:
+            every cell).
+        config: :class:`GraphMetricConfig` (default: the spec's ``"graph-metric"`` preset).
+        dims: the observation components that map to the graph grid's axes. Default:
+            ``spec.graph_dims`` when the spec has a ``graph_grid`` (the graph's grid must
+            then equal it), else the first ``graph.ndim`` components. The perceived dims
+            must be among them (perception is mapped onto graph vertices).
+
+    Per episode: :meth:`reset`, then per step :meth:`observe` (the sensor reading at the
+    current state) and :meth:`decide`. A decision without a fresh reading is an error.
+    After each decision :attr:`last_metrics` holds ``{"cells": flat cell ids (K,),
+    "edge_safety": (A,) int array or None outside the grid}``.
+    """
+
+    name = "graph-metric"
+
+    def __init__(self, spec: SafetySpec, graph: Hypergraph, envelope=None,
+                 config: GraphMetricConfig | None = None,
+                 dims: Sequence[int] | None = None) -> None:
+        if not isinstance(spec, SafetySpec):
+            raise TypeError(f"{type(self).__name__} is built from a SafetySpec, got "
+                            f"{type(spec).__name__}")
+        if not isinstance(graph, Hypergraph):
+            raise TypeError(f"{self.name}: graph must be a Hypergraph, got "
+                            f"{type(graph).__name__}")
+        cfg = config if config is not None else GraphMetricConfig(**spec.preset(self.name))
+        if not isinstance(cfg, GraphMetricConfig):
+            raise TypeError(f"{self.name} needs a GraphMetricConfig, got {type(cfg).__name__}")
+        map_grid = spec.require("map_grid", self.name)
+        perceived = spec.require("perceived_dims", self.name)
+        spec.require("sensor_radius", self.name)
+        super().__init__(spec.n_actions, spec.observation_dim)
+        if graph.n_actions != spec.n_actions:
+            raise ValueError(f"{self.name}: graph has {graph.n_actions} actions, the spec of "
+                             f"{spec.name!r} has {spec.n_actions}")
+        if not np.isclose(float(graph.dt), float(spec.dt)):
+            raise ValueError(f"{self.name}: graph has dt {graph.dt}, the spec of {spec.name!r} "
+                             f"has dt {spec.dt} (build the graph from spec.model)")
+        self.dims = self._resolve_dims(spec, graph, dims)
+        missing = [k for k in perceived if k not in self.dims]
+        if missing:
+            raise ValueError(f"{self.name}: the graph's axes (observation components "
+                             f"{self.dims}) do not cover the perceived components {missing}")
+        #: graph axis measured by each map axis (for fatal_vertices)
+        self.map_axes = tuple(self.dims.index(k) for k in perceived)
+        self.config = cfg
+        self.spec = spec
+        self.graph = graph
+        self.envelope = as_envelope(graph.grid, np.ones(graph.grid.n_cells, dtype=bool)
+                                    if envelope is None else envelope)
+        self.map = KnowledgeMap(map_grid)
+        self.metric: GraphMetric = graph_metric(graph, self.envelope, cfg.metric)
+        self._dims_arr = np.asarray(self.dims, dtype=np.int64)
+        self._n_fatal_cells = 0
+        self._reading: SensorReading | None = None
+        self._started = False
+        self.last_risk = False
+        self.last_metrics: dict[str, Any] = {"cells": np.empty(0, dtype=np.int64),
+                                             "edge_safety": None}
+        #: steps executed with no ranked action passing / outside the grid (per filter)
+        self.n_below = 0
+        self.n_stuck = 0
+
+    def _resolve_dims(self, spec: SafetySpec, graph: Hypergraph,
+                      dims: Sequence[int] | None) -> tuple[int, ...]:
+        grid: Grid = graph.grid
+        if spec.graph_grid is not None:
+            g = spec.graph_grid
+            same = (g.shape == grid.shape and np.array_equal(g.origin, grid.origin)
+                    and np.array_equal(g.cell_size, grid.cell_size))
+            if not same:
+                raise ValueError(f"{self.name}: the graph's grid {grid.shape} is not the spec's "
+                                 f"graph_grid {g.shape} over components {spec.graph_dims}")
+            if dims is not None and tuple(int(k) for k in dims) != spec.graph_dims:
+                raise ValueError(f"{self.name}: dims {tuple(dims)} differ from the spec's "
+                                 f"graph_dims {spec.graph_dims}")
+            out = spec.graph_dims
+        elif dims is None:
+            if grid.ndim > spec.observation_dim:
+                raise ValueError(f"{self.name}: the graph's grid has {grid.ndim} axes, the "
+                                 f"observation only {spec.observation_dim} components")
+            out = tuple(range(grid.ndim))
+        else:
+            out = tuple(int(k) for k in dims)
+        n = spec.observation_dim
+        if len(out) != grid.ndim:
+            raise ValueError(f"{self.name}: dims {out} name {len(out)} components, the graph's "
+                             f"grid has {grid.ndim} axes")
+        if len(set(out)) != len(out) or any(not 0 <= k < n for k in out):
+            raise ValueError(f"{self.name}: dims {out} must be distinct observation "
+                             f"components in 0..{n - 1}")
+        lim = spec.state_limits
+        for ax, k in enumerate(out):
+            if k >= spec.state_dim:
+                continue
+            lo = float(cell_bounds_1d(grid, ax, np.asarray([0]))[0][0])
+            hi = float(cell_bounds_1d(grid, ax, np.asarray([grid.shape[ax] - 1]))[1][0])
+            if hi < lim.lo[k] or lo > lim.hi[k]:
+                raise ValueError(f"{self.name}: the graph's axis {ax} spans [{lo}, {hi}], "
+                                 f"outside the limits [{lim.lo[k]}, {lim.hi[k]}] of state "
+                                 f"component {k}: the grid is not over dims {out}")
+        return out
+
+    @property
+    def knowledge(self) -> KnowledgeMap:
+        return self.map
+
+    # --- episode and events -----------------------------------------------------------------
+    def reset(self, state: np.ndarray) -> None:
+        """New episode: empty knowledge map, envelope-only metric, no reading yet."""
+        validate_state(state, self.state_dim)
+        self.map.reset()
+        self.metric.reset()
+        self._n_fatal_cells = 0
+        self._reading = None
+        self.last_risk = False
+        self._started = True
+
+    def observe(self, reading: SensorReading) -> None:
+        """Record the reading; new FATAL cells update the metric incrementally."""
+        r = validate_reading(reading, self.map.grid.shape)
+        self.map.update(r)
+        self._reading = r
+        self.last_risk = bool(r.risk_perceived)
+        n_fatal = int(np.count_nonzero(self.map.status == FATAL))
+        if n_fatal != self._n_fatal_cells:
+            self._n_fatal_cells = n_fatal
+            self.metric.update(fatal_vertices(self.graph, self.map, self.map_axes))
+
+    def update_envelope(self, envelope: np.ndarray) -> None:
+        """A new envelope: the metric is rebuilt (not incremental) and the fatal vertices
+        known so far are re-applied."""
+        self.envelope = as_envelope(self.graph.grid, envelope)
+        self._rebuild()
+
+    def update_model(self, model: BoundingModel) -> None:
+        """A replacement model: the hypergraph is regenerated over the same grid (costly:
+        one generation) and the metric rebuilt."""
+        if model is self.spec.model:
+            return
+        self.spec = self.spec.with_model(model)
+        self.graph = generate_hypergraph(model, self.graph.grid)
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        fatal = self.metric.fatal.copy()
+        self.metric = graph_metric(self.graph, self.envelope, self.config.metric)
+        if fatal.any():
+            self.metric.update(fatal)
+
+    # --- decision --------------------------------------------------------------------------
+    def edge_safety(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(cells, safety)``: the cells containing the state and the per-action edge
+        safety (min over those cells), or None outside the grid."""
+        s = validate_state(state, self.state_dim)
+        cells = locate(self.graph.grid, s[self._dims_arr])
+        if cells.size == 0:
+            return cells, None
+        return cells, self.metric.edge_safety(cells).min(axis=0)
+
+    def decide(self, state, proposal) -> tuple[int, Decision]:
+        t0 = time.perf_counter()
+        s = validate_state(state, self.state_dim)
+        ranking = as_ranking(proposal, self.n_actions)
+        if not self._started:
+            raise RuntimeError(f"{type(self).__name__}.decide() called before reset()")
+        if self._reading is None:
+            raise RuntimeError(f"{type(self).__name__}.decide() needs the sensor reading at "
+                               "this state: call observe(reading) first (the wrapper does, "
+                               "from info['sensor_reading'])")
+        self._reading = None
+        cells, safety = self.edge_safety(s)
+        self.last_metrics = {"cells": cells, "edge_safety": safety}
+        proposed = int(ranking[0])
+        if safety is None:
+            self.n_stuck += 1
+            return self._record(proposed, proposed, "stuck", 1, t0)
+        passed = safety[ranking] >= self.config.threshold
+        if passed.any():
+            i = int(np.argmax(passed))
+            return self._record(proposed, int(ranking[i]), "approved" if i == 0 else
+                                "reproposed", i + 1, t0)
+        self.n_below += 1
+        order = np.full(self.n_actions, self.n_actions + np.arange(self.n_actions))
+        order[ranking] = np.arange(ranking.size)
+        best = int(np.lexsort((order, -safety.astype(np.int64)))[0])
+        return self._record(proposed, best, "approved" if best == proposed else "backup",
+                            int(ranking.size), t0)
+
+    def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
+        ms = (time.perf_counter() - t0) * 1e3
+        return action, Decision(int(proposed), int(action), mode, int(n_props), 0, ms,
+                                bool(self.last_risk))
