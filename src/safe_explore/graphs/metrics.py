@@ -265,20 +265,130 @@ def operative_from_scratch(graph: Hypergraph, envelope, fatal=None) -> np.ndarra
     return np.where(level == LEVEL_ALIVE, np.int32(metric_cap(graph)), level).astype(np.int32)
 
 
+@nb.njit(cache=True)
+def _rev_count(lo, hi, out, strd, offsets, width):
+    """Counting sort, pass 1: ``offsets[c + 1]`` = in-grid edges whose image corner is ``c``."""
+    n_v, n_a, d = lo.shape
+    offsets[:] = 0
+    for k in range(d):
+        width[k] = 1
+    for v in range(n_v):
+        for a in range(n_a):
+            if out[v, a]:
+                continue
+            c = 0
+            for k in range(d):
+                c += np.int64(lo[v, a, k]) * strd[k]
+                w = np.int64(hi[v, a, k]) - np.int64(lo[v, a, k]) + 1
+                if w > width[k]:
+                    width[k] = w
+            offsets[c + 1] += 1
+    for i in range(1, offsets.shape[0]):
+        offsets[i] += offsets[i - 1]
+
+
+@nb.njit(cache=True)
+def _rev_fill(lo, hi, out, strd, offsets, src, ext):
+    """Pass 2: source vertex and packed image extents minus one (8 bits per axis, axis
+    ``k`` at bits ``8k``) of each in-grid edge, by corner."""
+    n_v, n_a, d = lo.shape
+    for v in range(n_v):
+        for a in range(n_a):
+            if out[v, a]:
+                continue
+            c = 0
+            x = np.uint64(0)
+            for k in range(d):
+                c += np.int64(lo[v, a, k]) * strd[k]
+                x |= np.uint64(np.int64(hi[v, a, k]) - np.int64(lo[v, a, k])) << np.uint64(8 * k)
+            q = offsets[c]
+            src[q] = v
+            ext[q] = x
+            offsets[c] += 1
+    for i in range(offsets.shape[0] - 1, 0, -1):
+        offsets[i] = offsets[i - 1]
+    offsets[0] = 0
+
+
+@nb.njit(cache=True)
+def _relax_packed(queue, tail, dist, shape, strd, width, offsets, src, ext):
+    """:func:`_relax` on the packed index: containment of ``u`` in an image box is one SWAR
+    test (every 8-bit field of ``ext | H`` minus the needed offsets keeps its high bit)."""
+    d = shape.shape[0]
+    mu = np.empty(d, dtype=np.int64)
+    c = np.empty(d, dtype=np.int64)
+    cmin = np.empty(d, dtype=np.int64)
+    hbits = np.uint64(0)
+    for k in range(d):
+        hbits |= np.uint64(0x80) << np.uint64(8 * k)
+    last = np.uint64(8 * (d - 1))
+    head = 0
+    n_set = 0
+    while head < tail:
+        u = queue[head]
+        head += 1
+        nxt = dist[u] + 1
+        _scan_start(u, shape, strd, width, mu, cmin, c)
+        while True:
+            base = 0
+            need = np.uint64(0)
+            for k in range(d - 1):
+                base += c[k] * strd[k]
+                need |= np.uint64(mu[k] - c[k]) << np.uint64(8 * k)
+            for ci in range(cmin[d - 1], mu[d - 1] + 1):
+                nd = need | (np.uint64(mu[d - 1] - ci) << last)
+                for p in range(offsets[base + ci], offsets[base + ci + 1]):
+                    if ((np.uint64(ext[p]) | hbits) - nd) & hbits != hbits:
+                        continue
+                    v = src[p]
+                    if dist[v] > nxt:
+                        dist[v] = nxt
+                        queue[tail] = v
+                        tail += 1
+                        n_set += 1
+            if not _scan_next(mu, cmin, c):
+                break
+    return n_set
+
+
 class _Reverse:
-    """Corner-bucket reverse index of all in-grid edges plus the BFS scratch."""
+    """Corner-bucket reverse index of all in-grid edges plus the BFS scratch.
+
+    Like :func:`~safe_explore.graphs.pruning.build_corner_index`, but each entry keeps the
+    edge's *source vertex* (no division by ``A`` in the BFS) and its image extents packed in
+    one word (8 bits per axis) when ``d <= 8`` and every extent is below 128; otherwise the
+    generic corner index is used.
+    """
 
     def __init__(self, graph: Hypergraph) -> None:
-        self.index = build_corner_index(graph, ~graph.out)
         self.shape = np.asarray(graph.grid.shape, dtype=np.int64)
         self.strd = strides(graph.grid)
         self.queue = np.empty(graph.n_vertices, dtype=np.int64)
         self.n_a = graph.n_actions
+        d = graph.ndim
+        self.index = None
+        if d <= 8:
+            n_in = graph.n_edges - int(np.count_nonzero(graph.out))
+            width = np.ones(d, dtype=np.int64)
+            offsets = np.empty(graph.n_vertices + 1, dtype=np.int32 if n_in < 2**31 - 1
+                               else np.int64)
+            _rev_count(graph.lo, graph.hi, graph.out, self.strd, offsets, width)
+            if width.max() <= 128:
+                src = np.empty(n_in, dtype=np.int32 if graph.n_vertices < 2**31 - 1
+                               else np.int64)
+                ext = np.empty(n_in, dtype=np.uint32 if d <= 4 else np.uint64)
+                _rev_fill(graph.lo, graph.hi, graph.out, self.strd, offsets, src, ext)
+                self.offsets, self.src, self.ext, self.width = offsets, src, ext, width
+                return
+        self.index = build_corner_index(graph, ~graph.out)
 
     def relax(self, dist: np.ndarray, sources: np.ndarray) -> int:
         """BFS from ``sources`` (sorted by value, ≤ 1 apart); returns vertices changed."""
-        ix = self.index
         self.queue[:sources.size] = sources
+        ix = self.index
+        if ix is None:
+            return int(_relax_packed(self.queue, sources.size, dist, self.shape, self.strd,
+                                     self.width, self.offsets, self.src, self.ext))
         return int(_relax(self.queue, sources.size, dist, self.shape, self.strd, ix.width,
                           ix.offsets, ix.entries, ix.ext, self.n_a))
 
