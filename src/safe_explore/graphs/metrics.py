@@ -54,7 +54,15 @@ from safe_explore.geometry.tiling import cell_bounds_1d, strides
 from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap
 
 from .hypergraph import Hypergraph
-from .pruning import LEVEL_ALIVE, _scan_next, _scan_start, as_envelope, build_corner_index, prune
+from .pruning import (
+    LEVEL_ALIVE,
+    _scan_next,
+    _scan_start,
+    as_envelope,
+    build_corner_index,
+    init_edges,
+    prune,
+)
 from .repruning import OnlinePruner
 
 MetricKind = Literal["operative", "proximity"]
@@ -256,18 +264,37 @@ def _edge_min(vertices, lo, hi, out, values, strd, res):
 
 # --- from scratch ---------------------------------------------------------------------------
 def operative_from_scratch(graph: Hypergraph, envelope, fatal=None) -> np.ndarray:
-    """Operative metric ``(V,)`` int32 computed by :func:`prune` against ``E \\ fatal``."""
+    """Operative metric ``(V,)`` int32: the levels of :func:`prune` against ``E \\ fatal``
+    (same sweep BFS, run on the packed index of this module; :func:`prune` itself when the
+    packing does not apply)."""
     _check_graph(graph, "operative_from_scratch")
     env = as_envelope(graph.grid, envelope)
     if fatal is not None:
         env &= ~_as_mask(graph, fatal, "fatal mask")
-    level = prune(graph, env).level
+    v, n_a = graph.n_vertices, graph.n_actions
+    alive_edge = np.zeros((v, n_a), dtype=bool)
+    count = np.zeros(v, dtype=np.int32)
+    init_edges(graph, env, env, alive_edge, count)
+    packed = _packed_index(graph, ~alive_edge)
+    if packed is None:
+        level = prune(graph, env).level
+    else:
+        del alive_edge
+        level = np.where(env, np.int32(LEVEL_ALIVE), np.int32(0)).astype(np.int32)
+        first = np.flatnonzero(env & (count == 0))
+        level[first] = 1
+        queue = np.empty(v, dtype=np.int64)
+        queue[:first.size] = first
+        offsets, src, ext, width = packed
+        _prune_packed(queue, first.size, level, count, np.asarray(graph.grid.shape,
+                      dtype=np.int64), strides(graph.grid), width, offsets, src, ext)
     return np.where(level == LEVEL_ALIVE, np.int32(metric_cap(graph)), level).astype(np.int32)
 
 
 @nb.njit(cache=True)
 def _rev_count(lo, hi, out, strd, offsets, width):
-    """Counting sort, pass 1: ``offsets[c + 1]`` = in-grid edges whose image corner is ``c``."""
+    """Counting sort, pass 1: ``offsets[c + 1]`` = edges not in ``out`` (bool ``(V, A)``)
+    whose image corner is ``c``."""
     n_v, n_a, d = lo.shape
     offsets[:] = 0
     for k in range(d):
@@ -290,7 +317,7 @@ def _rev_count(lo, hi, out, strd, offsets, width):
 @nb.njit(cache=True)
 def _rev_fill(lo, hi, out, strd, offsets, src, ext):
     """Pass 2: source vertex and packed image extents minus one (8 bits per axis, axis
-    ``k`` at bits ``8k``) of each in-grid edge, by corner."""
+    ``k`` at bits ``8k``) of each edge not in ``out``, by corner."""
     n_v, n_a, d = lo.shape
     for v in range(n_v):
         for a in range(n_a):
@@ -351,12 +378,77 @@ def _relax_packed(queue, tail, dist, shape, strd, width, offsets, src, ext):
     return n_set
 
 
+@nb.njit(cache=True)
+def _prune_packed(queue, tail, level, count, shape, strd, width, offsets, src, ext):
+    """The sweep BFS of :func:`~safe_explore.graphs.pruning.prune` on the packed index of
+    the initially alive edges: popping ``u`` kills every alive edge whose image contains
+    ``u``; a vertex whose last edge dies gets ``level(u) + 1`` and is pushed."""
+    d = shape.shape[0]
+    mu = np.empty(d, dtype=np.int64)
+    c = np.empty(d, dtype=np.int64)
+    cmin = np.empty(d, dtype=np.int64)
+    alive = np.ones(src.shape[0], dtype=np.bool_)
+    hbits = np.uint64(0)
+    for k in range(d):
+        hbits |= np.uint64(0x80) << np.uint64(8 * k)
+    last = np.uint64(8 * (d - 1))
+    head = 0
+    while head < tail:
+        u = queue[head]
+        head += 1
+        nxt = level[u] + 1
+        _scan_start(u, shape, strd, width, mu, cmin, c)
+        while True:
+            base = 0
+            need = np.uint64(0)
+            for k in range(d - 1):
+                base += c[k] * strd[k]
+                need |= np.uint64(mu[k] - c[k]) << np.uint64(8 * k)
+            for ci in range(cmin[d - 1], mu[d - 1] + 1):
+                nd = need | (np.uint64(mu[d - 1] - ci) << last)
+                for p in range(offsets[base + ci], offsets[base + ci + 1]):
+                    if not alive[p]:
+                        continue
+                    if ((np.uint64(ext[p]) | hbits) - nd) & hbits != hbits:
+                        continue
+                    alive[p] = False
+                    v = src[p]
+                    count[v] -= 1
+                    if count[v] == 0:
+                        level[v] = nxt
+                        queue[tail] = v
+                        tail += 1
+            if not _scan_next(mu, cmin, c):
+                break
+    return tail
+
+
+def _packed_index(graph: Hypergraph, skip: np.ndarray):
+    """``(offsets, src, ext, width)`` of the edges not in ``skip`` (bool ``(V, A)``), or
+    None when ``d > 8`` or an image extent exceeds 128 (the packing's limits)."""
+    d = graph.ndim
+    if d > 8:
+        return None
+    strd = strides(graph.grid)
+    n_in = graph.n_edges - int(np.count_nonzero(skip))
+    width = np.ones(d, dtype=np.int64)
+    offsets = np.empty(graph.n_vertices + 1, dtype=np.int32 if n_in < 2**31 - 1
+                       else np.int64)
+    _rev_count(graph.lo, graph.hi, skip, strd, offsets, width)
+    if width.max() > 128:
+        return None
+    src = np.empty(n_in, dtype=np.int32 if graph.n_vertices < 2**31 - 1 else np.int64)
+    ext = np.empty(n_in, dtype=np.uint32 if d <= 4 else np.uint64)
+    _rev_fill(graph.lo, graph.hi, skip, strd, offsets, src, ext)
+    return offsets, src, ext, width
+
+
 class _Reverse:
     """Corner-bucket reverse index of all in-grid edges plus the BFS scratch.
 
     Like :func:`~safe_explore.graphs.pruning.build_corner_index`, but each entry keeps the
     edge's *source vertex* (no division by ``A`` in the BFS) and its image extents packed in
-    one word (8 bits per axis) when ``d <= 8`` and every extent is below 128; otherwise the
+    one word (8 bits per axis) when ``d <= 8`` and every extent is at most 128; otherwise the
     generic corner index is used.
     """
 
@@ -365,22 +457,12 @@ class _Reverse:
         self.strd = strides(graph.grid)
         self.queue = np.empty(graph.n_vertices, dtype=np.int64)
         self.n_a = graph.n_actions
-        d = graph.ndim
         self.index = None
-        if d <= 8:
-            n_in = graph.n_edges - int(np.count_nonzero(graph.out))
-            width = np.ones(d, dtype=np.int64)
-            offsets = np.empty(graph.n_vertices + 1, dtype=np.int32 if n_in < 2**31 - 1
-                               else np.int64)
-            _rev_count(graph.lo, graph.hi, graph.out, self.strd, offsets, width)
-            if width.max() <= 128:
-                src = np.empty(n_in, dtype=np.int32 if graph.n_vertices < 2**31 - 1
-                               else np.int64)
-                ext = np.empty(n_in, dtype=np.uint32 if d <= 4 else np.uint64)
-                _rev_fill(graph.lo, graph.hi, graph.out, self.strd, offsets, src, ext)
-                self.offsets, self.src, self.ext, self.width = offsets, src, ext, width
-                return
-        self.index = build_corner_index(graph, ~graph.out)
+        packed = _packed_index(graph, graph.out)
+        if packed is None:
+            self.index = build_corner_index(graph, ~graph.out)
+        else:
+            self.offsets, self.src, self.ext, self.width = packed
 
     def relax(self, dist: np.ndarray, sources: np.ndarray) -> int:
         """BFS from ``sources`` (sorted by value, ≤ 1 apart); returns vertices changed."""
