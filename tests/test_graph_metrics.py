@@ -7,6 +7,7 @@ from collections import deque
 import numpy as np
 import pytest
 
+from graph_cases import random_graph
 from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import cell_bounds_1d, multi_index
 from safe_explore.graphs import LEVEL_ALIVE, Hypergraph, prune
@@ -22,20 +23,6 @@ from safe_explore.graphs.metrics import (
 from safe_explore.perception.knowledge_map import FATAL, FREE, KnowledgeMap
 
 SCRATCH = {"operative": operative_from_scratch, "proximity": proximity_from_scratch}
-
-
-def random_graph(rng: np.random.Generator) -> Hypergraph:
-    """As tests/test_graphs_online.py: 1–3 D grids, small image boxes, a few out edges."""
-    d = int(rng.integers(1, 4))
-    shape = tuple(int(x) for x in rng.integers(2, 7, size=d))
-    grid = Grid(np.zeros(d), 1.0, shape)
-    v, n_a = grid.n_cells, int(rng.integers(1, 4))
-    top = np.asarray(shape) - 1
-    c = rng.integers(0, np.asarray(shape), size=(v, n_a, d))
-    w = rng.integers(0, 3, size=(v, n_a, d))
-    lo = np.clip(c - w // 2, 0, top).astype(np.uint8)
-    hi = np.clip(c + (w + 1) // 2, 0, top).astype(np.uint8)
-    return Hypergraph(grid, n_a, lo, hi, rng.random((v, n_a)) < 0.05, 0.1, {})
 
 
 def targets(g: Hypergraph, v: int, a: int) -> list[int]:

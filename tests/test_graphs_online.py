@@ -8,12 +8,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from graph_cases import random_graph
 from safe_explore.envs import QuadrotorParams, quadrotor_linear_model
 from safe_explore.filters import GraphShield, SafetyFilterWrapper
 from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import cell_centers
 from safe_explore.graphs import (
-    Hypergraph,
     OnlinePruner,
     check_pruned_graph,
     double_integrator_model,
@@ -22,19 +22,6 @@ from safe_explore.graphs import (
     generate_hypergraph,
     prune,
 )
-
-
-def random_graph(rng: np.random.Generator) -> Hypergraph:
-    d = int(rng.integers(1, 4))
-    shape = tuple(int(x) for x in rng.integers(2, 7, size=d))
-    grid = Grid(np.zeros(d), 1.0, shape)
-    v, n_a = grid.n_cells, int(rng.integers(1, 4))
-    top = np.asarray(shape) - 1
-    c = rng.integers(0, np.asarray(shape), size=(v, n_a, d))
-    w = rng.integers(0, 3, size=(v, n_a, d))
-    lo = np.clip(c - w // 2, 0, top).astype(np.uint8)
-    hi = np.clip(c + (w + 1) // 2, 0, top).astype(np.uint8)
-    return Hypergraph(grid, n_a, lo, hi, rng.random((v, n_a)) < 0.05, 0.1, {})
 
 
 def assert_same_pruning(a, b) -> None:
