@@ -8,6 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
+import graph_cases
 from safe_explore.boxes import Box
 from safe_explore.envs import QuadrotorParams, quadrotor_interval_model, quadrotor_linear_model
 from safe_explore.geometry.grid import Grid
@@ -59,16 +60,7 @@ def naive_prune(graph: Hypergraph, env: np.ndarray):
 
 
 def random_graph(rng: np.random.Generator, max_dim: int = 3) -> Hypergraph:
-    d = int(rng.integers(1, max_dim + 1))
-    shape = tuple(int(x) for x in rng.integers(2, 7, size=d))
-    grid = Grid(np.zeros(d), 1.0, shape)
-    v, n_a = grid.n_cells, int(rng.integers(1, 4))
-    top = np.asarray(shape) - 1
-    c = rng.integers(0, np.asarray(shape), size=(v, n_a, d))
-    w = rng.integers(0, 3, size=(v, n_a, d))
-    lo = np.clip(c - w // 2, 0, top).astype(np.uint8)
-    hi = np.clip(c + (w + 1) // 2, 0, top).astype(np.uint8)
-    return Hypergraph(grid, n_a, lo, hi, rng.random((v, n_a)) < 0.1, 0.1, {"kind": "random"})
+    return graph_cases.random_graph(rng, max_dim, p_out=0.1, settings={"kind": "random"})
 
 
 def assert_same_graph(a: Hypergraph, b: Hypergraph) -> None:
