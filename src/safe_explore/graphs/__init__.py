@@ -10,6 +10,7 @@ from safe_explore.graphs.anchor import (
     in_kernel,
     kernel_area,
 )
+from safe_explore.graphs.cache import CachedGraph, cached_hypergraph, graph_cache_key
 from safe_explore.graphs.checker import CheckReport, check_pruned_graph
 from safe_explore.graphs.hypergraph import GraphSettings, Hypergraph, generate_hypergraph
 from safe_explore.graphs.io import load_graph, save_graph
@@ -23,12 +24,14 @@ from safe_explore.graphs.pruning import (
 from safe_explore.graphs.repruning import OnlinePruner
 
 __all__ = [
+    "CachedGraph",
     "LEVEL_ALIVE",
     "CheckReport",
     "GraphSettings",
     "Hypergraph",
     "OnlinePruner",
     "PrunedGraph",
+    "cached_hypergraph",
     "check_pruned_graph",
     "double_integrator_grid",
     "double_integrator_kernel_study",
@@ -37,6 +40,7 @@ __all__ = [
     "envelope_from_boxes",
     "envelope_from_predicate",
     "generate_hypergraph",
+    "graph_cache_key",
     "in_kernel",
     "kernel_area",
     "load_graph",

@@ -5,7 +5,8 @@ File layout (format ``safe_explore.graphs``, version 1): the arrays ``lo``, ``hi
 ``alive_vertex``, ``alive_edge``, ``level``; plus ``metadata``, a 0-d unicode array
 holding JSON: grid origin / cell size / shape, ``n_actions``, ``actions``, ``dt``, the
 model description, each array's dtype, shape and SHA-256 (over dtype, shape and bytes),
-and ``sha256``, the SHA-256 of the canonical JSON of everything else in the metadata.
+and ``extra`` (a caller's JSON-serialisable annotations, e.g. the graph cache's key) and
+``sha256``, the SHA-256 of the canonical JSON of everything else in the metadata.
 Files are read with ``allow_pickle=False``; any mismatch (hash, dtype, shape, missing or
 extra array, unknown format) raises ValueError naming the problem. Writes are atomic
 (temporary file + rename).
@@ -18,6 +19,8 @@ import hashlib
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -60,8 +63,13 @@ def _arrays_of(obj: PrunedGraph | Hypergraph) -> tuple[Hypergraph, dict[str, np.
     raise ValueError(f"save_graph() needs a PrunedGraph or Hypergraph, got {type(obj).__name__}")
 
 
-def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph) -> Path:
-    """Write ``pruned`` (or a bare hypergraph) to ``path`` (``.npz``) atomically."""
+def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph,
+               extra: dict[str, Any] | None = None) -> Path:
+    """Write ``pruned`` (or a bare hypergraph) to ``path`` (``.npz``) atomically.
+
+    ``extra``: JSON-serialisable annotations stored in the metadata (covered by its
+    checksum; read back with :func:`read_metadata`).
+    """
     graph, arrays = _arrays_of(pruned)
     meta: dict[str, Any] = {
         "format": FORMAT, "version": VERSION,
@@ -75,6 +83,7 @@ def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph) -> Pat
         "model_description": to_jsonable(graph.model_description),
         "arrays": {n: {"dtype": np.ascontiguousarray(a).dtype.str, "shape": list(a.shape),
                        "sha256": array_sha256(n, a)} for n, a in arrays.items()},
+        "extra": to_jsonable(extra or {}),
     }
     meta["sha256"] = hashlib.sha256(_canonical(meta)).hexdigest()
     dest = Path(path)
@@ -90,9 +99,20 @@ def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph) -> Pat
     return dest
 
 
+@contextlib.contextmanager
+def _open_npz(path: str | os.PathLike):
+    """``np.load(path, allow_pickle=False)``; a damaged archive is a ValueError naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            yield z
+    except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+        raise ValueError(f"{path}: not a readable .npz archive ({exc}): the file is "
+                         "truncated or corrupt") from exc
+
+
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """The metadata dict of a saved graph (verified against its own ``sha256``)."""
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         return _metadata(z, path)
 
 
@@ -114,7 +134,7 @@ def _metadata(z, path) -> dict[str, Any]:
 
 def load_graph(path: str | os.PathLike) -> PrunedGraph | Hypergraph:
     """Read a graph written by :func:`save_graph`, verifying every hash (ValueError)."""
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         meta = _metadata(z, path)
         names = GRAPH_ARRAYS + (PRUNED_ARRAYS if meta.get("kind") == "pruned" else ())
         recorded = meta.get("arrays", {})
