@@ -72,6 +72,9 @@ class ExperimentConfig:
     """
 
     FILTER_NAMES: ClassVar[tuple[str, ...]] = ()
+    #: filters that always run with each task's preset (no settings field; for experiments
+    #: over several tasks, whose presets differ)
+    TASK_PRESET_FILTERS: ClassVar[tuple[str, ...]] = ()
     JOB_AXES: ClassVar[tuple[str, ...]] = ("filters", "agents", "seeds")
 
     agents: tuple[str, ...] = ("qlearning",)
@@ -98,13 +101,16 @@ class ExperimentConfig:
             raise ValueError(f"exploration_rate must lie in [0, 1], got {self.exploration_rate}")
         for name in self.filters:
             settings = self.filter_config(name)
+            if name in self.TASK_PRESET_FILTERS:
+                continue
             if name in FILTER_CONFIGS and not isinstance(settings, FILTER_CONFIGS[name]):
                 raise ValueError(f"filter {name!r} needs settings: this experiment's config "
                                  f"has no field {settings_field_name(name)!r}")
 
     def filter_config(self, name: str) -> Any:
-        """The settings object of filter ``name`` (None for a filter without settings)."""
-        if name not in FILTER_CONFIGS:
+        """The settings object of filter ``name`` (None for a filter without settings or
+        one of :attr:`TASK_PRESET_FILTERS`: ``make_filter`` then uses the task's preset)."""
+        if name not in FILTER_CONFIGS or name in self.TASK_PRESET_FILTERS:
             return None
         return getattr(self, settings_field_name(name), None)
 

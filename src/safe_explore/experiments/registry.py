@@ -51,6 +51,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("mav-corridor", "safe_explore.experiments.mav_corridor", "MAVCorridorConfig",
                    "run_mav_corridor",
                    "Q-learning in MAVCorridor-v0 with and without the graph shield"),
+        Experiment("graph-metrics", "safe_explore.experiments.graph_metrics",
+                   "GraphMetricsConfig", "run_graph_metrics",
+                   "operative / proximity graph-metric filters vs SHERPA, OptiSHERPA on the "
+                   "quadrotor and F-16 tasks"),
     ]
 }
 
