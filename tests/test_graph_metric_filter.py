@@ -100,6 +100,33 @@ def test_outside_grid_is_stuck_with_the_proposal():
     assert f.last_metrics["edge_safety"] is None
 
 
+def test_domain_outside_is_stuck_and_project_model_feeds_update_model():
+    """A graph of a projected model: states outside ``domain`` are treated as outside the
+    grid, and a model update regenerates the graph of ``project_model(model)``."""
+    seen = []
+
+    def project(model):
+        seen.append(model)
+        return LinearIntervalModel([[1.0]], [[1.0]], [[1.0]], [[1.0]], [-0.5], [0.5],
+                                   model.actions, model.dt)
+
+    f = GraphMetricFilter(tiny_spec(), tiny_graph(), None, GraphMetricConfig("proximity", 1.0),
+                          project_model=project, domain=lambda s: bool(s[0] < 4.0))
+    f.reset(np.array([2.5]))
+    assert decide(f, 1.5, [1])[1].mode == "approved"
+    a, d = decide(f, 4.5, [2, 0])                    # inside the grid, outside the domain
+    assert (a, d.mode) == (2, "stuck") and f.n_stuck == 1
+    assert f.last_metrics["edge_safety"] is None and f.last_metrics["cells"].size == 0
+    new = LinearIntervalModel([[1.0]], [[1.0]], [[1.0]], [[1.0]], [0.0], [0.0],
+                              [[0.0], [1.0], [-1.0]], DT)
+    f.update_model(new)
+    assert seen == [new] and f.spec.model is new
+    ref = generate_hypergraph(project(new), f.graph.grid)
+    assert np.array_equal(f.graph.lo, ref.lo) and np.array_equal(f.graph.hi, ref.hi)
+    with pytest.raises(TypeError, match="domain must be callable"):
+        GraphMetricFilter(tiny_spec(), tiny_graph(), None, domain=True)
+
+
 def test_perception_updates_the_metric_incrementally_and_resets():
     for metric in ("operative", "proximity"):
         f = tiny_filter(2.0, metric)

@@ -50,6 +50,7 @@ from safe_explore.envs.f16_model import (
     plant_step,
     trim_point,
 )
+from safe_explore.envs.f16_projection import F16GraphProjection, f16_graph_projection
 from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
@@ -182,6 +183,14 @@ class F16AltitudeEnv(gym.Env):
         s = np.array(state, dtype=np.float64)
         s[ERR] = 0.0
         return self._level_off.action(s)
+
+    def graph_projection(self, **kwargs: Any) -> F16GraphProjection:
+        """The 5-D graph projection (:mod:`~.f16_projection`) of the env's *current*
+        bounding model (``Δh, Δα, Δθ, q, Δδe`` kept; ``ΔV`` and ``e`` dropped into the
+        disturbance over their operating box), with deviations taken from the env's trim.
+        ``kwargs``: those of :func:`~.f16_projection.f16_graph_projection` (``dropped_box``,
+        ``shape``, ``theta_range``, ``q_range``)."""
+        return f16_graph_projection(self.params, self.bounding_model, trim=self.trim, **kwargs)
 
     @staticmethod
     def filter_state(obs: np.ndarray) -> np.ndarray:

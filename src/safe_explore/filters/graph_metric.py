@@ -24,7 +24,9 @@ or ``proximity``; higher is safer). Per step:
      fallback choice overrode the agent* (no backup sequence is held: ``backup_len`` is
      0) — and ``approved`` when the best action is the proposal itself (the agent's action
      is executed unchanged; :attr:`GraphMetricFilter.n_below` counts these steps too);
-   * ``stuck``: the state is outside the graph grid; the proposal is executed
+   * ``stuck``: the state is outside the graph grid, or outside the graph's ``domain``
+     (a graph on a projection of the state, whose model holds only while the dropped
+     components stay in an operating box); the proposal is executed
      (:attr:`GraphMetricFilter.n_stuck` counts these steps).
 
 ``risk_perceived`` in the record is the last reading's: it perceived a fatal cell.
@@ -38,7 +40,7 @@ an action whose edge safety is 0. For a certified filter use
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,6 +114,14 @@ class GraphMetricFilter(SafetyFilter):
             ``spec.graph_dims`` when the spec has a ``graph_grid`` (the graph's grid must
             then equal it), else the first ``graph.ndim`` components. The perceived dims
             must be among them (perception is mapped onto graph vertices).
+        project_model: for a graph of a *projected* model (fewer axes than the spec's
+            model): maps the spec's model to the graph's, used by :meth:`update_model` to
+            regenerate the graph after a model update (None: the graph is of the spec's
+            model itself).
+        domain: ``state (observation_dim,) -> bool``, the states where the graph's model
+            holds (e.g. the dropped components of a projection inside their operating
+            box); a state outside is treated as outside the grid (``stuck``, no edge
+            safety). None: every state.
 
     Per episode: :meth:`reset`, then per step :meth:`observe` (the sensor reading at the
     current state) and :meth:`decide`. A decision without a fresh reading is an error.
@@ -123,7 +133,9 @@ class GraphMetricFilter(SafetyFilter):
 
     def __init__(self, spec: SafetySpec, graph: Hypergraph, envelope=None,
                  config: GraphMetricConfig | None = None,
-                 dims: Sequence[int] | None = None) -> None:
+                 dims: Sequence[int] | None = None,
+                 project_model: Callable[[BoundingModel], BoundingModel] | None = None,
+                 domain: Callable[[np.ndarray], bool] | None = None) -> None:
         if not isinstance(spec, SafetySpec):
             raise TypeError(f"{type(self).__name__} is built from a SafetySpec, got "
                             f"{type(spec).__name__}")
@@ -150,6 +162,12 @@ class GraphMetricFilter(SafetyFilter):
                              f"{self.dims}) do not cover the perceived components {missing}")
         #: graph axis measured by each map axis (for fatal_vertices)
         self.map_axes = tuple(self.dims.index(k) for k in perceived)
+        for name, fn in (("project_model", project_model), ("domain", domain)):
+            if fn is not None and not callable(fn):
+                raise TypeError(f"{self.name}: {name} must be callable, got "
+                                f"{type(fn).__name__}")
+        self.project_model = project_model
+        self.domain = domain
         self.config = cfg
         self.spec = spec
         self.graph = graph
@@ -242,11 +260,13 @@ class GraphMetricFilter(SafetyFilter):
 
     def update_model(self, model: BoundingModel) -> None:
         """A replacement model: the hypergraph is regenerated over the same grid (costly:
-        one generation) and the metric rebuilt."""
+        one generation; of ``project_model(model)`` when the filter has one) and the
+        metric rebuilt."""
         if model is self.spec.model:
             return
         self.spec = self.spec.with_model(model)
-        self.graph = generate_hypergraph(model, self.graph.grid)
+        graph_model = model if self.project_model is None else self.project_model(model)
+        self.graph = generate_hypergraph(graph_model, self.graph.grid)
         self._rebuild()
 
     def _rebuild(self) -> None:
@@ -258,8 +278,10 @@ class GraphMetricFilter(SafetyFilter):
     # --- decision --------------------------------------------------------------------------
     def edge_safety(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """``(cells, safety)``: the cells containing the state and the per-action edge
-        safety (min over those cells), or None outside the grid."""
+        safety (min over those cells), or None outside the grid or the ``domain``."""
         s = validate_state(state, self.state_dim)
+        if self.domain is not None and not self.domain(s):
+            return np.empty(0, dtype=np.int64), None
         cells = locate(self.graph.grid, s[self._dims_arr])
         if cells.size == 0:
             return cells, None
