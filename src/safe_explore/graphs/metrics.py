@@ -14,31 +14,50 @@ from a :class:`~safe_explore.perception.knowledge_map.KnowledgeMap`). The *bad s
   with survivors (``LEVEL_ALIVE``) mapped to the constant :func:`metric_cap`
   ``= V + 1``. A level never exceeds ``|E| ≤ V`` (every sweep removes a vertex), so the cap
   is strictly above every finite level: higher is safer and comparisons are total.
-  Incremental updates wrap :class:`~safe_explore.graphs.repruning.OnlinePruner` (perceived
-  fatal vertices shrink its envelope), so values stay exactly equal to a from-scratch prune.
+  Equivalently ``level(v) = max_a (1 + min_{u ∈ img(v,a)} level(u))`` (an image leaving the
+  grid counts ``0``), survivors = the greatest set whose vertices keep an edge with its
+  whole image among them.
 * **Proximity metric** ``proximity(v)``: graph distance from ``v`` to ``B``: ``0`` on ``B``;
   otherwise ``1 + min_a min_{w ∈ img(v, a)} proximity(w)``, where an image leaving the grid
   counts as a target at distance ``0`` (such a ``v ∉ B`` gets ``1``). It is the
   shortest-path distance on the union of all successor relations (the most pessimistic
   action *and* outcome). Vertices that cannot reach ``B`` get the same cap ``V + 1``
-  (a reachable distance is at most ``V``). Computed by a multi-source FIFO BFS on the
-  reverse graph, the predecessors of a cell ``u`` being found in the corner-bucket index of
-  :mod:`~safe_explore.graphs.pruning` (edges whose image box contains ``u``; built once per
-  metric object). Incremental update when ``B`` grows by ``S``: distances only decrease and
-  ``d'(v) = min(d(v), dist(v, S))``; a BFS from ``S`` that pushes a vertex only when its
-  value strictly decreases computes exactly that (along a shortest path to ``S`` every
-  vertex strictly improves), touching only the vertices whose value changes (and scanning
-  their predecessors).
+  (a reachable distance is at most ``V``).
+* **Algorithms.** Both metrics run the level engine of
+  :mod:`~safe_explore.graphs.pruning` (``_levels``) on the packed reverse index of the
+  graph (:class:`~safe_explore.graphs.pruning.ReverseIndex`: every in-grid edge bucketed
+  by its image corner; built once per metric object, it depends on the graph only). Level
+  ``k``'s vertices are marked in a bitset; each corner bucket that may hold an image
+  containing one of them is scanned once; an edge whose image meets the level is acted on.
+  Proximity: a multi-source BFS from ``B`` (and the vertices with an image leaving the
+  grid, at 1). Operative from scratch: the pruning sweep from "every vertex of ``E`` with
+  an in-grid edge survives with all of them": popping level ``k`` kills the edges whose
+  image meets it, a survivor whose last edge dies gets level ``k + 1``.
+* **Incremental update** when ``B`` grows by ``S`` (only the vertices of ``S`` and those
+  whose value changes are touched; no pass over the whole graph):
+
+  - proximity: distances only decrease and ``d'(v) = min(d(v), dist(v, S))``; the BFS from
+    ``S`` that sets a vertex only when its value strictly decreases computes exactly that
+    (along a shortest path to ``S`` every vertex strictly improves);
+  - operative: levels only decrease. ``S`` gets 0; levels are processed in increasing
+    order (the next level plus a heap of later tentative values): popping level ``k``
+    kills the survivors' edges whose image meets it, and a survivor that lost its last
+    edge, or a pruned vertex above ``k + 1`` with an image meeting level ``k``, is
+    re-evaluated exactly, ``max_a (1 + least image value)`` (at least ``k + 1``, early
+    exit as soon as its old value is reached). Values only decrease from an upper bound and
+    a value popped at the least pending level is final (every image cell below it is), so
+    the result is the unique fixed point: the from-scratch levels, survivors that lose
+    their status included.
+
 * ``edge_safety(v)``: for each action, the least metric over the cells of its image box
   (an image leaving the grid gives ``0``); ``(A,)`` for one vertex, ``(K, A)`` for ``K``.
   Images are small index boxes, so a direct min over the box (Numba) is used.
 * ``update(fatal)`` takes the *cumulative* fatal mask (bool ``(V,)`` or grid-shaped) or an
   integer array of *newly* fatal vertex ids, and returns the number of vertices whose
   value changed. Fatal sets normally only grow in an episode (knowledge maps never turn a
-  fatal cell back); if a mask drops a fatal vertex, the proximity metric recomputes from
-  its cached envelope-only values (still exact), the operative metric just passes the new
-  envelope on to the pruner. ``reset()`` restores the envelope-only values (episode start)
-  from a cached copy.
+  fatal cell back); if a mask drops a fatal vertex, both metrics restart from their cached
+  envelope-only state and add the whole fatal set (still exact). ``reset()`` restores the
+  envelope-only state (episode start) from a compact cached copy.
 """
 
 from __future__ import annotations
@@ -55,15 +74,17 @@ from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap
 
 from .hypergraph import Hypergraph
 from .pruning import (
-    LEVEL_ALIVE,
-    _scan_next,
-    _scan_start,
+    MODE_DISTANCE,
+    MODE_RESWEEP,
+    MODE_SWEEP,
+    LevelScratch,
+    ReverseIndex,
+    _init_sweep,
+    alive_dtype,
     as_envelope,
-    build_corner_index,
-    init_edges,
-    prune,
+    build_reverse_index,
+    run_levels,
 )
-from .repruning import OnlinePruner
 
 MetricKind = Literal["operative", "proximity"]
 METRIC_KINDS: tuple[MetricKind, ...] = ("operative", "proximity")
@@ -94,20 +115,16 @@ def _as_mask(graph: Hypergraph, mask, name: str) -> np.ndarray:
     return np.ascontiguousarray(m).copy()
 
 
-def _as_fatal(graph: Hypergraph, fatal) -> tuple[np.ndarray, bool]:
-    """``(mask, is_cumulative)`` from a bool mask or an integer array of vertex ids."""
+def _as_ids(graph: Hypergraph, fatal) -> np.ndarray:
+    """int64 vertex ids from an integer array (ValueError for other dtypes or bad ids)."""
     f = np.asarray(fatal)
-    if f.dtype == np.bool_:
-        return _as_mask(graph, f, "fatal mask"), True
     if f.size and not np.issubdtype(f.dtype, np.integer):
         raise ValueError(f"fatal must be a boolean mask or integer vertex ids, got dtype "
                          f"{f.dtype}")
     ids = f.reshape(-1).astype(np.int64)
     if ids.size and (ids.min() < 0 or ids.max() >= graph.n_vertices):
         raise ValueError(f"fatal vertex ids outside 0..{graph.n_vertices - 1}")
-    m = np.zeros(graph.n_vertices, dtype=bool)
-    m[ids] = True
-    return m, False
+    return ids
 
 
 # --- perception -> graph vertices -----------------------------------------------------------
@@ -179,333 +196,211 @@ def fatal_vertices(graph, knowledge_map: KnowledgeMap, dims: Sequence[int]) -> n
     return np.broadcast_to(proj.reshape(full), grid.shape).reshape(-1).copy()
 
 
+
+
 # --- kernels --------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _relax(queue, tail, dist, shape, strd, width, offsets, entries, ext, n_a):
-    """FIFO BFS on the reverse graph from ``queue[:tail]`` (values already set).
-
-    Popping ``u`` visits every in-grid edge whose image contains ``u`` (corner buckets
-    ``[u - W + 1, u]``); its source ``v`` is set to ``dist[u] + 1`` and pushed when that is
-    a strict decrease. Returns the number of vertices pushed here (each changed value).
-    """
-    d = shape.shape[0]
-    mu = np.empty(d, dtype=np.int64)
-    c = np.empty(d, dtype=np.int64)
-    cmin = np.empty(d, dtype=np.int64)
-    head = 0
-    n_set = 0
-    while head < tail:
-        u = queue[head]
-        head += 1
-        nxt = dist[u] + 1
-        _scan_start(u, shape, strd, width, mu, cmin, c)
-        while True:
-            base = 0
-            for k in range(d - 1):
-                base += c[k] * strd[k]
-            for ci in range(cmin[d - 1], mu[d - 1] + 1):
-                need_in = mu[d - 1] - ci
-                for p in range(offsets[base + ci], offsets[base + ci + 1]):
-                    if ext[p, d - 1] < need_in:
-                        continue
-                    inside = True
-                    for k in range(d - 1):
-                        if ext[p, k] < mu[k] - c[k]:
-                            inside = False
-                            break
-                    if not inside:
-                        continue
-                    v = entries[p] // n_a
-                    if dist[v] > nxt:
-                        dist[v] = nxt
-                        queue[tail] = v
-                        tail += 1
-                        n_set += 1
-            if not _scan_next(mu, cmin, c):
-                break
-    return n_set
-
-
-@nb.njit(cache=True)
 def _edge_min(vertices, lo, hi, out, values, strd, res):
-    """``res[i, a]`` = least ``values`` over the image of edge ``(vertices[i], a)``."""
-    n_a = out.shape[1]
-    d = lo.shape[2]
+    """``res[i, a]`` = least ``values`` over the image of edge ``(vertices[i], a)``.
+
+    Returns ``-1`` (nothing written for that row and after) at the first id outside the
+    graph, else 0."""
+    n_v, n_a, d = lo.shape
     c = np.empty(d, dtype=np.int64)
     for i in range(vertices.shape[0]):
         v = vertices[i]
+        if v < 0 or v >= n_v:
+            return -1
         for a in range(n_a):
             if out[v, a]:
                 res[i, a] = 0
                 continue
+            f = 0
             for k in range(d):
                 c[k] = lo[v, a, k]
-            m = values[0]
-            first = True
-            while True:
-                f = 0
-                for k in range(d):
-                    f += c[k] * strd[k]
-                x = values[f]
-                if first or x < m:
-                    m = x
-                    first = False
+                f += c[k] * strd[k]
+            m = values[f]
+            while m > 0:
                 k = d - 1
                 while k >= 0:
-                    c[k] += 1
-                    if c[k] <= hi[v, a, k]:
+                    if c[k] < hi[v, a, k]:
+                        c[k] += 1
+                        f += strd[k]
                         break
+                    f -= (c[k] - lo[v, a, k]) * strd[k]
                     c[k] = lo[v, a, k]
                     k -= 1
                 if k < 0:
                     break
+                x = values[f]
+                if x < m:
+                    m = x
             res[i, a] = m
+    return 0
+
+
+@nb.njit(cache=True)
+def _mask_diff(new, old, nw, ow, ids):
+    """New ``True`` entries of ``new`` (bool) against ``old`` into ``ids``; returns
+    ``(count, whether an entry of old was dropped)``. Compares 8 bytes at a time (``nw``,
+    ``ow``: the first ``8 * (n // 8)`` bytes of both as ``uint64``)."""
+    n = new.shape[0]
+    n8 = nw.shape[0]
+    cnt = 0
+    dropped = False
+    for i in range(n8):
+        if nw[i] != ow[i]:
+            for b in range(i * 8, i * 8 + 8):
+                if new[b] and not old[b]:
+                    ids[cnt] = b
+                    cnt += 1
+                elif old[b] and not new[b]:
+                    dropped = True
+    for b in range(n8 * 8, n):
+        if new[b] and not old[b]:
+            ids[cnt] = b
+            cnt += 1
+        elif old[b] and not new[b]:
+            dropped = True
+    return cnt, dropped
+
+
+@nb.njit(cache=True)
+def _init_distance(out, bad, value, seeds, cap):
+    """Proximity start: ``B`` at 0, the other vertices with an image leaving the grid at 1
+    (seeds in that order), the rest at ``cap``; returns the number of seeds."""
+    n_v, n_a = out.shape
+    n = 0
+    for v in range(n_v):
+        if bad[v]:
+            value[v] = 0
+            seeds[n] = v
+            n += 1
+        else:
+            value[v] = cap
+    for v in range(n_v):
+        if bad[v]:
+            continue
+        for a in range(n_a):
+            if out[v, a]:
+                value[v] = 1
+                seeds[n] = v
+                n += 1
+                break
+    return n
+
+
+@nb.njit(cache=True)
+def _zero_sources(new, value, alive, seeds):
+    """Cells of ``new`` with a nonzero value get 0 and no alive edge; they are the seeds."""
+    n = 0
+    for i in range(new.shape[0]):
+        v = new[i]
+        if value[v] != 0:
+            value[v] = 0
+            for j in range(alive.shape[1]):
+                alive[v, j] = 0
+            seeds[n] = v
+            n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def _restore(initial, sentinel, cap, value):
+    """``value`` = the compact copy ``initial`` (``sentinel`` standing for ``cap``)."""
+    for v in range(value.shape[0]):
+        x = initial[v]
+        value[v] = cap if x == sentinel else x
+
+
+def _compact(values: np.ndarray, cap: int) -> tuple[np.ndarray, int]:
+    """Copy of ``values`` in the smallest unsigned dtype holding its finite values and a
+    sentinel (the dtype's largest value) for ``cap``; ``(copy, sentinel)``."""
+    finite = values[values != cap]
+    top = int(finite.max(initial=0))
+    for dt in (np.uint8, np.uint16):
+        if top < np.iinfo(dt).max:
+            s = int(np.iinfo(dt).max)
+            return np.where(values == cap, s, values).astype(dt), s
+    return values.astype(np.int32), cap
+
+
+def _index_for(graph: Hypergraph, index: ReverseIndex | None) -> ReverseIndex:
+    if index is None:
+        return build_reverse_index(graph)
+    if not isinstance(index, ReverseIndex) or index.offsets.shape != (graph.n_vertices + 1,):
+        raise ValueError("index must be the ReverseIndex of this graph "
+                         "(build_reverse_index(graph))")
+    return index
+
+
+_NO_ALIVE = np.zeros((0, 0), dtype=np.uint8)  # the distance mode keeps no edge state
 
 
 # --- from scratch ---------------------------------------------------------------------------
-def operative_from_scratch(graph: Hypergraph, envelope, fatal=None) -> np.ndarray:
+def _sweep(graph: Hypergraph, env: np.ndarray, index: ReverseIndex, scratch: LevelScratch,
+           value: np.ndarray, alive: np.ndarray) -> None:
+    n = _init_sweep(graph.lo, graph.out, env, value, alive, metric_cap(graph), scratch.queue)
+    run_levels(MODE_SWEEP, index, scratch, graph, n, value, alive)
+
+
+def _distances(graph: Hypergraph, bad: np.ndarray, index: ReverseIndex,
+               scratch: LevelScratch, value: np.ndarray) -> None:
+    n = _init_distance(graph.out, bad, value, scratch.queue, metric_cap(graph))
+    run_levels(MODE_DISTANCE, index, scratch, graph, n, value, _NO_ALIVE)
+
+
+def operative_from_scratch(graph: Hypergraph, envelope, fatal=None,
+                           index: ReverseIndex | None = None) -> np.ndarray:
     """Operative metric ``(V,)`` int32: the levels of :func:`prune` against ``E \\ fatal``
-    (same sweep BFS, run on the packed index of this module; :func:`prune` itself when the
-    packing does not apply)."""
+    (survivors = :func:`metric_cap`), by the pruning sweep of the level engine.
+
+    ``index``: the graph's :class:`~safe_explore.graphs.pruning.ReverseIndex`, to reuse one
+    across calls (it depends on the graph only); None builds it (included in the cost)."""
     _check_graph(graph, "operative_from_scratch")
     env = as_envelope(graph.grid, envelope)
     if fatal is not None:
         env &= ~_as_mask(graph, fatal, "fatal mask")
-    v, n_a = graph.n_vertices, graph.n_actions
-    alive_edge = np.zeros((v, n_a), dtype=bool)
-    count = np.zeros(v, dtype=np.int32)
-    init_edges(graph, env, env, alive_edge, count)
-    packed = _packed_index(graph, ~alive_edge)
-    if packed is None:
-        level = prune(graph, env).level
-    else:
-        del alive_edge
-        level = np.where(env, np.int32(LEVEL_ALIVE), np.int32(0)).astype(np.int32)
-        first = np.flatnonzero(env & (count == 0))
-        level[first] = 1
-        queue = np.empty(v, dtype=np.int64)
-        queue[:first.size] = first
-        offsets, src, ext, width = packed
-        _prune_packed(queue, first.size, level, count, np.asarray(graph.grid.shape,
-                      dtype=np.int64), strides(graph.grid), width, offsets, src, ext)
-    return np.where(level == LEVEL_ALIVE, np.int32(metric_cap(graph)), level).astype(np.int32)
+    index = _index_for(graph, index)
+    value = np.empty(graph.n_vertices, dtype=np.int32)
+    dt, nw = alive_dtype(graph.n_actions)
+    alive = np.empty((graph.n_vertices, nw), dtype=dt)
+    _sweep(graph, env, index, LevelScratch(graph, index), value, alive)
+    return value
 
 
-@nb.njit(cache=True)
-def _rev_count(lo, hi, out, strd, offsets, width):
-    """Counting sort, pass 1: ``offsets[c + 1]`` = edges not in ``out`` (bool ``(V, A)``)
-    whose image corner is ``c``."""
-    n_v, n_a, d = lo.shape
-    offsets[:] = 0
-    for k in range(d):
-        width[k] = 1
-    for v in range(n_v):
-        for a in range(n_a):
-            if out[v, a]:
-                continue
-            c = 0
-            for k in range(d):
-                c += np.int64(lo[v, a, k]) * strd[k]
-                w = np.int64(hi[v, a, k]) - np.int64(lo[v, a, k]) + 1
-                if w > width[k]:
-                    width[k] = w
-            offsets[c + 1] += 1
-    for i in range(1, offsets.shape[0]):
-        offsets[i] += offsets[i - 1]
+def proximity_from_scratch(graph: Hypergraph, envelope, fatal=None,
+                           index: ReverseIndex | None = None) -> np.ndarray:
+    """Proximity metric ``(V,)`` int32 by a multi-source BFS of the level engine.
 
-
-@nb.njit(cache=True)
-def _rev_fill(lo, hi, out, strd, offsets, src, ext):
-    """Pass 2: source vertex and packed image extents minus one (8 bits per axis, axis
-    ``k`` at bits ``8k``) of each edge not in ``out``, by corner."""
-    n_v, n_a, d = lo.shape
-    for v in range(n_v):
-        for a in range(n_a):
-            if out[v, a]:
-                continue
-            c = 0
-            x = np.uint64(0)
-            for k in range(d):
-                c += np.int64(lo[v, a, k]) * strd[k]
-                x |= np.uint64(np.int64(hi[v, a, k]) - np.int64(lo[v, a, k])) << np.uint64(8 * k)
-            q = offsets[c]
-            src[q] = v
-            ext[q] = x
-            offsets[c] += 1
-    for i in range(offsets.shape[0] - 1, 0, -1):
-        offsets[i] = offsets[i - 1]
-    offsets[0] = 0
-
-
-@nb.njit(cache=True)
-def _relax_packed(queue, tail, dist, shape, strd, width, offsets, src, ext):
-    """:func:`_relax` on the packed index: containment of ``u`` in an image box is one SWAR
-    test (every 8-bit field of ``ext | H`` minus the needed offsets keeps its high bit)."""
-    d = shape.shape[0]
-    mu = np.empty(d, dtype=np.int64)
-    c = np.empty(d, dtype=np.int64)
-    cmin = np.empty(d, dtype=np.int64)
-    hbits = np.uint64(0)
-    for k in range(d):
-        hbits |= np.uint64(0x80) << np.uint64(8 * k)
-    last = np.uint64(8 * (d - 1))
-    head = 0
-    n_set = 0
-    while head < tail:
-        u = queue[head]
-        head += 1
-        nxt = dist[u] + 1
-        _scan_start(u, shape, strd, width, mu, cmin, c)
-        while True:
-            base = 0
-            need = np.uint64(0)
-            for k in range(d - 1):
-                base += c[k] * strd[k]
-                need |= np.uint64(mu[k] - c[k]) << np.uint64(8 * k)
-            for ci in range(cmin[d - 1], mu[d - 1] + 1):
-                nd = need | (np.uint64(mu[d - 1] - ci) << last)
-                for p in range(offsets[base + ci], offsets[base + ci + 1]):
-                    if ((np.uint64(ext[p]) | hbits) - nd) & hbits != hbits:
-                        continue
-                    v = src[p]
-                    if dist[v] > nxt:
-                        dist[v] = nxt
-                        queue[tail] = v
-                        tail += 1
-                        n_set += 1
-            if not _scan_next(mu, cmin, c):
-                break
-    return n_set
-
-
-@nb.njit(cache=True)
-def _prune_packed(queue, tail, level, count, shape, strd, width, offsets, src, ext):
-    """The sweep BFS of :func:`~safe_explore.graphs.pruning.prune` on the packed index of
-    the initially alive edges: popping ``u`` kills every alive edge whose image contains
-    ``u``; a vertex whose last edge dies gets ``level(u) + 1`` and is pushed."""
-    d = shape.shape[0]
-    mu = np.empty(d, dtype=np.int64)
-    c = np.empty(d, dtype=np.int64)
-    cmin = np.empty(d, dtype=np.int64)
-    alive = np.ones(src.shape[0], dtype=np.bool_)
-    hbits = np.uint64(0)
-    for k in range(d):
-        hbits |= np.uint64(0x80) << np.uint64(8 * k)
-    last = np.uint64(8 * (d - 1))
-    head = 0
-    while head < tail:
-        u = queue[head]
-        head += 1
-        nxt = level[u] + 1
-        _scan_start(u, shape, strd, width, mu, cmin, c)
-        while True:
-            base = 0
-            need = np.uint64(0)
-            for k in range(d - 1):
-                base += c[k] * strd[k]
-                need |= np.uint64(mu[k] - c[k]) << np.uint64(8 * k)
-            for ci in range(cmin[d - 1], mu[d - 1] + 1):
-                nd = need | (np.uint64(mu[d - 1] - ci) << last)
-                for p in range(offsets[base + ci], offsets[base + ci + 1]):
-                    if not alive[p]:
-                        continue
-                    if ((np.uint64(ext[p]) | hbits) - nd) & hbits != hbits:
-                        continue
-                    alive[p] = False
-                    v = src[p]
-                    count[v] -= 1
-                    if count[v] == 0:
-                        level[v] = nxt
-                        queue[tail] = v
-                        tail += 1
-            if not _scan_next(mu, cmin, c):
-                break
-    return tail
-
-
-def _packed_index(graph: Hypergraph, skip: np.ndarray):
-    """``(offsets, src, ext, width)`` of the edges not in ``skip`` (bool ``(V, A)``), or
-    None when ``d > 8`` or an image extent exceeds 128 (the packing's limits)."""
-    d = graph.ndim
-    if d > 8:
-        return None
-    strd = strides(graph.grid)
-    n_in = graph.n_edges - int(np.count_nonzero(skip))
-    width = np.ones(d, dtype=np.int64)
-    offsets = np.empty(graph.n_vertices + 1, dtype=np.int32 if n_in < 2**31 - 1
-                       else np.int64)
-    _rev_count(graph.lo, graph.hi, skip, strd, offsets, width)
-    if width.max() > 128:
-        return None
-    src = np.empty(n_in, dtype=np.int32 if graph.n_vertices < 2**31 - 1 else np.int64)
-    ext = np.empty(n_in, dtype=np.uint32 if d <= 4 else np.uint64)
-    _rev_fill(graph.lo, graph.hi, skip, strd, offsets, src, ext)
-    return offsets, src, ext, width
-
-
-class _Reverse:
-    """Corner-bucket reverse index of all in-grid edges plus the BFS scratch.
-
-    Like :func:`~safe_explore.graphs.pruning.build_corner_index`, but each entry keeps the
-    edge's *source vertex* (no division by ``A`` in the BFS) and its image extents packed in
-    one word (8 bits per axis) when ``d <= 8`` and every extent is at most 128; otherwise the
-    generic corner index is used.
-    """
-
-    def __init__(self, graph: Hypergraph) -> None:
-        self.shape = np.asarray(graph.grid.shape, dtype=np.int64)
-        self.strd = strides(graph.grid)
-        self.queue = np.empty(graph.n_vertices, dtype=np.int64)
-        self.n_a = graph.n_actions
-        self.index = None
-        packed = _packed_index(graph, graph.out)
-        if packed is None:
-            self.index = build_corner_index(graph, ~graph.out)
-        else:
-            self.offsets, self.src, self.ext, self.width = packed
-
-    def relax(self, dist: np.ndarray, sources: np.ndarray) -> int:
-        """BFS from ``sources`` (sorted by value, ≤ 1 apart); returns vertices changed."""
-        self.queue[:sources.size] = sources
-        ix = self.index
-        if ix is None:
-            return int(_relax_packed(self.queue, sources.size, dist, self.shape, self.strd,
-                                     self.width, self.offsets, self.src, self.ext))
-        return int(_relax(self.queue, sources.size, dist, self.shape, self.strd, ix.width,
-                          ix.offsets, ix.entries, ix.ext, self.n_a))
-
-
-def _proximity(graph: Hypergraph, bad: np.ndarray, rev: _Reverse) -> np.ndarray:
-    dist = np.full(graph.n_vertices, metric_cap(graph), dtype=np.int32)
-    dist[bad] = 0
-    one = ~bad & graph.out.any(axis=1)
-    dist[one] = 1
-    rev.relax(dist, np.concatenate([np.flatnonzero(bad), np.flatnonzero(one)]))
-    return dist
-
-
-def proximity_from_scratch(graph: Hypergraph, envelope, fatal=None) -> np.ndarray:
-    """Proximity metric ``(V,)`` int32 by a multi-source BFS (builds the reverse index)."""
+    ``index`` as in :func:`operative_from_scratch` (None builds it, included in the cost)."""
     _check_graph(graph, "proximity_from_scratch")
     bad = ~as_envelope(graph.grid, envelope)
     if fatal is not None:
         bad |= _as_mask(graph, fatal, "fatal mask")
-    return _proximity(graph, bad, _Reverse(graph))
+    index = _index_for(graph, index)
+    value = np.empty(graph.n_vertices, dtype=np.int32)
+    _distances(graph, bad, index, LevelScratch(graph, index), value)
+    return value
 
 
 # --- incremental metric objects ---------------------------------------------------------------
 class GraphMetric:
-    """Common interface: ``values``, ``update(fatal)``, ``reset()``, ``edge_safety(v)``."""
+    """Common interface: ``values``, ``update(fatal)``, ``reset()``, ``edge_safety(v)``.
+
+    Keeps the graph's :class:`~safe_explore.graphs.pruning.ReverseIndex` (``index``), the
+    values, a compact copy of the envelope-only values and the level engine's scratch."""
 
     kind: MetricKind
 
-    def __init__(self, graph: Hypergraph, envelope) -> None:
+    def __init__(self, graph: Hypergraph, envelope, index: ReverseIndex | None = None) -> None:
         self.graph = _check_graph(graph, type(self).__name__)
         self.envelope = as_envelope(graph.grid, envelope)
         self.cap = metric_cap(graph)
         self.fatal = np.zeros(graph.n_vertices, dtype=bool)
         self._strd = strides(graph.grid)
         self._values = np.empty(graph.n_vertices, dtype=np.int32)
+        self.index = _index_for(graph, index)
         self.last_changed = 0
 
     @property
@@ -517,11 +412,30 @@ class GraphMetric:
 
     def update(self, fatal) -> int:
         """Take the cumulative fatal mask or new fatal vertex ids; vertices changed."""
-        mask, cumulative = _as_fatal(self.graph, fatal)
-        if not cumulative:
-            mask |= self.fatal
-        n = self._update(mask)
-        self.fatal = mask
+        f = np.asarray(fatal)
+        if f.dtype == np.bool_:
+            if f.shape == tuple(self.graph.grid.shape):
+                f = f.reshape(-1)
+            if f.shape != (self.graph.n_vertices,):
+                raise ValueError(f"fatal mask must have shape ({self.graph.n_vertices},) or "
+                                 f"{self.graph.grid.shape}, got {f.shape}")
+            f = np.ascontiguousarray(f)
+            n8 = (f.shape[0] // 8) * 8
+            ids = np.empty(self.graph.n_vertices, dtype=np.int64)
+            cnt, dropped = _mask_diff(f, self.fatal, f[:n8].view(np.uint64),
+                                      self.fatal[:n8].view(np.uint64), ids)
+            if dropped:
+                n = self._rebuild(f)
+                np.copyto(self.fatal, f)
+            else:
+                new = ids[:cnt]
+                n = self._add(new)
+                self.fatal[new] = True
+        else:
+            ids = _as_ids(self.graph, f)
+            new = np.unique(ids[~self.fatal[ids]])
+            n = self._add(new)
+            self.fatal[new] = True
         self.last_changed = n
         return n
 
@@ -534,20 +448,31 @@ class GraphMetric:
     def edge_safety(self, vertices) -> np.ndarray:
         """Least metric over each hyperedge's targets: ``(A,)`` for one vertex, ``(K, A)``
         for an array of ``K`` vertex ids (an image leaving the grid gives ``0``)."""
-        arr = np.asarray(vertices)
-        if arr.size and not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError(f"vertices must be integer ids, got dtype {arr.dtype}")
-        if arr.ndim > 1:
-            raise ValueError(f"vertices must be a scalar or 1-D array, got shape {arr.shape}")
-        ids = arr.reshape(-1).astype(np.int64)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.graph.n_vertices):
-            raise ValueError(f"vertex ids outside 0..{self.graph.n_vertices - 1}")
-        res = np.empty((ids.size, self.graph.n_actions), dtype=np.int32)
-        _edge_min(ids, self.graph.lo, self.graph.hi, self.graph.out, self._values, self._strd,
-                  res)
-        return res[0] if arr.ndim == 0 else res
+        if isinstance(vertices, np.ndarray) and vertices.dtype == np.int64 \
+                and vertices.ndim == 1:
+            ids, scalar = vertices, False
+        else:
+            arr = np.asarray(vertices)
+            if arr.size and not np.issubdtype(arr.dtype, np.integer):
+                raise ValueError(f"vertices must be integer ids, got dtype {arr.dtype}")
+            if arr.ndim > 1:
+                raise ValueError(f"vertices must be a scalar or 1-D array, got shape "
+                                 f"{arr.shape}")
+            ids, scalar = arr.reshape(-1).astype(np.int64), arr.ndim == 0
+        g = self.graph
+        res = np.empty((ids.shape[0], g.n_actions), dtype=np.int32)
+        if _edge_min(ids, g.lo, g.hi, g.out, self._values, self._strd, res) < 0:
+            raise ValueError(f"vertex ids outside 0..{g.n_vertices - 1}")
+        return res[0] if scalar else res
 
-    def _update(self, fatal: np.ndarray) -> int:  # pragma: no cover - abstract
+    def _rebuild(self, fatal: np.ndarray) -> int:
+        """A fatal vertex was dropped: the envelope-only state plus the whole fatal set."""
+        old = self._values.copy()
+        self._reset()
+        self._add(np.flatnonzero(fatal))
+        return int(np.count_nonzero(old != self._values))
+
+    def _add(self, new: np.ndarray) -> int:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _reset(self) -> None:  # pragma: no cover - abstract
@@ -555,43 +480,33 @@ class GraphMetric:
 
 
 class OperativeMetric(GraphMetric):
-    """Pruning level against ``E \\ fatal`` (survivors = ``cap``), kept by an OnlinePruner."""
+    """Pruning level against ``E \\ fatal`` (survivors = ``cap``), decremental re-sweeps.
+
+    State: the levels and a bitmask of alive actions per vertex (the surviving edges of the
+    survivors), plus compact copies of both for :meth:`reset`."""
 
     kind: MetricKind = "operative"
 
-    def __init__(self, graph: Hypergraph, envelope) -> None:
-        super().__init__(graph, envelope)
-        self.pruner = OnlinePruner(graph, self.envelope)
-        self._map_levels(self._values)
-        self._initial = self._values.copy()
-        self._snapshot = self._state_copy()
+    def __init__(self, graph: Hypergraph, envelope, index: ReverseIndex | None = None) -> None:
+        super().__init__(graph, envelope, index)
+        dt, nw = alive_dtype(graph.n_actions)
+        self._alive = np.empty((graph.n_vertices, nw), dtype=dt)
+        self._scratch = LevelScratch(graph, self.index, resweep=True)
+        _sweep(graph, self.envelope, self.index, self._scratch, self._values, self._alive)
+        self._initial, self._sentinel = _compact(self._values, self.cap)
+        self._initial_alive = self._alive.copy()
 
-    def _map_levels(self, dst: np.ndarray) -> None:
-        lv = self.pruner.pruned.level
-        np.copyto(dst, np.where(lv == LEVEL_ALIVE, np.int32(self.cap), lv))
-
-    def _state_copy(self) -> dict[str, np.ndarray]:
-        # the mutable state of OnlinePruner (its _flag returns to zero after every update)
-        p, q = self.pruner, self.pruner.pruned
-        return {"envelope": q.envelope.copy(), "alive_vertex": q.alive_vertex.copy(),
-                "alive_edge": q.alive_edge.copy(), "level": q.level.copy(),
-                "count": p._count.copy(), "emin": p._emin.copy()}
-
-    def _update(self, fatal: np.ndarray) -> int:
-        self.pruner.update(self.envelope & ~fatal)
-        new = np.where(self.pruner.pruned.level == LEVEL_ALIVE, np.int32(self.cap),
-                       self.pruner.pruned.level)
-        n = int(np.count_nonzero(new != self._values))
-        np.copyto(self._values, new)
-        return n
+    def _add(self, new: np.ndarray) -> int:
+        s = self._scratch
+        n = _zero_sources(new, self._values, self._alive, s.queue)
+        if n == 0:
+            return 0
+        return n + run_levels(MODE_RESWEEP, self.index, s, self.graph, n, self._values,
+                              self._alive)
 
     def _reset(self) -> None:
-        p, s = self.pruner, self._snapshot
-        for name in ("envelope", "alive_vertex", "alive_edge", "level"):
-            np.copyto(getattr(p.pruned, name), s[name])
-        np.copyto(p._count, s["count"])
-        np.copyto(p._emin, s["emin"])
-        np.copyto(self._values, self._initial)
+        _restore(self._initial, self._sentinel, self.cap, self._values)
+        np.copyto(self._alive, self._initial_alive)
 
 
 class ProximityMetric(GraphMetric):
@@ -599,33 +514,30 @@ class ProximityMetric(GraphMetric):
 
     kind: MetricKind = "proximity"
 
-    def __init__(self, graph: Hypergraph, envelope) -> None:
-        super().__init__(graph, envelope)
-        self._rev = _Reverse(graph)
-        np.copyto(self._values, _proximity(graph, ~self.envelope, self._rev))
-        self._initial = self._values.copy()
-
-    def _update(self, fatal: np.ndarray) -> int:
-        if (self.fatal & ~fatal).any():  # a fatal vertex was dropped: recompute exactly
-            old = self._values.copy()
-            np.copyto(self._values, self._initial)
-            self._add(np.flatnonzero(fatal))
-            return int(np.count_nonzero(old != self._values))
-        return self._add(np.flatnonzero(fatal & ~self.fatal))
+    def __init__(self, graph: Hypergraph, envelope, index: ReverseIndex | None = None) -> None:
+        super().__init__(graph, envelope, index)
+        self._scratch = LevelScratch(graph, self.index)
+        _distances(graph, ~self.envelope, self.index, self._scratch, self._values)
+        self._initial, self._sentinel = _compact(self._values, self.cap)
 
     def _add(self, new: np.ndarray) -> int:
-        src = new[self._values[new] > 0]
-        self._values[src] = 0
-        return src.size + self._rev.relax(self._values, src)
+        s = self._scratch
+        n = _zero_sources(new, self._values, _NO_ALIVE, s.queue)
+        if n == 0:
+            return 0
+        return n + run_levels(MODE_DISTANCE, self.index, s, self.graph, n, self._values,
+                              _NO_ALIVE)
 
     def _reset(self) -> None:
-        np.copyto(self._values, self._initial)
+        _restore(self._initial, self._sentinel, self.cap, self._values)
 
 
-def graph_metric(graph: Hypergraph, envelope, kind: MetricKind = "operative") -> GraphMetric:
-    """:class:`OperativeMetric` or :class:`ProximityMetric` by ``kind``."""
+def graph_metric(graph: Hypergraph, envelope, kind: MetricKind = "operative",
+                 index: ReverseIndex | None = None) -> GraphMetric:
+    """:class:`OperativeMetric` or :class:`ProximityMetric` by ``kind`` (``index``: the
+    graph's reverse index to share between metric objects; None builds one)."""
     if kind == "operative":
-        return OperativeMetric(graph, envelope)
+        return OperativeMetric(graph, envelope, index)
     if kind == "proximity":
-        return ProximityMetric(graph, envelope)
+        return ProximityMetric(graph, envelope, index)
     raise ValueError(f"unknown metric kind {kind!r}; choose one of {', '.join(METRIC_KINDS)}")

@@ -31,6 +31,7 @@ hyperedge for 10^4–10^7 vertices × 9 actions (``docs/graphs.md``).
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -424,3 +425,552 @@ def prune(graph: Hypergraph, envelope) -> PrunedGraph:
          np.asarray(grid.shape, dtype=np.int64), strides(grid), index.width, index.offsets,
          index.entries, index.ext, n_a)
     return PrunedGraph(graph, env, alive_vertex, alive_edge, level)
+
+
+# --- packed reverse index and the level engine (shared by prune and graphs.metrics) ---------
+#: level-engine modes (see :func:`_levels`)
+MODE_DISTANCE, MODE_SWEEP, MODE_RESWEEP = 0, 1, 2
+
+_DEBRUIJN = 0x03F79D71B4CB0A89
+
+
+def _ctz_table() -> np.ndarray:
+    t = np.zeros(64, dtype=np.int64)
+    for i in range(64):
+        t[(((1 << i) * _DEBRUIJN) & (2**64 - 1)) >> 58] = i
+    return t
+
+
+_CTZ = _ctz_table()
+
+
+@dataclass
+class ReverseIndex:
+    """Every in-grid hyperedge, bucketed by the lowest corner of its image (counting sort).
+
+    The cells whose image box contains ``u`` are found in the buckets ``[u - W + 1, u]``
+    (``W`` = :attr:`width`, the largest extent per axis). Each entry is one packed word
+    (``uint32`` when the fields fit in 32 bits, else ``uint64``): per axis the image extent
+    minus one, the action, and (when they fit) per axis the source's offset from the image
+    corner, so the source vertex is decoded without a division or a second array; otherwise
+    :attr:`src` holds it. Depends on the graph only (not on envelopes or fatal sets): build
+    it once per graph (:func:`build_reverse_index`) and pass it to every sweep.
+
+    The level engine marks a whole level's frontier in a bitset of grid *rows* (all axes but
+    the last; one bit per cell of the last axis, ``wpr`` 64-bit words per row), dilates it
+    backwards by ``W`` to get the corner buckets to scan (each scanned once per level), and
+    tests an entry's image against the frontier with one word per row of the image box.
+    When the last axis's largest extent exceeds 64 the bitset uses one word per cell.
+    """
+
+    offsets: np.ndarray  # (V + 1,) bucket starts
+    words: np.ndarray  # (n,) packed entries
+    src: np.ndarray  # (n,) source vertices, or (0,) when packed in the words
+    layout: np.ndarray  # int64 (6, max(d, 3)): ext shift/mask, delta shift/mask/min; action
+    width: np.ndarray  # (d,) largest image extent per axis
+    geom: np.ndarray  # int64 [rows' axes nr, cells per row nbit, width along it, words/row, words]
+    rshape: np.ndarray  # (nr,) row axes' sizes
+    rstr: np.ndarray  # (nr,) row strides (in rows)
+    rwid: np.ndarray  # (nr,) largest extents along the row axes
+    strd: np.ndarray  # (d,) flat strides of the grid
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.offsets.nbytes + self.words.nbytes + self.src.nbytes)
+
+
+@nb.njit(cache=True)
+def _rx_count(lo, hi, out, shape, strd, offsets, stats):
+    """Pass 1: ``offsets[c + 1]`` = in-grid edges with image corner ``c``; ``stats`` rows:
+    largest extent - 1, least and largest source offset ``v_k - lo_k`` per axis."""
+    n_v, n_a, d = lo.shape
+    offsets[:] = 0
+    mi = np.zeros(d, dtype=np.int64)
+    for k in range(d):
+        stats[0, k] = 0
+        stats[1, k] = 1 << 62
+        stats[2, k] = -(1 << 62)
+    for v in range(n_v):
+        for a in range(n_a):
+            if out[v, a]:
+                continue
+            c = 0
+            for k in range(d):
+                lk = np.int64(lo[v, a, k])
+                c += lk * strd[k]
+                e = np.int64(hi[v, a, k]) - lk
+                if e > stats[0, k]:
+                    stats[0, k] = e
+                dl = mi[k] - lk
+                if dl < stats[1, k]:
+                    stats[1, k] = dl
+                if dl > stats[2, k]:
+                    stats[2, k] = dl
+            offsets[c + 1] += 1
+        k = d - 1
+        while k >= 0:
+            mi[k] += 1
+            if mi[k] < shape[k]:
+                break
+            mi[k] = 0
+            k -= 1
+    for i in range(1, offsets.shape[0]):
+        offsets[i] += offsets[i - 1]
+
+
+@nb.njit(cache=True)
+def _rx_fill(lo, hi, out, shape, strd, lay, offsets, words, src):
+    """Pass 2: the packed word (and source, when not packed) of each in-grid edge."""
+    n_v, n_a, d = lo.shape
+    packed = lay[5, 2] != 0
+    ash = np.uint64(lay[5, 0])
+    mi = np.zeros(d, dtype=np.int64)
+    for v in range(n_v):
+        for a in range(n_a):
+            if out[v, a]:
+                continue
+            c = 0
+            w = np.uint64(a) << ash
+            for k in range(d):
+                lk = np.int64(lo[v, a, k])
+                c += lk * strd[k]
+                w |= np.uint64(np.int64(hi[v, a, k]) - lk) << np.uint64(lay[0, k])
+                if packed:
+                    w |= np.uint64(mi[k] - lk - lay[4, k]) << np.uint64(lay[2, k])
+            q = offsets[c]
+            words[q] = w
+            if not packed:
+                src[q] = v
+            offsets[c] = q + 1
+        k = d - 1
+        while k >= 0:
+            mi[k] += 1
+            if mi[k] < shape[k]:
+                break
+            mi[k] = 0
+            k -= 1
+    for i in range(offsets.shape[0] - 1, 0, -1):
+        offsets[i] = offsets[i - 1]
+    offsets[0] = 0
+
+
+def _bits(n: int) -> int:
+    return int(n).bit_length()
+
+
+def build_reverse_index(graph: Hypergraph, pack_source: bool = True) -> ReverseIndex:
+    """The :class:`ReverseIndex` of ``graph`` (two passes over the look-up matrices).
+
+    ``pack_source=False`` keeps the source vertices in their own array even when their
+    offsets would fit in the words (for tests of that layout)."""
+    grid, d = graph.grid, graph.ndim
+    shape = np.asarray(grid.shape, dtype=np.int64)
+    strd = strides(grid)
+    offsets = np.empty(graph.n_vertices + 1, dtype=_id_dtype(graph.n_edges + 1))
+    stats = np.zeros((3, d), dtype=np.int64)
+    _rx_count(graph.lo, graph.hi, graph.out, shape, strd, offsets, stats)
+    n = int(offsets[-1])
+    if n == 0:
+        stats[1:] = 0
+    eb = [_bits(int(x)) for x in stats[0]]
+    db = [_bits(int(stats[2, k] - stats[1, k])) for k in range(d)]
+    ab = _bits(graph.n_actions - 1)
+    packed = pack_source and sum(eb) + sum(db) + ab <= 64
+    total = sum(eb) + ab + (sum(db) if packed else 0)
+    if total > 64:  # pragma: no cover - needs images of more than 2^60 cells
+        raise ValueError("hyperedge images too large for the packed reverse index")
+    lay = np.zeros((6, max(d, 3)), dtype=np.int64)
+    pos = 0
+    for k in range(d):
+        lay[0, k], lay[1, k] = pos, (1 << eb[k]) - 1
+        pos += eb[k]
+    lay[5, 0], lay[5, 1] = pos, (1 << ab) - 1
+    pos += ab
+    if packed:
+        for k in range(d):
+            lay[2, k], lay[3, k], lay[4, k] = pos, (1 << db[k]) - 1, stats[1, k]
+            pos += db[k]
+        lay[5, 2] = 1
+    words = np.empty(n, dtype=np.uint32 if pos <= 32 else np.uint64)
+    src = np.empty(0 if packed else n, dtype=_id_dtype(graph.n_vertices))
+    _rx_fill(graph.lo, graph.hi, graph.out, shape, strd, lay, offsets, words, src)
+    width = stats[0] + 1
+    if width[-1] <= 64:  # rows = all axes but the last, one bit per cell along it
+        nr, nbit, wbit = d - 1, int(shape[-1]), int(width[-1])
+    else:  # one word per cell
+        nr, nbit, wbit = d, 1, 1
+    wpr = (nbit + 63) // 64
+    n_words = (graph.n_vertices // nbit) * wpr
+    rshape = shape[:nr].copy()
+    rstr = (strd[:nr] // nbit).astype(np.int64)
+    geom = np.array([nr, nbit, wbit, wpr, n_words], dtype=np.int64)
+    return ReverseIndex(offsets, words, src, lay, width, geom, rshape, rstr,
+                        width[:nr].copy(), strd)
+
+
+class LevelScratch:
+    """Scratch of :func:`_levels` for one graph: the frontier and corner bitsets with their
+    word lists, the level queue, and (for re-sweeps) the pending list and flags."""
+
+    def __init__(self, graph: Hypergraph, index: ReverseIndex, resweep: bool = False) -> None:
+        n_words = int(index.geom[4])
+        wid = _id_dtype(n_words)
+        self.fb = np.zeros(n_words, dtype=np.uint64)
+        self.cb = np.zeros(n_words, dtype=np.uint64)
+        self.fw = np.empty(n_words, dtype=wid)
+        self.cw = np.empty(n_words, dtype=wid)
+        vid = _id_dtype(graph.n_vertices)
+        self.queue = np.empty(graph.n_vertices, dtype=vid)
+        self.pend = np.empty(graph.n_vertices if resweep else 0, dtype=vid)
+        self.flag = np.zeros(graph.n_vertices if resweep else 0, dtype=np.uint8)
+
+
+def alive_dtype(n_actions: int) -> tuple[np.dtype, int]:
+    """``(dtype, words)`` of the per-vertex bitmask of alive actions."""
+    for dt in (np.uint8, np.uint16, np.uint32):
+        if n_actions <= 8 * np.dtype(dt).itemsize:
+            return np.dtype(dt), 1
+    return np.dtype(np.uint64), (n_actions + 63) // 64
+
+
+@nb.njit(cache=True)
+def _init_sweep(lo, out, envelope, value, alive, cap, seeds):
+    """Upper bound of a sweep from scratch: ``E`` vertices with an in-grid edge survive with
+    all of them alive (``cap``), the others of ``E`` get level 1, cells outside ``E`` 0.
+    ``seeds`` gets the level-0 cells then the level-1 vertices; returns their number."""
+    n_v, n_a = out.shape
+    nw = alive.shape[1]
+    bpw = alive.itemsize * 8
+    n0 = 0
+    for v in range(n_v):
+        for j in range(nw):
+            alive[v, j] = 0
+        if not envelope[v]:
+            value[v] = 0
+            seeds[n0] = v
+            n0 += 1
+    n = n0
+    for v in range(n_v):
+        if not envelope[v]:
+            continue
+        any_in = False
+        for a in range(n_a):
+            if not out[v, a]:
+                j = a // bpw
+                alive[v, j] = alive[v, j] | (np.uint64(1) << np.uint64(a - j * bpw))
+                any_in = True
+        if any_in:
+            value[v] = cap
+        else:
+            value[v] = 1
+            seeds[n] = v
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, inline="always")
+def _lowmask(n):
+    """The ``n`` lowest bits set (``0 <= n <= 64``)."""
+    if n >= 64:
+        return ~np.uint64(0)
+    return (np.uint64(1) << np.uint64(n)) - np.uint64(1)
+
+
+@nb.njit(cache=True, inline="always")
+def _is_alive(alive, v):
+    for j in range(alive.shape[1]):
+        if alive[v, j] != 0:
+            return True
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
+    """Does the image box (rows ``r + o``, ``0 <= o <= ext``; bits ``p .. p + eb``) hold a
+    frontier bit?"""
+    j0 = p >> 6
+    j1 = (p + eb) >> 6
+    s0 = np.uint64(p & 63)
+    if j0 == j1:
+        m0 = _lowmask(eb + 1) << s0
+        m1 = np.uint64(0)
+    else:
+        m0 = ~np.uint64(0) << s0
+        m1 = _lowmask(((p + eb) & 63) + 1)
+    for k in range(nr):
+        o[k] = 0
+    rr = r
+    while True:
+        base = rr * wpr
+        if fb[base + j0] & m0:
+            return True
+        if j1 != j0 and fb[base + j1] & m1:
+            return True
+        k = nr - 1
+        while k >= 0:
+            if o[k] < ext[k]:
+                o[k] += 1
+                rr += rstr[k]
+                break
+            rr -= o[k] * rstr[k]
+            o[k] = 0
+            k -= 1
+        if k < 0:
+            return False
+
+
+@nb.njit(cache=True, inline="always")
+def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
+    """``max(best, max_a (1 + least value in the image of (v, a)))`` (``1`` for an image
+    leaving the grid), or ``stop`` as soon as that reaches ``stop``."""
+    n_a = out.shape[1]
+    d = lo.shape[2]
+    for a in range(n_a):
+        if out[v, a]:
+            if best < 1:
+                best = 1
+            if best >= stop:
+                return stop
+            continue
+        for k in range(d):
+            cur[k] = lo[v, a, k]
+        f = 0
+        for k in range(d):
+            f += cur[k] * strd[k]
+        m = np.int64(value[f])
+        while m + 1 > best:
+            k = d - 1
+            while k >= 0:
+                if cur[k] < hi[v, a, k]:
+                    cur[k] += 1
+                    f += strd[k]
+                    break
+                f -= (cur[k] - lo[v, a, k]) * strd[k]
+                cur[k] = lo[v, a, k]
+                k -= 1
+            if k < 0:
+                break
+            x = np.int64(value[f])
+            if x < m:
+                m = x
+        if m + 1 > best:
+            best = m + 1
+            if best >= stop:
+                return stop
+    return best
+
+
+@nb.njit(cache=True)
+def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, words, src, lay,
+            geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag):
+    """Level-synchronous worklist over the reverse index (one kernel for three uses).
+
+    ``queue[:n_seeds]``: seed vertices, values already set, sorted by value. Level ``k``
+    takes every queued vertex of value ``k`` (and, in re-sweeps, the heap entries of key
+    ``k``), marks them in the frontier bitset, scans each corner bucket that may hold an
+    image containing one of them once, and for each edge ``(v, a)`` whose image meets the
+    frontier:
+
+    * ``MODE_DISTANCE``: ``value[v] > k + 1`` becomes ``k + 1`` (BFS distance);
+    * ``MODE_SWEEP`` (pruning sweep from an upper bound whose survivors have every in-grid
+      edge alive): an alive edge of a survivor dies; a survivor whose last edge died gets
+      level ``k + 1``;
+    * ``MODE_RESWEEP`` (decremental: any consistent earlier state, cells just set to 0):
+      as the sweep, but a fallen survivor and a pruned vertex above ``k + 1`` are
+      re-evaluated exactly after the scan, ``max_a (1 + least image value)``; a value that
+      decreased goes to the next level or to a heap by value.
+
+    Returns the number of vertices queued beyond the seeds (each changed its value once).
+    """
+    d = strd.shape[0]
+    nr = geom[0]
+    nbit = geom[1]
+    wbit = geom[2]
+    wpr = geom[3]
+    packed = lay[5, 2] != 0
+    ash = np.uint64(lay[5, 0])
+    amk = np.uint64(lay[5, 1])
+    esh = np.empty(d, dtype=np.uint64)
+    emk = np.empty(d, dtype=np.uint64)
+    dsh = np.empty(d, dtype=np.uint64)
+    dmk = np.empty(d, dtype=np.uint64)
+    for k in range(d):
+        esh[k] = np.uint64(lay[0, k])
+        emk[k] = np.uint64(lay[1, k])
+        dsh[k] = np.uint64(lay[2, k])
+        dmk[k] = np.uint64(lay[3, k])
+    ext = np.zeros(max(nr, 1), dtype=np.int64)
+    o = np.zeros(max(nr, 1), dtype=np.int64)
+    rm = np.zeros(max(nr, 1), dtype=np.int64)
+    cur = np.zeros(d, dtype=np.int64)
+    bpw = alive.itemsize * 8
+    lo32 = np.int64(0xFFFFFFFF)
+    heap = [np.int64(0)]
+    heap.pop()
+    head = 0
+    tail = n_seeds
+    while True:
+        while len(heap) > 0 and value[heap[0] & lo32] != (heap[0] >> 32):
+            heapq.heappop(heap)  # stale: the vertex got a lower value since
+        if head < tail:
+            k = np.int64(value[queue[head]])
+        elif len(heap) > 0:
+            k = heap[0] >> 32
+        else:
+            break
+        end = head
+        while end < tail and value[queue[end]] == k:
+            end += 1
+        if end == tail:  # (with a heap, the queue holds level k only)
+            while len(heap) > 0 and (heap[0] >> 32) == k:
+                e = heapq.heappop(heap)
+                u = e & lo32
+                if value[u] == k:
+                    queue[tail] = u
+                    tail += 1
+            end = tail
+        # frontier bitset
+        nf = 0
+        for i in range(head, end):
+            u = queue[i]
+            r = u // nbit
+            p = u - r * nbit
+            wi = r * wpr + (p >> 6)
+            old = fb[wi]
+            if old == 0:
+                fw[nf] = wi
+                nf += 1
+            fb[wi] = old | (np.uint64(1) << np.uint64(p & 63))
+        # corner buckets: backward dilation by the widths
+        nc = 0
+        for i in range(nf):
+            wi = fw[i]
+            x = fb[wi]
+            r = wi // wpr
+            j = wi - r * wpr
+            low = x
+            high = np.uint64(0)
+            for s in range(1, wbit):
+                low |= x >> np.uint64(s)
+                high |= x << np.uint64(64 - s)
+            if j == 0:
+                high = np.uint64(0)
+            for q in range(nr):
+                rm[q] = (r // rstr[q]) % rshape[q]
+                o[q] = 0
+            rr = r
+            while True:
+                t = rr * wpr + j
+                old = cb[t]
+                if old == 0:
+                    cw[nc] = t
+                    nc += 1
+                cb[t] = old | low
+                if high != 0:
+                    old = cb[t - 1]
+                    if old == 0:
+                        cw[nc] = t - 1
+                        nc += 1
+                    cb[t - 1] = old | high
+                q = nr - 1
+                while q >= 0:
+                    if o[q] + 1 < rwid[q] and o[q] < rm[q]:
+                        o[q] += 1
+                        rr -= rstr[q]
+                        break
+                    rr += o[q] * rstr[q]
+                    o[q] = 0
+                    q -= 1
+                if q < 0:
+                    break
+        # scan each marked bucket once
+        n_pend = 0
+        nxt = k + 1
+        for i in range(nc):
+            t = cw[i]
+            bits = cb[t]
+            cb[t] = 0
+            r = t // wpr
+            j = t - r * wpr
+            while bits != 0:
+                lowbit = bits & (~bits + np.uint64(1))
+                bits ^= lowbit
+                p = j * 64 + _CTZ[(lowbit * np.uint64(_DEBRUIJN)) >> np.uint64(58)]
+                c = r * nbit + p
+                for e in range(offsets[c], offsets[c + 1]):
+                    w = np.uint64(words[e])
+                    if packed:
+                        v = c
+                        for q in range(d):
+                            v += (np.int64((w >> dsh[q]) & dmk[q]) + lay[4, q]) * strd[q]
+                    else:
+                        v = np.int64(src[e])
+                    if mode == 0:
+                        if value[v] <= nxt:
+                            continue
+                    elif not _is_alive(alive, v):
+                        if mode == 1 or flag[v] != 0 or value[v] <= nxt:
+                            continue
+                    else:
+                        a = np.int64((w >> ash) & amk)
+                        ja = a // bpw
+                        bit = np.uint64(1) << np.uint64(a - ja * bpw)
+                        if not (np.uint64(alive[v, ja]) & bit):
+                            continue
+                    for q in range(nr):
+                        ext[q] = np.int64((w >> esh[q]) & emk[q])
+                    eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
+                    if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
+                        continue
+                    if mode == 0:
+                        value[v] = nxt
+                        queue[tail] = v
+                        tail += 1
+                    elif _is_alive(alive, v):
+                        a = np.int64((w >> ash) & amk)
+                        ja = a // bpw
+                        alive[v, ja] = np.uint64(alive[v, ja]) & ~(
+                            np.uint64(1) << np.uint64(a - ja * bpw))
+                        if not _is_alive(alive, v):
+                            if mode == 1:
+                                value[v] = nxt
+                                queue[tail] = v
+                                tail += 1
+                            else:
+                                flag[v] = 1
+                                pend[n_pend] = v
+                                n_pend += 1
+                    else:  # mode 2, a pruned vertex above the next level
+                        flag[v] = 2
+                        pend[n_pend] = v
+                        n_pend += 1
+        for i in range(nf):
+            fb[fw[i]] = 0
+        head = end
+        for i in range(n_pend):
+            v = pend[i]
+            fell = flag[v] == 1
+            flag[v] = 0
+            old = np.int64(value[v])
+            val = _eval_level(v, lo, hi, out, value, strd, nxt, np.int64(1) << 40 if fell
+                              else old, cur)
+            if val >= old and not fell:
+                continue
+            value[v] = val
+            if val == nxt:
+                queue[tail] = v
+                tail += 1
+            else:
+                heapq.heappush(heap, (val << 32) | v)
+    return tail - n_seeds
+
+
+def run_levels(mode: int, index: ReverseIndex, scratch: LevelScratch, graph: Hypergraph,
+               n_seeds: int, value: np.ndarray, alive: np.ndarray) -> int:
+    """:func:`_levels` on ``scratch.queue[:n_seeds]`` (seeds sorted by value; in
+    ``MODE_RESWEEP`` all of value 0)."""
+    return int(_levels(mode, scratch.queue, n_seeds, value, alive, graph.lo, graph.hi,
+                       graph.out, index.strd, index.offsets, index.words, index.src,
+                       index.layout, index.geom, index.rshape, index.rstr, index.rwid,
+                       scratch.fb, scratch.cb, scratch.fw, scratch.cw, scratch.pend,
+                       scratch.flag))
