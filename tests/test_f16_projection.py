@@ -23,6 +23,7 @@ from safe_explore.envs.f16_projection import (
     DEFAULT_SHAPE,
     DROPPED_DIMS,
     GRAPH_DIMS,
+    JSBSIM_DROPPED_BOX,
     F16GraphProjection,
     f16_graph_projection,
     project_interval_model,
@@ -193,9 +194,13 @@ def test_projected_rollout_sound_under_constant_worst_wind(proj):
 @pytest.mark.parametrize("which", ["linear", "identified"])
 def test_projected_image_contains_projected_full_image(which):
     """Interval check: for 7-D boxes with the dropped components in the operating box,
-    the projected image of the kept box contains the kept part of the full image."""
-    full = f16_linear_model(P) if which == "linear" else load_identified_model(P)
-    proj = f16_graph_projection(P, full)
+    the projected image of the kept box contains the kept part of the full image (the
+    linear plant's model, and the identified JSBSim model over the JSBSim box)."""
+    if which == "linear":
+        full, box = f16_linear_model(P), DEFAULT_DROPPED_BOX
+    else:
+        full, box = load_identified_model(P), JSBSIM_DROPPED_BOX
+    proj = f16_graph_projection(P, full, dropped_box=box)
     rng = np.random.default_rng(13)
     n = 50_000
     g = proj.grid.bounds
@@ -204,8 +209,9 @@ def test_projected_image_contains_projected_full_image(which):
     r[rng.random(n) < 0.1] = 0.0
     lo7, hi7 = np.empty((n, 7)), np.empty((n, 7))
     lo7[:, DIMS], hi7[:, DIMS] = c - r, c + r
-    v = np.sort(rng.uniform(-120, 120, (n, 2)), axis=1)
-    v[: n // 4] = [-120.0, 120.0]  # the whole box
+    v0, v1 = box.lo[0], box.hi[0]
+    v = np.sort(rng.uniform(v0, v1, (n, 2)), axis=1)
+    v[: n // 4] = [v0, v1]  # the whole box
     lo7[:, V], hi7[:, V] = v[:, 0], v[:, 1]
     e = rng.uniform(-1600, 1600, n)
     lo7[:, ERR], hi7[:, ERR] = e - 10, e + 10
@@ -213,6 +219,19 @@ def test_projected_image_contains_projected_full_image(which):
     flo, fhi = full.step_arrays(lo7, hi7, a)
     plo, phi = proj.model.step_arrays(lo7[:, DIMS], hi7[:, DIMS], a)
     assert (plo <= flo[:, DIMS]).all() and (fhi[:, DIMS] <= phi).all()
+
+
+def test_jsbsim_env_projects_its_identified_model_over_its_box():
+    pytest.importorskip("jsbsim")
+    env = F16AltitudeEnv(plant="jsbsim")
+    pr = env.graph_projection()
+    ref = project_interval_model(env.bounding_model, GRAPH_DIMS, DROPPED_DIMS,
+                                 JSBSIM_DROPPED_BOX)
+    assert pr.dropped_box is JSBSIM_DROPPED_BOX and pr.full_model is env.bounding_model
+    assert np.array_equal(pr.model.c_lo, ref.c_lo) and np.array_equal(pr.model.c_hi, ref.c_hi)
+    np.testing.assert_allclose(pr.grid.bounds.lo[:2], env.interior.lo)
+    np.testing.assert_allclose([pr.grid.bounds.lo[-1], pr.grid.bounds.hi[-1]], env.travel)
+    env.close()
 
 
 def test_without_the_dropped_term_the_check_fails(proj):

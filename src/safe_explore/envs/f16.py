@@ -29,7 +29,7 @@ envelope ``(-5°, 20°)``. Reward per step ``-dt |e| / 1000 ft``, plus ``crash_r
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -50,11 +50,13 @@ from safe_explore.envs.f16_model import (
     plant_step,
     trim_point,
 )
-from safe_explore.envs.f16_projection import F16GraphProjection, f16_graph_projection
 from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
 from safe_explore.spec import INFO_MODEL_UPDATE, INFO_READING, SafetySpec
+
+if TYPE_CHECKING:
+    from safe_explore.envs.f16_projection import F16GraphProjection
 
 #: SHERPA-family settings for the F-16 state (Δh ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s,
 #: Δδe deg, e ft): closeness radii (the command error does not decide safety: ``inf``),
@@ -89,7 +91,8 @@ class F16AltitudeEnv(gym.Env):
     detects a violation it inflates the model, the env uses it from then on
     (:attr:`bounding_model`) and that step's ``info["model_update"]`` hands it to the
     filter. Other attributes: ``trim`` (absolute trim values), ``theta`` and
-    ``command_ft`` of the episode.
+    ``command_ft`` of the episode. For graph methods, :meth:`graph_projection` gives a
+    5-D grid and projected bounding model (:mod:`~.f16_projection`).
     """
 
     metadata = {"render_modes": []}
@@ -187,9 +190,13 @@ class F16AltitudeEnv(gym.Env):
     def graph_projection(self, **kwargs: Any) -> F16GraphProjection:
         """The 5-D graph projection (:mod:`~.f16_projection`) of the env's *current*
         bounding model (``Δh, Δα, Δθ, q, Δδe`` kept; ``ΔV`` and ``e`` dropped into the
-        disturbance over their operating box), with deviations taken from the env's trim.
+        disturbance over the plant's operating box
+        :data:`~.f16_projection.DROPPED_BOXES`), with deviations taken from the env's trim.
         ``kwargs``: those of :func:`~.f16_projection.f16_graph_projection` (``dropped_box``,
         ``shape``, ``theta_range``, ``q_range``)."""
+        from safe_explore.envs.f16_projection import DROPPED_BOXES, f16_graph_projection
+
+        kwargs.setdefault("dropped_box", DROPPED_BOXES[self.plant])
         return f16_graph_projection(self.params, self.bounding_model, trim=self.trim, **kwargs)
 
     @staticmethod

@@ -13,8 +13,9 @@ The graph is built on the five that the fatal set and its dynamics need
   travel (the graph's ``Δδe`` axis is that travel, so an image leaving the travel leaves
   the grid).
 
-Dropped (:data:`DROPPED_DIMS`): ``ΔV`` (its column in the kept rows is ≤ 0.0014 per ft/s)
-and ``e`` (its column in the kept rows is exactly 0: the command error feeds nothing).
+Dropped (:data:`DROPPED_DIMS`): ``ΔV`` (its column in the kept rows is ≤ 0.0014 per ft/s
+in the linear plant's model, ≤ 0.0043 in the identified JSBSim model) and ``e`` (its
+column in the kept rows is exactly 0: the command error feeds nothing).
 
 **Projected bounding model.** For a :class:`~safe_explore.models.LinearIntervalModel`
 ``s' ∈ [A] s + [B] u(a) + [c]`` and the kept rows/columns ``K``, dropped columns ``D``::
@@ -22,28 +23,31 @@ and ``e`` (its column in the kept rows is exactly 0: the command error feeds not
     s'_K ∈ [A]_KK s_K + [B]_K u(a) + ([c]_K + [A]_KD · X_D)
 
 for every state whose dropped components lie in the declared *operating box* ``X_D``
-(:data:`DEFAULT_DROPPED_BOX`); ``[A]_KD · X_D`` is enclosed in the model kernel's own
+(:data:`DROPPED_BOXES`); ``[A]_KD · X_D`` is enclosed in the model kernel's own
 midpoint–radius form (a superset of the exact interval product), plus that kernel's
 a-priori rounding bound on those terms and :data:`PROJECTION_MARGIN`, all rounded outward.
 A dropped component whose column in ``K`` is exactly zero contributes exactly zero and may
 have an infinite operating interval; any other must be bounded.
 
-**Soundness argument.** Let ``x`` be a state with ``x_D ∈ X_D``, ``[x_K]`` a box holding
-``x_K``, ``a`` an action. The full model's image ``F̄([x_K] × X_D, a)`` contains the true
-successor (the full model's soundness; for the linear plant it holds while the servo
-stays inside its travel over the step, see :mod:`~.f16_model`). In real arithmetic the
-projected model's image of ``[x_K]`` contains the K-components of that image: the kept
-columns give identical terms, and the dropped columns' terms over any sub-box of ``X_D``
-lie inside the ones over ``X_D``. The float64 evaluation differs from the full kernel's
-only by the order and number of summed terms (≤ ``γ₇ · magnitude`` ≲ 1e-11 for
-``|x| ≤ 1e4``), covered by :data:`PROJECTION_MARGIN`. Hence the projected image contains
-the projection of the full image and the true successor. **Domain:** this holds only
-while the dropped components stay in ``X_D``. Most of them have infinite state limits, so
-``X_D`` is an *assumption*, a project choice declared from measurement (the hull of the
-states reached in 1,000 episodes of random and LQR agents, see docs/f16.md); a filter
-must treat a state outside it as outside the graph (:meth:`F16GraphProjection.in_domain`),
-never as safe. Multi-step statements on the graph (levels, distances) also assume that
-``x_D`` stays in ``X_D`` along the way.
+**Soundness argument.** Let ``x`` be a 7-D state with ``x_D ∈ X_D``, ``[x_K]`` a box
+holding ``x_K``, ``a`` an action. The full model's soundness (for the linear plant: while
+the servo stays inside its travel over the step, see :mod:`~.f16_model`; its ``[c]``
+already covers the plant's own float64 rounding) says that the plant's successor is
+``A x + B u(a) + c`` for some ``A ∈ [A]``, ``B ∈ [B]``, ``c ∈ [c]``. Its kept components
+are ``A_KK x_K + B_K u(a) + (c_K + A_KD x_D)`` and ``c_K + A_KD x_D ∈ [c]_K + [A]_KD · X_D``,
+the projected model's affine interval; the projected model's kernel encloses this set for
+every ``x_K ∈ [x_K]`` with its own a-priori rounding bound. So the projected image holds
+the plant's successor. Moreover it contains the K-part of the full image of
+``[x_K] × [x_D]`` for any ``[x_D] ⊆ X_D`` (the kept columns give the same terms and the
+dropped columns' midpoint–radius terms are monotone in the box); in float64 the two
+kernels differ by the order and number of summed terms (≤ ``2 γ₇ (Σ|A||x| + radius)``,
+~1e-11 on the grid, < 1e-9 for ``|x| ≤ 1e4``), which :data:`PROJECTION_MARGIN` covers.
+**Domain:** all this holds only while the dropped components stay in ``X_D``. ``ΔV`` has
+infinite state limits, so ``X_D`` is an *assumption*, a project choice declared from
+measurement (the hull of the states reached in many episodes of random and LQR agents,
+per plant, see docs/f16.md). A filter must treat a state outside it as outside the graph
+(:meth:`F16GraphProjection.in_domain`), never as safe. Multi-step statements on the graph
+(levels, distances) also assume that ``x_D`` stays in ``X_D`` along the way.
 
 The grid (:func:`f16_graph_projection`) covers the open interior in ``(Δh, Δα)`` (as the
 quadrotor's graph covers its room: an image leaving it may be fatal), the measured range
@@ -86,11 +90,18 @@ if TYPE_CHECKING:
 GRAPH_DIMS: tuple[int, ...] = (H, ALPHA, THETA, Q, DE)
 #: observation components dropped into the projected model's disturbance: ΔV, e
 DROPPED_DIMS: tuple[int, ...] = (V, ERR)
-#: operating box of the dropped components (ΔV ft/s, e ft). ΔV: ±120 ft/s, a project
-#: choice covering the hull [-101.5, +64.7] ft/s of every state (pre-crash and crash
-#: states) reached in 500 random-agent and 500 LQR / ε-LQR episodes (ε = 0, .1, .3, .5,
-#: .7; seeds 10**6 + k) on the linear plant; e: unbounded (its column is exactly zero).
+#: operating box of the dropped components (ΔV ft/s, e ft) on the linear plant. ΔV:
+#: ±120 ft/s, a project choice covering the hull [-101.4, +64.7] ft/s of every state
+#: (pre-crash and crash states) reached in 500 random-agent and 500 LQR / ε-LQR episodes
+#: (100 each at ε = 0, .1, .3, .5, .7; :func:`measure_state_ranges`); e: unbounded (its
+#: column in the kept rows is exactly zero).
 DEFAULT_DROPPED_BOX = Box(np.array([-120.0, -np.inf]), np.array([120.0, np.inf]))
+#: the same on the JSBSim plant, whose speed falls much further in steep climbs at fixed
+#: throttle: ΔV ∈ [-220, +80] ft/s covers the hull [-193.6, +51.3] ft/s of 400 episodes
+#: (200 random, 40 per ε)
+JSBSIM_DROPPED_BOX = Box(np.array([-220.0, -np.inf]), np.array([80.0, np.inf]))
+#: the declared operating box per plant (used by ``F16AltitudeEnv.graph_projection``)
+DROPPED_BOXES: dict[str, Box] = {"linear": DEFAULT_DROPPED_BOX, "jsbsim": JSBSIM_DROPPED_BOX}
 #: grid range of Δθ (deg) and q (deg/s): covers 99.9 % of the pre-crash states of the same
 #: measurement (quantiles 0.1 % / 99.9 %: Δθ −15.6 / 55.4, q −25.5 / 32.5; hull Δθ −26.9 /
 #: 80.0, q −52.5 / 51.2); states outside are outside the graph
@@ -99,7 +110,9 @@ DEFAULT_Q_RANGE = (-60.0, 60.0)
 #: cells per axis of (Δh, Δα, Δθ, q, Δδe)
 DEFAULT_SHAPE: tuple[int, ...] = (20, 20, 14, 14, 12)
 #: absolute widening of the projected affine term, covering the float64 difference between
-#: the full (7-term) and the projected (5-term) kernel sums for |state| ≤ 1e4
+#: the full (7-term) and the projected (5-term) kernel sums for |state| ≤ 1e4 (not needed
+#: for soundness, which the projected kernel's own rounding bound gives; it makes the
+#: projected image contain the projected full image)
 PROJECTION_MARGIN = 1e-9
 
 
@@ -295,3 +308,72 @@ def f16_graph_projection(params: F16Params | None = None,
     proj = project_interval_model(full, GRAPH_DIMS, DROPPED_DIMS, dropped_box)
     grid = f16_graph_grid(p, trim, shape, theta_range, q_range)
     return F16GraphProjection(GRAPH_DIMS, grid, proj, DROPPED_DIMS, dropped_box, full)
+
+
+# --- measurements (docs/f16.md, "Graph on a projection of the state") ----------------------------
+def measure_state_ranges(params: F16Params | None = None, n_random: int = 500,
+                         n_lqr: int = 100, epsilons: Sequence[float] = (0.0, 0.1, 0.3, 0.5, 0.7),
+                         seed: int = 10**6, plant: str = "linear") -> dict[str, list]:
+    """Ranges of the 7 observation components reached on ``plant``: ``n_random``
+    episodes of a uniformly random agent and ``n_lqr`` episodes of the LQR tracker with
+    ε-random actions per ε (episode ``k`` of a group resets with ``seed + k`` and draws
+    its actions from ``default_rng(seed + k)``). Returns the hull of every state (the
+    fatal states included) and the 0.1 % / 99.9 % quantiles of the pre-crash states."""
+    from safe_explore.envs.f16 import F16AltitudeEnv
+    from safe_explore.envs.f16_control import F16TrackingController
+
+    env = F16AltitudeEnv(params, plant=plant)  # type: ignore[arg-type]
+    ctrl = F16TrackingController(env.params)
+    states, fatal = [], []
+    for eps, n in [(1.0, n_random)] + [(float(e), n_lqr) for e in epsilons]:
+        for k in range(n):
+            rng = np.random.default_rng(seed + k)
+            obs, _ = env.reset(seed=seed + k)
+            states.append(obs)
+            while True:
+                a = int(rng.integers(7)) if rng.random() < eps else ctrl.action(obs)
+                obs, _, term, trunc, _ = env.step(a)
+                (fatal if term else states).append(obs)
+                if term or trunc:
+                    break
+    x, allx = np.array(states), np.array(states + fatal)
+    return {"names": list(STATE_NAMES), "hull_lo": allx.min(0).tolist(),
+            "hull_hi": allx.max(0).tolist(), "q001": np.quantile(x, 0.001, axis=0).tolist(),
+            "q999": np.quantile(x, 0.999, axis=0).tolist(), "n_states": int(len(x)),
+            "n_fatal": int(len(fatal))}
+
+
+def graph_stats(projection: F16GraphProjection) -> dict[str, float]:
+    """Build the graph (accelerated) and report its size, build time and image sizes."""
+    import time
+
+    t0 = time.perf_counter()
+    g = projection.build_graph()
+    build_s = time.perf_counter() - t0
+    ext = g.hi.astype(np.int64) - g.lo.astype(np.int64) + 1
+    size = ext.prod(axis=-1)
+    return {"shape": list(projection.grid.shape), "cell_size": projection.grid.cell_size.tolist(),
+            "vertices": g.n_vertices, "bytes": int(g.lo.nbytes + g.hi.nbytes + g.out.nbytes),
+            "build_s": build_s, "generation": g.model_description["generation"],
+            "mean_image_cells": float(size.mean()), "max_image_cells": int(size.max()),
+            "mean_image_share": float(size.mean() / g.n_vertices),
+            "mean_extent_per_axis": ext.mean(axis=(0, 1)).tolist(),
+            "out_share": float(g.out.mean())}
+
+
+if __name__ == "__main__":  # pragma: no cover - measurement entry point
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description="F-16 projected graph: sizes, build time and "
+                                 "(--ranges) the measured state ranges behind the box")
+    ap.add_argument("--ranges", action="store_true")
+    ap.add_argument("--plant", default="linear", choices=("linear", "jsbsim"))
+    ap.add_argument("--n-random", type=int, default=500)
+    ap.add_argument("--n-lqr", type=int, default=100)
+    args = ap.parse_args()
+    out: dict = {"graph": graph_stats(f16_graph_projection())}
+    if args.ranges:
+        out["ranges"] = measure_state_ranges(n_random=args.n_random, n_lqr=args.n_lqr,
+                                             plant=args.plant)
+    print(json.dumps(out, indent=1))
