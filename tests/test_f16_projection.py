@@ -290,13 +290,9 @@ def test_bad_input_is_named(proj):
 
 
 # --- the graph-metric filter on the projected graph ---------------------------------------------
-#: a coarser grid than DEFAULT_SHAPE keeps this test short (metric built in < 1 s)
-TEST_SHAPE = (10, 10, 7, 7, 6)
-
-
 def test_graph_metric_filter_runs_on_the_projected_graph():
     env = F16AltitudeEnv()
-    pr = env.graph_projection(shape=TEST_SHAPE)
+    pr = env.graph_projection()
     spec = env.safety_spec()
     f = pr.metric_filter(spec, GraphMetricConfig("operative"))
     assert f.dims == GRAPH_DIMS and f.map_axes == (0, 1)
