@@ -84,6 +84,7 @@ from .pruning import (
     as_envelope,
     build_reverse_index,
     run_levels,
+    witness_dtype,
 )
 
 MetricKind = Literal["operative", "proximity"]
@@ -335,19 +336,20 @@ def _index_for(graph: Hypergraph, index: ReverseIndex | None) -> ReverseIndex:
 
 
 _NO_ALIVE = np.zeros((0, 0), dtype=np.uint8)  # the distance mode keeps no edge state
+_NO_WIT = np.zeros(0, dtype=np.uint8)
 
 
 # --- from scratch ---------------------------------------------------------------------------
 def _sweep(graph: Hypergraph, env: np.ndarray, index: ReverseIndex, scratch: LevelScratch,
-           value: np.ndarray, alive: np.ndarray) -> None:
+           value: np.ndarray, alive: np.ndarray, wit: np.ndarray) -> None:
     n = _init_sweep(graph.lo, graph.out, env, value, alive, metric_cap(graph), scratch.queue)
-    run_levels(MODE_SWEEP, index, scratch, graph, n, value, alive)
+    run_levels(MODE_SWEEP, index, scratch, graph, n, value, alive, wit)
 
 
 def _distances(graph: Hypergraph, bad: np.ndarray, index: ReverseIndex,
                scratch: LevelScratch, value: np.ndarray) -> None:
     n = _init_distance(graph.out, bad, value, scratch.queue, metric_cap(graph))
-    run_levels(MODE_DISTANCE, index, scratch, graph, n, value, _NO_ALIVE)
+    run_levels(MODE_DISTANCE, index, scratch, graph, n, value, _NO_ALIVE, _NO_WIT)
 
 
 def operative_from_scratch(graph: Hypergraph, envelope, fatal=None,
@@ -365,7 +367,8 @@ def operative_from_scratch(graph: Hypergraph, envelope, fatal=None,
     value = np.empty(graph.n_vertices, dtype=np.int32)
     dt, nw = alive_dtype(graph.n_actions)
     alive = np.empty((graph.n_vertices, nw), dtype=dt)
-    _sweep(graph, env, index, LevelScratch(graph, index), value, alive)
+    wit = np.zeros(graph.n_vertices, dtype=witness_dtype(graph.n_actions))
+    _sweep(graph, env, index, LevelScratch(graph, index), value, alive, wit)
     return value
 
 
@@ -482,8 +485,9 @@ class GraphMetric:
 class OperativeMetric(GraphMetric):
     """Pruning level against ``E \\ fatal`` (survivors = ``cap``), decremental re-sweeps.
 
-    State: the levels and a bitmask of alive actions per vertex (the surviving edges of the
-    survivors), plus compact copies of both for :meth:`reset`."""
+    State: the levels, a bitmask of alive actions per vertex (the surviving edges of the
+    survivors) and a witness action per pruned vertex (one attaining its level), plus
+    compact copies of the three for :meth:`reset`."""
 
     kind: MetricKind = "operative"
 
@@ -491,10 +495,13 @@ class OperativeMetric(GraphMetric):
         super().__init__(graph, envelope, index)
         dt, nw = alive_dtype(graph.n_actions)
         self._alive = np.empty((graph.n_vertices, nw), dtype=dt)
+        self._wit = np.zeros(graph.n_vertices, dtype=witness_dtype(graph.n_actions))
         self._scratch = LevelScratch(graph, self.index, resweep=True)
-        _sweep(graph, self.envelope, self.index, self._scratch, self._values, self._alive)
+        _sweep(graph, self.envelope, self.index, self._scratch, self._values, self._alive,
+               self._wit)
         self._initial, self._sentinel = _compact(self._values, self.cap)
         self._initial_alive = self._alive.copy()
+        self._initial_wit = self._wit.copy()
 
     def _add(self, new: np.ndarray) -> int:
         s = self._scratch
@@ -502,11 +509,12 @@ class OperativeMetric(GraphMetric):
         if n == 0:
             return 0
         return n + run_levels(MODE_RESWEEP, self.index, s, self.graph, n, self._values,
-                              self._alive)
+                              self._alive, self._wit)
 
     def _reset(self) -> None:
         _restore(self._initial, self._sentinel, self.cap, self._values)
         np.copyto(self._alive, self._initial_alive)
+        np.copyto(self._wit, self._initial_wit)
 
 
 class ProximityMetric(GraphMetric):
@@ -526,7 +534,7 @@ class ProximityMetric(GraphMetric):
         if n == 0:
             return 0
         return n + run_levels(MODE_DISTANCE, self.index, s, self.graph, n, self._values,
-                              _NO_ALIVE)
+                              _NO_ALIVE, _NO_WIT)
 
     def _reset(self) -> None:
         _restore(self._initial, self._sentinel, self.cap, self._values)

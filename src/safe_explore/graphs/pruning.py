@@ -451,10 +451,10 @@ class ReverseIndex:
     The cells whose image box contains ``u`` are found in the buckets ``[u - W + 1, u]``
     (``W`` = :attr:`width`, the largest extent per axis). Each entry is one packed word
     (``uint32`` when the fields fit in 32 bits, else ``uint64``): per axis the image extent
-    minus one, the action, and (when they fit) per axis the source's offset from the image
-    corner, so the source vertex is decoded without a division or a second array; otherwise
-    :attr:`src` holds it. Depends on the graph only (not on envelopes or fatal sets): build
-    it once per graph (:func:`build_reverse_index`) and pass it to every sweep.
+    minus one, the action, and (when it fits) the source's flat offset from the image
+    corner, so the source vertex is decoded with one shift and mask and no second array;
+    otherwise :attr:`src` holds it. Depends on the graph only (not on envelopes or fatal
+    sets): build it once per graph (:func:`build_reverse_index`) and pass it to every sweep.
 
     The level engine marks a whole level's frontier in a bitset of grid *rows* (all axes but
     the last; one bit per cell of the last axis, ``wpr`` 64-bit words per row), dilates it
@@ -466,7 +466,7 @@ class ReverseIndex:
     offsets: np.ndarray  # (V + 1,) bucket starts
     words: np.ndarray  # (n,) packed entries
     src: np.ndarray  # (n,) source vertices, or (0,) when packed in the words
-    layout: np.ndarray  # int64 (6, max(d, 3)): ext shift/mask, delta shift/mask/min; action
+    layout: np.ndarray  # int64 (6, max(d, 3)): ext shift/mask; offset shift/mask/min; action
     width: np.ndarray  # (d,) largest image extent per axis
     geom: np.ndarray  # int64 [rows' axes nr, cells per row nbit, width along it, words/row, words]
     rshape: np.ndarray  # (nr,) row axes' sizes
@@ -480,16 +480,16 @@ class ReverseIndex:
 
 
 @nb.njit(cache=True)
-def _rx_count(lo, hi, out, shape, strd, offsets, stats):
-    """Pass 1: ``offsets[c + 1]`` = in-grid edges with image corner ``c``; ``stats`` rows:
-    largest extent - 1, least and largest source offset ``v_k - lo_k`` per axis."""
+def _rx_count(lo, hi, out, strd, offsets, stats):
+    """Pass 1: ``offsets[c + 1]`` = in-grid edges with image corner ``c``; ``stats``: the
+    largest extent - 1 per axis (row 0), the least and largest source offset ``v - c``
+    (``stats[1, 0]``, ``stats[1, 1]``)."""
     n_v, n_a, d = lo.shape
     offsets[:] = 0
-    mi = np.zeros(d, dtype=np.int64)
     for k in range(d):
         stats[0, k] = 0
-        stats[1, k] = 1 << 62
-        stats[2, k] = -(1 << 62)
+    dmin = np.int64(1) << 62
+    dmax = -dmin
     for v in range(n_v):
         for a in range(n_a):
             if out[v, a]:
@@ -501,30 +501,26 @@ def _rx_count(lo, hi, out, shape, strd, offsets, stats):
                 e = np.int64(hi[v, a, k]) - lk
                 if e > stats[0, k]:
                     stats[0, k] = e
-                dl = mi[k] - lk
-                if dl < stats[1, k]:
-                    stats[1, k] = dl
-                if dl > stats[2, k]:
-                    stats[2, k] = dl
+            dl = v - c
+            if dl < dmin:
+                dmin = dl
+            if dl > dmax:
+                dmax = dl
             offsets[c + 1] += 1
-        k = d - 1
-        while k >= 0:
-            mi[k] += 1
-            if mi[k] < shape[k]:
-                break
-            mi[k] = 0
-            k -= 1
+    stats[1, 0] = dmin
+    stats[1, 1] = dmax
     for i in range(1, offsets.shape[0]):
         offsets[i] += offsets[i - 1]
 
 
 @nb.njit(cache=True)
-def _rx_fill(lo, hi, out, shape, strd, lay, offsets, words, src):
+def _rx_fill(lo, hi, out, strd, lay, offsets, words, src):
     """Pass 2: the packed word (and source, when not packed) of each in-grid edge."""
     n_v, n_a, d = lo.shape
     packed = lay[5, 2] != 0
     ash = np.uint64(lay[5, 0])
-    mi = np.zeros(d, dtype=np.int64)
+    dsh = np.uint64(lay[2, 0])
+    dmn = lay[4, 0]
     for v in range(n_v):
         for a in range(n_a):
             if out[v, a]:
@@ -535,20 +531,13 @@ def _rx_fill(lo, hi, out, shape, strd, lay, offsets, words, src):
                 lk = np.int64(lo[v, a, k])
                 c += lk * strd[k]
                 w |= np.uint64(np.int64(hi[v, a, k]) - lk) << np.uint64(lay[0, k])
-                if packed:
-                    w |= np.uint64(mi[k] - lk - lay[4, k]) << np.uint64(lay[2, k])
+            if packed:
+                w |= np.uint64(v - c - dmn) << dsh
             q = offsets[c]
             words[q] = w
             if not packed:
                 src[q] = v
             offsets[c] = q + 1
-        k = d - 1
-        while k >= 0:
-            mi[k] += 1
-            if mi[k] < shape[k]:
-                break
-            mi[k] = 0
-            k -= 1
     for i in range(offsets.shape[0] - 1, 0, -1):
         offsets[i] = offsets[i - 1]
     offsets[0] = 0
@@ -567,16 +556,16 @@ def build_reverse_index(graph: Hypergraph, pack_source: bool = True) -> ReverseI
     shape = np.asarray(grid.shape, dtype=np.int64)
     strd = strides(grid)
     offsets = np.empty(graph.n_vertices + 1, dtype=_id_dtype(graph.n_edges + 1))
-    stats = np.zeros((3, d), dtype=np.int64)
-    _rx_count(graph.lo, graph.hi, graph.out, shape, strd, offsets, stats)
+    stats = np.zeros((2, max(d, 2)), dtype=np.int64)
+    _rx_count(graph.lo, graph.hi, graph.out, strd, offsets, stats)
     n = int(offsets[-1])
     if n == 0:
         stats[1:] = 0
-    eb = [_bits(int(x)) for x in stats[0]]
-    db = [_bits(int(stats[2, k] - stats[1, k])) for k in range(d)]
+    eb = [_bits(int(x)) for x in stats[0, :d]]
+    db = _bits(int(stats[1, 1] - stats[1, 0]))
     ab = _bits(graph.n_actions - 1)
-    packed = pack_source and sum(eb) + sum(db) + ab <= 64
-    total = sum(eb) + ab + (sum(db) if packed else 0)
+    packed = pack_source and sum(eb) + db + ab <= 64
+    total = sum(eb) + ab + (db if packed else 0)
     if total > 64:  # pragma: no cover - needs images of more than 2^60 cells
         raise ValueError("hyperedge images too large for the packed reverse index")
     lay = np.zeros((6, max(d, 3)), dtype=np.int64)
@@ -587,14 +576,13 @@ def build_reverse_index(graph: Hypergraph, pack_source: bool = True) -> ReverseI
     lay[5, 0], lay[5, 1] = pos, (1 << ab) - 1
     pos += ab
     if packed:
-        for k in range(d):
-            lay[2, k], lay[3, k], lay[4, k] = pos, (1 << db[k]) - 1, stats[1, k]
-            pos += db[k]
+        lay[2, 0], lay[3, 0], lay[4, 0] = pos, (1 << db) - 1, stats[1, 0]
+        pos += db
         lay[5, 2] = 1
     words = np.empty(n, dtype=np.uint32 if pos <= 32 else np.uint64)
     src = np.empty(0 if packed else n, dtype=_id_dtype(graph.n_vertices))
-    _rx_fill(graph.lo, graph.hi, graph.out, shape, strd, lay, offsets, words, src)
-    width = stats[0] + 1
+    _rx_fill(graph.lo, graph.hi, graph.out, strd, lay, offsets, words, src)
+    width = stats[0, :d] + 1
     if width[-1] <= 64:  # rows = all axes but the last, one bit per cell along it
         nr, nbit, wbit = d - 1, int(shape[-1]), int(width[-1])
     else:  # one word per cell
@@ -610,7 +598,8 @@ def build_reverse_index(graph: Hypergraph, pack_source: bool = True) -> ReverseI
 
 class LevelScratch:
     """Scratch of :func:`_levels` for one graph: the frontier and corner bitsets with their
-    word lists, the level queue, and (for re-sweeps) the pending list and flags."""
+    word lists, the level queue, the per-bucket dead-entry counts and (for re-sweeps) the
+    pending list and flags."""
 
     def __init__(self, graph: Hypergraph, index: ReverseIndex, resweep: bool = False) -> None:
         n_words = int(index.geom[4])
@@ -623,6 +612,15 @@ class LevelScratch:
         self.queue = np.empty(graph.n_vertices, dtype=vid)
         self.pend = np.empty(graph.n_vertices if resweep else 0, dtype=vid)
         self.flag = np.zeros(graph.n_vertices if resweep else 0, dtype=np.uint8)
+        big = int(np.diff(index.offsets).max(initial=0))
+        self.dead = np.zeros(graph.n_vertices, dtype=np.uint8 if big < 256 else np.uint16
+                             if big < 65536 else np.uint32)
+
+
+def witness_dtype(n_actions: int) -> np.dtype:
+    """Smallest unsigned dtype holding an action index."""
+    return np.dtype(np.uint8 if n_actions <= 256 else np.uint16 if n_actions <= 65536
+                    else np.uint32)
 
 
 def alive_dtype(n_actions: int) -> tuple[np.dtype, int]:
@@ -721,48 +719,50 @@ def _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
 
 @nb.njit(cache=True, inline="always")
 def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
-    """``max(best, max_a (1 + least value in the image of (v, a)))`` (``1`` for an image
-    leaving the grid), or ``stop`` as soon as that reaches ``stop``."""
+    """``(max(best, max_a (1 + least value in the image of (v, a))), arg)`` (``1`` for an
+    image leaving the grid), or ``(stop, a)`` as soon as action ``a`` reaches ``stop``.
+
+    ``arg`` is an action attaining the returned value exactly (a witness), or -1 when every
+    action stays below ``best``. A box scan stops as soon as its action cannot be one."""
     n_a = out.shape[1]
     d = lo.shape[2]
+    arg = -1
     for a in range(n_a):
         if out[v, a]:
-            if best < 1:
-                best = 1
-            if best >= stop:
-                return stop
-            continue
-        for k in range(d):
-            cur[k] = lo[v, a, k]
-        f = 0
-        for k in range(d):
-            f += cur[k] * strd[k]
-        m = np.int64(value[f])
-        while m + 1 > best:
-            k = d - 1
-            while k >= 0:
-                if cur[k] < hi[v, a, k]:
-                    cur[k] += 1
-                    f += strd[k]
-                    break
-                f -= (cur[k] - lo[v, a, k]) * strd[k]
+            m = np.int64(0)
+        else:
+            for k in range(d):
                 cur[k] = lo[v, a, k]
-                k -= 1
-            if k < 0:
-                break
-            x = np.int64(value[f])
-            if x < m:
-                m = x
-        if m + 1 > best:
+            f = 0
+            for k in range(d):
+                f += cur[k] * strd[k]
+            m = np.int64(value[f])
+            while m + 1 > best or (m + 1 == best and arg < 0):
+                k = d - 1
+                while k >= 0:
+                    if cur[k] < hi[v, a, k]:
+                        cur[k] += 1
+                        f += strd[k]
+                        break
+                    f -= (cur[k] - lo[v, a, k]) * strd[k]
+                    cur[k] = lo[v, a, k]
+                    k -= 1
+                if k < 0:
+                    break
+                x = np.int64(value[f])
+                if x < m:
+                    m = x
+        if m + 1 > best or (m + 1 == best and arg < 0):  # the whole box was scanned
             best = m + 1
+            arg = a
             if best >= stop:
-                return stop
-    return best
+                return stop, a
+    return best, arg
 
 
 @nb.njit(cache=True)
-def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, words, src, lay,
-            geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag):
+def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words, src,
+            lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
     """Level-synchronous worklist over the reverse index (one kernel for three uses).
 
     ``queue[:n_seeds]``: seed vertices, values already set, sorted by value. Level ``k``
@@ -774,11 +774,18 @@ def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, word
     * ``MODE_DISTANCE``: ``value[v] > k + 1`` becomes ``k + 1`` (BFS distance);
     * ``MODE_SWEEP`` (pruning sweep from an upper bound whose survivors have every in-grid
       edge alive): an alive edge of a survivor dies; a survivor whose last edge died gets
-      level ``k + 1``;
-    * ``MODE_RESWEEP`` (decremental: any consistent earlier state, cells just set to 0):
-      as the sweep, but a fallen survivor and a pruned vertex above ``k + 1`` are
-      re-evaluated exactly after the scan, ``max_a (1 + least image value)``; a value that
-      decreased goes to the next level or to a heap by value.
+      level ``k + 1`` and that edge as its *witness* ``wit[v]`` (an action attaining
+      ``level = 1 + least image level``);
+    * ``MODE_RESWEEP`` (decremental: the state a sweep or re-sweep left, cells just set to
+      0): as the sweep, but a fallen survivor, and a pruned vertex above ``k + 1`` whose
+      witness edge meets the level (no other edge can lower its max), are re-evaluated
+      exactly after the scan, ``max_a (1 + least image value)`` with a new witness; a value
+      that decreased goes to the next level or to a heap by value.
+
+    An entry that can no longer act in this run (distance: its source is at most ``k + 1``;
+    sweep: its edge is dead; re-sweep: its source is pruned at most ``k + 1``) is swapped to
+    the end of its bucket, behind ``dead[c]`` (zero on entry), and not scanned again: the
+    order of a bucket's entries is irrelevant, so the index stays valid.
 
     Returns the number of vertices queued beyond the seeds (each changed its value once).
     """
@@ -790,15 +797,14 @@ def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, word
     packed = lay[5, 2] != 0
     ash = np.uint64(lay[5, 0])
     amk = np.uint64(lay[5, 1])
+    dsh = np.uint64(lay[2, 0])
+    dmk = np.uint64(lay[3, 0])
+    dmn = lay[4, 0]
     esh = np.empty(d, dtype=np.uint64)
     emk = np.empty(d, dtype=np.uint64)
-    dsh = np.empty(d, dtype=np.uint64)
-    dmk = np.empty(d, dtype=np.uint64)
     for k in range(d):
         esh[k] = np.uint64(lay[0, k])
         emk[k] = np.uint64(lay[1, k])
-        dsh[k] = np.uint64(lay[2, k])
-        dmk[k] = np.uint64(lay[3, k])
     ext = np.zeros(max(nr, 1), dtype=np.int64)
     o = np.zeros(max(nr, 1), dtype=np.int64)
     rm = np.zeros(max(nr, 1), dtype=np.int64)
@@ -897,53 +903,72 @@ def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, word
                 bits ^= lowbit
                 p = j * 64 + _CTZ[(lowbit * np.uint64(_DEBRUIJN)) >> np.uint64(58)]
                 c = r * nbit + p
-                for e in range(offsets[c], offsets[c + 1]):
+                e = offsets[c]
+                stop_e = offsets[c + 1] - dead[c]
+                while e < stop_e:
                     w = np.uint64(words[e])
                     if packed:
-                        v = c
-                        for q in range(d):
-                            v += (np.int64((w >> dsh[q]) & dmk[q]) + lay[4, q]) * strd[q]
+                        v = c + dmn + np.int64((w >> dsh) & dmk)
                     else:
                         v = np.int64(src[e])
+                    gone = False  # useless for the rest of this run: to the bucket's end
                     if mode == 0:
-                        if value[v] <= nxt:
-                            continue
-                    elif not _is_alive(alive, v):
-                        if mode == 1 or flag[v] != 0 or value[v] <= nxt:
-                            continue
+                        gone = value[v] <= nxt
                     else:
                         a = np.int64((w >> ash) & amk)
                         ja = a // bpw
                         bit = np.uint64(1) << np.uint64(a - ja * bpw)
-                        if not (np.uint64(alive[v, ja]) & bit):
+                        if mode == 1:
+                            gone = not (np.uint64(alive[v, ja]) & bit)
+                        elif _is_alive(alive, v):
+                            if not (np.uint64(alive[v, ja]) & bit):
+                                e += 1
+                                continue
+                        elif value[v] <= nxt:
+                            gone = True
+                        elif flag[v] != 0 or a != wit[v]:
+                            e += 1
                             continue
-                    for q in range(nr):
-                        ext[q] = np.int64((w >> esh[q]) & emk[q])
-                    eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
-                    if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
-                        continue
-                    if mode == 0:
-                        value[v] = nxt
-                        queue[tail] = v
-                        tail += 1
-                    elif _is_alive(alive, v):
-                        a = np.int64((w >> ash) & amk)
-                        ja = a // bpw
-                        alive[v, ja] = np.uint64(alive[v, ja]) & ~(
-                            np.uint64(1) << np.uint64(a - ja * bpw))
-                        if not _is_alive(alive, v):
-                            if mode == 1:
-                                value[v] = nxt
-                                queue[tail] = v
-                                tail += 1
-                            else:
-                                flag[v] = 1
-                                pend[n_pend] = v
-                                n_pend += 1
-                    else:  # mode 2, a pruned vertex above the next level
-                        flag[v] = 2
-                        pend[n_pend] = v
-                        n_pend += 1
+                    if not gone:
+                        for q in range(nr):
+                            ext[q] = np.int64((w >> esh[q]) & emk[q])
+                        eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
+                        if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
+                            e += 1
+                            continue
+                        if mode == 0:
+                            value[v] = nxt
+                            queue[tail] = v
+                            tail += 1
+                            gone = True
+                        elif _is_alive(alive, v):
+                            alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
+                            gone = mode == 1
+                            if not _is_alive(alive, v):
+                                if mode == 1:
+                                    value[v] = nxt
+                                    wit[v] = a
+                                    queue[tail] = v
+                                    tail += 1
+                                else:
+                                    flag[v] = 1
+                                    pend[n_pend] = v
+                                    n_pend += 1
+                        else:  # mode 2, a pruned vertex above the next level
+                            flag[v] = 2
+                            pend[n_pend] = v
+                            n_pend += 1
+                    if gone:
+                        stop_e -= 1
+                        words[e] = words[stop_e]
+                        words[stop_e] = w
+                        if not packed:
+                            x = src[e]
+                            src[e] = src[stop_e]
+                            src[stop_e] = x
+                    else:
+                        e += 1
+                dead[c] = offsets[c + 1] - stop_e
         for i in range(nf):
             fb[fw[i]] = 0
         head = end
@@ -952,8 +977,10 @@ def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, word
             fell = flag[v] == 1
             flag[v] = 0
             old = np.int64(value[v])
-            val = _eval_level(v, lo, hi, out, value, strd, nxt, np.int64(1) << 40 if fell
-                              else old, cur)
+            val, arg = _eval_level(v, lo, hi, out, value, strd, nxt, np.int64(1) << 40 if fell
+                                   else old, cur)
+            if arg >= 0:
+                wit[v] = arg
             if val >= old and not fell:
                 continue
             value[v] = val
@@ -966,11 +993,12 @@ def _levels(mode, queue, n_seeds, value, alive, lo, hi, out, strd, offsets, word
 
 
 def run_levels(mode: int, index: ReverseIndex, scratch: LevelScratch, graph: Hypergraph,
-               n_seeds: int, value: np.ndarray, alive: np.ndarray) -> int:
+               n_seeds: int, value: np.ndarray, alive: np.ndarray, wit: np.ndarray) -> int:
     """:func:`_levels` on ``scratch.queue[:n_seeds]`` (seeds sorted by value; in
     ``MODE_RESWEEP`` all of value 0)."""
-    return int(_levels(mode, scratch.queue, n_seeds, value, alive, graph.lo, graph.hi,
+    scratch.dead.fill(0)
+    return int(_levels(mode, scratch.queue, n_seeds, value, alive, wit, graph.lo, graph.hi,
                        graph.out, index.strd, index.offsets, index.words, index.src,
                        index.layout, index.geom, index.rshape, index.rstr, index.rwid,
                        scratch.fb, scratch.cb, scratch.fw, scratch.cw, scratch.pend,
-                       scratch.flag))
+                       scratch.flag, scratch.dead))
