@@ -120,7 +120,7 @@ def test_domain_outside_is_stuck_and_project_model_feeds_update_model():
     new = LinearIntervalModel([[1.0]], [[1.0]], [[1.0]], [[1.0]], [0.0], [0.0],
                               [[0.0], [1.0], [-1.0]], DT)
     f.update_model(new)
-    assert seen == [new] and f.spec.model is new
+    assert seen[1:] == [new] and f.spec.model is new  # seen[0]: the construction
     ref = generate_hypergraph(project(new), f.graph.grid)
     assert np.array_equal(f.graph.lo, ref.lo) and np.array_equal(f.graph.hi, ref.hi)
     with pytest.raises(TypeError, match="domain must be callable"):
@@ -197,6 +197,51 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="outside the filter"):
         f.observe(SensorReading(np.array([9]), np.array([10]), np.zeros(2, bool)))
     assert GraphMetricConfig("proximity").threshold == DEFAULT_THRESHOLDS["proximity"]
+    with pytest.raises(ValueError, match="unknown image 'box'"):
+        GraphMetricConfig("operative", image="box")
+
+
+def test_a_graph_of_another_model_or_grid_is_refused():
+    spec = Quadrotor2DEnv().safety_spec()
+    grid = Grid(np.array([0.0, 0.0, -2.0, -2.0]), np.full(4, 0.5), (12, 8, 8, 8))
+    other = Quadrotor2DEnv().safety_spec().model
+    wider = LinearIntervalModel(other.A_lo, other.A_hi, other.B_lo, other.B_hi,
+                                other.c_lo - 0.1, other.c_hi + 0.1, other.actions, other.dt)
+    with pytest.raises(ValueError, match="another model .* differ in c_hi, c_lo"):
+        GraphMetricFilter(spec, generate_hypergraph(wider, grid), None)
+    with pytest.raises(ValueError, match="grid has 2 axes, its model .* has 4"):
+        GraphMetricFilter(spec, generate_hypergraph(
+            LinearIntervalModel(np.eye(2), np.eye(2), np.zeros((2, 2)), np.zeros((2, 2)),
+                                np.zeros(2), np.zeros(2), other.actions, other.dt),
+            Grid(np.zeros(2), np.ones(2), (6, 4))), None)
+    GraphMetricFilter(spec, generate_hypergraph(other, grid), None)  # the same model: fine
+
+
+def test_state_image_scores_the_cells_the_state_can_reach():
+    """``image="state"``: per action, the least metric over the cells the model's image of the
+    state itself touches (brute force over the box), 0 when it leaves the grid."""
+    spec = Quadrotor2DEnv().safety_spec()
+    grid = Grid(np.array([0.0, 0.0, -2.0, -2.0]), np.full(4, 0.5), (12, 8, 8, 8))
+    graph = generate_hypergraph(spec.model, grid)
+    f = GraphMetricFilter(spec, graph, None, GraphMetricConfig("proximity", 2.0, "state"))
+    fc = GraphMetricFilter(spec, graph, None, GraphMetricConfig("proximity", 2.0, "cell"))
+    rng = np.random.default_rng(7)
+    vals = f.metric.values.reshape(grid.shape)
+    tighter = 0
+    for s in rng.uniform([0.0, 0.0, -2.0, -2.0], [6.0, 4.0, 2.0, 2.0], (200, 4)):
+        _, got = f.edge_safety(s)
+        lo, hi = spec.model.step_arrays(np.tile(s, (9, 1)), np.tile(s, (9, 1)), np.arange(9))
+        i0, i1 = grid.touching(lo, hi)
+        for a in range(9):
+            if (i0[a] < 0).any() or (i1[a] >= np.asarray(grid.shape)).any():
+                assert got[a] == 0
+            else:
+                box = vals[tuple(slice(x, y + 1) for x, y in zip(i0[a], i1[a], strict=True))]
+                assert got[a] == box.min()
+        _, cell = fc.edge_safety(s)
+        assert (got >= cell).all()  # the state's image lies inside its cell's image
+        tighter += int((got > cell).any())
+    assert tighter > 0
 
 
 # --- the quadrotor: graph of the spec's model over the room x speed limits --------------------

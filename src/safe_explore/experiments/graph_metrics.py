@@ -73,7 +73,9 @@ class GraphMetricsConfig(ExperimentConfig):
     discretisation of each task's observation; ``quadrotor_graph``: cells of the quadrotor
     graph along ``(x, z, vx, vz)`` (over the room and ±speed limit);
     ``operative_threshold`` / ``proximity_threshold``: the metric filters' thresholds (None:
-    the per-task defaults :data:`DEFAULT_THRESHOLDS`); ``graph_cache``: the graph cache
+    the per-task defaults :data:`DEFAULT_THRESHOLDS`); ``graph_image``: which successor
+    cells an action is scored on (``"cell"`` or ``"state"``, see
+    :class:`~safe_explore.filters.graph_metric.GraphMetricConfig`); ``graph_cache``: the graph cache
     directory (``""``: the default, ``"off"``: no cache). ``sherpa`` and ``optisherpa`` run
     with each task's preset.
     """
@@ -94,6 +96,7 @@ class GraphMetricsConfig(ExperimentConfig):
     quadrotor_graph: tuple[int, ...] = (30, 20, 16, 16)
     operative_threshold: float | None = None
     proximity_threshold: float | None = None
+    graph_image: str = "cell"
     graph_cache: str = ""
 
     def __post_init__(self) -> None:
@@ -117,7 +120,8 @@ class GraphMetricsConfig(ExperimentConfig):
         """The :class:`GraphMetricConfig` of a metric filter on ``task``."""
         metric = GRAPH_FILTERS[filter_name]
         t = getattr(self, f"{metric}_threshold")
-        return GraphMetricConfig(metric, DEFAULT_THRESHOLDS[task][metric] if t is None else t)
+        return GraphMetricConfig(metric, DEFAULT_THRESHOLDS[task][metric] if t is None else t,
+                                 self.graph_image)
 
     def check_filters(self) -> None:
         """Build the SHERPA-family filters once per task (the metric filters' settings are
@@ -194,7 +198,7 @@ def make_graph_filter(task: str, filter_name: str, env, cfg: GraphMetricsConfig
         proj = env.graph_projection()
         graph, seconds, hit = _graph(proj.model, proj.grid, cfg, "f16-projected")
         filt = GraphMetricFilter(spec, graph, None, gcfg, dims=proj.dims,
-                                 **proj.filter_kwargs())
+                                 project_model=proj.project_model, domain=proj.in_domain)
     info = {"graph_vertices": int(graph.n_vertices), "graph_seconds": float(seconds),
             "graph_cache_hit": bool(hit), "graph_mb": _nbytes(filt) / 2**20}
     return filt, info

@@ -44,6 +44,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from safe_explore.filters.base import (
@@ -54,10 +55,11 @@ from safe_explore.filters.base import (
     validate_state,
 )
 from safe_explore.geometry.grid import Grid
-from safe_explore.geometry.tiling import cell_bounds_1d, locate
+from safe_explore.geometry.tiling import cell_bounds_1d, locate, strides
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
 from safe_explore.graphs.metrics import METRIC_KINDS, GraphMetric, fatal_vertices, graph_metric
 from safe_explore.graphs.pruning import as_envelope
+from safe_explore.io import to_jsonable
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
@@ -70,6 +72,44 @@ from safe_explore.spec import SafetySpec
 #: outcome) away from the bad set. On the quadrotor's 0.5 m / 0.5 m/s graph the operative
 #: metric ranges over 1..8 and the proximity metric over 1..4.
 DEFAULT_THRESHOLDS: dict[str, float] = {"operative": 3.0, "proximity": 2.0}
+#: the successor cells an action is scored on (:class:`GraphMetricConfig`)
+IMAGES: tuple[str, ...] = ("cell", "state")
+
+
+@nb.njit(cache=True)
+def _box_min(values, shape, strd, i0, i1, res):
+    """``res[a]`` = least ``values`` over the inclusive index box ``i0[a] .. i1[a]`` of the
+    grid (flat C order, ``strd`` strides); 0 when the box leaves the grid."""
+    n_a, d = i0.shape
+    idx = np.empty(d, dtype=np.int64)
+    for a in range(n_a):
+        off = False
+        for k in range(d):
+            if i0[a, k] < 0 or i1[a, k] >= shape[k]:
+                off = True
+        if off:
+            res[a] = 0
+            continue
+        best = np.iinfo(np.int64).max
+        for k in range(d):
+            idx[k] = i0[a, k]
+        while True:
+            flat = 0
+            for k in range(d):
+                flat += idx[k] * strd[k]
+            v = values[flat]
+            if v < best:
+                best = v
+            k = d - 1
+            while k >= 0:
+                idx[k] += 1
+                if idx[k] <= i1[a, k]:
+                    break
+                idx[k] = i0[a, k]
+                k -= 1
+            if k < 0:
+                break
+        res[a] = best
 
 
 @dataclass(frozen=True)
@@ -78,16 +118,22 @@ class GraphMetricConfig:
 
     ``metric``: ``"operative"`` or ``"proximity"`` (:data:`METRIC_KINDS`); ``threshold``:
     least edge safety an action needs to pass (finite; None: :data:`DEFAULT_THRESHOLDS` of
-    the metric, operative 3 steps, proximity 2 steps).
+    the metric, operative 3 steps, proximity 2 steps); ``image``: which successor cells an
+    action is scored on (:data:`IMAGES`): ``"cell"``, the hyperedge targets of the cell(s)
+    holding the state (the graph's own edge), or ``"state"``, the cells touched by the
+    graph model's image of the state itself (a point box; tighter by the width of a cell).
     """
 
     metric: str = "operative"
     threshold: float | None = None
+    image: str = "cell"
 
     def __post_init__(self) -> None:
         if self.metric not in METRIC_KINDS:
             raise ValueError(f"unknown metric {self.metric!r}; choose one of "
                              f"{', '.join(METRIC_KINDS)}")
+        if self.image not in IMAGES:
+            raise ValueError(f"unknown image {self.image!r}; choose one of {', '.join(IMAGES)}")
         t = DEFAULT_THRESHOLDS[self.metric] if self.threshold is None else self.threshold
         try:
             t = float(t)
@@ -170,12 +216,19 @@ class GraphMetricFilter(SafetyFilter):
         self.domain = domain
         self.config = cfg
         self.spec = spec
+        #: the model the graph is of: ``spec.model``, or its projection
+        self.graph_model = self._graph_model(spec.model, graph)
         self.graph = graph
         self.envelope = as_envelope(graph.grid, np.ones(graph.grid.n_cells, dtype=bool)
                                     if envelope is None else envelope)
         self.map = KnowledgeMap(map_grid)
         self.metric: GraphMetric = graph_metric(graph, self.envelope, cfg.metric)
         self._dims_arr = np.asarray(self.dims, dtype=np.int64)
+        self._actions = np.arange(self.n_actions, dtype=np.int64)
+        self._shape = np.asarray(graph.grid.shape, dtype=np.int64)
+        self._strides = strides(graph.grid)
+        #: wall time (ms) of each incremental metric update after a perception event
+        self.update_ms: list[float] = []
         self._n_fatal_cells = 0
         self._reading: SensorReading | None = None
         self._started = False
@@ -226,6 +279,24 @@ class GraphMetricFilter(SafetyFilter):
                                  f"component {k}: the grid is not over dims {out}")
         return out
 
+    def _graph_model(self, model: BoundingModel, graph: Hypergraph) -> BoundingModel:
+        """``model`` (or its projection); ValueError when ``graph`` is of another model."""
+        gm = model if self.project_model is None else self.project_model(model)
+        if gm.state_dim != graph.grid.ndim:
+            raise ValueError(f"{self.name}: the graph's grid has {graph.grid.ndim} axes, its "
+                             f"model ({'projected ' if self.project_model else ''}spec model "
+                             f"of {self.spec.name!r}) has {gm.state_dim} components (pass "
+                             "project_model for a graph of a projection)")
+        want = to_jsonable(gm.describe())
+        got = {k: v for k, v in graph.model_description.items() if k != "generation"}
+        if got and want != got:  # a hand-built graph carries no description: taken as given
+            diff = sorted(k for k in set(want) | set(got) if want.get(k) != got.get(k))
+            raise ValueError(f"{self.name}: the graph was built for another model than the "
+                             f"{'projected ' if self.project_model else ''}model of the spec "
+                             f"of {self.spec.name!r} (they differ in {', '.join(diff)}): "
+                             "build it from that model")
+        return gm
+
     @property
     def knowledge(self) -> KnowledgeMap:
         return self.map
@@ -250,7 +321,9 @@ class GraphMetricFilter(SafetyFilter):
         n_fatal = int(np.count_nonzero(self.map.status == FATAL))
         if n_fatal != self._n_fatal_cells:
             self._n_fatal_cells = n_fatal
+            t0 = time.perf_counter()
             self.metric.update(fatal_vertices(self.graph, self.map, self.map_axes))
+            self.update_ms.append((time.perf_counter() - t0) * 1e3)
 
     def update_envelope(self, envelope: np.ndarray) -> None:
         """A new envelope: the metric is rebuilt (not incremental) and the fatal vertices
@@ -267,6 +340,7 @@ class GraphMetricFilter(SafetyFilter):
         self.spec = self.spec.with_model(model)
         graph_model = model if self.project_model is None else self.project_model(model)
         self.graph = generate_hypergraph(graph_model, self.graph.grid)
+        self.graph_model = graph_model
         self._rebuild()
 
     def _rebuild(self) -> None:
@@ -282,10 +356,19 @@ class GraphMetricFilter(SafetyFilter):
         s = validate_state(state, self.state_dim)
         if self.domain is not None and not self.domain(s):
             return np.empty(0, dtype=np.int64), None
-        cells = locate(self.graph.grid, s[self._dims_arr])
+        point = s[self._dims_arr]
+        cells = locate(self.graph.grid, point)
         if cells.size == 0:
             return cells, None
-        return cells, self.metric.edge_safety(cells).min(axis=0)
+        if self.config.image == "cell":
+            return cells, self.metric.edge_safety(cells).min(axis=0)
+        n_a = self.n_actions
+        p = np.broadcast_to(point, (n_a, point.size))
+        lo, hi = self.graph_model.step_arrays(p, p, self._actions)
+        i0, i1 = self.graph.grid.touching(lo, hi)
+        res = np.empty(n_a, dtype=np.int64)
+        _box_min(self.metric.values, self._shape, self._strides, i0, i1, res)
+        return cells, res
 
     def decide(self, state, proposal) -> tuple[int, Decision]:
         t0 = time.perf_counter()
