@@ -760,9 +760,9 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
     return best, arg
 
 
-@nb.njit(cache=True)
-def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words, src,
-            lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+@nb.njit(cache=True, inline="always")
+def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
+            src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
     """Level-synchronous worklist over the reverse index (one kernel for three uses).
 
     ``queue[:n_seeds]``: seed vertices, values already set, sorted by value. Level ``k``
@@ -777,10 +777,12 @@ def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
       level ``k + 1`` and that edge as its *witness* ``wit[v]`` (an action attaining
       ``level = 1 + least image level``);
     * ``MODE_RESWEEP`` (decremental: the state a sweep or re-sweep left, cells just set to
-      0): as the sweep, but a fallen survivor, and a pruned vertex above ``k + 1`` whose
-      witness edge meets the level (no other edge can lower its max), are re-evaluated
-      exactly after the scan, ``max_a (1 + least image value)`` with a new witness; a value
-      that decreased goes to the next level or to a heap by value.
+      0; survivors are exactly the vertices of value ``cap``): as the sweep, but a fallen
+      survivor, and a pruned vertex above ``k + 1`` whose witness edge meets the level (no
+      other edge can lower its max), are re-evaluated exactly after the scan,
+      ``max_a (1 + least image value)`` with a new witness; a value that decreased goes to
+      the next level or to a heap by value (a fallen survivor's tentative value is never
+      ``cap``: ``cap + 1`` stands in; it is an upper bound like any tentative value).
 
     An entry that can no longer act in this run (distance: its source is at most ``k + 1``;
     sweep: its edge is dead; re-sweep: its source is pruned at most ``k + 1``) is swapped to
@@ -912,23 +914,29 @@ def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
                     else:
                         v = np.int64(src[e])
                     gone = False  # useless for the rest of this run: to the bucket's end
+                    surv = False
                     if mode == 0:
                         gone = value[v] <= nxt
                     else:
                         a = np.int64((w >> ash) & amk)
-                        ja = a // bpw
-                        bit = np.uint64(1) << np.uint64(a - ja * bpw)
                         if mode == 1:
+                            ja = a // bpw
+                            bit = np.uint64(1) << np.uint64(a - ja * bpw)
                             gone = not (np.uint64(alive[v, ja]) & bit)
-                        elif _is_alive(alive, v):
-                            if not (np.uint64(alive[v, ja]) & bit):
+                        else:
+                            x = np.int64(value[v])
+                            if x == cap:  # a survivor (or one that fell at this level)
+                                ja = a // bpw
+                                bit = np.uint64(1) << np.uint64(a - ja * bpw)
+                                if not (np.uint64(alive[v, ja]) & bit):
+                                    e += 1
+                                    continue
+                                surv = True
+                            elif x <= nxt:
+                                gone = True
+                            elif a != wit[v] or flag[v] != 0:
                                 e += 1
                                 continue
-                        elif value[v] <= nxt:
-                            gone = True
-                        elif flag[v] != 0 or a != wit[v]:
-                            e += 1
-                            continue
                     if not gone:
                         for q in range(nr):
                             ext[q] = np.int64((w >> esh[q]) & emk[q])
@@ -941,20 +949,21 @@ def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
                             queue[tail] = v
                             tail += 1
                             gone = True
-                        elif _is_alive(alive, v):
+                        elif mode == 1:
                             alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
-                            gone = mode == 1
+                            gone = True
                             if not _is_alive(alive, v):
-                                if mode == 1:
-                                    value[v] = nxt
-                                    wit[v] = a
-                                    queue[tail] = v
-                                    tail += 1
-                                else:
-                                    flag[v] = 1
-                                    pend[n_pend] = v
-                                    n_pend += 1
-                        else:  # mode 2, a pruned vertex above the next level
+                                value[v] = nxt
+                                wit[v] = a
+                                queue[tail] = v
+                                tail += 1
+                        elif surv:
+                            alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
+                            if not _is_alive(alive, v):
+                                flag[v] = 1
+                                pend[n_pend] = v
+                                n_pend += 1
+                        else:  # a pruned vertex above the next level, its witness hit
                             flag[v] = 2
                             pend[n_pend] = v
                             n_pend += 1
@@ -983,6 +992,8 @@ def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
                 wit[v] = arg
             if val >= old and not fell:
                 continue
+            if val == cap:  # (a tentative value of a fallen survivor: keep cap for survivors)
+                val = cap + 1
             value[v] = val
             if val == nxt:
                 queue[tail] = v
@@ -992,13 +1003,38 @@ def _levels(mode, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
     return tail - n_seeds
 
 
+@nb.njit(cache=True)
+def _levels_distance(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
+                     src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+    return _levels(0, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
+                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead)
+
+
+@nb.njit(cache=True)
+def _levels_sweep(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
+                  src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+    return _levels(1, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
+                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead)
+
+
+@nb.njit(cache=True)
+def _levels_resweep(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
+                    src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+    return _levels(2, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
+                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead)
+
+
+_KERNELS = {MODE_DISTANCE: _levels_distance, MODE_SWEEP: _levels_sweep,
+            MODE_RESWEEP: _levels_resweep}
+
+
 def run_levels(mode: int, index: ReverseIndex, scratch: LevelScratch, graph: Hypergraph,
                n_seeds: int, value: np.ndarray, alive: np.ndarray, wit: np.ndarray) -> int:
-    """:func:`_levels` on ``scratch.queue[:n_seeds]`` (seeds sorted by value; in
-    ``MODE_RESWEEP`` all of value 0)."""
+    """:func:`_levels` (one kernel per mode) on ``scratch.queue[:n_seeds]`` (seeds sorted
+    by value; in ``MODE_RESWEEP`` all of value 0); returns the vertices changed beyond them."""
     scratch.dead.fill(0)
-    return int(_levels(mode, scratch.queue, n_seeds, value, alive, wit, graph.lo, graph.hi,
-                       graph.out, index.strd, index.offsets, index.words, index.src,
-                       index.layout, index.geom, index.rshape, index.rstr, index.rwid,
-                       scratch.fb, scratch.cb, scratch.fw, scratch.cw, scratch.pend,
-                       scratch.flag, scratch.dead))
+    return int(_KERNELS[mode](graph.n_vertices + 1, scratch.queue, n_seeds, value, alive, wit,
+                              graph.lo, graph.hi, graph.out, index.strd, index.offsets,
+                              index.words, index.src, index.layout, index.geom, index.rshape,
+                              index.rstr, index.rwid, scratch.fb, scratch.cb, scratch.fw,
+                              scratch.cw, scratch.pend, scratch.flag, scratch.dead))
