@@ -242,6 +242,27 @@ def test_state_image_scores_the_cells_the_state_can_reach():
         assert (got >= cell).all()  # the state's image lies inside its cell's image
         tighter += int((got > cell).any())
     assert tighter > 0
+    # horizon 3: the least over the images after 1, 2 and 3 steps of the held action
+    f3 = GraphMetricFilter(spec, graph, None, GraphMetricConfig("proximity", 2.0, "state", 3))
+    for s in rng.uniform([0.5, 0.5, -1.0, -1.0], [5.5, 3.5, 1.0, 1.0], (50, 4)):
+        _, got = f3.edge_safety(s)
+        for a in range(9):
+            lo = hi = s
+            want = np.iinfo(np.int64).max
+            for _ in range(3):
+                lo, hi = spec.model.step_arrays(lo[None], hi[None], np.array([a]))
+                lo, hi = lo[0], hi[0]
+                i0, i1 = grid.touching(lo, hi)
+                if (i0 < 0).any() or (i1 >= np.asarray(grid.shape)).any():
+                    want = 0
+                    break
+                box = vals[tuple(slice(x, y + 1) for x, y in zip(i0, i1, strict=True))]
+                want = min(want, int(box.min()))
+            assert got[a] == want
+    with pytest.raises(ValueError, match="horizon 3 needs image='state'"):
+        GraphMetricConfig("proximity", 2.0, "cell", 3)
+    with pytest.raises(ValueError, match="horizon must be an integer >= 1"):
+        GraphMetricConfig("proximity", 2.0, "state", 0)
 
 
 # --- the quadrotor: graph of the spec's model over the room x speed limits --------------------

@@ -75,7 +75,8 @@ class GraphMetricsConfig(ExperimentConfig):
     ``operative_threshold`` / ``proximity_threshold``: the metric filters' thresholds (None:
     the per-task defaults :data:`DEFAULT_THRESHOLDS`); ``graph_image``: which successor
     cells an action is scored on (``"cell"`` or ``"state"``, see
-    :class:`~safe_explore.filters.graph_metric.GraphMetricConfig`); ``graph_cache``: the graph cache
+    :class:`~safe_explore.filters.graph_metric.GraphMetricConfig`); ``graph_horizon``: steps
+    an action is held when scored (``graph_image="state"`` only); ``graph_cache``: the graph cache
     directory (``""``: the default, ``"off"``: no cache). ``sherpa`` and ``optisherpa`` run
     with each task's preset.
     """
@@ -97,6 +98,7 @@ class GraphMetricsConfig(ExperimentConfig):
     operative_threshold: float | None = None
     proximity_threshold: float | None = None
     graph_image: str = "cell"
+    graph_horizon: int = 1
     graph_cache: str = ""
 
     def __post_init__(self) -> None:
@@ -121,7 +123,7 @@ class GraphMetricsConfig(ExperimentConfig):
         metric = GRAPH_FILTERS[filter_name]
         t = getattr(self, f"{metric}_threshold")
         return GraphMetricConfig(metric, DEFAULT_THRESHOLDS[task][metric] if t is None else t,
-                                 self.graph_image)
+                                 self.graph_image, self.graph_horizon)
 
     def check_filters(self) -> None:
         """Build the SHERPA-family filters once per task (the metric filters' settings are

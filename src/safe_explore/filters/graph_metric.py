@@ -121,12 +121,16 @@ class GraphMetricConfig:
     the metric, operative 3 steps, proximity 2 steps); ``image``: which successor cells an
     action is scored on (:data:`IMAGES`): ``"cell"``, the hyperedge targets of the cell(s)
     holding the state (the graph's own edge), or ``"state"``, the cells touched by the
-    graph model's image of the state itself (a point box; tighter by the width of a cell).
+    graph model's image of the state itself (a point box; tighter by the width of a cell);
+    ``horizon`` (``image="state"`` only): score the action held for that many steps, the
+    least metric over the cells touched by the images after ``1..horizon`` steps (1: one
+    step, as the graph's edge).
     """
 
     metric: str = "operative"
     threshold: float | None = None
     image: str = "cell"
+    horizon: int = 1
 
     def __post_init__(self) -> None:
         if self.metric not in METRIC_KINDS:
@@ -134,6 +138,12 @@ class GraphMetricConfig:
                              f"{', '.join(METRIC_KINDS)}")
         if self.image not in IMAGES:
             raise ValueError(f"unknown image {self.image!r}; choose one of {', '.join(IMAGES)}")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int | np.integer) \
+                or self.horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+        if self.horizon > 1 and self.image != "state":
+            raise ValueError(f"horizon {self.horizon} needs image='state' (a cell's hyperedge "
+                             "is one step)")
         t = DEFAULT_THRESHOLDS[self.metric] if self.threshold is None else self.threshold
         try:
             t = float(t)
@@ -225,6 +235,7 @@ class GraphMetricFilter(SafetyFilter):
         self.metric: GraphMetric = graph_metric(graph, self.envelope, cfg.metric)
         self._dims_arr = np.asarray(self.dims, dtype=np.int64)
         self._actions = np.arange(self.n_actions, dtype=np.int64)
+        self._held = np.repeat(self._actions[:, None], cfg.horizon, axis=1)  # (A, horizon)
         self._shape = np.asarray(graph.grid.shape, dtype=np.int64)
         self._strides = strides(graph.grid)
         #: wall time (ms) of each incremental metric update after a perception event
@@ -362,13 +373,17 @@ class GraphMetricFilter(SafetyFilter):
             return cells, None
         if self.config.image == "cell":
             return cells, self.metric.edge_safety(cells).min(axis=0)
-        n_a = self.n_actions
-        p = np.broadcast_to(point, (n_a, point.size))
-        lo, hi = self.graph_model.step_arrays(p, p, self._actions)
+        n_a, k = self.n_actions, self.config.horizon
+        p = np.ascontiguousarray(np.broadcast_to(point, (n_a, point.size)))
+        if k == 1:
+            lo, hi = self.graph_model.step_arrays(p, p, self._actions)
+        else:
+            lo, hi = self.graph_model.rollout_arrays(p, p, self._held)
+            lo, hi = lo.reshape(n_a * k, -1), hi.reshape(n_a * k, -1)
         i0, i1 = self.graph.grid.touching(lo, hi)
-        res = np.empty(n_a, dtype=np.int64)
+        res = np.empty(n_a * k, dtype=np.int64)
         _box_min(self.metric.values, self._shape, self._strides, i0, i1, res)
-        return cells, res
+        return cells, res.reshape(n_a, k).min(axis=1)
 
     def decide(self, state, proposal) -> tuple[int, Decision]:
         t0 = time.perf_counter()
