@@ -723,7 +723,8 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
     image leaving the grid), or ``(stop, a)`` as soon as action ``a`` reaches ``stop``.
 
     ``arg`` is an action attaining the returned value exactly (a witness), or -1 when every
-    action stays below ``best``. A box scan stops as soon as its action cannot be one."""
+    action stays below ``best``. A box is read row by row along the last axis (contiguous
+    cells) and left as soon as its action cannot be a witness."""
     n_a = out.shape[1]
     d = lo.shape[2]
     arg = -1
@@ -731,28 +732,32 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
         if out[v, a]:
             m = np.int64(0)
         else:
-            for k in range(d):
+            base = 0
+            for k in range(d - 1):
                 cur[k] = lo[v, a, k]
-            f = 0
-            for k in range(d):
-                f += cur[k] * strd[k]
-            m = np.int64(value[f])
-            while m + 1 > best or (m + 1 == best and arg < 0):
-                k = d - 1
+                base += cur[k] * strd[k]
+            l1 = np.int64(lo[v, a, d - 1])
+            h1 = np.int64(hi[v, a, d - 1]) + 1
+            m = np.int64(value[base + l1])
+            while True:
+                for f in range(base + l1, base + h1):
+                    x = np.int64(value[f])
+                    if x < m:
+                        m = x
+                if not (m + 1 > best or (m + 1 == best and arg < 0)):
+                    break
+                k = d - 2
                 while k >= 0:
                     if cur[k] < hi[v, a, k]:
                         cur[k] += 1
-                        f += strd[k]
+                        base += strd[k]
                         break
-                    f -= (cur[k] - lo[v, a, k]) * strd[k]
+                    base -= (cur[k] - lo[v, a, k]) * strd[k]
                     cur[k] = lo[v, a, k]
                     k -= 1
                 if k < 0:
                     break
-                x = np.int64(value[f])
-                if x < m:
-                    m = x
-        if m + 1 > best or (m + 1 == best and arg < 0):  # the whole box was scanned
+        if m + 1 > best or (m + 1 == best and arg < 0):  # the whole box was read
             best = m + 1
             arg = a
             if best >= stop:
