@@ -72,11 +72,11 @@ class GraphMetricsConfig(ExperimentConfig):
     length, ``f16_max_steps`` the F-16's; ``bins`` / ``f16_bins``: the tabular agents'
     discretisation of each task's observation; ``quadrotor_graph``: cells of the quadrotor
     graph along ``(x, z, vx, vz)`` (over the room and ±speed limit);
-    ``operative_threshold`` / ``proximity_threshold``: the metric filters' thresholds (None:
-    the per-task defaults :data:`DEFAULT_THRESHOLDS`); ``graph_image``: which successor
-    cells an action is scored on (``"cell"`` or ``"state"``, see
-    :class:`~safe_explore.filters.graph_metric.GraphMetricConfig`); ``graph_horizon``: steps
-    an action is held when scored (``graph_image="state"`` only); ``graph_cache``: the graph cache
+    ``operative_threshold`` / ``proximity_threshold``: the metric filters' thresholds;
+    ``graph_image``: which successor cells an action is scored on (``"cell"`` or
+    ``"state"``, see :class:`~safe_explore.filters.graph_metric.GraphMetricConfig`);
+    ``graph_horizon``: steps an action is held when scored (``graph_image="state"`` only);
+    each None: the task's :data:`GRAPH_FILTER_DEFAULTS`; ``graph_cache``: the graph cache
     directory (``""``: the default, ``"off"``: no cache). ``sherpa`` and ``optisherpa`` run
     with each task's preset.
     """
@@ -94,11 +94,11 @@ class GraphMetricsConfig(ExperimentConfig):
     f16_max_steps: int = 300
     bins: tuple[int, ...] = (12, 8, 5, 5)
     f16_bins: tuple[int, ...] = (1, 5, 1, 5, 5, 5, 9)
-    quadrotor_graph: tuple[int, ...] = (30, 20, 16, 16)
+    quadrotor_graph: tuple[int, ...] = (60, 40, 21, 21)
     operative_threshold: float | None = None
     proximity_threshold: float | None = None
-    graph_image: str = "cell"
-    graph_horizon: int = 1
+    graph_image: str | None = None
+    graph_horizon: int | None = None
     graph_cache: str = ""
 
     def __post_init__(self) -> None:
@@ -119,11 +119,18 @@ class GraphMetricsConfig(ExperimentConfig):
                     self.graph_config(task, f)  # ValueError on a bad threshold
 
     def graph_config(self, task: str, filter_name: str) -> GraphMetricConfig:
-        """The :class:`GraphMetricConfig` of a metric filter on ``task``."""
+        """The :class:`GraphMetricConfig` of a metric filter on ``task`` (unset fields: the
+        task's :data:`GRAPH_FILTER_DEFAULTS`)."""
         metric = GRAPH_FILTERS[filter_name]
-        t = getattr(self, f"{metric}_threshold")
-        return GraphMetricConfig(metric, DEFAULT_THRESHOLDS[task][metric] if t is None else t,
-                                 self.graph_image, self.graph_horizon)
+        d = GRAPH_FILTER_DEFAULTS[task]
+
+        def pick(value, default):
+            return default if value is None else value
+
+        key = f"{metric}_threshold"
+        return GraphMetricConfig(metric, pick(getattr(self, key), d[key]),
+                                 pick(self.graph_image, d["image"]),
+                                 pick(self.graph_horizon, d["horizon"]))
 
     def check_filters(self) -> None:
         """Build the SHERPA-family filters once per task (the metric filters' settings are
@@ -135,11 +142,13 @@ class GraphMetricsConfig(ExperimentConfig):
                     make_filter(name, spec, None, seed=0)
 
 
-#: thresholds of the metric filters per task (project choice, chosen on episode seeds
-#: 50_000.. that no test or default run uses; see docs/graphs.md)
-DEFAULT_THRESHOLDS: dict[str, dict[str, float]] = {
-    "quadrotor": {"operative": 8.0, "proximity": 3.0},
-    "f16": {"operative": 8.0, "proximity": 3.0},
+#: settings of the metric filters per task (project choice, chosen with a random agent on
+#: job seed 5, episode seeds 50_000.., which no test or default run uses; docs/graphs.md)
+GRAPH_FILTER_DEFAULTS: dict[str, dict[str, Any]] = {
+    "quadrotor": {"image": "state", "horizon": 3, "operative_threshold": 20.0,
+                  "proximity_threshold": 4.0},
+    "f16": {"image": "state", "horizon": 15, "operative_threshold": 2.0,
+            "proximity_threshold": 2.0},
 }
 
 
