@@ -20,6 +20,7 @@ from safe_explore.graphs.metrics import (
     operative_from_scratch,
     proximity_from_scratch,
 )
+from safe_explore.graphs.pruning import build_reverse_index
 from safe_explore.perception.knowledge_map import FATAL, FREE, KnowledgeMap
 
 SCRATCH = {"operative": operative_from_scratch, "proximity": proximity_from_scratch}
@@ -32,14 +33,21 @@ def targets(g: Hypergraph, v: int, a: int) -> list[int]:
     return [int(np.ravel_multi_index(tuple(c), g.grid.shape)) for c in cells]
 
 
-def brute_proximity(g: Hypergraph, bad: np.ndarray) -> np.ndarray:
-    """Plain Python BFS on explicit reverse successor lists; virtual node -1 = outside."""
-    n = g.n_vertices
-    preds: dict[int, set[int]] = {u: set() for u in range(-1, n)}
-    for v in range(n):
+def brute_preds(g: Hypergraph) -> dict[int, set[int]]:
+    """Explicit reverse successor lists; virtual node -1 = outside the grid."""
+    preds: dict[int, set[int]] = {u: set() for u in range(-1, g.n_vertices)}
+    for v in range(g.n_vertices):
         for a in range(g.n_actions):
             for w in ([-1] if g.out[v, a] else targets(g, v, a)):
                 preds[w].add(v)
+    return preds
+
+
+def brute_proximity(g: Hypergraph, bad: np.ndarray, preds=None) -> np.ndarray:
+    """Plain Python BFS on explicit reverse successor lists (:func:`brute_preds`)."""
+    n = g.n_vertices
+    if preds is None:
+        preds = brute_preds(g)
     dist = {u: None for u in range(-1, n)}
     q = deque()
     dist[-1] = 0
@@ -74,7 +82,7 @@ def fatal_batches(rng, v: int, n: int = 4):
 # --- (1) incremental == from scratch ------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["operative", "proximity"])
 def test_incremental_equals_scratch_on_random_perception(kind):
-    for seed in range(40):
+    for seed in range(80):
         rng = np.random.default_rng(seed)
         g = random_graph(rng)
         env = rng.random(g.n_vertices) < 0.85
@@ -85,13 +93,157 @@ def test_incremental_equals_scratch_on_random_perception(kind):
             for i, batch in enumerate(fatal_batches(rng, g.n_vertices)):
                 old = m.values.copy()
                 fatal[batch] = True
-                # alternate the two update forms: new ids / cumulative mask
-                n = m.update(batch) if (i + rnd) % 2 == 0 else m.update(fatal.copy())
+                # alternate the two update forms: new ids (some repeated) / cumulative mask
+                n = (m.update(np.concatenate([batch, batch[:2]])) if (i + rnd) % 2 == 0
+                     else m.update(fatal.copy()))
                 want = SCRATCH[kind](g, env, fatal)
                 np.testing.assert_array_equal(m.values, want, err_msg=f"seed {seed} batch {i}")
                 assert n == int(np.count_nonzero(old != want))
                 np.testing.assert_array_equal(m.fatal, fatal)
             m.reset()
+
+
+# --- (1b) the layouts of the reverse index and the level engine --------------------------------
+def layout_graph(rng, case: str) -> Hypergraph:
+    """Random hypergraphs that exercise one layout each (see ``LAYOUT_CASES``)."""
+    d = int(rng.integers(1, 5)) if case in ("a16", "plain") else int(rng.integers(1, 3))
+    shape = [int(x) for x in rng.integers(2, 6, size=d)]
+    n_a, max_w, local = int(rng.integers(1, 5)), 3, True
+    if case == "a16":  # alive masks of 16 bits (the quadrotor's 9 actions)
+        n_a = int(rng.integers(9, 17))
+    elif case == "a70":  # two 64-bit words of alive actions
+        n_a, d, shape = 70, 1, [int(rng.integers(3, 9))]
+    elif case == "long":  # bitset rows of several words (last axis > 64 cells)
+        shape[-1] = int(rng.integers(65, 140))
+    elif case == "wide":  # images wider than 64 cells along the last axis: a word per cell
+        shape[-1] = int(rng.integers(70, 120))
+        max_w = 80
+    elif case == "u16":  # uint16 index matrices
+        d, shape, max_w = 1, [int(rng.integers(257, 400))], 6
+    elif case in ("src", "wide64"):  # images anywhere (large source offsets)
+        local = False
+    grid = Grid(np.zeros(len(shape)), 1.0, tuple(shape))
+    v, top = grid.n_cells, np.asarray(shape) - 1
+    mi = np.stack(np.unravel_index(np.arange(v), shape), -1)[:, None, :]
+    if local:
+        c = mi + rng.integers(-2, 3, size=(v, n_a, len(shape)))
+    else:
+        c = rng.integers(0, np.asarray(shape), size=(v, n_a, len(shape)))
+    w = rng.integers(0, max_w, size=(v, n_a, len(shape)))
+    dt = np.uint16 if max(shape) > 256 else np.uint8
+    lo = np.clip(c - w // 2, 0, top).astype(dt)
+    hi = np.clip(c + (w + 1) // 2, 0, top).astype(dt)
+    return Hypergraph(grid, n_a, lo, hi, rng.random((v, n_a)) < 0.05, 0.1, {})
+
+
+LAYOUT_CASES = ("plain", "a16", "a70", "long", "wide", "u16", "src", "wide64")
+
+
+def layout_index(g: Hypergraph, case: str):
+    return build_reverse_index(g, pack_source=case != "src", word_bits=64 if case == "wide64"
+                               else 32)
+
+
+@pytest.mark.parametrize("case", LAYOUT_CASES)
+def test_reverse_index_layouts_decode_every_in_grid_edge(case):
+    rng = np.random.default_rng(7)
+    g = layout_graph(rng, case)
+    ix = layout_index(g, case)
+    lay, d, strd = ix.layout, g.ndim, ix.strd
+    got = []
+    for c in range(g.n_vertices):
+        for q in range(int(ix.offsets[c]), int(ix.offsets[c + 1])):
+            w = int(ix.words[q])
+            a = (w >> int(lay[5, 0])) & int(lay[5, 1])
+            ext = tuple((w >> int(lay[0, k])) & int(lay[1, k]) for k in range(d))
+            if lay[5, 2]:
+                v = c + int(lay[4, 0]) + ((w >> int(lay[2, 0])) & int(lay[3, 0]))
+            else:
+                v = int(ix.src[q])
+            got.append((v, a, c, ext))
+    want = [(v, a, int(np.dot(g.lo[v, a].astype(np.int64), strd)),
+             tuple(int(x) for x in g.hi[v, a].astype(np.int64) - g.lo[v, a]))
+            for v in range(g.n_vertices) for a in range(g.n_actions) if not g.out[v, a]]
+    assert sorted(got) == sorted(want)
+    assert ix.words.dtype == (np.uint64 if case == "wide64" else np.uint32)
+    assert (ix.src.size > 0) == (case == "src")
+    if case == "long":
+        assert ix.geom[3] > 1  # several words per bitset row
+    if case == "wide":
+        assert ix.geom[0] == g.ndim and ix.geom[1] == 1  # one word per cell
+
+
+@pytest.mark.parametrize("case", LAYOUT_CASES)
+@pytest.mark.parametrize("kind", ["operative", "proximity"])
+def test_incremental_equals_prune_and_bfs_on_every_layout(kind, case):
+    """Every layout, against the independent oracles: :func:`prune` levels (operative) and a
+    brute-force BFS (proximity), after each batch of a perception sequence, a reset, a
+    dropped fatal vertex and with one index shared by both metric kinds."""
+    n_seeds = 6 if case in ("a70", "wide", "u16") else 12
+    for seed in range(n_seeds):
+        rng = np.random.default_rng(1000 + seed)
+        g = layout_graph(rng, case)
+        env = rng.random(g.n_vertices) < 0.9
+        ix = layout_index(g, case)
+        cap = metric_cap(g)
+        preds = brute_preds(g) if kind == "proximity" else None
+
+        def oracle(fatal, g=g, env=env, cap=cap, preds=preds):
+            if kind == "operative":
+                lv = prune(g, env & ~fatal).level
+                return np.where(lv == LEVEL_ALIVE, cap, lv)
+            return brute_proximity(g, ~env | fatal, preds)
+
+        m = graph_metric(g, env, kind, index=ix)
+        np.testing.assert_array_equal(m.values, oracle(np.zeros(g.n_vertices, bool)))
+        for rnd in range(2):
+            fatal = np.zeros(g.n_vertices, dtype=bool)
+            for i, batch in enumerate(fatal_batches(rng, g.n_vertices, n=5)):
+                old = m.values.copy()
+                fatal[batch] = True
+                n = m.update(batch) if (i + rnd) % 2 == 0 else m.update(fatal.copy())
+                want = oracle(fatal)
+                np.testing.assert_array_equal(m.values, want, err_msg=f"{case} seed {seed} {i}")
+                assert n == int(np.count_nonzero(old != want))
+                np.testing.assert_array_equal(SCRATCH[kind](g, env, fatal, index=ix), want)
+            if fatal.any():  # drop some fatal vertices: exact again
+                fatal &= rng.random(g.n_vertices) < 0.5
+                m.update(fatal.copy())
+                np.testing.assert_array_equal(m.values, oracle(fatal))
+            m.reset()
+            np.testing.assert_array_equal(m.values, oracle(np.zeros(g.n_vertices, bool)))
+
+
+def test_operative_survivors_lose_status_incrementally():
+    """A ring of survivors (each vertex's only edge is the next one) falls apart when one
+    ring vertex turns fatal; the levels count down the broken chain."""
+    n = 12
+    grid = Grid(np.zeros(1), 1.0, (n,))
+    nxt = ((np.arange(n) + 1) % n).reshape(n, 1, 1).astype(np.uint8)
+    g = Hypergraph(grid, 1, nxt, nxt.copy(), np.zeros((n, 1), bool), 0.1, {})
+    m = OperativeMetric(g, np.ones(n, bool))
+    assert (m.values == metric_cap(g)).all()
+    assert m.update(np.array([5])) == n
+    # 4 -> 5 (fatal): level 1; 3 -> 4: 2; ...; 6 -> 7 -> ... -> 4: the longest chain
+    want = [(5 - v) % n for v in range(n)]
+    np.testing.assert_array_equal(m.values, want)
+    np.testing.assert_array_equal(m.values, operative_from_scratch(g, np.ones(n, bool),
+                                                                   np.arange(n) == 5))
+
+
+def test_metric_rejects_an_index_of_another_graph():
+    rng = np.random.default_rng(3)
+    g = random_graph(rng)
+    g2 = random_graph(np.random.default_rng(4))
+    while g2.n_vertices == g.n_vertices:
+        g2 = random_graph(rng)
+    env = np.ones(g.n_vertices, bool)
+    with pytest.raises(ValueError, match="ReverseIndex of this graph"):
+        graph_metric(g, env, "proximity", index=build_reverse_index(g2))
+    with pytest.raises(ValueError, match="ReverseIndex of this graph"):
+        operative_from_scratch(g, env, index="index")
+    with pytest.raises(ValueError, match="word_bits"):
+        build_reverse_index(g, word_bits=16)
 
 
 def test_property_test_detects_a_missing_relaxation():
@@ -108,6 +260,23 @@ def test_property_test_detects_a_missing_relaxation():
             fatal[batch] = True
             broken[batch] = 0
             differs += not np.array_equal(broken, proximity_from_scratch(g, env, fatal))
+    assert differs > 0
+
+
+def test_property_test_detects_a_missing_operative_resweep():
+    """Same for the operative metric: zeroing the new fatal vertices without re-sweeping
+    their predecessors differs from recomputation on some seed."""
+    differs = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        g = random_graph(rng)
+        env = rng.random(g.n_vertices) < 0.85
+        broken = operative_from_scratch(g, env)
+        fatal = np.zeros(g.n_vertices, dtype=bool)
+        for batch in fatal_batches(rng, g.n_vertices):
+            fatal[batch] = True
+            broken[batch] = 0
+            differs += not np.array_equal(broken, operative_from_scratch(g, env, fatal))
     assert differs > 0
 
 

@@ -329,7 +329,9 @@ def _compact(values: np.ndarray, cap: int) -> tuple[np.ndarray, int]:
 def _index_for(graph: Hypergraph, index: ReverseIndex | None) -> ReverseIndex:
     if index is None:
         return build_reverse_index(graph)
-    if not isinstance(index, ReverseIndex) or index.offsets.shape != (graph.n_vertices + 1,):
+    if not isinstance(index, ReverseIndex) or index.offsets.shape != (graph.n_vertices + 1,) \
+            or index.strd.shape != (graph.ndim,) \
+            or int(index.offsets[-1]) != graph.n_edges - int(np.count_nonzero(graph.out)):
         raise ValueError("index must be the ReverseIndex of this graph "
                          "(build_reverse_index(graph))")
     return index

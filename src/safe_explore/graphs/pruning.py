@@ -547,11 +547,17 @@ def _bits(n: int) -> int:
     return int(n).bit_length()
 
 
-def build_reverse_index(graph: Hypergraph, pack_source: bool = True) -> ReverseIndex:
+def build_reverse_index(graph: Hypergraph, pack_source: bool = True,
+                        word_bits: int = 32) -> ReverseIndex:
     """The :class:`ReverseIndex` of ``graph`` (two passes over the look-up matrices).
 
     ``pack_source=False`` keeps the source vertices in their own array even when their
-    offsets would fit in the words (for tests of that layout)."""
+    offsets would fit in the words; ``word_bits=64`` uses 64-bit words even when 32 bits
+    would do (both for tests of those layouts)."""
+    if not isinstance(graph, Hypergraph):
+        raise ValueError(f"build_reverse_index needs a Hypergraph, got {type(graph).__name__}")
+    if word_bits not in (32, 64):
+        raise ValueError(f"word_bits must be 32 or 64, got {word_bits}")
     grid, d = graph.grid, graph.ndim
     shape = np.asarray(grid.shape, dtype=np.int64)
     strd = strides(grid)
@@ -579,7 +585,7 @@ def build_reverse_index(graph: Hypergraph, pack_source: bool = True) -> ReverseI
         lay[2, 0], lay[3, 0], lay[4, 0] = pos, (1 << db) - 1, stats[1, 0]
         pos += db
         lay[5, 2] = 1
-    words = np.empty(n, dtype=np.uint32 if pos <= 32 else np.uint64)
+    words = np.empty(n, dtype=np.uint32 if pos <= 32 and word_bits == 32 else np.uint64)
     src = np.empty(0 if packed else n, dtype=_id_dtype(graph.n_vertices))
     _rx_fill(graph.lo, graph.hi, graph.out, strd, lay, offsets, words, src)
     width = stats[0, :d] + 1
