@@ -3,6 +3,7 @@
 A thin layer: it turns options (and an optional TOML/JSON ``--config`` file) into the
 experiment's config dataclass, calls the library function, and prints where the report
 is. Bad input exits with status 2 and a message naming the problem.
+``safe-explore --version`` prints ``safe-explore <version>`` and exits with status 0.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from safe_explore import _version
 from safe_explore.experiments.registry import (
     EXPERIMENTS,
     get_experiment,
@@ -42,6 +44,9 @@ def _seeds(value: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="safe-explore", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    parser.add_argument("--version", action="version",
+                        version=f"%(prog)s {_version.__version__}",
+                        help="print the package version and exit")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list the experiments")
     run = sub.add_parser("run", help="run an experiment")
