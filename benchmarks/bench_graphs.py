@@ -1,4 +1,4 @@
-"""Benchmarks of the graph methods (METHODS.md §6), on one core.
+"""Benchmarks of the graph methods (docs/methods.md §6), on one core.
 
 1. hypergraph generation, hyperedges per second, standard vs accelerated, on the 4-D
    quadrotor linear model (and a check that both give identical look-up matrices);

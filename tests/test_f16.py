@@ -232,7 +232,7 @@ def test_bounding_model_sound_multi_step():
 
 def test_escapes_only_where_prediction_leaves_servo_travel():
     """Near the stops the servo saturates; every escape has its predicted box outside
-    ``state_limits``, which a filter never trusts (METHODS §2, §3)."""
+    ``state_limits``, which a filter never trusts (docs/methods.md §2, §3)."""
     env = F16AltitudeEnv()
     model, step = f16_linear_model(P), f16_true_step(P)
     rng = np.random.default_rng(2)

@@ -1,4 +1,4 @@
-"""Online re-pruning and the graph shield (METHODS.md §6)."""
+"""Online re-pruning and the graph shield (docs/methods.md §6)."""
 
 from __future__ import annotations
 

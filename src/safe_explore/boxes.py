@@ -1,4 +1,4 @@
-"""Batched axis-aligned boxes (interval vectors), METHODS.md §0.
+"""Batched axis-aligned boxes (interval vectors), docs/methods.md §0.
 
 A :class:`Box` holds ``lo`` and ``hi`` arrays of shape ``(*batch, n)``: the last axis is
 the state dimension, leading axes are batch axes. Invariant: ``lo <= hi`` component-wise

@@ -1,4 +1,4 @@
-"""Elementwise interval arithmetic with outward rounding (METHODS.md §0, §2b).
+"""Elementwise interval arithmetic with outward rounding (docs/methods.md §0, §2b).
 
 An :class:`Interval` holds two float64 arrays ``lo <= hi`` of any (broadcastable)
 shape; every operation returns an interval that contains the exact real result of the

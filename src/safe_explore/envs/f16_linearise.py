@@ -1,4 +1,4 @@
-"""Linear longitudinal F-16 model from JSBSim: trim, linearise, store, load (METHODS.md §0).
+"""Linear longitudinal F-16 model from JSBSim: trim, linearise, store, load (docs/methods.md §0).
 
 Provenance of ``safe_explore/data/f16_linear_502fps.json`` (regenerate with
 ``python -m safe_explore.envs.f16_linearise``):

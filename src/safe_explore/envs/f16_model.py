@@ -1,4 +1,4 @@
-"""Linear longitudinal F-16 with interval stability derivatives (METHODS.md §0, §2a).
+"""Linear longitudinal F-16 with interval stability derivatives (docs/methods.md §0, §2a).
 
 Coordinates (all deviations from the JSBSim trim at 502 ft/s, sea level; see
 :mod:`safe_explore.envs.f16_linearise` for where the matrices come from):
@@ -20,7 +20,7 @@ The control period ``dt`` uses the exact zero-order-hold discretisation
 elevator stays inside its travel; at the travel limit the servo saturates (the plant
 splits the period at the saturation instant).
 
-Soundness of the bounding model (METHODS §2a, §0): ``A_d(θ)`` is analytic, not multilinear,
+Soundness of the bounding model (docs/methods.md §2a, §0): ``A_d(θ)`` is analytic, not multilinear,
 in ``θ``, so vertices do not bound it. :func:`discrete_enclosure` splits the parameter box
 into sub-boxes and encloses ``exp(M dt)`` on each by an interval Taylor series in
 midpoint–radius arithmetic with a priori rounding bounds and a rigorous remainder term,

@@ -29,7 +29,7 @@ are bounded by construction, :attr:`CorridorParams.line_speed_bound` and
 bounding model, and what varies with time in the graph space is the envelope
 ``−h_lo[n] < e < h_hi[n]``: it narrows, widens, shifts off-centre and wobbles.
 
-Operational envelope (METHODS.md §6) over :attr:`MAVCorridorEnv.graph_grid`: the MAV
+Operational envelope (docs/methods.md §6) over :attr:`MAVCorridorEnv.graph_grid`: the MAV
 previews the corridor ``preview_steps`` ahead, and :meth:`MAVCorridorEnv.envelope_at` gives
 the cells whose closed ``e`` extent lies inside the corridor at *every* step of the window
 ``[n, n + preview_steps]``. A policy keeping to the graph pruned against ``envelope_at(n)``

@@ -3,7 +3,7 @@
 Jobs are (filter × agent × seed); each trains one agent for ``episodes`` episodes, a new
 corridor per episode (episode ``e`` of seed ``s`` resets with ``10_000 s + e``, so every
 filter meets the same corridors). The shielded agent uses :class:`PreviewGraphShield`: the
-hypergraph of the env's bounding model over its ``graph_grid`` (METHODS.md §6), pruned
+hypergraph of the env's bounding model over its ``graph_grid`` (docs/methods.md §6), pruned
 online with :class:`~safe_explore.graphs.repruning.OnlinePruner` every time the preview
 envelope ``env.envelope_at(n)`` changes. Reported: fatal transitions, progress along the
 corridor, interventions, steps without a guarantee (``stuck``), and the re-pruning time

@@ -1,4 +1,4 @@
-"""Backup candidates and their batched validation (METHODS.md §3).
+"""Backup candidates and their batched validation (docs/methods.md §3).
 
 A *backup* from a box ``[s0]`` is an action sequence ``b = (b_1..b_L)``,
 ``L_min ≤ L ≤ L_max``, whose predicted boxes ``[s_j] = F̄([s_{j-1}], b_j)`` are all

@@ -1,4 +1,4 @@
-"""Visited safe set and the closeness condition (METHODS.md §3).
+"""Visited safe set and the closeness condition (docs/methods.md §3).
 
 A box ``[s]`` is *ε-close* when some visited safe state ``v ∈ V`` has
 ``[s] ⊆ [v − ε, v + ε]`` on the components where ``ε`` is finite; equivalently

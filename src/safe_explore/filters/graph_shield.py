@@ -1,4 +1,4 @@
-"""Graph shield: a safety filter that allows only surviving edges (METHODS.md §6).
+"""Graph shield: a safety filter that allows only surviving edges (docs/methods.md §6).
 
 At each step the measured state is mapped to the cell(s) whose closed box contains it
 (the components ``state_dims`` of the state, in grid-axis order; a state on a shared face

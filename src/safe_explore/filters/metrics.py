@@ -1,4 +1,4 @@
-"""Safety and evasion metrics of predicted boxes (METHODS.md §5).
+"""Safety and evasion metrics of predicted boxes (docs/methods.md §5).
 
 *Safety margin* of a box (project choice): the smaller of
 

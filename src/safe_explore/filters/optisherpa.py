@@ -1,4 +1,4 @@
-"""OptiSHERPA: safety assessment as an optimisation over a restricted set (METHODS.md §5).
+"""OptiSHERPA: safety assessment as an optimisation over a restricted set (docs/methods.md §5).
 
 Per step, after perceiving and extending ``V`` as SHERPA does:
 

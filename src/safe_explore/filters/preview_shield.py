@@ -1,4 +1,4 @@
-"""Graph shield for time-varying envelopes with preview (METHODS.md §6, online re-pruning).
+"""Graph shield for time-varying envelopes with preview (docs/methods.md §6, online re-pruning).
 
 Moved here from the ``mav-corridor`` experiment: :class:`PreviewGraphShield` re-prunes a
 hypergraph online as the envelope changes and keeps a valid *anchor* snapshot for the
@@ -24,7 +24,7 @@ Fallback = Literal["anchor", "none"]
 
 
 class PreviewGraphShield(SafetyFilter):
-    """Graph shield for a time-varying envelope with preview (METHODS.md §6).
+    """Graph shield for a time-varying envelope with preview (docs/methods.md §6).
 
     The env hands the shield the envelope of the current step whenever it changes
     (:meth:`update_envelope`, from ``info["envelope"]``; always at reset); the shield

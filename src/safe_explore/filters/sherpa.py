@@ -1,4 +1,4 @@
-"""SHERPA: Safety Handling Exploration with Risk Perception Algorithm (METHODS.md §4).
+"""SHERPA: Safety Handling Exploration with Risk Perception Algorithm (docs/methods.md §4).
 
 Per step, at measured state ``s_k`` holding a backup ``b^k`` valid from ``s_k``:
 

@@ -1,4 +1,4 @@
-"""Fused Numba kernel validating predicted box tubes (METHODS.md §1, §3).
+"""Fused Numba kernel validating predicted box tubes (docs/methods.md §1, §3).
 
 For each candidate's predicted boxes ``(L, n)`` it checks, step by step, the state
 limits, known-safety (summed-area table over the not-free cells, ``2^d`` look-ups per

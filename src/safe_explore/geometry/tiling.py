@@ -1,4 +1,4 @@
-"""Tiling helpers on :class:`~safe_explore.geometry.grid.Grid` (METHODS.md §6).
+"""Tiling helpers on :class:`~safe_explore.geometry.grid.Grid` (docs/methods.md §6).
 
 A vertex of the graph is a cell of an evenly spaced grid. Cells are numbered by their
 *flat index* in C order (the last grid axis varies fastest), so ``flat = Σ_k i_k ·
@@ -62,7 +62,7 @@ def multi_index(grid: Grid, flat) -> np.ndarray:
 def cell_bounds_1d(grid: Grid, axis: int, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Float bounds ``(lo, hi)`` of cells ``idx`` along one axis: ``o + i·h``, ``o + (i+1)·h``.
 
-    The single definition of a cell's float bounds used by graph generation (METHODS §6).
+    The single definition of a cell's float bounds used by graph generation (docs/methods.md §6).
     """
     i = np.asarray(idx, dtype=np.int64).astype(np.float64)
     o, h = grid.origin[axis], grid.cell_size[axis]

@@ -1,4 +1,4 @@
-"""Graph methods (METHODS.md §6): hypergraphs of a bounding model over a tiling, pruning
+"""Graph methods (docs/methods.md §6): hypergraphs of a bounding model over a tiling, pruning
 against an operational envelope, online re-pruning and the double integrator correctness anchor (the
 shields built on them are filters: :mod:`safe_explore.filters`). See ``docs/graphs.md``."""
 

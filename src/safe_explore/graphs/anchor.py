@@ -1,11 +1,11 @@
-"""Correctness anchor: the double integrator's viability kernel (METHODS.md §6).
+"""Correctness anchor: the double integrator's viability kernel (docs/methods.md §6).
 
 ``x'' = u``, ``|u| ≤ u_max``, envelope ``|x| ≤ 1``, ``|v| ≤ v_max``. The continuous-time
 viability kernel inside the box is
 
     K = { (x, v) : -1 ≤ x + v|v| / (2 u_max) ≤ 1 }
 
-(brake at full thrust towards the wall you are moving to). METHODS §6 writes the second
+(brake at full thrust towards the wall you are moving to). docs/methods.md §6 writes the second
 inequality as ``x − v|v|/(2 u_max) ≥ −1``, which is a sign slip: it would exclude, e.g.,
 ``x = −1, v > 0`` (moving away from the left wall), which is plainly viable, and the
 pruned graph would then not be an inner approximation. This module uses the form above.
@@ -113,7 +113,7 @@ def double_integrator_kernel_study(grids: Sequence[int] = (51, 101, 201, 401),
                                    u_max: float = 1.0, v_max: float = 1.5,
                                    n_actions: int = 5, dt_scale: float = 1.5,
                                    disturbance: float = 0.0) -> list[dict[str, Any]]:
-    """Pruned set vs the analytic kernel for each ``n × n`` grid (METHODS §6 anchor).
+    """Pruned set vs the analytic kernel for each ``n × n`` grid (docs/methods.md §6 anchor).
 
     Per grid: ``fraction`` = surviving cell area / kernel area; ``kernel_cells_fraction`` =
     share of the cells whose centre is in ``K`` that survive; ``violations`` = surviving

@@ -1,4 +1,4 @@
-"""Independent checker of a pruned graph's invariant (METHODS.md §6).
+"""Independent checker of a pruned graph's invariant (docs/methods.md §6).
 
 Written without the pruning code (plain NumPy, summed-area tables), so that it can certify
 what :func:`~safe_explore.graphs.pruning.prune` or the online pruner produced, or a file

@@ -1,4 +1,4 @@
-"""Hypergraph of a bounding model over a tiling, as look-up matrices (METHODS.md §6).
+"""Hypergraph of a bounding model over a tiling, as look-up matrices (docs/methods.md §6).
 
 Vertex ``v`` = grid cell (flat C-order index, :mod:`safe_explore.geometry.tiling`);
 hyperedge ``(v, a)`` = the cells that the closed image box ``F̄(cell_v, a)`` touches, stored
@@ -81,7 +81,7 @@ def index_dtype(grid: Grid) -> np.dtype:
 
 @dataclass
 class Hypergraph:
-    """Look-up matrices of the hyperedges (METHODS §6).
+    """Look-up matrices of the hyperedges (docs/methods.md §6).
 
     Attributes:
         grid: the tiling; ``V = grid.n_cells`` vertices in flat C order.
@@ -271,7 +271,7 @@ def _verify_sample(model: BoundingModel, grid: Grid, lo, hi, out, n_cells: int) 
 
 def generate_hypergraph(model: BoundingModel, grid: Grid,
                         settings: GraphSettings | None = None) -> Hypergraph:
-    """Look-up matrices of ``model`` over ``grid`` (METHODS §6), see the module docstring.
+    """Look-up matrices of ``model`` over ``grid`` (docs/methods.md §6), see the module docstring.
 
     Raises ValueError when the model's state dimension differs from the grid's.
     """

@@ -1,4 +1,4 @@
-"""Saving and loading graphs as ``.npz`` with verified metadata (METHODS.md §6).
+"""Saving and loading graphs as ``.npz`` with verified metadata (docs/methods.md §6).
 
 File layout (format ``safe_explore.graphs``, version 1): the arrays ``lo``, ``hi``,
 ``out`` (a :class:`Hypergraph`) and, for a :class:`PrunedGraph`, ``envelope``,

@@ -1,4 +1,4 @@
-"""Online re-pruning for a time-varying envelope ``E(t)`` (METHODS.md §6).
+"""Online re-pruning for a time-varying envelope ``E(t)`` (docs/methods.md §6).
 
 :class:`OnlinePruner` keeps a :class:`PrunedGraph` equal — surviving vertices, surviving
 edges *and* levels — to ``prune(graph, E)`` from scratch after every
@@ -292,7 +292,7 @@ def _revive(level, alive_vertex, alive_edge, count, flag, near, sat, pstr, lo, h
 
 
 class OnlinePruner:
-    """Keeps ``prune(graph, E)`` up to date as ``E`` changes (METHODS §6, module doc).
+    """Keeps ``prune(graph, E)`` up to date as ``E`` changes (docs/methods.md §6, module doc).
 
     ``pruned`` is a live :class:`PrunedGraph` whose arrays :meth:`update` modifies in
     place (copy them for a snapshot). Scratch: the corner index of all in-grid edges

@@ -1,4 +1,4 @@
-"""Bounding models: sound box over-approximations of uncertain dynamics (METHODS.md §2)."""
+"""Bounding models: sound box over-approximations of uncertain dynamics (docs/methods.md §2)."""
 
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.check import BoundingCheckReport, check_bounding_model

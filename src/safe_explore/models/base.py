@@ -1,4 +1,4 @@
-"""Bounding-model base class (METHODS.md §2).
+"""Bounding-model base class (docs/methods.md §2).
 
 A bounding model ``F̄([s], a)`` returns a box containing every successor ``f(s, a, θ, w)``
 of every state of ``[s]``, for every admissible parameter ``θ ∈ Θ`` and disturbance
@@ -97,7 +97,7 @@ class BoundingModel(abc.ABC):
         return Box.unchecked(lo, hi)
 
     def iterate(self, box: Box, action: int, k: int) -> Box:
-        """``F̄^k(box, action)``: ``k`` steps of one constant action (METHODS §2c)."""
+        """``F̄^k(box, action)``: ``k`` steps of one constant action (docs/methods.md §2c)."""
         if k < 0:
             raise ValueError("k must be non-negative")
         for _ in range(k):

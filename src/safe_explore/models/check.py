@@ -1,4 +1,4 @@
-"""Sampling check of a bounding model's soundness (METHODS.md §0, §2).
+"""Sampling check of a bounding model's soundness (docs/methods.md §0, §2).
 
 ``check_bounding_model`` draws random boxes, states inside them (corners included),
 parameters ``θ ∈ Θ``, disturbances ``w ∈ W`` and action sequences, simulates the true

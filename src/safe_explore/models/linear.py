@@ -1,4 +1,4 @@
-"""Linear bounding model with interval matrices (METHODS.md §2a).
+"""Linear bounding model with interval matrices (docs/methods.md §2a).
 
 ``s' = A s + B u(a) + c`` with ``A ∈ [A]``, ``B ∈ [B]``, ``c ∈ [c]`` (``c`` carries the
 bounded disturbance). The image of a box is computed in midpoint–radius form

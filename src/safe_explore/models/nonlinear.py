@@ -1,4 +1,4 @@
-"""Nonlinear bounding model by interval arithmetic (METHODS.md §2b).
+"""Nonlinear bounding model by interval arithmetic (docs/methods.md §2b).
 
 The natural inclusion function of a dynamics function written against the duck-typed
 API of :mod:`safe_explore.interval`: the same Python function, called with float arrays,

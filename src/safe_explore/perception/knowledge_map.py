@@ -1,4 +1,4 @@
-"""Knowledge map of the perceived sub-space (METHODS.md §1).
+"""Knowledge map of the perceived sub-space (docs/methods.md §1).
 
 Every grid cell is ``UNKNOWN``, ``FREE`` (seen wholly inside some ``N(s)`` and not fatal)
 or ``FATAL``. A box is *known-safe* when every cell it touches is ``FREE``. Queries use a

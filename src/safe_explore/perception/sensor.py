@@ -1,4 +1,4 @@
-"""Range sensor over the perceived sub-space (METHODS.md §1, Ch.2 assumption 1).
+"""Range sensor over the perceived sub-space (docs/methods.md §1, Ch.2 assumption 1).
 
 At state ``s`` the sensor perceives ``R(s) = FSS ∩ N(s)`` with ``N(s)`` the box of
 half-width ``radius`` around the perceived components of ``s`` (usually position). It
