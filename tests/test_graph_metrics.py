@@ -64,6 +64,31 @@ def brute_proximity(g: Hypergraph, bad: np.ndarray, preds=None) -> np.ndarray:
     return np.array([metric_cap(g) if dist[v] is None else dist[v] for v in range(n)])
 
 
+def brute_targets(g: Hypergraph) -> list[list[np.ndarray | None]]:
+    """Explicit target arrays per edge (None: the image leaves the grid)."""
+    return [[None if g.out[v, a] else np.array(targets(g, v, a)) for a in range(g.n_actions)]
+            for v in range(g.n_vertices)]
+
+
+def brute_operative(g: Hypergraph, ok: np.ndarray, tg) -> np.ndarray:
+    """Synchronous sweeps of the definition (``prune`` semantics) on explicit targets;
+    survivors get the cap. Independent of the level engine."""
+    alive = ok.copy()
+    level = np.where(ok, metric_cap(g), 0)
+    k = 0
+    while True:
+        k += 1
+        new = alive.copy()
+        for v in np.flatnonzero(alive):
+            if not any(t is not None and alive[t].all() for t in tg[v]):
+                new[v] = False
+        fell = alive & ~new
+        if not fell.any():
+            return level
+        level[fell] = k
+        alive = new
+
+
 def brute_edge_safety(g: Hypergraph, values: np.ndarray, v: int) -> np.ndarray:
     return np.array([0 if g.out[v, a] else min(values[w] for w in targets(g, v, a))
                      for a in range(g.n_actions)])
@@ -176,22 +201,22 @@ def test_reverse_index_layouts_decode_every_in_grid_edge(case):
 @pytest.mark.parametrize("case", LAYOUT_CASES)
 @pytest.mark.parametrize("kind", ["operative", "proximity"])
 def test_incremental_equals_prune_and_bfs_on_every_layout(kind, case):
-    """Every layout, against the independent oracles: :func:`prune` levels (operative) and a
-    brute-force BFS (proximity), after each batch of a perception sequence, a reset, a
-    dropped fatal vertex and with one index shared by both metric kinds."""
+    """Every layout, against independent oracles (synchronous sweeps on explicit targets for
+    the operative metric, a brute-force BFS for the proximity), after each batch of a
+    perception sequence, a reset, a dropped fatal vertex and with one index shared by the
+    metric and the from-scratch functions."""
     n_seeds = 6 if case in ("a70", "wide", "u16") else 12
     for seed in range(n_seeds):
         rng = np.random.default_rng(1000 + seed)
         g = layout_graph(rng, case)
         env = rng.random(g.n_vertices) < 0.9
         ix = layout_index(g, case)
-        cap = metric_cap(g)
         preds = brute_preds(g) if kind == "proximity" else None
+        tg = brute_targets(g) if kind == "operative" else None
 
-        def oracle(fatal, g=g, env=env, cap=cap, preds=preds):
+        def oracle(fatal, g=g, env=env, preds=preds, tg=tg):
             if kind == "operative":
-                lv = prune(g, env & ~fatal).level
-                return np.where(lv == LEVEL_ALIVE, cap, lv)
+                return brute_operative(g, env & ~fatal, tg)
             return brute_proximity(g, ~env | fatal, preds)
 
         m = graph_metric(g, env, kind, index=ix)
@@ -332,6 +357,7 @@ def test_operative_equals_prune_levels():
         got = operative_from_scratch(g, env, fatal)
         cap = metric_cap(g)
         np.testing.assert_array_equal(got, np.where(level == LEVEL_ALIVE, cap, level))
+        np.testing.assert_array_equal(got, brute_operative(g, env & ~fatal, brute_targets(g)))
         assert level.max() < cap
         np.testing.assert_array_equal(OperativeMetric(g, env).values,
                                       operative_from_scratch(g, env))

@@ -29,6 +29,7 @@ from safe_explore.graphs import (
     save_graph,
 )
 from safe_explore.graphs.hypergraph import index_dtype
+from safe_explore.graphs.pruning import build_reverse_index
 from safe_explore.models import LinearIntervalModel
 
 
@@ -204,6 +205,29 @@ def test_prune_matches_naive_sweeps_on_random_graphs():
         np.testing.assert_array_equal(p.alive_edge, edge)
         np.testing.assert_array_equal(p.level, level)
         assert check_pruned_graph(p).ok
+
+
+def test_prune_with_many_actions_and_a_reused_index():
+    """16-bit alive masks (9-16 actions, as the quadrotor's 9) and one reverse index reused
+    for several envelopes give the naive sweeps' result."""
+    rng = np.random.default_rng(17)
+    for _ in range(30):
+        shape = tuple(int(x) for x in rng.integers(2, 6, size=int(rng.integers(1, 4))))
+        grid = Grid(np.zeros(len(shape)), 1.0, shape)
+        v, n_a, top = grid.n_cells, int(rng.integers(9, 17)), np.asarray(shape) - 1
+        c = rng.integers(0, np.asarray(shape), size=(v, n_a, len(shape)))
+        w = rng.integers(0, 3, size=(v, n_a, len(shape)))
+        g = Hypergraph(grid, n_a, np.clip(c - w // 2, 0, top).astype(np.uint8),
+                       np.clip(c + (w + 1) // 2, 0, top).astype(np.uint8),
+                       rng.random((v, n_a)) < 0.1, 0.1, {})
+        index = build_reverse_index(g)
+        for _ in range(3):
+            env = rng.random(g.n_vertices) < 0.9
+            p = prune(g, env, index=index)
+            alive, edge, level = naive_prune(g, env)
+            np.testing.assert_array_equal(p.alive_vertex, alive)
+            np.testing.assert_array_equal(p.alive_edge, edge)
+            np.testing.assert_array_equal(p.level, level)
 
 
 def test_prune_levels_on_a_chain():

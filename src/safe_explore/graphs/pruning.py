@@ -11,22 +11,33 @@ surviving the fixed point have level :data:`LEVEL_ALIVE` ``= -1``. A vertex of l
 Equivalently ``level(v) = max_a (1 + min_{u ∈ img(v,a)} level(u))`` (out-of-grid edges
 count ``1``, survivors ``∞``), whose solution is unique.
 
-Algorithm (linear in the graph size, no repeated full sweeps):
+Algorithm (linear in the graph size, no repeated full sweeps): the *level engine* of this
+module (:func:`_levels`, shared with :mod:`~safe_explore.graphs.metrics`):
 
-1. edges whose image touches a cell outside ``E`` (or leaves the grid) die at sweep 1:
-   found with one ``O(2^d)`` summed-area-table query per edge;
-2. the remaining edges are indexed by the lowest corner of their image (a counting sort:
-   one ``int32`` per edge plus one offset per cell); a pruned cell ``u`` finds every edge
-   whose image contains it by scanning the corner buckets in ``[u - W + 1, u]`` (``W`` the
+1. every in-grid edge is indexed by the lowest corner of its image
+   (:class:`ReverseIndex`, a counting sort: one packed 32-bit word per edge holding the
+   image extents, the action and the source's offset, plus one offset per cell); the
+   edges whose image contains ``u`` lie in the corner buckets ``[u - W + 1, u]`` (``W`` the
    largest image extent per dimension), so no explicit reverse-edge lists are stored;
-3. a FIFO worklist processes pruned vertices in level order; an edge dies when the first
-   (lowest-level) cell of its image is processed, a vertex when its last edge dies, and it
-   gets level ``1 +`` the level being processed: exactly the sweep levels.
+2. start from the upper bound "every vertex of ``E`` with an in-grid edge survives with all
+   of them alive"; cells outside ``E`` are level 0, vertices of ``E`` without an in-grid
+   edge level 1;
+3. levels are processed in order: level ``k``'s vertices are marked in a bitset over the
+   grid, each corner bucket that may hold an image containing one of them is scanned once,
+   and an alive edge whose image meets the level dies; a vertex whose last edge dies gets
+   level ``k + 1``: exactly the sweep levels (an edge dies at the first, lowest-level cell
+   of its image). Edges found dead are swapped to the end of their bucket and not scanned
+   again.
 
-Memory beyond the look-up matrices (scratch and outputs, all allocated by NumPy so that
-``tracemalloc`` sees it): the index (4 + d bytes per surviving-after-sweep-1 edge), one
-byte per edge for ``alive_edge`` and ~20 bytes per vertex; measured 5.4–8.9 bytes per
-hyperedge for 10^4–10^7 vertices × 9 actions (``docs/graphs.md``).
+The index depends on the graph only: ``prune(graph, envelope, index=...)`` reuses one
+across envelopes. Memory beyond the look-up matrices (all allocated by NumPy, so that
+``tracemalloc`` sees it): the index (4 bytes per in-grid edge + 4 per vertex), the output
+(``alive_edge``: one byte per edge, ``level``, ``alive_vertex``), a bitmask of alive actions
+and the level queue per vertex, and two bitsets of one bit per cell; measured peak 5.5
+bytes per hyperedge at 1,058,400 vertices × 9 actions (the quadrotor graph of
+``benchmarks/bench_metrics.py``), where the previous corner index + SAT initialisation
+peaked at 8.8 and took 5.0 s of CPU instead of 1.0 s (one core of a loaded 2-core
+machine).
 """
 
 from __future__ import annotations
@@ -304,56 +315,6 @@ def _scan_next(mu, cmin, c):
     return False
 
 
-@nb.njit(cache=True)
-def _bfs(queue, tail, level, alive_vertex, alive_edge, count, shape, strd, width,
-         offsets, entries, ext, n_a):
-    """FIFO worklist in level order; ``queue[:tail]`` holds the initial level-1 vertices.
-
-    Processing ``u`` kills every alive edge whose image contains ``u`` (found in the corner
-    buckets ``[u - W + 1, u]``); a vertex whose last edge dies gets ``level(u) + 1``.
-    """
-    d = shape.shape[0]
-    mu = np.empty(d, dtype=np.int64)
-    c = np.empty(d, dtype=np.int64)
-    cmin = np.empty(d, dtype=np.int64)
-    head = 0
-    while head < tail:
-        u = queue[head]
-        head += 1
-        nxt = level[u] + 1
-        _scan_start(u, shape, strd, width, mu, cmin, c)
-        while True:
-            base = 0
-            for k in range(d - 1):
-                base += c[k] * strd[k]
-            for ci in range(cmin[d - 1], mu[d - 1] + 1):
-                need_in = mu[d - 1] - ci
-                for p in range(offsets[base + ci], offsets[base + ci + 1]):
-                    if ext[p, d - 1] < need_in:
-                        continue
-                    inside = True
-                    for k in range(d - 1):
-                        if ext[p, k] < mu[k] - c[k]:
-                            inside = False
-                            break
-                    if not inside:
-                        continue
-                    e = entries[p]
-                    if not alive_edge[e]:
-                        continue
-                    alive_edge[e] = False
-                    v = e // n_a
-                    count[v] -= 1
-                    if count[v] == 0:
-                        level[v] = nxt
-                        alive_vertex[v] = False
-                        queue[tail] = v
-                        tail += 1
-            if not _scan_next(mu, cmin, c):
-                break
-    return tail
-
-
 def _id_dtype(n: int) -> type:
     return np.int32 if n < np.iinfo(np.int32).max else np.int64
 
@@ -404,27 +365,6 @@ def init_edges(graph: Hypergraph, envelope: np.ndarray, active: np.ndarray,
                 strides(grid), alive_edge, count)
 
 
-def prune(graph: Hypergraph, envelope) -> PrunedGraph:
-    """Prune ``graph`` against ``envelope`` (bool ``(V,)``) to the fixed point (METHODS §6)."""
-    if not isinstance(graph, Hypergraph):
-        raise ValueError(f"prune() needs a Hypergraph, got {type(graph).__name__}")
-    grid = graph.grid
-    env = as_envelope(grid, envelope)
-    v, n_a = graph.n_vertices, graph.n_actions
-    level = np.where(env, np.int32(LEVEL_ALIVE), np.int32(0)).astype(np.int32)
-    alive_edge = np.zeros((v, n_a), dtype=bool)
-    count = np.zeros(v, dtype=np.int32)
-    init_edges(graph, env, env, alive_edge, count)
-    alive_vertex = env & (count > 0)
-    first = np.flatnonzero(env & (count == 0))
-    level[first] = 1
-    index = build_corner_index(graph, alive_edge)
-    queue = np.empty(v, dtype=_id_dtype(v))
-    queue[:first.size] = first
-    _bfs(queue, first.size, level, alive_vertex, alive_edge.reshape(-1), count,
-         np.asarray(grid.shape, dtype=np.int64), strides(grid), index.width, index.offsets,
-         index.entries, index.ext, n_a)
-    return PrunedGraph(graph, env, alive_vertex, alive_edge, level)
 
 
 # --- packed reverse index and the level engine (shared by prune and graphs.metrics) ---------
@@ -823,6 +763,7 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
     rm = np.zeros(max(nr, 1), dtype=np.int64)
     cur = np.zeros(d, dtype=np.int64)
     bpw = alive.itemsize * 8
+    has_wit = wit.shape[0] > 0
     lo32 = np.int64(0xFFFFFFFF)
     heap = [np.int64(0)]
     heap.pop()
@@ -965,7 +906,8 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
                             gone = True
                             if not _is_alive(alive, v):
                                 value[v] = nxt
-                                wit[v] = a
+                                if has_wit:
+                                    wit[v] = a
                                 queue[tail] = v
                                 tail += 1
                         elif surv:
@@ -1049,3 +991,40 @@ def run_levels(mode: int, index: ReverseIndex, scratch: LevelScratch, graph: Hyp
                               index.words, index.src, index.layout, index.geom, index.rshape,
                               index.rstr, index.rwid, scratch.fb, scratch.cb, scratch.fw,
                               scratch.cw, scratch.pend, scratch.flag, scratch.dead))
+
+
+@nb.njit(cache=True)
+def _unpack_alive(alive, alive_edge):
+    """``alive_edge[v, a]`` = bit ``a`` of the bitmask ``alive[v]``."""
+    n_v, n_a = alive_edge.shape
+    bpw = alive.itemsize * 8
+    for v in range(n_v):
+        for a in range(n_a):
+            j = a // bpw
+            bit = (np.uint64(alive[v, j]) >> np.uint64(a - j * bpw)) & np.uint64(1)
+            alive_edge[v, a] = bit != 0
+
+
+def prune(graph: Hypergraph, envelope, index: ReverseIndex | None = None) -> PrunedGraph:
+    """Prune ``graph`` against ``envelope`` (bool ``(V,)``) to the fixed point (METHODS §6).
+
+    The sweep of the level engine (module docstring) on the graph's
+    :class:`ReverseIndex`; ``index`` reuses one built by :func:`build_reverse_index`
+    (it depends on the graph only), None builds it."""
+    if not isinstance(graph, Hypergraph):
+        raise ValueError(f"prune() needs a Hypergraph, got {type(graph).__name__}")
+    env = as_envelope(graph.grid, envelope)
+    if index is None:
+        index = build_reverse_index(graph)
+    v = graph.n_vertices
+    level = np.empty(v, dtype=np.int32)
+    dt, nw = alive_dtype(graph.n_actions)
+    alive = np.empty((v, nw), dtype=dt)
+    scratch = LevelScratch(graph, index)
+    n = _init_sweep(graph.lo, graph.out, env, level, alive, v + 1, scratch.queue)
+    run_levels(MODE_SWEEP, index, scratch, graph, n, level, alive, np.zeros(0, np.uint8))
+    del scratch
+    alive_edge = np.empty((v, graph.n_actions), dtype=bool)
+    _unpack_alive(alive, alive_edge)
+    level[level == v + 1] = LEVEL_ALIVE
+    return PrunedGraph(graph, env, level == LEVEL_ALIVE, alive_edge, level)
