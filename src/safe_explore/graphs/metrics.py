@@ -456,6 +456,9 @@ class GraphMetric:
         if isinstance(vertices, np.ndarray) and vertices.dtype == np.int64 \
                 and vertices.ndim == 1:
             ids, scalar = vertices, False
+        elif isinstance(vertices, int | np.integer) and not isinstance(vertices, bool) \
+                and 0 <= vertices < self.graph.n_vertices:
+            ids, scalar = np.full(1, vertices, dtype=np.int64), True
         else:
             arr = np.asarray(vertices)
             if arr.size and not np.issubdtype(arr.dtype, np.integer):
