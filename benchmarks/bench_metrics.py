@@ -7,11 +7,16 @@ grid of the room (6 m x 4 m) x the speed limits (+-2 m/s), envelope = every cell
    ``lo``/``hi``/``out`` plus the bytes each metric object keeps (tracemalloc, retained after
    construction), divided by ``V*A`` hyperedges;
 2. per metric (``operative``, ``proximity``): from-scratch time (the module's
-   ``*_from_scratch`` functions, against the fatal set of the last event), and the
+   ``*_from_scratch`` functions, against the fatal set of the last event), cold (the call
+   builds the graph's reverse index: what a user pays, the figure the target is judged on)
+   and with the index reused (``index=``: it depends on the graph only, so one build serves
+   every envelope, fatal set and episode; its build time is reported on its own), and the
    incremental ``metric.update`` time after one perception event: the env's sensor reading
    along random-agent trajectories over random layouts, merged into a knowledge map and
    mapped with ``fatal_vertices`` (readings that add no fatal map cell are not events);
-   the last event of each layout (up to 5) is checked against from scratch;
+   the last event of each layout (up to 5) is checked against from scratch. Update times
+   are wall times (the targets) and, next to them, the thread's CPU time (less sensitive to
+   other processes on a shared machine);
 3. ``GraphMetricFilter.decide`` time in closed loop (reset / handle_info / decide / step)
    with a random agent.
 
@@ -60,6 +65,7 @@ from safe_explore.graphs.metrics import (  # noqa: E402
     operative_from_scratch,
     proximity_from_scratch,
 )
+from safe_explore.graphs.pruning import build_reverse_index  # noqa: E402
 from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap  # noqa: E402
 
 TARGETS: dict[str, tuple[str, float]] = {
@@ -151,16 +157,17 @@ def bench_metric(kind: str, graph, envelope, events: list[dict], lut_bytes: int,
     build_s = time.perf_counter() - t0
     del m2
     gc.collect()
-    upd_ms, changed, checks, mismatches = [], [], 0, 0
+    upd_ms, cpu_ms, changed, checks, mismatches = [], [], [], 0, 0
     prev_ep = None
     for ev in events:
         if ev["episode"] != prev_ep:
             m.reset()
             prev_ep = ev["episode"]
         gc.disable()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         n = m.update(ev["mask"])
         upd_ms.append((time.perf_counter() - t0) * 1e3)
+        cpu_ms.append((time.thread_time() - c0) * 1e3)
         gc.enable()
         changed.append(int(n))
         if ev["last"] and checks < 5:
@@ -169,9 +176,13 @@ def bench_metric(kind: str, graph, envelope, events: list[dict], lut_bytes: int,
             checks += 1
     last_fatal = m.fatal.copy()
     scratch_s = best_of(lambda: SCRATCH[kind](graph, envelope, last_fatal), 3 if quick else 2)
+    index = m.index
+    reused_s = best_of(lambda: SCRATCH[kind](graph, envelope, last_fatal, index=index),
+                       3 if quick else 2)
     return {"metric_kept_bytes": int(kept), "metric_construct_peak_bytes": int(peak),
             "metric_bytes_per_edge": kept / e, "bytes_per_edge": (lut_bytes + kept) / e,
-            "construct_s": build_s, "scratch_s": scratch_s, "update_ms": _ms_stats(upd_ms),
+            "construct_s": build_s, "scratch_s": scratch_s, "scratch_reused_index_s": reused_s,
+            "update_ms": _ms_stats(upd_ms), "update_cpu_ms": _ms_stats(cpu_ms),
             "changed_median": float(np.median(changed)), "changed_max": int(max(changed)),
             "checks": checks, "mismatches": mismatches}
 
@@ -225,10 +236,13 @@ def main(argv: list[str] | None = None) -> int:
     graph = generate_hypergraph(spec.model, grid, settings)
     lut = graph.lo.nbytes + graph.hi.nbytes + graph.out.nbytes
     envelope = np.ones(graph.n_vertices, dtype=bool)
+    index_s = best_of(lambda: build_reverse_index(graph), 3)
+    index_bytes = build_reverse_index(graph).nbytes
     gen = {"grid": list(grid.shape), "vertices": graph.n_vertices, "edges": graph.n_edges,
            "accelerated_s": gen_s, "lookup_bytes": lut, "lookup_bytes_per_edge":
            lut / graph.n_edges, "index_dtype": str(graph.lo.dtype),
-           "generation": graph.model_description.get("generation")}
+           "generation": graph.model_description.get("generation"),
+           "reverse_index_s": index_s, "reverse_index_bytes": index_bytes}
 
     n_events = 20 if args.quick else 50
     events = collect_events(env, graph, n_events, seed=1)
@@ -245,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         row("graph_edges", graph.n_edges, "hyperedges"),
         row("graph_build_s", gen_s, "s (accelerated)"),
         row("lookup_bytes_per_edge", lut / graph.n_edges, "B (lo+hi+out)"),
+        row("reverse_index_build_s", index_s, "s (graph only: shared by all sweeps)"),
+        row("reverse_index_bytes_per_edge", index_bytes / graph.n_edges, "B"),
         row("fatal_map_ms_median", map_ms["median"], "ms (fatal_vertices)"),
         row("fatal_map_ms_p99", map_ms["p99"], "ms (fatal_vertices)"),
     ]
@@ -253,10 +269,15 @@ def main(argv: list[str] | None = None) -> int:
         rows += [
             row(f"{k}_metric_bytes_per_edge", r["metric_bytes_per_edge"], "B (kept by metric)"),
             row(f"{k}_bytes_per_edge", r["bytes_per_edge"], "B (lookup + metric)"),
-            row(f"{k}_scratch_s", r["scratch_s"], "s"),
+            row(f"{k}_scratch_s", r["scratch_s"], "s (builds the index)"),
+            row(f"{k}_scratch_reused_index_s", r["scratch_reused_index_s"], "s (index reused)"),
+            row(f"{k}_construct_s", r["construct_s"], "s (graph_metric)"),
             row(f"{k}_update_ms_median", r["update_ms"]["median"], "ms"),
             row(f"{k}_update_ms_p99", r["update_ms"]["p99"], "ms"),
             row(f"{k}_update_ms_max", r["update_ms"]["max"], "ms"),
+            row(f"{k}_update_cpu_ms_median", r["update_cpu_ms"]["median"], "ms (thread CPU)"),
+            row(f"{k}_update_cpu_ms_p99", r["update_cpu_ms"]["p99"], "ms (thread CPU)"),
+            row(f"{k}_changed_max", r["changed_max"], "vertices (one update)"),
             row(f"{k}_decide_ms_median", f["decide_ms"]["median"], "ms"),
             row(f"{k}_decide_ms_p99", f["decide_ms"]["p99"], "ms"),
             row(f"{k}_handle_info_ms_p99", f["handle_info_ms"]["p99"], "ms"),
