@@ -1,4 +1,4 @@
-"""Graph methods (METHODS.md §6): tiling, generation, pruning, checker, save/load, anchor."""
+"""Graph methods (docs/methods.md §6): tiling, generation, pruning, checker, save/load, anchor."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ from safe_explore.models import LinearIntervalModel
 
 # --- helpers ----------------------------------------------------------------------------------
 def naive_prune(graph: Hypergraph, env: np.ndarray):
-    """Reference: synchronous full sweeps (METHODS §6 definition), plain loops."""
+    """Reference: synchronous full sweeps (docs/methods.md §6 definition), plain loops."""
     v, n_a, d = graph.lo.shape
     shape = graph.grid.shape
     alive = env.copy()

@@ -42,12 +42,14 @@ from a :class:`~safe_explore.perception.knowledge_map.KnowledgeMap`). The *bad s
   - operative: levels only decrease. ``S`` gets 0; levels are processed in increasing
     order (the next level plus a heap of later tentative values): popping level ``k``
     kills the survivors' edges whose image meets it, and a survivor that lost its last
-    edge, or a pruned vertex above ``k + 1`` with an image meeting level ``k``, is
-    re-evaluated exactly, ``max_a (1 + least image value)`` (at least ``k + 1``, early
-    exit as soon as its old value is reached). Values only decrease from an upper bound and
-    a value popped at the least pending level is final (every image cell below it is), so
-    the result is the unique fixed point: the from-scratch levels, survivors that lose
-    their status included.
+    edge, or a pruned vertex above ``k + 1`` whose *witness* edge (an action attaining its
+    level, kept per vertex) has an image meeting level ``k``, is re-evaluated exactly,
+    ``max_a (1 + least image value)`` (at least ``k + 1``, early exit as soon as its old
+    value is reached; a new witness is recorded). A hit on any other edge cannot lower the
+    max, so it is skipped. Values only decrease from an upper bound and a value popped at
+    the least pending level is final (every image cell below it is), so the result is the
+    unique fixed point: the from-scratch levels, survivors that lose their status
+    included.
 
 * ``edge_safety(v)``: for each action, the least metric over the cells of its image box
   (an image leaving the grid gives ``0``); ``(A,)`` for one vertex, ``(K, A)`` for ``K``.

@@ -1,4 +1,4 @@
-"""Pruning a hypergraph against an operational envelope (METHODS.md §6).
+"""Pruning a hypergraph against an operational envelope (docs/methods.md §6).
 
 Sweep semantics (the definition that :attr:`PrunedGraph.level` follows): let
 ``alive_0 = E`` (the envelope cells). Sweep ``k ≥ 1`` keeps edge ``(v, a)`` iff ``v`` and
@@ -55,7 +55,7 @@ from safe_explore.geometry.tiling import cell_bounds_1d, cell_centers, strides
 
 from .hypergraph import Hypergraph
 
-#: level of a vertex that survives pruning (METHODS §6 records levels of pruned vertices)
+#: level of a vertex that survives pruning (docs/methods.md §6 records levels of pruned vertices)
 LEVEL_ALIVE = -1
 
 
@@ -114,7 +114,7 @@ def as_envelope(grid: Grid, envelope) -> np.ndarray:
 # --- result ---------------------------------------------------------------------------------
 @dataclass
 class PrunedGraph:
-    """A hypergraph pruned against an envelope (METHODS §6).
+    """A hypergraph pruned against an envelope (docs/methods.md §6).
 
     Attributes:
         graph: the :class:`Hypergraph`.
@@ -1006,7 +1006,7 @@ def _unpack_alive(alive, alive_edge):
 
 
 def prune(graph: Hypergraph, envelope, index: ReverseIndex | None = None) -> PrunedGraph:
-    """Prune ``graph`` against ``envelope`` (bool ``(V,)``) to the fixed point (METHODS §6).
+    """Prune ``graph`` against ``envelope`` (bool ``(V,)``) to the fixed point (docs/methods.md §6).
 
     The sweep of the level engine (module docstring) on the graph's
     :class:`ReverseIndex`; ``index`` reuses one built by :func:`build_reverse_index`
