@@ -15,8 +15,9 @@ Algorithm (linear in the graph size, no repeated full sweeps): the *level engine
 module (:func:`_levels`, shared with :mod:`~safe_explore.graphs.metrics`):
 
 1. every in-grid edge is indexed by the lowest corner of its image
-   (:class:`ReverseIndex`, a counting sort: one packed 32-bit word per edge holding the
-   image extents, the action and the source's offset, plus one offset per cell); the
+   (:class:`ReverseIndex`, a counting sort: one packed word per edge holding the image
+   extents, the action and the source's offset, 32 bits when they fit, else 64, plus one
+   offset per cell); the
    edges whose image contains ``u`` lie in the corner buckets ``[u - W + 1, u]`` (``W`` the
    largest image extent per dimension), so no explicit reverse-edge lists are stored;
 2. start from the upper bound "every vertex of ``E`` with an in-grid edge survives with all
@@ -31,13 +32,16 @@ module (:func:`_levels`, shared with :mod:`~safe_explore.graphs.metrics`):
 
 The index depends on the graph only: ``prune(graph, envelope, index=...)`` reuses one
 across envelopes. Memory beyond the look-up matrices (all allocated by NumPy, so that
-``tracemalloc`` sees it): the index (4 bytes per in-grid edge + 4 per vertex), the output
-(``alive_edge``: one byte per edge, ``level``, ``alive_vertex``), a bitmask of alive actions
-and the level queue per vertex, and two bitsets of one bit per cell; measured peak 5.5
-bytes per hyperedge at 1,058,400 vertices × 9 actions (the quadrotor graph of
-``benchmarks/bench_metrics.py``), where the previous corner index + SAT initialisation
-peaked at 8.8 and took 5.0 s of CPU instead of 1.0 s (one core of a loaded 2-core
-machine).
+``tracemalloc`` sees it): the index (4 or 8 bytes per in-grid edge + 4 per vertex), the
+output (``alive_edge``: one byte per edge, ``level``, ``alive_vertex``), a bitmask of alive
+actions and the level queue per vertex, and two bitsets of one bit per cell. Measured
+(tracemalloc peak per hyperedge and CPU time, one core of a loaded 2-core machine; the
+previous corner index + summed-area-table initialisation → this engine, identical
+results): ``bench_graphs`` 4-D 1.05·10^6 vertices 6.1 → 4.9 B, 0.79 → 0.39 s; 4-D
+9.8·10^6 6.3 → 7.7 B (64-bit words: the flat source offsets need 20 bits there),
+12.2 → 4.6 s; 2-D 10^7 8.9 → 6.3 B, 5.3 → 3.9 s; the quadrotor graph of
+``benchmarks/bench_metrics.py`` (1,058,400 vertices, no survivor) 8.8 → 5.5 B,
+5.0 → 1.0 s.
 """
 
 from __future__ import annotations
