@@ -112,9 +112,10 @@ def test_200_episodes_per_filter_and_agent(tmp_path, task):
         assert agg[("none", agent)]["episodes"] == 200
         assert agg[("none", agent)]["fatal_transitions"] > 0
     # SHERPA / OptiSHERPA guarantee no fatal transition while they hold a backup; a crash
-    # may only follow `stuck` steps (no backup found) in the same episode. Measured on the
-    # quadrotor: SHERPA with the random agent crashed once (seed 0, episode 97, after 4
-    # stuck steps at the left wall); every other certified-filter episode had none.
+    # may only follow `stuck` steps (no backup found) in the same episode. Measured: on the
+    # quadrotor SHERPA crashed once (random agent, seed 0, episode 97, after 4 stuck steps
+    # at the left wall), on the F-16 in 32 of 400 episodes, each after stuck steps;
+    # OptiSHERPA had no crash on either task.
     for job in (tmp_path / "out" / "jobs").glob("*.json"):
         res = json.loads(job.read_text())["result"]
         if res["row"]["filter"] in ("sherpa", "optisherpa"):
