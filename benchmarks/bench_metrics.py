@@ -18,7 +18,10 @@ grid of the room (6 m x 4 m) x the speed limits (+-2 m/s), envelope = every cell
    are wall times (the targets) and, next to them, the thread's CPU time (less sensitive to
    other processes on a shared machine);
 3. ``GraphMetricFilter.decide`` time in closed loop (reset / handle_info / decide / step)
-   with a random agent.
+   with a random agent;
+4. the F-16 task's graph on its state projection: build time, bytes per hyperedge, each
+   metric from scratch and the filter's decision time at the ``graph-metrics`` settings
+   (rows ``f16_*``, no targets).
 
 Usage::
 
@@ -215,6 +218,69 @@ def bench_filter(kind: str, spec, graph, n_decisions: int, seed: int) -> dict[st
             "modes": modes, "n_stuck": filt.n_stuck, "n_below": filt.n_below}
 
 
+#: cells of the F-16 projected graph (dh, dalpha, dtheta, q, delevator) with --quick
+F16_GRID_QUICK = (8, 8, 6, 6, 6)
+
+
+def bench_f16(quick: bool, n_decisions: int, seed: int) -> dict[str, Any]:
+    """The F-16 task's graph on its state projection (``F16AltitudeEnv.graph_projection``):
+    build time and size, each metric from scratch, and the metric filter's decision time
+    in closed loop with a random agent, at the ``graph-metrics`` experiment's settings
+    (state image, 15-step horizon, threshold 2)."""
+    from safe_explore.envs.f16 import F16AltitudeEnv
+    from safe_explore.experiments.graph_metrics import GRAPH_FILTER_DEFAULTS
+
+    env = F16AltitudeEnv(plant="linear", max_steps=300)
+    spec = env.safety_spec()
+    proj = env.graph_projection(**({"shape": F16_GRID_QUICK} if quick else {}))
+    settings = GraphSettings(method="accelerated")
+    gen_s = best_of(lambda: generate_hypergraph(proj.model, proj.grid, settings), 3)
+    graph = generate_hypergraph(proj.model, proj.grid, settings)
+    lut = graph.lo.nbytes + graph.hi.nbytes + graph.out.nbytes
+    envelope = np.ones(graph.n_vertices, dtype=bool)
+    out: dict[str, Any] = {"grid": list(proj.grid.shape), "vertices": graph.n_vertices,
+                           "edges": graph.n_edges, "build_s": gen_s,
+                           "lookup_bytes_per_edge": lut / graph.n_edges}
+    d = GRAPH_FILTER_DEFAULTS["f16"]
+    for kind in METRIC_KINDS:
+        # best of 2: the first call may compile kernels for a 5-D grid
+        out[f"{kind}_scratch_s"] = best_of(lambda k=kind: SCRATCH[k](graph, envelope), 2)
+        filt = GraphMetricFilter(spec, graph, None,
+                                 GraphMetricConfig(kind, d[f"{kind}_threshold"], d["image"],
+                                                   d["horizon"]),
+                                 dims=proj.dims, project_model=proj.project_model,
+                                 domain=proj.in_domain)
+        rng = np.random.default_rng(seed)
+        dec_ms: list[float] = []
+        while len(dec_ms) < n_decisions:
+            obs, info = env.reset(seed=int(rng.integers(2**31)))
+            filt.reset(obs)
+            done = False
+            while not done and len(dec_ms) < n_decisions:
+                filt.handle_info(info)
+                t0 = time.perf_counter()
+                action, _ = filt.decide(obs, int(rng.integers(env.action_space.n)))
+                dec_ms.append((time.perf_counter() - t0) * 1e3)
+                obs, _, term, trunc, info = env.step(action)
+                done = term or trunc
+        out[f"{kind}_decide_ms"] = _ms_stats(dec_ms)
+        out[f"{kind}_bytes_per_edge"] = (lut + _metric_bytes(filt.metric)) / graph.n_edges
+    return out
+
+
+def _metric_bytes(metric) -> int:
+    """Bytes of the NumPy arrays a metric object holds (one attribute level deep)."""
+    seen: set[int] = set()
+    total = 0
+    for v in vars(metric).values():
+        for a in ([v] if isinstance(v, np.ndarray) else
+                  list(vars(v).values()) if hasattr(v, "__dict__") else []):
+            if isinstance(a, np.ndarray) and id(a) not in seen:
+                seen.add(id(a))
+                total += a.nbytes
+    return total
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
@@ -252,6 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     n_dec = 300 if args.quick else 2000
     filt = {k: bench_filter(k, spec, graph, n_dec, seed=2) for k in METRIC_KINDS}
+    f16 = bench_f16(args.quick, 300 if args.quick else 1000, seed=3)
+    gc.collect()
     rss = _rss_bytes()
 
     rows = [
@@ -282,6 +350,19 @@ def main(argv: list[str] | None = None) -> int:
             row(f"{k}_decide_ms_p99", f["decide_ms"]["p99"], "ms"),
             row(f"{k}_handle_info_ms_p99", f["handle_info_ms"]["p99"], "ms"),
         ]
+    rows += [
+        row("f16_graph_vertices", f16["vertices"], "vertices (projected state)"),
+        row("f16_graph_build_s", f16["build_s"], "s (accelerated)"),
+        row("f16_lookup_bytes_per_edge", f16["lookup_bytes_per_edge"], "B (lo+hi+out)"),
+    ]
+    for k in METRIC_KINDS:
+        rows += [
+            row(f"f16_{k}_bytes_per_edge", f16[f"{k}_bytes_per_edge"], "B (lookup + metric)"),
+            row(f"f16_{k}_scratch_s", f16[f"{k}_scratch_s"], "s (builds the index)"),
+            row(f"f16_{k}_decide_ms_median", f16[f"{k}_decide_ms"]["median"],
+                "ms (state image, 15-step horizon)"),
+            row(f"f16_{k}_decide_ms_p99", f16[f"{k}_decide_ms"]["p99"], "ms"),
+        ]
     rows.append(row("incremental_mismatches", sum(r["mismatches"] for r in res.values()),
                     "vertices"))
     rows.append(row("peak_rss_bytes", rss, "B"))
@@ -294,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k} filter: {filt[k]['decide_ms']['n']} decisions, modes {filt[k]['modes']}")
     return finish("bench_metrics", rows, args, argv, started, MACHINE_FIELDS,
                   {"generation": gen, "fatal_map_ms": map_ms, "metrics": res, "filter": filt,
-                   "peak_rss_bytes": rss}, t_start=t_start)
+                   "f16": f16, "peak_rss_bytes": rss}, t_start=t_start)
 
 
 if __name__ == "__main__":
