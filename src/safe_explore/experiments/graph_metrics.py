@@ -31,6 +31,7 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.f16 import F16AltitudeEnv
+from safe_explore.envs.f16_model import F16Params
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
 from safe_explore.experiments.episodes import run_episode
@@ -172,7 +173,7 @@ def make_task_agent(task: str, name: str, seed: int, cfg: GraphMetricsConfig):
         disc = UniformDiscretiser(low=np.array([-1000, -5, -100, -10, -10, -10, -600.0]),
                                   high=np.array([1000, 5, 100, 10, 10, 10, 600.0]),
                                   bins=np.array(cfg.f16_bins))
-        n = F16AltitudeEnv().action_space.n
+        n = int(F16Params().actions.shape[0])
     return make_agent(name, n_actions=n, discretiser=disc, seed=seed, alpha=cfg.alpha,
                       gamma=cfg.gamma, epsilon=cfg.exploration_rate)
 
