@@ -4,6 +4,7 @@ corrupt or foreign files are rebuilt, never trusted."""
 from __future__ import annotations
 
 import logging
+import os
 
 import numpy as np
 import pytest
@@ -40,6 +41,11 @@ def test_miss_then_hit_gives_the_generated_graph(tmp_path):
     assert second.hit and second.path == first.path
     _same(second.graph, generate_hypergraph(model, grid))
     assert read_metadata(second.path)["extra"]["cache_key"] == graph_cache_key(model, grid)
+    # written with the umask's file mode (readable by others under the usual 022), not
+    # the 0600 of a bare temporary file
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert first.path.stat().st_mode & 0o777 == 0o666 & ~umask
 
 
 def test_a_change_of_model_grid_or_method_is_another_key(tmp_path):

@@ -31,6 +31,7 @@ __all__ = [
     "atomic_write_csv",
     "atomic_write_json",
     "atomic_write_text",
+    "atomic_write_with",
     "dumps_json",
     "ensure_writable_dir",
     "to_jsonable",
@@ -69,8 +70,9 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _atomic_write(path: PathLike, write: Callable[[IO[bytes]], None]) -> Path:
-    """Call ``write(fh)`` on a temporary binary file next to ``path``, then rename it in place."""
+def atomic_write_with(path: PathLike, write: Callable[[IO[bytes]], None]) -> Path:
+    """Call ``write(fh)`` on a temporary binary file next to ``path``, then fsync it, give it
+    the umask's file mode and rename it in place; return the path. The parent must exist."""
     dest = Path(path)
     directory = dest.parent
     # Truncate the name in the prefix so the temp name stays within NAME_MAX.
@@ -92,7 +94,7 @@ def _atomic_write(path: PathLike, write: Callable[[IO[bytes]], None]) -> Path:
 
 def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
     """Atomically write ``data`` to ``path``; return the path. The parent directory must exist."""
-    return _atomic_write(path, lambda fh: fh.write(data))
+    return atomic_write_with(path, lambda fh: fh.write(data))
 
 
 def atomic_write_text(path: PathLike, text: str) -> Path:
@@ -197,7 +199,7 @@ def atomic_save_figure(fig: Figure, path: PathLike, dpi: int = 120) -> Path:
             f"cannot save figure to '{dest}': unsupported format {fmt!r} "
             f"(supported: {', '.join(sorted(supported))})"
         )
-    return _atomic_write(dest, lambda fh: fig.savefig(fh, format=fmt, dpi=dpi))
+    return atomic_write_with(dest, lambda fh: fig.savefig(fh, format=fmt, dpi=dpi))
 
 
 def ensure_writable_dir(path: PathLike) -> Path:

@@ -18,7 +18,6 @@ import contextlib
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
-from safe_explore.io import to_jsonable
+from safe_explore.io import atomic_write_with, to_jsonable
 
 from .hypergraph import Hypergraph
 from .pruning import PrunedGraph
@@ -86,17 +85,8 @@ def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph,
         "extra": to_jsonable(extra or {}),
     }
     meta["sha256"] = hashlib.sha256(_canonical(meta)).hexdigest()
-    dest = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name[:100]}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, metadata=np.array(json.dumps(meta, sort_keys=True)), **arrays)
-        os.replace(tmp, dest)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return dest
+    text = np.array(json.dumps(meta, sort_keys=True))
+    return atomic_write_with(path, lambda fh: np.savez(fh, metadata=text, **arrays))
 
 
 @contextlib.contextmanager
