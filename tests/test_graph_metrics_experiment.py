@@ -124,3 +124,22 @@ def test_200_episodes_per_filter_and_agent(tmp_path, task):
         # the metric filters claim no guarantee: their counts are reported next to the
         # unfiltered agent's in report.md, not asserted
     assert "verdict" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_fingerprint_covers_the_settings_resolved_per_task(monkeypatch):
+    """Task presets and metric-filter defaults live in code: changing them must change the
+    job's fingerprint, so a resume never reuses results of other settings."""
+    import safe_explore.experiments.graph_metrics as gm
+
+    cfg = GraphMetricsConfig()
+    job = dict(task="f16", filter="graph-operative", agent="random", seed=0)
+    before = cfg.job_fingerprint(**job)
+    assert before != cfg.job_fingerprint(**{**job, "task": "quadrotor"})
+    changed = {**gm.GRAPH_FILTER_DEFAULTS, "f16": {**gm.GRAPH_FILTER_DEFAULTS["f16"],
+                                                   "horizon": 14}}
+    monkeypatch.setattr(gm, "GRAPH_FILTER_DEFAULTS", changed)
+    assert cfg.job_fingerprint(**job) != before
+    sherpa = dict(job, filter="sherpa")
+    fp = cfg.job_fingerprint(**sherpa)
+    monkeypatch.setitem(gm.TASK_PRESETS, "f16", {"sherpa": {"epsilon": (1.0,) * 7}})
+    assert cfg.job_fingerprint(**sherpa) != fp

@@ -22,6 +22,7 @@ with the last episode's path), ``learning_curve.png``, ``config.json`` and ``job
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,12 +31,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
-from safe_explore.envs.f16 import F16AltitudeEnv
+from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
 from safe_explore.envs.f16_model import F16Params
-from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
+from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.experiments.runner import fingerprint, markdown_table, write_summary
 from safe_explore.filters.base import SafetyFilter
 from safe_explore.filters.factory import make_filter
 from safe_explore.filters.graph_metric import GraphMetricConfig, GraphMetricFilter
@@ -133,6 +134,20 @@ class GraphMetricsConfig(ExperimentConfig):
                                  pick(self.graph_image, d["image"]),
                                  pick(self.graph_horizon, d["horizon"]))
 
+    def job_fingerprint(self, **job: Any) -> str:
+        """The base fingerprint plus the filter's settings as resolved for the job's task (a
+        task preset or :data:`GRAPH_FILTER_DEFAULTS` live in code, not in config fields, so
+        a change of them must not let a resume reuse old results)."""
+        base = super().job_fingerprint(**job)
+        task, name = job.get("task"), job.get("filter")
+        if name in self.TASK_PRESET_FILTERS and task in TASK_PRESETS:
+            resolved: Any = TASK_PRESETS[task].get(name, {})
+        elif name in GRAPH_FILTERS and task in TASKS:
+            resolved = dataclasses.asdict(self.graph_config(task, name))
+        else:
+            return base
+        return fingerprint({"base": base, "resolved_filter_settings": resolved})
+
     def check_filters(self) -> None:
         """Build the SHERPA-family filters once per task (the metric filters' settings are
         checked in ``__post_init__``; their graphs are built by the jobs)."""
@@ -142,6 +157,9 @@ class GraphMetricsConfig(ExperimentConfig):
                 if name in self.TASK_PRESET_FILTERS:
                     make_filter(name, spec, None, seed=0)
 
+
+#: each task's filter presets (what ``sherpa`` / ``optisherpa`` run with)
+TASK_PRESETS: dict[str, Any] = {"quadrotor": QUADROTOR_FILTER_PRESETS, "f16": F16_FILTER_PRESETS}
 
 #: settings of the metric filters per task (project choice, chosen with a random agent on
 #: job seed 5, episode seeds 50_000.., which no test or default run uses; docs/graphs.md)
