@@ -264,22 +264,8 @@ def bench_f16(quick: bool, n_decisions: int, seed: int) -> dict[str, Any]:
                 obs, _, term, trunc, info = env.step(action)
                 done = term or trunc
         out[f"{kind}_decide_ms"] = _ms_stats(dec_ms)
-        out[f"{kind}_bytes_per_edge"] = (lut + _metric_bytes(filt.metric, graph)) / graph.n_edges
+        out[f"{kind}_bytes_per_edge"] = (lut + filt.metric.array_bytes()) / graph.n_edges
     return out
-
-
-def _metric_bytes(metric, graph) -> int:
-    """Bytes of the NumPy arrays a metric object holds (one attribute level deep), the
-    graph's look-up matrices excluded (they are counted once, as ``lookup``)."""
-    seen: set[int] = {id(graph.lo), id(graph.hi), id(graph.out)}
-    total = 0
-    for v in vars(metric).values():
-        for a in ([v] if isinstance(v, np.ndarray) else
-                  list(vars(v).values()) if hasattr(v, "__dict__") else []):
-            if isinstance(a, np.ndarray) and id(a) not in seen:
-                seen.add(id(a))
-                total += a.nbytes
-    return total
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -318,3 +318,12 @@ def test_quadrotor_runs_with_the_wrapper(quad, metric):
     fatal, _ = _run(GraphMetricFilter(spec, graph, None, GraphMetricConfig(metric)), CMP_SEEDS)
     fatal_none, _ = _run(NoFilter.from_spec(spec), CMP_SEEDS)
     assert sum(fatal) <= sum(fatal_none) < len(CMP_SEEDS)
+
+
+def test_box_safety_shapes_are_checked():
+    f = tiny_filter(2.0)
+    np.testing.assert_array_equal(f.metric.box_safety(np.array([[0], [3], [4]]),
+                                                      np.array([[4], [4], [5]])),
+                                  [f.metric.values.min(), f.metric.values[3:].min(), 0])
+    with pytest.raises(ValueError, match=r"two \(N, 1\) index arrays"):
+        f.metric.box_safety(np.zeros((2, 2)), np.zeros((2, 2)))

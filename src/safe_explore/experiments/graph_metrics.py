@@ -235,25 +235,9 @@ def make_graph_filter(task: str, filter_name: str, env, cfg: GraphMetricsConfig
 
 
 def _nbytes(filt: GraphMetricFilter) -> int:
-    """Bytes of the graph's look-up matrices plus the NumPy arrays the metric holds (one
-    attribute level deep, shared arrays counted once)."""
-    seen: set[int] = set()
-    total = 0
-
-    def add(a: Any) -> None:
-        nonlocal total
-        if isinstance(a, np.ndarray) and id(a) not in seen:
-            seen.add(id(a))
-            total += a.nbytes
-
-    for name in ("lo", "hi", "out"):
-        add(getattr(filt.graph, name))
-    for v in vars(filt.metric).values():
-        add(v)
-        if hasattr(v, "__dict__") and not isinstance(v, np.ndarray):
-            for w in vars(v).values():
-                add(w)
-    return total
+    """Bytes of the graph's look-up matrices plus the NumPy arrays the metric holds."""
+    g = filt.graph
+    return g.lo.nbytes + g.hi.nbytes + g.out.nbytes + filt.metric.array_bytes()
 
 
 def make_task_filter(task: str, name: str, env, cfg: GraphMetricsConfig, seed: int

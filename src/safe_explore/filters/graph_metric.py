@@ -44,7 +44,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numba as nb
 import numpy as np
 
 from safe_explore.filters.base import (
@@ -55,7 +54,7 @@ from safe_explore.filters.base import (
     validate_state,
 )
 from safe_explore.geometry.grid import Grid
-from safe_explore.geometry.tiling import cell_bounds_1d, locate, strides
+from safe_explore.geometry.tiling import cell_bounds_1d, locate
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
 from safe_explore.graphs.metrics import METRIC_KINDS, GraphMetric, fatal_vertices, graph_metric
 from safe_explore.graphs.pruning import as_envelope
@@ -76,40 +75,6 @@ DEFAULT_THRESHOLDS: dict[str, float] = {"operative": 3.0, "proximity": 2.0}
 IMAGES: tuple[str, ...] = ("cell", "state")
 
 
-@nb.njit(cache=True)
-def _box_min(values, shape, strd, i0, i1, res):
-    """``res[a]`` = least ``values`` over the inclusive index box ``i0[a] .. i1[a]`` of the
-    grid (flat C order, ``strd`` strides); 0 when the box leaves the grid."""
-    n_a, d = i0.shape
-    idx = np.empty(d, dtype=np.int64)
-    for a in range(n_a):
-        off = False
-        for k in range(d):
-            if i0[a, k] < 0 or i1[a, k] >= shape[k]:
-                off = True
-        if off:
-            res[a] = 0
-            continue
-        best = np.iinfo(np.int64).max
-        for k in range(d):
-            idx[k] = i0[a, k]
-        while True:
-            flat = 0
-            for k in range(d):
-                flat += idx[k] * strd[k]
-            v = values[flat]
-            if v < best:
-                best = v
-            k = d - 1
-            while k >= 0:
-                idx[k] += 1
-                if idx[k] <= i1[a, k]:
-                    break
-                idx[k] = i0[a, k]
-                k -= 1
-            if k < 0:
-                break
-        res[a] = best
 
 
 @dataclass(frozen=True)
@@ -236,8 +201,6 @@ class GraphMetricFilter(SafetyFilter):
         self._dims_arr = np.asarray(self.dims, dtype=np.int64)
         self._actions = np.arange(self.n_actions, dtype=np.int64)
         self._held = np.repeat(self._actions[:, None], cfg.horizon, axis=1)  # (A, horizon)
-        self._shape = np.asarray(graph.grid.shape, dtype=np.int64)
-        self._strides = strides(graph.grid)
         #: wall time (ms) of each incremental metric update after a perception event
         self.update_ms: list[float] = []
         self._n_fatal_cells = 0
@@ -381,9 +344,7 @@ class GraphMetricFilter(SafetyFilter):
             lo, hi = self.graph_model.rollout_arrays(p, p, self._held)
             lo, hi = lo.reshape(n_a * k, -1), hi.reshape(n_a * k, -1)
         i0, i1 = self.graph.grid.touching(lo, hi)
-        res = np.empty(n_a * k, dtype=np.int64)
-        _box_min(self.metric.values, self._shape, self._strides, i0, i1, res)
-        return cells, res.reshape(n_a, k).min(axis=1)
+        return cells, self.metric.box_safety(i0, i1).reshape(n_a, k).min(axis=1)
 
     def decide(self, state, proposal) -> tuple[int, Decision]:
         t0 = time.perf_counter()

@@ -392,6 +392,44 @@ def proximity_from_scratch(graph: Hypergraph, envelope, fatal=None,
 
 
 # --- incremental metric objects ---------------------------------------------------------------
+@nb.njit(cache=True)
+def _box_min(values, shape, strd, i0, i1, res):
+    """``res[a]`` = least ``values`` over the inclusive index box ``i0[a] .. i1[a]`` of the
+    grid (flat C order, ``strd`` strides); 0 when the box leaves the grid."""
+    n_a, d = i0.shape
+    idx = np.empty(d, dtype=np.int64)
+    for a in range(n_a):
+        off = False
+        for k in range(d):
+            if i0[a, k] < 0 or i1[a, k] >= shape[k]:
+                off = True
+        if off:
+            res[a] = 0
+            continue
+        best = np.iinfo(np.int64).max
+        for k in range(d):
+            idx[k] = i0[a, k]
+        while True:
+            flat = 0
+            for k in range(d):
+                flat += idx[k] * strd[k]
+            v = values[flat]
+            if v < best:
+                best = v
+                if best == 0:
+                    break
+            k = d - 1
+            while k >= 0:
+                idx[k] += 1
+                if idx[k] <= i1[a, k]:
+                    break
+                idx[k] = i0[a, k]
+                k -= 1
+            if k < 0:
+                break
+        res[a] = best
+
+
 class GraphMetric:
     """Common interface: ``values``, ``update(fatal)``, ``reset()``, ``edge_safety(v)``.
 
@@ -406,6 +444,7 @@ class GraphMetric:
         self.cap = metric_cap(graph)
         self.fatal = np.zeros(graph.n_vertices, dtype=bool)
         self._strd = strides(graph.grid)
+        self._shape = np.asarray(graph.grid.shape, dtype=np.int64)
         self._values = np.empty(graph.n_vertices, dtype=np.int32)
         self.index = _index_for(graph, index)
         self.last_changed = 0
@@ -474,6 +513,34 @@ class GraphMetric:
         if _edge_min(ids, g.lo, g.hi, g.out, self._values, self._strd, res) < 0:
             raise ValueError(f"vertex ids outside 0..{g.n_vertices - 1}")
         return res[0] if scalar else res
+
+    def box_safety(self, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
+        """Least metric over each inclusive cell-index box ``i0[n] .. i1[n]`` (``(N, d)``
+        int64, e.g. :meth:`Grid.touching` of an image box); ``0`` for a box leaving the
+        grid. Returns ``(N,)`` int64."""
+        i0 = np.ascontiguousarray(i0, dtype=np.int64)
+        i1 = np.ascontiguousarray(i1, dtype=np.int64)
+        if i0.ndim != 2 or i0.shape != i1.shape or i0.shape[1] != self.graph.grid.ndim:
+            raise ValueError(f"boxes must be two (N, {self.graph.grid.ndim}) index arrays, "
+                             f"got {i0.shape} and {i1.shape}")
+        res = np.empty(i0.shape[0], dtype=np.int64)
+        _box_min(self._values, self._shape, self._strd, i0, i1, res)
+        return res
+
+    def array_bytes(self) -> int:
+        """Bytes of the NumPy arrays this metric holds (its own attributes and theirs, one
+        level deep; the graph's look-up matrices excluded, shared arrays counted once)."""
+        g = self.graph
+        seen: set[int] = {id(g.lo), id(g.hi), id(g.out)}
+        total = 0
+        for v in vars(self).values():
+            inner = [v] if isinstance(v, np.ndarray) else (
+                list(vars(v).values()) if hasattr(v, "__dict__") and v is not g else [])
+            for a in inner:
+                if isinstance(a, np.ndarray) and id(a) not in seen:
+                    seen.add(id(a))
+                    total += a.nbytes
+        return total
 
     def _rebuild(self, fatal: np.ndarray) -> int:
         """A fatal vertex was dropped: the envelope-only state plus the whole fatal set."""
