@@ -1,0 +1,408 @@
+"""The certified filter: approvals backed by an infinite safe plan (docs/methods.md §10).
+
+Its guarantee needs only a sound bounding model, a correct sensor and a certified start;
+no closeness premise. It keeps a **certified set** ``C``: grid cells of the full state,
+each with a continuation (one action) whose true successor set lies in ``C``, and every
+cell inside known-free space and the state limits. ``C`` is the union of translated
+viability kernels (:mod:`safe_explore.graphs.kernels`) at every centre whose window of
+position cells is known-free; it grows as perception reveals free space and never shrinks
+(free cells stay free under a correct sensor).
+
+Per step, at measured state ``s`` with the agent's proposal or ranking:
+
+1. the map records the last sensor reading; when cells changed, ``C`` grows (the free
+   position cells and the kernels' free centres are recomputed);
+2. for each action ``a`` of the ranking in order, ``[s'] = F̄({s}, a)``: ``a`` is approved
+   when ``[s']`` lies inside ``C`` (every grid cell it touches is certified), or when a
+   *backup* from ``[s']`` exists: a constant-action sequence (or the held plan's tail) of
+   at most ``horizon`` steps whose predicted boxes, ``[s']`` included, are known-safe and
+   inside the state limits, and whose last box lies inside ``C``. The backup becomes the
+   held plan;
+3. if no ranked action is approved: the held plan's next action (mode ``backup``); with no
+   plan left the state is in ``C``, and the continuation of a certified cell containing it
+   is executed (mode ``recovery``);
+4. ``stuck`` only when the state is neither in ``C`` nor on a held plan: at the start of an
+   episode whose start state is not certified, or after a model change (``update_model``)
+   rebuilt ``C`` for a new model. Best effort then: the first action whose predicted box is
+   known-safe, else the proposal; :attr:`CertifiedFilter.n_stuck` counts these steps.
+
+**Invariant** (proved in docs/methods.md §10): after every decision, either the next state
+lies in a box of ``C``'s cells or the held plan is valid from the box that contains it and
+ends in ``C``. Hence, from a certified start, no fatal transition and no ``stuck`` step ever
+happens, for any agent and any proposal format. :meth:`CertifiedFilter.certificate` exports
+``C`` for :func:`~safe_explore.filters.certificate.check_certificate`, which re-verifies it
+with the model and the map alone.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from safe_explore.filters.base import (
+    Decision,
+    SafetyFilter,
+    as_ranking,
+    validate_reading,
+    validate_state,
+)
+from safe_explore.geometry.grid import Grid
+from safe_explore.geometry.tiling import locate, multi_index
+from safe_explore.graphs.cache import graph_cache_key
+from safe_explore.graphs.hypergraph import GraphSettings, generate_hypergraph
+from safe_explore.graphs.kernels import Kernel, TranslatedKernels, TranslationTemplate
+from safe_explore.models.base import BoundingModel
+from safe_explore.perception.knowledge_map import KnowledgeMap
+from safe_explore.perception.sensor import SensorReading
+from safe_explore.spec import SafetySpec, SpecError
+
+#: kernel window radii (cells) tried by default: small kernels certify slow states in
+#: narrow free space, large ones faster states in open space
+DEFAULT_RADII: tuple[int, ...] = (2, 3, 4, 6, 8, 12)
+
+
+@dataclass(frozen=True)
+class CertifiedConfig:
+    """Settings of :class:`CertifiedFilter`.
+
+    ``cell``: grid cell size per state component (state units); None: the map's cell size
+    on the perceived components and ``other_cell`` elsewhere. ``other_cell``: cell size of
+    the non-perceived components when ``cell`` is None. ``other_bounds``: ``(lo, hi)``
+    per non-perceived component, the range the certified grid covers (states outside it
+    are never certified); None: the spec's finite state limits. ``radii``: kernel window
+    radii (cells, >= 1). ``horizon``: longest backup (steps, >= 0; 0 approves only actions
+    whose predicted box lies in ``C``).
+    """
+
+    cell: tuple[float, ...] | None = None
+    other_cell: float = 0.1
+    other_bounds: tuple[tuple[float, float], ...] | None = None
+    radii: tuple[int, ...] = DEFAULT_RADII
+    horizon: int = 5
+
+    def __post_init__(self) -> None:
+        if self.cell is not None:
+            c = tuple(float(x) for x in self.cell)
+            if not all(np.isfinite(x) and x > 0 for x in c):
+                raise ValueError(f"cell sizes must be positive and finite, got {self.cell!r}")
+            object.__setattr__(self, "cell", c)
+        if not (np.isfinite(self.other_cell) and self.other_cell > 0):
+            raise ValueError(f"other_cell must be positive and finite, got {self.other_cell!r}")
+        if self.other_bounds is not None:
+            b = tuple((float(lo), float(hi)) for lo, hi in self.other_bounds)
+            if not all(np.isfinite(lo) and np.isfinite(hi) and lo < hi for lo, hi in b):
+                raise ValueError(f"other_bounds must be finite (lo, hi) pairs with lo < hi, "
+                                 f"got {self.other_bounds!r}")
+            object.__setattr__(self, "other_bounds", b)
+        r = tuple(int(x) for x in self.radii)
+        if not r or min(r) < 1:
+            raise ValueError(f"radii must be a non-empty list of integers >= 1, got "
+                             f"{self.radii!r}")
+        object.__setattr__(self, "radii", r)
+        if isinstance(self.horizon, bool) or int(self.horizon) != self.horizon \
+                or self.horizon < 0:
+            raise ValueError(f"horizon must be an integer >= 0, got {self.horizon!r}")
+        object.__setattr__(self, "horizon", int(self.horizon))
+
+
+def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
+    """The full-state grid of the certified set: the map's extent on the perceived
+    components, ``other_bounds`` elsewhere (state-component order)."""
+    mg = spec.require("map_grid", "certified")
+    n = spec.state_dim
+    pd = spec.perceived_dims
+    others = [k for k in range(n) if k not in pd]
+    if config.other_bounds is not None:
+        if len(config.other_bounds) != len(others):
+            raise ValueError(f"certified: other_bounds has {len(config.other_bounds)} pairs, "
+                             f"the state of {spec.name!r} has {len(others)} non-perceived "
+                             f"components {others}")
+        ob = dict(zip(others, config.other_bounds, strict=True))
+    else:
+        lim = spec.state_limits
+        ob = {}
+        for k in others:
+            if not (np.isfinite(lim.lo[k]) and np.isfinite(lim.hi[k])):
+                raise ValueError(f"certified: state component {k} of {spec.name!r} has no "
+                                 f"finite limits; give CertifiedConfig.other_bounds")
+            ob[k] = (float(lim.lo[k]), float(lim.hi[k]))
+    if config.cell is not None:
+        if len(config.cell) != n:
+            raise ValueError(f"certified: cell has {len(config.cell)} sizes, the state has {n}")
+        cell = np.asarray(config.cell)
+    else:
+        cell = np.full(n, config.other_cell)
+        for j, k in enumerate(pd):
+            cell[k] = mg.cell_size[j]
+    origin = np.empty(n)
+    shape = []
+    mb = mg.bounds
+    for k in range(n):
+        if k in pd:
+            j = pd.index(k)
+            lo, hi = mb.lo[j], mb.hi[j]
+        else:
+            lo, hi = ob[k]
+        origin[k] = lo
+        shape.append(max(1, int(np.floor((hi - lo) / cell[k] + 1e-9))))
+    return Grid(origin, cell, tuple(shape))
+
+
+#: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a process
+_KERNEL_MEMO: dict[tuple, tuple[TranslationTemplate, list[Kernel]]] = {}
+
+
+def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
+                      radii: Sequence[int]) -> TranslatedKernels:
+    """A fresh :class:`TranslatedKernels` (no free space yet) for ``model`` over ``grid``.
+
+    The graph, template and kernels depend on the model and grid only; they are built once
+    per process (seconds for 10^6 cells) and shared."""
+    settings = GraphSettings()
+    key = (graph_cache_key(model, grid, settings), tuple(perceived_dims),
+           tuple(sorted(set(radii))))
+    if key not in _KERNEL_MEMO:
+        graph = generate_hypergraph(model, grid, settings)
+        template = TranslationTemplate.from_graph(graph, perceived_dims)
+        del graph
+        kern = TranslatedKernels(template, radii)
+        _KERNEL_MEMO[key] = (template, kern.kernels)
+    template, kernels = _KERNEL_MEMO[key]
+    return TranslatedKernels(template, radii, kernels)
+
+
+class CertifiedFilter(SafetyFilter):
+    """Certified filter (module docstring) built from a task's spec.
+
+    Args:
+        spec: the task's :class:`SafetySpec` (needs a map grid, perceived dims, a sensor
+            radius; the observation must be the model's state).
+        config: :class:`CertifiedConfig` (default: the spec's ``"certified"`` preset).
+        seed: unused (the filter draws nothing at random); accepted like the other filters.
+
+    Attributes:
+        n_stuck: ``stuck`` decisions so far (0 from a certified start).
+        grow_ms: wall time (ms) of every growth of ``C`` (one per map change).
+        certified_start: whether the episode's first state was in ``C``.
+    """
+
+    name = "certified"
+
+    def __init__(self, spec: SafetySpec, config: CertifiedConfig | None = None,
+                 seed: int | None = None) -> None:
+        if not isinstance(spec, SafetySpec):
+            raise TypeError(f"CertifiedFilter is built from a SafetySpec, got "
+                            f"{type(spec).__name__}")
+        cfg = config if config is not None else CertifiedConfig(**spec.preset(self.name))
+        if not isinstance(cfg, CertifiedConfig):
+            raise TypeError(f"CertifiedFilter needs a CertifiedConfig, got "
+                            f"{type(cfg).__name__}")
+        spec.require_state_observation(self.name)
+        spec.require("map_grid", self.name)
+        super().__init__(spec.n_actions, spec.state_dim)
+        self.spec = spec
+        self.config = cfg
+        self.map = KnowledgeMap(spec.map_grid)
+        self._pd = np.asarray(spec.perceived_dims, dtype=np.int64)
+        self.grid = certified_grid(spec, cfg)
+        self._bind(spec.model)
+        self._reading: SensorReading | None = None
+        self._started = False
+        self._map_version = -1
+        self.plan = np.empty(0, dtype=np.int64)
+        self.n_stuck = 0
+        self.grow_ms: list[float] = []
+        self.certified_start = False
+        self.start_state: np.ndarray | None = None
+        self.last_risk = False
+
+    def _bind(self, model: BoundingModel) -> None:
+        """Build ``C``'s kernels for ``model`` and check the grid against the limits."""
+        spec, grid = self.spec, self.grid
+        lim = spec.state_limits
+        gb = grid.bounds
+        others = [k for k in range(spec.state_dim) if k not in spec.perceived_dims]
+        for k in others:
+            if gb.lo[k] < lim.lo[k] or gb.hi[k] > lim.hi[k]:
+                raise SpecError(f"certified: the grid covers component {k} over "
+                                f"[{gb.lo[k]}, {gb.hi[k]}], outside the state limits "
+                                f"[{lim.lo[k]}, {lim.hi[k]}] of {spec.name!r}")
+        self.model = model
+        self.kernels = certified_kernels(model, grid, spec.perceived_dims, self.config.radii)
+        pshape = self.kernels.template.pshape
+        pidx = np.indices(pshape).reshape(len(pshape), -1).T
+        h = grid.cell_size[self._pd]
+        o = grid.origin[self._pd]
+        self._pos_lo = o + pidx * h
+        self._pos_hi = o + (pidx + 1) * h
+        inside = np.all((self._pos_lo >= lim.lo[self._pd]) & (self._pos_hi <= lim.hi[self._pd]),
+                        axis=1)
+        self._pos_inside = inside
+        self._map_version = -1
+
+    @property
+    def knowledge(self) -> KnowledgeMap:
+        return self.map
+
+    # --- episode and events ---------------------------------------------------------------
+    def reset(self, state: np.ndarray) -> None:
+        """New episode: empty map (hence ``C = ∅`` until the first reading), no plan."""
+        s = validate_state(state, self.state_dim)
+        self.map.reset()
+        self.kernels.set_free_positions(np.zeros_like(self._pos_inside))
+        self._map_version = self.map.version
+        self.plan = np.empty(0, dtype=np.int64)
+        self._reading = None
+        self._started = True
+        self._first = True
+        self.start_state = s.copy()
+        self.certified_start = False
+
+    def observe(self, reading: SensorReading) -> None:
+        """The sensor's reading at the current state (used by the next :meth:`decide`)."""
+        self._reading = validate_reading(reading, self.map.grid.shape)
+
+    def update_model(self, model: BoundingModel) -> None:
+        """Use ``model`` from now on: ``C`` is rebuilt for it (the held plan is dropped; the
+        guarantee restarts from the state, ``stuck`` if it is not in the new ``C``)."""
+        if model is self.model:
+            return
+        self.spec = self.spec.with_model(model)
+        self._bind(model)
+        self.plan = np.empty(0, dtype=np.int64)
+        self._grow()
+
+    def _grow(self) -> None:
+        if self.map.version == self._map_version:
+            return
+        t0 = time.perf_counter()
+        free = self.map.known_safe(self._pos_lo, self._pos_hi) & self._pos_inside
+        self.kernels.set_free_positions(free)
+        self._map_version = self.map.version
+        self.grow_ms.append((time.perf_counter() - t0) * 1e3)
+
+    # --- queries --------------------------------------------------------------------------
+    def box_in_set(self, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """Whether the box ``[lo, hi]`` ``(n,)`` lies inside ``C`` (every grid cell it
+        touches is certified)."""
+        i0, i1 = self.grid.touching(lo, hi)
+        return self.kernels.contains_cells(i0, i1)
+
+    def state_witness(self, state: np.ndarray) -> int:
+        """Continuation action of a certified cell containing ``state``, or -1."""
+        for c in locate(self.grid, state):
+            _, _, a = self.kernels.witness(multi_index(self.grid, np.asarray([c]))[0])
+            if a >= 0:
+                return a
+        return -1
+
+    def _safe(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Known-safe and inside the state limits, for boxes ``(N, n)``."""
+        lim = self.spec.state_limits
+        inside = np.all((lo >= lim.lo) & (hi <= lim.hi), axis=-1)
+        return inside & self.map.known_safe(lo[:, self._pd], hi[:, self._pd])
+
+    def _backup(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:
+        """Shortest valid backup from ``[lo1, hi1]`` (module docstring), or None."""
+        L = self.config.horizon
+        if L == 0:
+            return None
+        na, n = self.n_actions, self.state_dim
+        rows = [np.repeat(np.arange(na, dtype=np.int64)[:, None], L, axis=1)]
+        if self.plan.size >= 2:
+            tail = self.plan[1:]
+            rows.insert(0, np.concatenate([tail, np.full(max(0, L - tail.size), tail[-1])])
+                        [None, :L].astype(np.int64))
+        seqs = np.concatenate(rows)
+        c = seqs.shape[0]
+        lo, hi = self.model.rollout_arrays(np.broadcast_to(lo1, (c, n)).copy(),
+                                           np.broadcast_to(hi1, (c, n)).copy(), seqs)
+        safe = self._safe(lo.reshape(-1, n), hi.reshape(-1, n)).reshape(c, L)
+        for i in range(c):
+            for j in range(L):
+                if not safe[i, j]:
+                    break
+                if self.box_in_set(lo[i, j], hi[i, j]):
+                    return seqs[i, : j + 1].copy()
+        return None
+
+    # --- decision -------------------------------------------------------------------------
+    def decide(self, state, proposal) -> tuple[int, Decision]:
+        t0 = time.perf_counter()
+        s = validate_state(state, self.state_dim)
+        ranking = as_ranking(proposal, self.n_actions)
+        if not self._started:
+            raise RuntimeError("CertifiedFilter.decide() called before reset()")
+        if self._reading is not None:
+            self.map.update(self._reading)
+            self.last_risk = self._reading.risk_perceived
+            self._reading = None
+        elif self._first:
+            raise RuntimeError("CertifiedFilter.decide() needs the sensor reading at the "
+                               "episode's first state: call observe(reading) first (the "
+                               "wrapper does, from info['sensor_reading'])")
+        self._grow()
+        if self._first:
+            self._first = False
+            self.certified_start = self.state_witness(s) >= 0
+        n = self.state_dim
+        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s, (ranking.size, n)),
+                                          np.broadcast_to(s, (ranking.size, n)), ranking)
+        for i, a in enumerate(ranking):
+            if self.box_in_set(lo1[i], hi1[i]):
+                plan = np.empty(0, dtype=np.int64)
+            elif self._safe(lo1[i:i + 1], hi1[i:i + 1])[0]:
+                plan = self._backup(lo1[i], hi1[i])
+                if plan is None:
+                    continue
+            else:
+                continue
+            self.plan = plan
+            mode = "approved" if i == 0 else "reproposed"
+            return self._record(ranking[0], int(a), mode, i + 1, t0)
+        if self.plan.size:
+            a = int(self.plan[0])
+            self.plan = self.plan[1:]
+            return self._record(ranking[0], a, "backup", ranking.size, t0)
+        a = self.state_witness(s)
+        if a >= 0:
+            return self._record(ranking[0], a, "recovery", ranking.size, t0)
+        self.n_stuck += 1
+        return self._record(ranking[0], self._evasive(s, ranking), "stuck", ranking.size, t0)
+
+    def _evasive(self, s: np.ndarray, ranking: np.ndarray) -> int:
+        """Best effort without a guarantee: the first action (ranking order, then index)
+        whose predicted box is known-safe, else the proposal."""
+        order = list(ranking) + [a for a in range(self.n_actions) if a not in set(ranking)]
+        acts = np.asarray(order, dtype=np.int64)
+        n = self.state_dim
+        lo, hi = self.model.step_arrays(np.broadcast_to(s, (acts.size, n)),
+                                        np.broadcast_to(s, (acts.size, n)), acts)
+        ok = np.flatnonzero(self._safe(lo, hi))
+        return int(acts[ok[0]]) if ok.size else int(ranking[0])
+
+    def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
+        ms = (time.perf_counter() - t0) * 1e3
+        return action, Decision(int(proposed), int(action), mode, int(n_props),
+                                int(self.plan.size), ms, bool(self.last_risk))
+
+    # --- certificate ----------------------------------------------------------------------
+    def certificate(self) -> Any:
+        """The current ``C`` as a :class:`~safe_explore.filters.certificate.Certificate`
+        (cells, continuation actions, the map, the limits, the episode's start state)."""
+        from safe_explore.filters.certificate import Certificate
+
+        cells, actions = self.kernels.cells()
+        start = self.start_state if self.start_state is not None else np.full(
+            self.state_dim, np.nan)
+        return Certificate(grid=self.grid, cells=cells, actions=actions,
+                           map_grid=self.map.grid, map_status=self.map.status.copy(),
+                           perceived_dims=tuple(int(k) for k in self._pd),
+                           state_limits_lo=self.spec.state_limits.lo.copy(),
+                           state_limits_hi=self.spec.state_limits.hi.copy(),
+                           start_state=np.asarray(start, dtype=np.float64).copy(),
+                           model_description=dict(self.model.describe()))
