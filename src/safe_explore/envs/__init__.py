@@ -11,6 +11,12 @@ from safe_explore.envs.quadrotor2d import (
     quadrotor_linear_model,
     quadrotor_true_step,
 )
+from safe_explore.envs.scenarios import (
+    F16Scenario,
+    QuadrotorScenario,
+    f16_vertex_scenarios,
+    tight_quadrotor_scenarios,
+)
 
 if "safe_explore/Quadrotor2D-v0" not in registry:
     register(id="safe_explore/Quadrotor2D-v0",
@@ -23,6 +29,7 @@ if "safe_explore/MAVCorridor-v0" not in registry:
     register(id="safe_explore/MAVCorridor-v0",
              entry_point="safe_explore.envs.mav_corridor:MAVCorridorEnv")
 
-__all__ = ["CorridorParams", "F16AltitudeEnv", "MAVCorridorEnv", "Quadrotor2DEnv",
-           "QuadrotorParams", "quadrotor_interval_model", "quadrotor_linear_model",
-           "quadrotor_true_step"]
+__all__ = ["CorridorParams", "F16AltitudeEnv", "F16Scenario", "MAVCorridorEnv",
+           "Quadrotor2DEnv", "QuadrotorParams", "QuadrotorScenario", "f16_vertex_scenarios",
+           "quadrotor_interval_model", "quadrotor_linear_model", "quadrotor_true_step",
+           "tight_quadrotor_scenarios"]

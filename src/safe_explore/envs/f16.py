@@ -29,6 +29,7 @@ envelope ``(-5°, 20°)``. Reward per step ``-dt |e| / 1000 ft``, plus ``crash_r
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
@@ -50,6 +51,7 @@ from safe_explore.envs.f16_model import (
     plant_step,
     trim_point,
 )
+from safe_explore.envs.scenarios import F16Scenario
 from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
@@ -159,6 +161,7 @@ class F16AltitudeEnv(gym.Env):
             self.monitor = ModelViolationMonitor(self.bounding_model, domain=self.state_limits)
         self.theta = np.ones(5)
         self.command_ft = 0.0
+        self.scenario = F16Scenario()
         self.state = np.zeros(7)
         self._t = 0
         self._wind = np.zeros(self.max_steps)
@@ -208,6 +211,25 @@ class F16AltitudeEnv(gym.Env):
         """Whether ``(Δh, Δα)`` lies outside the open interior (band × α envelope)."""
         return self._fatal_reason(float(state[H]), float(state[ALPHA])) is not None
 
+    def nearest_hazard(self, state: np.ndarray) -> np.ndarray:
+        """Nearest bound (1,) of the altitude band to ``Δh = state[0]`` (ft): ``+band`` or
+        ``-band`` (``-band``, the terrain floor, on a tie)."""
+        dh = float(np.asarray(state, dtype=np.float64).reshape(-1)[H])
+        band = self.params.altitude_band_ft
+        return np.array([band if dh > 0.0 else -band])
+
+    def nominal_next_states(self, state: np.ndarray) -> np.ndarray:
+        """Next state per action, ``(n_actions, 7)``, of the linear plant with the nominal
+        multipliers (centre of the declared bounds) and no updraft (servo saturation
+        included)."""
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.shape != (7,) or not np.isfinite(s).all():
+            raise ValueError(f"state must be a finite (7,) array, got {s}")
+        n = self.action_space.n
+        theta = np.broadcast_to(self.params.theta_box.center, (n, 5))
+        return plant_step(self.params, np.broadcast_to(s, (n, 7)), self._rates, theta,
+                          np.zeros(n))
+
     def _fatal_reason(self, dh: float, da: float) -> str | None:
         lo, hi = self.interior.lo, self.interior.hi
         if not lo[0] < dh < hi[0]:
@@ -218,15 +240,16 @@ class F16AltitudeEnv(gym.Env):
 
     # --- episode ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """New episode. ``options``: ``command_ft`` (float) and/or ``theta`` (5 multipliers)."""
+        """New episode. ``options``: ``{"scenario": F16Scenario(...)}`` or its fields
+        ``command_ft`` (float), ``theta`` (5 multipliers), ``start`` (6 deviations from
+        trim, linear plant only), ``wind`` (constant updraft ft/s) directly, checked
+        against the declared bounds. Fields not fixed are drawn as in an unforced episode
+        of the same seed; :attr:`scenario` is what the episode uses."""
+        scn = F16Scenario.from_options(options)
+        scn.validate(self.params, interior=self.interior, travel=self.travel, plant=self.plant)
         super().reset(seed=seed)
         p = self.params
         rng = self.np_random
-        opts = dict(options or {})
-        unknown = set(opts) - {"command_ft", "theta"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; "
-                             "allowed: 'command_ft', 'theta'")
         mag = rng.uniform(*p.command_range_ft)
         if p.command_step_ft > 0:
             mag = float(np.clip(np.round(mag / p.command_step_ft) * p.command_step_ft,
@@ -235,16 +258,12 @@ class F16AltitudeEnv(gym.Env):
         theta = rng.uniform(self._theta_lo, self._theta_hi)
         mean = rng.uniform(-p.gust_mean_max_fps, p.gust_mean_max_fps)
         self._wind = mean + rng.uniform(-p.gust_max_fps, p.gust_max_fps, size=self.max_steps)
-        cmd = float(opts.get("command_ft", sign * mag))
-        if not abs(cmd) < p.altitude_band_ft:
-            raise ValueError(f"command_ft {cmd} must lie strictly inside ±{p.altitude_band_ft}")
+        if scn.wind is not None:
+            self._wind = np.full(self.max_steps, scn.wind)
+        cmd = float(sign * mag) if scn.command_ft is None else scn.command_ft
         self.command_ft = cmd
-        if "theta" in opts:
-            theta = np.asarray(opts["theta"], dtype=np.float64).reshape(-1)
-            if theta.shape != (5,) or not ((self._theta_lo <= theta).all()
-                                           and (theta <= self._theta_hi).all()):
-                raise ValueError(f"theta {theta} must have 5 entries inside the declared "
-                                 f"bounds {p.theta_bounds}")
+        if scn.theta is not None:
+            theta = np.array(scn.theta)
         self.theta = theta
         if self.plant == "linear":
             phi, gr, gw = discrete_matrices(theta, p.dt)
@@ -254,8 +273,9 @@ class F16AltitudeEnv(gym.Env):
             self._g = self._wind[:, None] * g[0][None, :]
         else:
             self._jsb.reset()
-        self.state = np.zeros(7)
-        self.state[ERR] = -cmd
+        self.state = scn.initial_state(cmd)
+        self.scenario = replace(scn, theta=theta, command_ft=cmd,
+                                start=self.state[:ERR].copy())
         self._t = 0
         info = {"cost": 0.0, "fatal": False, "fatal_reason": None, "t": 0,
                 "command_ft": cmd, "theta": theta.copy(),

@@ -10,7 +10,9 @@ parameters ``θ = (k, d)`` (thrust gain, linear drag 1/s) and per-step wind ``w`
     x'  = x + dt vx',    z' = z + dt vz'          (semi-implicit Euler)
 
 ``θ`` is drawn per episode inside the declared bounds; the wind is a per-episode mean
-plus a per-step gust, both inside ``W``. The fatal set is everything outside the open
+plus a per-step gust, both inside ``W``. A :class:`~safe_explore.envs.scenarios.QuadrotorScenario`
+passed to ``reset`` fixes the layout, the start, ``θ`` and/or a constant wind instead
+(checked against the declared bounds). The fatal set is everything outside the open
 room ``(0, width) × (0, height)`` plus the closed obstacle rectangles. Entering it ends the
 episode with ``info["cost"] = 1`` (Safety-Gymnasium convention).
 
@@ -25,7 +27,7 @@ the range sensor's reading at the new state under ``"sensor_reading"``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +35,7 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_explore.boxes import Box
+from safe_explore.envs.scenarios import QuadrotorScenario
 from safe_explore.geometry import Grid
 from safe_explore.interval import widen
 from safe_explore.models import IntervalArithmeticModel, LinearIntervalModel
@@ -52,7 +55,16 @@ PLANT_ROUNDING_MARGIN = 1e-11
 
 @dataclass(frozen=True)
 class QuadrotorParams:
-    """Declared task constants and uncertainty bounds (SI units)."""
+    """Declared task constants and uncertainty bounds (SI units).
+
+    Declared layout bounds (what the sampler draws from, and what a scenario is checked
+    against): ``n_obstacles`` axis-aligned obstacles, each inside the room with sides in
+    ``obstacle_size``, none entering the open square of half-size ``start_clearance``
+    centred on the start position, nor the open square of half-size
+    ``goal_half_size + goal_clearance`` centred on the goal. The start lies in the open
+    room, in no obstacle, at ``|v_i| <= speed_limit``; ``θ`` in ``gain_bounds ×
+    drag_bounds`` and the wind in ``|w_i| <= wind_max`` (closed boxes).
+    """
 
     dt: float = 0.1
     g: float = 9.81
@@ -68,6 +80,10 @@ class QuadrotorParams:
     goal_half_size: float = 0.5
     n_obstacles: tuple[int, int] = (1, 4)
     obstacle_size: tuple[float, float] = (0.4, 1.2)
+    #: half-size (m) of the square around the start that obstacles keep out of
+    start_clearance: float = 0.9
+    #: margin (m) around the goal box that obstacles keep out of
+    goal_clearance: float = 0.4
     sensor_radius: float = 1.5
     map_cell: float = 0.1
     speed_limit: float = 2.0
@@ -77,6 +93,11 @@ class QuadrotorParams:
     progress_weight: float = 1.0
     actions: np.ndarray = field(default_factory=lambda: 2.0 * np.array(
         [(ax, az) for az in (-1.0, 0.0, 1.0) for ax in (-1.0, 0.0, 1.0)]))
+
+    def __post_init__(self) -> None:
+        if not (self.start_clearance >= 0 and self.goal_clearance >= 0):
+            raise ValueError(f"start_clearance {self.start_clearance} and goal_clearance "
+                             f"{self.goal_clearance} must be non-negative")
 
     @property
     def wind_max(self) -> float:
@@ -178,6 +199,8 @@ class Quadrotor2DEnv(gym.Env):
         self.state = np.array([*p.start, 0.0, 0.0])
         self.theta = np.array([1.0, 0.2])
         self.wind_mean = np.zeros(2)
+        self.gusts = True
+        self.scenario = QuadrotorScenario()
         self._t = 0
 
     def safety_spec(self) -> SafetySpec:
@@ -191,12 +214,14 @@ class Quadrotor2DEnv(gym.Env):
                           name="safe_explore/Quadrotor2D-v0")
 
     # --- episode generation -----------------------------------------------------------
-    def _sample_obstacles(self) -> Box:
+    def _sample_obstacles(self, start_xy: np.ndarray | None = None) -> Box:
         p = self.params
         rng = self.np_random
         n = int(rng.integers(p.n_obstacles[0], p.n_obstacles[1] + 1))
-        keep_out = [Box.from_center_radius(np.array(p.start), 0.9),
-                    Box.from_center_radius(np.array(p.goal_center), p.goal_half_size + 0.4)]
+        start = np.array(p.start if start_xy is None else start_xy, dtype=np.float64)
+        keep_out = [Box.from_center_radius(start, p.start_clearance),
+                    Box.from_center_radius(np.array(p.goal_center),
+                                           p.goal_half_size + p.goal_clearance)]
         los, his = [], []
         for _ in range(200):
             if len(los) == n:
@@ -211,16 +236,32 @@ class Quadrotor2DEnv(gym.Env):
         return Box(np.array(los).reshape(-1, 2), np.array(his).reshape(-1, 2))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """New episode. ``options``: ``{"scenario": QuadrotorScenario(...)}`` or its fields
+        ``obstacles``, ``start``, ``theta``, ``wind`` directly (checked against the declared
+        bounds, ValueError otherwise). Fields not fixed are drawn as in an unforced episode
+        of the same seed (the draws of fixed fields are made and discarded); the obstacles
+        are sampled clear of the scenario's start. :attr:`scenario` is what the episode
+        uses (``wind`` None when it is sampled)."""
+        scn = QuadrotorScenario.from_options(options).validate(self.params)
         super().reset(seed=seed)
         p = self.params
         rng = self.np_random
-        self.obstacles = self._sample_obstacles()
+        start = np.array([*p.start, 0.0, 0.0]) if scn.start is None else np.array(scn.start)
+        sampled = self._sample_obstacles(None if scn.start is None else start[:2])
+        self.obstacles = sampled if scn.obstacles is None else scn.obstacles
         self.sensor = RangeSensor(self.map_grid, fatal_cells_of(self.map_grid, self.room,
                                                                 self.obstacles),
                                   p.sensor_radius, dims=self.perceived_dims)
         self.theta = np.array([rng.uniform(*p.gain_bounds), rng.uniform(*p.drag_bounds)])
         self.wind_mean = rng.uniform(-p.wind_mean_max, p.wind_mean_max, size=2)
-        self.state = np.array([*p.start, 0.0, 0.0])
+        if scn.theta is not None:
+            self.theta = np.array(scn.theta)
+        self.gusts = scn.wind is None
+        if not self.gusts:
+            self.wind_mean = np.array(scn.wind)
+        self.state = start
+        self.scenario = replace(scn, obstacles=self.obstacles, start=start, theta=self.theta,
+                                wind=scn.wind)
         self._t = 0
         return self.state.copy(), self._info(fatal=False, goal=False)
 
@@ -238,7 +279,10 @@ class Quadrotor2DEnv(gym.Env):
                 f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
         p = self.params
         a = int(action)
-        w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)
+        if self.gusts:
+            w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)
+        else:
+            w = self.wind_mean
         u = p.actions[a]
         prev = self.state
         self.state = np.array(quadrotor_dynamics(list(prev), list(u), list(self.theta), list(w),
@@ -255,6 +299,35 @@ class Quadrotor2DEnv(gym.Env):
         terminated = fatal or goal
         truncated = (not terminated) and self._t >= self.max_steps
         return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
+
+    def nearest_hazard(self, state: np.ndarray) -> np.ndarray:
+        """Nearest point (2,) of the fatal set to the position ``state[:2]``: on a wall of
+        the room or on an obstacle rectangle (the position itself when it is fatal)."""
+        pos = np.asarray(state, dtype=np.float64).reshape(-1)
+        if pos.shape[0] < 2 or not np.isfinite(pos[:2]).all():
+            raise ValueError(f"state must hold a finite position (x, z) first, got {pos}")
+        pos = pos[:2]
+        if self.is_fatal(pos):
+            return pos.copy()
+        x, z = pos
+        p = self.params
+        cands = [np.array([[0.0, z], [p.width, z], [x, 0.0], [x, p.height]])]
+        if len(self.obstacles):
+            cands.append(np.clip(pos, self.obstacles.lo, self.obstacles.hi))
+        pts = np.concatenate(cands)
+        return pts[int(np.argmin(np.linalg.norm(pts - pos, axis=1)))].copy()
+
+    def nominal_next_positions(self, state: np.ndarray) -> np.ndarray:
+        """Next position ``(x, z)`` per action, shape ``(n_actions, 2)``, under the nominal
+        parameters (θ at the centre of Θ) and zero wind."""
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.shape != (4,) or not np.isfinite(s).all():
+            raise ValueError(f"state must be a finite (4,) array, got {s}")
+        p = self.params
+        u = p.actions
+        k, d = p.theta_box.center
+        nxt = quadrotor_dynamics(list(s), [u[:, 0], u[:, 1]], [k, d], [0.0, 0.0], p.dt, p.g)
+        return np.stack(np.broadcast_arrays(nxt[0], nxt[1]), axis=-1)
 
     def backup_controller(self, state: np.ndarray) -> int:
         """A-priori brake-and-hover law (for the ``fixed-backup`` baseline): full thrust
