@@ -10,17 +10,21 @@ from typing import Any
 from safe_explore.agents.base import Agent
 from safe_explore.agents.discretisation import TileCoder, UniformDiscretiser
 from safe_explore.agents.random_agent import RandomAgent
+from safe_explore.agents.stress import AdversarialAgent, StickyRandomAgent, adversarial_agent_for
 from safe_explore.agents.tabular import QLearningAgent, SarsaAgent, TabularAgent
 
 __all__ = [
     "AGENT_NAMES",
+    "AdversarialAgent",
     "Agent",
     "QLearningAgent",
     "RandomAgent",
     "SarsaAgent",
+    "StickyRandomAgent",
     "TabularAgent",
     "TileCoder",
     "UniformDiscretiser",
+    "adversarial_agent_for",
     "make_agent",
 ]
 
