@@ -36,11 +36,13 @@ with the model and the map alone.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from safe_explore.filters.base import (
@@ -50,11 +52,16 @@ from safe_explore.filters.base import (
     validate_reading,
     validate_state,
 )
-from safe_explore.geometry.grid import Grid
+from safe_explore.geometry.grid import INDEX_TOL, Grid
 from safe_explore.geometry.tiling import locate, multi_index
 from safe_explore.graphs.cache import graph_cache_key
 from safe_explore.graphs.hypergraph import GraphSettings, generate_hypergraph
-from safe_explore.graphs.kernels import Kernel, TranslatedKernels, TranslationTemplate
+from safe_explore.graphs.kernels import (
+    Kernel,
+    TranslatedKernels,
+    TranslationTemplate,
+    cells_certified,
+)
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
@@ -152,6 +159,73 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
     return Grid(origin, cell, tuple(shape))
 
 
+@nb.njit(cache=True)
+def _certified_tubes(lo, hi, lim_lo, lim_hi, pd, morigin, mcell, mshape, sat, sstr, gorigin,
+                     gcell, gshape, pdims, odims, ostr, starts, offs, acts, frees, fshape, fstr,
+                     stop_first, out_len, out_safe):
+    """For tubes ``lo, hi`` ``(C, L, n)``: ``out_len[c]`` = the first step ``j + 1`` whose box
+    lies in the certified set with every earlier box safe (0: none; -1: not scanned after a
+    valid candidate with ``stop_first``); ``out_safe[c]``: box 0 is safe (inside the limits
+    and known-safe in the map). A box in the certified set counts as safe."""
+    n_c, horizon, n = lo.shape
+    d = pd.shape[0]
+    i0 = np.empty(d, np.int64)
+    i1 = np.empty(d, np.int64)
+    g0 = np.empty(n, np.int64)
+    g1 = np.empty(n, np.int64)
+    found = False
+    for c in range(n_c):
+        out_len[c] = -1 if found else 0
+        out_safe[c] = False
+        if found:
+            continue
+        for j in range(horizon):
+            # in the certified set? (implies safe: certified cells are known-free, in limits)
+            for k in range(n):
+                g0[k] = math.ceil((lo[c, j, k] - gorigin[k]) / gcell[k] - 1.0 - INDEX_TOL)
+                g1[k] = math.floor((hi[c, j, k] - gorigin[k]) / gcell[k] + INDEX_TOL)
+            if cells_certified(g0, g1, gshape, pdims, odims, ostr, starts, offs, acts, frees,
+                               fshape, fstr):
+                if j == 0:
+                    out_safe[c] = True
+                out_len[c] = j + 1
+                break
+            ok = True
+            for k in range(n):
+                if lo[c, j, k] < lim_lo[k] or hi[c, j, k] > lim_hi[k]:
+                    ok = False
+            if ok:
+                for k in range(d):
+                    a = math.ceil((lo[c, j, pd[k]] - morigin[k]) / mcell[k] - 1.0 - INDEX_TOL)
+                    b = math.floor((hi[c, j, pd[k]] - morigin[k]) / mcell[k] + INDEX_TOL)
+                    if a < 0 or b >= mshape[k]:
+                        ok = False
+                    i0[k] = a
+                    i1[k] = b
+            if ok:
+                total = 0
+                for corner in range(1 << d):
+                    idx = 0
+                    ones = 0
+                    for k in range(d):
+                        if (corner >> k) & 1:
+                            idx += (i1[k] + 1) * sstr[k]
+                            ones += 1
+                        else:
+                            idx += i0[k] * sstr[k]
+                    if (d - ones) % 2 == 0:
+                        total += sat[idx]
+                    else:
+                        total -= sat[idx]
+                ok = total == 0
+            if not ok:
+                break
+            if j == 0:
+                out_safe[c] = True
+        if stop_first and out_len[c] > 0:
+            found = True
+
+
 #: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a process
 _KERNEL_MEMO: dict[tuple, tuple[TranslationTemplate, list[Kernel]]] = {}
 
@@ -242,6 +316,10 @@ class CertifiedFilter(SafetyFilter):
         inside = np.all((self._pos_lo >= lim.lo[self._pd]) & (self._pos_hi <= lim.hi[self._pd]),
                         axis=1)
         self._pos_inside = inside
+        self._mshape = np.asarray(self.map.grid.shape, dtype=np.int64)
+        L = max(self.config.horizon, 1)
+        self._constant = np.repeat(np.arange(self.n_actions, dtype=np.int64)[:, None], L,
+                                   axis=1)
         self._map_version = -1
 
     @property
@@ -306,29 +384,41 @@ class CertifiedFilter(SafetyFilter):
         inside = np.all((lo >= lim.lo) & (hi <= lim.hi), axis=-1)
         return inside & self.map.known_safe(lo[:, self._pd], hi[:, self._pd])
 
+    def tubes(self, lo: np.ndarray, hi: np.ndarray, stop_first: bool = True
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Fused check of predicted tubes ``lo, hi`` ``(C, L, n)``: ``(length, safe0)``,
+        the first step whose box lies in ``C`` with all earlier boxes safe (0: none; -1:
+        not scanned after the first valid tube with ``stop_first``) and whether box 0 is
+        safe."""
+        c = lo.shape[0]
+        out_len = np.empty(c, dtype=np.int64)
+        out_safe = np.empty(c, dtype=np.bool_)
+        sat, sstr = self.map.flat_summed_area()
+        mg, lim, g = self.map.grid, self.spec.state_limits, self.grid
+        _certified_tubes(lo, hi, lim.lo, lim.hi, self._pd, mg.origin, mg.cell_size,
+                         self._mshape, sat, sstr, g.origin, g.cell_size,
+                         *self.kernels.query_args(), stop_first, out_len, out_safe)
+        return out_len, out_safe
+
     def _backup(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:
-        """Shortest valid backup from ``[lo1, hi1]`` (module docstring), or None."""
+        """Shortest valid backup from ``[lo1, hi1]`` (module docstring), or None: the held
+        plan's tail first, then every constant action."""
         L = self.config.horizon
         if L == 0:
             return None
-        na, n = self.n_actions, self.state_dim
-        rows = [np.repeat(np.arange(na, dtype=np.int64)[:, None], L, axis=1)]
+        seqs = self._constant
         if self.plan.size >= 2:
             tail = self.plan[1:]
-            rows.insert(0, np.concatenate([tail, np.full(max(0, L - tail.size), tail[-1])])
-                        [None, :L].astype(np.int64))
-        seqs = np.concatenate(rows)
-        c = seqs.shape[0]
-        lo, hi = self.model.rollout_arrays(np.broadcast_to(lo1, (c, n)).copy(),
-                                           np.broadcast_to(hi1, (c, n)).copy(), seqs)
-        safe = self._safe(lo.reshape(-1, n), hi.reshape(-1, n)).reshape(c, L)
-        for i in range(c):
-            for j in range(L):
-                if not safe[i, j]:
-                    break
-                if self.box_in_set(lo[i, j], hi[i, j]):
-                    return seqs[i, : j + 1].copy()
-        return None
+            row = np.concatenate([tail, np.full(max(0, L - tail.size), tail[-1])])[:L]
+            seqs = np.concatenate([row[None].astype(np.int64), seqs])
+        c, n = seqs.shape[0], self.state_dim
+        lo, hi = self.model.rollout_arrays(np.broadcast_to(lo1, (c, n)),
+                                           np.broadcast_to(hi1, (c, n)), seqs)
+        length, _ = self.tubes(lo, hi, stop_first=True)
+        hit = np.flatnonzero(length > 0)
+        if hit.size == 0:
+            return None
+        return seqs[hit[0], : length[hit[0]]].copy()
 
     # --- decision -------------------------------------------------------------------------
     def decide(self, state, proposal) -> tuple[int, Decision]:
@@ -352,10 +442,11 @@ class CertifiedFilter(SafetyFilter):
         n = self.state_dim
         lo1, hi1 = self.model.step_arrays(np.broadcast_to(s, (ranking.size, n)),
                                           np.broadcast_to(s, (ranking.size, n)), ranking)
+        in_set, safe = self.tubes(lo1[:, None], hi1[:, None], stop_first=False)
         for i, a in enumerate(ranking):
-            if self.box_in_set(lo1[i], hi1[i]):
+            if in_set[i] > 0:
                 plan = np.empty(0, dtype=np.int64)
-            elif self._safe(lo1[i:i + 1], hi1[i:i + 1])[0]:
+            elif safe[i]:
                 plan = self._backup(lo1[i], hi1[i])
                 if plan is None:
                     continue

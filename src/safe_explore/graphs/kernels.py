@@ -247,11 +247,11 @@ def build_kernel(template: TranslationTemplate, radius: int) -> Kernel:
 
 
 @nb.njit(cache=True)
-def _find(pcell, o, start, offs, acts, free, fshape, fstr):
-    """First ``q`` of the kernel's offsets at ``o`` whose centre ``pcell - q`` is free;
-    returns the flat centre and the action (or -1, -1)."""
+def _find(pcell, o, starts, offs, acts, frees, r, fshape, fstr):
+    """First offset ``q`` of kernel ``r`` at other-cell ``o`` whose centre ``pcell - q`` is
+    a free centre; returns the flat centre and the action (or -1, -1)."""
     npd = pcell.shape[0]
-    for i in range(start[o], start[o + 1]):
+    for i in range(starts[r, o], starts[r, o + 1]):
         c = 0
         ok = True
         for j in range(npd):
@@ -260,22 +260,23 @@ def _find(pcell, o, start, offs, acts, free, fshape, fstr):
                 ok = False
                 break
             c += cj * fstr[j]
-        if ok and free[c]:
+        if ok and frees[r, c]:
             return c, acts[i]
     return -1, -1
 
 
 @nb.njit(cache=True)
-def _box_in_set(i0, i1, gshape, pdims, odims, ostr, starts, offs, acts, frees, fshape, fstr,
-                n_k):
-    """All grid cells of the inclusive index box ``i0..i1`` are certified (in some
-    kernel translate)."""
+def cells_certified(i0, i1, gshape, pdims, odims, ostr, starts, offs, acts, frees, fshape,
+                    fstr):
+    """All grid cells of the inclusive index box ``i0..i1`` ``(d,)`` are certified (lie in
+    some kernel translate at a free centre); False when the box leaves the grid."""
     d = i0.shape[0]
     for k in range(d):
         if i0[k] < 0 or i1[k] >= gshape[k] or i0[k] > i1[k]:
             return False
     idx = i0.copy()
     npd = pdims.shape[0]
+    n_k = starts.shape[0]
     pcell = np.empty(npd, dtype=np.int64)
     while True:
         o = 0
@@ -285,7 +286,7 @@ def _box_in_set(i0, i1, gshape, pdims, odims, ostr, starts, offs, acts, frees, f
             pcell[j] = idx[pdims[j]]
         hit = False
         for r in range(n_k):
-            c, _ = _find(pcell, o, starts[r], offs[r], acts[r], frees[r], fshape, fstr)
+            c, _ = _find(pcell, o, starts, offs, acts, frees, r, fshape, fstr)
             if c >= 0:
                 hit = True
                 break
@@ -326,11 +327,17 @@ class TranslatedKernels:
         self._fstr = _c_strides(template.pshape)
         self._gshape = np.asarray(template.grid.shape, dtype=np.int64)
         self._ostr = _c_strides(template.oshape) if template.oshape else np.zeros(0, np.int64)
-        self._starts = nb.typed.List([k.offsets_start for k in self.kernels])
-        self._offs = nb.typed.List([np.ascontiguousarray(k.offsets) for k in self.kernels])
-        self._acts = nb.typed.List([k.offset_action for k in self.kernels])
+        base = np.cumsum([0] + [k.offsets.shape[0] for k in self.kernels])
+        #: concatenated kernels: CSR starts per kernel ``(n_k, n_o + 1)`` into ``offs``
+        #: ``(total, |P|)`` and ``acts`` ``(total,)``; free centres ``(n_k, n_p)``
+        self.starts = np.stack([k.offsets_start + b for k, b in zip(self.kernels, base,
+                                                                     strict=False)])
+        npd = template.pdims.size
+        self.offs = np.ascontiguousarray(np.concatenate(
+            [k.offsets.reshape(-1, npd) for k in self.kernels]).astype(np.int64))
+        self.acts = np.concatenate([k.offset_action for k in self.kernels]).astype(np.int64)
         self.free_position = np.zeros(int(np.prod(template.pshape)), dtype=bool)
-        self._frees = nb.typed.List([np.zeros_like(self.free_position) for _ in self.kernels])
+        self.frees = np.zeros((len(self.kernels), self.free_position.size), dtype=bool)
 
     @property
     def radii(self) -> tuple[int, ...]:
@@ -350,16 +357,19 @@ class TranslatedKernels:
         sat = np.pad(bad, [(1, 0)] * len(shape))
         for ax in range(len(shape)):
             np.cumsum(sat, axis=ax, out=sat)
-        for kern, out in zip(self.kernels, self._frees, strict=True):
-            out[:] = _window_free(sat, shape, kern.radius).reshape(-1)
+        for i, kern in enumerate(self.kernels):
+            self.frees[i] = _window_free(sat, shape, kern.radius).reshape(-1)
+
+    def query_args(self) -> tuple:
+        """The arrays :func:`cells_certified` takes after ``i0, i1`` (for Numba callers)."""
+        t = self.template
+        return (self._gshape, t.pdims, t.odims, self._ostr, self.starts, self.offs, self.acts,
+                self.frees, self._pshape, self._fstr)
 
     def contains_cells(self, i0: np.ndarray, i1: np.ndarray) -> bool:
         """Whether every grid cell of the inclusive index box ``i0..i1`` is certified."""
-        t = self.template
-        return bool(_box_in_set(np.asarray(i0, dtype=np.int64), np.asarray(i1, dtype=np.int64),
-                                self._gshape, t.pdims, t.odims, self._ostr, self._starts,
-                                self._offs, self._acts, self._frees, self._pshape, self._fstr,
-                                len(self.kernels)))
+        return bool(cells_certified(np.asarray(i0, dtype=np.int64),
+                                    np.asarray(i1, dtype=np.int64), *self.query_args()))
 
     def witness(self, cell: np.ndarray) -> tuple[int, int, int]:
         """``(kernel index, flat centre, action)`` certifying grid cell ``cell`` (multi-index),
@@ -370,9 +380,9 @@ class TranslatedKernels:
             return -1, -1, -1
         o = int(cell[t.odims] @ self._ostr) if t.odims.size else 0
         pcell = cell[t.pdims].copy()
-        for i, kern in enumerate(self.kernels):
-            c, a = _find(pcell, o, kern.offsets_start, self._offs[i], self._acts[i],
-                         self._frees[i], self._pshape, self._fstr)
+        for i in range(len(self.kernels)):
+            c, a = _find(pcell, o, self.starts, self.offs, self.acts, self.frees, i,
+                         self._pshape, self._fstr)
             if c >= 0:
                 return i, int(c), int(a)
         return -1, -1, -1
@@ -383,7 +393,7 @@ class TranslatedKernels:
         t = self.template
         gshape = t.grid.shape
         best = np.full(int(np.prod(gshape)), -1, dtype=np.int16)
-        for kern, free in zip(self.kernels, self._frees, strict=True):
+        for kern, free in zip(self.kernels, self.frees, strict=True):
             centres = np.flatnonzero(free)
             if centres.size == 0 or kern.offsets.shape[0] == 0:
                 continue
@@ -406,7 +416,7 @@ class TranslatedKernels:
         return ids, best[ids].astype(np.int64)
 
     def n_free_centres(self) -> tuple[int, ...]:
-        return tuple(int(f.sum()) for f in self._frees)
+        return tuple(int(f.sum()) for f in self.frees)
 
 
 def _window_free(sat: np.ndarray, shape: tuple[int, ...], r: int) -> np.ndarray:
