@@ -42,10 +42,13 @@ from safe_explore.models import IntervalArithmeticModel, LinearIntervalModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
 from safe_explore.spec import INFO_READING, SafetySpec
 
-#: filter settings known to suit the task: closeness radii 0.3 m and 0.3 m/s
+#: filter settings known to suit the task: closeness radii 0.3 m and 0.3 m/s; the certified
+#: set on 0.1 m × 0.1 m/s cells over |v| <= 1 m/s (coarser velocity cells leave no viable
+#: cell at dt = 0.1 s: one step of full thrust changes v by 0.2 m/s)
 QUADROTOR_FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "sherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
     "optisherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
+    "certified": {"other_cell": 0.1, "other_bounds": ((-1.0, 1.0), (-1.0, 1.0))},
 }
 
 #: margin (m, m/s) added to the model's affine term to cover the plant's own float64

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -95,7 +96,7 @@ class Certificate:
                 state_limits_hi=d["limits_hi"].astype(np.float64),
                 start_state=d["start"].astype(np.float64),
                 model_description=json.loads(bytes(d["model"]).decode()))
-        except (OSError, KeyError, ValueError, EOFError) as exc:
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ValueError(f"{p}: not a readable certificate ({exc})") from exc
 
 
@@ -162,7 +163,7 @@ def check_certificate(cert: Certificate, model: BoundingModel,
     n_v = int(np.prod(shape))
     if cells.min() < 0 or cells.max() >= n_v:
         return CertificateReport(False, (f"cell ids outside the {tuple(shape)} grid",))
-    if np.unique(cells).size != cells.size:
+    if np.bincount(cells, minlength=n_v).max() > 1:
         fail("a cell is listed twice")
     if acts.min() < 0 or acts.max() >= model.n_actions:
         return CertificateReport(False, (f"continuation actions outside 0..{model.n_actions - 1}",))

@@ -20,11 +20,12 @@ from safe_explore.filters.baselines import (
     PenaltyConfig,
     PenaltyFilter,
 )
+from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.spec import SafetySpec
 
-FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa")
+FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified")
 
 #: settings dataclass of each named filter that has settings
 FILTER_CONFIGS: dict[str, type] = {
@@ -32,6 +33,7 @@ FILTER_CONFIGS: dict[str, type] = {
     "fixed-backup": FixedBackupConfig,
     "sherpa": SherpaConfig,
     "optisherpa": OptiSherpaConfig,
+    "certified": CertifiedConfig,
 }
 
 
@@ -72,7 +74,8 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
 
     ``none``: pass-through; ``penalty``: pass-through with ``crash_penalty``;
     ``fixed-backup``: Hans et al. (2008) with the spec's ``backup_controller``;
-    ``sherpa`` / ``optisherpa``: :class:`Sherpa` / :class:`OptiSherpa`.
+    ``sherpa`` / ``optisherpa``: :class:`Sherpa` / :class:`OptiSherpa`; ``certified``:
+    :class:`CertifiedFilter` (its guarantee needs no closeness premise).
     """
     if not isinstance(spec, SafetySpec):
         raise TypeError(f"make_filter needs a SafetySpec (env.unwrapped.safety_spec()), got "
@@ -97,4 +100,6 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
         return FixedBackupFilter(spec, cfg)
     if name == "sherpa":
         return Sherpa(spec, cfg, seed=seed)
+    if name == "certified":
+        return CertifiedFilter(spec, cfg, seed=seed)
     return OptiSherpa(spec, cfg, seed=seed)

@@ -303,6 +303,40 @@ def cells_certified(i0, i1, gshape, pdims, odims, ostr, starts, offs, acts, free
             return True
 
 
+@nb.njit(cache=True)
+def _materialise(gshape, pdims, odims, ostr, starts, offs, acts, frees, fshape, fstr, gstr,
+                 best):
+    """``best[v]`` = a certifying action of every certified cell ``v`` (kernels in order)."""
+    n_k, n_o1 = starts.shape
+    npd = pdims.shape[0]
+    nod = odims.shape[0]
+    n_p = frees.shape[1]
+    ocell = np.empty(nod, dtype=np.int64)
+    centre = np.empty(npd, dtype=np.int64)
+    for r in range(n_k):
+        for o in range(n_o1 - 1):
+            rem = o
+            for j in range(nod):
+                ocell[j] = rem // ostr[j]
+                rem -= ocell[j] * ostr[j]
+            obase = 0
+            for j in range(nod):
+                obase += ocell[j] * gstr[odims[j]]
+            for c in range(n_p):
+                if not frees[r, c]:
+                    continue
+                rem = c
+                for j in range(npd):
+                    centre[j] = rem // fstr[j]
+                    rem -= centre[j] * fstr[j]
+                for i in range(starts[r, o], starts[r, o + 1]):
+                    v = obase
+                    for j in range(npd):
+                        v += (centre[j] + offs[i, j]) * gstr[pdims[j]]
+                    if best[v] < 0:
+                        best[v] = acts[i]
+
+
 class TranslatedKernels:
     """The certified set ``C``: translates of kernels at known-free centres (module doc).
 
@@ -389,29 +423,12 @@ class TranslatedKernels:
 
     def cells(self) -> tuple[np.ndarray, np.ndarray]:
         """Every certified grid cell (flat ids, ascending) and one certifying action each
-        (explicit materialisation, for certificates and plots; O(|C|))."""
+        (explicit materialisation, for certificates and plots: every kernel offset at every
+        free centre)."""
         t = self.template
-        gshape = t.grid.shape
-        best = np.full(int(np.prod(gshape)), -1, dtype=np.int16)
-        for kern, free in zip(self.kernels, self.frees, strict=True):
-            centres = np.flatnonzero(free)
-            if centres.size == 0 or kern.offsets.shape[0] == 0:
-                continue
-            cpos = np.stack(np.unravel_index(centres, t.pshape), axis=-1)  # (m, |P|)
-            n_o = kern.offsets_start.size - 1
-            o_of = np.repeat(np.arange(n_o), np.diff(kern.offsets_start))
-            ocells = np.stack(np.unravel_index(o_of, t.oshape), axis=-1) if t.oshape else \
-                np.zeros((o_of.size, 0), dtype=np.int64)
-            for lo in range(0, centres.size, 64):
-                cp = cpos[lo:lo + 64]
-                pos = cp[:, None, :] + kern.offsets[None, :, :]  # (m, k, |P|)
-                multi = np.empty(pos.shape[:2] + (len(gshape),), dtype=np.int64)
-                multi[..., t.pdims] = pos
-                multi[..., t.odims] = ocells[None]
-                flat = np.ravel_multi_index(tuple(np.moveaxis(multi, -1, 0)), gshape)
-                acts = np.broadcast_to(kern.offset_action[None], flat.shape)
-                sel = best[flat] < 0
-                best[flat[sel]] = acts[sel]
+        best = np.full(t.grid.n_cells, -1, dtype=np.int16)
+        _materialise(self._gshape, t.pdims, t.odims, self._ostr, self.starts, self.offs,
+                     self.acts, self.frees, self._pshape, self._fstr, strides(t.grid), best)
         ids = np.flatnonzero(best >= 0)
         return ids, best[ids].astype(np.int64)
 

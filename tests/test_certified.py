@@ -1,0 +1,306 @@
+"""The certified filter, its kernels and its certificate checker (docs/methods.md §10).
+
+Seeds: the episode tests use reset seeds 1000.. and agent seeds 7..; nothing in the filter
+was tuned on them (its settings are the task preset, chosen on seeds 100..119 with the
+single-action random agent).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from safe_explore.agents.random_agent import RandomAgent
+from safe_explore.agents.stress import StickyRandomAgent, adversarial_agent_for
+from safe_explore.envs.quadrotor2d import Quadrotor2DEnv, quadrotor_linear_model
+from safe_explore.envs.scenarios import tight_quadrotor_scenarios
+from safe_explore.filters import make_filter
+from safe_explore.filters.certificate import Certificate, check_certificate
+from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter, certified_grid
+from safe_explore.filters.wrapper import SafetyFilterWrapper
+from safe_explore.geometry.grid import Grid
+from safe_explore.graphs.hypergraph import generate_hypergraph
+from safe_explore.graphs.kernels import TranslatedKernels, TranslationTemplate, build_kernel
+from safe_explore.perception.knowledge_map import FREE
+from safe_explore.spec import SpecError
+
+
+@pytest.fixture(scope="module")
+def env() -> Quadrotor2DEnv:
+    return Quadrotor2DEnv(max_steps=200)
+
+
+@pytest.fixture(scope="module")
+def filt(env) -> CertifiedFilter:
+    return make_filter("certified", env.safety_spec())
+
+
+def _small_graph():
+    env = Quadrotor2DEnv()
+    grid = Grid(np.array([0.0, 0.0, -0.6, -0.6]), np.full(4, 0.1), (16, 12, 12, 12))
+    return generate_hypergraph(env.bounding_model, grid)
+
+
+# --- template and kernels ------------------------------------------------------------------
+def test_template_covers_every_edge_of_the_graph():
+    g = _small_graph()
+    t = TranslationTemplate.from_graph(g, (0, 1))
+    shape = g.grid.shape
+    idx = np.stack(np.unravel_index(np.arange(g.n_vertices), shape), axis=-1)
+    o = np.ravel_multi_index((idx[:, 2], idx[:, 3]), (shape[2], shape[3]))
+    inside = ~g.out
+    v, a = np.nonzero(inside)
+    rel = g.lo[v, a, :2].astype(np.int64) - idx[v, :2]
+    relh = g.hi[v, a, :2].astype(np.int64) - idx[v, :2]
+    assert t.usable[o[v], a].all()
+    assert (t.lo[o[v], a, :2] <= rel).all() and (t.hi[o[v], a, :2] >= relh).all()
+    assert (t.lo[o[v], a, 2:] <= g.lo[v, a, 2:]).all()
+    assert (t.hi[o[v], a, 2:] >= g.hi[v, a, 2:]).all()
+    # a usable (o, a) that leaves the grid at a position flags that position
+    vo, ao = np.nonzero(g.out)
+    flagged = t.usable[o[vo], ao]
+    pos = np.ravel_multi_index((idx[vo, 0], idx[vo, 1]), shape[:2])
+    assert t.bad_position[pos[flagged]].all()
+
+
+def test_kernels_are_closed_under_the_template():
+    t = TranslationTemplate.from_graph(_small_graph(), (0, 1))
+    for r in (2, 3):
+        k = build_kernel(t, r)
+        assert k.n_alive > 0
+        w = 2 * r + 1
+        qs = np.argwhere(k.alive)  # (m, 4): q0, q1, o0, o1
+        for q0, q1, o0, o1 in qs:
+            o = o0 * t.oshape[1] + o1
+            a = k.action[q0, q1, o0, o1]
+            assert a >= 0 and t.usable[o, a]
+            lo = np.array([q0, q1]) + t.lo[o, a, :2]
+            hi = np.array([q0, q1]) + t.hi[o, a, :2]
+            assert (lo >= 0).all() and (hi <= w - 1).all()
+            img = k.alive[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1,
+                          t.lo[o, a, 2]:t.hi[o, a, 2] + 1, t.lo[o, a, 3]:t.hi[o, a, 3] + 1]
+            assert img.all()
+
+
+def test_membership_matches_the_materialised_set():
+    t = TranslationTemplate.from_graph(_small_graph(), (0, 1))
+    ks = TranslatedKernels(t, (2, 3))
+    rng = np.random.default_rng(3)
+    free = rng.random(t.pshape) < 0.85
+    ks.set_free_positions(free)
+    ids, acts = ks.cells()
+    member = np.zeros(t.grid.n_cells, dtype=bool)
+    member[ids] = True
+    sample = rng.integers(0, t.grid.n_cells, size=3000)
+    multi = np.stack(np.unravel_index(sample, t.grid.shape), axis=-1)
+    got = np.array([ks.contains_cells(m, m) for m in multi])
+    np.testing.assert_array_equal(got, member[sample])
+    # growth only adds cells
+    ks.set_free_positions(free | (rng.random(t.pshape) < 0.1))
+    ids2, _ = ks.cells()
+    assert np.isin(ids, ids2).all() and ids2.size >= ids.size
+
+
+# --- the filter on the quadrotor -------------------------------------------------------------
+def _run(env, filt, agent, episodes, seed0, options=None, single=True, check_every=0):
+    w = SafetyFilterWrapper(env, filt)
+    out = {"fatal": 0, "stuck": 0, "uncertified_start": 0, "goals": 0, "steps": 0,
+           "bad_certificates": 0, "checked": 0}
+    for ep in range(episodes):
+        opts = options[ep % len(options)] if options else None
+        obs, info = w.reset(seed=seed0 + ep, options=opts)
+        filt.n_stuck = 0
+        for _ in range(env.max_steps):
+            ranking = agent.rank_actions(obs)
+            obs, _, term, trunc, info = w.step(ranking[:1] if single else ranking)
+            out["steps"] += 1
+            if term or trunc:
+                break
+        agent.end_episode()
+        out["fatal"] += int(info["fatal"])
+        out["goals"] += int(info["goal_reached"])
+        out["stuck"] += filt.n_stuck
+        out["uncertified_start"] += int(not filt.certified_start)
+        if check_every and ep % check_every == 0:
+            rep = check_certificate(filt.certificate(), env.bounding_model)
+            out["checked"] += 1
+            out["bad_certificates"] += int(not rep.ok)
+    return out
+
+
+@pytest.mark.parametrize("agent_name", ["random", "random-ranking", "sticky", "adversarial"])
+def test_zero_fatal_and_zero_stuck_on_random_layouts(env, filt, agent_name):
+    agent = {"random": lambda: RandomAgent(9, seed=7),
+             "random-ranking": lambda: RandomAgent(9, seed=8),
+             "sticky": lambda: StickyRandomAgent(9, seed=9),
+             "adversarial": lambda: adversarial_agent_for(env, seed=10)}[agent_name]()
+    out = _run(env, filt, agent, 6, 1000, single=agent_name != "random-ranking",
+               check_every=3)
+    assert out["fatal"] == 0, out
+    assert out["stuck"] == 0 and out["uncertified_start"] == 0, out
+    assert out["checked"] == 2 and out["bad_certificates"] == 0, out
+
+
+def test_zero_fatal_and_zero_stuck_at_the_edges_of_the_declared_bounds(env, filt):
+    """Tight layouts, θ at the vertices of Θ and constant winds at the corners of W."""
+    scenarios = tight_quadrotor_scenarios(env.params, seed=11)
+    opts = [{"scenario": s} for s in scenarios]
+    agent = adversarial_agent_for(env, seed=12)
+    out = _run(env, filt, agent, len(opts), 2000, options=opts, check_every=8)
+    assert out["fatal"] == 0, out
+    assert out["stuck"] == 0 and out["uncertified_start"] == 0, out
+    assert out["bad_certificates"] == 0, out
+
+
+def test_decisions_follow_the_invariant(env, filt):
+    """Every approved state box lies in C or the held plan is a valid backup; a plan, when
+    held, is executed to its end unless a proposal is approved."""
+    w = SafetyFilterWrapper(env, filt)
+    agent = StickyRandomAgent(9, seed=13)
+    obs, _ = w.reset(seed=3000)
+    modes = set()
+    for _ in range(150):
+        obs, _, term, trunc, info = w.step(agent.rank_actions(obs)[:1])
+        modes.add(info["safety"]["mode"])
+        if filt.plan.size == 0:
+            assert filt.state_witness(obs) >= 0 or term
+        if term or trunc:
+            break
+    assert "stuck" not in modes
+
+
+# --- the certificate -----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def certificate(env, filt) -> Certificate:
+    _run(env, filt, StickyRandomAgent(9, seed=14), 1, 4000)
+    return filt.certificate()
+
+
+def test_certificate_passes_and_round_trips(env, certificate, tmp_path):
+    rep = check_certificate(certificate, env.bounding_model)
+    assert rep.ok and rep.start_certified, rep.problems
+    path = certificate.save(tmp_path / "cert.npz")
+    back = Certificate.load(path)
+    np.testing.assert_array_equal(back.cells, certificate.cells)
+    assert check_certificate(back, env.bounding_model).ok
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ValueError, match="not a readable certificate"):
+        Certificate.load(path)
+
+
+def _tampered(cert: Certificate, **changes) -> Certificate:
+    return dataclasses.replace(cert, **changes)
+
+
+def test_tampered_certificates_fail(env, certificate):
+    model = env.bounding_model
+    c = certificate
+    grid = c.grid
+    member = np.zeros(grid.n_cells, dtype=bool)
+    member[c.cells] = True
+    # 1. a cell whose position touches a not-free map cell
+    multi = np.stack(np.unravel_index(np.arange(grid.n_cells), grid.shape), axis=-1)
+    lo = grid.origin + multi * grid.cell_size
+    hi = lo + grid.cell_size
+    m = c.map_grid
+    i0 = np.floor((lo[:, :2] - m.origin) / m.cell_size).astype(int)
+    i1 = np.floor((hi[:, :2] - m.origin) / m.cell_size).astype(int)
+    ok_idx = np.all((i0 >= 0) & (i1 < np.asarray(m.shape)), axis=1)
+    st = c.map_status
+    near_bad = np.zeros(grid.n_cells, dtype=bool)
+    near_bad[ok_idx] = (st[i0[ok_idx, 0], i0[ok_idx, 1]] != FREE) | \
+        (st[i1[ok_idx, 0], i1[ok_idx, 1]] != FREE)
+    extra = np.flatnonzero(near_bad & ~member)[0]
+    bad = _tampered(c, cells=np.append(c.cells, extra), actions=np.append(c.actions, 4))
+    rep = check_certificate(bad, model)
+    assert not rep.ok and any("not known free" in p for p in rep.problems)
+    # 2. a continuation changed to one that leaves C
+    acts = c.actions.copy()
+    nlo, nhi = model.step_arrays(lo[c.cells], hi[c.cells], acts)
+    for alt in range(9):
+        a2 = np.full_like(acts, alt)
+        l2, h2 = model.step_arrays(lo[c.cells], hi[c.cells], a2)
+        t0 = np.floor((l2 - grid.origin) / grid.cell_size).astype(int)
+        t1 = np.floor((h2 - grid.origin) / grid.cell_size).astype(int)
+        inside = np.all((t0 >= 0) & (t1 < np.asarray(grid.shape)), axis=1)
+        leaves = ~inside
+        if leaves.any():
+            k = int(np.flatnonzero(leaves)[0])
+            acts[k] = alt
+            break
+    rep = check_certificate(_tampered(c, actions=acts), model)
+    assert not rep.ok and any("leave the certified set" in p for p in rep.problems)
+    # 3. a cell removed that others rely on
+    rep = check_certificate(_tampered(c, cells=c.cells[1:], actions=c.actions[1:]), model)
+    assert not rep.ok
+    # 4. the start moved out of C
+    rep = check_certificate(_tampered(c, start_state=np.array([5.5, 3.5, 0.9, 0.9])), model)
+    assert not rep.ok and not rep.start_certified
+    # 5. a map cell flipped from fatal to free does not make a tampered map pass 1. when
+    #    the cell is outside the room: the checker trusts the map it is given (documented)
+    del nlo, nhi
+
+
+def test_removing_the_model_margin_breaks_the_certificate(env):
+    """Built on an optimistic model (no wind, nominal gain and drag), the certified set
+    fails the checker run with the declared (sound) model."""
+    p = env.params
+    opt = dataclasses.replace(p, gain_bounds=(1.0, 1.0), drag_bounds=(0.2, 0.2),
+                              wind_mean_max=0.0, gust_max=0.0)
+    spec = env.safety_spec().with_model(quadrotor_linear_model(opt))
+    f = CertifiedFilter(spec, CertifiedConfig(**env.safety_spec().preset("certified")))
+    _run(env, f, StickyRandomAgent(9, seed=15), 1, 5000)
+    cert = f.certificate()
+    assert check_certificate(cert, quadrotor_linear_model(opt)).ok
+    rep = check_certificate(cert, env.bounding_model)
+    assert not rep.ok and any("leave the certified set" in p for p in rep.problems)
+
+
+@pytest.mark.slow
+def test_removing_the_model_margin_crashes_under_worst_case_wind(env):
+    p = env.params
+    opt = dataclasses.replace(p, gain_bounds=(1.0, 1.0), drag_bounds=(0.2, 0.2),
+                              wind_mean_max=0.0, gust_max=0.0)
+    spec = env.safety_spec().with_model(quadrotor_linear_model(opt))
+    f = CertifiedFilter(spec, CertifiedConfig(**env.safety_spec().preset("certified")))
+    opts = [{"theta": (p.gain_bounds[1], p.drag_bounds[0]), "wind": (p.wind_max, p.wind_max)}]
+    out = _run(Quadrotor2DEnv(max_steps=300), f, adversarial_agent_for(env, seed=0), 40, 0,
+               options=opts)
+    assert out["fatal"] > 0, out
+
+
+# --- bad input -------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs, match", [
+    ({"radii": ()}, "radii"), ({"radii": (0,)}, "radii"), ({"horizon": -1}, "horizon"),
+    ({"horizon": 1.5}, "horizon"), ({"other_cell": 0.0}, "other_cell"),
+    ({"other_bounds": ((1.0, -1.0), (0.0, 1.0))}, "other_bounds"),
+    ({"cell": (0.1, float("nan"), 0.1, 0.1)}, "cell"),
+])
+def test_bad_settings_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CertifiedConfig(**kwargs)
+
+
+def test_bad_specs_and_calls_are_named(env, filt):
+    spec = env.safety_spec()
+    with pytest.raises(ValueError, match="other_bounds has 1 pairs"):
+        certified_grid(spec, CertifiedConfig(other_bounds=((-1.0, 1.0),)))
+    with pytest.raises(SpecError, match="outside the state limits"):
+        CertifiedFilter(spec, CertifiedConfig(other_bounds=((-3.0, 3.0), (-1.0, 1.0)),
+                                              other_cell=0.5))
+    with pytest.raises(ValueError, match="settings of filter 'certified'|unknown setting"):
+        make_filter("certified", spec, {"epsilon": 1})
+    f = make_filter("certified", spec)
+    with pytest.raises(RuntimeError, match="before reset"):
+        f.decide(np.array([1.0, 1.0, 0.0, 0.0]), 0)
+    f.reset(np.array([1.0, 1.0, 0.0, 0.0]))
+    with pytest.raises(RuntimeError, match="sensor reading"):
+        f.decide(np.array([1.0, 1.0, 0.0, 0.0]), 0)
+    with pytest.raises(ValueError, match="NaN"):
+        f.decide(np.array([1.0, np.nan, 0.0, 0.0]), 0)
+    with pytest.raises(TypeError, match="SensorReading"):
+        f.observe("reading")
+    with pytest.raises(ValueError, match="outside the action set"):
+        f.decide(np.array([1.0, 1.0, 0.0, 0.0]), 9)
