@@ -76,6 +76,8 @@ class ExperimentConfig:
     #: over several tasks, whose presets differ)
     TASK_PRESET_FILTERS: ClassVar[tuple[str, ...]] = ()
     JOB_AXES: ClassVar[tuple[str, ...]] = ("filters", "agents", "seeds")
+    #: agent names this experiment accepts (None: :data:`safe_explore.agents.AGENT_NAMES`)
+    AGENT_CHOICES: ClassVar[tuple[str, ...] | None] = None
 
     agents: tuple[str, ...] = ("qlearning",)
     filters: tuple[str, ...] = ("none",)
@@ -93,7 +95,7 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         from safe_explore.agents import AGENT_NAMES
 
-        check_choices("agent", self.agents, AGENT_NAMES)
+        check_choices("agent", self.agents, self.AGENT_CHOICES or AGENT_NAMES)
         check_choices("filter", self.filters, self.FILTER_NAMES)
         check_run_size(self.episodes, self.max_steps, self.seeds)
         check_choices("on_mismatch value", (self.on_mismatch,), ON_MISMATCH_CHOICES)

@@ -38,23 +38,27 @@ class EpisodeLog:
 
 def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
                 record_trajectory: bool = False, learn: bool = True,
-                on_step: Callable[[np.ndarray, dict[str, Any], dict], None] | None = None
+                on_step: Callable[[np.ndarray, dict[str, Any], dict], None] | None = None,
+                options: dict[str, Any] | None = None, single_action: bool = False
                 ) -> EpisodeLog:
     """Run one episode of ``agent`` on the filtered ``env``; returns its :class:`EpisodeLog`.
 
     ``on_step(next_obs, decision, info)`` (optional) sees every transition, for
     experiment-specific figures (tracking error, model violations); ``decision`` is
-    ``info["safety"]``.
+    ``info["safety"]``. ``options`` go to ``env.reset`` (e.g. a scenario);
+    ``single_action``: the agent proposes only its first choice instead of its ranking.
     """
     if not isinstance(env, SafetyFilterWrapper):
         raise TypeError("run_episode needs a SafetyFilterWrapper (wrap the env with its filter)")
-    obs, _ = env.reset(seed=seed)
+    obs, _ = env.reset(seed=seed, options=options)
     modes = dict.fromkeys(MODES, 0)
     log = EpisodeLog(0, 0, 0.0, 0, 0, modes, [], [] if record_trajectory else None)
     pending = None  # (obs, executed action, shaped reward, next_obs)
     done = False
     while not done:
-        nxt, shaped, terminated, truncated, info = env.step(agent.rank_actions(obs))
+        ranking = agent.rank_actions(obs)
+        nxt, shaped, terminated, truncated, info = env.step(
+            ranking[:1] if single_action else ranking)
         dec = info["safety"]
         action = int(dec["executed"])
         if pending is not None and learn:

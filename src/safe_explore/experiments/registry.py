@@ -55,6 +55,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                    "GraphMetricsConfig", "run_graph_metrics",
                    "operative / proximity graph-metric filters vs SHERPA, OptiSHERPA on the "
                    "quadrotor and F-16 tasks"),
+        Experiment("certified-compare", "safe_explore.experiments.certified_compare",
+                   "CertifiedCompareConfig", "run_certified_compare",
+                   "the certified filter vs SHERPA, OptiSHERPA on random and edge-of-bounds "
+                   "Quadrotor2D-v0 scenarios with random, sticky and adversarial agents"),
     ]
 }
 

@@ -1,0 +1,86 @@
+"""Experiment ``certified-compare`` (small versions; the full counts are slow tests)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from safe_explore.experiments.certified_compare import (
+    CertifiedCompareConfig,
+    run_certified_compare,
+)
+from safe_explore.experiments.registry import get_experiment, make_config
+
+
+def _small(**kw) -> CertifiedCompareConfig:
+    base = dict(filters=("sherpa", "certified"), agents=("random", "adversarial"),
+                episodes=2, seeds=(3,), max_steps=80, check_every=1, executor="serial")
+    base.update(kw)
+    return CertifiedCompareConfig(**base)
+
+
+def test_short_run_certified_has_no_crash_and_no_stuck(tmp_path):
+    cfg = _small()
+    rows = run_certified_compare(cfg, tmp_path / "cc", progress=False)
+    assert len(rows) == 2 * 2 * 2  # layouts × filters × agents
+    for name in ("summary.json", "summary.csv", "report.md", "outcomes.png",
+                 "certified_set.png", "config.json"):
+        assert (tmp_path / "cc" / name).exists(), name
+    cert = [r for r in rows if r["filter"] == "certified"]
+    assert all(r["fatal_transitions"] == 0 and r["stuck"] == 0 for r in cert), cert
+    assert all(r["uncertified_starts"] == 0 for r in cert)
+    assert sum(r["certificates_checked"] for r in cert) == 8
+    assert all(r["certificates_failed"] == 0 for r in cert)
+    # SHERPA's stuck steps are counted and reported, not hidden
+    sherpa = [r for r in rows if r["filter"] == "sherpa"]
+    assert all(isinstance(r["stuck"], int) and r["fatal_after_stuck"] <= r["fatal_transitions"]
+               for r in sherpa)
+    text = (tmp_path / "cc" / "report.md").read_text()
+    assert "claim holds" in text and "The price of certainty" in text
+    # resume: the same folder gives the same rows without rerunning
+    again = run_certified_compare(cfg, tmp_path / "cc", progress=False)
+    assert json.dumps(again, sort_keys=True) == json.dumps(rows, sort_keys=True)
+
+
+def test_single_action_proposals_and_a_learning_agent(tmp_path):
+    cfg = _small(layouts=("tight",), filters=("certified",), agents=("sticky", "qlearning"),
+                 proposal="single", check_every=0)
+    rows = run_certified_compare(cfg, tmp_path / "cc", progress=False)
+    assert all(r["fatal_transitions"] == 0 and r["stuck"] == 0 for r in rows), rows
+    assert all(r["certificates_checked"] == 0 for r in rows)
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"layouts": "maze"}, "unknown layouts 'maze'"),
+    ({"proposal": "all"}, "unknown proposal 'all'"),
+    ({"check_every": -1}, "check_every"),
+    ({"agents": "sarsa"}, "unknown agent 'sarsa'"),
+    ({"filters": "graph-shield"}, "unknown filter 'graph-shield'"),
+    ({"certified.horizon": -2}, "horizon"),
+])
+def test_bad_settings_are_named(options, match):
+    exp = get_experiment("certified-compare")
+    with pytest.raises(ValueError, match=match):
+        make_config(exp.config_cls(), options)
+
+
+@pytest.mark.slow
+def test_certified_zero_fatal_zero_stuck_over_1200_episodes(tmp_path):
+    """Must-show: ≥ 1,000 certified episodes across random, sticky and adversarial agents,
+    random and edge-of-bounds layouts (θ at Θ's vertices, worst-case constant winds); the
+    checker passes on every tenth episode's certificate. SHERPA and OptiSHERPA run the same
+    episodes; their crashes and stuck steps are reported (no claim)."""
+    cfg = CertifiedCompareConfig(episodes=100, seeds=(0, 1), max_steps=300,
+                                 filters=("sherpa", "optisherpa", "certified"), workers=2)
+    rows = run_certified_compare(cfg, tmp_path / "cc", progress=False)
+    cert = [r for r in rows if r["filter"] == "certified"]
+    assert sum(r["episodes"] for r in cert) == 1200
+    assert sum(r["fatal_transitions"] for r in cert) == 0
+    assert sum(r["stuck"] for r in cert) == 0
+    assert sum(r["uncertified_starts"] for r in cert) == 0
+    assert sum(r["certificates_checked"] for r in cert) == 120
+    assert sum(r["certificates_failed"] for r in cert) == 0
+    for name in ("sherpa", "optisherpa"):
+        sel = [r for r in rows if r["filter"] == name]
+        assert all(r["fatal_after_stuck"] <= r["fatal_transitions"] for r in sel)
