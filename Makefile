@@ -32,6 +32,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_f16.py --json results/bench_f16.json
 	$(BIN)/python benchmarks/bench_graphs.py --json results/bench_graphs.json
 	$(BIN)/python benchmarks/bench_metrics.py --json results/bench_metrics.json
+	$(BIN)/python benchmarks/bench_certified.py --json results/bench_certified.json
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check src tests benchmarks
