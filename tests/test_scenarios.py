@@ -395,3 +395,14 @@ def test_f16_out_of_bounds():
     with pytest.raises(ValueError, match=r"unknown reset options \['cmd'\]"):
         env.reset(options={"cmd": 1})
     env.reset(options={"theta": FP.theta_box.lo, "wind": -FP.wind_max})  # closed bounds
+
+
+@pytest.mark.parametrize("doc", ["quadrotor.md", "f16.md"])
+def test_doc_examples_run(doc):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / doc).read_text()
+    section = text.split("## Scenarios: fixing the layout, parameters and wind")[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    exec(compile(code, doc, "exec"), {})
