@@ -304,3 +304,12 @@ def test_bad_specs_and_calls_are_named(env, filt):
         f.observe("reading")
     with pytest.raises(ValueError, match="outside the action set"):
         f.decide(np.array([1.0, 1.0, 0.0, 0.0]), 9)
+
+
+def test_the_docs_example_runs():
+    """The code block of docs/certified.md, as a user would paste it."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "certified.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    exec(compile(code, "docs/certified.md", "exec"), {})
