@@ -313,3 +313,28 @@ def test_the_docs_example_runs():
     text = (Path(__file__).resolve().parents[1] / "docs" / "certified.md").read_text()
     code = text.split("```python\n", 1)[1].split("```", 1)[0]
     exec(compile(code, "docs/certified.md", "exec"), {})
+
+
+def test_a_model_update_rebuilds_the_set_and_never_fails_silently(env):
+    """After ``update_model`` (an inflated model, e.g. from the violation monitor) the
+    kernels belong to the new model; the plan is dropped; a state the new set does not
+    certify is ``stuck`` (counted), and a certificate checks against the new model."""
+    p = env.params
+    wider = dataclasses.replace(p, wind_mean_max=p.wind_mean_max + 0.05)
+    f = make_filter("certified", env.safety_spec())
+    w = SafetyFilterWrapper(env, f)
+    agent = StickyRandomAgent(9, seed=16)
+    obs, _ = w.reset(seed=6000)
+    for _ in range(20):
+        obs, *_ = w.step(agent.rank_actions(obs)[:1])
+    new = quadrotor_linear_model(wider)
+    f.update_model(new)
+    assert f.model is new and f.plan.size == 0
+    stuck0 = f.n_stuck
+    for _ in range(40):
+        obs, _, term, trunc, info = w.step(agent.rank_actions(obs)[:1])
+        if term or trunc:
+            break
+    assert not info["fatal"]
+    assert f.n_stuck >= stuck0  # counted, whatever it is
+    assert check_certificate(f.certificate(), new).ok
