@@ -67,6 +67,9 @@ from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
 from safe_explore.spec import SafetySpec, SpecError
 
+#: largest certified grid (cells × actions) built without complaint (~10^8 bytes of look-up
+#: matrices per 10^7 hyperedges)
+MAX_EDGES = 5e7
 #: kernel window radii (cells) tried by default: small kernels certify slow states in
 #: narrow free space, large ones faster states in open space
 DEFAULT_RADII: tuple[int, ...] = (2, 3, 4, 6, 8, 12)
@@ -78,7 +81,10 @@ class CertifiedConfig:
 
     ``cell``: grid cell size per state component (state units); None: the map's cell size
     on the perceived components and ``other_cell`` elsewhere. ``other_cell``: cell size of
-    the non-perceived components when ``cell`` is None. ``other_bounds``: ``(lo, hi)``
+    the non-perceived components when ``cell`` is None; None: per component, half the
+    least change one step of a different action makes to it (from the model at the grid's
+    centre; a coarser cell leaves no viable cell when the dynamics do not contract).
+    ``other_bounds``: ``(lo, hi)``
     per non-perceived component, the range the certified grid covers (states outside it
     are never certified); None: the spec's finite state limits. ``radii``: kernel window
     radii (cells, >= 1). ``horizon``: longest backup (steps, >= 0; 0 approves only actions
@@ -86,7 +92,7 @@ class CertifiedConfig:
     """
 
     cell: tuple[float, ...] | None = None
-    other_cell: float = 0.1
+    other_cell: float | None = None
     other_bounds: tuple[tuple[float, float], ...] | None = None
     radii: tuple[int, ...] = DEFAULT_RADII
     horizon: int = 5
@@ -97,8 +103,16 @@ class CertifiedConfig:
             if not all(np.isfinite(x) and x > 0 for x in c):
                 raise ValueError(f"cell sizes must be positive and finite, got {self.cell!r}")
             object.__setattr__(self, "cell", c)
-        if not (np.isfinite(self.other_cell) and self.other_cell > 0):
-            raise ValueError(f"other_cell must be positive and finite, got {self.other_cell!r}")
+        if self.other_cell is not None:
+            try:
+                oc = float(self.other_cell)
+            except (TypeError, ValueError):
+                raise ValueError(f"other_cell must be a positive number or None, got "
+                                 f"{self.other_cell!r}") from None
+            if not (np.isfinite(oc) and oc > 0):
+                raise ValueError(f"other_cell must be positive and finite, got "
+                                 f"{self.other_cell!r}")
+            object.__setattr__(self, "other_cell", oc)
         if self.other_bounds is not None:
             b = tuple((float(lo), float(hi)) for lo, hi in self.other_bounds)
             if not all(np.isfinite(lo) and np.isfinite(hi) and lo < hi for lo, hi in b):
@@ -142,12 +156,16 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
             raise ValueError(f"certified: cell has {len(config.cell)} sizes, the state has {n}")
         cell = np.asarray(config.cell)
     else:
-        cell = np.full(n, config.other_cell)
+        if config.other_cell is not None:
+            cell = np.full(n, config.other_cell)
+        else:
+            cell = _derived_cells(spec.model, mg, pd, ob)
         for j, k in enumerate(pd):
             cell[k] = mg.cell_size[j]
     origin = np.empty(n)
     shape = []
     mb = mg.bounds
+    n_cells = 1.0
     for k in range(n):
         if k in pd:
             j = pd.index(k)
@@ -156,7 +174,42 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
             lo, hi = ob[k]
         origin[k] = lo
         shape.append(max(1, int(np.floor((hi - lo) / cell[k] + 1e-9))))
+        if k not in pd:  # fit the cells into [lo, hi] exactly (never past the limits)
+            c = (hi - lo) / shape[-1]
+            while lo + shape[-1] * c > hi:
+                c = np.nextafter(c, 0.0)
+            cell[k] = c
+        n_cells *= shape[-1]
+    if n_cells * spec.n_actions > MAX_EDGES:
+        raise ValueError(f"certified: the grid {tuple(shape)} has {n_cells:.3g} cells × "
+                         f"{spec.n_actions} actions, more than {MAX_EDGES:.0e} hyperedges; "
+                         f"give coarser cells or narrower other_bounds")
     return Grid(origin, cell, tuple(shape))
+
+
+def _derived_cells(model: BoundingModel, mg: Grid, pd: tuple[int, ...],
+                   ob: dict[int, tuple[float, float]]) -> np.ndarray:
+    """Default cell sizes of the non-perceived components (see :class:`CertifiedConfig`)."""
+    n = model.state_dim
+    s0 = np.empty(n)
+    mb = mg.bounds
+    for k in range(n):
+        s0[k] = 0.5 * (mb.lo[pd.index(k)] + mb.hi[pd.index(k)]) if k in pd else \
+            0.5 * (ob[k][0] + ob[k][1])
+    na = model.n_actions
+    lo, hi = model.step_arrays(np.tile(s0, (na, 1)), np.tile(s0, (na, 1)),
+                               np.arange(na, dtype=np.int64))
+    mid = 0.5 * (lo + hi)
+    cell = np.empty(n)
+    for k in range(n):
+        if k in pd:
+            cell[k] = np.nan
+            continue
+        diffs = np.abs(mid[:, None, k] - mid[None, :, k])
+        nz = diffs[diffs > 1e-12 * max(1.0, float(np.abs(mid[:, k]).max()))]
+        span = ob[k][1] - ob[k][0]
+        cell[k] = 0.5 * float(nz.min()) if nz.size else span / 20.0
+    return cell
 
 
 @nb.njit(cache=True)
