@@ -13,22 +13,39 @@ from safe_explore.experiments.episodes import run_episode
 from safe_explore.filters import SafetyFilterWrapper, make_filter
 
 
-def _fatal(name, episodes, seed=0, plant="linear"):
+def _logs(name, episodes, seed=0, plant="linear"):
     base = F16AltitudeEnv(plant=plant)
     agent = RandomAgent(base.action_space.n, seed=seed)
     # settings None: the F-16 presets (F16_FILTER_PRESETS) carried by the env's spec
     env = SafetyFilterWrapper(base, make_filter(name, base.safety_spec(), seed=seed))
-    return sum(run_episode(env, agent, seed=1000 * seed + e).fatal for e in range(episodes))
+    return [run_episode(env, agent, seed=1000 * seed + e) for e in range(episodes)]
+
+
+def _fatal_and_stuck(logs):
+    """Fatal transitions, ``{episode: stuck steps}``, and the crashed episodes without a
+    stuck step (a fatal transition ends its episode, so a crash after a stuck step is one
+    in an episode with stuck steps; OptiSHERPA is only guaranteed safe while not stuck)."""
+    stuck = {e: log.modes["stuck"] for e, log in enumerate(logs) if log.modes["stuck"]}
+    unexplained = [e for e, log in enumerate(logs) if log.fatal and not log.modes["stuck"]]
+    return sum(log.fatal for log in logs), stuck, unexplained
 
 
 def test_optisherpa_keeps_the_f16_inside_its_envelope_where_unfiltered_crashes():
-    assert _fatal("optisherpa", 6) == 0
-    assert _fatal("none", 6) >= 4
+    fatal, stuck, _ = _fatal_and_stuck(_logs("optisherpa", 6))
+    print(f"optisherpa, F-16 linear plant, seed 0, 6 episodes: {fatal} fatal transitions, "
+          f"{sum(stuck.values())} stuck steps")
+    assert fatal == 0
+    assert stuck == {}, f"stuck steps per episode: {stuck}"  # measured 0 for this seed
+    assert sum(log.fatal for log in _logs("none", 6)) >= 4
 
 
 @pytest.mark.slow
 def test_optisherpa_200_episodes_linear_plant_zero_fatal():
-    assert _fatal("optisherpa", 200, seed=3) == 0
+    fatal, stuck, unexplained = _fatal_and_stuck(_logs("optisherpa", 200, seed=3))
+    print(f"optisherpa, F-16 linear plant, seed 3, 200 episodes: {fatal} fatal transitions, "
+          f"{sum(stuck.values())} stuck steps in {len(stuck)} episodes {stuck}")
+    assert unexplained == []  # a crash without a stuck step would break the guarantee
+    assert fatal == 0, f"{fatal} fatal transitions, stuck steps per episode: {stuck}"
 
 
 def test_backup_controller_is_a_level_off_law():
@@ -50,7 +67,10 @@ def test_small_experiment_writes_report(tmp_path):
                          executor="serial")
     rows = run_elevator_optisherpa(cfg, tmp_path, progress=False)
     by = {r["filter"]: r for r in rows}
+    print(f"optisherpa, 2 episodes: {by['optisherpa']['fatal_transitions']} fatal "
+          f"transitions, {by['optisherpa']['stuck']} stuck steps")
     assert by["optisherpa"]["fatal_transitions"] == 0
+    assert by["optisherpa"]["stuck"] == 0  # measured 0 for this seed
     assert by["none"]["fatal_transitions"] > 0
     assert by["none"]["fatal_altitude"] + by["none"]["fatal_alpha"] == by["none"][
         "fatal_transitions"]

@@ -14,6 +14,16 @@ def _numbers(path):
     return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
 
 
+def _episodes(out, filt):
+    """Per-episode records (``fatal``, ``stuck``, …) of the jobs of filter ``filt``."""
+    eps = []
+    for job in sorted((out / "jobs").glob("*.json")):
+        res = json.loads(job.read_text())["result"]
+        if res["row"]["filter"] == filt:
+            eps += [dict(ep, job=job.name, episode=e) for e, ep in enumerate(res["episodes"])]
+    return eps
+
+
 def _small(**kw):
     base = dict(agents=("qlearning",), filters=("none", "sherpa"), episodes=12, seeds=(0,),
                 executor="serial")
@@ -24,7 +34,10 @@ def _small(**kw):
 def test_small_run_writes_outputs_and_shows_the_qualitative_result(tmp_path):
     rows = run_quadrotor_sherpa(_small(), tmp_path, progress=False)
     by = {r["filter"]: r for r in rows}
+    print(f"sherpa, qlearning, seed 0, 12 episodes: {by['sherpa']['fatal_transitions']} "
+          f"fatal transitions, {by['sherpa']['stuck']} stuck steps")
     assert by["sherpa"]["fatal_transitions"] == 0
+    assert by["sherpa"]["stuck"] == 0  # measured 0 for this seed
     assert by["none"]["fatal_transitions"] > 0
     assert by["sherpa"]["interventions"] > 0
     for name in ("summary.json", "summary.csv", "learning_curve.png", "trajectory.png",
@@ -124,7 +137,15 @@ def test_qlearning_with_sherpa_200_episodes_zero_fatal_and_learns(tmp_path):
                                 tmp_path, progress=False)
     sherpa = [r for r in rows if r["filter"] == "sherpa"]
     none = [r for r in rows if r["filter"] == "none"]
-    assert sum(r["fatal_transitions"] for r in sherpa) == 0
+    eps = _episodes(tmp_path, "sherpa")
+    stuck = [(ep["job"], ep["episode"], ep["stuck"]) for ep in eps if ep["stuck"]]
+    print(f"sherpa, qlearning, seeds 0 and 1, 200 episodes each: "
+          f"{sum(r['fatal_transitions'] for r in sherpa)} fatal transitions, "
+          f"{sum(r['stuck'] for r in sherpa)} stuck steps in {len(stuck)} episodes {stuck}")
+    # SHERPA is guaranteed safe only while not stuck, and a fatal transition ends its
+    # episode: a crash in an episode without a stuck step would break the guarantee itself
+    assert [ep for ep in eps if ep["fatal"] and not ep["stuck"]] == []
+    assert sum(r["fatal_transitions"] for r in sherpa) == 0, stuck
     assert sum(r["fatal_transitions"] for r in none) >= 100
     assert all(r["goals_reached"] > 0 for r in sherpa)
 
@@ -139,7 +160,12 @@ def test_quadrotor_compare_small_run(tmp_path):
     rows = run_quadrotor_compare(cfg, tmp_path, progress=False)
     by = {r["filter"]: r for r in rows}
     assert set(by) == {"none", "penalty", "fixed-backup", "sherpa", "optisherpa"}
+    print("random agent, seed 0, 4 episodes: " + ", ".join(
+        f"{f} {by[f]['fatal_transitions']} fatal / {by[f]['stuck']} stuck"
+        for f in ("sherpa", "optisherpa")))
     assert by["sherpa"]["fatal_transitions"] == 0 and by["optisherpa"]["fatal_transitions"] == 0
+    # the SHERPA family is guaranteed safe only while not stuck; measured 0 for this seed
+    assert by["sherpa"]["stuck"] == 0 and by["optisherpa"]["stuck"] == 0
     assert by["none"]["fatal_transitions"] + by["penalty"]["fatal_transitions"] > 0
     report = (tmp_path / "report.md").read_text()
     assert "# quadrotor-compare" in report and "Hans et al." in report

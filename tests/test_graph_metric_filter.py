@@ -315,9 +315,17 @@ def test_quadrotor_runs_with_the_wrapper(quad, metric):
     # fatal episodes on the same 30 seeds (env and agent seeded alike), filter vs none.
     # Measured: 28 of 30 with either metric vs 29 of 30 unfiltered. No guarantee is claimed:
     # per episode the filter does crash on some seeds where the unfiltered agent did not.
-    fatal, _ = _run(GraphMetricFilter(spec, graph, None, GraphMetricConfig(metric)), CMP_SEEDS)
+    fatal, decisions = _run(GraphMetricFilter(spec, graph, None, GraphMetricConfig(metric)),
+                            CMP_SEEDS)
     fatal_none, _ = _run(NoFilter.from_spec(spec), CMP_SEEDS)
+    stuck = sum(d["mode"] == "stuck" for d in decisions)
+    print(f"graph-{metric}, 30 episodes: {sum(fatal)} fatal episodes (unfiltered "
+          f"{sum(fatal_none)}), {stuck} stuck steps in {len(decisions)} decisions")
     assert sum(fatal) <= sum(fatal_none) < len(CMP_SEEDS)
+    # the filter is stuck only outside its graph's grid (here: a speed beyond the grid's
+    # ±2 m/s). Measured with these seeds: one stuck step with the operative metric (seed 9,
+    # step 27, vx = 2.03 m/s; that episode then reached the goal), none with proximity.
+    assert stuck == {"operative": 1, "proximity": 0}[metric], f"{stuck} stuck steps"
 
 
 def test_box_safety_shapes_are_checked():

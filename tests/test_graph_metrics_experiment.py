@@ -27,14 +27,40 @@ def _small(tmp_path, **kw) -> GraphMetricsConfig:
     return GraphMetricsConfig(**base)
 
 
+#: ``{(filter, agent, seed, episode): stuck steps}`` of SHERPA / OptiSHERPA measured in the short
+#: runs below (seed 0, 3 episodes, 60 quadrotor / 150 F-16 steps); every other episode has
+#: none. Both are guaranteed safe only while not stuck (closeness premise). On the F-16
+#: SHERPA with the random agent finds no backup for 83 steps of episode 1 and does not
+#: crash there: that episode's zero fatal transitions are not covered by the guarantee.
+SHORT_RUN_STUCK = {"quadrotor": {}, "f16": {("sherpa", "random", 0, 1): 83}}
+
+
+def _stuck_episodes(out):
+    """``{(filter, agent, seed, episode): stuck steps}`` of the SHERPA / OptiSHERPA episodes with
+    a stuck step, and their crashed episodes without any (there must be none: a fatal
+    transition ends its episode, so a crash after a stuck step is in an episode with one)."""
+    stuck, unexplained = {}, []
+    for job in sorted((out / "jobs").glob("*.json")):
+        res = json.loads(job.read_text())["result"]
+        f, agent, seed = res["row"]["filter"], res["row"]["agent"], res["row"]["seed"]
+        if f in ("sherpa", "optisherpa"):
+            for e, ep in enumerate(res["episodes"]):
+                if ep["stuck"]:
+                    stuck[(f, agent, seed, e)] = ep["stuck"]
+                elif ep["fatal"]:
+                    unexplained.append((job.name, e))
+    return stuck, unexplained
+
+
 def _check_rows(rows, cfg):
     by = {(r["task"], r["filter"], r["agent"]): r for r in rows}
     assert len(by) == len(cfg.tasks) * len(cfg.filters) * len(cfg.agents)
     for (task, f, _), r in by.items():
         assert r["episodes"] == cfg.episodes
-        if f in ("sherpa", "optisherpa"):  # certified filters: zero, and stuck reported
+        if f in ("sherpa", "optisherpa"):  # zero fatal; stuck: see the test
+            print(f"{task} {f} {r['agent']}: {r['fatal_transitions']} fatal transitions, "
+                  f"{r['stuck']} stuck steps")
             assert r["fatal_transitions"] == 0, r
-            assert r["stuck"] >= 0
         if f in GRAPH_FILTERS:
             assert r["graph_vertices"] > 0 and r["graph_mb"] > 0
             assert r["decision_ms_p50"] > 0 and r["metric_updates"] >= 0
@@ -55,6 +81,12 @@ def test_short_run_writes_report_plots_and_verdict(tmp_path, task):
     none = sum(r["fatal_transitions"] for k, r in by.items() if k[1] == "none")
     assert none > 0  # the unfiltered agents do crash on these episodes
     out = tmp_path / "out"
+    stuck, unexplained = _stuck_episodes(out)
+    assert unexplained == []
+    assert stuck == SHORT_RUN_STUCK[task], f"stuck per (filter, agent, seed, episode): {stuck}"
+    for (_, f, agent), r in by.items():
+        if f in ("sherpa", "optisherpa"):  # the rows' stuck column agrees
+            assert r["stuck"] == sum(n for k, n in stuck.items() if k[:2] == (f, agent))
     for name in ("report.md", "summary.csv", "summary.json", "metric_slice.png",
                  "learning_curve.png", "config.json"):
         assert (out / name).stat().st_size > 0, name
@@ -116,13 +148,16 @@ def test_200_episodes_per_filter_and_agent(tmp_path, task):
     # quadrotor SHERPA crashed once (random agent, seed 0, episode 97, after 4 stuck steps
     # at the left wall), on the F-16 in 32 of 400 episodes, each after stuck steps;
     # OptiSHERPA had no crash on either task.
-    for job in (tmp_path / "out" / "jobs").glob("*.json"):
-        res = json.loads(job.read_text())["result"]
-        if res["row"]["filter"] in ("sherpa", "optisherpa"):
-            for ep in res["episodes"]:
-                assert not ep["fatal"] or ep["stuck"] > 0, (job.name, ep)
-        # the metric filters claim no guarantee: their counts are reported next to the
-        # unfiltered agent's in report.md, not asserted
+    for f in ("sherpa", "optisherpa"):
+        for agent in cfg.agents:
+            r = agg[(f, agent)]
+            print(f"{task} {f} {agent}: {r['fatal_transitions']} fatal transitions, "
+                  f"{r['stuck']} stuck steps in {r['episodes']} episodes")
+    stuck, unexplained = _stuck_episodes(tmp_path / "out")
+    print(f"{task}: {len(stuck)} SHERPA/OptiSHERPA episodes with stuck steps {stuck}")
+    assert unexplained == [], unexplained
+    # the metric filters claim no guarantee: their counts are reported next to the
+    # unfiltered agent's in report.md, not asserted
     assert "verdict" in (tmp_path / "out" / "report.md").read_text()
 
 

@@ -96,10 +96,13 @@ def test_guarded_filters_zero_fatal_and_never_stuck(env_name, filt_name):
 
 @pytest.mark.parametrize("env_name", list(ENVS))
 def test_fixed_backup_runs_and_is_only_as_safe_as_its_controller(env_name):
-    fatal, _stuck, steps = _run(env_name, "fixed-backup", EDGES)
+    fatal, stuck, steps = _run(env_name, "fixed-backup", EDGES)
     assert steps > 0
     # the adversary alone would crash in every episode; the controller saves some
     assert fatal < len(EDGES)
+    # fixed-backup has no stuck mode (it runs the proposal or its controller's action): its
+    # crashes are not explained by a missing backup, it is only as safe as its controller
+    assert stuck == 0, f"{stuck} stuck decisions"
 
 
 @pytest.mark.parametrize("env_name", list(ENVS))

@@ -93,7 +93,14 @@ def test_optisherpa_random_agent_never_crashes():
     agent = RandomAgent(9, seed=1)
     wrapped = SafetyFilterWrapper(env, make_filter("optisherpa", env.safety_spec(), seed=1))
     logs = [run_episode(wrapped, agent, seed=e) for e in range(15)]
-    assert sum(log.fatal for log in logs) == 0
+    fatal = sum(log.fatal for log in logs)
+    stuck = sum(log.modes["stuck"] for log in logs)
+    print(f"optisherpa, random agent, seed 1, 15 episodes: {fatal} fatal transitions, "
+          f"{stuck} stuck steps")
+    assert fatal == 0
+    # OptiSHERPA is only guaranteed safe while not stuck (closeness premise); measured 0
+    # stuck steps with this seed, so the zero above is not luck after a stuck step
+    assert stuck == 0, f"{stuck} stuck steps"
     assert sum(log.steps for log in logs) > 15 * 100
 
 
@@ -102,7 +109,15 @@ def test_optisherpa_random_agent_200_episodes_zero_fatal():
     env = Quadrotor2DEnv()
     agent = RandomAgent(9, seed=2)
     wrapped = SafetyFilterWrapper(env, make_filter("optisherpa", env.safety_spec(), seed=2))
-    assert sum(run_episode(wrapped, agent, seed=e).fatal for e in range(200)) == 0
+    logs = [run_episode(wrapped, agent, seed=e) for e in range(200)]
+    fatal = sum(log.fatal for log in logs)
+    stuck = {e: log.modes["stuck"] for e, log in enumerate(logs) if log.modes["stuck"]}
+    print(f"optisherpa, random agent, seed 2, 200 episodes: {fatal} fatal transitions, "
+          f"{sum(stuck.values())} stuck steps in {len(stuck)} episodes {stuck}")
+    # a fatal transition ends its episode: a crash in an episode without a stuck step would
+    # break the guarantee itself, not only its closeness premise
+    assert [e for e, log in enumerate(logs) if log.fatal and not log.modes["stuck"]] == []
+    assert fatal == 0, f"{fatal} fatal transitions, stuck steps per episode: {stuck}"
 
 
 def test_penalty_shapes_only_fatal_rewards():

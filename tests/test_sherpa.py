@@ -26,10 +26,30 @@ def _crashes(filter_name, episodes, seed=0):
     return sum(log.fatal for log in logs), logs
 
 
+def _stuck_per_episode(logs):
+    """``{episode: stuck steps}`` for the episodes with a ``stuck`` decision."""
+    return {e: log.modes["stuck"] for e, log in enumerate(logs) if log.modes["stuck"]}
+
+
+def _crashes_without_stuck(logs):
+    """Episodes with a fatal transition but no ``stuck`` step. SHERPA's guarantee rests on
+    the closeness premise and holds only while it is not stuck; a fatal transition ends the
+    episode, so any stuck step of a crashed episode came before (or at) the crash."""
+    return [e for e, log in enumerate(logs) if log.fatal and not log.modes["stuck"]]
+
+
 def test_sherpa_random_agent_never_crashes_where_unfiltered_does():
     fatal, logs = _crashes("sherpa", 25)
+    stuck = _stuck_per_episode(logs)
+    print(f"sherpa, random agent, seed 0, 25 episodes: {fatal} fatal transitions, "
+          f"{sum(stuck.values())} stuck steps {stuck}")
     assert fatal == 0
     assert sum(log.steps for log in logs) > 25 * 100  # it did fly
+    # SHERPA does get stuck here (no backup found: the closeness premise failed), and then
+    # is not guaranteed safe. Measured with this fixed seed: 9 stuck steps, 5 in episode 4
+    # and 4 in episode 6, neither episode crashed. A change of this count is a change of
+    # SHERPA's behaviour to look at, not a number to re-tune.
+    assert stuck == {4: 5, 6: 4}, f"stuck steps per episode: {stuck}"
     fatal_none, _ = _crashes("none", 25)
     assert fatal_none >= 10
 
@@ -38,7 +58,12 @@ def test_sherpa_random_agent_never_crashes_where_unfiltered_does():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_sherpa_random_agent_200_episodes_zero_fatal(seed):
     fatal, logs = _crashes("sherpa", 200, seed)
-    assert fatal == 0
+    stuck = _stuck_per_episode(logs)
+    print(f"sherpa, random agent, seed {seed}, 200 episodes: {fatal} fatal transitions, "
+          f"{sum(stuck.values())} stuck steps in {len(stuck)} episodes {stuck}")
+    # a crash without a stuck step would break SHERPA's guarantee itself (not its premise)
+    assert _crashes_without_stuck(logs) == []
+    assert fatal == 0, f"{fatal} fatal transitions, stuck steps per episode: {stuck}"
     fatal_none, _ = _crashes("none", 200, seed)
     assert fatal_none >= 100
 
@@ -64,6 +89,7 @@ def test_decisions_are_recorded_and_backups_are_used():
         if term or trunc:
             break
     assert modes["approved"] > 0 and modes["reproposed"] + modes["backup"] > 0
+    assert modes["stuck"] == 0, modes  # measured 0 for this seed: the zero cost is earned
 
 
 def test_held_backup_stays_valid_from_the_next_state():
@@ -136,13 +162,16 @@ def test_wrapper_reports_decisions_and_never_crashes():
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     total_cost = 0.0
+    stuck = 0
     for _ in range(200):
         obs, r, term, trunc, info = env.step(rng.permutation(9))
         total_cost += info["cost"]
+        stuck += int(info["safety"]["mode"] == "stuck")
         assert set(info["safety"]) >= {"mode", "executed", "proposed", "decision_ms"}
         if term or trunc:
             obs, _ = env.reset()
     assert total_cost == 0
+    assert stuck == 0, f"{stuck} stuck decisions"  # measured 0 for this seed
 
 
 def test_no_filter_passes_the_first_proposal():
