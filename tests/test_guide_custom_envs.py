@@ -33,10 +33,11 @@ def _guide_namespace() -> dict:
 
 NS = _guide_namespace()
 ENVS = {"line-1d": NS["Line1DEnv"], "double-integrator-2d": NS["DoubleIntegratorEnv"]}
-#: filters with a guarantee under a sound model and a correct sensor (``fixed-backup`` has
+#: filters with a guarantee under a sound model and a correct sensor (``certified`` with its
+#: cells derived from the spec alone, no preset; ``fixed-backup`` has
 #: none: it is only as safe as its a-priori controller, and the guide's "stop" law drifts
 #: into the wall under a constant wind at the bound of W)
-GUARDED = ("sherpa", "optisherpa")
+GUARDED = ("sherpa", "optisherpa", "certified")
 MAX_STEPS = 100
 
 
