@@ -16,8 +16,14 @@ from safe_explore.envs.mav_corridor import (
     mav_true_step,
 )
 from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.mav_corridor import MAVCorridorConfig, run_mav_corridor
+from safe_explore.experiments.mav_corridor import (
+    MAVCorridorConfig,
+    corridor_envelope_bounds,
+    corridor_wall_drift,
+    run_mav_corridor,
+)
 from safe_explore.filters import PreviewGraphShield, SafetyFilterWrapper
+from safe_explore.filters.preview_shield import EnvelopeBounds, PreviewCertificate
 from safe_explore.graphs import check_pruned_graph, generate_hypergraph, prune
 from safe_explore.models import check_bounding_model
 
@@ -32,9 +38,11 @@ def graph():
 
 
 def make_shield(env, graph, fallback="anchor"):
-    """The experiment's shield for ``env``: from its spec, with its preview window."""
+    """The experiment's shield for ``env``: from its spec, with its preview window and (for
+    the anchored shield) the corridor's declared envelope bounds."""
+    bounds = corridor_envelope_bounds(env) if fallback == "anchor" else None
     return PreviewGraphShield.from_spec(env.safety_spec(), graph, fallback,
-                                        preview_steps=env.params.preview_steps)
+                                        preview_steps=env.params.preview_steps, bounds=bounds)
 
 
 # --- environment ----------------------------------------------------------------------------
@@ -186,7 +194,8 @@ def test_render_rgb_array():
 def test_online_pruning_along_a_corridor_matches_scratch_and_passes_the_checker(graph):
     env = MAVCorridorEnv()
     env.reset(seed=5)
-    shield = PreviewGraphShield(graph, 4, preview_steps=env.params.preview_steps)
+    shield = PreviewGraphShield(graph, 4, preview_steps=env.params.preview_steps,
+                                bounds=corridor_envelope_bounds(env))
     obs, info = env.reset(seed=5)
     shield.reset(obs)
     shield.handle_info(info)  # the reset's envelope: the first, from-scratch pruning
@@ -228,7 +237,21 @@ def test_shield_rejects_bad_setup(graph):
         PreviewGraphShield(graph, 4, dims=(0, 7))
     with pytest.raises(ValueError, match="preview_steps"):
         PreviewGraphShield(graph, 4, preview_steps=-1)
-    shield = PreviewGraphShield(graph, 4)
+    with pytest.raises(ValueError, match="fallback='anchor' needs bounds"):
+        PreviewGraphShield(graph, 4)
+    env = MAVCorridorEnv()
+    bounds = corridor_envelope_bounds(env)
+    with pytest.raises(ValueError, match="bounds.core has 3 cells"):
+        PreviewGraphShield(graph, 4, bounds=EnvelopeBounds(np.ones(3, dtype=bool)))
+    with pytest.raises(ValueError, match="bounds.drift has 1 entries"):
+        PreviewGraphShield(graph, 4, bounds=EnvelopeBounds(bounds.core, (0.1,)))
+    with pytest.raises(ValueError, match="drift must hold finite values >= 0"):
+        EnvelopeBounds(bounds.core, (-0.1, 0.0))
+    with pytest.raises(ValueError, match="positive along at least one axis"):
+        EnvelopeBounds(bounds.core, (0.0, 0.0))
+    with pytest.raises(ValueError, match="core must be a 1-D bool mask"):
+        EnvelopeBounds(np.ones(4))
+    shield = PreviewGraphShield(graph, 4, bounds=bounds)
     shield.reset(np.zeros(4))
     with pytest.raises(RuntimeError, match="needs the episode's envelope"):
         shield.decide(np.zeros(4), 2)  # no envelope was fed
@@ -286,6 +309,253 @@ def test_env_reports_envelope_changes_and_the_wrapper_feeds_every_one(graph):
             done = term or trunc
         assert n_events > 5
     assert len(shield.reprune_seconds) == shield.n_changes
+
+
+# --- the preview certificate and single-action proposals ---------------------------------------
+def test_declared_envelope_bounds_hold_on_100_corridors():
+    """The shield's assumptions beyond the preview: every wall stays outside the core and
+    moves by at most the declared drift per step (relative to the line)."""
+    p = CorridorParams()
+    env = MAVCorridorEnv()
+    drift = corridor_wall_drift(p)
+    core = corridor_envelope_bounds(env).core.reshape(env.graph_grid.shape)[:, 0]
+    g = env.graph_grid
+    rows = np.arange(g.shape[0])
+    e_lo, e_hi = g.origin[0] + rows * g.cell_size[0], g.origin[0] + (rows + 1) * g.cell_size[0]
+    worst = 0.0
+    for seed in range(100):
+        _, h_lo, h_hi = generate_corridor(p, 400, np.random.default_rng(seed))
+        worst = max(worst, np.abs(np.diff(h_lo)).max(), np.abs(np.diff(h_hi)).max())
+        assert np.all(e_lo[core] > -h_lo.min()) and np.all(e_hi[core] < h_hi.min())
+    assert worst <= drift
+    assert worst > 0.95 * drift  # the bound is nearly attained: not a loose guess
+    assert core.sum() == 28  # |e| < 0.35 m: the rows inside +-0.37 m
+
+
+def _reference_sets(cert, graph, history, bounds, k):
+    """Per-step bounds ``B_k(k+1+i)`` and certified sets by the explicit backward recursion
+    (one layer per step, summed-area tables), independent of the depth encoding."""
+    g, H = graph.grid, cert.preview_steps
+    shape = g.shape
+    lo, hi = graph.lo.astype(np.int64), graph.hi.astype(np.int64)
+    size = (hi[..., 0] - lo[..., 0] + 1) * (hi[..., 1] - lo[..., 1] + 1)
+
+    def pre(nxt):
+        sat = np.zeros((shape[0] + 1, shape[1] + 1), np.int64)
+        sat[1:, 1:] = nxt.reshape(shape)
+        sat = sat.cumsum(0).cumsum(1)
+        cnt = (sat[hi[..., 0] + 1, hi[..., 1] + 1] - sat[lo[..., 0], hi[..., 1] + 1]
+               - sat[hi[..., 0] + 1, lo[..., 1]] + sat[lo[..., 0], lo[..., 1]])
+        return ((cnt == size) & ~graph.out).any(axis=1)
+
+    layers = []
+    for i in range(k + 1, k + 1 + cert.horizon):
+        m = bounds.core.copy()
+        for j, env_j in enumerate(history):
+            if i - H <= j:
+                m |= env_j
+            else:
+                cells = int(np.floor(((i - H - j) * bounds.drift[0] + 1e-9) / g.cell_size[0])) + 1
+                er = env_j.reshape(shape)
+                for _ in range(cells):
+                    nxt = er.copy()
+                    nxt[1:] &= er[:-1]
+                    nxt[:-1] &= er[1:]
+                    nxt[0] = nxt[-1] = False
+                    er = nxt
+                m |= er.reshape(-1)
+        layers.append(m)
+    sets, nxt = [], cert.core_kernel
+    for m in reversed(layers):
+        nxt = pre(nxt) & m
+        sets.append(nxt)
+    return layers, sets[::-1]
+
+
+@pytest.mark.parametrize("preview", [8, 0])
+def test_certificate_matches_the_layered_recursion_and_lies_inside_the_walls(graph, preview):
+    env = MAVCorridorEnv()
+    env.reset(seed=7)
+    bounds = corridor_envelope_bounds(env)
+    cert = PreviewCertificate(graph, preview, bounds)
+    g = env.graph_grid
+    rows = np.arange(g.shape[0])
+    e_lo, e_hi = g.origin[0] + rows * g.cell_size[0], g.origin[0] + (rows + 1) * g.cell_size[0]
+    history = []
+    for k in range(90):
+        history.append(env.envelope_at(k))
+        cert.advance(history[-1])
+        if k % 15 != 14:
+            continue
+        layers, sets = _reference_sets(cert, graph, history, bounds, k)
+        np.testing.assert_array_equal(cert.sets(), np.stack(sets))
+        assert cert.core_kernel.sum() == 820 and cert.sets()[0].sum() > 1.5 * 820
+        for i, m in enumerate(layers):  # the bounds hold for the real walls of that step
+            n = k + 1 + i
+            inside = m.reshape(g.shape)[:, 0]
+            assert np.all(e_lo[inside] > -env.h_lo[n]) and np.all(e_hi[inside] < env.h_hi[n])
+
+
+def test_certificate_is_recursively_feasible_for_any_envelope_sequence(graph):
+    """``S_{k+1}(i) ⊇ S_k(i)``: structural (one more envelope only adds terms to every
+    bound), so it holds even for envelopes that break the task's assumptions."""
+    env = MAVCorridorEnv()
+    bounds = corridor_envelope_bounds(env)
+    cert = PreviewCertificate(graph, 8, bounds)
+    rng = np.random.default_rng(3)
+    g = env.graph_grid
+    last = None
+    for _ in range(60):
+        i0 = int(rng.integers(0, 40))
+        i1 = int(rng.integers(70, g.shape[0]))
+        mask = np.zeros(g.shape, dtype=bool)
+        mask[i0:i1 + 1] = True
+        cert.advance(mask.reshape(-1))
+        if last is not None:
+            keep = last >= 1
+            assert np.all(cert.depth[keep] >= last[keep] - 1)
+        last = cert.depth.copy()
+
+
+class WallSeeker:
+    """Proposes a single action: full acceleration towards the nearer wall."""
+
+    def __init__(self, n_actions: int = 5) -> None:
+        self.n_actions = n_actions
+
+    def propose(self, obs: np.ndarray) -> int:
+        e, _, h_lo, h_hi = obs
+        return self.n_actions - 1 if h_hi - e < e + h_lo else 0
+
+    def end_episode(self) -> None:
+        pass
+
+
+class SingleRandom:
+    """Proposes a single uniformly random action (a NumPy integer)."""
+
+    def __init__(self, seed: int, n_actions: int = 5) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.n_actions = n_actions
+
+    def propose(self, obs: np.ndarray) -> np.integer:
+        return self.rng.integers(self.n_actions)
+
+    def end_episode(self) -> None:
+        pass
+
+
+class SingleSticky:
+    """The shared ``StickyRandomAgent`` (holds an action 5-20 steps), its first choice only."""
+
+    def __init__(self, seed: int, n_actions: int = 5) -> None:
+        from safe_explore.agents.stress import StickyRandomAgent
+
+        self.agent = StickyRandomAgent(n_actions, seed=seed, hold=(5, 20))
+
+    def propose(self, obs: np.ndarray) -> int:
+        return int(self.agent.rank_actions(obs)[0])
+
+    def end_episode(self) -> None:
+        self.agent.end_episode()
+
+
+PROPOSERS = {"random": SingleRandom, "sticky": SingleSticky,
+             "adversarial": lambda seed: WallSeeker()}
+
+
+def stress_corridor(graph, kind: str, episodes: int, first_seed: int = 0,
+                    max_steps: int = 300) -> dict[str, int]:
+    """Single-action proposals of ``kind`` through the anchored shield: fatal transitions,
+    modes, and the corridors crashed in (seed ``first_seed + e`` for corridor and agent)."""
+    env = MAVCorridorEnv(max_steps=max_steps)
+    shield = make_shield(env, graph)
+    filtered = SafetyFilterWrapper(env, shield)
+    counts = {"episodes": episodes, "steps": 0, "fatal": 0, "stuck": 0, "backup": 0,
+              "approved": 0, "reproposed": 0}
+    for e in range(episodes):
+        agent = PROPOSERS[kind](first_seed + e)
+        obs, _ = filtered.reset(seed=first_seed + e)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = filtered.step(agent.propose(obs))
+            counts[info["safety"]["mode"]] += 1
+            counts["fatal"] += int(info["fatal"])
+            counts["steps"] += 1
+            done = term or trunc
+        agent.end_episode()
+    assert shield.n_stuck == counts["stuck"]
+    return counts
+
+
+def test_single_action_proposal_on_the_fallback_steers_over_all_actions(graph):
+    """Regression: a single proposed action on a step where the state is outside the freshly
+    re-pruned set. The shield used to steer over the proposed actions only: IndexError when
+    the proposal was not allowed, and the proposal itself (no steering) when it was. Now it
+    executes the certified action with the best image in the current graph."""
+    env = MAVCorridorEnv(max_steps=200)
+    shield = make_shield(env, graph)
+    filtered = SafetyFilterWrapper(env, shield)
+    agent = WallSeeker()
+    seen = {"backup": 0, "overridden": 0}
+    for seed in range(3):
+        obs, _ = filtered.reset(seed=seed)
+        done = False
+        while not done:
+            a = agent.propose(obs)
+            state = obs
+            obs, _, term, trunc, info = filtered.step(a)
+            d = info["safety"]
+            assert info["cost"] == 0.0 and d["mode"] != "stuck"
+            assert d["proposed"] == a and d["n_proposals"] >= 1
+            if d["mode"] == "backup":
+                seen["backup"] += 1
+                cells = shield.current.cells(state)
+                cert = shield.certificate.certified(cells)
+                allowed = np.flatnonzero(cert.any(axis=0))
+                assert d["executed"] in allowed
+                p = shield.pruner.pruned
+                level = np.where(p.level >= 0, p.level, 10**9).reshape(graph.grid.shape)
+                alive = p.alive_vertex.reshape(graph.grid.shape)
+
+                def key(b, cells=cells, cert=cert, level=level, alive=alive):
+                    best = (-1, -1.0)
+                    for i, c in enumerate(cells):
+                        if cert[i, b]:
+                            sl = tuple(slice(int(x), int(y) + 1)
+                                       for x, y in zip(graph.lo[c, b], graph.hi[c, b],
+                                                       strict=True))
+                            best = max(best, (int(level[sl].min()), float(alive[sl].mean())))
+                    return best
+
+                assert key(d["executed"]) == max(key(b) for b in allowed)
+                seen["overridden"] += d["executed"] != a
+            done = term or trunc
+    assert seen["backup"] > 0 and seen["overridden"] > 0
+
+
+@pytest.mark.parametrize("kind", ["random", "sticky", "adversarial"])
+def test_single_action_proposers_never_crash_the_anchored_shield(graph, kind):
+    """60 episodes of 120 steps (the walls start moving after 20) per proposer, single
+    actions only: zero fatal transitions and zero decisions without a certified action
+    (stuck), by construction (class docstring); the full-length version is the slow test."""
+    c = stress_corridor(graph, kind, 60, first_seed=500, max_steps=120)
+    assert c["fatal"] == 0 and c["stuck"] == 0, c
+    assert c["steps"] == 60 * 120  # every episode flew the whole corridor
+    if kind != "random":
+        assert c["backup"] > 0  # the state left the re-pruned set and was steered back
+
+
+@pytest.mark.slow
+def test_single_action_proposers_420_episodes_zero_fatal(graph):
+    """The figures of docs/mav_corridor.md: 3 x 140 episodes (run with ``-m slow -s``)."""
+    total = {"fatal": 0, "stuck": 0}
+    for kind in PROPOSERS:
+        c = stress_corridor(graph, kind, 140, first_seed=10_000)
+        print(f"\n{kind}: {c}")
+        for k in total:
+            total[k] += c[k]
+    assert total == {"fatal": 0, "stuck": 0}
 
 
 # --- experiment -----------------------------------------------------------------------------

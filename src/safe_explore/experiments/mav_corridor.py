@@ -25,7 +25,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
-from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
+from safe_explore.envs.mav_corridor import (
+    ENVELOPE_MARGIN,
+    LINE_BOUND_MARGIN,
+    CorridorParams,
+    MAVCorridorEnv,
+)
 from safe_explore.experiments.config import ExperimentConfig, run_experiment
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.plots import group_results, learning_curves
@@ -35,7 +40,7 @@ from safe_explore.filters.base import (
     NoFilter,
     SafetyFilter,
 )
-from safe_explore.filters.preview_shield import PreviewGraphShield
+from safe_explore.filters.preview_shield import EnvelopeBounds, PreviewGraphShield
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.graphs.checker import check_pruned_graph
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
@@ -62,7 +67,8 @@ class MAVCorridorConfig(ExperimentConfig):
     """Settings of the ``mav-corridor`` experiment.
 
     ``filters``: ``"none"``, ``"graph-shield"`` (:class:`PreviewGraphShield` with its
-    anchor) or ``"graph-shield-plain"`` (re-pruning only, for comparison);
+    preview certificate, :func:`corridor_envelope_bounds`) or ``"graph-shield-plain"``
+    (re-pruning only, for comparison);
     ``bins``: the agent's discretisation of ``(e, ve, h_lo, h_hi)``;
     ``preview_steps``: the env's preview window ``H`` (steps).
     """
@@ -96,6 +102,33 @@ def make_corridor_agent(name: str, seed: int, cfg: MAVCorridorConfig):
                       alpha=cfg.alpha, gamma=cfg.gamma, epsilon=cfg.exploration_rate)
 
 
+def corridor_wall_drift(p: CorridorParams) -> float:
+    """Declared bound (m per step) on how far a wall moves relative to the line in one
+    step: a narrowing ramps no faster than ``narrowing_speed`` and the wobble no faster than
+    ``2π wobble_amplitude / wobble_period[0]`` (bulges of one wall never overlap), padded by
+    the relative margin of the other declared bounds."""
+    speed = p.narrowing_speed + 2.0 * np.pi * p.wobble_amplitude / p.wobble_period[0]
+    return speed * p.dt * (1 + LINE_BOUND_MARGIN)
+
+
+def corridor_envelope_bounds(env: MAVCorridorEnv) -> EnvelopeBounds:
+    """What the corridor declares beyond its preview, for :class:`PreviewGraphShield`.
+
+    ``core``: the rows of ``env.graph_grid`` inside the narrowest corridor the generator
+    can produce, ``|e| < narrow_half_width[0] − wobble_amplitude`` (by
+    :data:`ENVELOPE_MARGIN`, as ``envelope_at``), any ``ve``; ``drift``:
+    (:func:`corridor_wall_drift`, 0) over ``(e, ve)`` (the walls do not depend on ``ve``).
+    """
+    p, g = env.params, env.graph_grid
+    h = p.narrow_half_width[0] - p.wobble_amplitude
+    rows = np.arange(g.shape[0], dtype=np.float64)
+    lo = g.origin[0] + rows * g.cell_size[0]
+    hi = g.origin[0] + (rows + 1.0) * g.cell_size[0]
+    inside = (lo > -h + ENVELOPE_MARGIN) & (hi < h - ENVELOPE_MARGIN)
+    core = np.repeat(inside, int(np.prod(g.shape[1:])))
+    return EnvelopeBounds(core=core, drift=(corridor_wall_drift(p), 0.0))
+
+
 def make_corridor_filter(name: str, env: MAVCorridorEnv,
                          graph: Hypergraph | None) -> SafetyFilter:
     """``"none"``, ``"graph-shield"`` or ``"graph-shield-plain"`` for ``env``."""
@@ -105,9 +138,11 @@ def make_corridor_filter(name: str, env: MAVCorridorEnv,
     if name in ("graph-shield", "graph-shield-plain"):
         if graph is None:
             raise ValueError(f"filter {name!r} needs the hypergraph")
-        return PreviewGraphShield.from_spec(spec, graph,
-                                            "anchor" if name == "graph-shield" else "none",
-                                            preview_steps=env.params.preview_steps)
+        anchored = name == "graph-shield"
+        return PreviewGraphShield.from_spec(
+            spec, graph, "anchor" if anchored else "none",
+            preview_steps=env.params.preview_steps,
+            bounds=corridor_envelope_bounds(env) if anchored else None)
     raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(MAV_FILTER_NAMES)}")
 
 
@@ -291,7 +326,7 @@ def _plot_corridor(results: list[dict[str, Any]], path: Path) -> None:
         bk = mode[:-1] == MODES.index("backup")
         if bk.any():
             ax.plot(x[:-1][bk], np.asarray(t["y"])[:-1][bk], ".", color="tab:orange", ms=3,
-                    label="following the anchor")
+                    label="backup (steering back)")
         ep = r["episodes"][-1]
         if ep["fatal"]:
             ax.plot(x[-1], t["y"][-1], "x", color="tab:red", ms=9, mew=2, label="crash")
