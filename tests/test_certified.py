@@ -342,3 +342,30 @@ def test_a_model_update_rebuilds_the_set_and_never_fails_silently(env):
     assert not info["fatal"]
     assert f.n_stuck >= stuck0  # counted, whatever it is
     assert check_certificate(f.certificate(), new).ok
+
+
+def test_free_centres_equal_a_brute_force_window_scan():
+    t = TranslationTemplate.from_graph(_small_graph(), (0, 1))
+    ks = TranslatedKernels(t, (2, 3))
+    rng = np.random.default_rng(21)
+    free = rng.random(t.pshape) < 0.9
+    ks.set_free_positions(free)
+    f = free & ~t.bad_position.reshape(t.pshape)
+    for i, r in enumerate(ks.radii):
+        want = np.zeros(t.pshape, dtype=bool)
+        for a in range(r, t.pshape[0] - r):
+            for b in range(r, t.pshape[1] - r):
+                want[a, b] = f[a - r:a + r + 1, b - r:b + r + 1].all()
+        np.testing.assert_array_equal(ks.frees[i].reshape(t.pshape), want)
+
+
+def test_free_positions_equal_the_maps_known_safe_query(env, filt):
+    w = SafetyFilterWrapper(env, filt)
+    obs, _ = w.reset(seed=7000)
+    agent = RandomAgent(9, seed=22)
+    for _ in range(30):
+        obs, *_ = w.step(agent.rank_actions(obs))
+    want = filt.map.known_safe(filt._pos_lo, filt._pos_hi) & filt._pos_inside
+    want &= ~filt.kernels.template.bad_position
+    np.testing.assert_array_equal(filt.kernels.free_position, want)
+    assert want.sum() > 100

@@ -279,6 +279,32 @@ def _certified_tubes(lo, hi, lim_lo, lim_hi, pd, morigin, mcell, mshape, sat, ss
             found = True
 
 
+@nb.njit(cache=True)
+def _free_boxes(sat, sstr, i0, i1, valid, out):
+    """``out[p]``: box ``p`` (inclusive map index ranges ``i0[p]..i1[p]``) is valid and
+    holds no not-free map cell (padded summed-area table ``sat``, flat, strides ``sstr``)."""
+    n, d = i0.shape
+    for p in range(n):
+        if not valid[p]:
+            out[p] = False
+            continue
+        total = 0
+        for corner in range(1 << d):
+            off = 0
+            ones = 0
+            for j in range(d):
+                if (corner >> j) & 1:
+                    off += (i1[p, j] + 1) * sstr[j]
+                    ones += 1
+                else:
+                    off += i0[p, j] * sstr[j]
+            if (d - ones) % 2 == 0:
+                total += sat[off]
+            else:
+                total -= sat[off]
+        out[p] = total == 0
+
+
 #: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a process
 _KERNEL_MEMO: dict[tuple, tuple[TranslationTemplate, list[Kernel]]] = {}
 
@@ -370,6 +396,12 @@ class CertifiedFilter(SafetyFilter):
                         axis=1)
         self._pos_inside = inside
         self._mshape = np.asarray(self.map.grid.shape, dtype=np.int64)
+        # the map cells each position cell touches (fixed per grid): free when all are FREE
+        m0, m1 = self.map.grid.touching(self._pos_lo, self._pos_hi)
+        in_map = np.all((m0 >= 0) & (m1 < self._mshape), axis=1)
+        self._pos_m0 = np.clip(m0, 0, self._mshape - 1)
+        self._pos_m1 = np.clip(m1, 0, self._mshape - 1)
+        self._pos_valid = inside & in_map
         L = max(self.config.horizon, 1)
         self._constant = np.repeat(np.arange(self.n_actions, dtype=np.int64)[:, None], L,
                                    axis=1)
@@ -411,7 +443,9 @@ class CertifiedFilter(SafetyFilter):
         if self.map.version == self._map_version:
             return
         t0 = time.perf_counter()
-        free = self.map.known_safe(self._pos_lo, self._pos_hi) & self._pos_inside
+        sat, sstr = self.map.flat_summed_area()
+        free = np.empty(self._pos_valid.size, dtype=np.bool_)
+        _free_boxes(sat, sstr, self._pos_m0, self._pos_m1, self._pos_valid, free)
         self.kernels.set_free_positions(free)
         self._map_version = self.map.version
         self.grow_ms.append((time.perf_counter() - t0) * 1e3)
