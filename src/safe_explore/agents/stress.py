@@ -164,20 +164,24 @@ def adversarial_agent_for(env: Any, seed: int | None = None) -> AdversarialAgent
       ft) against the nominal next ``Δh`` per elevator rate (``nominal_next_states``);
       the α envelope is not targeted.
 
-    Other envs: ValueError (build an :class:`AdversarialAgent` directly).
+    Any env whose unwrapped object has ``nearest_hazard`` and one of those predictions is
+    wired the same way (duck typing: this module imports no env). Other envs: ValueError
+    (build an :class:`AdversarialAgent` directly).
     """
-    from safe_explore.envs.f16 import F16AltitudeEnv
-    from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
-
     base = getattr(env, "unwrapped", env)
-    if isinstance(base, Quadrotor2DEnv):
-        return AdversarialAgent(int(base.action_space.n), base.nearest_hazard,
-                                base.nominal_next_positions, seed, obs_dim=4)
-    if isinstance(base, F16AltitudeEnv):
+    hazard = getattr(base, "nearest_hazard", None)
+    if hazard is None or not hasattr(base, "action_space"):
+        raise ValueError(f"no adversarial wiring for {type(base).__name__}: it has no "
+                         "nearest_hazard(state); build AdversarialAgent(n_actions, hazard, "
+                         "predict) directly")
+    obs_dim = int(base.observation_space.shape[0])
+    if hasattr(base, "nominal_next_positions"):
+        predict = base.nominal_next_positions
+    elif hasattr(base, "nominal_next_states"):
         def predict(obs: np.ndarray) -> np.ndarray:
-            return base.nominal_next_states(obs)[:, :1]
-
-        return AdversarialAgent(int(base.action_space.n), base.nearest_hazard, predict, seed,
-                                obs_dim=7)
-    raise ValueError(f"no adversarial wiring for {type(base).__name__}; build "
-                     "AdversarialAgent(n_actions, hazard, predict) directly")
+            k = int(np.size(hazard(obs)))  # the hazard's components lead the state
+            return base.nominal_next_states(obs)[:, :k]
+    else:
+        raise ValueError(f"no adversarial wiring for {type(base).__name__}: it has neither "
+                         "nominal_next_positions nor nominal_next_states")
+    return AdversarialAgent(int(base.action_space.n), hazard, predict, seed, obs_dim=obs_dim)

@@ -36,7 +36,7 @@ from safe_explore.boxes import Box
 from safe_explore.envs.f16_model import ALPHA, DE, ERR, F16Params, H, trim_point
 
 if TYPE_CHECKING:
-    from safe_explore.envs.quadrotor2d import QuadrotorParams
+    from safe_explore.envs.quadrotor_params import QuadrotorParams
 
 __all__ = [
     "F16_SCENARIO_KEYS",
@@ -124,7 +124,7 @@ def quadrotor_keep_outs(params: QuadrotorParams,
 
 def _quadrotor_params(params: QuadrotorParams | None) -> QuadrotorParams:
     if params is None:
-        from safe_explore.envs.quadrotor2d import QuadrotorParams
+        from safe_explore.envs.quadrotor_params import QuadrotorParams
 
         return QuadrotorParams()
     return params
