@@ -276,7 +276,8 @@ def test_removing_the_model_margin_crashes_under_worst_case_wind(env):
     ({"radii": ()}, "radii"), ({"radii": (0,)}, "radii"), ({"horizon": -1}, "horizon"),
     ({"horizon": 1.5}, "horizon"), ({"other_cell": 0.0}, "other_cell"),
     ({"other_cell": "fine"}, "other_cell"),
-    ({"other_bounds": ((1.0, -1.0), (0.0, 1.0))}, "other_bounds"),
+    ({"other_bounds": (1.0, -1.0, 0.0, 1.0)}, "other_bounds"),
+    ({"other_bounds": (-1.0, 1.0, 0.0)}, "other_bounds"),
     ({"cell": (0.1, float("nan"), 0.1, 0.1)}, "cell"),
 ])
 def test_bad_settings_are_named(kwargs, match):
@@ -286,14 +287,14 @@ def test_bad_settings_are_named(kwargs, match):
 
 def test_bad_specs_and_calls_are_named(env, filt):
     spec = env.safety_spec()
-    with pytest.raises(ValueError, match="other_bounds has 1 pairs"):
-        certified_grid(spec, CertifiedConfig(other_bounds=((-1.0, 1.0),)))
+    with pytest.raises(ValueError, match=r"other_bounds has 1 \(lo, hi\) pairs"):
+        certified_grid(spec, CertifiedConfig(other_bounds=(-1.0, 1.0)))
     with pytest.raises(SpecError, match="outside the state limits"):
-        CertifiedFilter(spec, CertifiedConfig(other_bounds=((-3.0, 3.0), (-1.0, 1.0)),
+        CertifiedFilter(spec, CertifiedConfig(other_bounds=(-3.0, 3.0, -1.0, 1.0),
                                               other_cell=0.5))
     with pytest.raises(ValueError, match="more than 5e\\+07 hyperedges"):
         certified_grid(spec, CertifiedConfig(other_cell=0.001,
-                                             other_bounds=((-2.0, 2.0), (-2.0, 2.0))))
+                                             other_bounds=(-2.0, 2.0, -2.0, 2.0)))
     with pytest.raises(ValueError, match="settings of filter 'certified'|unknown setting"):
         make_filter("certified", spec, {"epsilon": 1})
     f = make_filter("certified", spec)

@@ -29,8 +29,9 @@ def _sample_value(value):
         return str(value * 0.5 if value else 0.25)
     if value is None:
         return "1.5"
-    if isinstance(value, tuple):
-        return ",".join(str(v * 0.5) for v in value)
+    if isinstance(value, tuple):  # integers (e.g. kernel radii) + 1, numbers halved
+        return ",".join(str(v + 1) if isinstance(v, int) and not isinstance(v, bool)
+                        else str(v * 0.5) for v in value)
     raise AssertionError(f"no sample for {value!r}")
 
 

@@ -49,7 +49,7 @@ from safe_explore.spec import INFO_READING, SafetySpec
 QUADROTOR_FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "sherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
     "optisherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
-    "certified": {"other_cell": 0.1, "other_bounds": ((-1.0, 1.0), (-1.0, 1.0))},
+    "certified": {"other_cell": 0.1, "other_bounds": (-1.0, 1.0, -1.0, 1.0)},
 }
 
 #: margin (m, m/s) added to the model's affine term to cover the plant's own float64

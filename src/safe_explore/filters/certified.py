@@ -84,16 +84,17 @@ class CertifiedConfig:
     the non-perceived components when ``cell`` is None; None: per component, half the
     least change one step of a different action makes to it (from the model at the grid's
     centre; a coarser cell leaves no viable cell when the dynamics do not contract).
-    ``other_bounds``: ``(lo, hi)``
-    per non-perceived component, the range the certified grid covers (states outside it
-    are never certified); None: the spec's finite state limits. ``radii``: kernel window
+    ``other_bounds``: ``(lo_1, hi_1, lo_2, hi_2, …)``, a flat list of one ``(lo, hi)`` pair
+    per non-perceived component in state order (``--set certified.other_bounds=-1,1,-1,1``),
+    the range the certified grid covers (states outside it are never certified); None: the
+    spec's finite state limits. ``radii``: kernel window
     radii (cells, >= 1). ``horizon``: longest backup (steps, >= 0; 0 approves only actions
     whose predicted box lies in ``C``).
     """
 
     cell: tuple[float, ...] | None = None
     other_cell: float | None = None
-    other_bounds: tuple[tuple[float, float], ...] | None = None
+    other_bounds: tuple[float, ...] | None = None
     radii: tuple[int, ...] = DEFAULT_RADII
     horizon: int = 5
 
@@ -114,11 +115,19 @@ class CertifiedConfig:
                                  f"{self.other_cell!r}")
             object.__setattr__(self, "other_cell", oc)
         if self.other_bounds is not None:
-            b = tuple((float(lo), float(hi)) for lo, hi in self.other_bounds)
-            if not all(np.isfinite(lo) and np.isfinite(hi) and lo < hi for lo, hi in b):
-                raise ValueError(f"other_bounds must be finite (lo, hi) pairs with lo < hi, "
-                                 f"got {self.other_bounds!r}")
+            try:
+                b = tuple(float(x) for x in self.other_bounds)
+            except (TypeError, ValueError):
+                raise ValueError(f"other_bounds must be a flat list of numbers lo_1, hi_1, "
+                                 f"lo_2, hi_2, …, got {self.other_bounds!r}") from None
+            pairs = list(zip(b[0::2], b[1::2], strict=False))
+            if len(b) % 2 or not all(np.isfinite(lo) and np.isfinite(hi) and lo < hi
+                                     for lo, hi in pairs):
+                raise ValueError(f"other_bounds must hold finite (lo, hi) pairs with lo < hi "
+                                 f"(a flat list lo_1, hi_1, lo_2, hi_2, …), got "
+                                 f"{self.other_bounds!r}")
             object.__setattr__(self, "other_bounds", b)
+
         r = tuple(int(x) for x in self.radii)
         if not r or min(r) < 1:
             raise ValueError(f"radii must be a non-empty list of integers >= 1, got "
@@ -129,6 +138,12 @@ class CertifiedConfig:
             raise ValueError(f"horizon must be an integer >= 0, got {self.horizon!r}")
         object.__setattr__(self, "horizon", int(self.horizon))
 
+    @property
+    def bound_pairs(self) -> tuple[tuple[float, float], ...] | None:
+        """``other_bounds`` as ``(lo, hi)`` pairs (None when unset)."""
+        b = self.other_bounds
+        return None if b is None else tuple(zip(b[0::2], b[1::2], strict=True))
+
 
 def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
     """The full-state grid of the certified set: the map's extent on the perceived
@@ -138,11 +153,12 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
     pd = spec.perceived_dims
     others = [k for k in range(n) if k not in pd]
     if config.other_bounds is not None:
-        if len(config.other_bounds) != len(others):
-            raise ValueError(f"certified: other_bounds has {len(config.other_bounds)} pairs, "
+        pairs = config.bound_pairs
+        if len(pairs) != len(others):
+            raise ValueError(f"certified: other_bounds has {len(pairs)} (lo, hi) pairs, "
                              f"the state of {spec.name!r} has {len(others)} non-perceived "
                              f"components {others}")
-        ob = dict(zip(others, config.other_bounds, strict=True))
+        ob = dict(zip(others, pairs, strict=True))
     else:
         lim = spec.state_limits
         ob = {}
