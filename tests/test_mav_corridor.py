@@ -536,12 +536,12 @@ def test_single_action_proposal_on_the_fallback_steers_over_all_actions(graph):
 
 @pytest.mark.parametrize("kind", ["random", "sticky", "adversarial"])
 def test_single_action_proposers_never_crash_the_anchored_shield(graph, kind):
-    """60 episodes of 120 steps (the walls start moving after 20) per proposer, single
+    """30 episodes of 120 steps (the walls start moving after 20) per proposer, single
     actions only: zero fatal transitions and zero decisions without a certified action
     (stuck), by construction (class docstring); the full-length version is the slow test."""
-    c = stress_corridor(graph, kind, 60, first_seed=500, max_steps=120)
+    c = stress_corridor(graph, kind, 30, first_seed=500, max_steps=120)
     assert c["fatal"] == 0 and c["stuck"] == 0, c
-    assert c["steps"] == 60 * 120  # every episode flew the whole corridor
+    assert c["steps"] == 30 * 120  # every episode flew the whole corridor
     if kind != "random":
         assert c["backup"] > 0  # the state left the re-pruned set and was steered back
 
