@@ -14,7 +14,10 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import multiprocessing
+import os
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -73,6 +76,34 @@ def default_start_method() -> str:
     return "spawn"
 
 
+#: seconds between a worker's checks that the process which started the pool is alive
+PARENT_POLL_S = 0.5
+
+
+def _parent_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else (pid reused): treat as gone
+        return False
+    return True
+
+
+def _exit_with_parent(pid: int, poll_s: float = PARENT_POLL_S) -> None:
+    """Worker initializer: a daemon thread ends this worker (``os._exit``) as soon as the
+    process that started the pool is gone, so a killed run (``kill -9``) leaves no workers
+    computing a job nobody will collect (the forkserver would otherwise keep them alive)."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if not _parent_alive(pid):
+                os._exit(1)
+
+    threading.Thread(target=watch, name="safe-explore-parent-watch", daemon=True).start()
+
+
 class ProcessExecutor(Executor):
     """Runs jobs on a pool of local worker processes (``concurrent.futures``).
 
@@ -80,7 +111,8 @@ class ProcessExecutor(Executor):
     is created lazily and reused across calls (re-created larger if a later call needs more
     workers). Workers are started with ``start_method`` (default
     :func:`default_start_method`), never by forking the parent, so numba-compiled code and
-    threads in the parent are safe.
+    threads in the parent are safe. Each worker exits within :data:`PARENT_POLL_S` seconds
+    of the parent's death (:func:`_exit_with_parent`).
     """
 
     def __init__(self, n_workers: int | None = None, start_method: str | None = None) -> None:
@@ -113,7 +145,9 @@ class ProcessExecutor(Executor):
             self._shutdown()
         if self._pool is None:
             logger.debug("starting %d worker processes (%s)", size, self.start_method)
-            self._pool = cf.ProcessPoolExecutor(max_workers=size, mp_context=self._context)
+            self._pool = cf.ProcessPoolExecutor(max_workers=size, mp_context=self._context,
+                                                initializer=_exit_with_parent,
+                                                initargs=(os.getpid(),))
             self._pool_size = size
         return self._pool
 
