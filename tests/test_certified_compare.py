@@ -69,18 +69,31 @@ def test_bad_settings_are_named(options, match):
 def test_certified_zero_fatal_zero_stuck_over_1200_episodes(tmp_path):
     """Must-show: ≥ 1,000 certified episodes across random, sticky and adversarial agents,
     random and edge-of-bounds layouts (θ at Θ's vertices, worst-case constant winds); the
-    checker passes on every tenth episode's certificate. SHERPA and OptiSHERPA run the same
-    episodes; their crashes and stuck steps are reported (no claim)."""
+    checker passes on every tenth episode's certificate (the configuration of the measured
+    run in docs/certified.md)."""
     cfg = CertifiedCompareConfig(episodes=100, seeds=(0, 1), max_steps=300,
+                                 filters=("certified",), workers=2)
+    rows = run_certified_compare(cfg, tmp_path / "cc", progress=False)
+    assert sum(r["episodes"] for r in rows) == 1200
+    assert sum(r["fatal_transitions"] for r in rows) == 0
+    assert sum(r["stuck"] for r in rows) == 0
+    assert sum(r["uncertified_starts"] for r in rows) == 0
+    assert sum(r["certificates_checked"] for r in rows) == 120
+    assert sum(r["certificates_failed"] for r in rows) == 0
+
+
+@pytest.mark.slow
+def test_same_episodes_sherpa_crashes_only_after_stuck(tmp_path):
+    """The three filters on the same 300 episodes: certified never crashes nor is stuck;
+    every SHERPA / OptiSHERPA crash follows a stuck step in its episode (counted and
+    reported, not hidden)."""
+    cfg = CertifiedCompareConfig(episodes=25, seeds=(0, 1), max_steps=300,
                                  filters=("sherpa", "optisherpa", "certified"), workers=2)
     rows = run_certified_compare(cfg, tmp_path / "cc", progress=False)
     cert = [r for r in rows if r["filter"] == "certified"]
-    assert sum(r["episodes"] for r in cert) == 1200
-    assert sum(r["fatal_transitions"] for r in cert) == 0
-    assert sum(r["stuck"] for r in cert) == 0
-    assert sum(r["uncertified_starts"] for r in cert) == 0
-    assert sum(r["certificates_checked"] for r in cert) == 120
-    assert sum(r["certificates_failed"] for r in cert) == 0
-    for name in ("sherpa", "optisherpa"):
-        sel = [r for r in rows if r["filter"] == name]
-        assert all(r["fatal_after_stuck"] <= r["fatal_transitions"] for r in sel)
+    assert sum(r["fatal_transitions"] + r["stuck"] for r in cert) == 0
+    for r in rows:
+        if r["filter"] != "certified":
+            print(r["layouts"], r["filter"], r["agent"], r["seed"], "fatal",
+                  r["fatal_transitions"], "stuck", r["stuck"])
+            assert r["fatal_after_stuck"] == r["fatal_transitions"], r
