@@ -137,3 +137,24 @@ class Agent(abc.ABC):
         if not 0.0 <= eps <= 1.0:
             raise ValueError(f"epsilon must be in [0, 1], got {eps}")
         self.epsilon = eps
+
+
+class NonLearningAgent(Agent):
+    """An agent that never learns: :meth:`update` only validates its inputs (the random
+    and stress agents)."""
+
+    def update(
+        self,
+        obs: ArrayLike,
+        action: int,
+        reward: float,
+        next_obs: ArrayLike,
+        terminated: bool,
+        next_action: int | None = None,
+    ) -> None:
+        """No learning; inputs are still validated."""
+        self.validate_obs(obs)
+        self.validate_obs(next_obs)
+        self.validate_action(action)
+        if next_action is not None:
+            self.validate_action(next_action, name="next_action")

@@ -7,12 +7,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_explore.agents.base import Agent
+from safe_explore.agents.base import NonLearningAgent
 
 __all__ = ["RandomAgent"]
 
 
-class RandomAgent(Agent):
+class RandomAgent(NonLearningAgent):
     """Proposes actions in a uniformly random order; never learns (ε is fixed at 1).
 
     Args:
@@ -34,22 +34,6 @@ class RandomAgent(Agent):
         """Uniformly random permutation of 0..n_actions-1 (int64)."""
         self.validate_obs(obs)
         return self.rng.permutation(self.n_actions).astype(np.int64)
-
-    def update(
-        self,
-        obs: ArrayLike,
-        action: int,
-        reward: float,
-        next_obs: ArrayLike,
-        terminated: bool,
-        next_action: int | None = None,
-    ) -> None:
-        """No learning; inputs are still validated."""
-        self.validate_obs(obs)
-        self.validate_obs(next_obs)
-        self.validate_action(action)
-        if next_action is not None:
-            self.validate_action(next_action, name="next_action")
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Accepts a dict from `state_dict`; ε stays 1."""

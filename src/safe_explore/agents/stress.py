@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safe_explore.agents.base import Agent
+from safe_explore.agents.base import NonLearningAgent
 
 __all__ = ["AdversarialAgent", "StickyRandomAgent", "adversarial_agent_for"]
 
@@ -26,27 +26,7 @@ def _is_int(v: Any) -> bool:
     return not isinstance(v, bool | np.bool_) and isinstance(v, int | np.integer)
 
 
-class _NoLearning(Agent):
-    """Shared no-op learning with input validation (as :class:`RandomAgent`)."""
-
-    def update(
-        self,
-        obs: ArrayLike,
-        action: int,
-        reward: float,
-        next_obs: ArrayLike,
-        terminated: bool,
-        next_action: int | None = None,
-    ) -> None:
-        """No learning; inputs are still validated."""
-        self.validate_obs(obs)
-        self.validate_obs(next_obs)
-        self.validate_action(action)
-        if next_action is not None:
-            self.validate_action(next_action, name="next_action")
-
-
-class StickyRandomAgent(_NoLearning):
+class StickyRandomAgent(NonLearningAgent):
     """Holds a uniformly random action for a uniformly random number of steps.
 
     Args:
@@ -110,7 +90,7 @@ class StickyRandomAgent(_NoLearning):
         self.epsilon = 1.0
 
 
-class AdversarialAgent(_NoLearning):
+class AdversarialAgent(NonLearningAgent):
     """Ranks actions by how close their nominal next position comes to the nearest hazard.
 
     Args:

@@ -3,8 +3,9 @@
 A :class:`Certificate` lists grid cells of the full state (the certified set ``C``), one
 continuation action per cell, the knowledge map it was built on, the state limits and the
 episode's start state. :func:`check_certificate` re-verifies every claim from the saved
-arrays with the bounding model and the map alone — plain NumPy, none of the filter's,
-kernels' or graph code:
+arrays with the bounding model and the map alone — plain NumPy (the summed-area helpers of
+the independent pruned-graph checker), none of the filter's, kernels' or graph-generation
+code:
 
 1. every cell lies in the grid, once;
 2. every cell's box is inside the state limits, and its projection on the perceived
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
+from safe_explore.graphs.checker import _box_counts, _sat
 from safe_explore.io import atomic_write_with, dumps_json
 from safe_explore.models.base import BoundingModel
 
@@ -120,25 +122,6 @@ def _touched(lo: np.ndarray, hi: np.ndarray, origin: np.ndarray, h: np.ndarray):
             np.floor(t_hi + TOUCH_TOL).astype(np.int64))
 
 
-def _padded_sat(mask: np.ndarray) -> np.ndarray:
-    s = np.zeros(tuple(n + 1 for n in mask.shape), dtype=np.int64)
-    s[tuple(slice(1, None) for _ in mask.shape)] = mask
-    for k in range(mask.ndim):
-        np.cumsum(s, axis=k, out=s)
-    return s
-
-
-def _count(sat: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
-    d = i0.shape[1]
-    total = np.zeros(i0.shape[0], dtype=np.int64)
-    for corner in itertools.product((0, 1), repeat=d):
-        c = np.asarray(corner, dtype=bool)
-        idx = np.where(c, i1 + 1, i0)
-        sign = -1 if (d - int(c.sum())) % 2 else 1
-        total += sign * sat[tuple(idx.T)]
-    return total
-
-
 def check_certificate(cert: Certificate, model: BoundingModel,
                       batch: int = 1 << 16) -> CertificateReport:
     """Re-verify ``cert`` with ``model`` (the bounding model it claims soundness for)."""
@@ -170,12 +153,12 @@ def check_certificate(cert: Certificate, model: BoundingModel,
     member = np.zeros(n_v, dtype=bool)
     member[cells] = True
     member = member.reshape(tuple(shape))
-    sat_out = _padded_sat(~member)
+    sat_out = _sat(~member)
     mg = cert.map_grid
     status = np.asarray(cert.map_status)
     if status.shape != tuple(mg.shape):
         return CertificateReport(False, ("map status does not match the map grid",))
-    sat_map = _padded_sat(status != _FREE)
+    sat_map = _sat(status != _FREE)
     pd = np.asarray(cert.perceived_dims, dtype=np.int64)
     mshape = np.asarray(mg.shape, dtype=np.int64)
     for b0 in range(0, cells.size, batch):
@@ -192,7 +175,7 @@ def check_certificate(cert: Certificate, model: BoundingModel,
         m0, m1 = _touched(lo[:, pd], hi[:, pd], mg.origin, mg.cell_size)
         in_map = np.all((m0 >= 0) & (m1 < mshape), axis=1)
         nf = np.ones(ids.size, dtype=bool)
-        nf[in_map] = _count(sat_map, m0[in_map], m1[in_map]) > 0
+        nf[in_map] = _box_counts(sat_map, m0[in_map], m1[in_map]) > 0
         if nf.any():
             fail(f"{int(nf.sum())} cells touch map cells that are not known free (e.g. cell "
                  f"{int(ids[nf][0])})")
@@ -201,7 +184,7 @@ def check_certificate(cert: Certificate, model: BoundingModel,
         t0, t1 = _touched(nlo, nhi, g.origin, g.cell_size)
         in_grid = np.all((t0 >= 0) & (t1 < shape), axis=1)
         bad = np.ones(ids.size, dtype=bool)
-        bad[in_grid] = _count(sat_out, t0[in_grid], t1[in_grid]) > 0
+        bad[in_grid] = _box_counts(sat_out, t0[in_grid], t1[in_grid]) > 0
         if bad.any():
             fail(f"{int(bad.sum())} continuations leave the certified set (e.g. cell "
                  f"{int(ids[bad][0])} with action {int(a[bad][0])})")

@@ -62,6 +62,7 @@ from safe_explore.graphs.kernels import (
     TranslationTemplate,
     cells_certified,
 )
+from safe_explore.graphs.pruning import _box_count
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
@@ -272,21 +273,7 @@ def _certified_tubes(lo, hi, lim_lo, lim_hi, pd, morigin, mcell, mshape, sat, ss
                     i0[k] = a
                     i1[k] = b
             if ok:
-                total = 0
-                for corner in range(1 << d):
-                    idx = 0
-                    ones = 0
-                    for k in range(d):
-                        if (corner >> k) & 1:
-                            idx += (i1[k] + 1) * sstr[k]
-                            ones += 1
-                        else:
-                            idx += i0[k] * sstr[k]
-                    if (d - ones) % 2 == 0:
-                        total += sat[idx]
-                    else:
-                        total -= sat[idx]
-                ok = total == 0
+                ok = _box_count(sat, sstr, i0, i1, d) == 0
             if not ok:
                 break
             if j == 0:
@@ -301,24 +288,7 @@ def _free_boxes(sat, sstr, i0, i1, valid, out):
     holds no not-free map cell (padded summed-area table ``sat``, flat, strides ``sstr``)."""
     n, d = i0.shape
     for p in range(n):
-        if not valid[p]:
-            out[p] = False
-            continue
-        total = 0
-        for corner in range(1 << d):
-            off = 0
-            ones = 0
-            for j in range(d):
-                if (corner >> j) & 1:
-                    off += (i1[p, j] + 1) * sstr[j]
-                    ones += 1
-                else:
-                    off += i0[p, j] * sstr[j]
-            if (d - ones) % 2 == 0:
-                total += sat[off]
-            else:
-                total -= sat[off]
-        out[p] = total == 0
+        out[p] = valid[p] and _box_count(sat, sstr, i0[p], i1[p], d) == 0
 
 
 #: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a process
