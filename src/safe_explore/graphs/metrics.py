@@ -141,23 +141,46 @@ def fatal_vertices(graph, knowledge_map: KnowledgeMap, dims: Sequence[int]) -> n
     geometry, so the two grids may have different cell sizes and origins; the parts of a
     graph cell outside the map are not fatal (unknown). Returns bool ``(V,)``.
     """
-    if isinstance(graph, Hypergraph):
-        grid = graph.grid
-    elif isinstance(graph, Grid):
-        grid = graph
-    else:
-        raise ValueError(f"fatal_vertices needs a Hypergraph (or Grid), got "
-                         f"{type(graph).__name__}")
+    grid = _grid_of(graph, "fatal_vertices")
     if not isinstance(knowledge_map, KnowledgeMap):
         raise ValueError(f"fatal_vertices needs a KnowledgeMap, got "
                          f"{type(knowledge_map).__name__}")
-    mgrid = knowledge_map.grid
+    proj = projected_touch(grid, knowledge_map.grid, knowledge_map.status == FATAL, dims)
+    full = [1] * grid.ndim
+    for k in dims:
+        full[int(k)] = grid.shape[int(k)]
+    return np.broadcast_to(proj.reshape(full), grid.shape).reshape(-1).copy()
+
+
+def _grid_of(graph, who: str) -> Grid:
+    if isinstance(graph, Hypergraph):
+        return graph.grid
+    if isinstance(graph, Grid):
+        return graph
+    raise ValueError(f"{who} needs a Hypergraph (or Grid), got {type(graph).__name__}")
+
+
+def projected_touch(graph, map_grid: Grid, mask: np.ndarray, dims: Sequence[int]
+                    ) -> np.ndarray:
+    """Which projected graph cells touch a flagged map cell (the core of
+    :func:`fatal_vertices`, for any flagged set, e.g. one obstacle's cells).
+
+    ``mask``: bool of ``map_grid.shape``; ``dims[j]``: the graph axis map axis ``j``
+    measures. Returns bool of shape ``(grid.shape[k] for k in sorted(dims))`` (graph axes in
+    increasing order): entry ``i`` is True when the closed cell ``i`` of the projected
+    graph grid intersects a closed flagged map cell (index ranges rounded outward)."""
+    grid = _grid_of(graph, "projected_touch")
+    mgrid = map_grid
     dims = [int(k) for k in dims]
     if len(dims) != mgrid.ndim:
         raise ValueError(f"dims must name one graph axis per map axis ({mgrid.ndim}), got "
                          f"{len(dims)}")
     if len(set(dims)) != len(dims) or any(k < 0 or k >= grid.ndim for k in dims):
         raise ValueError(f"dims must be distinct graph axes in 0..{grid.ndim - 1}, got {dims}")
+    mask = np.asarray(mask)
+    if mask.shape != tuple(mgrid.shape) or mask.dtype != np.bool_:
+        raise ValueError(f"map mask must be bool of shape {mgrid.shape}, got {mask.dtype} "
+                         f"{mask.shape}")
     # per map axis j: range of map cells touched by each graph cell along axis dims[j]
     ranges = []
     for j, k in enumerate(dims):
@@ -167,8 +190,7 @@ def fatal_vertices(graph, knowledge_map: KnowledgeMap, dims: Sequence[int]) -> n
         i1 = np.floor((chi - o) / h + INDEX_TOL).astype(np.int64)
         ok = (i1 >= 0) & (i0 <= n - 1)
         ranges.append((np.clip(i0, 0, n - 1), np.clip(i1, 0, n - 1), ok))
-    fat = (knowledge_map.status == FATAL).astype(np.int64)
-    sat = fat
+    sat = mask.astype(np.int64)
     for ax in range(sat.ndim):
         sat = np.cumsum(sat, axis=ax)
     sat = np.pad(sat, [(1, 0)] * sat.ndim)
@@ -191,12 +213,7 @@ def fatal_vertices(graph, knowledge_map: KnowledgeMap, dims: Sequence[int]) -> n
                 idx.append(mesh0[j])
         total += -sat[tuple(idx)] if neg & 1 else sat[tuple(idx)]
     proj = valid & (total > 0)  # axes in the order of dims
-    order = np.argsort(dims)
-    proj = proj.transpose(order)
-    full = [1] * grid.ndim
-    for k in dims:
-        full[k] = grid.shape[k]
-    return np.broadcast_to(proj.reshape(full), grid.shape).reshape(-1).copy()
+    return np.ascontiguousarray(proj.transpose(np.argsort(dims)))
 
 
 
