@@ -2,6 +2,7 @@
 
 from gymnasium.envs.registration import register, registry
 
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv, ClutteredMAVParams
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
 from safe_explore.envs.quadrotor2d import (
@@ -12,8 +13,10 @@ from safe_explore.envs.quadrotor2d import (
     quadrotor_true_step,
 )
 from safe_explore.envs.scenarios import (
+    ClutteredMAVScenario,
     F16Scenario,
     QuadrotorScenario,
+    edge_mav_scenarios,
     f16_vertex_scenarios,
     tight_quadrotor_scenarios,
 )
@@ -25,11 +28,16 @@ if "safe_explore/Quadrotor2D-v0" not in registry:
 if "safe_explore/F16Altitude-v0" not in registry:
     register(id="safe_explore/F16Altitude-v0", entry_point="safe_explore.envs.f16:F16AltitudeEnv")
 
+if "safe_explore/ClutteredMAV-v0" not in registry:
+    register(id="safe_explore/ClutteredMAV-v0",
+             entry_point="safe_explore.envs.cluttered_mav:ClutteredMAVEnv")
+
 if "safe_explore/MAVCorridor-v0" not in registry:
     register(id="safe_explore/MAVCorridor-v0",
              entry_point="safe_explore.envs.mav_corridor:MAVCorridorEnv")
 
-__all__ = ["CorridorParams", "F16AltitudeEnv", "F16Scenario", "MAVCorridorEnv",
-           "Quadrotor2DEnv", "QuadrotorParams", "QuadrotorScenario", "f16_vertex_scenarios",
+__all__ = ["ClutteredMAVEnv", "ClutteredMAVParams", "ClutteredMAVScenario", "CorridorParams",
+           "F16AltitudeEnv", "F16Scenario", "MAVCorridorEnv", "Quadrotor2DEnv",
+           "QuadrotorParams", "QuadrotorScenario", "edge_mav_scenarios", "f16_vertex_scenarios",
            "quadrotor_interval_model", "quadrotor_linear_model", "quadrotor_true_step",
            "tight_quadrotor_scenarios"]

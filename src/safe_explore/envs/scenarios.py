@@ -1,4 +1,4 @@
-"""Scenarios: fixing an episode's layout, parameters and wind (quadrotor and F-16).
+"""Scenarios: fixing an episode's layout, parameters and wind (quadrotor, MAV, F-16).
 
 A scenario fixes some of what ``reset`` would otherwise draw from the reset seed, and is
 checked against the task's *declared* bounds (those a safety filter may assume), so a
@@ -9,6 +9,11 @@ Quadrotor (``safe_explore/Quadrotor2D-v0``)::
     env.reset(seed=0, options={"scenario": QuadrotorScenario(theta=(0.98, 0.3))})
     env.reset(seed=0, options={"theta": (0.98, 0.3), "wind": (0.15, -0.15)})  # same keys
 
+Cluttered-field MAV (``safe_explore/ClutteredMAV-v0``), the same fields plus
+``layout_seed`` (the layout drawn from its own generator)::
+
+    env.reset(seed=0, options={"scenario": ClutteredMAVScenario(layout_seed=3)})
+
 F-16 (``safe_explore/F16Altitude-v0``)::
 
     env.reset(seed=0, options={"scenario": F16Scenario(theta=(1.2,) * 5, wind=5.0)})
@@ -17,9 +22,18 @@ Fields left ``None`` are drawn exactly as in an unforced episode with the same s
 draws of the fixed fields are still made (and discarded), so fixing θ alone leaves that
 seed's layout and wind unchanged. A fixed wind is *constant*: the per-step gust is off.
 
-:func:`tight_quadrotor_scenarios` and :func:`f16_vertex_scenarios` build named lists of
-scenarios at the edges of the declared bounds (θ at the vertices of Θ, wind at the corners
-and edges of ``W``, obstacles against the clearances, the walls and each other).
+:func:`tight_quadrotor_scenarios`, :func:`edge_mav_scenarios` and :func:`f16_vertex_scenarios`
+build named lists of scenarios at the edges of the declared bounds (θ at the vertices of Θ,
+wind at the corners and edges of ``W``, obstacles against the clearances, the walls and
+each other).
+
+The two planar tasks share the machinery: :class:`PlanarScenario` (the fields, their
+checks against the declared bounds, the option parsing), the keep-out squares
+(:func:`planar_keep_outs`), the layout sampler (:func:`sample_planar_layout`) and the edge
+layouts; it reads only the layout fields that ``QuadrotorParams`` and
+``ClutteredMAVParams`` share (``width``, ``height``, ``n_obstacles``, ``obstacle_size``,
+``start``, ``goal_center``, ``goal_half_size``, the clearances, ``map_cell``, the bounds of
+Θ and ``W``, ``speed_limit``).
 """
 
 from __future__ import annotations
@@ -28,7 +42,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -36,20 +50,32 @@ from safe_explore.boxes import Box
 from safe_explore.envs.f16_model import ALPHA, DE, ERR, F16Params, H, trim_point
 
 if TYPE_CHECKING:
+    from safe_explore.envs.cluttered_mav_params import ClutteredMAVParams
     from safe_explore.envs.quadrotor_params import QuadrotorParams
+
+    #: the params of a planar task (the layout fields both share)
+    PlanarParams = QuadrotorParams | ClutteredMAVParams
 
 __all__ = [
     "F16_SCENARIO_KEYS",
+    "MAV_SCENARIO_KEYS",
     "QUADROTOR_SCENARIO_KEYS",
+    "ClutteredMAVScenario",
     "F16Scenario",
+    "PlanarScenario",
     "QuadrotorScenario",
+    "edge_mav_scenarios",
     "f16_vertex_scenarios",
+    "planar_keep_outs",
     "quadrotor_keep_outs",
+    "sample_planar_layout",
     "tight_quadrotor_scenarios",
 ]
 
 #: scenario fields that ``Quadrotor2DEnv.reset`` also accepts directly as options
 QUADROTOR_SCENARIO_KEYS: tuple[str, ...] = ("obstacles", "start", "theta", "wind")
+#: scenario fields that ``ClutteredMAVEnv.reset`` also accepts directly as options
+MAV_SCENARIO_KEYS: tuple[str, ...] = ("obstacles", "start", "theta", "wind", "layout_seed")
 #: scenario fields that ``F16AltitudeEnv.reset`` also accepts directly as options
 F16_SCENARIO_KEYS: tuple[str, ...] = ("command_ft", "start", "theta", "wind")
 
@@ -107,10 +133,10 @@ def _split_options(options: Mapping[str, Any] | None, keys: tuple[str, ...],
     return {"scenario": scn}
 
 
-# --- quadrotor -----------------------------------------------------------------------------
-def quadrotor_keep_outs(params: QuadrotorParams,
-                        start_xy: Sequence[float] | np.ndarray | None = None,
-                        ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+# --- planar tasks (quadrotor, cluttered-field MAV) --------------------------------------------
+def planar_keep_outs(params: PlanarParams,
+                     start_xy: Sequence[float] | np.ndarray | None = None,
+                     ) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """The declared keep-out squares ``(name, lo, hi)``: no obstacle may enter their
     interior (touching the boundary is allowed). ``"start clearance"``: half-size
     ``start_clearance`` around the start position (``params.start`` unless given);
@@ -122,6 +148,39 @@ def quadrotor_keep_outs(params: QuadrotorParams,
             ("goal clearance", g - r, g + r)]
 
 
+#: the quadrotor's name for :func:`planar_keep_outs`
+quadrotor_keep_outs = planar_keep_outs
+
+
+def sample_planar_layout(params: PlanarParams, rng: np.random.Generator,
+                         start_xy: Sequence[float] | np.ndarray | None = None,
+                         max_tries: int = 200) -> Box:
+    """Obstacles ``(k, 2)`` drawn from ``rng`` inside the declared layout bounds: a count
+    ``n`` uniform in ``n_obstacles``, then up to ``max_tries`` candidates (sides uniform in
+    ``obstacle_size``, lower corner uniform where the obstacle fits the room), those
+    meeting a keep-out square of :func:`planar_keep_outs` (around ``start_xy``, default
+    ``params.start``) rejected, until ``n`` are kept; fewer when the tries run out.
+    Obstacles may overlap each other. The quadrotor's sampler, draw for draw."""
+    p = params
+    n = int(rng.integers(p.n_obstacles[0], p.n_obstacles[1] + 1))
+    start = np.array(p.start if start_xy is None else start_xy, dtype=np.float64)
+    keep_out = [Box.from_center_radius(start, p.start_clearance),
+                Box.from_center_radius(np.array(p.goal_center),
+                                       p.goal_half_size + p.goal_clearance)]
+    los, his = [], []
+    for _ in range(max_tries):
+        if len(los) == n:
+            break
+        size = rng.uniform(*p.obstacle_size, size=2)
+        lo = rng.uniform([0.0, 0.0], [p.width - size[0], p.height - size[1]])
+        cand = Box(lo, lo + size)
+        if any(bool(cand.intersects(k)) for k in keep_out):
+            continue
+        los.append(cand.lo)
+        his.append(cand.hi)
+    return Box(np.array(los).reshape(-1, 2), np.array(his).reshape(-1, 2))
+
+
 def _quadrotor_params(params: QuadrotorParams | None) -> QuadrotorParams:
     if params is None:
         from safe_explore.envs.quadrotor_params import QuadrotorParams
@@ -130,20 +189,21 @@ def _quadrotor_params(params: QuadrotorParams | None) -> QuadrotorParams:
     return params
 
 
-def _obstacle_problems(params: QuadrotorParams, lo: np.ndarray, hi: np.ndarray,
+def _obstacle_problems(params: PlanarParams, lo: np.ndarray, hi: np.ndarray,
                        keep_outs: list[tuple[str, np.ndarray, np.ndarray]],
-                       label: str) -> list[str]:
-    """Why one obstacle ``[lo, hi]`` breaks the declared layout bounds (empty: it doesn't)."""
+                       label: str, area: str = "room", axes: str = "xz") -> list[str]:
+    """Why one obstacle ``[lo, hi]`` breaks the declared layout bounds (empty: it doesn't);
+    ``area`` and ``axes`` name the task's flyable area and position axes in messages."""
     p = params
     out = []
     room_hi = np.array([p.width, p.height])
     if not ((lo >= 0.0).all() and (hi <= room_hi).all()):
-        out.append(f"{label} [{lo.tolist()}, {hi.tolist()}] leaves the room "
+        out.append(f"{label} [{lo.tolist()}, {hi.tolist()}] leaves the {area} "
                    f"[0, {p.width}] x [0, {p.height}]")
     tol = _SIDE_ULPS * np.finfo(np.float64).eps * max(p.width, p.height)
     side = hi - lo
     s_lo, s_hi = p.obstacle_size
-    for axis, name in enumerate("xz"):
+    for axis, name in enumerate(axes):
         if not s_lo - tol <= side[axis] <= s_hi + tol:
             out.append(f"{label} side {name} = {side[axis]!r} outside the declared "
                        f"obstacle_size [{s_lo}, {s_hi}]")
@@ -158,16 +218,19 @@ def _obstacle_problems(params: QuadrotorParams, lo: np.ndarray, hi: np.ndarray,
 
 
 @dataclass(frozen=True, eq=False)
-class QuadrotorScenario:
-    """What a quadrotor episode uses instead of drawing it (``None``: draw as usual).
+class PlanarScenario:
+    """What an episode of a planar task uses instead of drawing it (``None``: draw as
+    usual); the fields and checks :class:`QuadrotorScenario` and
+    :class:`ClutteredMAVScenario` share (use those).
 
     Args:
         obstacles: a :class:`~safe_explore.boxes.Box` of shape ``(k, 2)`` (rectangles in
-            ``(x, z)``, m); ``None`` samples the layout.
-        start: initial state ``(x, z, vx, vz)`` (4,); ``None`` is ``params.start`` at rest.
+            the position plane, m); ``None`` samples the layout.
+        start: initial state ``(position (2,), velocity (2,))`` (4,); ``None`` is
+            ``params.start`` at rest.
         theta: ``(gain k, drag d)`` (2,); ``None`` samples it inside Θ.
-        wind: constant per-step wind ``(wx, wz)`` m/s² (2,), no gust; ``None`` samples the
-            per-episode mean and the per-step gust.
+        wind: constant per-step wind (m/s², 2,), no gust; ``None`` samples the per-episode
+            mean and the per-step gust.
         name: a label (reports, test ids).
 
     Shapes and finiteness are checked at construction; the declared bounds by
@@ -179,6 +242,13 @@ class QuadrotorScenario:
     theta: np.ndarray | None = None
     wind: np.ndarray | None = None
     name: str = ""
+
+    #: reset option keys equal to fields (besides ``"scenario"``)
+    KEYS: ClassVar[tuple[str, ...]] = QUADROTOR_SCENARIO_KEYS
+    #: names of the flyable area and of the position axes and velocity components, in
+    #: messages
+    AREA: ClassVar[str] = "room"
+    AXES: ClassVar[str] = "xz"
 
     def __post_init__(self) -> None:
         obs = self.obstacles
@@ -201,21 +271,25 @@ class QuadrotorScenario:
             raise ValueError(f"name must be a str, got {type(self.name).__name__}")
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None) -> QuadrotorScenario:
-        """The scenario of ``reset`` options: ``{"scenario": QuadrotorScenario}`` or the
-        fields ``obstacles``, ``start``, ``theta``, ``wind`` directly. Unknown keys (or
-        both forms at once) raise ValueError."""
-        fields = _split_options(options, QUADROTOR_SCENARIO_KEYS, cls)
+    def from_options(cls, options: Mapping[str, Any] | None) -> PlanarScenario:
+        """The scenario of ``reset`` options: ``{"scenario": <this class>}`` or the fields
+        of :attr:`KEYS` directly. Unknown keys (or both forms at once) raise ValueError."""
+        fields = _split_options(options, cls.KEYS, cls)
         return fields["scenario"] if "scenario" in fields else cls(**fields)
 
-    def problems(self, params: QuadrotorParams | None = None) -> list[str]:
-        """Every way the fixed fields break the declared bounds of ``params`` (empty if
-        none): θ in Θ and the wind in ``W`` (closed boxes); the obstacle count in
-        ``n_obstacles``, each obstacle inside the room with sides in ``obstacle_size``
-        and outside the open start and goal clearance squares
-        (:func:`quadrotor_keep_outs`, around the scenario's start when it fixes one);
-        the start inside the open room, in no obstacle, speed within ``speed_limit``."""
-        p = _quadrotor_params(params)
+    @staticmethod
+    def _default_params() -> PlanarParams:
+        raise NotImplementedError
+
+    def problems(self, params: PlanarParams | None = None) -> list[str]:
+        """Every way the fixed fields break the declared bounds of ``params`` (default:
+        the task's defaults; empty if none): θ in Θ and the wind in ``W`` (closed boxes);
+        the obstacle count in ``n_obstacles``, each obstacle inside the room with sides in
+        ``obstacle_size`` and outside the open start and goal clearance squares
+        (:func:`planar_keep_outs`, around the scenario's start when it fixes one); the
+        start inside the open room, in no obstacle, speed within ``speed_limit``."""
+        p = self._default_params() if params is None else params
+        area = self.AREA
         out: list[str] = []
         if self.theta is not None:
             for i, (what, (lo, hi)) in enumerate((("gain k", p.gain_bounds),
@@ -235,7 +309,7 @@ class QuadrotorScenario:
         if self.start is not None:
             x, z, vx, vz = (float(v) for v in self.start)
             if not (0.0 < x < p.width and 0.0 < z < p.height):
-                out.append(f"start position ({x!r}, {z!r}) is not inside the open room "
+                out.append(f"start position ({x!r}, {z!r}) is not inside the open {area} "
                            f"(0, {p.width}) x (0, {p.height})")
             if not (abs(vx) <= p.speed_limit and abs(vz) <= p.speed_limit):
                 out.append(f"start velocity ({vx!r}, {vz!r}) exceeds the speed limit "
@@ -247,16 +321,17 @@ class QuadrotorScenario:
             if not n_lo <= k <= n_hi:
                 out.append(f"obstacles: {k} obstacles, outside the declared "
                            f"n_obstacles [{n_lo}, {n_hi}]")
-            keep = quadrotor_keep_outs(p, start[:2])
+            keep = planar_keep_outs(p, start[:2])
             for i in range(k):
-                out += _obstacle_problems(p, lo[i], hi[i], keep, f"obstacles[{i}]")
+                out += _obstacle_problems(p, lo[i], hi[i], keep, f"obstacles[{i}]", area,
+                                          self.AXES)
             inside = np.flatnonzero(self.obstacles.contains(start[:2]))
             if inside.size:
                 out.append(f"start position {start[:2].tolist()} lies in obstacles"
                            f"[{int(inside[0])}] (fatal)")
         return out
 
-    def validate(self, params: QuadrotorParams | None = None) -> QuadrotorScenario:
+    def validate(self, params: PlanarParams | None = None) -> PlanarScenario:
         """``self`` if :meth:`problems` is empty, else ValueError listing them all."""
         probs = self.problems(params)
         if probs:
@@ -265,7 +340,77 @@ class QuadrotorScenario:
         return self
 
 
-def _theta_vertices(p: QuadrotorParams) -> list[tuple[str, np.ndarray]]:
+@dataclass(frozen=True, eq=False)
+class QuadrotorScenario(PlanarScenario):
+    """What a quadrotor episode uses instead of drawing it (``None``: draw as usual).
+
+    Args:
+        obstacles: a :class:`~safe_explore.boxes.Box` of shape ``(k, 2)`` (rectangles in
+            ``(x, z)``, m); ``None`` samples the layout.
+        start: initial state ``(x, z, vx, vz)`` (4,); ``None`` is ``params.start`` at rest.
+        theta: ``(gain k, drag d)`` (2,); ``None`` samples it inside Θ.
+        wind: constant per-step wind ``(wx, wz)`` m/s² (2,), no gust; ``None`` samples the
+            per-episode mean and the per-step gust.
+        name: a label (reports, test ids).
+
+    Shapes and finiteness are checked at construction; the declared bounds of
+    ``QuadrotorParams`` by :meth:`validate` (which ``reset`` calls).
+    """
+
+    @staticmethod
+    def _default_params() -> QuadrotorParams:
+        return _quadrotor_params(None)
+
+
+@dataclass(frozen=True, eq=False)
+class ClutteredMAVScenario(PlanarScenario):
+    """What a ``safe_explore/ClutteredMAV-v0`` episode uses instead of drawing it
+    (``None``: draw as usual).
+
+    Args:
+        obstacles: a :class:`~safe_explore.boxes.Box` of shape ``(k, 2)`` (rectangles in
+            ``(x, y)``, m); ``None`` samples the layout (from ``layout_seed`` when given).
+        start: initial state ``(x, y, vx, vy)`` (4,); ``None`` is ``params.start`` at rest.
+        theta: ``(gain k, drag d)`` (2,); ``None`` samples it inside Θ.
+        wind: constant per-step wind ``(wx, wy)`` m/s² (2,), no gust; ``None`` samples the
+            per-episode mean and the per-step gust.
+        name: a label (reports, test ids).
+        layout_seed: a non-negative integer: the obstacles are drawn by
+            ``sample_layout(params, np.random.default_rng(layout_seed), start)``,
+            independently of the reset seed (which still draws θ and the wind). So
+            ``reset(seed=i, options={"layout_seed": j})`` pairs the model realisation of
+            seed ``i`` with the obstacle disposition ``j``. Not together with
+            ``obstacles``.
+
+    Shapes and finiteness are checked at construction; the declared bounds of
+    ``ClutteredMAVParams`` by :meth:`validate` (which ``reset`` calls).
+    """
+
+    layout_seed: int | None = None
+
+    KEYS: ClassVar[tuple[str, ...]] = MAV_SCENARIO_KEYS
+    AREA: ClassVar[str] = "field"
+    AXES: ClassVar[str] = "xy"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        ls = self.layout_seed
+        if ls is not None:
+            if isinstance(ls, bool) or not isinstance(ls, int | np.integer) or ls < 0:
+                raise ValueError(f"layout_seed must be a non-negative integer or None, got "
+                                 f"{ls!r}")
+            object.__setattr__(self, "layout_seed", int(ls))
+            if self.obstacles is not None:
+                raise ValueError("give either obstacles or layout_seed, not both")
+
+    @staticmethod
+    def _default_params() -> ClutteredMAVParams:
+        from safe_explore.envs.cluttered_mav_params import ClutteredMAVParams
+
+        return ClutteredMAVParams()
+
+
+def _theta_vertices(p: PlanarParams) -> list[tuple[str, np.ndarray]]:
     out = []
     for (kn, k), (dn, d) in itertools.product(
             (("k-lo", p.gain_bounds[0]), ("k-hi", p.gain_bounds[1])),
@@ -274,7 +419,7 @@ def _theta_vertices(p: QuadrotorParams) -> list[tuple[str, np.ndarray]]:
     return out
 
 
-def _wind_extremes(p: QuadrotorParams) -> list[tuple[str, np.ndarray]]:
+def _wind_extremes(p: PlanarParams) -> list[tuple[str, np.ndarray]]:
     """The corners of W, then the centres of its edges."""
     w = p.wind_max
     out = []
@@ -302,9 +447,9 @@ def _cover(a: float, b: float, smin: float, smax: float) -> list[tuple[float, fl
 class _Layout:
     """Obstacles under construction, with the room and the keep-outs to check them."""
 
-    def __init__(self, p: QuadrotorParams) -> None:
+    def __init__(self, p: PlanarParams) -> None:
         self.p = p
-        self.keep = quadrotor_keep_outs(p)
+        self.keep = planar_keep_outs(p)
         self.lo: list[np.ndarray] = []
         self.hi: list[np.ndarray] = []
 
@@ -338,13 +483,36 @@ class _Layout:
                 return True
         return False
 
+    def pad(self, count: int) -> None:
+        """Add min-size square obstacles until the layout holds ``count``: at the fitting
+        positions of a grid of step ``obstacle_size[0]`` farthest from the start-goal
+        segment (deterministic fillers that leave the layout's feature alone)."""
+        p = self.p
+        smin = p.obstacle_size[0]
+        s, g = np.array(p.start, dtype=np.float64), np.array(p.goal_center, dtype=np.float64)
+        xs = np.arange(0.0, p.width - smin + 1e-12, smin)
+        zs = np.arange(0.0, p.height - smin + 1e-12, smin)
+        cands = np.array([(x, z) for x in xs for z in zs]).reshape(-1, 2)
+        c = cands + smin / 2
+        d = g - s
+        t = np.clip(((c - s) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+        dist = np.linalg.norm(c - (s + t[:, None] * d), axis=1)
+        for i in np.lexsort((cands[:, 1], cands[:, 0], -dist)):
+            if len(self.lo) >= count:
+                return
+            lo = cands[i]
+            hi = lo + smin
+            if any(((hi > a) & (lo < b)).all() for a, b in zip(self.lo, self.hi, strict=True)):
+                continue  # a filler does not overlap the layout (it would not count)
+            self.add(lo, hi)
+
     def box(self) -> Box | None:
         if not self.lo:
             return None
         return Box(np.array(self.lo), np.array(self.hi))
 
 
-def _tight_layouts(p: QuadrotorParams) -> list[tuple[str, Box]]:
+def _tight_layouts(p: PlanarParams) -> list[tuple[str, Box]]:
     """The deterministic edge layouts (those that fit the declared bounds of ``p``)."""
     smin, smax = p.obstacle_size
     gap = 3.0 * p.map_cell
@@ -353,7 +521,10 @@ def _tight_layouts(p: QuadrotorParams) -> list[tuple[str, Box]]:
     out: list[tuple[str, Box]] = []
 
     def keep(name: str, lay: _Layout, least: int) -> None:
-        """Keep the layout if at least ``least`` of its obstacles fitted."""
+        """Keep the layout if at least ``least`` of its obstacles fitted (padded with
+        fillers up to the declared least count, :meth:`_Layout.pad`)."""
+        if len(lay.lo) >= least:
+            lay.pad(p.n_obstacles[0])
         b = lay.box()
         if b is not None and len(lay.lo) >= max(least, p.n_obstacles[0]):
             out.append((name, b))
@@ -420,7 +591,7 @@ def _tight_layouts(p: QuadrotorParams) -> list[tuple[str, Box]]:
     return out
 
 
-def _random_edge_layout(p: QuadrotorParams, rng: np.random.Generator) -> Box:
+def _random_edge_layout(p: PlanarParams, rng: np.random.Generator) -> Box:
     """``n_obstacles[1]`` obstacles with sides at the size bounds, each flush with a
     clearance square, a wall, or (a gap of 1–3 map cells from) an earlier obstacle."""
     smin, smax = p.obstacle_size
@@ -490,18 +661,22 @@ def tight_quadrotor_scenarios(params: QuadrotorParams | None = None, seed: int =
     the deterministic ones are filled with edge layouts. Every scenario passes
     :meth:`QuadrotorScenario.validate`; the start is ``params.start`` at rest.
     """
-    p = _quadrotor_params(params)
+    return _edge_scenarios(_quadrotor_params(params), seed, n, QuadrotorScenario)
+
+
+def _edge_scenarios(p: PlanarParams, seed: int, n: int | None,
+                    cls: type[PlanarScenario], name: str = "n") -> list:
+    """The layout-edge scenarios of :func:`tight_quadrotor_scenarios` as ``cls``."""
     if n is not None and (isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0):
-        raise ValueError(f"n must be a non-negative integer or None, got {n!r}")
+        raise ValueError(f"{name} must be a non-negative integer or None, got {n!r}")
     layouts = _tight_layouts(p)
     thetas = _theta_vertices(p)
     winds = _wind_extremes(p)
-    out: list[QuadrotorScenario] = []
+    out: list[PlanarScenario] = []
     for j, (tn, th) in enumerate(thetas):
         for i, (ln, box) in enumerate(layouts):
             wn, w = winds[(i + 3 * j) % len(winds)]
-            out.append(QuadrotorScenario(obstacles=box, theta=th, wind=w,
-                                         name=f"{ln}|theta={tn}|wind={wn}"))
+            out.append(cls(obstacles=box, theta=th, wind=w, name=f"{ln}|theta={tn}|wind={wn}"))
     total = len(out) + 8 if n is None else int(n)
     out = out[:total]
     rng = np.random.default_rng(seed)
@@ -509,12 +684,50 @@ def tight_quadrotor_scenarios(params: QuadrotorParams | None = None, seed: int =
     while len(out) < total:
         tn, th = thetas[r % len(thetas)]
         wn, w = winds[(r + r // len(thetas)) % len(winds)]
-        out.append(QuadrotorScenario(obstacles=_random_edge_layout(p, rng), theta=th, wind=w,
-                                     name=f"edge-{r}|theta={tn}|wind={wn}"))
+        out.append(cls(obstacles=_random_edge_layout(p, rng), theta=th, wind=w,
+                       name=f"edge-{r}|theta={tn}|wind={wn}"))
         r += 1
     for s in out:
         s.validate(p)
     return out
+
+
+def edge_mav_scenarios(params: ClutteredMAVParams | None = None, seed: int = 0,
+                       n_tight: int | None = None) -> list[ClutteredMAVScenario]:
+    """Named ``safe_explore/ClutteredMAV-v0`` scenarios at the edges of the declared
+    bounds of ``params`` (default ``ClutteredMAVParams()``).
+
+    First the 16 vertices of ``Θ × W``: ``vertex-<i>|theta=<k-lo/hi,d-lo/hi>|wind=<±W,±W>``,
+    θ at each vertex of Θ with each constant corner wind ``(±w, ±w)`` (``w = wind_max``,
+    the worst case of the bounding model), on sampled layouts fixed by
+    ``layout_seed = 1000 * seed + i`` (reproducible whatever the reset seed). Then the
+    tight layouts of :func:`tight_quadrotor_scenarios` built for ``params`` (the start
+    pocket, the slot wall, min-size obstacles flush with the start clearance, wall
+    huggers, the goal guard; padded with min-size fillers far from the start-goal segment
+    up to the declared least count) at the vertices of Θ with constant winds cycling
+    through the corners and edge centres of ``W``, then ``edge-<i>`` layouts drawn from
+    ``seed`` (the max count, sides at the size bounds, each obstacle flush with a
+    clearance, a wall or 1-3 map cells from an earlier obstacle: narrow gaps).
+    ``n_tight``: how many of the latter (default: each tight layout at each vertex of Θ,
+    plus 8 edge layouts). Every scenario passes :meth:`ClutteredMAVScenario.validate`;
+    the start is ``params.start`` at rest."""
+    if params is None:
+        from safe_explore.envs.cluttered_mav_params import ClutteredMAVParams
+
+        params = ClutteredMAVParams()
+    p = params
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    out: list[ClutteredMAVScenario] = []
+    corners = _wind_extremes(p)[:4]
+    for tn, th in _theta_vertices(p):
+        for wn, w in corners:
+            i = len(out)
+            out.append(ClutteredMAVScenario(theta=th, wind=w, layout_seed=1000 * int(seed) + i,
+                                            name=f"vertex-{i}|theta={tn}|wind={wn}"))
+    for s in out:
+        s.validate(p)
+    return out + _edge_scenarios(p, seed, n_tight, ClutteredMAVScenario, "n_tight")
 
 
 # --- F-16 ------------------------------------------------------------------------------------
