@@ -5,6 +5,7 @@ from gymnasium.envs.registration import register, registry
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv, ClutteredMAVParams
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.mav_corridor import CorridorParams, MAVCorridorEnv
+from safe_explore.envs.maze import MazeLayout, ParrRussellMazeEnv, default_layout, random_layout
 from safe_explore.envs.quadrotor2d import (
     Quadrotor2DEnv,
     QuadrotorParams,
@@ -36,8 +37,13 @@ if "safe_explore/MAVCorridor-v0" not in registry:
     register(id="safe_explore/MAVCorridor-v0",
              entry_point="safe_explore.envs.mav_corridor:MAVCorridorEnv")
 
-__all__ = ["ClutteredMAVEnv", "ClutteredMAVParams", "ClutteredMAVScenario", "CorridorParams",
-           "F16AltitudeEnv", "F16Scenario", "MAVCorridorEnv", "Quadrotor2DEnv",
-           "QuadrotorParams", "QuadrotorScenario", "edge_mav_scenarios", "f16_vertex_scenarios",
-           "quadrotor_interval_model", "quadrotor_linear_model", "quadrotor_true_step",
-           "tight_quadrotor_scenarios"]
+if "safe_explore/ParrRussellMaze-v0" not in registry:
+    register(id="safe_explore/ParrRussellMaze-v0",
+             entry_point="safe_explore.envs.maze:ParrRussellMazeEnv")
+
+__all__ = ["ClutteredMAVEnv", "ClutteredMAVParams", "ClutteredMAVScenario",
+           "CorridorParams", "F16AltitudeEnv", "F16Scenario", "MAVCorridorEnv",
+           "MazeLayout", "ParrRussellMazeEnv", "Quadrotor2DEnv", "QuadrotorParams",
+           "QuadrotorScenario", "default_layout", "edge_mav_scenarios",
+           "f16_vertex_scenarios", "quadrotor_interval_model", "quadrotor_linear_model",
+           "quadrotor_true_step", "random_layout", "tight_quadrotor_scenarios"]

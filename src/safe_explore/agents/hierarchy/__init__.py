@@ -1,0 +1,35 @@
+"""Safe hierarchical RL with Virtual Safety Training (docs/methods.md §8).
+
+* :mod:`~safe_explore.agents.hierarchy.projection`: state projections to a relative, local
+  space (:class:`CrossProjection` for a four-direction range sensor);
+* :mod:`~safe_explore.agents.hierarchy.beliefs`: belief sets over the projected fatal set;
+* :mod:`~safe_explore.agents.hierarchy.vst`: Virtual Safety Training (robust, per belief);
+* :mod:`~safe_explore.agents.hierarchy.smdp`: SMDP Q-learning over options;
+* :mod:`~safe_explore.agents.hierarchy.mapping`: the maze agent's map;
+* :mod:`~safe_explore.agents.hierarchy.maze_agent`: the maze's hierarchical and flat agents.
+"""
+
+from safe_explore.agents.hierarchy.beliefs import MATCH_RULES, BeliefSet, exhaustive_cross_beliefs
+from safe_explore.agents.hierarchy.mapping import MazeMap
+from safe_explore.agents.hierarchy.maze_agent import (
+    MAZE_MODELS,
+    FlatMazeAgent,
+    MazeHierarchicalAgent,
+    cross_virtual_mdp,
+)
+from safe_explore.agents.hierarchy.projection import CrossProjection, to_relative, to_world
+from safe_explore.agents.hierarchy.smdp import SMDPQLearner
+from safe_explore.agents.hierarchy.vst import (
+    EXIT,
+    PAD,
+    VirtualMDP,
+    VSTPolicy,
+    robust_q_iteration,
+    train_vst,
+    viable_states,
+)
+
+__all__ = ["EXIT", "MATCH_RULES", "MAZE_MODELS", "PAD", "BeliefSet", "CrossProjection",
+           "FlatMazeAgent", "MazeHierarchicalAgent", "MazeMap", "SMDPQLearner", "VSTPolicy",
+           "VirtualMDP", "cross_virtual_mdp", "exhaustive_cross_beliefs",
+           "robust_q_iteration", "to_relative", "to_world", "train_vst", "viable_states"]
