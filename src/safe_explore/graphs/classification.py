@@ -26,7 +26,8 @@ level ``≥ 1`` some action attains the level, so ``c_j ∈ [1/A, 1]`` there.
 **Edge safety.** With an intensity ``I_j ≥ 0`` per type (the filter derives it from
 perception: undesirability and distance, :mod:`safe_explore.filters.vertex_class`),
 
-    ``g(ℓ, c) = (ℓ + c) / (L + 1)``,      ``σ(v, a) = min_{u ∈ img(v, a)} Σ_j I_j g(ℓ_j(u), c_j(u))``
+    ``g(ℓ, c) = (ℓ + c) / (L + 1)``,
+    ``σ(v, a) = min_{u ∈ img(v, a)} Σ_j I_j g(ℓ_j(u), c_j(u))``
 
 (the worst target; ``σ = 0`` for an image leaving the grid). ``g`` is increasing in both
 arguments and lexicographic in ``(ℓ, c)``: since ``c ≥ 1/A`` wherever ``ℓ ≥ 1`` and
