@@ -105,8 +105,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"safe-explore: a job failed: {exc}", file=sys.stderr)
         return 1
     for r in rows:
-        label = " ".join(f"{k}={r[k]}" for k in ("plant", "filter", "agent", "seed") if k in r)
-        figures = ", ".join(f"{k}={r[k]}" for k in ("fatal_transitions", "goals_reached")
+        label = " ".join(f"{k}={r[k]}" for k in ("plant", "mode", "filter", "agent", "variant",
+                                                  "seed") if k in r and r[k] != "-")
+        figures = ", ".join(f"{k}={r[k]}" for k in ("fatal_transitions", "collisions",
+                                                     "goals_reached", "goals", "local_minima")
                             if k in r)
         print(f"{label}: {figures}")
     print(f"report: {args.out}/report.md")

@@ -152,32 +152,48 @@ class ExperimentConfig:
         return {"experiment_config": type(self).__name__, **asdict(self)}
 
 
-def experiment_jobs(cfg: ExperimentConfig, axes: Mapping[str, Sequence[Any]]) -> list[Job]:
+def experiment_jobs(cfg: ExperimentConfig, axes: Mapping[str, Sequence[Any]],
+                    select: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None
+                    ) -> list[Job]:
     """One job per combination of the ``axes`` values (first axis outermost).
 
     Key ``"filter=sherpa,agent=qlearning,seed=3"``; payload: the coordinates plus
     ``"config"`` (the config object itself); fingerprint: :meth:`ExperimentConfig.job_fingerprint`.
+    ``select(coords)`` (optional) returns the coordinates to use (e.g. with an axis that
+    does not apply to this combination set to ``"-"``) or None to drop the combination;
+    combinations that map to coordinates already taken are dropped.
     """
     names = list(axes)
     jobs = []
+    seen: set[str] = set()
     for values in itertools.product(*(axes[n] for n in names)):
-        coords = dict(zip(names, values, strict=True))
+        coords: dict[str, Any] | None = dict(zip(names, values, strict=True))
+        if select is not None:
+            coords = select(coords)  # type: ignore[arg-type]
+            if coords is None:
+                continue
         key = ",".join(f"{n}={v}" for n, v in coords.items())
+        if key in seen:
+            continue
+        seen.add(key)
         jobs.append(Job(key, {**coords, "config": cfg}, cfg.job_fingerprint(**coords)))
     return jobs
 
 
 def run_experiment(cfg: ExperimentConfig, fn: Callable[[dict[str, Any]], dict[str, Any]],
                    axes: Mapping[str, Sequence[Any]], out: str | Path, progress: bool,
-                   desc: str) -> tuple[Path, list[dict[str, Any]]]:
-    """Run (or resume) the jobs of ``axes`` into ``out`` with ``cfg``'s executor.
+                   desc: str,
+                   select: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None
+                   ) -> tuple[Path, list[dict[str, Any]]]:
+    """Run (or resume) the jobs of ``axes`` (``select``: see :func:`experiment_jobs`) into
+    ``out`` with ``cfg``'s executor.
 
     Returns the results folder and the job results in job order; writes the resolved
     config to ``config.json`` once every job has a result.
     """
     cfg.check_filters()
     out_dir = ensure_writable_dir(out)
-    jobs = experiment_jobs(cfg, axes)
+    jobs = experiment_jobs(cfg, axes, select)
     with make_executor(cfg.executor, cfg.workers) as ex:
         results = run_jobs(fn, jobs, out_dir, ex, progress=progress, desc=desc,
                            on_mismatch=cfg.on_mismatch)  # type: ignore[arg-type]

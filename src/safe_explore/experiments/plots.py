@@ -100,3 +100,68 @@ def fatality_bars(rows: list[dict[str, Any]], path: Path, group: tuple[str, ...]
     fig.tight_layout()
     atomic_save_figure(fig, path)
     plt.close(fig)
+
+
+def maze_learning_curves(results: list[dict[str, Any]], path: Path) -> None:
+    """Episode length (moving average over a tenth of the episodes, mean over seeds) and
+    cumulative collisions per mode × learner × VST variant of the ``maze-vst`` jobs."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in results:
+        row = r["row"]
+        label = f"{row['mode']} / {row['agent']}" + (
+            f" ({row['variant']})" if row["variant"] != "-" else "")
+        groups.setdefault(label, []).append(r)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    for label, rs in groups.items():
+        steps = np.mean([[ep["steps"] for ep in r["episodes"]] for r in rs], axis=0)
+        fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
+        w = max(1, len(steps) // 10)
+        ls = "--" if label.startswith("fatal") else "-"
+        ax1.plot(np.arange(len(smooth(steps, w))) + w, smooth(steps, w), ls, label=label)
+        ax2.plot(np.arange(1, len(fatal) + 1), fatal, ls, label=label)
+    ax1.set(xlabel="episode", ylabel=f"steps per episode (moving average, window {w})",
+            title="Learning curve (lower is better)")
+    ax2.set(xlabel="episode", ylabel="cumulative collisions (mean over seeds)",
+            title="Collisions during learning")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
+def maze_route(results: list[dict[str, Any]], layout, path: Path) -> None:
+    """The maze (walls, the agent's map, the goal room), the last episode's path and the
+    greedy high-level route of the first hierarchical job of each mode."""
+    picks = {}
+    for r in results:
+        if "route" in r and r["row"]["mode"] not in picks:
+            picks[r["row"]["mode"]] = r
+    n = max(1, len(picks))
+    fig, axes = plt.subplots(1, n, figsize=(6 * n, 6), squeeze=False)
+    s = 12
+    blocked = np.asarray(layout.blocked)
+    for ax, (mode, r) in zip(axes[0], picks.items(), strict=False):
+        known = np.asarray(r["known_map"])
+        img = np.ones(blocked.shape + (3,))
+        img[known == 0] = (0.82, 0.82, 0.82)                 # unknown
+        img[blocked & (known == 2)] = (0.1, 0.1, 0.1)         # mapped walls
+        img[blocked & (known != 2)] = (0.45, 0.45, 0.45)      # walls not mapped
+        goal = layout.goal_mask()
+        img[goal & (known == 1)] = (0.7, 0.9, 0.7)
+        ax.imshow(img, origin="upper", interpolation="nearest")
+        p = np.asarray(r["path"], dtype=float)
+        if len(p):
+            ax.plot(p[:, 1], p[:, 0], "-", color="tab:blue", lw=0.8, label="last episode")
+        route = np.asarray(r["route"], dtype=float) * s + (s - 1) / 2
+        ax.plot(route[:, 1], route[:, 0], "o-", color="tab:red", lw=2, ms=5,
+                label="greedy high-level route")
+        row = r["row"]
+        ax.set_title(f"{mode} / {row['agent']} {row['variant'] if row['variant'] != '-' else ''}"
+                     f", seed {row['seed']}", fontsize=9)
+        ax.set(xlabel="column (cells)", ylabel="row (cells)")
+        ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)

@@ -20,7 +20,8 @@ whose belief has no safe action, goes to the fallback:
 * ``"conservative"`` (default): the safe actions of the least pessimistic belief that calls
   fatal every cell the reading does not show free (sound: such an action avoids a superset
   of the real fatal cells); if it has none, step back to the previous cell (safe with
-  deterministic dynamics: the agent came from there);
+  deterministic dynamics: the agent came from there), or, on an episode's first step, a
+  move into a cell the reading shows free;
 * ``"nearest"``: the safe actions of the belief with the fewest disagreeing cells (not
   sound; it measures what exhaustiveness buys).
 
@@ -190,8 +191,10 @@ class MazeHierarchicalAgent:
             self.counts["step_back"] += 1
             if self._last_move is not None:
                 world = (self._last_move + 2) % 4
-            else:  # first step of the episode with no safe action known: greedy
-                world = (d + int(np.argmax(self.q_low[p]))) % 4
+            else:  # no previous cell: a move the reading shows free, best by the low level
+                free = np.array([obs[2 + (d + k) % 4] >= 1 for k in range(4)])
+                vals = np.where(free, self.q_low[p], -np.inf) if free.any() else self.q_low[p]
+                world = (d + int(np.argmax(vals))) % 4
             self._rel = (world - d) % 4
             return world
         self._rel = rel
