@@ -134,10 +134,13 @@ def maze_learning_curves(results: list[dict[str, Any]], path: Path) -> None:
 def maze_route(results: list[dict[str, Any]], layout, path: Path) -> None:
     """The maze (walls, the agent's map, the goal room), the last episode's path and the
     greedy high-level route of the first hierarchical job of each mode."""
-    picks = {}
-    for r in results:
-        if "route" in r and r["row"]["mode"] not in picks:
-            picks[r["row"]["mode"]] = r
+    from matplotlib.patches import Patch
+
+    picks: dict[str, dict[str, Any]] = {}
+    # prefer the VST learner with the exhaustive belief set, then any hierarchical one
+    for r in sorted((r for r in results if "route" in r),
+                    key=lambda r: not r["row"]["variant"].startswith("exhaustive/exact")):
+        picks.setdefault(r["row"]["mode"], r)
     n = max(1, len(picks))
     fig, axes = plt.subplots(1, n, figsize=(6 * n, 6), squeeze=False)
     s = 12
@@ -161,7 +164,11 @@ def maze_route(results: list[dict[str, Any]], layout, path: Path) -> None:
         ax.set_title(f"{mode} / {row['agent']} {row['variant'] if row['variant'] != '-' else ''}"
                      f", seed {row['seed']}", fontsize=9)
         ax.set(xlabel="column (cells)", ylabel="row (cells)")
-        ax.legend(fontsize=7, loc="lower left")
+        handles, _ = ax.get_legend_handles_labels()
+        handles += [Patch(color=c, label=lab) for c, lab in (
+            ((0.82, 0.82, 0.82), "unknown to the agent"), ((0.1, 0.1, 0.1), "mapped wall"),
+            ((0.45, 0.45, 0.45), "wall not mapped"), ((0.7, 0.9, 0.7), "goal room (mapped)"))]
+        ax.legend(handles=handles, fontsize=7, loc="lower left")
     fig.tight_layout()
     atomic_save_figure(fig, path)
     plt.close(fig)
