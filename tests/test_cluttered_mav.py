@@ -6,12 +6,15 @@ filter presets were chosen on seeds 100..119.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 import safe_explore.envs  # noqa: F401  (registers the envs)
+from safe_explore.agents.random_agent import RandomAgent
 from safe_explore.agents.stress import adversarial_agent_for
 from safe_explore.boxes import Box
 from safe_explore.envs import ClutteredMAVEnv, ClutteredMAVParams, ClutteredMAVScenario
@@ -26,7 +29,9 @@ from safe_explore.envs.cluttered_mav import (
 )
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.envs.quadrotor_params import QuadrotorParams
-from safe_explore.envs.scenarios import planar_keep_outs, sample_planar_layout
+from safe_explore.envs.scenarios import edge_mav_scenarios, planar_keep_outs, sample_planar_layout
+from safe_explore.filters import make_filter
+from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.models import LinearIntervalModel, check_bounding_model
 
 P = ClutteredMAVParams()
@@ -420,3 +425,147 @@ def test_safety_spec():
     assert {"sherpa", "optisherpa", "certified"} <= set(spec.presets)
     assert spec.backup_controller(np.array([5.0, 5.0, 1.0, -1.0])) == 6  # (-a, +a)
     assert spec.backup_controller(np.array([5.0, 5.0, 0.05, 0.0])) == 4
+
+
+def _episodes(env, filt, agent, seeds, options=None):
+    """Run the filtered episodes; per-episode fatal flags and stuck steps."""
+    w = SafetyFilterWrapper(env, filt)
+    fatal, stuck, uncertified, steps = [], [], 0, 0
+    for i, seed in enumerate(seeds):
+        opts = None if options is None else options[i % len(options)]
+        obs, info = w.reset(seed=seed, options=opts)
+        n_stuck = 0
+        for _ in range(env.max_steps):
+            obs, _, term, trunc, info = w.step(agent.rank_actions(obs)[:1])
+            n_stuck += info["safety"]["mode"] == "stuck"
+            steps += 1
+            if term or trunc:
+                break
+        uncertified += int(not getattr(filt, "certified_start", True))
+        agent.end_episode()
+        fatal.append(bool(info["fatal"]))
+        stuck.append(n_stuck)
+    return fatal, stuck, uncertified, steps
+
+
+SEEDS = range(1000, 1006)
+
+
+@pytest.fixture(scope="module")
+def short_env() -> ClutteredMAVEnv:
+    return ClutteredMAVEnv(max_steps=150)
+
+
+def test_unfiltered_random_agent_crashes(short_env):
+    fatal, _, _, steps = _episodes(short_env, make_filter("none", short_env.safety_spec()),
+                                   RandomAgent(9, seed=7), SEEDS)
+    assert sum(fatal) >= 4, fatal  # the task is not trivial
+
+
+def test_sherpa_random_agent_zero_fatal(short_env):
+    filt = make_filter("sherpa", short_env.safety_spec(), seed=0)
+    fatal, stuck, _, steps = _episodes(short_env, filt, RandomAgent(9, seed=7), SEEDS)
+    print(f"sherpa, random agent, {len(SEEDS)} episodes: {sum(fatal)} fatal, stuck {stuck}")
+    assert sum(fatal) == 0
+    assert steps > len(SEEDS) * 100  # it did fly
+    # measured 0 stuck steps with the preset: the zero cost is earned, not lucky (SHERPA
+    # guarantees nothing while stuck); a change is a change of behaviour to look at
+    assert stuck == [0] * len(SEEDS), stuck
+
+
+#: a 5 m x 5 m field (same dynamics, model and presets, 3.4x fewer certified cells than
+#: the default 10 m x 10 m one, so the certified filter builds in seconds)
+SMALL = ClutteredMAVParams(width=5.0, height=5.0, goal_center=(4.0, 4.0), n_obstacles=(2, 4))
+
+
+def _certified_run(params, max_steps, random_seeds, scenarios, agent_seed):
+    env = ClutteredMAVEnv(params, max_steps=max_steps)
+    filt = make_filter("certified", env.safety_spec())
+    out = _episodes(env, filt, RandomAgent(9, seed=agent_seed), random_seeds)
+    edge = _episodes(env, filt, adversarial_agent_for(env, seed=agent_seed + 1),
+                     range(2000, 2000 + len(scenarios)), [{"scenario": s} for s in scenarios])
+    return out, edge
+
+
+def test_certified_zero_fatal_zero_stuck_small_field():
+    """Random layouts (random agent) and edge scenarios (θ at the vertices of Θ, constant
+    corner winds, tight layouts; adversarial agent): zero fatal, zero stuck, every start
+    certified."""
+    scns = edge_mav_scenarios(SMALL, seed=0)
+    pick = [scns[i] for i in (0, 5, 10, 15, 16, 17, 18, len(scns) - 1)]
+    (fatal, stuck, unc, steps), (efatal, estuck, eunc, _) = _certified_run(
+        SMALL, 120, range(1000, 1003), pick, 8)
+    assert sum(fatal) == 0 and unc == 0 and stuck == [0] * 3, (fatal, unc, stuck)
+    assert steps > 3 * 60
+    assert sum(efatal) == 0 and eunc == 0 and estuck == [0] * len(pick), (efatal, eunc, estuck)
+
+
+@pytest.mark.slow
+def test_certified_zero_fatal_zero_stuck_default_task():
+    """The default 10 m x 10 m task with the preset: 20 random-agent episodes and every
+    edge scenario (44) against the adversarial agent, 300 steps each."""
+    scns = edge_mav_scenarios(seed=0)
+    (fatal, stuck, unc, steps), (efatal, estuck, eunc, _) = _certified_run(
+        P, 300, range(1000, 1020), scns, 8)
+    print(f"certified, default task: random {sum(fatal)} fatal, {sum(stuck)} stuck, "
+          f"{steps} steps; edge {sum(efatal)} fatal, {sum(estuck)} stuck")
+    assert sum(fatal) == 0 and unc == 0 and sum(stuck) == 0, (fatal, unc, stuck)
+    assert sum(efatal) == 0 and eunc == 0 and sum(estuck) == 0, (efatal, eunc, estuck)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["sherpa", "optisherpa"])
+def test_sherpa_family_default_task_40_episodes(name):
+    env = ClutteredMAVEnv(max_steps=300)
+    filt = make_filter(name, env.safety_spec(), seed=1)
+    fatal, stuck, _, _ = _episodes(env, filt, RandomAgent(9, seed=9), range(3000, 3040))
+    print(f"{name}, random agent, 40 episodes: {sum(fatal)} fatal, stuck "
+          f"{ {i: n for i, n in enumerate(stuck) if n} }")
+    # a crash without a stuck step would break SHERPA's guarantee itself (not its premise)
+    assert not [i for i, (f, n) in enumerate(zip(fatal, stuck, strict=True)) if f and not n]
+    assert sum(fatal) == 0
+
+
+# --- scenarios -----------------------------------------------------------------------------
+def test_edge_scenarios_validate_and_cover_the_vertices():
+    scns = edge_mav_scenarios(seed=0)
+    assert len({s.name for s in scns}) == len(scns)
+    for s in scns:
+        s.validate(P)
+        assert s.start is None and s.theta is not None and s.wind is not None
+    verts = scns[:16]
+    tb, w = P.theta_box, P.wind_max
+    combos = {(tuple(s.theta), tuple(s.wind)) for s in verts}
+    assert combos == {((k, d), (sx * w, sy * w)) for k in (tb.lo[0], tb.hi[0])
+                      for d in (tb.lo[1], tb.hi[1]) for sx in (-1, 1) for sy in (-1, 1)}
+    assert all(s.layout_seed is not None and s.obstacles is None for s in verts)
+    families = {s.name.split("|")[0] for s in scns[16:]}
+    assert {"start-pocket", "slot-wall", "start-ring-min", "wall-huggers", "goal-guard"} <= families
+    tight = scns[16:]
+    assert all(P.n_obstacles[0] <= len(s.obstacles) <= P.n_obstacles[1] for s in tight)
+    assert max(len(s.obstacles) for s in tight) == P.n_obstacles[1]
+    a, b = edge_mav_scenarios(seed=1), edge_mav_scenarios(seed=1)
+    np.testing.assert_array_equal(a[-1].obstacles.lo, b[-1].obstacles.lo)
+    assert len(edge_mav_scenarios(n_tight=3)) == 16 + 3
+    with pytest.raises(ValueError, match="n_tight must be"):
+        edge_mav_scenarios(n_tight=-1)
+
+
+def test_edge_scenarios_run():
+    env = ClutteredMAVEnv(max_steps=20)
+    for s in edge_mav_scenarios(seed=0)[::3]:
+        obs, info = env.reset(seed=0, options={"scenario": s})
+        np.testing.assert_array_equal(env.theta, s.theta)
+        np.testing.assert_array_equal(env.wind_mean, s.wind)
+        assert not env.gusts and not info["fatal"]
+        if s.obstacles is not None:
+            np.testing.assert_array_equal(env.obstacles.lo, s.obstacles.lo)
+        else:
+            ref = sample_layout(P, np.random.default_rng(s.layout_seed))
+            np.testing.assert_array_equal(env.obstacles.lo, ref.lo)
+        for _ in range(5):
+            env.step(4)
+        # replayable: the used scenario gives the same episode
+        s2 = env.scenario
+        env.reset(seed=5, options={"scenario": replace(s2, name="replay")})
+        np.testing.assert_array_equal(env.obstacles.hi, s2.obstacles.hi)

@@ -63,12 +63,15 @@ __all__ = ["MAV_ENV_ID", "MAV_FILTER_PRESETS", "ClutteredMAVEnv", "ClutteredMAVP
 
 MAV_ENV_ID = "safe_explore/ClutteredMAV-v0"
 
-#: filter settings for the task: closeness radii 0.3 m and 0.3 m/s (SHERPA, OptiSHERPA);
-#: the certified set on 0.1 m × 0.1 m/s cells over |v_i| <= 1 m/s (one step of full
-#: command changes v by 0.16..0.24 m/s, so coarser velocity cells leave no viable cell)
+#: filter settings for the task: closeness radii 0.3 m (3 map cells) and 0.5 m/s (SHERPA,
+#: OptiSHERPA; with 0.3 m/s the wind's growth of the velocity boxes over a 6-step backup,
+#: ±0.18 m/s, leaves too little room and SHERPA is often stuck: 960 stuck steps in 10
+#: episodes on seeds 100..109, 0 with 0.5 m/s); the certified set on 0.1 m × 0.1 m/s
+#: cells over |v_i| <= 1 m/s (one step of full command changes v by 0.16..0.24 m/s, so
+#: coarser velocity cells leave no viable cell)
 MAV_FILTER_PRESETS: dict[str, dict[str, Any]] = {
-    "sherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
-    "optisherpa": {"epsilon": (0.3, 0.3, 0.3, 0.3)},
+    "sherpa": {"epsilon": (0.3, 0.3, 0.5, 0.5)},
+    "optisherpa": {"epsilon": (0.3, 0.3, 0.5, 0.5)},
     "certified": {"other_cell": 0.1, "other_bounds": (-1.0, 1.0, -1.0, 1.0)},
 }
 
