@@ -459,7 +459,8 @@ def short_env() -> ClutteredMAVEnv:
 def test_unfiltered_random_agent_crashes(short_env):
     fatal, _, _, steps = _episodes(short_env, make_filter("none", short_env.safety_spec()),
                                    RandomAgent(9, seed=7), SEEDS)
-    assert sum(fatal) >= 4, fatal  # the task is not trivial
+    print(f"unfiltered, random agent: fatal {fatal}")
+    assert sum(fatal) >= 4, fatal  # the task is not trivial (measured 6 of 6)
 
 
 def test_sherpa_random_agent_zero_fatal(short_env):
@@ -569,3 +570,14 @@ def test_edge_scenarios_run():
         s2 = env.scenario
         env.reset(seed=5, options={"scenario": replace(s2, name="replay")})
         np.testing.assert_array_equal(env.obstacles.hi, s2.obstacles.hi)
+
+
+def test_doc_examples_run():
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "cluttered_mav.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == 2
+    for code in blocks:
+        exec(compile(code, "cluttered_mav.md", "exec"), {})

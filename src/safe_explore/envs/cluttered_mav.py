@@ -54,6 +54,7 @@ from safe_explore.envs.quadrotor_params import QuadrotorParams
 from safe_explore.envs.scenarios import ClutteredMAVScenario, sample_planar_layout
 from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
+from safe_explore.models.check import TrueStep
 from safe_explore.perception import RangeSensor, fatal_cells_of
 from safe_explore.spec import INFO_READING, SafetySpec
 
@@ -95,7 +96,7 @@ def mav_linear_model(p: ClutteredMAVParams) -> LinearIntervalModel:
     return quadrotor_linear_model(_as_quadrotor(p))
 
 
-def mav_true_step(p: ClutteredMAVParams):
+def mav_true_step(p: ClutteredMAVParams) -> TrueStep:
     """Batched plant ``(states (N, 4), action_idx (N,), theta (N, 2), w (N, 2)) -> (N, 4)``
     (for :func:`~safe_explore.models.check_bounding_model`)."""
 

@@ -279,7 +279,8 @@ class PlanarScenario:
 
     @staticmethod
     def _default_params() -> PlanarParams:
-        raise NotImplementedError
+        raise ValueError("a PlanarScenario has no default params: give params (or use "
+                         "QuadrotorScenario / ClutteredMAVScenario)")
 
     def problems(self, params: PlanarParams | None = None) -> list[str]:
         """Every way the fixed fields break the declared bounds of ``params`` (default:
