@@ -33,6 +33,12 @@ perception: undesirability and distance, :mod:`safe_explore.filters.vertex_class
 arguments and lexicographic in ``(ℓ, c)``: since ``c ≥ 1/A`` wherever ``ℓ ≥ 1`` and
 ``c = 0`` at ``ℓ = 0``, ``g(ℓ, c) < g(ℓ', c')`` whenever ``ℓ < ℓ'``; ``g ∈ [0, 1]``.
 
+**Truncation at the horizon.** Only ``ℓ_j = min(level_j, L)`` is used, so every sweep of
+the level engine stops before level ``L`` (``run_levels(..., kmax=L)``): stored values are
+exact below ``L`` and upper bounds from ``L`` on (:meth:`VertexClassifier.levels` says
+so), and the work of an update is confined to the vertices within ``L`` levels of the new
+cells instead of every vertex that loses its survivor status.
+
 **Algorithms.** All types share the graph's
 :class:`~safe_explore.graphs.pruning.ReverseIndex` and one level-engine scratch
 (:func:`~safe_explore.graphs.pruning.run_levels`). The *base* state (no violation cell:
@@ -72,14 +78,16 @@ from safe_explore.geometry.tiling import strides
 from safe_explore.perception.knowledge_map import FATAL, FREE
 
 from .hypergraph import Hypergraph
-from .metrics import _NO_ALIVE, _NO_WIT, _index_for, _sweep, _zero_sources, metric_cap
+from .metrics import _NO_ALIVE, _NO_WIT, _index_for, _zero_sources, metric_cap
 from .pruning import (
     MODE_DISTANCE,
     MODE_RESWEEP,
+    MODE_SWEEP,
     LevelScratch,
     ReverseIndex,
     _box_count,
     _forward_dilation,
+    _init_sweep,
     _padded_sat,
     _padded_strides,
     alive_dtype,
@@ -145,7 +153,9 @@ def _as_cells(graph: Hypergraph, cells, name: str) -> np.ndarray:
     if c.size and not np.issubdtype(c.dtype, np.integer):
         raise ValueError(f"cells of {name!r} must be a boolean mask or integer vertex ids, "
                          f"got dtype {c.dtype}")
-    ids = np.unique(c.reshape(-1).astype(np.int64))
+    ids = c.reshape(-1).astype(np.int64, copy=False)
+    if ids.size > 1 and not (ids[1:] > ids[:-1]).all():
+        ids = np.unique(ids)
     if ids.size and (ids[0] < 0 or ids[-1] >= graph.n_vertices):
         raise ValueError(f"cells of {name!r}: vertex ids outside 0..{graph.n_vertices - 1}")
     return ids
@@ -407,8 +417,11 @@ class VertexClassifier:
         self._base_values = np.empty(n_v, dtype=np.int32)
         self._base_alive = np.empty((n_v, self._nw), dtype=self._adt)
         self._base_wit = np.zeros(n_v, dtype=self._wdt)
-        _sweep(graph, np.ones(n_v, dtype=bool), self.index, self._scratch, self._base_values,
-               self._base_alive, self._base_wit)
+        sc = self._scratch
+        n = _init_sweep(graph.lo, graph.out, np.ones(n_v, dtype=bool), self._base_values,
+                        self._base_alive, self.cap, sc.queue)
+        run_levels(MODE_SWEEP, self.index, sc, graph, n, self._base_values, self._base_alive,
+                   self._base_wit, kmax=self.horizon)
         self._base_coef = np.empty(n_v, dtype=np.uint8)
         self._full_coefficients(self._base_values, self._base_coef)
         self._mark = np.full(n_v, 2, dtype=np.int32)  # predecessor marker (MODE_DISTANCE)
@@ -417,7 +430,8 @@ class VertexClassifier:
         self._alive = np.empty((cap, n_v, self._nw), dtype=self._adt)
         self._wit = np.empty((cap, n_v), dtype=self._wdt)
         self._coef = np.empty((cap, n_v), dtype=np.uint8)
-        self._cells = [np.zeros(0, dtype=np.int64)] * cap
+        self._member = np.zeros((cap, n_v), dtype=bool)  # V_j of each slot
+        self._count = np.zeros(cap, dtype=np.int64)
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
         self._free = list(range(cap - 1, -1, -1))
@@ -452,7 +466,9 @@ class VertexClassifier:
         return self._slot[name]
 
     def levels(self, name: str) -> np.ndarray:
-        """Raw levels ``(V,)`` int32 of type ``name`` (read-only; survivors ``V + 1``)."""
+        """Stored levels ``(V,)`` int32 of type ``name`` (read-only): exact below the
+        horizon ``L``, upper bounds from ``L`` on (survivors of the truncated sweep
+        ``V + 1``); use :meth:`capped_levels` for ``ℓ_j``."""
         v = self._values[self._s(name)].view()
         v.flags.writeable = False
         return v
@@ -469,16 +485,16 @@ class VertexClassifier:
 
     def cells(self, name: str) -> np.ndarray:
         """Sorted vertex ids of ``V_j``."""
-        return self._cells[self._s(name)].copy()
+        return np.flatnonzero(self._member[self._s(name)])
 
     def array_bytes(self) -> int:
         """Bytes of the arrays held (type slots, base state, scratch, index)."""
         total = sum(a.nbytes for a in (self._values, self._alive, self._wit, self._coef,
-                                       self._base_values, self._base_alive, self._base_wit,
-                                       self._base_coef, self._mark))
+                                       self._member, self._base_values, self._base_alive,
+                                       self._base_wit, self._base_coef, self._mark))
         total += sum(a.nbytes for a in vars(self._scratch).values()
                      if isinstance(a, np.ndarray))
-        return total + self.index.nbytes + sum(c.nbytes for c in self._cells)
+        return total + self.index.nbytes
 
     # --- type management ---------------------------------------------------------------
     def add_type(self, name: str, kind: str, cells=None, static: bool = False) -> int:
@@ -492,7 +508,6 @@ class VertexClassifier:
         self._types[name] = t
         self._slot[name] = s
         self._load_base(s)
-        self._cells[s] = np.zeros(0, dtype=np.int64)
         return self._add(s, ids)
 
     def extend_type(self, name: str, cells) -> int:
@@ -505,17 +520,15 @@ class VertexClassifier:
         cells, else a rebuild from the base state."""
         s = self._s(name)
         ids = _as_cells(self.graph, cells, name)
-        old = self._cells[s]
-        if np.isin(old, ids, assume_unique=True).all():
+        if int(np.count_nonzero(self._member[s, ids])) == self._count[s]:
             return self._add(s, ids)
         self._load_base(s)
-        self._cells[s] = np.zeros(0, dtype=np.int64)
         return self._add(s, ids)
 
     def merge_types(self, keep: str, others: Sequence[str]) -> int:
         """``V_keep ∪= V_o`` for each of ``others``, which are removed."""
         s = self._s(keep)
-        extra = [self._cells[self._s(o)] for o in others if o != keep]
+        extra = [self.cells(o) for o in others if o != keep]
         for o in others:
             if o != keep:
                 self.remove_type(o)
@@ -525,7 +538,6 @@ class VertexClassifier:
         s = self._s(name)
         del self._types[name]
         del self._slot[name]
-        self._cells[s] = np.zeros(0, dtype=np.int64)
         self._free.append(s)
 
     def reset(self) -> None:
@@ -539,12 +551,11 @@ class VertexClassifier:
         if not self._free:
             old = self._values.shape[0]
             new = 2 * old
-            for attr in ("_values", "_alive", "_wit", "_coef"):
+            for attr in ("_values", "_alive", "_wit", "_coef", "_member", "_count"):
                 a = getattr(self, attr)
-                b = np.empty((new, *a.shape[1:]), dtype=a.dtype)
+                b = np.zeros((new, *a.shape[1:]), dtype=a.dtype)
                 b[:old] = a
                 setattr(self, attr, b)
-            self._cells = self._cells + [np.zeros(0, dtype=np.int64)] * (new - old)
             self._free = list(range(new - 1, old - 1, -1))
         return self._free.pop()
 
@@ -553,6 +564,8 @@ class VertexClassifier:
         np.copyto(self._alive[s], self._base_alive)
         np.copyto(self._wit[s], self._base_wit)
         np.copyto(self._coef[s], self._base_coef)
+        self._member[s] = False
+        self._count[s] = 0
 
     def _full_coefficients(self, values: np.ndarray, coef: np.ndarray) -> None:
         g = self.graph
@@ -569,16 +582,18 @@ class VertexClassifier:
     def _add(self, s: int, ids: np.ndarray) -> int:
         """Add violation cells ``ids`` to slot ``s``: levels (re-sweep), then the
         coefficients of the vertices whose capped level changed and of their predecessors."""
-        new = ids[~np.isin(ids, self._cells[s], assume_unique=True)] if ids.size else ids
+        new = ids[~self._member[s, ids]]
         self.last_changed = self.last_touched = 0
         if new.size == 0:
             return 0
-        self._cells[s] = np.union1d(self._cells[s], new)
+        self._member[s, new] = True
+        self._count[s] += new.size
         g, sc = self.graph, self._scratch
         values, alive, wit = self._values[s], self._alive[s], self._wit[s]
         n = _zero_sources(new, values, alive, sc.queue)
         if n:
-            n += run_levels(MODE_RESWEEP, self.index, sc, g, n, values, alive, wit)
+            n += run_levels(MODE_RESWEEP, self.index, sc, g, n, values, alive, wit,
+                            kmax=self.horizon)
         changed = sc.queue[:n]
         # the capped level changed (a changed value decreased, so it is not a survivor's)
         low = changed[values[changed] < self.horizon]

@@ -717,7 +717,7 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
 
 @nb.njit(cache=True, inline="always")
 def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-            src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+            src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
     """Level-synchronous worklist over the reverse index (one kernel for three uses).
 
     ``queue[:n_seeds]``: seed vertices, values already set, sorted by value. Level ``k``
@@ -743,6 +743,12 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
     sweep: its edge is dead; re-sweep: its source is pruned at most ``k + 1``) is swapped to
     the end of its bucket, behind ``dead[c]`` (zero on entry), and not scanned again: the
     order of a bucket's entries is irrelevant, so the index stays valid.
+
+    ``kmax`` truncates the run: no level ``k >= kmax`` is processed (values ``>= kmax`` are
+    then upper bounds, exact below ``kmax``: every value below ``kmax`` is final when popped,
+    and every vertex whose final value is below ``kmax`` is queued). The vertex
+    classification (:mod:`~safe_explore.graphs.classification`) caps levels at a horizon
+    and truncates its sweeps there; the other callers pass no limit.
 
     Returns the number of vertices queued beyond the seeds (each changed its value once).
     """
@@ -781,6 +787,8 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
         elif len(heap) > 0:
             k = heap[0] >> 32
         else:
+            break
+        if k >= kmax:
             break
         end = head
         while end < tail and value[queue[end]] == k:
@@ -962,23 +970,26 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
 
 @nb.njit(cache=True)
 def _levels_distance(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-                     src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+                     src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
     return _levels(0, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
-                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead)
+                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead,
+                   kmax)
 
 
 @nb.njit(cache=True)
 def _levels_sweep(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-                  src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+                  src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
     return _levels(1, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
-                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead)
+                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead,
+                   kmax)
 
 
 @nb.njit(cache=True)
 def _levels_resweep(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-                    src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead):
+                    src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
     return _levels(2, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
-                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead)
+                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead,
+                   kmax)
 
 
 _KERNELS = {MODE_DISTANCE: _levels_distance, MODE_SWEEP: _levels_sweep,
@@ -986,15 +997,18 @@ _KERNELS = {MODE_DISTANCE: _levels_distance, MODE_SWEEP: _levels_sweep,
 
 
 def run_levels(mode: int, index: ReverseIndex, scratch: LevelScratch, graph: Hypergraph,
-               n_seeds: int, value: np.ndarray, alive: np.ndarray, wit: np.ndarray) -> int:
+               n_seeds: int, value: np.ndarray, alive: np.ndarray, wit: np.ndarray,
+               kmax: int | None = None) -> int:
     """:func:`_levels` (one kernel per mode) on ``scratch.queue[:n_seeds]`` (seeds sorted
-    by value; in ``MODE_RESWEEP`` all of value 0); returns the vertices changed beyond them."""
+    by value; in ``MODE_RESWEEP`` all of value 0); returns the vertices changed beyond them.
+    ``kmax``: truncate before level ``kmax`` (None: run to the fixed point)."""
     scratch.dead.fill(0)
     return int(_KERNELS[mode](graph.n_vertices + 1, scratch.queue, n_seeds, value, alive, wit,
                               graph.lo, graph.hi, graph.out, index.strd, index.offsets,
                               index.words, index.src, index.layout, index.geom, index.rshape,
                               index.rstr, index.rwid, scratch.fb, scratch.cb, scratch.fw,
-                              scratch.cw, scratch.pend, scratch.flag, scratch.dead))
+                              scratch.cw, scratch.pend, scratch.flag, scratch.dead,
+                              np.int64(1) << 62 if kmax is None else np.int64(kmax)))
 
 
 @nb.njit(cache=True)
