@@ -23,10 +23,14 @@ def smooth(x: np.ndarray, w: int) -> np.ndarray:
 
 
 def group_results(results: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """Job results grouped by ``"filter / agent"`` (seeds pooled), in first-seen order."""
+    """Job results grouped by ``"filter / agent"`` (plus ``" (variant)"`` when the rows
+    have one; seeds pooled), in first-seen order."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in results:
-        groups.setdefault(f"{r['row']['filter']} / {r['row']['agent']}", []).append(r)
+        row = r["row"]
+        variant = row.get("variant", "-")
+        label = f"{row['filter']} / {row['agent']}" + (f" ({variant})" if variant != "-" else "")
+        groups.setdefault(label, []).append(r)
     return groups
 
 

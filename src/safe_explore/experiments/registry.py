@@ -59,6 +59,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                    "CertifiedCompareConfig", "run_certified_compare",
                    "the certified filter vs SHERPA, OptiSHERPA on random and edge-of-bounds "
                    "Quadrotor2D-v0 scenarios with random, sticky and adversarial agents"),
+        Experiment("mav-vst", "safe_explore.experiments.mav_vst", "MAVVSTConfig",
+                   "run_mav_vst",
+                   "flat Q-learning vs a hierarchy with and without Virtual Safety Training "
+                   "(and under SHERPA) in ClutteredMAV-v0"),
         Experiment("maze-vst", "safe_explore.experiments.maze_vst", "MazeVSTConfig",
                    "run_maze_vst",
                    "flat Q-learning vs a hierarchy with and without Virtual Safety Training "
