@@ -6,11 +6,13 @@
 * :mod:`~safe_explore.agents.hierarchy.vst`: Virtual Safety Training (robust, per belief);
 * :mod:`~safe_explore.agents.hierarchy.smdp`: SMDP Q-learning over options;
 * :mod:`~safe_explore.agents.hierarchy.mapping`: the maze agent's map;
-* :mod:`~safe_explore.agents.hierarchy.maze_agent`: the maze's hierarchical and flat agents.
+* :mod:`~safe_explore.agents.hierarchy.maze_agent`: the maze's hierarchical and flat agents;
+* :mod:`~safe_explore.agents.hierarchy.mav_agent`: the cluttered-field MAV's hierarchy.
 """
 
 from safe_explore.agents.hierarchy.beliefs import MATCH_RULES, BeliefSet, exhaustive_cross_beliefs
 from safe_explore.agents.hierarchy.mapping import MazeMap
+from safe_explore.agents.hierarchy.mav_agent import MAVHierarchicalAgent, frame_action_tables
 from safe_explore.agents.hierarchy.maze_agent import (
     MAZE_MODELS,
     FlatMazeAgent,
@@ -30,6 +32,7 @@ from safe_explore.agents.hierarchy.vst import (
 )
 
 __all__ = ["EXIT", "MATCH_RULES", "MAZE_MODELS", "PAD", "BeliefSet", "CrossProjection",
-           "FlatMazeAgent", "MazeHierarchicalAgent", "MazeMap", "SMDPQLearner", "VSTPolicy",
-           "VirtualMDP", "cross_virtual_mdp", "exhaustive_cross_beliefs",
-           "robust_q_iteration", "to_relative", "to_world", "train_vst", "viable_states"]
+           "FlatMazeAgent", "MAVHierarchicalAgent", "MazeHierarchicalAgent", "MazeMap",
+           "SMDPQLearner", "VSTPolicy", "VirtualMDP", "cross_virtual_mdp",
+           "exhaustive_cross_beliefs", "frame_action_tables", "robust_q_iteration",
+           "to_relative", "to_world", "train_vst", "viable_states"]

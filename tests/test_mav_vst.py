@@ -1,0 +1,91 @@
+"""The MAV hierarchy and experiment ``mav-vst`` (short versions; full counts are slow)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from safe_explore.agents.hierarchy import MAVHierarchicalAgent, frame_action_tables
+from safe_explore.agents.hierarchy.mav_agent import AHEAD, RIGHT
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.experiments.mav_vst import MAVVSTConfig, parse_mav_variant, run_mav_vst
+from safe_explore.experiments.registry import get_experiment, make_config
+
+
+def test_frame_tables_turn_commands_with_the_option():
+    acts = ClutteredMAVEnv().params.actions
+    table = frame_action_tables(acts)
+    assert (table[0] == np.arange(9)).all()          # heading north: the world frame
+    for d in range(4):
+        assert sorted(table[d].tolist()) == list(range(9))
+        for j in range(9):
+            world = acts[j, 0] * RIGHT[d] + acts[j, 1] * AHEAD[d]
+            assert np.allclose(acts[table[d, j]], world)
+    with pytest.raises(ValueError, match="symmetric under 90° turns"):
+        frame_action_tables(np.array([[1.0, 0.0], [0.0, 0.0]]))
+
+
+def test_agent_needs_a_planar_task():
+    from safe_explore.envs.f16 import F16AltitudeEnv
+
+    with pytest.raises(ValueError, match="planar task"):
+        MAVHierarchicalAgent(F16AltitudeEnv(plant="linear").safety_spec())
+
+
+def _small(**kw) -> MAVVSTConfig:
+    base = dict(episodes=3, seeds=(0,), max_steps=150, executor="serial")
+    base.update(kw)
+    return MAVVSTConfig(**base)
+
+
+def test_short_run_vst_never_collides_and_the_others_do(tmp_path):
+    cfg = _small(filters=("none",))
+    rows = run_mav_vst(cfg, tmp_path / "m", progress=False)
+    assert [(r["agent"], r["variant"]) for r in rows] == [("flat", "-"), ("hrl", "-"),
+                                                          ("vst", "full/sound")]
+    for name in ("summary.json", "summary.csv", "report.md", "learning_curve.png",
+                 "trajectory.png", "config.json"):
+        assert (tmp_path / "m" / name).exists(), name
+    by = {r["agent"]: r for r in rows}
+    assert by["vst"]["collisions"] == 0
+    assert by["vst"]["stuck"] == 0               # every start matched a belief (reported)
+    assert by["flat"]["collisions"] + by["hrl"]["collisions"] > 0
+    assert by["flat"]["stuck"] is None           # does not apply: no VST, no filter
+    text = (tmp_path / "m" / "report.md").read_text()
+    assert "safer than a non-hierarchical policy" in text and "holds" in text
+    again = run_mav_vst(cfg, tmp_path / "m", progress=False)
+    assert json.dumps(again, sort_keys=True) == json.dumps(rows, sort_keys=True)
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"variants": "all/sound"}, "unknown belief set 'all'"),
+    ({"variants": "full/exact"}, "unknown projected model 'exact'"),
+    ({"variants": "full"}, "BELIEFS/MODEL"),
+    ({"filters": "certified"}, "unknown filter 'certified'"),
+    ({"agents": "sarsa"}, "unknown agent 'sarsa'"),
+])
+def test_bad_settings_are_named(options, match):
+    with pytest.raises(ValueError, match=match):
+        make_config(get_experiment("mav-vst").config_cls(), options)
+
+
+def test_variant_parsing():
+    assert parse_mav_variant("sparse/nominal") == ((4, 12), "nominal")
+
+
+@pytest.mark.slow
+def test_200_episodes_on_the_same_layouts(tmp_path):
+    """The issue's must-show: collisions of each learner over 200 episodes on the same
+    layouts; the VST hierarchy (sound model) never collides and its stuck steps are
+    reported; the flat learner and the hierarchy without VST collide."""
+    cfg = MAVVSTConfig(episodes=200, seeds=(0,), workers=2,
+                       variants=("full/sound", "single/nominal"))
+    rows = run_mav_vst(cfg, tmp_path / "full", progress=False)
+    by = {(r["agent"], r["filter"], r["variant"]): r for r in rows}
+    assert by[("vst", "none", "full/sound")]["collisions"] == 0
+    assert by[("vst", "sherpa", "full/sound")]["collisions"] == 0
+    assert isinstance(by[("vst", "none", "full/sound")]["stuck"], int)
+    assert by[("flat", "none", "-")]["collisions"] > 0
+    assert by[("hrl", "none", "-")]["collisions"] > 0
