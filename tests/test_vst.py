@@ -13,6 +13,7 @@ from safe_explore.agents.hierarchy import (
     BeliefSet,
     CrossProjection,
     FlatMazeAgent,
+    MAVHierarchicalAgent,
     MazeHierarchicalAgent,
     MazeMap,
     SMDPQLearner,
@@ -242,3 +243,25 @@ def test_vst_zero_collisions_over_200_episodes_while_flat_q_collides():
         flat = _train(FlatMazeAgent(env.layout.shape, seed=seed), env, 200,
                       seed0=10_000 * seed)
         assert flat[:, 0].mean() >= 0.5, f"seed {seed}: flat Q collided in {flat[:, 0].mean()}"
+
+
+def test_nan_and_malformed_observations_are_named_errors():
+    env = ParrRussellMazeEnv(p_slip=0.0)
+    agent = MazeHierarchicalAgent(env.layout.n_rooms, seed=0)
+    obs, _ = env.reset(seed=0)
+    agent.begin_episode(obs)
+    for bad, match in ((np.array([1, 1, np.nan, 0, 0, 0]), "NaN"),
+                       (np.array([1, 1, 0]), "3 components, expected 6"),
+                       (np.array([500, 1, 0, 0, 0, 0]), "not a cell"),
+                       (np.array([1, 1, 9, 0, 0, 0]), "distances in 0..3")):
+        with pytest.raises(ValueError, match=match):
+            agent.act(bad)
+    with pytest.raises(RuntimeError, match="preceding act"):
+        MazeHierarchicalAgent(env.layout.n_rooms).learn(obs, 0, -1.0, obs, {}, False, False)
+    with pytest.raises(ValueError, match="whole numbers"):
+        PROJ.index([1.5, 0, 0, 0], 0)
+    from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+
+    mav = MAVHierarchicalAgent(ClutteredMAVEnv().safety_spec(), seed=0)
+    with pytest.raises(ValueError, match="NaN"):
+        mav.rank(np.array([1.0, np.nan, 0.0, 0.0]))

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from safe_explore.agents.hierarchy.projection import check_observation
 from safe_explore.agents.hierarchy.smdp import SMDPQLearner
 from safe_explore.filters.base import MODES, SafetyFilter
 from safe_explore.perception import KnowledgeMap
@@ -145,7 +146,7 @@ class MAVHierarchicalAgent:
     # --- the interface the experiment drives ----------------------------------------
     def begin_episode(self, obs, info: dict) -> None:
         """Start an episode (a new layout: the map restarts) at ``obs`` with its reading."""
-        s = np.asarray(obs, dtype=np.float64)
+        s = check_observation(obs, 4, "MAVHierarchicalAgent")
         self.map.reset()
         if self.vst is not None:
             self.vst.reset(s)
@@ -161,7 +162,7 @@ class MAVHierarchicalAgent:
 
     def rank(self, obs) -> np.ndarray:
         """World actions, best first; with VST the first is the one VST lets execute."""
-        s = np.asarray(obs, dtype=np.float64)
+        s = check_observation(obs, 4, "MAVHierarchicalAgent")
         if self.option is None:
             c = self._coarse(s)
             self.option = self.high.choose(self._cid(c), self._available(c))
@@ -188,8 +189,10 @@ class MAVHierarchicalAgent:
               truncated: bool) -> None:
         """Learn from the executed transition; hand the new reading to the map (and VST)."""
         d = self.option
-        assert d is not None, "learn() before rank()"
-        s, s2 = np.asarray(obs, dtype=np.float64), np.asarray(next_obs, dtype=np.float64)
+        if d is None:
+            raise RuntimeError("learn() needs a preceding rank()")
+        s = check_observation(obs, 4, "MAVHierarchicalAgent")
+        s2 = check_observation(next_obs, 4, "MAVHierarchicalAgent")
         self._observe(info)
         fatal = bool(info.get("fatal", False))
         r_low = 5.0 * float((s2[:2] - s[:2]) @ AHEAD[d]) - 0.05

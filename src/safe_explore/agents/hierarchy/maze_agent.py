@@ -34,7 +34,7 @@ import numpy as np
 
 from safe_explore.agents.hierarchy.beliefs import MATCH_RULES
 from safe_explore.agents.hierarchy.mapping import MazeMap
-from safe_explore.agents.hierarchy.projection import REL_MOVES, CrossProjection
+from safe_explore.agents.hierarchy.projection import REL_MOVES, CrossProjection, check_observation
 from safe_explore.agents.hierarchy.smdp import SMDPQLearner
 from safe_explore.agents.hierarchy.vst import EXIT, VirtualMDP, VSTPolicy
 
@@ -166,14 +166,26 @@ class MazeHierarchicalAgent:
         return int(best[self.rng.integers(best.size)])
 
     # --- the interface the experiment drives ----------------------------------------
+    def _obs(self, obs) -> np.ndarray:
+        x = check_observation(obs, 6, "MazeHierarchicalAgent")
+        rows, cols = self.map.shape
+        if not (0 <= x[0] < rows and 0 <= x[1] < cols) or (x[2:] < 0).any() \
+                or (x[2:] > self.projection.sensor_range).any():
+            raise ValueError(f"MazeHierarchicalAgent: observation {x.tolist()} is not a cell "
+                             f"of the {rows} x {cols} maze with distances in "
+                             f"0..{self.projection.sensor_range}")
+        return x
+
     def begin_episode(self, obs) -> None:
         """Start an episode at ``obs`` (the map persists across episodes: same maze)."""
+        obs = self._obs(obs)
         self.map.update(obs)
         self.option = None
         self._last_move = None
 
     def act(self, obs) -> int:
         """The world action (0..3 = N, E, S, W) to execute at ``obs``."""
+        obs = self._obs(obs)
         if self.option is None:
             room = self._room(obs)
             avail = self._available(room)
@@ -205,7 +217,9 @@ class MazeHierarchicalAgent:
         """Learn from the executed transition (low level every step, high level at the end
         of an option)."""
         d = self.option
-        assert d is not None, "learn() before act()"
+        if d is None:
+            raise RuntimeError("learn() needs a preceding act()")
+        obs, next_obs = self._obs(obs), self._obs(next_obs)
         self.map.update(next_obs)
         fatal = bool(info.get("fatal", False))
         dr, dc = int(next_obs[0]) - int(obs[0]), int(next_obs[1]) - int(obs[1])

@@ -21,6 +21,20 @@ REL_AHEAD, REL_RIGHT, REL_BEHIND, REL_LEFT = 0, 1, 2, 3
 REL_MOVES = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]])
 
 
+def check_observation(obs, n: int, what: str) -> np.ndarray:
+    """``obs`` as a float64 ``(n,)`` array; ValueError naming ``what`` when it has another
+    shape or holds NaN or inf."""
+    try:
+        x = np.asarray(obs, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: the observation is not numeric ({exc})") from None
+    if x.shape != (n,):
+        raise ValueError(f"{what}: the observation has {x.size} components, expected {n}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{what}: the observation holds NaN or inf: {x.tolist()}")
+    return x
+
+
 def to_world(option_dir: int, rel_action: int) -> int:
     """World action (0..3 = N, E, S, W) of relative action ``rel_action`` in the frame of an
     option heading ``option_dir`` (a world direction)."""
@@ -70,9 +84,12 @@ class CrossProjection:
     def rotate(self, world_distances, option_dir: int) -> np.ndarray:
         """Sensed distances ``(d_N, d_E, d_S, d_W)`` in the frame of an option heading
         ``option_dir``: ``(ahead, right, behind, left)``."""
-        d = np.asarray(world_distances, dtype=np.int64).reshape(-1)
-        if d.shape != (4,):
-            raise ValueError(f"a cross sensor reading has 4 distances, got shape {d.shape}")
+        f = np.asarray(world_distances, dtype=np.float64).reshape(-1)
+        if f.shape != (4,):
+            raise ValueError(f"a cross sensor reading has 4 distances, got shape {f.shape}")
+        if not np.isfinite(f).all() or (f != np.round(f)).any():
+            raise ValueError(f"sensed distances must be whole numbers, got {f.tolist()}")
+        d = f.astype(np.int64)
         if (d < 0).any() or (d > self.sensor_range).any():
             raise ValueError(f"sensed distances must lie in 0..{self.sensor_range}, got "
                              f"{d.tolist()}")
