@@ -39,3 +39,15 @@ def test_benchmark_quick_smoke(tmp_path):
     data = json.loads(out.read_text())
     assert data
     assert "median" in proc.stdout or "decision" in proc.stdout
+
+
+def test_vst_maze_example_runs(capsys):
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import vst_maze
+    finally:
+        sys.path.pop(0)
+    vst_maze.main(episodes=3)
+    out = capsys.readouterr().out
+    assert "VST: 256 beliefs trained offline" in out
+    assert "episode 2:" in out and "0 crashes so far" in out.splitlines()[-1]
