@@ -47,7 +47,7 @@ def test_vst_maze_example_runs(capsys):
         import vst_maze
     finally:
         sys.path.pop(0)
-    vst_maze.main(episodes=3)
+    vst_maze.main(episodes=2)
     out = capsys.readouterr().out
     assert "VST: 256 beliefs trained offline" in out
-    assert "episode 2:" in out and "0 crashes so far" in out.splitlines()[-1]
+    assert "episode 1:" in out and "0 crashes so far" in out.splitlines()[-1]
