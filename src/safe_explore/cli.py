@@ -3,7 +3,9 @@
 A thin layer: it turns options (and an optional TOML/JSON ``--config`` file) into the
 experiment's config dataclass, calls the library function, and prints where the report
 is. Bad input exits with status 2 and a message naming the problem.
-``safe-explore --version`` prints ``safe-explore <version>`` and exits with status 0.
+``safe-explore --version`` prints ``safe-explore <version>`` and exits with status 0;
+``safe-explore run EXPERIMENT --help`` lists that experiment's filters, agents and every
+setting with its default.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections.abc import Sequence
 from safe_explore import _version
 from safe_explore.experiments.registry import (
     EXPERIMENTS,
+    experiment_help,
     get_experiment,
     load_config_file,
     make_config,
@@ -67,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="any other setting of the experiment's config, a filter's with a "
                           "dot (sherpa.horizon=30, optisherpa.threshold=0.5); repeatable")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.set_defaults(_run_parser=run)
     return parser
 
 
@@ -85,6 +89,14 @@ def _options(args: argparse.Namespace) -> dict[str, object]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["run"] and ({"-h", "--help"} & set(argv)):
+        names = [a for a in argv[1:] if a in EXPERIMENTS]
+        if names:  # `run EXPERIMENT --help`: the common options, then the experiment's own
+            parser = build_parser()
+            print(parser.get_default("_run_parser").format_help())
+            print(experiment_help(names[0]), end="")
+            return 0
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")

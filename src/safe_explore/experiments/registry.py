@@ -78,6 +78,51 @@ def get_experiment(name: str) -> Experiment:
     return EXPERIMENTS[name]
 
 
+def _type_name(annotation: Any) -> str:
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin is tuple:
+        return f"list of {_type_name(args[0]) if args else 'str'}"
+    if origin is typing.Union or (origin is not None and type(None) in args):
+        inner = [a for a in args if a is not type(None)]
+        return f"{_type_name(inner[0])} or none"
+    return getattr(annotation, "__name__", str(annotation))
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value) if value else "(empty)"
+    return "none" if value is None else str(value)
+
+
+def experiment_help(name: str) -> str:
+    """What ``safe-explore run NAME --help`` prints after the common options: the
+    experiment's summary, its filters and agents, and every setting with its type and
+    default (a filter's settings as ``filter.field``), as ``--set KEY=VALUE`` takes them."""
+    exp = get_experiment(name)
+    cls = exp.config_cls()
+    cfg = cls()
+    from safe_explore.agents import AGENT_NAMES
+
+    doc = (importlib.import_module(exp.module).__doc__ or "").strip().split("\n\n")[0]
+    lines = [f"{exp.name}: {exp.summary}", "", doc, "",
+             f"filters (--filters): {', '.join(cls.FILTER_NAMES)}",
+             f"agents (--agent): {', '.join(cls.AGENT_CHOICES or AGENT_NAMES)}",
+             f"jobs: one per combination of {', '.join(cls.JOB_AXES)}", "",
+             "settings (--set KEY=VALUE, or a --config file), with their defaults:"]
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            sub_hints = typing.get_type_hints(type(value))
+            for g in dataclasses.fields(value):
+                lines.append(f"  {f.name}.{g.name} ({_type_name(sub_hints[g.name])}) = "
+                             f"{_show(getattr(value, g.name))}")
+        else:
+            lines.append(f"  {f.name} ({_type_name(hints[f.name])}) = {_show(value)}")
+    return "\n".join(lines) + "\n"
+
+
 def _convert(key: str, value: Any, annotation: Any) -> Any:
     """Coerce a CLI string or a parsed file value to the field's annotated type."""
     origin = typing.get_origin(annotation)
