@@ -60,9 +60,14 @@ definitions the kernels are tested against.
 split into connected components (full ``3^d - 1`` neighbourhood: touching obstacles are
 one); each component is one collision type, whose cells are its *belief*: the bounding box
 of its FATAL cells grown by ``margin`` map cells on every side, minus the cells seen FREE
-(obstacles are axis-aligned boxes: the box of the seen part is inside the obstacle, and
-its unseen continuation lies in unknown cells next to it). Components only grow or merge
-(FATAL cells stay FATAL), so each old component lies in exactly one new one.
+at that time (obstacles are axis-aligned boxes: the box of the seen part is inside the
+obstacle, and its unseen continuation lies in unknown cells next to it). Components only
+grow or merge (FATAL cells stay FATAL), so each old component lies in exactly one new one.
+With ``monotone=True`` (the default) a belief never loses cells within an episode (the
+union of the successive beliefs, merged beliefs united): a believed cell later seen FREE
+stays believed. Conservative, and every update is an extension (a withdrawal would
+rebuild the type from the base: ~0.3 s per large obstacle on the MAV's 1.3·10^6-vertex
+graph); ``monotone=False`` gives the exact current belief.
 """
 
 from __future__ import annotations
@@ -376,6 +381,56 @@ def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sig
 
 
 @nb.njit(cache=True)
+def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigma, emin):
+    """As :func:`_edge_scores` for explicit inclusive index boxes ``i0[b]..i1[b]`` (``(B,
+    d)``, unclipped: a box leaving the grid scores 0); ``sigma (B,)``, ``emin (B, J)``."""
+    n_b, d = i0.shape
+    n_t = slots.shape[0]
+    cur = np.empty(d, dtype=np.int64)
+    capv = np.int64(values.shape[1] + 1)
+    scale = 1.0 / (lcap + 1.0)
+    inv_a = 1.0 / n_a
+    for b in range(n_b):
+        off = False
+        for k in range(d):
+            if i0[b, k] < 0 or i1[b, k] >= shape[k] or i1[b, k] < i0[b, k]:
+                off = True
+        if off:
+            sigma[b] = 0.0
+            for t in range(n_t):
+                emin[b, t] = 0
+            continue
+        sigma[b] = np.inf
+        for t in range(n_t):
+            emin[b, t] = lcap
+        f = 0
+        for k in range(d):
+            cur[k] = i0[b, k]
+            f += cur[k] * strd[k]
+        while True:
+            s = 0.0
+            for t in range(n_t):
+                j = slots[t]
+                lam = _capped(values[j, f], lcap, capv)
+                s += inten[t] * (lam + coef[j, f] * inv_a) * scale
+                if lam < emin[b, t]:
+                    emin[b, t] = lam
+            if s < sigma[b]:
+                sigma[b] = s
+            k = d - 1
+            while k >= 0:
+                if cur[k] < i1[b, k]:
+                    cur[k] += 1
+                    f += strd[k]
+                    break
+                f -= (cur[k] - i0[b, k]) * strd[k]
+                cur[k] = i0[b, k]
+                k -= 1
+            if k < 0:
+                break
+
+
+@nb.njit(cache=True)
 def _reset_marks(ids, n, mark, value):
     for i in range(n):
         mark[ids[i]] = value
@@ -653,6 +708,26 @@ class VertexClassifier:
                      inten, np.int64(self.horizon), sigma, emin)
         return sigma, emin
 
+    def box_scores(self, i0, i1, intensities) -> tuple[np.ndarray, np.ndarray]:
+        """``(σ, e)`` as :meth:`edge_scores` for explicit image boxes: inclusive cell-index
+        ranges ``i0[b]..i1[b]`` ``(B, d)`` (e.g. :meth:`Grid.touching` of the model's image
+        of the state itself, tighter than the cell's edge by a cell width); a box leaving
+        the grid scores ``σ = 0``, ``e = 0``. Returns ``(B,)`` and ``(B, J)``."""
+        inten = self._check_intensities(intensities)
+        i0 = np.ascontiguousarray(i0, dtype=np.int64)
+        i1 = np.ascontiguousarray(i1, dtype=np.int64)
+        d = self.graph.ndim
+        if i0.ndim != 2 or i0.shape != i1.shape or i0.shape[1] != d:
+            raise ValueError(f"boxes must be two (B, {d}) index arrays, got {i0.shape} and "
+                             f"{i1.shape}")
+        slots = np.asarray([self._slot[n] for n in self._types], dtype=np.int64)
+        sigma = np.empty(i0.shape[0])
+        emin = np.empty((i0.shape[0], slots.size), dtype=np.int64)
+        _box_scores(i0, i1, np.asarray(self.graph.grid.shape, dtype=np.int64), self._strd,
+                    self._values, self._coef, slots, inten, np.int64(self.horizon),
+                    self.graph.n_actions, sigma, emin)
+        return sigma, emin
+
     def edge_violations(self, vertices) -> np.ndarray:
         """``(K, A, J)`` bool: edge ``(v, a)`` can violate type ``j`` in one step (its image
         touches ``V_j`` or leaves the grid)."""
@@ -792,11 +867,12 @@ class ObstacleTracker:
     merge keeps the id of the component with the most FATAL cells (then the lowest id).
     """
 
-    def __init__(self, map_grid: Grid, margin: int = 1) -> None:
+    def __init__(self, map_grid: Grid, margin: int = 1, monotone: bool = True) -> None:
         if isinstance(margin, bool) or not isinstance(margin, int | np.integer) or margin < 0:
             raise ValueError(f"belief margin must be an integer >= 0, got {margin!r}")
         self.grid = map_grid
         self.margin = int(margin)
+        self.monotone = bool(monotone)
         self.reset()
 
     def reset(self) -> None:
@@ -840,6 +916,8 @@ class ObstacleTracker:
                 prev = self.beliefs[oid]
                 for o in change.merged.get(oid, []):
                     prev = prev | self.beliefs[o]
+                if self.monotone:
+                    b = b | prev
                 if not np.array_equal(prev, b):
                     (change.grown if not (prev & ~b).any() else change.rebuilt).append(oid)
             comps[oid] = comp
