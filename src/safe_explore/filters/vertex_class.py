@@ -126,7 +126,9 @@ class VertexClassConfig:
     extends that far beyond the map bounds (the velocity axes one cell beyond the state
     limits); ``map_bounds``: ``(lo_0, hi_0, lo_1, hi_1, ...)`` of the perceived axes, the
     open region that is not a map violation (None: the finite state limits of those axes,
-    else the map grid's box).
+    else the map grid's box); ``speed_limit``: a design limit ``|v_i| <= speed_limit`` on the
+    non-perceived axes for the ``speed`` type and the grid (None: the spec's state limits;
+    a lower design limit shrinks the grid and the regions an obstacle threatens).
     """
 
     horizon: int = 10
@@ -142,6 +144,7 @@ class VertexClassConfig:
     velocity_cell: float = 0.125
     grid_margin: float = 0.5
     map_bounds: tuple[float, ...] | None = None
+    speed_limit: float | None = None
 
     def __post_init__(self) -> None:
         h = self.horizon
@@ -161,6 +164,8 @@ class VertexClassConfig:
         gm = float(self.grid_margin)
         if not (np.isfinite(gm) and gm >= 0):
             raise ValueError(f"grid_margin must be finite and >= 0, got {self.grid_margin!r}")
+        if self.speed_limit is not None:
+            object.__setattr__(self, "speed_limit", _positive("speed_limit", self.speed_limit))
         m = self.belief_margin
         if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 0:
             raise ValueError(f"belief_margin must be an integer >= 0, got {m!r}")
@@ -285,13 +290,21 @@ def vertex_class_map_bounds(spec: SafetySpec, cfg: VertexClassConfig) -> tuple[f
     return tuple(out)
 
 
+def _other_limits(spec: SafetySpec, cfg: VertexClassConfig, k: int) -> tuple[float, float]:
+    """Limits of non-perceived state component ``k``: the design speed limit, else the
+    spec's state limits."""
+    if cfg.speed_limit is not None:
+        return -cfg.speed_limit, cfg.speed_limit
+    return float(spec.state_limits.lo[k]), float(spec.state_limits.hi[k])
+
+
 def vertex_class_grid(spec: SafetySpec, cfg: VertexClassConfig) -> Grid:
     """The graph grid of the filter: ``spec.graph_grid`` if any, else from the config: the
     map bounds ± ``grid_margin`` on the perceived axes (``position_cell``), the state limits
     ± one ``velocity_cell`` on the others (SpecError when those limits are not finite)."""
     if spec.graph_grid is not None:
         return spec.graph_grid
-    n, lim = spec.state_dim, spec.state_limits
+    n = spec.state_dim
     pb = np.asarray(vertex_class_map_bounds(spec, cfg)).reshape(-1, 2)
     origin, h, shape = np.zeros(n), np.zeros(n), []
     for k in range(n):
@@ -301,7 +314,8 @@ def vertex_class_grid(spec: SafetySpec, cfg: VertexClassConfig) -> Grid:
             lo, hi = pb[j, 0] - cfg.grid_margin, pb[j, 1] + cfg.grid_margin
         else:
             c = cfg.velocity_cell
-            lo, hi = float(lim.lo[k]) - c, float(lim.hi[k]) + c
+            lo, hi = _other_limits(spec, cfg, k)
+            lo, hi = lo - c, hi + c
             if not (np.isfinite(lo) and np.isfinite(hi)):
                 raise SpecError(f"vertex-class: state component {k} has no finite limits; "
                                 "give the spec a graph_grid")
@@ -348,7 +362,6 @@ class VertexClassFilter(SafetyFilter):
             raise SpecError(f"{self.name}: the graph must be over every state component "
                             f"(graph_dims {self.dims} of a {n}-D state)")
         self.map_axes = tuple(self.dims.index(k) for k in perceived)
-        lim = spec.state_limits
         self.map_bounds = vertex_class_map_bounds(spec, cfg)
         if graph is None:
             graph = generate_hypergraph(spec.model, vertex_class_grid(spec, cfg))
@@ -368,8 +381,8 @@ class VertexClassFilter(SafetyFilter):
         inside_map = _interval_mask(graph.grid, self.map_axes, pb[:, 0], pb[:, 1], True)
         self.classifier.add_type("map", "map", ~inside_map, static=True)
         other = [ax for ax in range(n) if ax not in self.map_axes]
-        olo = np.array([lim.lo[self.dims[ax]] for ax in other])
-        ohi = np.array([lim.hi[self.dims[ax]] for ax in other])
+        olo = np.array([_other_limits(spec, cfg, self.dims[ax])[0] for ax in other])
+        ohi = np.array([_other_limits(spec, cfg, self.dims[ax])[1] for ax in other])
         inside_lim = _interval_mask(graph.grid, other, olo, ohi, False)
         self.classifier.add_type("speed", "speed", ~inside_lim, static=True)
         self.map = KnowledgeMap(map_grid)
