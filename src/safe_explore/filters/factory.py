@@ -23,9 +23,11 @@ from safe_explore.filters.baselines import (
 from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
+from safe_explore.filters.vertex_class import VertexClassConfig, VertexClassFilter
 from safe_explore.spec import SafetySpec
 
-FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified")
+FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified",
+                "vertex-class")
 
 #: settings dataclass of each named filter that has settings
 FILTER_CONFIGS: dict[str, type] = {
@@ -34,6 +36,7 @@ FILTER_CONFIGS: dict[str, type] = {
     "sherpa": SherpaConfig,
     "optisherpa": OptiSherpaConfig,
     "certified": CertifiedConfig,
+    "vertex-class": VertexClassConfig,
 }
 
 
@@ -75,7 +78,9 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     ``none``: pass-through; ``penalty``: pass-through with ``crash_penalty``;
     ``fixed-backup``: Hans et al. (2008) with the spec's ``backup_controller``;
     ``sherpa`` / ``optisherpa``: :class:`Sherpa` / :class:`OptiSherpa`; ``certified``:
-    :class:`CertifiedFilter` (its guarantee needs no closeness premise).
+    :class:`CertifiedFilter` (its guarantee needs no closeness premise); ``vertex-class``:
+    :class:`VertexClassFilter` (dissertation Ch. 6; it generates its graph over the state,
+    seconds for 10^6 vertices).
     """
     if not isinstance(spec, SafetySpec):
         raise TypeError(f"make_filter needs a SafetySpec (env.unwrapped.safety_spec()), got "
@@ -102,4 +107,6 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
         return Sherpa(spec, cfg, seed=seed)
     if name == "certified":
         return CertifiedFilter(spec, cfg, seed=seed)
+    if name == "vertex-class":
+        return VertexClassFilter(spec, cfg)
     return OptiSherpa(spec, cfg, seed=seed)
