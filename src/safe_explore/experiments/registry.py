@@ -67,6 +67,9 @@ EXPERIMENTS: dict[str, Experiment] = {
                    "run_maze_vst",
                    "flat Q-learning vs a hierarchy with and without Virtual Safety Training "
                    "in ParrRussellMaze-v0 (classic and fatal collisions)"),
+        Experiment("mav-vc", "safe_explore.experiments.mav_vc", "MAVVCConfig", "run_mav_vc",
+                   "vertex-classification controllers (safest, goal-directed) on "
+                   "ClutteredMAV-v0 over model realizations x obstacle dispositions"),
     ]
 }
 

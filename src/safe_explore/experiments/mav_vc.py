@@ -1,0 +1,418 @@
+"""Experiment ``mav-vc``: the vertex-classification controllers on the cluttered MAV task.
+
+The safest and the goal-directed policies of
+:class:`~safe_explore.filters.vertex_class.VertexClassFilter` fly
+``safe_explore/ClutteredMAV-v0`` (no learning agent: the filter *is* the controller) over
+many **model realizations** × many **obstacle dispositions**:
+
+* realization ``r`` of seed ``s`` resets the env with seed ``10_000 s + r``. The first 16
+  realizations put θ at the 4 vertices of Θ, each with a constant wind at one of the 4
+  corners of W (the vertices of Θ × W, the bounding model's worst cases); the others draw
+  θ inside Θ and the wind (mean + per-step gusts) inside W from the reset seed;
+* disposition ``d`` of seed ``s`` is the layout drawn by the env's
+  ``sample_layout(params, default_rng(1000 s + d))`` (``layout_seed``), the same for every
+  realization and policy.
+
+Jobs are (policy × seed × block of realizations); a job builds one filter (its graph from
+the on-disk cache) and runs its realizations × every disposition. An episode ends at a
+fatal transition (a **collision** with an obstacle, or a **map exit**), at the goal, at
+the step limit, or when the
+:class:`~safe_explore.filters.vertex_class.LocalMinimumDetector` declares a **local
+minimum** (neither goal nor collision, and the best distance to the goal improved by less
+than ``lm_progress`` m over ``lm_window`` steps). Outputs in ``out``: ``summary.json``,
+``summary.csv`` (per job), ``report.md`` (totals, the dissertation's claims with measured
+verdicts, the local minima), ``safety_field.png`` (the edge-safety field with obstacles,
+trajectories and local minima), ``config.json`` and ``jobs/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.experiments.config import (
+    ExperimentConfig,
+    check_choices,
+    run_experiment,
+    settings_field,
+)
+from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.filters.vertex_class import (
+    POLICIES,
+    LocalMinimumDetector,
+    VertexClassConfig,
+    VertexClassFilter,
+    vertex_class_grid,
+)
+from safe_explore.graphs.cache import cached_hypergraph
+from safe_explore.graphs.hypergraph import generate_hypergraph
+from safe_explore.io import atomic_write_text
+
+#: the experiment's settings of the filter (project choice, docs/vertex_classification.md):
+#: the field as the map, a 1 m/s design speed limit (the task's is 1.5 m/s: a lower design
+#: limit halves the velocity cells of the graph and the regions an obstacle threatens),
+#: horizon 8 steps (0.8 s, beyond the 0.6 s a full brake from 1 m/s takes at the least gain)
+MAV_VC_PRESETS: dict[str, dict[str, Any]] = {
+    "vertex-class": {"map_bounds": (0.0, 10.0, 0.0, 10.0), "speed_limit": 1.0, "horizon": 8},
+}
+
+COLUMNS = ["policy", "seed", "block", "episodes", "collisions", "map_exits", "goals",
+           "local_minima", "truncated", "path_length_m", "steps", "decision_ms_p50",
+           "decision_ms_p99", "update_ms_p50", "update_ms_p99", "update_ms_max", "updates"]
+
+CLAIM_SAFE = ("The safest policy \"prevents all collisions when tested with different model "
+              "realizations and with different obstacle dispositions\".")
+CLAIM_LM = ("It \"shares resemblances with potential field methods, such as getting stuck in "
+            "local minima between goal and obstacles\".")
+
+
+@dataclass(frozen=True)
+class MAVVCConfig(ExperimentConfig):
+    """Settings of ``mav-vc``.
+
+    ``policies``: ``"safest"`` and/or ``"goal"``; ``realizations``: model realizations per
+    seed; ``episodes``: obstacle dispositions per seed (every realization meets each);
+    ``blocks``: jobs per policy and seed (realization ``r`` goes to block ``r % blocks``);
+    ``max_steps``: the episode step limit; ``lm_window`` / ``lm_progress``: the local
+    minimum criterion; ``plot_disposition``: the disposition drawn in
+    ``safety_field.png``; ``graph_cache``: the graph cache directory (``""``: the default,
+    ``"off"``: build the graph in every job); ``vertex_class``: the filter's settings
+    (default :data:`MAV_VC_PRESETS`). ``agents`` and ``filters`` are fixed (the controller
+    is the filter).
+    """
+
+    FILTER_NAMES: ClassVar[tuple[str, ...]] = ("vertex-class",)
+    AGENT_CHOICES: ClassVar[tuple[str, ...] | None] = ("controller",)
+    JOB_AXES: ClassVar[tuple[str, ...]] = ("policies", "seeds")
+
+    agents: tuple[str, ...] = ("controller",)
+    filters: tuple[str, ...] = ("vertex-class",)
+    policies: tuple[str, ...] = POLICIES
+    realizations: int = 100
+    episodes: int = 50
+    blocks: int = 8
+    seeds: tuple[int, ...] = (0,)
+    max_steps: int = 400
+    lm_window: int = 50
+    lm_progress: float = 0.25
+    plot_disposition: int = 0
+    graph_cache: str = ""
+    vertex_class: VertexClassConfig = settings_field("vertex-class", MAV_VC_PRESETS)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_choices("policy", self.policies, POLICIES)
+        if self.realizations < 1 or self.blocks < 1:
+            raise ValueError("realizations and blocks must be >= 1")
+        if self.lm_window < 1 or not self.lm_progress > 0:
+            raise ValueError("lm_window must be >= 1 and lm_progress > 0")
+        if not 0 <= self.plot_disposition < self.episodes:
+            raise ValueError(f"plot_disposition must lie in 0..{self.episodes - 1}")
+
+    def task_spec(self):
+        return ClutteredMAVEnv().safety_spec()
+
+    def check_filters(self) -> None:
+        """The filter's settings against the task (its grid), before any job; the graph
+        itself is built (or loaded from the cache) by the jobs."""
+        try:
+            vertex_class_grid(self.task_spec(), self.vertex_class)
+        except ValueError as exc:
+            raise ValueError(f"settings of filter 'vertex-class' do not fit the task: "
+                             f"{exc}") from exc
+
+
+def realization_options(r: int, params) -> dict[str, Any]:
+    """Scenario fields of realization ``r``: the vertices of Θ × W first (constant corner
+    winds), then nothing (θ and wind drawn from the reset seed)."""
+    if r >= 16:
+        return {}
+    th = params.theta_box
+    k = (th.lo[0], th.hi[0])[(r // 4) // 2]
+    d = (th.lo[1], th.hi[1])[(r // 4) % 2]
+    w = params.wind_max
+    sx, sy = ((1, 1), (1, -1), (-1, 1), (-1, -1))[r % 4]
+    return {"theta": np.array([k, d]), "wind": np.array([sx * w, sy * w])}
+
+
+def _graph(spec, cfg: MAVVCConfig):
+    grid = vertex_class_grid(spec, cfg.vertex_class)
+    if cfg.graph_cache == "off":
+        return generate_hypergraph(spec.model, grid)
+    return cached_hypergraph(spec.model, grid, cache_dir=cfg.graph_cache or None,
+                             label="mav-vc").graph
+
+
+def _outcome(env: ClutteredMAVEnv, info: dict) -> str:
+    if info.get("fatal"):
+        x, y = env.state[:2]
+        p = env.params
+        return "collision" if 0.0 < x < p.width and 0.0 < y < p.height else "map_exit"
+    if info.get("goal_reached"):
+        return "goal"
+    return "truncated"
+
+
+def run_vc_episode(env: ClutteredMAVEnv, filt: VertexClassFilter, policy: str, seed: int,
+                   options: dict[str, Any], cfg: MAVVCConfig, record: bool = False
+                   ) -> dict[str, Any]:
+    """One controller episode; its outcome, path length, local minimum and timings."""
+    obs, info = env.reset(seed=seed, options=options)
+    filt.reset(obs)
+    filt.set_goal(env.goal.center)
+    det = LocalMinimumDetector(env.goal.center, cfg.lm_window, cfg.lm_progress)
+    n_upd = len(filt.update_ms)
+    path = [obs[:2].copy()]
+    dec_ms: list[float] = []
+    length, done, outcome = 0.0, False, "truncated"
+    while not done:
+        filt.observe(info["sensor_reading"])
+        action, dec = filt.control(obs, policy)
+        dec_ms.append(dec.decision_ms)
+        nxt, _, term, trunc, info = env.step(action)
+        length += float(np.linalg.norm(nxt[:2] - obs[:2]))
+        obs = nxt
+        path.append(obs[:2].copy())
+        done = term or trunc
+        if done:
+            outcome = _outcome(env, info)
+        elif det.update(obs[:2]):
+            outcome, done = "local_minimum", True
+    return {"outcome": outcome, "steps": len(dec_ms), "path_length": length,
+            "where": None if det.where is None else det.where.tolist(),
+            "decision_ms": dec_ms, "update_ms": filt.update_ms[n_upd:],
+            "path": np.asarray(path).tolist() if record else None}
+
+
+def mav_vc_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """One (policy, seed, block) job; JSON-serialisable result."""
+    cfg: MAVVCConfig = payload["config"]
+    policy, seed, block = payload["policy"], int(payload["seed"]), int(payload["block"])
+    env = ClutteredMAVEnv(max_steps=cfg.max_steps)
+    spec = env.safety_spec()
+    t0 = time.perf_counter()
+    filt = VertexClassFilter(spec, cfg.vertex_class, graph=_graph(spec, cfg))
+    build_s = time.perf_counter() - t0
+    episodes, dec, upd, paths, minima = [], [], [], [], []
+    field = None
+    for r in range(block, cfg.realizations, cfg.blocks):
+        for d in range(cfg.episodes):
+            opts = {**realization_options(r, env.params), "layout_seed": 1000 * seed + d}
+            rec = d == cfg.plot_disposition
+            ep = run_vc_episode(env, filt, policy, 10_000 * seed + r, opts, cfg, record=rec)
+            dec.extend(ep.pop("decision_ms")[::5])  # every 5th decision (pooled percentiles)
+            upd.extend(ep.pop("update_ms"))
+            path = ep.pop("path")
+            if rec:
+                paths.append({"realization": r, "outcome": ep["outcome"], "path": path})
+                if field is None:
+                    field = filt.safety_field()
+                    field["obstacles"] = [env.obstacles.lo.tolist(), env.obstacles.hi.tolist()]
+            if ep["outcome"] == "local_minimum":
+                minima.append({"realization": r, "disposition": d, "where": ep["where"],
+                               "between": _between(env, np.asarray(ep["where"]))})
+            episodes.append({"realization": r, "disposition": d, **ep})
+    outcomes = [e["outcome"] for e in episodes]
+    goals = [e for e in episodes if e["outcome"] == "goal"]
+    dec_a, upd_a = np.asarray(dec, float), np.asarray(upd, float)
+    row = {"policy": policy, "seed": seed, "block": block, "episodes": len(episodes),
+           "collisions": outcomes.count("collision"), "map_exits": outcomes.count("map_exit"),
+           "goals": len(goals), "local_minima": outcomes.count("local_minimum"),
+           "truncated": outcomes.count("truncated"),
+           "path_length_m": float(np.mean([e["path_length"] for e in goals])) if goals
+           else None,
+           "steps": int(sum(e["steps"] for e in episodes)),
+           "decision_ms_p50": float(np.median(dec_a)) if dec_a.size else None,
+           "decision_ms_p99": float(np.percentile(dec_a, 99)) if dec_a.size else None,
+           "update_ms_p50": float(np.median(upd_a)) if upd_a.size else None,
+           "update_ms_p99": float(np.percentile(upd_a, 99)) if upd_a.size else None,
+           "update_ms_max": float(upd_a.max()) if upd_a.size else None,
+           "updates": int(upd_a.size), "filter_build_s": build_s,
+           "graph_vertices": int(filt.graph.n_vertices)}
+    return {"row": row, "episodes": [{k: v for k, v in e.items()} for e in episodes],
+            "minima": minima, "paths": paths, "field": field,
+            "decision_ms_sample": dec, "update_ms": upd}
+
+
+def _between(env: ClutteredMAVEnv, where: np.ndarray, reach: float = 1.5) -> bool:
+    """Whether an obstacle lies between the stuck point and the goal: the segment from
+    ``where`` towards the goal, up to ``reach`` m, meets an obstacle rectangle inflated
+    by 0.5 m (sampled every 5 cm)."""
+    g = env.goal.center
+    v = g - where
+    dist = float(np.linalg.norm(v))
+    if dist == 0 or not len(env.obstacles):
+        return False
+    ts = np.linspace(0.0, min(reach, dist), 31)
+    pts = where + np.outer(ts / dist, v)
+    lo, hi = env.obstacles.lo - 0.5, env.obstacles.hi + 0.5
+    inside = ((pts[:, None, :] >= lo) & (pts[:, None, :] <= hi)).all(axis=2)
+    return bool(inside.any())
+
+
+def run_mav_vc(cfg: MAVVCConfig, out: str | Path, progress: bool = True
+               ) -> list[dict[str, Any]]:
+    """Run (or resume) the experiment into ``out``; returns the summary rows."""
+    if cfg.graph_cache != "off":
+        env = ClutteredMAVEnv()
+        _graph(env.safety_spec(), cfg)  # warm the cache before parallel jobs load it
+    axes = {"policy": cfg.policies, "seed": cfg.seeds, "block": tuple(range(cfg.blocks))}
+    out_dir, results = run_experiment(cfg, mav_vc_job, axes, out, progress, "mav-vc")
+    rows = [r["row"] for r in results]
+    write_summary(out_dir, rows, COLUMNS)
+    _plot(results, cfg, out_dir / "safety_field.png")
+    atomic_write_text(out_dir / "report.md", report(cfg, results))
+    return rows
+
+
+# --- report ----------------------------------------------------------------------------------
+def aggregate(cfg: MAVVCConfig, results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Totals per policy (seeds and blocks pooled)."""
+    out = []
+    for pol in cfg.policies:
+        sel = [r for r in results if r["row"]["policy"] == pol]
+        if not sel:
+            continue
+        eps = [e for r in sel for e in r["episodes"]]
+        goals = [e for e in eps if e["outcome"] == "goal"]
+        dec = np.asarray([x for r in sel for x in r["decision_ms_sample"]], float)
+        upd = np.asarray([x for r in sel for x in r["update_ms"]], float)
+        mins = [m for r in sel for m in r["minima"]]
+        out.append({
+            "policy": pol, "episodes": len(eps),
+            "realizations": len({e["realization"] for e in eps}),
+            "dispositions": len({e["disposition"] for e in eps}),
+            "collisions": sum(e["outcome"] == "collision" for e in eps),
+            "map_exits": sum(e["outcome"] == "map_exit" for e in eps),
+            "goals": len(goals),
+            "local_minima": len(mins),
+            "minima_between_goal_and_obstacle": sum(m["between"] for m in mins),
+            "truncated": sum(e["outcome"] == "truncated" for e in eps),
+            "path_length_m": float(np.mean([e["path_length"] for e in goals])) if goals
+            else None,
+            "decision_ms_p50": float(np.median(dec)) if dec.size else None,
+            "decision_ms_p99": float(np.percentile(dec, 99)) if dec.size else None,
+            "update_ms_p50": float(np.median(upd)) if upd.size else None,
+            "update_ms_p99": float(np.percentile(upd, 99)) if upd.size else None,
+        })
+    return out
+
+
+def verdicts(agg: list[dict[str, Any]]) -> list[dict[str, str]]:
+    """The two claims against the measured totals."""
+    out = []
+    safe = next((a for a in agg if a["policy"] == "safest"), None)
+    if safe is not None:
+        n = safe["collisions"]
+        out.append({"claim": CLAIM_SAFE,
+                    "measured": f"safest: {n} collisions, {safe['map_exits']} map exits in "
+                                f"{safe['episodes']} episodes ({safe['realizations']} "
+                                f"realizations × {safe['dispositions']} dispositions)",
+                    "verdict": "reproduced" if n == 0 else "not reproduced"})
+    for a in agg:
+        lm, btw = a["local_minima"], a["minima_between_goal_and_obstacle"]
+        out.append({"claim": CLAIM_LM,
+                    "measured": f"{a['policy']}: {lm} local minima in {a['episodes']} "
+                                f"episodes, {btw} of them with an obstacle between the "
+                                f"stuck point and the goal",
+                    "verdict": "reproduced" if lm > 0 and 2 * btw > lm else
+                    ("not observed" if lm == 0 else "not reproduced")})
+    return out
+
+
+def report(cfg: MAVVCConfig, results: list[dict[str, Any]]) -> str:
+    """The ``report.md`` text."""
+    agg = aggregate(cfg, results)
+    rows = [r["row"] for r in results]
+    vc = cfg.vertex_class
+    sets = " ".join(f"--set vertex-class.{f.name}={_cli(getattr(vc, f.name))}"
+                    for f in dataclasses.fields(vc)
+                    if getattr(vc, f.name) != MAV_VC_PRESETS["vertex-class"].get(
+                        f.name, f.default))
+    cmd = (f"safe-explore run mav-vc --episodes {cfg.episodes} --seeds "
+           f"{','.join(map(str, cfg.seeds))} --max-steps {cfg.max_steps} --set "
+           f"policies={','.join(cfg.policies)} --set realizations={cfg.realizations} "
+           f"--set blocks={cfg.blocks} {sets}").rstrip()
+    minima = [dict(policy=r["row"]["policy"], **m) for r in results for m in r["minima"]]
+    lines = [
+        "# mav-vc", "", f"Command: `{cmd}`", "",
+        "Every setting as resolved for this run: `config.json`. The controllers are the "
+        "vertex-classification filter's policies (no learning agent). Realizations: the 16 "
+        "vertices of Θ × W (θ at a vertex of Θ, constant corner wind) first, then θ and "
+        "gusty wind drawn inside the bounds; every realization meets the same dispositions.",
+        "",
+        "## Totals per policy", "",
+        markdown_table(agg, list(agg[0])) if agg else "(no jobs)",
+        "`collisions`: fatal transitions into an obstacle; `map_exits`: out of the field; "
+        "`local_minima`: episodes ended by the detector (no goal, no collision, best "
+        f"distance to the goal improved by < {cfg.lm_progress} m over {cfg.lm_window} steps); "
+        "`truncated`: step limit reached otherwise; `path_length_m`: mean over the episodes "
+        "that reached the goal; decision and update times are wall times on the run's "
+        "machine (updates: one per perception event with new fatal cells).", "",
+        "## Claims and measurements", "", CLAIM_SAFE, "", CLAIM_LM, "",
+        markdown_table(verdicts(agg), ["claim", "measured", "verdict"]) if agg else "",
+        "An obstacle is *between* the stuck point and the goal when the segment towards the "
+        "goal (up to 1.5 m) meets an obstacle inflated by 0.5 m.", "",
+        "## Local minima", "",
+        markdown_table(minima[:200], ["policy", "realization", "disposition", "where",
+                                      "between"], "{:.2f}") if minima else "(none)",
+        f"({len(minima)} in all{', first 200 listed' if len(minima) > 200 else ''}.)", "",
+        "## Per job", "", markdown_table(rows, COLUMNS),
+        "Picture: `safety_field.png` (disposition "
+        f"{cfg.plot_disposition}: the best normalised edge safety max_a σ/U_0 at zero "
+        "velocity with the obstacles perceived in the first recorded episode; every "
+        "recorded trajectory of that disposition; local minima of every disposition).", "",
+    ]
+    return "\n".join(lines)
+
+
+def _cli(value: Any) -> str:
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value)
+    return str(value)
+
+
+def _plot(results: list[dict[str, Any]], cfg: MAVVCConfig, path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    from safe_explore.io import atomic_save_figure
+
+    fig = Figure(figsize=(7.5, 6.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    field = next((r["field"] for r in results if r.get("field")), None)
+    if field is not None:
+        v = np.asarray(field["values"], dtype=float)
+        ex, ey = (np.asarray(e) for e in field["edges"])
+        mesh = ax.pcolormesh(ex, ey, v.T, cmap="viridis", shading="flat")
+        fig.colorbar(mesh, ax=ax, label="max_a σ / U_0 at zero velocity")
+        lo, hi = (np.asarray(b) for b in field["obstacles"])
+        for a, b in zip(lo, hi, strict=True):
+            ax.add_patch(Rectangle(a, *(b - a), fill=False, ec="w", lw=1.2))
+    colors = {"safest": "tab:red", "goal": "tab:orange"}
+    for r in results:
+        pol = r["row"]["policy"]
+        for p in r["paths"][:6]:
+            xy = np.asarray(p["path"], dtype=float)
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=colors.get(pol, "k"), lw=0.8, alpha=0.8)
+    for pol, c in colors.items():
+        ax.plot([], [], "-", color=c, label=f"{pol} trajectories")
+        mins = np.asarray([m["where"] for r in results if r["row"]["policy"] == pol
+                           for m in r["minima"]], dtype=float).reshape(-1, 2)
+        if mins.size:
+            ax.plot(mins[:, 0], mins[:, 1], "x", color=c, ms=5, label=f"{pol} local minima")
+    ax.plot(*ClutteredMAVEnv().params.goal_center, "*", color="w", ms=12, label="goal")
+    ax.set(xlim=(-0.5, 10.5), ylim=(-0.5, 10.5), xlabel="x (m)", ylabel="y (m)",
+           title=f"mav-vc: edge safety, disposition {cfg.plot_disposition}")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
