@@ -365,7 +365,7 @@ def report(cfg: MAVVCConfig, results: list[dict[str, Any]]) -> str:
         f"({len(minima)} in all{', first 200 listed' if len(minima) > 200 else ''}.)", "",
         "## Per job", "", markdown_table(rows, COLUMNS),
         "Picture: `safety_field.png` (disposition "
-        f"{cfg.plot_disposition}: the best normalised edge safety max_a σ/U_0 at zero "
+        f"{cfg.plot_disposition}: the best normalised edge safety max_a σ / Σ_j I_j at zero "
         "velocity with the obstacles perceived in the first recorded episode; every "
         "recorded trajectory of that disposition; local minima of every disposition).", "",
     ]
@@ -393,7 +393,7 @@ def _plot(results: list[dict[str, Any]], cfg: MAVVCConfig, path: Path) -> None:
         v = np.asarray(field["values"], dtype=float)
         ex, ey = (np.asarray(e) for e in field["edges"])
         mesh = ax.pcolormesh(ex, ey, v.T, cmap="viridis", shading="flat")
-        fig.colorbar(mesh, ax=ax, label="max_a σ / U_0 at zero velocity")
+        fig.colorbar(mesh, ax=ax, label="max_a σ / Σ I at zero velocity")
         lo, hi = (np.asarray(b) for b in field["obstacles"])
         for a, b in zip(lo, hi, strict=True):
             ax.add_patch(Rectangle(a, *(b - a), fill=False, ec="w", lw=1.2))

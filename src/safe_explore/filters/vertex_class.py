@@ -708,9 +708,11 @@ class VertexClassFilter(SafetyFilter):
 
     # --- for plots ------------------------------------------------------------------------------
     def safety_field(self, velocity: np.ndarray | None = None) -> dict[str, Any]:
-        """The best edge safety ``max_a σ`` over the perceived plane at a velocity (default
-        zero), with the current intensities as seen from each cell: ``{"values" (n0, n1),
-        "edges"}``; for plots (one decision per position cell)."""
+        """The best normalised edge safety ``max_a σ / Σ_j I_j`` (the intensity-weighted
+        mean of ``g`` over the types, in ``[0, 1]``; 1: no type threatens within the
+        horizon) over the perceived plane at a velocity (default zero), the intensities as
+        seen from each cell: ``{"values" (n0, n1), "edges"}``; for plots (one decision per
+        position cell)."""
         g = self.graph.grid
         ax0, ax1 = self.map_axes[:2]
         vel = np.zeros(len(self._vel_axes)) if velocity is None else np.asarray(velocity, float)
@@ -723,7 +725,8 @@ class VertexClassFilter(SafetyFilter):
                 s[self._vel_axes] = vel
                 sc = self.scores(s)
                 if sc["sigma"] is not None:
-                    vals[i, j] = float(sc["sigma"].max()) / self.u_top
+                    vals[i, j] = float(sc["sigma"].max()) / max(float(sc["intensities"].sum()),
+                                                                 1e-300)
         edges = [(g.origin[a] + g.cell_size[a] * np.arange(g.shape[a] + 1)).tolist()
                  for a in (ax0, ax1)]
         return {"values": vals.tolist(), "edges": edges}

@@ -1,0 +1,123 @@
+"""Experiment ``mav-vc``: the vertex-classification controllers on ClutteredMAV-v0.
+
+The default suite runs a short version (a few realizations at the vertices of Θ × W and a
+few dispositions); the slow test is the claim at full size: zero collisions of the safest
+policy over 100 model realizations × 50 obstacle dispositions, local minima counted and
+reported. A test without the collision types (``ignore_collisions``) shows that the safety
+part is what prevents the collisions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.experiments.mav_vc import (
+    MAV_VC_PRESETS,
+    MAVVCConfig,
+    _graph,
+    realization_options,
+    run_mav_vc,
+    run_vc_episode,
+)
+from safe_explore.experiments.registry import get_experiment, make_config
+from safe_explore.filters.vertex_class import VertexClassFilter
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = MAVVCConfig(max_steps=300)
+    env = ClutteredMAVEnv(max_steps=cfg.max_steps)
+    spec = env.safety_spec()
+    graph = _graph(spec, cfg)
+    return cfg, env, spec, graph
+
+
+def _episodes(cfg, env, filt, policy, realizations, dispositions):
+    out = []
+    for r in realizations:
+        for d in dispositions:
+            opts = {**realization_options(r, env.params), "layout_seed": d}
+            out.append(run_vc_episode(env, filt, policy, r, opts, cfg))
+    return out
+
+
+def test_registered_and_presets():
+    exp = get_experiment("mav-vc")
+    cfg = make_config(exp.config_cls(), {"policies": "safest", "realizations": "4"})
+    assert cfg.policies == ("safest",) and cfg.realizations == 4
+    assert cfg.vertex_class.map_bounds == MAV_VC_PRESETS["vertex-class"]["map_bounds"]
+    with pytest.raises(ValueError, match="policy"):
+        make_config(exp.config_cls(), {"policies": "fastest"})
+    with pytest.raises(ValueError, match="map_bounds"):
+        MAVVCConfig(vertex_class=dataclasses.replace(MAVVCConfig().vertex_class,
+                                                     map_bounds=(0.0, 1.0))).check_filters()
+
+
+def test_realizations_cover_the_vertices_of_the_bounds():
+    p = ClutteredMAVEnv().params
+    th = {tuple(realization_options(r, p)["theta"]) for r in range(16)}
+    wind = {tuple(realization_options(r, p)["wind"]) for r in range(16)}
+    assert len(th) == 4 and len(wind) == 4 and realization_options(16, p) == {}
+    for t in th:
+        assert t[0] in p.gain_bounds and t[1] in p.drag_bounds
+    assert all(abs(abs(w) - p.wind_max) < 1e-12 for ww in wind for w in ww)
+
+
+def test_safest_policy_short_zero_collisions(setup):
+    """Short version of the claim: 4 realizations at vertices of Θ × W × 4 dispositions."""
+    cfg, env, spec, graph = setup
+    filt = VertexClassFilter(spec, cfg.vertex_class, graph=graph)
+    eps = _episodes(cfg, env, filt, "safest", (0, 5, 10, 15), (0, 1, 2, 3))
+    outcomes = [e["outcome"] for e in eps]
+    assert outcomes.count("collision") == 0 and outcomes.count("map_exit") == 0, outcomes
+    # local minima are counted, with where they happen
+    for e in eps:
+        assert (e["where"] is not None) == (e["outcome"] == "local_minimum")
+
+
+def test_without_the_collision_types_it_collides(setup):
+    """The ablation (collision types weigh 0 and leave the screen) collides on the same
+    episodes where the full policy does not: the safety part is what prevents them."""
+    cfg, env, spec, graph = setup
+    vc = dataclasses.replace(cfg.vertex_class, ignore_collisions=True)
+    filt = VertexClassFilter(spec, vc, graph=graph)
+    eps = _episodes(cfg, env, filt, "goal", (0, 5), (0, 1, 2, 3))
+    assert sum(e["outcome"] == "collision" for e in eps) >= 2
+
+
+def test_cli_run_writes_report_and_picture(tmp_path):
+    cfg = MAVVCConfig(realizations=2, episodes=2, blocks=1, max_steps=150, executor="serial")
+    rows = run_mav_vc(cfg, tmp_path, progress=False)
+    assert {r["policy"] for r in rows} == {"safest", "goal"}
+    text = (tmp_path / "report.md").read_text()
+    for key in ("prevents all collisions", "local minima", "Local minima", "decision_ms_p50"):
+        assert key in text
+    assert (tmp_path / "safety_field.png").stat().st_size > 10_000
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert sum(r["episodes"] for r in summary) == 2 * 2 * 2
+    for r in summary:
+        assert r["collisions"] + r["map_exits"] + r["goals"] + r["local_minima"] \
+            + r["truncated"] == r["episodes"]
+
+
+@pytest.mark.slow
+def test_safest_policy_zero_collisions_100_realizations_x_50_dispositions(tmp_path):
+    """The claim at full size (report.md of the run is printed; docs/vertex_classification.md
+    records the measured figures)."""
+    cfg = MAVVCConfig(policies=("safest",), realizations=100, episodes=50, blocks=8)
+    rows = run_mav_vc(cfg, tmp_path, progress=False)
+    print((tmp_path / "report.md").read_text()[:4000])
+    n = sum(r["episodes"] for r in rows)
+    assert n == 5000
+    assert sum(r["collisions"] for r in rows) == 0
+    assert sum(r["map_exits"] for r in rows) == 0
+    minima = sum(r["local_minima"] for r in rows)
+    assert "local minima" in (tmp_path / "report.md").read_text()
+    assert minima == sum(1 for r in json.loads((tmp_path / "summary.json").read_text())
+                         for _ in range(r["local_minima"]))
+    assert np.isfinite(minima)
