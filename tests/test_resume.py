@@ -143,7 +143,7 @@ def test_stored_file_holds_fingerprint_and_version(out, marker_dir) -> None:
         assert data["key"] == job.key
         assert data["fingerprint"] == fingerprint(job.payload)
         assert data["package_version"] == safe_explore.__version__
-        assert set(data) == {"key", "fingerprint", "package_version", "result"}
+        assert set(data) == {"key", "fingerprint", "package_version", "result", "sha256"}
 
 
 def test_same_settings_are_reused_and_reported(out, marker_dir, capsys) -> None:

@@ -1,15 +1,21 @@
-"""Atomic output helpers for experiment results.
+"""Atomic output helpers for experiment results, and validated reading of JSON files.
 
 Every writer here writes to a temporary file in the destination directory, flushes and
 fsyncs it, then renames it over the destination with :func:`os.replace`. A reader therefore
 sees either the old complete file or the new complete file, never a partial one, even if
 the process is killed mid-write. Temporary files are removed if writing fails.
+
+Every file the project reads back is validated on load (docs/reliability.md): a truncated,
+malformed or modified file is a :class:`CorruptFileError` whose message starts with the
+file's path. JSON records carry a SHA-256 of their canonical content
+(:func:`with_checksum`, verified by :func:`read_json_file`); nothing is ever unpickled.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import logging
@@ -25,6 +31,8 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 __all__ = [
+    "CHECKSUM_KEY",
+    "CorruptFileError",
     "OutputDirError",
     "atomic_save_figure",
     "atomic_write_bytes",
@@ -34,7 +42,11 @@ __all__ = [
     "atomic_write_with",
     "dumps_json",
     "ensure_writable_dir",
+    "json_sha256",
+    "read_json_file",
     "to_jsonable",
+    "verify_checksum",
+    "with_checksum",
 ]
 
 logger = logging.getLogger(__name__)
@@ -54,6 +66,92 @@ _FILE_MODE = 0o666 & ~_current_umask()
 
 class OutputDirError(ValueError):
     """An output directory cannot be created or written to."""
+
+
+class CorruptFileError(ValueError):
+    """A file the project reads is truncated, malformed, incomplete or was modified.
+
+    ``path`` is the file, ``problem`` what is wrong; the message is ``"<path>: <problem>"``.
+    """
+
+    def __init__(self, path: PathLike, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{os.fspath(path)}: {problem}")
+
+
+#: key of a JSON record's own checksum (:func:`with_checksum`)
+CHECKSUM_KEY = "sha256"
+
+
+def json_sha256(obj: Any) -> str:
+    """SHA-256 of the canonical JSON of ``obj`` as it reads back from a JSON file.
+
+    ``obj`` goes through :func:`to_jsonable` and one JSON round trip (so int mapping keys
+    become strings, tuples lists, exactly as a reader sees them), then is written with
+    sorted keys, no whitespace, ASCII, non-finite floats as ``NaN``/``Infinity``.
+    """
+    plain = json.loads(json.dumps(to_jsonable(obj), allow_nan=True))
+    text = json.dumps(plain, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                      allow_nan=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def with_checksum(record: Mapping[str, Any]) -> dict[str, Any]:
+    """``record`` plus :data:`CHECKSUM_KEY`: the :func:`json_sha256` of the rest."""
+    body = {k: v for k, v in record.items() if k != CHECKSUM_KEY}
+    return {**body, CHECKSUM_KEY: json_sha256(body)}
+
+
+def verify_checksum(record: Any, path: PathLike, what: str = "file") -> dict[str, Any]:
+    """``record`` (a JSON object read from ``path``) if its checksum verifies, else a
+    :class:`CorruptFileError` (no checksum, or one that does not match the content)."""
+    if not isinstance(record, dict):
+        raise CorruptFileError(path, f"{what} must hold a JSON object, got "
+                                     f"{type(record).__name__}")
+    stored = record.get(CHECKSUM_KEY)
+    if not isinstance(stored, str):
+        raise CorruptFileError(path, f"{what} has no {CHECKSUM_KEY!r} checksum (written by "
+                                     "an older version, or modified)")
+    body = {k: v for k, v in record.items() if k != CHECKSUM_KEY}
+    if json_sha256(body) != stored:
+        raise CorruptFileError(path, f"{what} does not match its {CHECKSUM_KEY} checksum "
+                                     "(the file was modified or is corrupt)")
+    return record
+
+
+def read_json_file(path: PathLike, what: str = "file", checksum: bool = False) -> Any:
+    """The JSON document in ``path``, validated.
+
+    A missing file is ``FileNotFoundError``; an unreadable, non-UTF-8, truncated or
+    malformed one a :class:`CorruptFileError` naming it (and, for malformed JSON, the line
+    and column). ``checksum=True``: the document must be an object whose
+    :data:`CHECKSUM_KEY` verifies (:func:`verify_checksum`).
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise CorruptFileError(p, f"cannot read {what}: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CorruptFileError(p, f"{what} is not UTF-8 text (byte {exc.start})") from None
+    if not text.strip():
+        raise CorruptFileError(p, f"{what} is empty")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        end = " (the file is truncated)" if exc.pos >= len(text.rstrip()) else ""
+        raise CorruptFileError(p, f"{what} is not valid JSON: {exc.msg} at line {exc.lineno} "
+                                  f"column {exc.colno}{end}") from None
+    except RecursionError:
+        raise CorruptFileError(p, f"{what} nests too deeply to be read") from None
+    if checksum:
+        verify_checksum(data, p, what)
+    return data
 
 
 def _fsync_dir(directory: Path) -> None:

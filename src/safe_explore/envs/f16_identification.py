@@ -30,7 +30,7 @@ from safe_explore.envs.f16_model import (
     f16_linear_model,
 )
 from safe_explore.interval import widen
-from safe_explore.io import atomic_write_json
+from safe_explore.io import atomic_write_json, with_checksum
 from safe_explore.models.identification import (
     Transitions,
     containment_excess,
@@ -156,7 +156,7 @@ def write_identified_model(path: str | Path | None = None, **kwargs: Any) -> Pat
     """Regenerate the stored identified model (needs JSBSim; ~20 s)."""
     out = Path(path) if path is not None else default_identified_path()
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out, build_identified_record(**kwargs))
+    atomic_write_json(out, with_checksum(build_identified_record(**kwargs)))
     return out
 
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import math
 from functools import lru_cache
 from importlib import resources
@@ -150,31 +149,45 @@ def default_data_path() -> Path:
 
 def write_linear_data(path: str | Path | None = None) -> Path:
     """Regenerate the data file (atomically)."""
-    from safe_explore.io import atomic_write_json
+    from safe_explore.io import atomic_write_json, with_checksum
 
     out = Path(path) if path is not None else default_data_path()
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out, build_record())
+    atomic_write_json(out, with_checksum(build_record()))
     return out
 
 
 @lru_cache(maxsize=4)
-def _load(path: str) -> dict[str, Any]:
-    with open(path) as fh:
-        return json.load(fh)
+def _load(path: str, mtime_ns: int) -> dict[str, Any]:
+    from safe_explore.io import read_json_file
+
+    return read_json_file(path, "linear F-16 data file", checksum=True)
 
 
 def load_linear_data(path: str | Path | None = None) -> dict[str, Any]:
-    """The stored record (cached; do not mutate). ``A``, ``B`` are returned as arrays."""
+    """The stored record (cached; do not mutate). ``A``, ``B`` are returned as arrays.
+
+    The file is validated (:class:`~safe_explore.io.CorruptFileError` naming it): complete
+    JSON, its SHA-256 checksum, ``A`` 5x5 and ``B`` of length 5, finite.
+    """
+    from safe_explore.io import CorruptFileError
+
     p = Path(path) if path is not None else default_data_path()
     if not p.is_file():
         raise FileNotFoundError(f"linear F-16 data file {p} is missing; regenerate it with "
                                 "`python -m safe_explore.envs.f16_linearise`")
-    rec = dict(_load(str(p)))
-    A = np.asarray(rec["A"], dtype=float)
-    B = np.asarray(rec["B"], dtype=float)
+    rec = dict(_load(str(p), p.stat().st_mtime_ns))
+    try:
+        A = np.asarray(rec["A"], dtype=float)
+        B = np.asarray(rec["B"], dtype=float)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CorruptFileError(p, f"linear F-16 data file lacks numeric A and B ({exc})"
+                               ) from None
     if A.shape != (5, 5) or B.shape != (5,):
-        raise ValueError(f"{p}: A must be 5x5 and B of length 5, got {A.shape}, {B.shape}")
+        raise CorruptFileError(p, f"A must be 5x5 and B of length 5, got {A.shape}, "
+                                  f"{B.shape}")
+    if not (np.isfinite(A).all() and np.isfinite(B).all()):
+        raise CorruptFileError(p, "A and B must be finite")
     rec["A"], rec["B"] = A, B
     return rec
 

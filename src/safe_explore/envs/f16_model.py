@@ -32,7 +32,6 @@ lies inside the travel, hence so does every true successor).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -45,6 +44,7 @@ import numpy as np
 
 from safe_explore.boxes import Box
 from safe_explore.interval import EPS, widen
+from safe_explore.io import CorruptFileError, read_json_file
 from safe_explore.models.linear import LinearIntervalModel
 
 #: env state order → index in the data's ``(V, α, θ, q, h)``
@@ -387,23 +387,40 @@ def default_identified_path() -> Path:
 
 
 @lru_cache(maxsize=4)
-def _read(path: str) -> str:
-    return Path(path).read_text()
+def _read(path: str, mtime_ns: int) -> dict:
+    return read_json_file(path, "identified F-16 model", checksum=True)
 
 
 def load_identified_model(params: F16Params | None = None, path: str | Path | None = None
                           ) -> LinearIntervalModel:
-    """The stored JSBSim model; ``params`` must match its ``dt`` and action set."""
+    """The stored JSBSim model; ``params`` must match its ``dt`` and action set.
+
+    The file is validated (:class:`~safe_explore.io.CorruptFileError` naming it): complete
+    JSON, its SHA-256 checksum, and matrices that make a linear interval model of finite,
+    ordered bounds.
+    """
     p = params or F16Params()
     f = Path(path) if path is not None else default_identified_path()
     if not f.is_file():
         raise FileNotFoundError(f"identified F-16 model {f} is missing; regenerate it with "
                                 "`python -m safe_explore.envs.f16_identification`")
-    rec = json.loads(_read(str(f)))
-    if abs(rec["dt"] - p.dt) > 1e-12 or not np.array_equal(np.asarray(rec["actions"]),
-                                                            p.actions):
+    rec = _read(str(f), f.stat().st_mtime_ns)
+    try:
+        dt, actions = float(rec["dt"]), np.asarray(rec["actions"], dtype=float)
+        mats = {k: np.asarray(rec[k], dtype=float)
+                for k in ("A_lo", "A_hi", "B_lo", "B_hi", "c_lo", "c_hi")}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CorruptFileError(f, f"identified F-16 model lacks a numeric field ({exc})"
+                               ) from None
+    if not all(np.isfinite(m).all() for m in mats.values()):
+        raise CorruptFileError(f, "identified F-16 model has non-finite bounds")
+    if abs(dt - p.dt) > 1e-12 or not np.array_equal(actions, p.actions):
         raise ValueError(f"{f} was identified for dt={rec['dt']} and actions "
                          f"{rec['actions']}; these params differ: regenerate it with "
                          "write_identified_model() for the new settings")
-    return LinearIntervalModel(rec["A_lo"], rec["A_hi"], rec["B_lo"], rec["B_hi"], rec["c_lo"],
-                               rec["c_hi"], p.actions, p.dt)
+    try:
+        return LinearIntervalModel(mats["A_lo"], mats["A_hi"], mats["B_lo"], mats["B_hi"],
+                                   mats["c_lo"], mats["c_hi"], p.actions, p.dt)
+    except (TypeError, ValueError) as exc:
+        raise CorruptFileError(f, f"identified F-16 model is not a valid interval model "
+                                  f"({exc})") from None

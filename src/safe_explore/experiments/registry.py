@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from safe_explore.io import CorruptFileError
+
 
 @dataclass(frozen=True)
 class Experiment:
@@ -42,6 +44,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("quadrotor-sherpa", "safe_explore.experiments.quadrotor_sherpa",
                    "QuadrotorSherpaConfig", "run_quadrotor_sherpa",
                    "agents learning Quadrotor2D-v0 with and without SHERPA"),
+        Experiment("quadrotor-sb3", "safe_explore.experiments.quadrotor_sb3",
+                   "QuadrotorSB3Config", "run_quadrotor_sb3",
+                   "Stable-Baselines3 DQN / PPO / MaskablePPO on Quadrotor2D-v0 (sparse "
+                   "reward) with and without filters, learning from the executed action "
+                   "(needs the [sb3] extra)"),
         Experiment("quadrotor-compare", "safe_explore.experiments.quadrotor_compare",
                    "QuadrotorCompareConfig", "run_quadrotor_compare",
                    "none / penalty / fixed-backup / SHERPA / OptiSHERPA on Quadrotor2D-v0"),
@@ -218,18 +225,37 @@ def make_config(config_cls: type, options: Mapping[str, Any]) -> Any:
     return _build(config_cls, options, None, "")
 
 
+#: config file suffixes :func:`load_config_file` reads
+CONFIG_SUFFIXES = (".toml", ".json")
+
+
 def load_config_file(path: str | Path) -> dict[str, Any]:
     """Options from a ``.toml`` or ``.json`` file (a table of config fields; a filter's
-    settings as a sub-table, e.g. ``[sherpa]`` with ``horizon = 30``)."""
+    settings as a sub-table, e.g. ``[sherpa]`` with ``horizon = 30``).
+
+    Every problem is a ``ValueError`` naming the file (a
+    :class:`~safe_explore.io.CorruptFileError` for a file that is truncated, malformed,
+    not UTF-8 or not a table): unreadable, another suffix, bad syntax.
+    """
     p = Path(path)
+    if p.suffix.lower() not in CONFIG_SUFFIXES:
+        raise ValueError(f"config file '{p}': unknown type {p.suffix or '(no suffix)'!r}; "
+                         f"use one of {', '.join(CONFIG_SUFFIXES)}")
     try:
-        text = p.read_text()
+        raw = p.read_bytes()
     except OSError as exc:
-        raise ValueError(f"cannot read config file '{p}': {exc.strerror}") from None
+        raise ValueError(f"cannot read config file '{p}': {exc.strerror or exc}") from None
     try:
-        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CorruptFileError(p, f"config file is not UTF-8 text (byte {exc.start})"
+                               ) from None
+    try:
+        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"malformed config file '{p}': {exc}") from None
+        raise CorruptFileError(p, f"malformed config file: {exc}") from None
+    except RecursionError:
+        raise CorruptFileError(p, "malformed config file: nests too deeply") from None
     if not isinstance(data, dict):
-        raise ValueError(f"config file '{p}' must hold a table of settings")
+        raise CorruptFileError(p, "config file must hold a table of settings")
     return data

@@ -4,14 +4,16 @@ Each :class:`Job` has a unique string key (e.g. ``"filter=sherpa,agent=qlearning
 a picklable payload and a settings *fingerprint* (by default :func:`fingerprint` of the
 payload: a SHA-256 of its canonical JSON together with the package version).
 :func:`run_jobs` stores each job's result atomically as ``out_dir/jobs/<encoded key>.json``
-(``{"key": ..., "fingerprint": ..., "package_version": ..., "result": ...}``) the moment it
-arrives, so an interrupted run can be restarted and only recomputes unfinished jobs.
+(``{"key": ..., "fingerprint": ..., "package_version": ..., "result": ..., "sha256": ...}``,
+the last a checksum of the rest) the moment it arrives, so an interrupted run can be
+restarted and only recomputes unfinished jobs.
 
 A stored result is reused only when both its key and its fingerprint match the job. A stored
 file with another fingerprint, or with none (written by an older version), is a *mismatch*:
 by default (``on_mismatch="refuse"``) :func:`run_jobs` raises :class:`ResumeMismatchError`
 before running anything; with ``on_mismatch="rerun"`` the mismatched jobs are recomputed and
-their files overwritten. Corrupt or unreadable files are logged and recomputed.
+their files overwritten. Truncated, malformed or modified files (checksum mismatch) are
+never read as results: they are named in a warning and recomputed.
 """
 
 from __future__ import annotations
@@ -33,12 +35,17 @@ from tqdm.auto import tqdm
 from safe_explore import _version
 from safe_explore.experiments.executor import Executor, JobError
 from safe_explore.io import (
+    CHECKSUM_KEY,
+    CorruptFileError,
     atomic_write_csv,
     atomic_write_json,
     atomic_write_text,
     dumps_json,
     ensure_writable_dir,
+    read_json_file,
     to_jsonable,
+    verify_checksum,
+    with_checksum,
 )
 
 __all__ = [
@@ -172,23 +179,37 @@ def key_from_filename(name: str) -> str:
     return unquote(stem, errors="strict")
 
 
-def _load_result(path: Path, key: str) -> tuple[dict[str, Any], Any] | None:
+def _load_result(path: Path, key: str, job_fingerprint: str
+                 ) -> tuple[dict[str, Any], Any] | None:
     """``(result, stored fingerprint)`` for ``key`` at ``path``, or None if missing, corrupt
-    or holding another key. The fingerprint is None for files written before fingerprints."""
+    or holding another key. The fingerprint is None for files written before fingerprints.
+
+    A file that is not a complete, well-formed job record, or whose checksum does not
+    match its content, is never read as a result: it is reported by name (warning and a
+    stderr line) and the job recomputed. A record without a checksum is accepted only as a
+    legacy file (then its fingerprint decides, and one claiming the job's current settings
+    without a checksum counts as modified).
+    """
     try:
-        text = path.read_text(encoding="utf-8")
+        data = read_json_file(path, "job result file")
     except FileNotFoundError:
         return None
-    except (OSError, UnicodeDecodeError) as exc:
-        logger.warning("ignoring unreadable job file %s: %s", path, exc)
+    except CorruptFileError as exc:
+        _report_corrupt(exc)
         return None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        logger.warning("ignoring corrupt job file %s (%s); recomputing", path, exc)
-        return None
+    problem = None
     if not isinstance(data, dict) or not isinstance(data.get("result"), dict):
-        logger.warning("ignoring malformed job file %s; recomputing", path)
+        problem = "is not a job record (no 'result' object): malformed"
+    elif CHECKSUM_KEY in data:
+        try:
+            verify_checksum(data, path, "job result file")
+        except CorruptFileError as exc:
+            problem = exc.problem
+    elif data.get("fingerprint") == job_fingerprint:
+        problem = ("claims the job's current settings but has no checksum: the file was "
+                   "modified")
+    if problem is not None:
+        _report_corrupt(CorruptFileError(path, problem))
         return None
     if data.get("key") != key:
         logger.warning(
@@ -196,6 +217,11 @@ def _load_result(path: Path, key: str) -> tuple[dict[str, Any], Any] | None:
         )
         return None
     return data["result"], data.get("fingerprint")
+
+
+def _report_corrupt(exc: CorruptFileError) -> None:
+    logger.warning("ignoring corrupt job file %s; recomputing the job", exc)
+    print(f"warning: {exc}; not read, the job is recomputed", file=sys.stderr, flush=True)
 
 
 def _mismatch_message(
@@ -270,7 +296,7 @@ def run_jobs(
     n_legacy = 0
     n_stored = 0
     for i, (path, job) in enumerate(zip(paths, jobs, strict=True)):
-        loaded = _load_result(path, job.key)
+        loaded = _load_result(path, job.key, fingerprints[i])
         if loaded is None:
             continue
         n_stored += 1
@@ -358,12 +384,14 @@ def _store_result(
         )
     try:
         text = dumps_json(
-            {
-                "key": key,
-                "fingerprint": job_fingerprint,
-                "package_version": _version.__version__,
-                "result": result,
-            }
+            with_checksum(
+                {
+                    "key": key,
+                    "fingerprint": job_fingerprint,
+                    "package_version": _version.__version__,
+                    "result": result,
+                }
+            )
         )
     except (TypeError, ValueError) as exc:
         err = JobError(f"job {index} (key={key!r}) returned a non-JSON result: {exc}", index, key)

@@ -23,9 +23,11 @@ problem string in the :class:`CertificateReport` (``ok`` False).
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,8 @@ import numpy as np
 
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs.checker import _box_counts, _sat
-from safe_explore.io import atomic_write_with, dumps_json
+from safe_explore.graphs.io import array_sha256
+from safe_explore.io import CorruptFileError, atomic_write_with, dumps_json
 from safe_explore.models.base import BoundingModel
 
 #: outward tolerance (cells) of the checker's touched index ranges
@@ -76,17 +79,37 @@ class Certificate:
             "start": self.start_state,
             "model": np.frombuffer(dumps_json(self.model_description).encode(), dtype=np.uint8),
         }
+        arrays[CHECKSUM_ARRAY] = np.frombuffer(_arrays_sha256(arrays).encode(), dtype=np.uint8)
         return atomic_write_with(Path(path), lambda f: np.savez_compressed(f, **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Certificate:
-        """Read a saved certificate; a damaged or incomplete file is a ValueError naming it."""
+        """Read a saved certificate. A truncated, damaged, incomplete or modified file (the
+        arrays do not match their SHA-256) is a :class:`~safe_explore.io.CorruptFileError`
+        (a ValueError) naming it; a missing one ``FileNotFoundError``."""
         import json
 
         p = Path(path)
         try:
             with np.load(p, allow_pickle=False) as z:
+                if not isinstance(z, np.lib.npyio.NpzFile):
+                    raise CorruptFileError(p, "not a readable certificate (a single .npy "
+                                              "array, not a .npz archive)")
                 d = {k: z[k] for k in z.files}
+        except (CorruptFileError, FileNotFoundError):
+            raise
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error,
+                NotImplementedError, TypeError, IndexError, OverflowError, MemoryError) as exc:
+            raise CorruptFileError(p, f"not a readable certificate ({exc})") from exc
+        missing = sorted(set(CERTIFICATE_ARRAYS) - set(d))
+        if missing:
+            raise CorruptFileError(p, f"not a readable certificate (arrays {missing} are "
+                                      "missing)")
+        stored = bytes(d.pop(CHECKSUM_ARRAY).astype(np.uint8)).decode("ascii", "replace")
+        if stored != _arrays_sha256(d):
+            raise CorruptFileError(p, "certificate does not match its sha256 (the file was "
+                                      "modified or is corrupt)")
+        try:
             return cls(
                 grid=Grid(d["grid_origin"], d["grid_cell"], tuple(int(x) for x in d["grid_shape"])),
                 cells=d["cells"].astype(np.int64), actions=d["actions"].astype(np.int64),
@@ -98,8 +121,24 @@ class Certificate:
                 state_limits_hi=d["limits_hi"].astype(np.float64),
                 start_state=d["start"].astype(np.float64),
                 model_description=json.loads(bytes(d["model"]).decode()))
-        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise ValueError(f"{p}: not a readable certificate ({exc})") from exc
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CorruptFileError(p, f"not a readable certificate ({exc})") from exc
+
+
+#: arrays of a saved certificate (:meth:`Certificate.save`)
+CERTIFICATE_ARRAYS = ("grid_origin", "grid_cell", "grid_shape", "cells", "actions",
+                      "map_origin", "map_cell", "map_shape", "map_status", "perceived_dims",
+                      "limits_lo", "limits_hi", "start", "model", "sha256")
+CHECKSUM_ARRAY = "sha256"
+
+
+def _arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array but the checksum (names sorted; name, dtype, shape, bytes)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        if name != CHECKSUM_ARRAY:
+            h.update(array_sha256(name, np.asarray(arrays[name])).encode())
+    return h.hexdigest()
 
 
 @dataclass(frozen=True)

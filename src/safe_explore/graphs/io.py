@@ -8,8 +8,9 @@ model description, each array's dtype, shape and SHA-256 (over dtype, shape and 
 and ``extra`` (a caller's JSON-serialisable annotations, e.g. the graph cache's key) and
 ``sha256``, the SHA-256 of the canonical JSON of everything else in the metadata.
 Files are read with ``allow_pickle=False``; any mismatch (hash, dtype, shape, missing or
-extra array, unknown format) raises ValueError naming the problem. Writes are atomic
-(temporary file + rename).
+extra array, unknown format), a truncated or damaged archive, or metadata that does not
+describe a graph raises :class:`~safe_explore.io.CorruptFileError` (a ValueError) whose
+message starts with the file's path. Writes are atomic (temporary file + rename).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
-from safe_explore.io import atomic_write_with, to_jsonable
+from safe_explore.io import CorruptFileError, atomic_write_with, to_jsonable
 
 from .hypergraph import Hypergraph
 from .pruning import PrunedGraph
@@ -91,13 +92,23 @@ def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph,
 
 @contextlib.contextmanager
 def _open_npz(path: str | os.PathLike):
-    """``np.load(path, allow_pickle=False)``; a damaged archive is a ValueError naming it."""
+    """``np.load(path, allow_pickle=False)``; a damaged archive, or anything read from it
+    that does not decode, is a :class:`CorruptFileError` naming the file."""
     try:
         with np.load(path, allow_pickle=False) as z:
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise CorruptFileError(path, "not a .npz archive (a single .npy array)")
             yield z
-    except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
-        raise ValueError(f"{path}: not a readable .npz archive ({exc}): the file is "
-                         "truncated or corrupt") from exc
+    except CorruptFileError:
+        raise
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, zlib.error, OSError, NotImplementedError) as exc:
+        raise CorruptFileError(path, f"not a readable .npz archive ({exc}): the file is "
+                                     "truncated or corrupt") from exc
+    except (ValueError, KeyError, TypeError, IndexError, OverflowError, MemoryError) as exc:
+        raise CorruptFileError(path, f"damaged .npz archive ({type(exc).__name__}: {exc})"
+                               ) from exc
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
@@ -108,49 +119,58 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
 
 def _metadata(z, path) -> dict[str, Any]:
     if "metadata" not in z.files:
-        raise ValueError(f"{path}: not a saved graph (no metadata array)")
+        raise CorruptFileError(path, "not a saved graph (no metadata array)")
     try:
         meta = json.loads(str(z["metadata"][()]))
-    except (json.JSONDecodeError, ValueError) as exc:
-        raise ValueError(f"{path}: metadata is not valid JSON ({exc})") from exc
+    except (json.JSONDecodeError, ValueError, IndexError) as exc:
+        raise CorruptFileError(path, f"metadata is not valid JSON ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: unknown format {meta.get('format')!r}, expected {FORMAT!r}")
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise CorruptFileError(path, f"unknown format {found!r}, expected {FORMAT!r}")
     if meta.get("version") != VERSION:
-        raise ValueError(f"{path}: unsupported version {meta.get('version')!r}")
+        raise CorruptFileError(path, f"unsupported version {meta.get('version')!r}")
     if meta.get("sha256") != hashlib.sha256(_canonical(meta)).hexdigest():
-        raise ValueError(f"{path}: metadata sha256 mismatch (metadata modified or corrupt)")
+        raise CorruptFileError(path, "metadata sha256 mismatch (metadata modified or corrupt)")
     return meta
 
 
 def load_graph(path: str | os.PathLike) -> PrunedGraph | Hypergraph:
-    """Read a graph written by :func:`save_graph`, verifying every hash (ValueError)."""
+    """Read a graph written by :func:`save_graph`, verifying every hash
+    (:class:`~safe_explore.io.CorruptFileError` naming the file)."""
     with _open_npz(path) as z:
         meta = _metadata(z, path)
         names = GRAPH_ARRAYS + (PRUNED_ARRAYS if meta.get("kind") == "pruned" else ())
         recorded = meta.get("arrays", {})
+        if not isinstance(recorded, dict):
+            raise CorruptFileError(path, "metadata 'arrays' is not a table")
         extra = sorted(set(z.files) - set(names) - {"metadata"})
         if extra or set(recorded) != set(names):
-            raise ValueError(f"{path}: unexpected array set (extra {extra}, recorded "
-                             f"{sorted(recorded)}, expected {list(names)})")
+            raise CorruptFileError(path, f"unexpected array set (extra {extra}, recorded "
+                                         f"{sorted(recorded)}, expected {list(names)})")
         arrays: dict[str, np.ndarray] = {}
         for n in names:
             if n not in z.files:
-                raise ValueError(f"{path}: array {n!r} is missing")
+                raise CorruptFileError(path, f"array {n!r} is missing")
             a = z[n]
             rec = recorded[n]
-            if a.dtype.str != rec["dtype"] or list(a.shape) != rec["shape"]:
-                raise ValueError(f"{path}: array {n!r} has dtype {a.dtype.str} shape "
-                                 f"{list(a.shape)}, metadata says {rec['dtype']} {rec['shape']}")
-            if array_sha256(n, a) != rec["sha256"]:
-                raise ValueError(f"{path}: array {n!r} does not match its recorded sha256 "
-                                 "(the file was modified or is corrupt)")
+            if (not isinstance(rec, dict) or a.dtype.str != rec.get("dtype")
+                    or list(a.shape) != rec.get("shape")):
+                raise CorruptFileError(path, f"array {n!r} has dtype {a.dtype.str} shape "
+                                             f"{list(a.shape)}, metadata says {rec!r}")
+            if array_sha256(n, a) != rec.get("sha256"):
+                raise CorruptFileError(path, f"array {n!r} does not match its recorded sha256 "
+                                             "(the file was modified or is corrupt)")
             arrays[n] = a
-    g = meta["grid"]
-    grid = Grid(np.asarray(g["origin"]), np.asarray(g["cell_size"]), tuple(g["shape"]))
-    actions = None if meta["actions"] is None else np.asarray(meta["actions"])
-    graph = Hypergraph(grid, int(meta["n_actions"]), arrays["lo"], arrays["hi"], arrays["out"],
-                       float(meta["dt"]), meta["model_description"], actions)
-    if meta.get("kind") != "pruned":
-        return graph
-    return PrunedGraph(graph, arrays["envelope"], arrays["alive_vertex"], arrays["alive_edge"],
-                       arrays["level"])
+    try:
+        g = meta["grid"]
+        grid = Grid(np.asarray(g["origin"]), np.asarray(g["cell_size"]), tuple(g["shape"]))
+        actions = None if meta["actions"] is None else np.asarray(meta["actions"])
+        graph = Hypergraph(grid, int(meta["n_actions"]), arrays["lo"], arrays["hi"],
+                           arrays["out"], float(meta["dt"]), meta["model_description"], actions)
+        if meta.get("kind") != "pruned":
+            return graph
+        return PrunedGraph(graph, arrays["envelope"], arrays["alive_vertex"],
+                           arrays["alive_edge"], arrays["level"])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise CorruptFileError(path, f"metadata does not describe a graph "
+                                     f"({type(exc).__name__}: {exc})") from exc
