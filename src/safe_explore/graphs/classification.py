@@ -740,17 +740,17 @@ class VertexClassifier:
         return res
 
     def edge_types(self, vertex: int, action: int) -> tuple[str, ...]:
-        """Names of the types edge ``(vertex, action)`` violates in one step, most
-        undesirable first; :data:`OUTSIDE` (ranked with ``"map"``) when the image leaves
-        the grid."""
+        """Names of the types edge ``(vertex, action)`` violates in one step (its image
+        touches their cells), most undesirable first (then by name); ``(OUTSIDE,)`` when
+        the image leaves the grid (it then counts as violating every type in the levels
+        and scores: nothing is known beyond the grid)."""
         if not 0 <= int(action) < self.graph.n_actions:
             raise ValueError(f"action {action} outside 0..{self.graph.n_actions - 1}")
         viol = self.edge_violations([vertex])[0, int(action)]
-        names = [n for n, hit in zip(self._types, viol, strict=True) if hit]
-        keyed = [(self._types[n].rank, n) for n in names]
         if self.graph.out[int(vertex), int(action)]:
-            keyed.append((UNDESIRABILITY["map"], OUTSIDE))
-        return tuple(n for _, n in sorted(keyed))
+            return (OUTSIDE,)
+        names = [n for n, hit in zip(self._types, viol, strict=True) if hit]
+        return tuple(sorted(names, key=lambda n: (self._types[n].rank, n)))
 
 
 def classify(graph: Hypergraph, violations: Mapping[str, tuple[str, object]],
