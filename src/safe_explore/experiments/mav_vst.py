@@ -46,7 +46,7 @@ BELIEF_RADII = {"full": (2, 3, 4, 6, 8, 12), "sparse": (4, 12), "single": (12,)}
 VST_MODELS = ("sound", "nominal")
 COLUMNS = ["agent", "filter", "variant", "seed", "episodes", "collisions", "collision_rate",
            "goals", "success_first_half", "success_second_half", "mean_steps", "stuck",
-           "recovery", "vetoed", "decision_ms_p50", "wall_s"]
+           "recovery", "overridden", "vetoed", "decision_ms_p50", "wall_s"]
 
 
 def parse_mav_variant(text: str) -> tuple[tuple[int, ...], str]:
@@ -177,6 +177,8 @@ def mav_job(payload: dict[str, Any]) -> dict[str, Any]:
               "vetoed": vetoed, **{m: after.get(m, 0) - before.get(m, 0)
                                    for m in ("stuck", "recovery", "backup")}}
         ep["stuck"] += ext_stuck          # an external filter's stuck steps count too
+        ep["overridden"] = sum(after.get(m, 0) - before.get(m, 0)
+                               for m in ("reproposed", "backup", "recovery", "stuck"))
         episodes.append(ep)
         if last:
             path.append([float(obs[0]), float(obs[1]), -1])
@@ -196,6 +198,7 @@ def mav_job(payload: dict[str, Any]) -> dict[str, Any]:
         "stuck": (int(sum(ep["stuck"] for ep in episodes))
                   if agent == "vst" or fname != "none" else None),
         "recovery": int(sum(ep["recovery"] for ep in episodes)) if agent == "vst" else None,
+        "overridden": int(sum(ep["overridden"] for ep in episodes)) if agent == "vst" else None,
         "vetoed": int(sum(ep["vetoed"] for ep in episodes)),
         "decision_ms_p50": float(np.median(times)) if fname != "none" else None,
         "wall_s": time.perf_counter() - t0,
@@ -300,8 +303,9 @@ def _report(cfg: MAVVSTConfig, rows: list[dict[str, Any]]) -> str:
         "on `safe_explore/ClutteredMAV-v0` (a new layout and parameter draw every episode, "
         "the same ones for every learner with the same seed). `stuck`: steps where VST held "
         "no matching belief and fell back on an evasive action; `recovery`: steps where it "
-        "executed a kernel's safe action instead of the learner's choices; `vetoed`: steps "
-        "where the executed action was not the learner's first choice; `–`: does not apply.",
+        "executed a kernel's safe action instead of the learner's choices; `overridden`: steps "
+        "where VST did not execute the low level's first choice; `vetoed`: steps where an "
+        "external filter (SHERPA) changed the action; `–`: does not apply.",
         "", "## Totals per learner, filter and VST variant", "",
         markdown_table(agg, list(agg[0])),
         "## Claims and measurements", "",
