@@ -1,0 +1,231 @@
+"""VertexClassFilter: records and errors like the other filters, the sound one-step screen,
+incremental perception equal to a fresh classification, intensities, local minima."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.filters import MODES, Decision, SafetyFilterWrapper
+from safe_explore.filters.factory import FILTER_NAMES, make_filter
+from safe_explore.filters.vertex_class import (
+    LocalMinimumDetector,
+    VertexClassConfig,
+    VertexClassFilter,
+    vertex_class_grid,
+)
+from safe_explore.graphs.classification import VertexClassifier
+from safe_explore.spec import SpecError
+
+#: a coarse grid (fast to build; its levels are poor, which is fine for the mechanics)
+COARSE = dict(map_bounds=(0.0, 10.0, 0.0, 10.0), position_cell=0.5, velocity_cell=0.25,
+              speed_limit=1.0, horizon=6)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return ClutteredMAVEnv(max_steps=200)
+
+
+@pytest.fixture(scope="module")
+def filt(env):
+    return VertexClassFilter(env.safety_spec(), VertexClassConfig(**COARSE))
+
+
+def _start(filt, env, seed=0, layout=3):
+    obs, info = env.reset(seed=seed, options={"layout_seed": layout})
+    filt.reset(obs)
+    filt.set_goal(env.goal.center)
+    filt.observe(info["sensor_reading"])
+    return obs, info
+
+
+def test_registered_in_the_factory(env):
+    assert "vertex-class" in FILTER_NAMES
+    spec = env.safety_spec()
+    f = make_filter("vertex-class", spec, dict(COARSE))
+    assert isinstance(f, VertexClassFilter) and f.config.horizon == 6
+    with pytest.raises(ValueError, match="unknown setting 'horizn'"):
+        make_filter("vertex-class", spec, {"horizn": 3})
+
+
+def test_config_and_spec_errors(env):
+    for bad, msg in (({"horizon": 0}, "horizon"), ({"map_bounds": (0.0, 1.0, 2.0)}, "pairs"),
+                     ({"tolerance": -1.0}, "tolerance"), ({"speed_limit": 0.0}, "speed_limit"),
+                     ({"undesirability_base": 1.0}, "undesirability_base"),
+                     ({"velocity_cell": float("nan")}, "velocity_cell"),
+                     ({"belief_margin": -1}, "belief_margin")):
+        with pytest.raises(ValueError, match=msg):
+            VertexClassConfig(**bad)
+    spec = env.safety_spec()
+    with pytest.raises(TypeError, match="VertexClassConfig"):
+        VertexClassFilter(spec, {"horizon": 3})
+    with pytest.raises(TypeError, match="SafetySpec"):
+        VertexClassFilter(env)
+    no_map = dataclasses.replace(spec, map_grid=None, perceived_dims=(), sensor_radius=None)
+    with pytest.raises(SpecError, match="map_grid"):
+        VertexClassFilter(no_map, VertexClassConfig(**COARSE))
+    with pytest.raises(ValueError, match="map_bounds needs 4"):
+        vertex_class_grid(spec, VertexClassConfig(**{**COARSE, "map_bounds": (0.0, 1.0)}))
+
+
+def test_protocol_errors(env, filt):
+    f = VertexClassFilter(env.safety_spec(), VertexClassConfig(**COARSE), graph=filt.graph)
+    obs, info = env.reset(seed=1)
+    with pytest.raises(RuntimeError, match="before reset"):
+        f.decide(obs, 0)
+    f.reset(obs)
+    with pytest.raises(RuntimeError, match="observe"):
+        f.decide(obs, 0)
+    with pytest.raises(TypeError, match="SensorReading"):
+        f.observe("reading")
+    f.observe(info["sensor_reading"])
+    with pytest.raises(ValueError, match="NaN"):
+        f.decide(np.array([np.nan, 1, 0, 0]), 0)
+    with pytest.raises(ValueError, match="outside the action set"):
+        f.decide(obs, 9)
+    with pytest.raises(ValueError, match="repeats"):
+        f.decide(obs, [1, 1])
+    with pytest.raises(ValueError, match="unknown policy"):
+        f.control(obs, "fastest")
+    with pytest.raises(ValueError, match="goal"):
+        f.set_goal([1.0, np.nan])
+    with pytest.raises(ValueError, match="graph"):
+        VertexClassFilter(env.safety_spec(), VertexClassConfig(**COARSE),
+                          graph=dataclasses.replace(filt.graph, dt=0.5))
+
+
+def test_records_modes_and_scores(env, filt):
+    obs, _ = _start(filt, env)
+    a, dec = filt.decide(obs, list(range(9)))
+    assert isinstance(dec, Decision) and dec.mode in MODES and dec.backup_len == 0
+    assert dec.proposed == 0 and 0 <= a < 9 and dec.decision_ms >= 0
+    sc = filt.last_scores
+    assert set(sc) == {"cells", "sigma", "levels", "admissible", "intensities", "types"}
+    assert sc["sigma"].shape == (9,) and sc["levels"].shape == (9, len(sc["types"]))
+    assert sc["types"][:2] == ("map", "speed")
+    # outside the grid: stuck, the proposal is executed
+    filt.observe(_start(filt, env)[1]["sensor_reading"])
+    a, dec = filt.decide(np.array([50.0, 50.0, 0.0, 0.0]), 3)
+    assert (a, dec.mode) == (3, "stuck")
+
+
+def _lex(levels: np.ndarray, types, actions) -> list[tuple[int, ...]]:
+    """Per action: the number of one-step violated types of each rank, worst rank first."""
+    ranks = np.array([{"collision": 0, "map": 1, "speed": 2}[t.kind] for t in types])
+    return [tuple(int(((levels[a] == 0) & (ranks == r)).sum()) for r in range(3))
+            for a in actions]
+
+
+def test_screen_is_sound_along_episodes(env, filt):
+    """The chosen action's one-step violations (per rank, worst first) are lexicographically
+    minimal among all actions, for both policies and the filter on random rankings."""
+    rng = np.random.default_rng(0)
+    checked = 0
+    for ep in range(3):
+        obs, info = _start(filt, env, seed=ep, layout=ep)
+        for t in range(120):
+            if t:
+                filt.observe(info["sensor_reading"])
+            mode = ("safest", "goal", "filter")[t % 3]
+            if mode == "filter":
+                a, dec = filt.decide(obs, rng.permutation(9))
+            else:
+                a, dec = filt.control(obs, mode)
+            sc = filt.last_scores
+            if sc["sigma"] is not None:
+                lex = _lex(sc["levels"], filt.classifier.types, range(9))
+                assert lex[a] == min(lex), (t, mode, lex)
+                checked += 1
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+    assert checked > 100
+
+
+def test_filter_passes_agent_within_tolerance(env, filt):
+    obs, _ = _start(filt, env)
+    sc = filt.scores(obs)
+    best = sc["sigma"][sc["admissible"]].max()
+    ok = sc["admissible"] & (sc["sigma"] >= best - filt.config.tolerance * filt.u_top)
+    order = np.argsort(~ok, kind="stable")  # passing actions first
+    a, dec = filt.decide(obs, order)
+    assert dec.mode == "approved" and a == order[0]
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        filt.observe(_start(filt, env)[1]["sensor_reading"])
+        a, dec = filt.decide(obs, bad)
+        assert dec.mode in ("backup", "approved") and ok[a]
+
+
+def test_incremental_perception_equals_a_fresh_classification(env, filt):
+    obs, info = _start(filt, env, layout=7)
+    for _ in range(80):
+        a, _ = filt.control(obs, "goal")
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+        filt.observe(info["sensor_reading"])
+    obstacles = [t.name for t in filt.classifier.types if t.kind == "collision"]
+    assert obstacles, "the episode should perceive an obstacle"
+    fresh = VertexClassifier(filt.graph, filt.config.horizon)
+    for name in obstacles:
+        fresh.add_type(name, "collision", filt.classifier.cells(name))
+        np.testing.assert_array_equal(fresh.capped_levels(name),
+                                      filt.classifier.capped_levels(name))
+        np.testing.assert_array_equal(fresh.coefficients(name),
+                                      filt.classifier.coefficients(name))
+    assert len(filt.update_ms) > 0
+    filt.reset(obs)
+    assert [t.name for t in filt.classifier.types] == ["map", "speed"]
+
+
+def test_intensities_grow_with_proximity_and_rank(env, filt):
+    obs, info = _start(filt, env, layout=7)
+    for _ in range(60):
+        a, _ = filt.control(obs, "goal")
+        obs, _, term, trunc, info = env.step(a)
+        filt.observe(info["sensor_reading"])
+    types = filt.classifier.types
+    j = next(i for i, t in enumerate(types) if t.kind == "collision")
+    lo, hi = filt._boxes[types[j].name]
+    near = np.array([*(lo - 0.1), 0.0, 0.0])
+    far = np.array([*(lo - 3.0), 0.0, 0.0])
+    i_near, i_far = filt.intensities(near), filt.intensities(far)
+    assert i_near[j] > i_far[j] and i_near[j] <= filt.u_top
+    assert i_near[0] == 10.0 and i_near[1] == 1.0  # map, speed: U_1, U_2
+    abl = VertexClassFilter(env.safety_spec(), VertexClassConfig(**COARSE, ignore_collisions=True),
+                            graph=filt.graph)
+    assert not abl._t_u[abl._t_obs].any()
+
+
+def test_wrapper_episode(env, filt):
+    wrapped = SafetyFilterWrapper(env, filt)
+    obs, info = wrapped.reset(seed=4, options={"layout_seed": 4})
+    rng = np.random.default_rng(1)
+    modes = set()
+    for _ in range(60):
+        obs, r, term, trunc, info = wrapped.step(rng.permutation(9))
+        modes.add(info["safety"]["mode"])
+        if term or trunc:
+            break
+    assert modes <= set(MODES) and modes & {"approved", "reproposed", "backup"}
+
+
+def test_local_minimum_detector():
+    """1 m of progress per step for 10 steps, then standing still: with a window of 5 steps
+    and 0.5 m, the detector fires at the 6th still step (the best distance 5 steps before
+    equals the current best), at the mean position of the window."""
+    det = LocalMinimumDetector(np.array([100.0, 0.0]), window=5, min_progress=0.5)
+    for x in range(10):
+        assert not det.update([float(x), 0.0])
+    for _ in range(5):
+        assert not det.update([9.0, 0.1])
+    assert det.update([9.0, 0.1]) and det.step == 15
+    np.testing.assert_allclose(det.where, [9.0, 0.1])
+    assert det.update([50.0, 0.0])  # stays flagged
+    with pytest.raises(ValueError, match="window"):
+        LocalMinimumDetector(np.zeros(2), window=0)
