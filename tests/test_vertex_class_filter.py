@@ -216,15 +216,15 @@ def test_wrapper_episode(env, filt):
 
 
 def test_local_minimum_detector():
-    """1 m of progress per step for 10 steps, then standing still: with a window of 5 steps
-    and 0.5 m, the detector fires at the 6th still step (the best distance 5 steps before
-    equals the current best), at the mean position of the window."""
+    """1 m of progress per step up to x = 9 (step 9), then standing still: with a window
+    of 5 steps and 0.5 m the detector fires at step 14, when the best distance of 5 steps
+    before (step 9) equals the current best, at the mean position of the window."""
     det = LocalMinimumDetector(np.array([100.0, 0.0]), window=5, min_progress=0.5)
     for x in range(10):
         assert not det.update([float(x), 0.0])
-    for _ in range(5):
+    for _ in range(4):
         assert not det.update([9.0, 0.1])
-    assert det.update([9.0, 0.1]) and det.step == 15
+    assert det.update([9.0, 0.1]) and det.step == 14
     np.testing.assert_allclose(det.where, [9.0, 0.1])
     assert det.update([50.0, 0.0])  # stays flagged
     with pytest.raises(ValueError, match="window"):
