@@ -23,7 +23,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
 
-from safe_explore.experiments.executor import make_executor
+from safe_explore.experiments.executor import EXECUTOR_NAMES, make_executor
 from safe_explore.experiments.runner import ON_MISMATCH_CHOICES, Job, fingerprint, run_jobs
 from safe_explore.filters.factory import (
     FILTER_CONFIGS,
@@ -101,6 +101,17 @@ class ExperimentConfig:
         check_choices("on_mismatch value", (self.on_mismatch,), ON_MISMATCH_CHOICES)
         if not 0.0 <= self.exploration_rate <= 1.0:
             raise ValueError(f"exploration_rate must lie in [0, 1], got {self.exploration_rate}")
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha (learning rate) must lie in (0, 1], got {self.alpha}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma (discount) must lie in [0, 1], got {self.gamma}")
+        if any(int(b) < 1 for b in self.bins):
+            raise ValueError(f"bins must be >= 1 per axis, got {self.bins}")
+        if any(int(s) < 0 for s in self.seeds):
+            raise ValueError(f"seeds must be non-negative integers, got {self.seeds}")
+        check_choices("executor", (self.executor,), EXECUTOR_NAMES)
+        if self.workers is not None and (isinstance(self.workers, bool) or self.workers < 1):
+            raise ValueError(f"workers must be a positive integer or None, got {self.workers}")
         for name in self.filters:
             settings = self.filter_config(name)
             if name in self.TASK_PRESET_FILTERS:

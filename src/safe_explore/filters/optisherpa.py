@@ -46,6 +46,8 @@ class OptiSherpaConfig(SherpaConfig):
         super().__post_init__()
         if self.n_neighbours < 0:
             raise ValueError("n_neighbours must be >= 0")
+        if not np.isfinite(self.threshold):
+            raise ValueError(f"threshold must be a finite margin, got {self.threshold!r}")
 
 
 class OptiSherpa(Sherpa):
