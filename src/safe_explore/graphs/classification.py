@@ -636,7 +636,8 @@ class VertexClassifier:
 
     def _add(self, s: int, ids: np.ndarray) -> int:
         """Add violation cells ``ids`` to slot ``s``: levels (re-sweep), then the
-        coefficients of the vertices whose capped level changed and of their predecessors."""
+        coefficients of the vertices whose capped level changed and of their predecessors
+        (all of them by one full pass when more than ``V / 8`` levels changed)."""
         new = ids[~self._member[s, ids]]
         self.last_changed = self.last_touched = 0
         if new.size == 0:
@@ -653,7 +654,10 @@ class VertexClassifier:
         # the capped level changed (a changed value decreased, so it is not a survivor's)
         low = changed[values[changed] < self.horizon]
         self.last_changed = int(n)
-        if low.size:
+        if low.size > g.n_vertices // 8:  # most of the graph: one full pass is cheaper
+            self._full_coefficients(values, self._coef[s])
+            self.last_touched = g.n_vertices
+        elif low.size:
             k = low.size
             self._mark[low] = 0
             sc.queue[:k] = low
