@@ -35,23 +35,42 @@ def group_results(results: list[dict[str, Any]]) -> dict[str, list[dict[str, Any
 
 
 def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "goal",
-                    ylabel: str = "goal rate (moving average)", title: str = "Learning curve",
-                    ylim: tuple[float, float] | None = (-0.02, 1.02)) -> None:
-    """Per-episode ``metric`` (moving average, mean over seeds) and cumulative crashes per
-    filter × agent; ``results[i]["episodes"]`` are dicts with ``metric`` and ``"fatal"``."""
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+                    ylabel: str = "goal rate", title: str = "Learning curve",
+                    ylim: tuple[float, float] | None = (-0.02, 1.02), window: int | None = None,
+                    second: tuple[str, str] | None = None) -> None:
+    """Per-episode ``metric`` (moving average over ``window`` episodes, default a tenth of
+    the run, named on the axis; mean over seeds), optionally a ``second = (key, label)``
+    metric the same way, and cumulative crashes per filter × agent;
+    ``results[i]["episodes"]`` are dicts with ``metric`` (and ``second[0]``) and
+    ``"fatal"``. Runs of unequal length (SB3 jobs stop at an episode count, so they are
+    equal; others too) are cut to the shortest."""
+    panels = 3 if second else 2
+    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4))
+    ax1, ax_fatal = axes[0], axes[-1]
+    w_used = 1
     for label, rs in group_results(results).items():
-        values = np.mean([[ep[metric] for ep in r["episodes"]] for r in rs], axis=0)
-        fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
-        w = max(1, len(values) // 10)
-        ax1.plot(np.arange(len(smooth(values, w))) + w, smooth(values, w), label=label)
-        ax2.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
-    ax1.set(xlabel="episode", ylabel=ylabel, title=title)
+        n = min(len(r["episodes"]) for r in rs)
+        w = max(1, n // 10) if window is None else max(1, min(window, n))
+        w_used = w
+        keys = [(ax1, metric)] + ([(axes[1], second[0])] if second else [])
+        for ax, key in keys:
+            values = np.mean([[ep[key] for ep in r["episodes"][:n]] for r in rs], axis=0)
+            sm = smooth(values, w)
+            ax.plot(np.arange(len(sm)) + w, sm, label=label)
+        fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"][:n]]) for r in rs],
+                        axis=0)
+        ax_fatal.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
+    avg = f"moving average over {w_used} episodes" if window is not None else \
+        f"moving average, window {w_used} episodes"
+    ax1.set(xlabel="episode", ylabel=f"{ylabel} ({avg})", title=title)
     if ylim is not None:
         ax1.set_ylim(*ylim)
-    ax2.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
-            title="Crashes during learning")
-    for ax in (ax1, ax2):
+    if second:
+        axes[1].set(xlabel="episode", ylabel=f"{second[1]} ({avg})",
+                    title="Episodic return during training")
+    ax_fatal.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
+                 title="Crashes during learning")
+    for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -116,6 +135,10 @@ def maze_learning_curves(results: list[dict[str, Any]], path: Path) -> None:
             f" ({row['variant']})" if row["variant"] != "-" else "")
         groups.setdefault(label, []).append(r)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    colours = plt.get_cmap("tab20")(np.linspace(0, 1, 20))
+    for ax in (ax1, ax2):
+        ax.set_prop_cycle(color=colours[:max(1, len(groups))] if len(groups) > 10
+                          else plt.rcParams["axes.prop_cycle"].by_key()["color"])
     for label, rs in groups.items():
         steps = np.mean([[ep["steps"] for ep in r["episodes"]] for r in rs], axis=0)
         fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"]]) for r in rs], axis=0)
@@ -124,7 +147,7 @@ def maze_learning_curves(results: list[dict[str, Any]], path: Path) -> None:
         ax1.plot(np.arange(len(smooth(steps, w))) + w, smooth(steps, w), ls, label=label)
         ax2.plot(np.arange(1, len(fatal) + 1), fatal, ls, label=label)
     ax1.set(xlabel="episode", ylabel=f"steps per episode (moving average, window {w})",
-            title="Learning curve (lower is better)")
+            title="Learning curve (shorter is better; a crash also ends an episode)")
     ax2.set(xlabel="episode", ylabel="cumulative collisions (mean over seeds)",
             title="Collisions during learning")
     for ax in (ax1, ax2):
