@@ -3,8 +3,11 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
+SB3_STAMP := $(VENV)/.installed-sb3
+# the CPU build of torch (PyPI's default torch wheel is the CUDA build, several GB)
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 
-.PHONY: demo test test-all bench lint clean
+.PHONY: demo test test-all test-sb3 bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +26,14 @@ demo: $(STAMP)
 
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
+
+$(SB3_STAMP): $(TEST_STAMP)
+	$(BIN)/pip install --quiet --extra-index-url $(TORCH_INDEX) -e '.[test,sb3]'
+	touch $(SB3_STAMP)
+
+# Stable-Baselines3 under the filters (the [sb3] extra; `make test` skips these tests)
+test-sb3: $(SB3_STAMP)
+	$(BIN)/python -m pytest -m "not slow" -q tests/test_sb3.py
 
 test-all: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q

@@ -52,6 +52,13 @@ QUADROTOR_FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "certified": {"other_cell": 0.1, "other_bounds": (-1.0, 1.0, -1.0, 1.0)},
 }
 
+#: reward variants (:class:`Quadrotor2DEnv` ``reward=``): ``"progress"`` adds
+#: ``progress_weight`` × the decrease of the distance to the goal centre per step (the
+#: dissertation's shaping; the greedy action points at the goal after a few updates, so
+#: little learning is visible); ``"sparse"`` drops that term (``progress_weight = 0``):
+#: the agent learns only from the step cost, the goal bonus and the crash penalty
+REWARD_KINDS: tuple[str, ...] = ("progress", "sparse")
+
 #: margin (m, m/s) added to the model's affine term to cover the plant's own float64
 #: rounding for |state| <= 1e3 (error <= ~10 eps * 1e3 ≈ 2e-12)
 PLANT_ROUNDING_MARGIN = 1e-11
@@ -122,8 +129,17 @@ class Quadrotor2DEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, params: QuadrotorParams | None = None, max_steps: int = 400,
-                 render_mode: str | None = None) -> None:
-        self.params = p = params or QuadrotorParams()
+                 render_mode: str | None = None, reward: str = "progress") -> None:
+        if reward not in REWARD_KINDS:
+            raise ValueError(f"unknown reward {reward!r}; choose one of: "
+                             f"{', '.join(REWARD_KINDS)}")
+        p = params or QuadrotorParams()
+        if reward == "sparse":
+            p = replace(p, progress_weight=0.0)
+        #: ``"progress"`` (shaped: progress towards the goal) or ``"sparse"`` (no progress
+        #: term: only the step cost, the goal bonus and the crash penalty)
+        self.reward_kind = reward
+        self.params = p
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unsupported render_mode {render_mode!r}")
         self.render_mode = render_mode

@@ -19,8 +19,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
-from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
-from safe_explore.experiments.config import ExperimentConfig, run_experiment, settings_field
+from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, REWARD_KINDS, Quadrotor2DEnv
+from safe_explore.experiments.config import (
+    ExperimentConfig,
+    check_choices,
+    run_experiment,
+    settings_field,
+)
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
@@ -44,13 +49,24 @@ class QuadrotorSherpaConfig(ExperimentConfig):
 
     filters: tuple[str, ...] = ("none", "sherpa")
     bins: tuple[int, int, int, int] = (12, 8, 5, 5)
+    #: the task's reward: ``"progress"`` (shaped, the dissertation's) or ``"sparse"`` (no
+    #: progress term; see :data:`~safe_explore.envs.quadrotor2d.REWARD_KINDS`)
+    reward: str = "progress"
     sherpa: SherpaConfig = settings_field("sherpa", QUADROTOR_FILTER_PRESETS)
     optisherpa: OptiSherpaConfig = settings_field("optisherpa", QUADROTOR_FILTER_PRESETS)
     fixed_backup: FixedBackupConfig = settings_field("fixed-backup", QUADROTOR_FILTER_PRESETS)
     penalty: PenaltyConfig = settings_field("penalty", QUADROTOR_FILTER_PRESETS)
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_choices("reward", (self.reward,), REWARD_KINDS)
+
+    def make_env(self) -> Quadrotor2DEnv:
+        """The task of this config (step limit and reward variant)."""
+        return Quadrotor2DEnv(max_steps=self.max_steps, reward=self.reward)
+
     def task_spec(self) -> SafetySpec:
-        return Quadrotor2DEnv(max_steps=self.max_steps).safety_spec()
+        return self.make_env().safety_spec()
 
 
 def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
@@ -64,7 +80,7 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
     """One (filter, agent, seed) training run; JSON-serialisable result."""
     cfg: QuadrotorSherpaConfig = payload["config"]
     seed = int(payload["seed"])
-    base = Quadrotor2DEnv(max_steps=cfg.max_steps)
+    base = cfg.make_env()
     name = payload["filter"]
     filt = make_filter(name, base.safety_spec(), cfg.filter_config(name), seed=seed)
     env = SafetyFilterWrapper(base, filt)

@@ -10,6 +10,7 @@ own their ``np.random.Generator``, are built from a task's
 from __future__ import annotations
 
 import abc
+import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, Literal
@@ -163,6 +164,53 @@ class SafetyFilter(abc.ABC):
         """Reward the learner sees (identity; the ``penalty`` baseline overrides it)."""
         return reward
 
+    # --- action masks ------------------------------------------------------------------------
+    def action_mask(self, state: np.ndarray) -> np.ndarray:
+        """Bool ``(n_actions,)``: the actions this filter would approve now, each proposed
+        alone (``decide(state, a)`` returns mode ``"approved"``), leaving the filter as it
+        was.
+
+        Called between the reading of a state (:meth:`observe`) and the :meth:`decide` at
+        that state, e.g. by :meth:`SafetyFilterWrapper.action_masks
+        <safe_explore.filters.wrapper.SafetyFilterWrapper.action_masks>` for a masking
+        learner. The default probes :meth:`decide` once per action and restores the filter
+        in between (:meth:`_snapshot` / :meth:`_restore`), including its random generator,
+        so a ``decide(state, a)`` that follows reproduces the probe of ``a``: the mask is
+        exact, not an estimate. Filters override it where a direct test is cheaper.
+        """
+        s = validate_state(state, self.state_dim)
+        mask = np.zeros(self.n_actions, dtype=bool)
+        snap = self._snapshot()
+        try:
+            for a in range(self.n_actions):
+                _, dec = self.decide(s, a)
+                mask[a] = dec.mode == "approved"
+                self._restore(snap)
+        finally:
+            self._restore(snap)
+        return mask
+
+    def _snapshot(self) -> Any:
+        """What :meth:`decide` may change, for :meth:`_restore` (default: a deep copy of
+        the filter's attributes, sharing its spec, model and random generator's object;
+        the generator's state is saved separately)."""
+        shared = self._shared_objects()
+        rng = getattr(self, "rng", None)
+        rng_state = rng.bit_generator.state if isinstance(rng, np.random.Generator) else None
+        return copy.deepcopy(self.__dict__, {id(v): v for v in shared}), rng_state
+
+    def _restore(self, snap: Any) -> None:
+        """Put back what :meth:`_snapshot` saved (a fresh copy, so it can be reused)."""
+        attrs, rng_state = snap
+        self.__dict__.update(copy.deepcopy(attrs, {id(v): v for v in self._shared_objects()}))
+        if rng_state is not None:
+            self.rng.bit_generator.state = rng_state
+
+    def _shared_objects(self) -> list[Any]:
+        """Objects a snapshot shares instead of copying (immutable during an episode)."""
+        names = ("spec", "model", "rng", "controller")
+        return [getattr(self, n) for n in names if getattr(self, n, None) is not None]
+
 
 class NoFilter(SafetyFilter):
     """Pass-through (the unfiltered baseline): always executes the first proposal."""
@@ -180,3 +228,8 @@ class NoFilter(SafetyFilter):
         validate_state(state, self.state_dim)
         a = int(as_ranking(proposal, self.n_actions)[0])
         return a, Decision(a, a, "approved", 1, 0, 0.0, False)
+
+    def action_mask(self, state: np.ndarray) -> np.ndarray:
+        """Every action (the pass-through approves whatever it is given)."""
+        validate_state(state, self.state_dim)
+        return np.ones(self.n_actions, dtype=bool)

@@ -140,6 +140,13 @@ class FixedBackupFilter(SafetyFilter):
             lo, hi = lo[0], hi[0]
         return bool(self._check.safe_boxes(lo[None], hi[None])[0])
 
+    def _snapshot(self):
+        """What :meth:`decide` changes besides the map: the pending reading, the risk flag."""
+        return self._reading, self.last_risk
+
+    def _restore(self, snap) -> None:
+        self._reading, self.last_risk = snap
+
     def decide(self, state, proposal):
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)

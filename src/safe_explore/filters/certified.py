@@ -493,6 +493,17 @@ class CertifiedFilter(SafetyFilter):
             return None
         return seqs[hit[0], : length[hit[0]]].copy()
 
+    # --- action masks (probe snapshots) -----------------------------------------------------
+    def _snapshot(self):
+        """What :meth:`decide` changes besides the map and ``C`` (which only gain the pending
+        reading, as the real decision does): the plan, flags, counters, the reading."""
+        return (self.plan, self._first, self.certified_start, self.n_stuck, self._reading,
+                self.last_risk)
+
+    def _restore(self, snap) -> None:
+        (self.plan, self._first, self.certified_start, self.n_stuck, self._reading,
+         self.last_risk) = snap
+
     # --- decision -------------------------------------------------------------------------
     def decide(self, state, proposal) -> tuple[int, Decision]:
         t0 = time.perf_counter()

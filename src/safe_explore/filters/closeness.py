@@ -80,6 +80,15 @@ class VisitedSet:
         self._sorted = np.empty((0, self.dims.size))
         self._dirty = False
 
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` stored states (undo later :meth:`add` calls)."""
+        if n < len(self._points):
+            del self._points[n:]
+            if self._points:
+                self._dirty = True
+            else:
+                self.clear()
+
     def add(self, state: np.ndarray) -> bool:
         """Store a visited state; returns False when the net already covers it."""
         p = np.asarray(state, dtype=np.float64)

@@ -91,6 +91,10 @@ class GraphShield(SafetyFilter):
             return np.zeros(self.n_actions, dtype=bool)
         return p.alive_edge[cells].any(axis=0)
 
+    def action_mask(self, state: np.ndarray) -> np.ndarray:
+        """The actions :meth:`decide` approves when proposed alone: :meth:`allowed`."""
+        return self.allowed(state)
+
     def decide(self, state, proposal) -> tuple[int, Decision]:
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)

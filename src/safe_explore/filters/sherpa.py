@@ -202,6 +202,27 @@ class Sherpa(SafetyFilter):
         self.spec = self.spec.with_model(model)
         self.model = self.search.model = model
 
+    # --- action masks (probe snapshots) ------------------------------------------------------
+    def _snapshot(self):
+        """What :meth:`decide` changes: the held backup, the backup library, ``V``'s size,
+        the pending reading, the episode-start flag and the generator's state (the map
+        only gains the pending reading, which the real decision applies anyway)."""
+        lib = self.search
+        return (self.backup, list(lib.library), lib._library_padded, len(self.visited),
+                self._first, self._reading, self.last_risk, self.rng.bit_generator.state,
+                dict(getattr(self, "last_metrics", {})))
+
+    def _restore(self, snap) -> None:
+        (self.backup, library, padded, n_visited, self._first, self._reading, self.last_risk,
+         rng_state, metrics) = snap
+        self.search.library.clear()
+        self.search.library.extend(library)
+        self.search._library_padded = padded
+        self.visited.truncate(n_visited)
+        self.rng.bit_generator.state = rng_state
+        if hasattr(self, "last_metrics"):
+            self.last_metrics = dict(metrics)
+
     # --- decision --------------------------------------------------------------------------
     def _begin(self, state, proposal) -> tuple[np.ndarray, np.ndarray]:
         """Validate inputs, perceive, extend ``V`` (steps 1–2 of the module docstring)."""

@@ -12,6 +12,10 @@ never reads the env.
 learner must store *that* action with the transition. The reward returned is the one the
 learner should see (:meth:`SafetyFilter.shape_reward`; the env's own reward is
 ``info["env_reward"]``).
+
+:meth:`SafetyFilterWrapper.action_masks` is the hook of sb3-contrib's ``MaskablePPO``
+(and any masking learner): the actions the filter would approve now
+(:meth:`SafetyFilter.action_mask`).
 """
 
 from __future__ import annotations
@@ -59,3 +63,14 @@ class SafetyFilterWrapper(gym.Wrapper):
         info["env_reward"] = float(reward)
         shaped = self.safety_filter.shape_reward(float(reward), info)
         return obs, shaped, terminated, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """Bool ``(n_actions,)``: the actions the filter would approve at the current state,
+        each proposed alone (:meth:`SafetyFilter.action_mask`; exact: stepping with one of
+        them executes it). When it would approve none (it is about to execute its backup),
+        every action is allowed: any proposal then leads to the filter's own choice, and a
+        masking policy needs at least one allowed action."""
+        if self._obs is None:
+            raise RuntimeError("call reset() before action_masks()")
+        mask = np.asarray(self.safety_filter.action_mask(self._obs), dtype=bool)
+        return mask if mask.any() else np.ones_like(mask)

@@ -1,0 +1,232 @@
+"""Stable-Baselines3 learners under a safety filter, learning from the *executed* action.
+
+Needs the ``[sb3]`` extra (``pip install 'safe-explore[sb3]'``: PyTorch, Stable-Baselines3,
+sb3-contrib). The env is a :class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`
+(usually inside SB3's ``Monitor`` and a ``DummyVecEnv``: :func:`make_filtered_vec_env`).
+The learner proposes an action, the filter may replace it, and the wrapper reports the
+action the env received in ``info["safety"]["executed"]``. A stock SB3 learner would
+store the action it *proposed* with the transition, i.e. learn the consequences of the
+filter's action as if they were its own. The classes here store the executed action:
+
+- off-policy (:class:`FilteredDQN`; any learner with :class:`ExecutedActionOffPolicy`
+  mixed in): ``_store_transition`` puts the executed actions of the step's ``infos`` into
+  the replay buffer instead of the proposed ones.
+- on-policy (:class:`FilteredPPO`, :class:`FilteredMaskablePPO`; any learner with
+  :class:`ExecutedActionOnPolicy`): after each rollout the buffer's actions are replaced by
+  the executed ones and their log-probabilities recomputed under the rollout's policy, so
+  PPO's ratio ``π_new(a) / π_old(a)`` is taken at the executed action. Values and
+  advantages depend only on states and rewards and are unchanged. For MaskablePPO the
+  stored mask also allows the executed action (a backup action the filter executes need
+  not be one it would approve as a proposal, and a masked-out action has probability 0).
+
+``MaskablePPO`` takes its masks from the env's ``action_masks()``, which the wrapper
+provides: the actions the filter would approve now
+(:meth:`~safe_explore.filters.base.SafetyFilter.action_mask`, exact).
+
+How many of the stored actions differ from the proposed ones is counted in
+``n_replaced`` (transitions whose stored action is the filter's, not the learner's).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from safe_explore.filters.base import MODES, SafetyFilter
+from safe_explore.filters.wrapper import SafetyFilterWrapper
+
+try:
+    import torch as th
+    from stable_baselines3 import DQN, PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError("safe_explore.agents.sb3 needs the [sb3] extra: "
+                      "pip install 'safe-explore[sb3]'") from exc
+
+
+def executed_actions(infos: Sequence[dict[str, Any]]) -> np.ndarray:
+    """The actions the envs executed, ``(n_envs,)`` int64, from a vector step's ``infos``
+    (``info["safety"]["executed"]``; a ``KeyError`` naming the fix when it is missing)."""
+    try:
+        return np.array([int(info["safety"]["executed"]) for info in infos], dtype=np.int64)
+    except KeyError:
+        raise KeyError("info['safety']['executed'] missing: wrap the env with "
+                       "SafetyFilterWrapper") from None
+
+
+class ExecutedActionOffPolicy:
+    """Mixin for SB3 off-policy learners (DQN, QR-DQN): the replay buffer stores the
+    executed action of every transition (module docstring)."""
+
+    n_replaced: int = 0
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
+        executed = executed_actions(infos).reshape(np.shape(buffer_action))
+        self.n_replaced = self.n_replaced + int(np.sum(executed != buffer_action))
+        super()._store_transition(replay_buffer, executed.astype(buffer_action.dtype),  # type: ignore[misc]
+                                  new_obs, reward, dones, infos)
+
+
+class ExecutedActionOnPolicy:
+    """Mixin for SB3 on-policy learners (PPO, A2C, MaskablePPO): after each rollout the
+    buffer holds the executed actions and their log-probabilities (module docstring)."""
+
+    n_replaced: int = 0
+    _executed: list[np.ndarray] | None = None
+
+    def _update_info_buffer(self, infos, dones=None):
+        # called by collect_rollouts once per step, after env.step and the callback and
+        # before the transition is added to the buffer: record the executed actions
+        if self._executed is not None:
+            self._executed.append(executed_actions(infos))
+        super()._update_info_buffer(infos, dones)  # type: ignore[misc]
+
+    def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps, *args,
+                         **kwargs):
+        self._executed = []
+        try:
+            ok = super().collect_rollouts(env, callback, rollout_buffer,  # type: ignore[misc]
+                                          n_rollout_steps, *args, **kwargs)
+            recorded, self._executed = self._executed, None
+        finally:
+            self._executed = None
+        n = rollout_buffer.buffer_size if rollout_buffer.full else rollout_buffer.pos
+        if n == 0:
+            return ok
+        executed = np.stack(recorded[:n]).astype(rollout_buffer.actions.dtype)
+        stored = rollout_buffer.actions[:n]
+        executed = executed.reshape(stored.shape)
+        self.n_replaced = self.n_replaced + int(np.sum(executed != stored))
+        rollout_buffer.actions[:n] = executed
+        masks = getattr(rollout_buffer, "action_masks", None)
+        obs = th.as_tensor(rollout_buffer.observations[:n].reshape(
+            n * rollout_buffer.n_envs, *rollout_buffer.obs_shape), device=self.device)
+        acts = th.as_tensor(executed.reshape(n * rollout_buffer.n_envs), device=self.device)
+        kw = {}
+        if masks is not None:
+            m = masks[:n].reshape(n * rollout_buffer.n_envs, -1)
+            m[np.arange(m.shape[0]), executed.reshape(-1).astype(np.int64)] = 1
+            masks[:n] = m.reshape(masks[:n].shape)
+            kw["action_masks"] = th.as_tensor(m, device=self.device)
+        with th.no_grad():
+            _, log_prob, _ = self.policy.evaluate_actions(obs, acts, **kw)
+        rollout_buffer.log_probs[:n] = log_prob.cpu().numpy().reshape(
+            rollout_buffer.log_probs[:n].shape)
+        return ok
+
+
+class FilteredDQN(ExecutedActionOffPolicy, DQN):
+    """``stable_baselines3.DQN`` whose replay buffer holds the executed actions."""
+
+
+class FilteredPPO(ExecutedActionOnPolicy, PPO):
+    """``stable_baselines3.PPO`` whose rollouts hold the executed actions."""
+
+
+def _maskable_ppo() -> type:
+    from sb3_contrib import MaskablePPO
+
+    class FilteredMaskablePPO(ExecutedActionOnPolicy, MaskablePPO):
+        """``sb3_contrib.MaskablePPO`` (masks: the filter's approvable actions, from the
+        wrapper's ``action_masks()``) whose rollouts hold the executed actions."""
+
+    return FilteredMaskablePPO
+
+
+FilteredMaskablePPO = _maskable_ppo()
+
+#: learner name -> class (the ``quadrotor-sb3`` experiment's ``--agent`` values)
+SB3_LEARNERS: dict[str, type] = {"dqn": FilteredDQN, "ppo": FilteredPPO,
+                                 "maskable-ppo": FilteredMaskablePPO}
+
+
+class EpisodeRecorder(BaseCallback):
+    """Per-episode figures of a filtered training run; stops it after ``max_episodes``.
+
+    ``episodes``: one dict per finished episode of env 0 with ``return`` (the env's
+    reward, ``info["env_reward"]``, summed), ``cost`` (``info["cost"]`` summed: fatal
+    transitions), ``fatal`` (0/1), ``goal`` (0/1, ``info["goal_reached"]``), ``steps``,
+    ``interventions`` (steps whose executed action was the filter's choice, not the
+    proposal's approval) and the count of each decision ``mode``; ``decision_ms``: the
+    filter's decision time of every step; ``timesteps``: env steps when each episode ended.
+    """
+
+    def __init__(self, max_episodes: int | None = None) -> None:
+        super().__init__()
+        self.max_episodes = max_episodes
+        self.episodes: list[dict[str, Any]] = []
+        self.decision_ms: list[float] = []
+        self._cur = self._fresh()
+
+    @staticmethod
+    def _fresh() -> dict[str, Any]:
+        return {"return": 0.0, "cost": 0.0, "steps": 0, "interventions": 0,
+                "modes": dict.fromkeys(MODES, 0)}
+
+    def _on_step(self) -> bool:
+        info = self.locals["infos"][0]
+        dec = info["safety"]
+        cur = self._cur
+        cur["return"] += float(info["env_reward"])
+        cur["cost"] += float(info.get("cost", 0.0))
+        cur["steps"] += 1
+        cur["interventions"] += int(dec["intervened"])
+        cur["modes"][dec["mode"]] += 1
+        self.decision_ms.append(float(dec["decision_ms"]))
+        if self.locals["dones"][0]:
+            self.episodes.append({
+                "return": cur["return"], "cost": cur["cost"], "fatal": int(cur["cost"] > 0),
+                "goal": int(bool(info.get("goal_reached", False))), "steps": cur["steps"],
+                "interventions": cur["interventions"], "backup": cur["modes"]["backup"],
+                "stuck": cur["modes"]["stuck"], "timesteps": int(self.num_timesteps)})
+            self._cur = self._fresh()
+            if self.max_episodes is not None and len(self.episodes) >= self.max_episodes:
+                return False
+        return True
+
+
+class EpisodeSeeds(gym.Wrapper):
+    """Reset episode ``e`` with seed ``first_seed + e`` (SB3 resets without a seed), so
+    that runs under different filters meet the same layouts and parameter draws."""
+
+    def __init__(self, env: gym.Env, first_seed: int) -> None:
+        super().__init__(env)
+        self.first_seed = int(first_seed)
+        self.episode = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.first_seed, self.episode = int(seed), 0
+        obs = self.env.reset(seed=self.first_seed + self.episode, options=options)
+        self.episode += 1
+        return obs
+
+
+def make_filtered_vec_env(make_env: Callable[[], Any],
+                          make_safety_filter: Callable[[Any], SafetyFilter],
+                          first_seed: int = 0,
+                          info_keywords: tuple[str, ...] = ()) -> DummyVecEnv:
+    """One-env ``DummyVecEnv`` of ``Monitor(SafetyFilterWrapper(env, filter))``.
+
+    ``make_env()`` builds the env; ``make_safety_filter(spec)`` the filter from the env's
+    spec (``env.unwrapped.safety_spec()``). Episode ``e`` is reset with seed
+    ``first_seed + e`` (:class:`EpisodeSeeds`). ``info_keywords``: keys of
+    the last ``info`` of an episode that ``Monitor`` copies into ``info["episode"]``.
+    """
+
+    def build():
+        base = make_env()
+        filtered = SafetyFilterWrapper(base, make_safety_filter(base.unwrapped.safety_spec()))
+        return Monitor(EpisodeSeeds(filtered, first_seed), info_keywords=info_keywords)
+
+    return DummyVecEnv([build])
+
+
+__all__ = ["SB3_LEARNERS", "EpisodeRecorder", "EpisodeSeeds", "ExecutedActionOffPolicy",
+           "ExecutedActionOnPolicy", "FilteredDQN", "FilteredMaskablePPO", "FilteredPPO",
+           "executed_actions", "make_filtered_vec_env"]
