@@ -229,3 +229,27 @@ def test_local_minimum_detector():
     assert det.update([50.0, 0.0])  # stays flagged
     with pytest.raises(ValueError, match="window"):
         LocalMinimumDetector(np.zeros(2), window=0)
+
+
+def test_fused_image_kernel_equals_box_scores_and_screen(env, filt):
+    """The filter's fused path (touching + scores + screen in one kernel) equals
+    ``box_scores`` of ``Grid.touching`` and the NumPy screen."""
+    obs, info = _start(filt, env, layout=7)
+    rng = np.random.default_rng(5)
+    for t in range(60):
+        a, _ = filt.control(obs, "goal")
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+        filt.observe(info["sensor_reading"])
+        s = obs + np.concatenate([rng.normal(0, 0.3, 2), rng.normal(0, 0.2, 2)])
+        pts = np.repeat(s[None, :], 9, axis=0)
+        lo, hi = filt.spec.model.step_arrays(pts, pts, np.arange(9))
+        inten = filt.intensities(s)
+        sig, lev, adm = filt.classifier.image_scores(lo, hi, filt._dims_arr, inten,
+                                                     filt._t_ranks)
+        i0, i1 = filt.graph.grid.touching(lo, hi)
+        ref_s, ref_l = filt.classifier.box_scores(i0, i1, inten)
+        np.testing.assert_array_equal(sig, ref_s)
+        np.testing.assert_array_equal(lev, ref_l)
+        np.testing.assert_array_equal(adm, filt._screen(ref_l))

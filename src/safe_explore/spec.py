@@ -39,6 +39,8 @@ from safe_explore.models.base import BoundingModel
 INFO_READING = "sensor_reading"
 INFO_MODEL_UPDATE = "model_update"
 INFO_ENVELOPE = "envelope"
+#: ``info`` key of the run-time monitor's report of a step (None or the violation)
+INFO_MODEL_VIOLATION = "model_violation"
 
 
 class SpecError(ValueError):
@@ -73,6 +75,10 @@ class SafetySpec:
             predict boxes from the observation (SHERPA family) need the default; graph
             filters read ``graph_dims`` of a longer observation.
         name: the task's name (for messages).
+        state_noise: declared bound ``δ`` ``(state_dim,)`` of the error of the measured
+            state (the observation is the true state ± δ per component); None: exact.
+            SHERPA and OptiSHERPA then predict from the box ``[s̃ ± δ]`` and the run-time
+            monitor allows ``± δ`` on the next measurement (docs/reliability.md).
     """
 
     model: BoundingModel
@@ -87,6 +93,7 @@ class SafetySpec:
     graph_dims: tuple[int, ...] = ()
     observation_dim: int | None = None
     name: str = "task"
+    state_noise: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, BoundingModel):
@@ -134,6 +141,17 @@ class SafetySpec:
                                 f"graph_grid")
         elif gdims:
             raise SpecError(f"{self.name}: graph_dims need a graph_grid")
+        if self.state_noise is not None:
+            d = np.asarray(self.state_noise, dtype=np.float64)
+            if d.ndim > 1 or d.size not in (1, n):
+                raise SpecError(f"{self.name}: state_noise must hold one bound per state "
+                                f"component ({n}), got shape {d.shape}")
+            d = np.broadcast_to(d, (n,)).copy()
+            if not (np.isfinite(d).all() and (d >= 0).all()):
+                raise SpecError(f"{self.name}: state_noise must be finite and non-negative, "
+                                f"got {self.state_noise!r}")
+            d.setflags(write=False)
+            object.__setattr__(self, "state_noise", d)
         if not isinstance(self.presets, Mapping):
             raise SpecError(f"{self.name}: presets must map filter names to settings")
         object.__setattr__(self, "presets", {str(k): dict(v) for k, v in self.presets.items()})
@@ -168,6 +186,20 @@ class SafetySpec:
     def preset(self, filter_name: str) -> dict[str, Any]:
         """The task's settings for ``filter_name`` (empty when it has none)."""
         return dict(self.presets.get(filter_name, {}))
+
+    def with_state_noise(self, bound: Any) -> SafetySpec:
+        """The same spec with a declared measurement-noise bound (None: exact states)."""
+        return replace(self, state_noise=bound)
+
+    def state_box(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` of the true states a measured ``state`` may stand for (``±
+        state_noise``, rounded outward; the point itself when the spec declares none)."""
+        s = np.asarray(state, dtype=np.float64)
+        if self.state_noise is None:
+            return s, s
+        from safe_explore.interval import widen
+
+        return widen(s - self.state_noise, s + self.state_noise)
 
     def with_model(self, model: BoundingModel) -> SafetySpec:
         """The same spec with another bounding model of the same shape."""

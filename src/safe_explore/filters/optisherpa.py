@@ -46,8 +46,9 @@ class OptiSherpaConfig(SherpaConfig):
         super().__post_init__()
         if self.n_neighbours < 0:
             raise ValueError("n_neighbours must be >= 0")
-        if not np.isfinite(self.threshold):
-            raise ValueError(f"threshold must be a finite margin, got {self.threshold!r}")
+        if np.isnan(self.threshold):  # ±inf are meaningful: every / no candidate passes
+            raise ValueError(f"threshold must be a margin (±inf allowed), got "
+                             f"{self.threshold!r}")
 
 
 class OptiSherpa(Sherpa):
@@ -81,8 +82,9 @@ class OptiSherpa(Sherpa):
         cfg: OptiSherpaConfig = self.config  # type: ignore[assignment]
         cands = self.restricted_set(ranking)
         n, k = self.state_dim, cands.size
-        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s, (k, n)), np.broadcast_to(s, (k, n)),
-                                          cands)
+        s_lo, s_hi = self.spec.state_box(s)  # the measured state's box (state_noise)
+        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s_lo, (k, n)),
+                                          np.broadcast_to(s_hi, (k, n)), cands)
         ok1 = self.search.safe_boxes(lo1, hi1)
         best_metric = np.full(k, -np.inf)
         best_backup: list[np.ndarray | None] = [None] * k

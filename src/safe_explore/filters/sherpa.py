@@ -196,11 +196,17 @@ class Sherpa(SafetyFilter):
         self._reading = validate_reading(reading, self.map.grid.shape)
 
     def update_model(self, model: BoundingModel) -> None:
-        """Use ``model`` from now on (e.g. inflated after a detected model violation)."""
+        """Use ``model`` from now on (e.g. inflated after a detected model violation).
+
+        The held backup was validated with the old model, which the plant has just been
+        seen to leave, so it is dropped: the filter approves again only with a backup found
+        under the new model, and until then falls back on recovery or its safest
+        (``stuck``) action (docs/reliability.md)."""
         if model is self.model:
             return
         self.spec = self.spec.with_model(model)
         self.model = self.search.model = model
+        self.backup = np.empty(0, dtype=np.int64)
 
     # --- action masks (probe snapshots) ------------------------------------------------------
     def _snapshot(self):
@@ -253,8 +259,9 @@ class Sherpa(SafetyFilter):
                 proposals.append(a)
         props = np.asarray(proposals, dtype=np.int64)
         n = self.state_dim
-        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s, (props.size, n)),
-                                          np.broadcast_to(s, (props.size, n)), props)
+        s_lo, s_hi = self.spec.state_box(s)  # the measured state's box (state_noise)
+        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s_lo, (props.size, n)),
+                                          np.broadcast_to(s_hi, (props.size, n)), props)
         ok1 = self.search.safe_boxes(lo1, hi1)
         for i, a in enumerate(props):
             if not ok1[i]:
@@ -274,7 +281,7 @@ class Sherpa(SafetyFilter):
             self.backup = self.backup[1:]
             return self._record(ranking[0], a, "backup", n_props, t0)
         # backup exhausted: recovery from the current state itself
-        ev = self.search.evaluate(s, s, self.search.candidates(
+        ev = self.search.evaluate(*self.spec.state_box(s), self.search.candidates(
             self.backup, cfg.n_candidates * cfg.recovery_factor))
         c = ev.first_valid()
         if c is not None:

@@ -537,6 +537,8 @@ class VertexClassFilter(SafetyFilter):
         for i, t in enumerate(types):
             if t.name in self._boxes:
                 self._t_lo[i], self._t_hi[i] = self._boxes[t.name]
+        self._t_ranks = np.array([-1 if (t.kind == "collision" and self.config.ignore_collisions)
+                                  else t.rank for t in types], dtype=np.int64)
         self._t_cols = [np.array([i for i, t in enumerate(types) if t.rank == r
                                   and not (t.kind == "collision"
                                            and self.config.ignore_collisions)], dtype=np.int64)
@@ -563,22 +565,27 @@ class VertexClassFilter(SafetyFilter):
 
     def scores(self, state: np.ndarray) -> dict[str, Any]:
         """The decision's ingredients at ``state`` (see :attr:`last_scores`)."""
-        s = validate_state(state, self.state_dim)
-        cells = self.locate(s)
+        return self._scores(validate_state(state, self.state_dim))
+
+    def _scores(self, s: np.ndarray) -> dict[str, Any]:
+        o, h, shape, strd, cand, out = self._loc
+        n = _locate(s[self._dims_arr], o, h, shape, strd, cand, out)
+        cells = out[:n].copy()
         types = self.classifier.type_names
-        if cells.size == 0:
+        if n == 0:
             return {"cells": cells, "sigma": None, "levels": None, "admissible": None,
                     "intensities": None, "types": types}
         inten = self._intensities(s)
         if self.config.state_image:
-            lo, hi = self.spec.model.step_arrays(*(np.ascontiguousarray(
-                np.broadcast_to(s, (self.n_actions, s.size))),) * 2, self._actions)
-            i0, i1 = self.graph.grid.touching(lo[:, self._dims_arr], hi[:, self._dims_arr])
-            sigma, levels = self.classifier.box_scores(i0, i1, inten)
+            pts = np.repeat(s[None, :], self.n_actions, axis=0)
+            lo, hi = self.spec.model.step_arrays(pts, pts, self._actions)
+            sigma, levels, adm = self.classifier.image_scores(lo, hi, self._dims_arr, inten,
+                                                              self._t_ranks)
         else:
             sigma, levels = self.classifier.edge_scores(cells, inten)
-        return {"cells": cells, "sigma": sigma, "levels": levels,
-                "admissible": self._screen(levels), "intensities": inten, "types": types}
+            adm = self._screen(levels)
+        return {"cells": cells, "sigma": sigma, "levels": levels, "admissible": adm,
+                "intensities": inten, "types": types}
 
     def _screen(self, levels: np.ndarray) -> np.ndarray:
         """Lexicographic one-step screen by undesirability (module docstring, step 1)."""
@@ -593,22 +600,25 @@ class VertexClassFilter(SafetyFilter):
 
     def goal_term(self, state: np.ndarray) -> np.ndarray:
         """``G(a)`` (module docstring), zeros without a goal."""
+        return self._goal_term(validate_state(state, self.state_dim))
+
+    def _goal_term(self, s: np.ndarray) -> np.ndarray:
         if self.goal is None:
             return np.zeros(self.n_actions)
-        s = validate_state(state, self.state_dim)
         cfg = self.config
         p = s[self._pos_axes]
         to_goal = self.goal - p
-        dist = float(np.linalg.norm(to_goal))
+        dist = float(np.sqrt(to_goal @ to_goal))
         want = np.zeros_like(p) if dist == 0 else \
-            to_goal / dist * cfg.cruise_speed * min(1.0, dist / cfg.cruise_speed)
+            to_goal * (cfg.cruise_speed * min(1.0, dist / cfg.cruise_speed) / dist)
         if self._mid is not None:  # the linear model's midpoint map: A_mid s + mid(d_a)
             v_next = (s @ self._mid[0] + self._mid[1])[:, self._vel_of_pos()]
         else:
             pts = np.ascontiguousarray(np.broadcast_to(s, (self.n_actions, s.size)))
             lo, hi = self.spec.model.step_arrays(pts, pts, self._actions)
             v_next = 0.5 * (lo + hi)[:, self._vel_of_pos()]
-        return -np.linalg.norm(v_next - want, axis=1) / (2.0 * cfg.cruise_speed)
+        dv = v_next - want
+        return -np.sqrt((dv * dv).sum(axis=1)) / (2.0 * cfg.cruise_speed)
 
     def _vel_of_pos(self) -> np.ndarray:
         """The state components of the velocity of each perceived (position) component:
@@ -620,7 +630,7 @@ class VertexClassFilter(SafetyFilter):
 
     def _choose(self, sc: dict[str, Any], state, policy: str, order: np.ndarray | None) -> int:
         sigma, adm = sc["sigma"], sc["admissible"]
-        goal = self.goal_term(state)
+        goal = self._goal_term(state)
         total = float(sc["intensities"].sum())
         if policy == "safest":
             top = sigma[adm].max()
@@ -655,7 +665,7 @@ class VertexClassFilter(SafetyFilter):
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
         self._check_ready()
-        sc = self.last_scores = self.scores(s)
+        sc = self.last_scores = self._scores(s)
         if sc["sigma"] is None:
             self.n_stuck += 1
             return self._record(0, 0, "stuck", 1, t0)
@@ -682,7 +692,7 @@ class VertexClassFilter(SafetyFilter):
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
         self._check_ready()
-        sc = self.last_scores = self.scores(s)
+        sc = self.last_scores = self._scores(s)
         proposed = int(ranking[0])
         if sc["sigma"] is None:
             self.n_stuck += 1

@@ -13,6 +13,17 @@ learner must store *that* action with the transition. The reward returned is the
 learner should see (:meth:`SafetyFilter.shape_reward`; the env's own reward is
 ``info["env_reward"]``).
 
+**Run-time model monitor** (docs/reliability.md): unless ``monitor=False``, the wrapper
+compares every measured next state with the box the filter's model predicts for the
+executed action from the measured state (``± spec.state_noise`` when the spec declares
+measurement noise), with a :class:`~safe_explore.models.monitor.ModelViolationMonitor`.
+Every step's ``info["model_violation"]`` is None or the violation (components, excess);
+on a violation the monitor inflates the model and the wrapper hands it to the filter in
+that step's ``info["model_update"]`` (the filter re-binds: SHERPA drops its held backup and
+falls back until it finds one under the new model). ``wrapper.monitor`` holds the counts.
+The default (``monitor=None``) monitors whenever the observation is the model's state and
+the env does not run a monitor of its own (the F-16 with the JSBSim plant does).
+
 :meth:`SafetyFilterWrapper.action_masks` is the hook of sb3-contrib's ``MaskablePPO``
 (and any masking learner): the actions the filter would approve now
 (:meth:`SafetyFilter.action_mask`).
@@ -26,12 +37,19 @@ import gymnasium as gym
 import numpy as np
 
 from safe_explore.filters.base import SafetyFilter
+from safe_explore.models.monitor import ModelViolationMonitor
+from safe_explore.spec import INFO_MODEL_UPDATE, INFO_MODEL_VIOLATION, SafetySpec
 
 
 class SafetyFilterWrapper(gym.Wrapper):
-    """Wrap ``env`` with ``safety_filter`` (built from ``env.unwrapped.safety_spec()``)."""
+    """Wrap ``env`` with ``safety_filter`` (built from ``env.unwrapped.safety_spec()``).
 
-    def __init__(self, env: gym.Env, safety_filter: SafetyFilter) -> None:
+    ``monitor``: None (default: on where it applies, see the module docstring), True (on;
+    an error where it cannot apply), False (off), or a monitor of your own.
+    """
+
+    def __init__(self, env: gym.Env, safety_filter: SafetyFilter,
+                 monitor: bool | ModelViolationMonitor | None = None) -> None:
         super().__init__(env)
         if not isinstance(safety_filter, SafetyFilter):
             raise TypeError(f"safety_filter must be a SafetyFilter, got "
@@ -43,6 +61,29 @@ class SafetyFilterWrapper(gym.Wrapper):
                              f"{env.action_space.n}")
         self.safety_filter = safety_filter
         self._obs: np.ndarray | None = None
+        self.monitor = self._make_monitor(monitor)
+
+    def _make_monitor(self, monitor: bool | ModelViolationMonitor | None
+                      ) -> ModelViolationMonitor | None:
+        if isinstance(monitor, ModelViolationMonitor) or monitor is False:
+            return monitor or None
+        if monitor is not None and not isinstance(monitor, bool):
+            raise TypeError(f"monitor must be None, a bool or a ModelViolationMonitor, got "
+                            f"{type(monitor).__name__}")
+        spec = getattr(self.safety_filter, "spec", None)
+        if not isinstance(spec, SafetySpec):  # the outermost spec (a fault may declare noise)
+            get = (getattr(self.env, "safety_spec", None)
+                   or getattr(self.env.unwrapped, "safety_spec", None))
+            spec = get() if callable(get) else None
+        if not isinstance(spec, SafetySpec) or spec.observation_dim != spec.state_dim:
+            if monitor:
+                raise ValueError("monitor=True needs a task spec whose observation is the "
+                                 "model's state")
+            return None
+        if monitor is None and getattr(self.env.unwrapped, "monitor", None) is not None:
+            return None  # the env monitors (and publishes its updates) itself
+        return ModelViolationMonitor(spec.model, domain=spec.state_limits,
+                                     state_noise=spec.state_noise)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -56,13 +97,26 @@ class SafetyFilterWrapper(gym.Wrapper):
             raise RuntimeError("call reset() before step()")
         executed, decision = self.safety_filter.decide(self._obs, action)
         obs, reward, terminated, truncated, info = self.env.step(executed)
+        info = dict(info)
+        if self.monitor is not None:
+            self._monitor_step(executed, obs, info)
         self.safety_filter.handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
-        info = dict(info)
         info["safety"] = decision.as_dict() | {"executed": executed}
         info["env_reward"] = float(reward)
         shaped = self.safety_filter.shape_reward(float(reward), info)
         return obs, shaped, terminated, truncated, info
+
+    def _monitor_step(self, executed: int, obs: Any, info: dict[str, Any]) -> None:
+        """Check the transition; report it in ``info`` and publish an inflated model."""
+        m = self.monitor
+        if INFO_MODEL_UPDATE in info:  # the env replaced the model: monitor that one
+            m.rebind(info[INFO_MODEL_UPDATE])
+        before = m.model
+        v = m.observe(self._obs, executed, np.asarray(obs, dtype=np.float64))
+        info[INFO_MODEL_VIOLATION] = None if v is None else v.as_dict()
+        if m.model is not before:
+            info[INFO_MODEL_UPDATE] = m.model
 
     def action_masks(self) -> np.ndarray:
         """Bool ``(n_actions,)``: the actions the filter would approve at the current state,

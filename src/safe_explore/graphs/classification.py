@@ -78,7 +78,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from safe_explore.geometry.grid import Grid
+from safe_explore.geometry.grid import INDEX_TOL, Grid
 from safe_explore.geometry.tiling import strides
 from safe_explore.perception.knowledge_map import FATAL, FREE
 
@@ -431,6 +431,53 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
 
 
 @nb.njit(cache=True)
+def _touch(x, o, h, lower):
+    """:meth:`Grid.touching` of one bound (the same float expressions)."""
+    t = (x - o) / h
+    if lower:
+        return np.int64(np.ceil(t - 1.0 - INDEX_TOL))
+    return np.int64(np.floor(t + INDEX_TOL))
+
+
+@nb.njit(cache=True)
+def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, inten, lcap,
+                  n_a, ranks, n_ranks, i0, i1, sigma, emin, adm):
+    """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` (model
+    coordinates; graph axis ``k`` is model component ``dims[k]``) touches
+    (:meth:`Grid.touching`), their scores (:func:`_box_scores`) and the lexicographic
+    one-step screen: per rank ``r = 0..n_ranks-1`` keep the admissible actions avoiding the
+    most types of rank ``r`` (``ranks[t] < 0``: a type left out of the screen)."""
+    n_b = lo.shape[0]
+    d = dims.shape[0]
+    for b in range(n_b):
+        for k in range(d):
+            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True)
+            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False)
+    _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigma, emin)
+    n_t = slots.shape[0]
+    for b in range(n_b):
+        adm[b] = True
+    for r in range(n_ranks):
+        best = -1
+        for b in range(n_b):
+            if adm[b]:
+                c = 0
+                for t in range(n_t):
+                    if ranks[t] == r and emin[b, t] >= 1:
+                        c += 1
+                if c > best:
+                    best = c
+        for b in range(n_b):
+            if adm[b]:
+                c = 0
+                for t in range(n_t):
+                    if ranks[t] == r and emin[b, t] >= 1:
+                        c += 1
+                if c < best:
+                    adm[b] = False
+
+
+@nb.njit(cache=True)
 def _reset_marks(ids, n, mark, value):
     for i in range(n):
         mark[ids[i]] = value
@@ -464,6 +511,7 @@ class VertexClassifier:
         self.index = _index_for(graph, index)
         self.cap = metric_cap(graph)
         self._strd = strides(graph.grid)
+        self._shape = np.asarray(graph.grid.shape, dtype=np.int64)
         self._scratch = LevelScratch(graph, self.index, resweep=True)
         n_v = graph.n_vertices
         self._adt, self._nw = alive_dtype(graph.n_actions)
@@ -731,6 +779,30 @@ class VertexClassifier:
                     self._values, self._coef, slots, inten, np.int64(self.horizon),
                     self.graph.n_actions, sigma, emin)
         return sigma, emin
+
+    def image_scores(self, lo: np.ndarray, hi: np.ndarray, dims: np.ndarray, intensities,
+                     screen_ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fused decision path for state images: ``(σ, e, admissible)`` of the image boxes
+        ``lo[b]..hi[b]`` (``(B, n)`` in model coordinates; graph axis ``k`` is component
+        ``dims[k]``), i.e. :meth:`box_scores` of their :meth:`Grid.touching` cells, and the
+        lexicographic one-step screen (``screen_ranks[j]``: the rank type ``j`` is screened
+        at, ``-1`` to leave it out). No validation beyond the intensities (the filter's
+        inner loop)."""
+        inten = self._check_intensities(intensities)
+        g = self.graph.grid
+        n_b = lo.shape[0]
+        slots = np.fromiter((self._slot[n] for n in self._types), dtype=np.int64,
+                            count=len(self._types))
+        i0 = np.empty((n_b, g.ndim), dtype=np.int64)
+        i1 = np.empty((n_b, g.ndim), dtype=np.int64)
+        sigma = np.empty(n_b)
+        emin = np.empty((n_b, slots.size), dtype=np.int64)
+        adm = np.empty(n_b, dtype=np.bool_)
+        _image_scores(lo, hi, dims, g.origin, g.cell_size, self._shape, self._strd,
+                      self._values, self._coef, slots, inten, np.int64(self.horizon),
+                      self.graph.n_actions, screen_ranks, len(VIOLATION_KINDS), i0, i1, sigma,
+                      emin, adm)
+        return sigma, emin, adm
 
     def edge_violations(self, vertices) -> np.ndarray:
         """``(K, A, J)`` bool: edge ``(v, a)`` can violate type ``j`` in one step (its image

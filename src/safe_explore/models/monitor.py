@@ -1,8 +1,16 @@
-"""Run-time model-violation monitoring of interval-linear bounding models.
+"""Run-time model-violation monitoring of bounding models (docs/reliability.md).
 
 A *model violation* is an observed transition outside the model's predicted box. The
 monitor reports it, and (by default) inflates the violated bounds so that the observed
 transition and a margin around it are inside the new model; it never crashes silently.
+
+Any :class:`~safe_explore.models.base.BoundingModel` can be monitored. A
+:class:`~safe_explore.models.linear.LinearIntervalModel` is inflated in its affine term
+``[c]``; any other model is wrapped in an :class:`InflatedModel` (its boxes padded per
+component), which is the same growth for a linear one. With a declared measurement bound
+``state_noise`` (measured = true ± δ per component) the predicted box is the image of the
+measured state's box ``[s̃ ± δ]`` grown by δ (the next measurement's own error), so bounded
+noise is never a violation.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ import numpy as np
 
 from safe_explore.boxes import Box
 from safe_explore.interval import widen
+from safe_explore.models.base import BoundingModel
 from safe_explore.models.linear import LinearIntervalModel
 
 logger = logging.getLogger(__name__)
@@ -51,12 +60,37 @@ class ModelViolation:
                 "above": self.above.tolist()}
 
 
+class InflatedModel(BoundingModel):
+    """``base`` with every predicted box grown by ``pad_lo`` below and ``pad_hi`` above
+    (``(n,)``, non-negative): a sound model of a plant that leaves ``base``'s bounds by at
+    most the pads per step. Built by :meth:`ModelViolationMonitor.inflate`."""
+
+    def __init__(self, base: BoundingModel, pad_lo: np.ndarray, pad_hi: np.ndarray) -> None:
+        super().__init__(base.state_dim, base.actions, base.dt)
+        lo = np.broadcast_to(np.asarray(pad_lo, dtype=np.float64), (base.state_dim,)).copy()
+        hi = np.broadcast_to(np.asarray(pad_hi, dtype=np.float64), (base.state_dim,)).copy()
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo >= 0).all()
+                and (hi >= 0).all()):
+            raise ValueError("InflatedModel pads must be finite and non-negative")
+        self.base, self.pad_lo, self.pad_hi = base, lo, hi
+
+    def step_arrays(self, lo, hi, action_idx):
+        out_lo, out_hi = self.base.step_arrays(lo, hi, action_idx)
+        return widen(out_lo - self.pad_lo, out_hi + self.pad_hi)
+
+    def describe(self) -> dict[str, Any]:
+        d = super().describe()
+        d.update(base=self.base.describe(), pad_lo=self.pad_lo.tolist(),
+                 pad_hi=self.pad_hi.tolist())
+        return d
+
+
 @dataclass
 class ModelViolationMonitor:
     """Check every observed transition against the model; count, log, inflate.
 
     Args:
-        model: the interval-linear model in use.
+        model: the bounding model in use (any :class:`BoundingModel`).
         inflation: on a violation, each violated bound moves out by ``(1 + inflation)``
             times the excess (plus ``abs_inflation``), so the observed transition and a
             margin around it are inside the new model.
@@ -66,9 +100,15 @@ class ModelViolationMonitor:
         on_violation: ``"inflate"`` (default), ``"record"`` (count and log only) or
             ``"raise"`` (:class:`ModelViolationError`).
         max_logged: violations logged at WARNING level; later ones at DEBUG (all counted).
+        state_noise: declared bound δ ``(n,)`` of the measurement error of the observed
+            states (None: exact states); see the module docstring.
+        relax_after: None (default): an inflation is permanent. An integer ``R``: after
+            ``R`` checked transitions without a violation the monitor returns to the
+            declared model (counted in ``n_relaxations``), for faults that pass (a gust, a
+            stuck actuator); a persisting fault is detected, and inflated for, again.
     """
 
-    model: LinearIntervalModel
+    model: BoundingModel
     inflation: float = 0.5
     abs_inflation: float = 1e-9
     domain: Box | None = None
@@ -80,19 +120,51 @@ class ModelViolationMonitor:
     n_inflations: int = 0
     violations: list[ModelViolation] = field(default_factory=list)
     max_kept: int = 1000
+    state_noise: np.ndarray | None = None
+    relax_after: int | None = None
+    n_relaxations: int = 0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.model, BoundingModel):
+            raise TypeError(f"model must be a BoundingModel, got {type(self.model).__name__}")
+        if self.state_noise is not None:
+            d = np.broadcast_to(np.asarray(self.state_noise, dtype=np.float64),
+                                (self.model.state_dim,)).copy()
+            if not (np.isfinite(d).all() and (d >= 0).all()):
+                raise ValueError(f"state_noise must be finite and non-negative, got "
+                                 f"{self.state_noise!r}")
+            self.state_noise = d
         if self.on_violation not in ("inflate", "record", "raise"):
             raise ValueError(f"on_violation must be 'inflate', 'record' or 'raise', got "
                              f"{self.on_violation!r}")
         if self.inflation < 0 or self.abs_inflation < 0:
             raise ValueError("inflation factors must be non-negative")
+        if self.relax_after is not None and (isinstance(self.relax_after, bool)
+                                             or int(self.relax_after) < 1):
+            raise ValueError(f"relax_after must be None or >= 1, got {self.relax_after!r}")
         self.initial_model = self.model
+        self._quiet = 0
 
-    def _predict(self, state: np.ndarray, action: int) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, state: np.ndarray, action: int) -> tuple[np.ndarray, np.ndarray]:
+        """The box ``(lo, hi)`` the model predicts for the next *measured* state."""
         s = np.asarray(state, dtype=np.float64)[None]
-        lo, hi = self.model.step_arrays(s, s, np.array([int(action)], dtype=np.int64))
-        return lo[0], hi[0]
+        a = np.array([int(action)], dtype=np.int64)
+        if self.state_noise is None:
+            lo, hi = self.model.step_arrays(s, s, a)
+            return lo[0], hi[0]
+        d = self.state_noise
+        s_lo, s_hi = widen(s - d, s + d)
+        lo, hi = self.model.step_arrays(s_lo, s_hi, a)
+        lo, hi = widen(lo[0] - d, hi[0] + d)
+        return lo, hi
+
+    _predict = predict
+
+    def rebind(self, model: BoundingModel) -> None:
+        """Monitor ``model`` from now on (a replacement published by someone else)."""
+        if not isinstance(model, BoundingModel):
+            raise TypeError(f"model must be a BoundingModel, got {type(model).__name__}")
+        self.model = model
 
     def check(self, state: np.ndarray, action: int, next_state: np.ndarray,
               predicted: tuple[np.ndarray, np.ndarray] | None = None
@@ -127,12 +199,15 @@ class ModelViolationMonitor:
         if not self.in_domain(state, action, pred):
             self.n_outside_domain += 1
             self.n_checked += 1
+            self._relax_if_quiet()
             return None
         v = self.check(state, action, next_state, pred)
         self.n_checked += 1
         if v is None:
+            self._relax_if_quiet()
             return None
         self.n_violations += 1
+        self._quiet = 0
         if len(self.violations) < self.max_kept:
             self.violations.append(v)
         level = logging.WARNING if self.n_violations <= self.max_logged else logging.DEBUG
@@ -147,9 +222,29 @@ class ModelViolationMonitor:
             self.n_inflations += 1
         return v
 
-    def inflate(self, v: ModelViolation) -> LinearIntervalModel:
-        """A copy of the model with ``[c]`` grown to contain ``v`` with the stated margin."""
+    def _relax_if_quiet(self) -> None:
+        """After ``relax_after`` quiet transitions, back to the declared model (it applies
+        from the next transition on: this one was checked with the model in use)."""
+        self._quiet += 1
+        if (self.relax_after is not None and self.model is not self.initial_model
+                and self._quiet >= self.relax_after):
+            self.model = self.initial_model
+            self.n_relaxations += 1
+            logger.info("model monitor: %d transitions without a violation; back to the "
+                        "declared model", self.relax_after)
+
+    def inflate(self, v: ModelViolation) -> BoundingModel:
+        """A copy of the model grown to contain ``v`` with the stated margin: ``[c]`` of a
+        linear model, the pads of an :class:`InflatedModel` (wrapping any other model)."""
         m = self.model
+        grow_lo = v.below * (1.0 + self.inflation) + np.where(v.below > 0, self.abs_inflation,
+                                                              0.0)
+        grow_hi = v.above * (1.0 + self.inflation) + np.where(v.above > 0, self.abs_inflation,
+                                                              0.0)
+        if not isinstance(m, LinearIntervalModel):
+            if isinstance(m, InflatedModel):
+                return InflatedModel(m.base, m.pad_lo + grow_lo, m.pad_hi + grow_hi)
+            return InflatedModel(m, grow_lo, grow_hi)
         c_lo = m.c_lo - (v.below * (1.0 + self.inflation) + np.where(v.below > 0,
                                                                       self.abs_inflation, 0.0))
         c_hi = m.c_hi + (v.above * (1.0 + self.inflation) + np.where(v.above > 0,
@@ -160,9 +255,15 @@ class ModelViolationMonitor:
         return LinearIntervalModel(m.A_lo, m.A_hi, m.B_lo, m.B_hi, c_lo, c_hi, m.actions, m.dt)
 
     def summary(self) -> dict[str, Any]:
-        """Counts and the growth of ``[c]`` since the start (JSON-ready)."""
+        """Counts and the growth of the bounds since the start (JSON-ready): of ``[c]`` for
+        linear models, of the pads otherwise."""
         m0, m = self.initial_model, self.model
-        return {"checked": self.n_checked, "violations": self.n_violations,
-                "outside_domain": self.n_outside_domain, "inflations": self.n_inflations,
-                "c_growth_lo": (m0.c_lo - m.c_lo).tolist(),
-                "c_growth_hi": (m.c_hi - m0.c_hi).tolist()}
+        out = {"checked": self.n_checked, "violations": self.n_violations,
+               "outside_domain": self.n_outside_domain, "inflations": self.n_inflations,
+               "relaxations": self.n_relaxations}
+        if isinstance(m0, LinearIntervalModel) and isinstance(m, LinearIntervalModel):
+            out.update(c_growth_lo=(m0.c_lo - m.c_lo).tolist(),
+                       c_growth_hi=(m.c_hi - m0.c_hi).tolist())
+        elif isinstance(m, InflatedModel):
+            out.update(pad_lo=m.pad_lo.tolist(), pad_hi=m.pad_hi.tolist())
+        return out

@@ -7,6 +7,11 @@ size, and a batch of boxes is one vectorised gather.
 
 Invariant (given a correct sensor and a time-invariant ``FSS``): no known-safe box touches
 ``FSS``; cells only ever go ``UNKNOWN → FREE`` or ``UNKNOWN → FATAL``.
+
+A reading that contradicts the map (a cell recorded free now read fatal: only a faulty
+sensor does that, docs/reliability.md) is resolved towards safety: the cell becomes fatal
+and the contradiction is counted in :attr:`KnowledgeMap.n_conflicts`. A fatal cell never
+becomes free again.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ class KnowledgeMap:
         self._sat: np.ndarray | None = None
         #: incremented whenever a cell changes (lets derived tables be cached)
         self.version = 0
+        #: cells recorded free and later read fatal (a sensor fault), since construction
+        self.n_conflicts = 0
         self._corners = np.array(list(itertools.product((0, 1), repeat=grid.ndim)), dtype=bool)
         self._signs = np.where(self._corners.sum(axis=1) % 2 == grid.ndim % 2, 1, -1)
 
@@ -39,12 +46,17 @@ class KnowledgeMap:
         self.version += 1
 
     def update(self, reading: SensorReading) -> None:
-        """Record a sensor reading; fatal cells stay fatal, free cells stay free."""
+        """Record a sensor reading; fatal cells stay fatal, free cells stay free unless a
+        reading says fatal (a contradiction, counted in :attr:`n_conflicts`: fatal wins)."""
         if reading.fatal.size == 0:
             return
         block = self.status[reading.slices]
         new = np.where(reading.fatal, FATAL, FREE).astype(np.int8)
         changed = block == UNKNOWN
+        conflict = (block == FREE) & reading.fatal
+        if conflict.any():
+            self.n_conflicts += int(conflict.sum())
+            changed |= conflict
         if changed.any():
             block[changed] = new[changed]
             self._sat = None
