@@ -44,6 +44,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_graphs.py --json results/bench_graphs.json
 	$(BIN)/python benchmarks/bench_metrics.py --json results/bench_metrics.json
 	$(BIN)/python benchmarks/bench_certified.py --json results/bench_certified.json
+	$(BIN)/python benchmarks/bench_vertex_class.py --json results/bench_vertex_class.json
 	$(BIN)/python benchmarks/bench_vst.py --json results/bench_vst.json
 
 lint: $(TEST_STAMP)
