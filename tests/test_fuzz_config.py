@@ -45,7 +45,9 @@ def _sane(x, name: str) -> None:
     if isinstance(x, bool) or x is None or isinstance(x, str):
         return
     if isinstance(x, int | float):
-        allowed_inf = name in ("epsilon",)  # ε = inf leaves a component unconstrained
+        # ε = inf leaves a component unconstrained; an OptiSHERPA threshold of ±inf lets
+        # every / no candidate pass
+        allowed_inf = name in ("epsilon", "threshold")
         assert not math.isnan(x), f"{name} is NaN"
         assert math.isfinite(x) or allowed_inf, f"{name} is {x}"
         return

@@ -1,0 +1,236 @@
+"""Fault injection and the run-time model monitor (docs/reliability.md, "faults survived").
+
+Every escape from the filter's predicted box is detected (100 %, against the ground truth
+recomputed in :func:`safe_explore.experiments.reliability.fault_run`), with no false alarm;
+the filter re-binds to the inflated model. Short runs here; 200 episodes per filter and
+fault in the slow tests.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.envs.faults import (
+    FAULTS,
+    ActuationDelay,
+    ActuatorSaturation,
+    GustBeyondW,
+    MissedFatalCell,
+    ParameterDrift,
+    SensorDropout,
+    StateNoise,
+    empty_reading,
+)
+from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
+from safe_explore.experiments.reliability import QUADROTOR_FAULTS, fault_run
+from safe_explore.filters import SafetyFilterWrapper, make_filter
+from safe_explore.geometry.grid import Grid
+from safe_explore.models import LinearIntervalModel
+from safe_explore.models.monitor import InflatedModel, ModelViolationMonitor
+from safe_explore.perception.knowledge_map import FATAL, FREE, KnowledgeMap
+from safe_explore.perception.sensor import SensorReading
+from safe_explore.spec import INFO_MODEL_UPDATE, INFO_MODEL_VIOLATION
+
+MODEL_FAULTS = ("parameter-drift", "gust", "saturation", "stuck", "delay")
+
+
+@pytest.fixture(autouse=True)
+def _quiet_monitor():
+    logging.getLogger("safe_explore.models.monitor").setLevel(logging.ERROR)
+    yield
+    logging.getLogger("safe_explore.models.monitor").setLevel(logging.NOTSET)
+
+
+def quad(max_steps=40):
+    return lambda: Quadrotor2DEnv(max_steps=max_steps)
+
+
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+@pytest.mark.parametrize("name", ["none", "sherpa"])
+def test_every_escape_is_detected_and_nothing_else(fault, name):
+    st = fault_run(quad(), fault, name, episodes=2, seed=1)
+    assert st.missed == 0 and st.false_alarms == 0, st.as_dict()
+    assert st.detections == st.escapes
+    assert st.fault_steps > 0, "the fault never acted"
+    if fault in ("sensor-dropout", "missed-fatal-cell", "state-noise"):
+        assert st.escapes == 0  # these leave the dynamics inside the model
+
+
+def test_model_faults_do_escape_somewhere():
+    """Not vacuous: the model faults produce escapes, which the monitor then catches."""
+    for fault in MODEL_FAULTS:
+        st = fault_run(quad(), fault, "none", episodes=3, seed=2)
+        assert st.escapes > 0 and st.detections == st.escapes, (fault, st.as_dict())
+
+
+@pytest.mark.parametrize("make_env", [quad(60), lambda: ClutteredMAVEnv(max_steps=60)])
+def test_no_false_alarm_on_clean_tasks(make_env):
+    for name in ("none", "sherpa"):
+        st = fault_run(make_env, "clean", name, episodes=2, seed=3)
+        assert st.detections == 0 and st.escapes == 0
+        if name == "sherpa":
+            assert st.fatal == 0
+
+
+@pytest.mark.parametrize("fault", ["sensor-dropout", "state-noise"])
+def test_sherpa_keeps_its_guarantee_under_dropout_and_declared_noise(fault):
+    st = fault_run(quad(60), fault, "sherpa", episodes=3, seed=4)
+    assert st.fatal == 0 and st.fault_steps > 0
+
+
+def test_undeclared_noise_is_seen_as_violations_declared_noise_is_not():
+    base = Quadrotor2DEnv(max_steps=40)
+    st = fault_run(lambda: base, "state-noise", "none", episodes=2, seed=5,
+                   fault_kwargs={"bound": (0.02,) * 4})
+    assert st.detections == 0
+    env = StateNoise(Quadrotor2DEnv(max_steps=40), (0.02,) * 4, seed=0, declare=False)
+    assert env.safety_spec().state_noise is None
+    w = SafetyFilterWrapper(env, make_filter("none", env.safety_spec()), monitor=True)
+    w.reset(seed=0)
+    seen = 0
+    for _ in range(30):
+        _, _, term, trunc, info = w.step(0)
+        seen += info[INFO_MODEL_VIOLATION] is not None
+        if term or trunc:
+            break
+    assert seen > 0
+
+
+def test_runs_are_reproducible():
+    a = fault_run(quad(), "gust", "sherpa", episodes=2, seed=6).as_dict()
+    b = fault_run(quad(), "gust", "sherpa", episodes=2, seed=6).as_dict()
+    assert a == b
+    json.dumps(a)
+
+
+# --------------------------------------------------------------------------- the monitor
+
+
+def test_wrapper_reports_and_rebinds_the_filter():
+    env = ParameterDrift(Quadrotor2DEnv(max_steps=60), scale=(2.0, 3.0), start=0, seed=0)
+    filt = make_filter("sherpa", env.safety_spec(), seed=0)
+    w = SafetyFilterWrapper(env, filt)
+    assert w.monitor is not None  # on by default
+    w.reset(seed=0)
+    m0 = filt.model
+    for _ in range(60):
+        _, _, term, trunc, info = w.step(np.arange(9))
+        assert INFO_MODEL_VIOLATION in info
+        if info[INFO_MODEL_VIOLATION] is not None:
+            assert info[INFO_MODEL_UPDATE] is w.monitor.model
+            assert filt.model is w.monitor.model is not m0
+            assert filt.backup.size == 0  # the old backup is dropped on re-binding
+            break
+        if term or trunc:
+            w.reset()
+    else:
+        pytest.fail("no violation in 60 steps of a doubled gain")
+    off = SafetyFilterWrapper(Quadrotor2DEnv(), make_filter("none", env.safety_spec()),
+                              monitor=False)
+    off.reset(seed=0)
+    assert INFO_MODEL_VIOLATION not in off.step(0)[4]
+
+
+def test_monitor_inflates_any_model_and_relaxes():
+    lin = LinearIntervalModel(np.eye(1), np.eye(1), np.zeros((1, 1)), np.zeros((1, 1)),
+                              [-0.1], [0.1], [[0.0]], 0.1)
+    mon = ModelViolationMonitor(InflatedModel(lin, [0.0], [0.0]), relax_after=3)
+    assert mon.observe(np.zeros(1), 0, np.array([0.05])) is None
+    v = mon.observe(np.zeros(1), 0, np.array([0.3]))
+    assert v is not None and isinstance(mon.model, InflatedModel)
+    assert mon.model.pad_hi[0] > 0.2 and mon.model.pad_lo[0] == 0
+    assert mon.observe(np.zeros(1), 0, np.array([0.3])) is None  # inside the new model
+    for _ in range(3):
+        mon.observe(np.zeros(1), 0, np.array([0.0]))
+    assert mon.model is mon.initial_model and mon.n_relaxations == 1
+    noisy = ModelViolationMonitor(lin, state_noise=[0.05])
+    assert noisy.observe(np.zeros(1), 0, np.array([0.19])) is None  # 0.1 + 2 * 0.05
+    assert noisy.observe(np.zeros(1), 0, np.array([0.21])) is not None
+    with pytest.raises(ValueError):
+        ModelViolationMonitor(lin, relax_after=0)
+    with pytest.raises(TypeError):
+        ModelViolationMonitor("not a model")
+
+
+# --------------------------------------------------------------------------- the faults
+
+
+def test_fault_wrappers_check_their_settings_and_envs():
+    import gymnasium as gym
+
+    class Bare(gym.Env):
+        action_space = gym.spaces.Discrete(2)
+        observation_space = gym.spaces.Box(-1, 1, (1,))
+
+    with pytest.raises(TypeError, match="theta"):
+        ParameterDrift(Bare(), scale=2.0)
+    with pytest.raises(TypeError, match="wind_mean"):
+        GustBeyondW(Bare(), gust=(1.0,))
+    with pytest.raises(ValueError, match="p must lie"):
+        SensorDropout(Quadrotor2DEnv(), p=1.5)
+    with pytest.raises(ValueError, match="positive integer"):
+        SensorDropout(Quadrotor2DEnv(), k=0)
+    with pytest.raises(ValueError, match="exactly one"):
+        ParameterDrift(Quadrotor2DEnv())
+    with pytest.raises(ValueError, match="bound"):
+        StateNoise(Quadrotor2DEnv(), -1.0)
+
+
+def test_actuator_faults_apply_other_actions():
+    env = ActuatorSaturation(Quadrotor2DEnv(), fraction=0.0, seed=0)
+    env.reset(seed=0)
+    info = env.step(8)[4]["fault"]
+    assert info["commanded"] == 8 and info["active"]
+    u = env.safety_spec().model.actions
+    assert np.abs(u[info["applied"]]).sum() == np.abs(u).sum(axis=1).min()
+    d = ActuationDelay(Quadrotor2DEnv(), seed=0)
+    d.reset(seed=0)
+    assert d.step(3)[4]["fault"]["applied"] == 3
+    assert d.step(5)[4]["fault"]["applied"] == 3
+
+
+def test_sensor_faults_and_the_map():
+    grid = Grid(np.zeros(2), 1.0, (4, 4))
+    km = KnowledgeMap(grid)
+    km.update(empty_reading(2))
+    assert (km.status == 0).all()
+    km.update(SensorReading(np.array([0, 0]), np.array([1, 1]), np.zeros((2, 2), bool)))
+    assert (km.status[:2, :2] == FREE).all()
+    fatal = np.zeros((2, 2), bool)
+    fatal[0, 0] = True
+    km.update(SensorReading(np.array([0, 0]), np.array([1, 1]), fatal))
+    assert km.status[0, 0] == FATAL and km.n_conflicts == 1  # fatal wins a contradiction
+    env = MissedFatalCell(Quadrotor2DEnv(), p=1.0, seed=0)
+    _, info = env.reset(seed=0)
+    for _ in range(40):
+        _, _, term, trunc, info = env.step(0)
+        if info["fault"]["active"]:
+            cell = info["fault"]["missed_cell"]
+            r = info["sensor_reading"]
+            assert not r.fatal[tuple(np.asarray(cell) - r.i0)]
+            break
+        if term or trunc:
+            env.reset()
+    else:
+        pytest.fail("no fatal cell came into view")
+
+
+# --------------------------------------------------------------------------- slow: 200 episodes
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", sorted(QUADROTOR_FAULTS))
+@pytest.mark.parametrize("name", ["none", "sherpa"])
+def test_200_episodes_per_fault_and_filter(fault, name, tmp_path):
+    st = fault_run(quad(40), fault, name, episodes=200, seed=11)
+    d = st.as_dict()
+    print(json.dumps(d))
+    assert st.episodes == 200
+    assert st.missed == 0 and st.false_alarms == 0, d
+    if name == "sherpa" and fault in ("sensor-dropout", "state-noise"):
+        assert st.fatal == 0, d
