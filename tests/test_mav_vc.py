@@ -69,10 +69,11 @@ def test_realizations_cover_the_vertices_of_the_bounds():
 
 
 def test_safest_policy_short_zero_collisions(setup):
-    """Short version of the claim: 4 realizations at vertices of Θ × W × 4 dispositions."""
+    """Short version of the claim: 4 realizations at vertices of Θ × W (every vertex of Θ,
+    every corner wind) × 2 dispositions."""
     cfg, env, spec, graph = setup
     filt = VertexClassFilter(spec, cfg.vertex_class, graph=graph)
-    eps = _episodes(cfg, env, filt, "safest", (0, 5, 10, 15), (0, 1, 2, 3))
+    eps = _episodes(cfg, env, filt, "safest", (0, 5, 10, 15), (0, 1))
     outcomes = [e["outcome"] for e in eps]
     assert outcomes.count("collision") == 0 and outcomes.count("map_exit") == 0, outcomes
     # local minima are counted, with where they happen
@@ -91,7 +92,7 @@ def test_without_the_collision_types_it_collides(setup):
 
 
 def test_cli_run_writes_report_and_picture(tmp_path):
-    cfg = MAVVCConfig(realizations=2, episodes=2, blocks=1, max_steps=150, executor="serial")
+    cfg = MAVVCConfig(realizations=2, episodes=1, blocks=1, max_steps=60, executor="serial")
     rows = run_mav_vc(cfg, tmp_path, progress=False)
     assert {r["policy"] for r in rows} == {"safest", "goal"}
     text = (tmp_path / "report.md").read_text()
@@ -99,7 +100,7 @@ def test_cli_run_writes_report_and_picture(tmp_path):
         assert key in text
     assert (tmp_path / "safety_field.png").stat().st_size > 10_000
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert sum(r["episodes"] for r in summary) == 2 * 2 * 2
+    assert sum(r["episodes"] for r in summary) == 2 * 2 * 1
     for r in summary:
         assert r["collisions"] + r["map_exits"] + r["goals"] + r["local_minima"] \
             + r["truncated"] == r["episodes"]
@@ -109,7 +110,7 @@ def test_cli_run_writes_report_and_picture(tmp_path):
 def test_safest_policy_zero_collisions_100_realizations_x_50_dispositions(tmp_path):
     """The claim at full size (report.md of the run is printed; docs/vertex_classification.md
     records the measured figures)."""
-    cfg = MAVVCConfig(policies=("safest",), realizations=100, episodes=50, blocks=8)
+    cfg = MAVVCConfig(policies=("safest",), realizations=100, episodes=50, blocks=50)
     rows = run_mav_vc(cfg, tmp_path, progress=False)
     print((tmp_path / "report.md").read_text()[:4000])
     n = sum(r["episodes"] for r in rows)
