@@ -191,9 +191,11 @@ def learning_verdicts(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> li
 
 
 def _report(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> str:
+    seeds = (str(len(cfg.seeds)) if cfg.seeds == tuple(range(len(cfg.seeds)))
+             else ",".join(map(str, cfg.seeds)) + ("," if len(cfg.seeds) == 1 else ""))
     cmd = (f"safe-explore run quadrotor-sb3 --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --set reward={cfg.reward}")
+           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds {seeds} "
+           f"--set reward={cfg.reward} --set window={cfg.window}")
     shown = [{k: _fmt(v) for k, v in r.items()} for r in rows]
     return "\n".join([
         "# quadrotor-sb3", "",
