@@ -236,7 +236,7 @@ def test_fused_image_kernel_equals_box_scores_and_screen(env, filt):
     ``box_scores`` of ``Grid.touching`` and the NumPy screen."""
     obs, info = _start(filt, env, layout=7)
     rng = np.random.default_rng(5)
-    for t in range(60):
+    for _ in range(60):
         a, _ = filt.control(obs, "goal")
         obs, _, term, trunc, info = env.step(a)
         if term or trunc:
@@ -253,3 +253,18 @@ def test_fused_image_kernel_equals_box_scores_and_screen(env, filt):
         np.testing.assert_array_equal(sig, ref_s)
         np.testing.assert_array_equal(lev, ref_l)
         np.testing.assert_array_equal(adm, filt._screen(ref_l))
+
+
+def test_rank_starts_with_the_controllers_action(env, filt):
+    obs, info = _start(filt, env, layout=7)
+    for _ in range(40):
+        for policy in ("safest", "goal"):
+            r = filt.rank(obs, policy)
+            assert sorted(r.tolist()) == list(range(9))
+            filt._reading = info["sensor_reading"]
+            a, _ = filt.control(obs, policy)
+            assert r[0] == a
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+        filt.observe(info["sensor_reading"])

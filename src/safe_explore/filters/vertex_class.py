@@ -673,19 +673,28 @@ class VertexClassFilter(SafetyFilter):
         return self._record(a, a, "approved", 1, t0)
 
     def rank(self, state, policy: str = "safest") -> np.ndarray:
-        """Every action by the ``policy``'s preference (an agent's ranking)."""
+        """Every action by the ``policy``'s preference, as an agent's ranking: the
+        admissible actions first, each group by the policy's key (``σ`` then the goal term
+        for ``"safest"``, ``σ / U_0 + goal_weight · G`` for ``"goal"``), then by index.
+        Its first entry is :meth:`control`'s action (outside the grid: ``0, 1, ...``)."""
         s = validate_state(state, self.state_dim)
-        sc = self.scores(s)
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+        sc = self._scores(s)
         if sc["sigma"] is None:
             return self._actions.copy()
-        out, left = [], np.ones(self.n_actions, dtype=bool)
-        while left.any():
-            a = self._choose({**sc, "admissible": sc["admissible"] & left}
-                             if (sc["admissible"] & left).any()
-                             else {**sc, "admissible": left.copy()}, s, policy, None)
-            out.append(a)
-            left[a] = False
-        return np.asarray(out, dtype=np.int64)
+        sigma, adm, goal = sc["sigma"], sc["admissible"], self._goal_term(s)
+        idx = self._actions
+        if policy == "safest":
+            total = float(sc["intensities"].sum())
+            tol = 1e-9 * max(1.0, total)
+            # σ within the tie tolerance of the best admissible counts as tied
+            level = np.where(sigma >= sigma[adm].max() - tol, np.inf, sigma)
+            order = np.lexsort((idx, -goal, -level, ~adm))
+        else:
+            order = np.lexsort((idx, -(sigma / self.u_top + self.config.goal_weight * goal),
+                                ~adm))
+        return order.astype(np.int64)
 
     def decide(self, state, proposal) -> tuple[int, Decision]:
         t0 = time.perf_counter()
