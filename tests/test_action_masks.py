@@ -73,3 +73,12 @@ def test_sparse_reward_has_no_progress_term():
     assert r_dense > r_sparse
     with pytest.raises(ValueError, match="unknown reward"):
         Quadrotor2DEnv(reward="dense")
+
+
+def test_quadrotor_config_reward_variant():
+    from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig
+
+    assert QuadrotorSherpaConfig(reward="sparse").make_env().params.progress_weight == 0.0
+    assert QuadrotorSherpaConfig().make_env().reward_kind == "progress"
+    with pytest.raises(ValueError, match="unknown reward"):
+        QuadrotorSherpaConfig(reward="dense")
