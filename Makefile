@@ -46,6 +46,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_certified.py --json results/bench_certified.json
 	$(BIN)/python benchmarks/bench_vertex_class.py --json results/bench_vertex_class.json
 	$(BIN)/python benchmarks/bench_vst.py --json results/bench_vst.json
+	$(BIN)/python benchmarks/bench_reliability.py --json results/bench_reliability.json
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check src tests benchmarks
