@@ -62,11 +62,11 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
         ax_fatal.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
     avg = f"moving average over {w_used} episodes" if window is not None else \
         f"moving average, window {w_used} episodes"
-    ax1.set(xlabel="episode", ylabel=f"{ylabel} ({avg})", title=title)
+    ax1.set(xlabel="episode", ylabel=f"{ylabel}\n({avg})", title=title)
     if ylim is not None:
         ax1.set_ylim(*ylim)
     if second:
-        axes[1].set(xlabel="episode", ylabel=f"{second[1]} ({avg})",
+        axes[1].set(xlabel="episode", ylabel=f"{second[1]}\n({avg})",
                     title="Episodic return during training")
     ax_fatal.set(xlabel="episode", ylabel="cumulative fatal transitions (mean over seeds)",
                  title="Crashes during learning")
