@@ -13,6 +13,7 @@ from safe_explore.envs.quadrotor2d import (
     quadrotor_linear_model,
     quadrotor_true_step,
 )
+from safe_explore.envs.safety_gym import FromSafetyGymnasium, SafetyGymnasiumAdapter
 from safe_explore.envs.scenarios import (
     ClutteredMAVScenario,
     F16Scenario,
@@ -42,8 +43,9 @@ if "safe_explore/ParrRussellMaze-v0" not in registry:
              entry_point="safe_explore.envs.maze:ParrRussellMazeEnv")
 
 __all__ = ["ClutteredMAVEnv", "ClutteredMAVParams", "ClutteredMAVScenario",
-           "CorridorParams", "F16AltitudeEnv", "F16Scenario", "MAVCorridorEnv",
-           "MazeLayout", "ParrRussellMazeEnv", "Quadrotor2DEnv", "QuadrotorParams",
-           "QuadrotorScenario", "default_layout", "edge_mav_scenarios",
-           "f16_vertex_scenarios", "quadrotor_interval_model", "quadrotor_linear_model",
-           "quadrotor_true_step", "random_layout", "tight_quadrotor_scenarios"]
+           "CorridorParams", "F16AltitudeEnv", "F16Scenario", "FromSafetyGymnasium",
+           "MAVCorridorEnv", "MazeLayout", "ParrRussellMazeEnv", "Quadrotor2DEnv",
+           "QuadrotorParams", "QuadrotorScenario", "SafetyGymnasiumAdapter",
+           "default_layout", "edge_mav_scenarios", "f16_vertex_scenarios",
+           "quadrotor_interval_model", "quadrotor_linear_model", "quadrotor_true_step",
+           "random_layout", "tight_quadrotor_scenarios"]
