@@ -133,7 +133,7 @@ class VertexClassConfig:
 
     horizon: int = 10
     state_image: bool = True
-    goal_weight: float = 1.0
+    goal_weight: float = 0.3
     cruise_speed: float = 0.8
     tolerance: float = 0.1
     undesirability_base: float = 10.0
