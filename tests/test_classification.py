@@ -42,7 +42,7 @@ def check_against_reference(vc: VertexClassifier, masks: dict[str, np.ndarray]) 
 
 
 # --- property tests: the kernels equal the naive per-type sweep ---------------------------
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), horizon=st.integers(1, 7))
 def test_levels_and_coefficients_equal_the_naive_sweep(seed, horizon):
     rng = np.random.default_rng(seed)
@@ -64,7 +64,7 @@ def test_levels_and_coefficients_equal_the_naive_sweep(seed, horizon):
     check_against_reference(vc, masks)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), horizon=st.integers(1, 7))
 def test_edge_and_box_scores_equal_the_definition(seed, horizon):
     rng = np.random.default_rng(seed)

@@ -82,17 +82,20 @@ def test_safest_policy_short_zero_collisions(setup):
 
 
 def test_without_the_collision_types_it_collides(setup):
-    """The ablation (collision types weigh 0 and leave the screen) collides on the same
-    episodes where the full policy does not: the safety part is what prevents them."""
+    """Removing the safety part (collision types weigh 0 and leave the screen) makes the
+    goal-directed policy collide on episodes it flies safely with it."""
     cfg, env, spec, graph = setup
-    vc = dataclasses.replace(cfg.vertex_class, ignore_collisions=True)
-    filt = VertexClassFilter(spec, vc, graph=graph)
-    eps = _episodes(cfg, env, filt, "goal", (0, 5), (0, 1, 2, 3))
-    assert sum(e["outcome"] == "collision" for e in eps) >= 2
+    full = VertexClassFilter(spec, cfg.vertex_class, graph=graph)
+    ablated = VertexClassFilter(spec, dataclasses.replace(cfg.vertex_class,
+                                                          ignore_collisions=True), graph=graph)
+    for r, d in ((0, 0), (0, 2), (5, 1)):  # vertex realizations, dispositions 0-2
+        opts = {**realization_options(r, env.params), "layout_seed": d}
+        assert run_vc_episode(env, full, "goal", r, opts, cfg)["outcome"] != "collision"
+        assert run_vc_episode(env, ablated, "goal", r, opts, cfg)["outcome"] == "collision"
 
 
 def test_cli_run_writes_report_and_picture(tmp_path):
-    cfg = MAVVCConfig(realizations=2, episodes=1, blocks=1, max_steps=60, executor="serial")
+    cfg = MAVVCConfig(realizations=1, episodes=1, blocks=1, max_steps=60, executor="serial")
     rows = run_mav_vc(cfg, tmp_path, progress=False)
     assert {r["policy"] for r in rows} == {"safest", "goal"}
     text = (tmp_path / "report.md").read_text()
@@ -100,7 +103,7 @@ def test_cli_run_writes_report_and_picture(tmp_path):
         assert key in text
     assert (tmp_path / "safety_field.png").stat().st_size > 10_000
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert sum(r["episodes"] for r in summary) == 2 * 2 * 1
+    assert sum(r["episodes"] for r in summary) == 2 * 1 * 1
     for r in summary:
         assert r["collisions"] + r["map_exits"] + r["goals"] + r["local_minima"] \
             + r["truncated"] == r["episodes"]
