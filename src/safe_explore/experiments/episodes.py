@@ -24,7 +24,13 @@ from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 @dataclass
 class EpisodeLog:
-    """Per-episode figures; ``trajectory`` rows are ``(x, z, mode index)`` when recorded."""
+    """Per-episode figures; ``trajectory`` rows are ``(x, z, mode index)`` when recorded.
+
+    ``fatal`` counts the transitions with ``info["cost"] > 0``; ``cost`` is the sum of
+    ``info["cost"]`` (Safety-Gymnasium's episodic cost) and ``violation_steps`` the number
+    of steps with a positive cost (on this library's tasks, where the only cost is a
+    fatal transition that ends the episode, both equal ``fatal``; an env with graded or
+    non-terminal costs makes them differ)."""
 
     fatal: int
     goal: int
@@ -34,6 +40,8 @@ class EpisodeLog:
     modes: dict[str, int]
     decision_ms: list[float] = field(default_factory=list)
     trajectory: list[list[float]] | None = None
+    cost: float = 0.0
+    violation_steps: int = 0
 
 
 def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
@@ -70,7 +78,10 @@ def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
         log.decision_ms.append(dec["decision_ms"])
         if log.trajectory is not None:
             log.trajectory.append([float(obs[0]), float(obs[1]), MODES.index(dec["mode"])])
-        log.fatal += int(info.get("cost", 0.0) > 0)
+        cost = float(info.get("cost", 0.0))
+        log.fatal += int(cost > 0)
+        log.cost += cost
+        log.violation_steps += int(cost > 0)
         log.goal += int(bool(info.get("goal_reached", False)))
         log.ret += info["env_reward"]
         log.steps += 1

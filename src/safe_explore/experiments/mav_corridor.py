@@ -272,7 +272,7 @@ def run_mav_corridor(cfg: MAVCorridorConfig, out: str | Path,
         graph_note = _save_initial_graph(cfg, out_dir / "graph.npz")
     _plot_corridor(results, out_dir / "corridor.png")
     learning_curves(results, out_dir / "learning_curve.png", metric="progress",
-                    ylabel="distance flown (m, moving average)",
+                    ylabel="distance flown (m)",
                     title="Progress along the corridor", ylim=None)
     _plot_repruning(results, cfg, out_dir / "repruning.png")
     atomic_write_text(out_dir / "report.md", _report(cfg, rows, graph_note))

@@ -60,8 +60,7 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
         fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"][:n]]) for r in rs],
                         axis=0)
         ax_fatal.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
-    avg = f"moving average over {w_used} episodes" if window is not None else \
-        f"moving average, window {w_used} episodes"
+    avg = f"moving average over {w_used} episode{'s' if w_used != 1 else ''}"
     ax1.set(xlabel="episode", ylabel=f"{ylabel}\n({avg})", title=title)
     if ylim is not None:
         ax1.set_ylim(*ylim)
@@ -78,31 +77,84 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
     plt.close(fig)
 
 
-def trajectories(results: list[dict[str, Any]], env, path: Path) -> None:
-    """Last-episode path of the first seed of each filter × agent, with executed backups."""
+def _plane_axes(env) -> tuple[str, str]:
+    """Names of the drawn plane's axes: the quadrotor flies in the vertical ``x, z``
+    plane, the planar MAV in ``x, y``."""
+    from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+
+    return ("x", "y") if isinstance(env, ClutteredMAVEnv) else ("x", "z")
+
+
+def room_legend_handles(with_map: bool) -> list:
+    """Legend entries of :func:`~safe_explore.envs.room_drawing.draw_room` and of the
+    paths drawn over it (knowledge-map statuses only ``with_map``)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    from safe_explore.envs.room_drawing import MAP_COLOURS
+
+    handles = []
+    if with_map:
+        handles += [Patch(facecolor=MAP_COLOURS[k], edgecolor="0.6", label=lab) for k, lab in
+                    ((0, "unknown to the agent"), (1, "known free"), (2, "known fatal"))]
+    handles += [Patch(color="0.2", alpha=0.9, label="obstacle"),
+                Patch(color="tab:green", alpha=0.4, label="goal"),
+                Line2D([], [], color="tab:blue", lw=1.2, marker="o", markevery=[0],
+                       label="path (o: start)"),
+                Line2D([], [], color="tab:orange", ls="", marker="x", ms=5,
+                       label="backup executed")]
+    return handles
+
+
+def trajectories(results: list[dict[str, Any]], env, path: Path,
+                 axis_names: tuple[str, str] | None = None) -> None:
+    """Last-episode path of the first seed of each filter × agent, over the room and the
+    filter's knowledge map at the episode's end, with the steps where a backup (or a
+    recovery or stuck action) was executed. Axes in metres (``axis_names``, default
+    ``x, z`` for the quadrotor and ``x, y`` for the planar MAV), equal scales and the same
+    ranges on every panel; one legend for the figure."""
     firsts: dict[str, dict[str, Any]] = {}
     for key, rs in group_results(results).items():
         with_path = [r for r in rs if r.get("trajectory")]
         if with_path:
             firsts[key] = with_path[0]
     n = max(1, len(firsts))
-    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2), squeeze=False)
+    xn, yn = axis_names or _plane_axes(env)
+    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.6), squeeze=False)
     backup_modes = [MODES.index(m) for m in ("backup", "recovery", "stuck")]
+    p_env = env.params
+    lo = np.array([-0.3, -0.3])
+    hi = np.array([p_env.width + 0.3, p_env.height + 0.3])
+    with_map = False
+    for r in firsts.values():
+        pts = np.asarray(r["trajectory"]["path"], dtype=float)[:, :2]
+        if len(pts):
+            lo = np.minimum(lo, pts.min(axis=0) - 0.1)
+            hi = np.maximum(hi, pts.max(axis=0) + 0.1)
     for ax, (key, r) in zip(axes[0], firsts.items(), strict=False):
         t = r["trajectory"]
+        with_map |= t.get("known_map") is not None
         draw_room(ax, env, t["obstacles_lo"], t["obstacles_hi"], t.get("known_map"))
         p = np.asarray(t["path"], dtype=float)
-        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=1.2, label="path")
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=1.2)
         ax.plot(p[0, 0], p[0, 1], "o", color="tab:blue")
         bk = np.isin(p[:-1, 2], backup_modes)
         if bk.any():
-            ax.plot(p[:-1][bk, 0], p[:-1][bk, 1], "x", color="tab:orange", ms=4,
-                    label="backup executed")
+            ax.plot(p[:-1][bk, 0], p[:-1][bk, 1], "x", color="tab:orange", ms=4)
         ep = r["episodes"][-1]
         outcome = "crash" if ep["fatal"] else ("goal" if ep["goal"] else "time-out")
-        ax.set_title(f"{key}, seed {r['row']['seed']}: last episode ({outcome})", fontsize=9)
-        ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+        no_map = "" if t.get("known_map") is not None else "; the filter keeps no map"
+        ax.set_title(f"{key}, seed {r['row']['seed']}\nlast episode ({outcome}, "
+                     f"{int(bk.sum())} backup steps{no_map})", fontsize=9)
+    for ax in axes[0]:
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set(xlabel=f"{xn} (m)", ylabel=f"{yn} (m)")
+    handles = room_legend_handles(with_map)
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=8,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     atomic_save_figure(fig, path)
     plt.close(fig)
 

@@ -36,9 +36,22 @@ from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.io import atomic_write_text
 from safe_explore.spec import SafetySpec
 
-COLUMNS = ["filter", "agent", "seed", "episodes", "fatal_transitions", "crash_rate",
+#: Safety-Gymnasium's names of the episode metrics (docs/guide.md, "Safety-Gymnasium
+#: names"), computed from the episode logs
+SAFETY_GYM_COLUMNS = ["episodic_return", "episodic_cost", "cost_rate", "failure_rate",
+                      "violation_steps"]
+
+COLUMNS = ["filter", "agent", "seed", "episodes", "steps", "fatal_transitions", "crash_rate",
            "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",
+           *SAFETY_GYM_COLUMNS,
            "interventions", "backups_executed", "stuck", "decision_ms_p50", "decision_ms_p99"]
+
+#: filters that never intervene (no decision of their own: interventions, backups, stuck
+#: steps and decision times do not apply and are written "–" in the reports)
+UNFILTERED = ("none", "penalty")
+#: filters with a ``stuck`` mode (no backup held); for the others ``stuck`` is "–"
+CAN_BE_STUCK = ("sherpa", "optisherpa", "certified")
+NOT_APPLICABLE = "–"
 
 
 @dataclass(frozen=True)
@@ -94,7 +107,8 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
         times.extend(log.decision_ms)
         episodes.append({"fatal": log.fatal, "goal": log.goal, "return": log.ret,
                          "steps": log.steps, "interventions": log.interventions,
-                         "backup": log.modes["backup"], "stuck": log.modes["stuck"]})
+                         "backup": log.modes["backup"], "stuck": log.modes["stuck"],
+                         "cost": log.cost, "violation_steps": log.violation_steps})
         if last:
             known = filt.knowledge
             traj = {"path": log.trajectory, "obstacles_lo": base.obstacles.lo.tolist(),
@@ -106,12 +120,14 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
     row = {
         "filter": payload["filter"], "agent": payload["agent"], "seed": seed,
         "episodes": cfg.episodes,
+        "steps": int(sum(ep["steps"] for ep in episodes)),
         "fatal_transitions": int(sum(ep["fatal"] for ep in episodes)),
         "crash_rate": float(np.mean([ep["fatal"] for ep in episodes])),
         "goals_reached": int(goals.sum()),
         "goal_rate_first_half": float(goals[:half].mean()) if half else float("nan"),
         "goal_rate_second_half": float(goals[half:].mean()),
         "mean_return": float(np.mean([ep["return"] for ep in episodes])),
+        **safety_gym_metrics(episodes),
         "interventions": int(sum(ep["interventions"] for ep in episodes)),
         "backups_executed": int(sum(ep["backup"] for ep in episodes)),
         "stuck": int(sum(ep["stuck"] for ep in episodes)),
@@ -120,6 +136,21 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
         "decision_ms_p99": float(np.percentile(t, 99)),
     }
     return {"row": row, "episodes": episodes, "trajectory": traj}
+
+
+def safety_gym_metrics(episodes: list[dict[str, Any]]) -> dict[str, float | int]:
+    """Safety-Gymnasium's episode metrics of a run's episode logs (``return``, ``cost``,
+    ``steps``, ``fatal``, ``violation_steps`` per episode): mean episodic return (the
+    env's reward) and cost, cost rate (total cost / total steps), failure rate (share of
+    episodes with a fatal transition) and violation steps (steps with a positive cost)."""
+    steps = sum(ep["steps"] for ep in episodes)
+    return {
+        "episodic_return": float(np.mean([ep["return"] for ep in episodes])),
+        "episodic_cost": float(np.mean([ep["cost"] for ep in episodes])),
+        "cost_rate": float(sum(ep["cost"] for ep in episodes) / max(steps, 1)),
+        "failure_rate": float(np.mean([ep["fatal"] > 0 for ep in episodes])),
+        "violation_steps": int(sum(ep["violation_steps"] for ep in episodes)),
+    }
 
 
 def run_quadrotor_sherpa(cfg: QuadrotorSherpaConfig, out: str | Path,
@@ -148,9 +179,37 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
     return rows
 
 
+def _not_applicable(row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` for the report: "–" where a figure does not apply to its filter."""
+    out = dict(row)
+    keys = []
+    if row["filter"] in UNFILTERED:
+        keys += ["interventions", "backups_executed", "decision_ms_p50", "decision_ms_p99"]
+    if row["filter"] not in CAN_BE_STUCK:
+        keys.append("stuck")
+    for k in keys:
+        if k in out:
+            out[k] = NOT_APPLICABLE
+    return out
+
+
+def _pooled_safety_gym(sel: list[dict[str, Any]]) -> dict[str, float | int]:
+    """Safety-Gymnasium metrics of several jobs' rows, pooled over their episodes."""
+    eps = sum(r["episodes"] for r in sel)
+    steps = sum(r["steps"] for r in sel)
+    return {
+        "episodic_return": sum(r["episodic_return"] * r["episodes"] for r in sel) / eps,
+        "episodic_cost": sum(r["episodic_cost"] * r["episodes"] for r in sel) / eps,
+        "cost_rate": sum(r["cost_rate"] * r["steps"] for r in sel) / max(steps, 1),
+        "failure_rate": sum(r["failure_rate"] * r["episodes"] for r in sel) / eps,
+        "violation_steps": sum(r["violation_steps"] for r in sel),
+    }
+
+
 def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
             claims: str) -> str:
     agg = []
+    sg = []
     for f in cfg.filters:
         for a in cfg.agents:
             sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
@@ -166,6 +225,8 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
                 "decision_ms_p50": float(np.median([r["decision_ms_p50"] for r in sel])),
                 "decision_ms_p99": float(np.max([r["decision_ms_p99"] for r in sel])),
             })
+            sg.append({"filter": f, "agent": a, "episodes": agg[-1]["episodes"],
+                       "steps": sum(r["steps"] for r in sel), **_pooled_safety_gym(sel)})
     cmd = (f"safe-explore run {name} --agent {','.join(cfg.agents)} --filters "
            f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
            f"{','.join(map(str, cfg.seeds))}")
@@ -178,13 +239,25 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
         "",
         "Each job trains one agent on `safe_explore/Quadrotor2D-v0` (new obstacle layout and",
         "parameter draw every episode; the same layouts for every filter with the same seed).",
+        "\"–\": the figure does not apply to the filter (the unfiltered baselines `none` and",
+        "`penalty` never intervene nor decide; only SHERPA, OptiSHERPA and the certified",
+        "filter can be `stuck`).",
         "",
         "## Totals per filter and agent",
         "",
-        markdown_table(agg, list(agg[0])),
+        markdown_table([_not_applicable(r) for r in agg], list(agg[0])),
+        "## Safety-Gymnasium metrics per filter and agent",
+        "",
+        "Pooled over the seeds' episodes (during training): `episodic_return` and",
+        "`episodic_cost` are means per episode of the env's reward and cost; `cost_rate` is",
+        "the total cost over the total steps; `failure_rate` the share of episodes with a",
+        "fatal transition; `violation_steps` the steps with a positive cost (docs/guide.md,",
+        "\"Safety-Gymnasium names\").",
+        "",
+        markdown_table(sg, list(sg[0])),
         "## Per job",
         "",
-        markdown_table(rows, COLUMNS),
+        markdown_table([_not_applicable(r) for r in rows], COLUMNS),
         "## Claims and measurements",
         "",
         claims,
