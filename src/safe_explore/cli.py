@@ -124,6 +124,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                             if k in r)
         print(f"{label}: {figures}")
     print(f"report: {args.out}/report.md")
+    from safe_explore.experiments.report_html import ensure_report_html
+
+    if ensure_report_html(args.out) is not None:
+        print(f"page: {args.out}/report.html")
     return 0
 
 

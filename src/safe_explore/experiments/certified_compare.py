@@ -45,6 +45,7 @@ from safe_explore.experiments.config import (
     settings_field,
 )
 from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.certificate import check_certificate
 from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter
@@ -52,7 +53,6 @@ from safe_explore.filters.factory import make_filter
 from safe_explore.filters.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
-from safe_explore.io import atomic_write_text
 
 LAYOUTS: tuple[str, ...] = ("random", "tight")
 CC_AGENTS: tuple[str, ...] = ("random", "sticky", "adversarial", "qlearning")
@@ -221,7 +221,7 @@ def run_certified_compare(cfg: CertifiedCompareConfig, out: str | Path,
     write_summary(out_dir, rows, COLUMNS)
     _plot_outcomes(cfg, rows, out_dir / "outcomes.png")
     _plot_set(results, out_dir / "certified_set.png")
-    atomic_write_text(out_dir / "report.md", report(cfg, rows))
+    write_report(out_dir, report(cfg, rows))
     return rows
 
 

@@ -29,13 +29,13 @@ from safe_explore.experiments.config import (
     settings_field,
 )
 from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
 from safe_explore.filters.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
-from safe_explore.io import atomic_write_text
 from safe_explore.spec import SafetySpec
 
 PLANTS = ("linear", "jsbsim")
@@ -180,5 +180,5 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
          "decisions right after each violation, per plant/filter: "
          f"`{after}`." if after else "No model violation was detected."), "",
         "Plot: `fatal_transitions.png`.", ""])
-    atomic_write_text(out_dir / "report.md", text)
+    write_report(out_dir, text)
     return rows

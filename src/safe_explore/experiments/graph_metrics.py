@@ -36,6 +36,7 @@ from safe_explore.envs.f16_model import F16Params
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
 from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import fingerprint, markdown_table, write_summary
 from safe_explore.filters.base import SafetyFilter
 from safe_explore.filters.factory import make_filter
@@ -45,7 +46,6 @@ from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import locate
 from safe_explore.graphs.cache import cached_hypergraph
 from safe_explore.graphs.hypergraph import generate_hypergraph
-from safe_explore.io import atomic_write_text
 
 TASKS: tuple[str, ...] = ("quadrotor", "f16")
 #: experiment filter name -> graph metric
@@ -349,7 +349,7 @@ def run_graph_metrics(cfg: GraphMetricsConfig, out: str | Path,
     write_summary(out_dir, rows, COLUMNS)
     _plot_slices(results, out_dir / "metric_slice.png")
     _plot_learning(results, out_dir / "learning_curve.png")
-    atomic_write_text(out_dir / "report.md", report(cfg, rows))
+    write_report(out_dir, report(cfg, rows))
     return rows
 
 

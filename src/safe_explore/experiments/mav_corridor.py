@@ -34,6 +34,7 @@ from safe_explore.envs.mav_corridor import (
 from safe_explore.experiments.config import ExperimentConfig, run_experiment
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.plots import group_results, learning_curves
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.base import (
     MODES,
@@ -47,7 +48,7 @@ from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
 from safe_explore.graphs.io import save_graph
 from safe_explore.graphs.pruning import prune
 from safe_explore.graphs.repruning import OnlinePruner
-from safe_explore.io import atomic_save_figure, atomic_write_text
+from safe_explore.io import atomic_save_figure
 
 MAV_FILTER_NAMES: tuple[str, ...] = ("none", "graph-shield", "graph-shield-plain")
 
@@ -275,7 +276,7 @@ def run_mav_corridor(cfg: MAVCorridorConfig, out: str | Path,
                     ylabel="distance flown (m)",
                     title="Progress along the corridor", ylim=None)
     _plot_repruning(results, cfg, out_dir / "repruning.png")
-    atomic_write_text(out_dir / "report.md", _report(cfg, rows, graph_note))
+    write_report(out_dir, _report(cfg, rows, graph_note))
     return rows
 
 

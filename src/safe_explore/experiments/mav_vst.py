@@ -33,12 +33,12 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.agents.hierarchy.mav_agent import MAVHierarchicalAgent
 from safe_explore.envs.cluttered_mav import MAV_FILTER_PRESETS, ClutteredMAVEnv, mav_linear_model
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.base import MODES
 from safe_explore.filters.certified import CertifiedConfig
 from safe_explore.filters.factory import filter_settings, make_filter
 from safe_explore.filters.wrapper import SafetyFilterWrapper
-from safe_explore.io import atomic_write_text
 from safe_explore.spec import SafetySpec
 
 LEARNERS = ("flat", "hrl", "vst")
@@ -219,7 +219,7 @@ def run_mav_vst(cfg: MAVVSTConfig, out: str | Path, progress: bool = True
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, ClutteredMAVEnv(), out_dir / "trajectory.png")
-    atomic_write_text(out_dir / "report.md", _report(cfg, rows))
+    write_report(out_dir, _report(cfg, rows))
     return rows
 
 

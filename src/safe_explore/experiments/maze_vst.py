@@ -39,8 +39,8 @@ from safe_explore.agents.hierarchy import (
 )
 from safe_explore.envs.maze import ParrRussellMazeEnv, make_layout
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
-from safe_explore.io import atomic_write_text
 
 MODES = ("classic", "fatal")
 LEARNERS = ("flat", "hrl", "vst")
@@ -226,7 +226,7 @@ def run_maze_vst(cfg: MazeVSTConfig, out: str | Path, progress: bool = True
     layout = make_layout(cfg.layout)
     plots.maze_learning_curves(results, out_dir / "learning_curve.png")
     plots.maze_route(results, layout, out_dir / "maze_route.png")
-    atomic_write_text(out_dir / "report.md", _report(cfg, rows))
+    write_report(out_dir, _report(cfg, rows))
     return rows
 
 

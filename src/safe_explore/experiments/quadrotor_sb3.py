@@ -24,9 +24,9 @@ import numpy as np
 
 from safe_explore.experiments.config import run_experiment
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.factory import make_filter
-from safe_explore.io import atomic_write_text
 
 #: learner names (keys of :data:`safe_explore.agents.sb3.SB3_LEARNERS`, which needs torch)
 SB3_AGENT_NAMES: tuple[str, ...] = ("dqn", "ppo", "maskable-ppo")
@@ -156,7 +156,7 @@ def run_quadrotor_sb3(cfg: QuadrotorSB3Config, out: str | Path,
     plots.learning_curves(results, out_dir / "learning_curve.png", window=cfg.window,
                           second=("return", "episodic return (env reward)"),
                           title="Success rate during training")
-    atomic_write_text(out_dir / "report.md", _report(cfg, rows))
+    write_report(out_dir, _report(cfg, rows))
     return rows
 
 

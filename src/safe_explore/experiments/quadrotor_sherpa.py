@@ -27,13 +27,13 @@ from safe_explore.experiments.config import (
     settings_field,
 )
 from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
 from safe_explore.filters.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
-from safe_explore.io import atomic_write_text
 from safe_explore.spec import SafetySpec
 
 #: Safety-Gymnasium's names of the episode metrics (docs/guide.md, "Safety-Gymnasium
@@ -175,7 +175,7 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, Quadrotor2DEnv(), out_dir / "trajectory.png")
-    atomic_write_text(out_dir / "report.md", _report(cfg, rows, name, claims))
+    write_report(out_dir, _report(cfg, rows, name, claims))
     return rows
 
 
@@ -262,6 +262,7 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
         "",
         claims,
         "",
-        "Plots: `learning_curve.png`, `trajectory.png`.",
+        "Plots: `learning_curve.png`, `trajectory.png`; the page `report.html` shows them "
+        "with these tables.",
         "",
     ])
