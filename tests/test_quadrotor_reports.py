@@ -136,3 +136,43 @@ def test_learning_curve_names_the_window_once(run, monkeypatch):
     assert figs[0].axes[0].get_ylabel().endswith("(moving average over 1 episode)")
     assert figs[1].axes[1].get_ylabel() == "goal rate\n(moving average over 2 episodes)"
 
+
+def test_last_episode_records_when_each_map_cell_became_known(run):
+    out, _ = run
+    for res in _jobs(out):
+        t = res["trajectory"]
+        if res["row"]["filter"] in ("none", "penalty"):
+            assert t["known_map"] is None and t["known_step"] is None
+            continue
+        final, step = np.asarray(t["known_map"]), np.asarray(t["known_step"])
+        n = res["episodes"][-1]["steps"]
+        assert step.shape == final.shape
+        np.testing.assert_array_equal(step >= 0, final != 0)
+        assert step.max() <= n and step[step >= 0].min() == 1
+        assert len(np.unique(step[step >= 0])) > 1  # the map grows during the episode
+
+
+def test_episode_gif_shows_the_first_filtered_job(run):
+    iio = pytest.importorskip("imageio.v3")
+    out, _ = run
+    frames = iio.imread(out / "episode.gif", index=None)
+    sherpa = next(r for r in _jobs(out) if r["row"]["filter"] == "sherpa")
+    assert len(frames) == min(60, sherpa["episodes"][-1]["steps"]) > 1
+    assert not np.array_equal(frames[0], frames[-1])
+    report = (out / "report.md").read_text()
+    assert f"`episode.gif`: the last episode of sherpa / random, seed {sherpa['row']['seed']}" \
+        in report
+    assert 'src="episode.gif"' in (out / "report.html").read_text()
+
+
+def test_episode_gif_without_imageio_writes_a_note(run, tmp_path, monkeypatch):
+    import sys
+
+    from safe_explore.envs import Quadrotor2DEnv
+    from safe_explore.experiments.episode_gif import episode_gif, first_filtered
+
+    out, _ = run
+    monkeypatch.setitem(sys.modules, "imageio", None)
+    monkeypatch.setitem(sys.modules, "imageio.v3", None)
+    note = episode_gif(first_filtered(_jobs(out)), Quadrotor2DEnv(), tmp_path / "e.gif")
+    assert "needs imageio" in note and not (tmp_path / "e.gif").exists()

@@ -26,6 +26,7 @@ from safe_explore.experiments.config import (
     run_experiment,
     settings_field,
 )
+from safe_explore.experiments.episode_gif import known_steps_recorder
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
@@ -103,7 +104,10 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
     traj = None
     for e in range(cfg.episodes):
         last = e == cfg.episodes - 1
-        log = run_episode(env, agent, seed=10_000 * seed + e, record_trajectory=last)
+        recorder = (known_steps_recorder(filt.knowledge)
+                    if last and filt.knowledge is not None else None)
+        log = run_episode(env, agent, seed=10_000 * seed + e, record_trajectory=last,
+                          on_step=recorder)
         times.extend(log.decision_ms)
         episodes.append({"fatal": log.fatal, "goal": log.goal, "return": log.ret,
                          "steps": log.steps, "interventions": log.interventions,
@@ -113,7 +117,9 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
             known = filt.knowledge
             traj = {"path": log.trajectory, "obstacles_lo": base.obstacles.lo.tolist(),
                     "obstacles_hi": base.obstacles.hi.tolist(),
-                    "known_map": known.status.tolist() if known is not None else None}
+                    "known_map": known.status.tolist() if known is not None else None,
+                    # per map cell: the step after which it was first known (-1: never)
+                    "known_step": recorder.known_step.tolist() if recorder else None}
     t = np.asarray(times)
     goals = np.array([ep["goal"] for ep in episodes])
     half = len(goals) // 2
@@ -156,7 +162,8 @@ def safety_gym_metrics(episodes: list[dict[str, Any]]) -> dict[str, float | int]
 def run_quadrotor_sherpa(cfg: QuadrotorSherpaConfig, out: str | Path,
                          progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) the experiment into ``out``; returns the summary rows."""
-    return run_quadrotor_experiment(cfg, out, progress, "quadrotor-sherpa", SHERPA_CLAIMS)
+    return run_quadrotor_experiment(cfg, out, progress, "quadrotor-sherpa", SHERPA_CLAIMS,
+                                    gif=True)
 
 
 SHERPA_CLAIMS = """Dissertation's claim (Ch.2): SHERPA lets the agent explore without fatal
@@ -165,8 +172,10 @@ backup (its closeness heuristic failed) and fell back on an evasive action."""
 
 
 def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progress: bool,
-                             name: str, claims: str) -> list[dict[str, Any]]:
-    """Shared body of the quadrotor experiments (jobs, summary, plots, report)."""
+                             name: str, claims: str, gif: bool = False) -> list[dict[str, Any]]:
+    """Shared body of the quadrotor experiments (jobs, summary, plots, report); ``gif``:
+    also ``episode.gif``, the last episode of the first job whose filter keeps a map
+    (needs imageio; the report says when it was not written)."""
     axes = {"filter": cfg.filters, "agent": cfg.agents, "seed": cfg.seeds}
     out_dir, results = run_experiment(cfg, quadrotor_job, axes, out, progress, name)
     rows = [r["row"] for r in results]
@@ -175,7 +184,15 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, Quadrotor2DEnv(), out_dir / "trajectory.png")
-    write_report(out_dir, _report(cfg, rows, name, claims))
+    notes = []
+    if gif:
+        from safe_explore.experiments.episode_gif import episode_gif, first_filtered
+
+        first = first_filtered(results)
+        notes.append(episode_gif(first, Quadrotor2DEnv(), out_dir / "episode.gif")
+                     if first is not None else
+                     "`episode.gif` not written: no job's filter keeps a knowledge map.")
+    write_report(out_dir, _report(cfg, rows, name, claims, notes))
     return rows
 
 
@@ -207,7 +224,7 @@ def _pooled_safety_gym(sel: list[dict[str, Any]]) -> dict[str, float | int]:
 
 
 def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
-            claims: str) -> str:
+            claims: str, notes: list[str] | tuple[str, ...] = ()) -> str:
     agg = []
     sg = []
     for f in cfg.filters:
@@ -265,4 +282,5 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
         "Plots: `learning_curve.png`, `trajectory.png`; the page `report.html` shows them "
         "with these tables.",
         "",
+        *[line for n in notes for line in (n, "")],
     ])
