@@ -3,11 +3,13 @@
 Jobs are (filter × agent × seed); each trains one agent for ``episodes`` episodes with
 fresh random obstacle layouts and parameter draws per episode, through
 :class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`, and reports fatal
-transitions, goals, returns, interventions and decision times. The filters' settings are
-fields of the config (``sherpa``, ``optisherpa``, ``fixed_backup``, ``penalty``; defaults:
-the task's presets). Outputs in ``out``: ``summary.json``, ``summary.csv``,
-``learning_curve.png``, ``trajectory.png``, ``report.md``, ``config.json`` (the resolved
-config) and ``jobs/`` (one resumable result file per job).
+transitions, goals, returns, interventions and decision times, and Safety-Gymnasium's
+episode metrics (:data:`SAFETY_GYM_COLUMNS`). The filters' settings are fields of the
+config (``sherpa``, ``optisherpa``, ``fixed_backup``, ``penalty``; defaults: the task's
+presets). Outputs in ``out``: ``summary.json``, ``summary.csv``, ``learning_curve.png``,
+``trajectory.png``, ``episode.gif`` (``quadrotor-sherpa`` only, with imageio),
+``report.md``, ``report.html``, ``config.json`` (the resolved config) and ``jobs/`` (one
+resumable result file per job).
 """
 
 from __future__ import annotations
