@@ -111,6 +111,10 @@ def test_experiment_folder_gets_a_page_with_its_tables_and_plots(tmp_path):
     for src in page.images:
         assert not Path(src).is_absolute() and (tmp_path / src).is_file()
     assert page.headings[0] == "quadrotor-sherpa"
+    head, row = page.tables[-1][0], page.tables[-1][1]  # the per-job table
+    # one episode: no first half (NaN in summary.json), and `none` has no decision time
+    assert row[head.index("goal_rate_first_half")] == "–"
+    assert row[head.index("decision_ms_p50")] == "–"
 
 
 def _calls(fn, name: str, depth: int = 2) -> bool:

@@ -91,7 +91,8 @@ def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int = MAX_F
     ax.set(xlabel="x (m)", ylabel="z (m)")
     def caption(k: int, n_backups: int) -> str:
         return (f"{row['filter']} / {row['agent']}, seed {row['seed']}, last episode\n"
-                f"step {k} of {n_steps}, {n_backups} backup steps")
+                f"step {k} of {n_steps}, {n_backups} backup step"
+                + ("" if n_backups == 1 else "s"))
 
     title = ax.set_title(caption(n_steps, n_steps), fontsize=9)  # the layout's widest
     fig.legend(handles=room_legend_handles(True), loc="lower center", ncol=4, fontsize=7,

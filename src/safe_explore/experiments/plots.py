@@ -77,6 +77,10 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
     plt.close(fig)
 
 
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
+
+
 def _plane_axes(env) -> tuple[str, str]:
     """Names of the drawn plane's axes: the quadrotor flies in the vertical ``x, z``
     plane, the planar MAV in ``x, y``."""
@@ -120,7 +124,13 @@ def trajectories(results: list[dict[str, Any]], env, path: Path,
             firsts[key] = with_path[0]
     n = max(1, len(firsts))
     xn, yn = axis_names or _plane_axes(env)
-    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.6), squeeze=False)
+    ncols = min(n, 3)
+    nrows = -(-n // ncols)
+    fig, grid = plt.subplots(nrows, ncols, figsize=(5.0 * ncols, 4.3 * nrows + 0.7),
+                             squeeze=False)
+    for ax in grid.flat[n:]:
+        ax.set_visible(False)
+    axes = grid.reshape(1, -1)[:, :n]
     backup_modes = [MODES.index(m) for m in ("backup", "recovery", "stuck")]
     p_env = env.params
     lo = np.array([-0.3, -0.3])
@@ -145,7 +155,7 @@ def trajectories(results: list[dict[str, Any]], env, path: Path,
         outcome = "crash" if ep["fatal"] else ("goal" if ep["goal"] else "time-out")
         no_map = "" if t.get("known_map") is not None else "; the filter keeps no map"
         ax.set_title(f"{key}, seed {r['row']['seed']}\nlast episode ({outcome}, "
-                     f"{int(bk.sum())} backup steps{no_map})", fontsize=9)
+                     f"{_count(int(bk.sum()), 'backup step')}{no_map})", fontsize=9)
     for ax in axes[0]:
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
@@ -154,7 +164,7 @@ def trajectories(results: list[dict[str, Any]], env, path: Path,
     handles = room_legend_handles(with_map)
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=8,
                frameon=False)
-    fig.tight_layout(rect=(0, 0.13, 1, 1))
+    fig.tight_layout(rect=(0, 0.7 / fig.get_figheight(), 1, 1))
     atomic_save_figure(fig, path)
     plt.close(fig)
 

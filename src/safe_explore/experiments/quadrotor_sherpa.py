@@ -199,7 +199,8 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
 
 
 def _not_applicable(row: dict[str, Any]) -> dict[str, Any]:
-    """``row`` for the report: "–" where a figure does not apply to its filter."""
+    """``row`` for the report: "–" where a figure does not apply to its filter (or is
+    undefined: NaN)."""
     out = dict(row)
     keys = []
     if row["filter"] in UNFILTERED:
@@ -208,6 +209,9 @@ def _not_applicable(row: dict[str, Any]) -> dict[str, Any]:
         keys.append("stuck")
     for k in keys:
         if k in out:
+            out[k] = NOT_APPLICABLE
+    for k, v in out.items():  # e.g. the first half's goal rate of a one-episode run
+        if isinstance(v, float) and np.isnan(v):
             out[k] = NOT_APPLICABLE
     return out
 
