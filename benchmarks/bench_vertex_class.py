@@ -72,7 +72,8 @@ TARGETS: dict[str, tuple[str, float]] = {
 row = make_row(TARGETS)
 MACHINE_FIELDS = ("platform", "python", "numpy", "numba", "cpu_count", "load_average",
                   "numba_threads")
-FULL = {"map_bounds": (0.0, 10.0, 0.0, 10.0), "horizon": 8}
+FULL = {"map_bounds": (0.0, 10.0, 0.0, 10.0), "horizon": 8, "position_cell": 0.25,
+        "velocity_cell": 0.125}
 EXPERIMENT = {**FULL, "speed_limit": 1.0}
 QUICK = {**FULL, "position_cell": 0.5, "velocity_cell": 0.25}
 

@@ -57,9 +57,12 @@ from safe_explore.io import atomic_write_text
 #: the experiment's settings of the filter (project choice, docs/vertex_classification.md):
 #: the field as the map, a 1 m/s design speed limit (the task's is 1.5 m/s: a lower design
 #: limit halves the velocity cells of the graph and the regions an obstacle threatens),
-#: horizon 8 steps (0.8 s, beyond the 0.6 s a full brake from 1 m/s takes at the least gain)
+#: horizon 8 steps (0.8 s, beyond the 0.6 s a full brake from 1 m/s takes at the least gain),
+#: 0.25 m × 0.125 m/s cells (0.25 m/s cells cannot certify braking: one full command
+#: changes v by 0.16-0.24 m/s per step)
 MAV_VC_PRESETS: dict[str, dict[str, Any]] = {
-    "vertex-class": {"map_bounds": (0.0, 10.0, 0.0, 10.0), "speed_limit": 1.0, "horizon": 8},
+    "vertex-class": {"map_bounds": (0.0, 10.0, 0.0, 10.0), "speed_limit": 1.0, "horizon": 8,
+                     "position_cell": 0.25, "velocity_cell": 0.125},
 }
 
 COLUMNS = ["policy", "seed", "block", "episodes", "collisions", "map_exits", "goals",

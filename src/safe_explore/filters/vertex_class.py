@@ -122,7 +122,9 @@ class VertexClassConfig:
     distance; ``belief_margin``: map cells an obstacle's belief extends its seen box by;
     ``ignore_collisions``: ablation, collision types get intensity 0 and leave the screen
     (to show that the safety part matters); ``position_cell`` / ``velocity_cell``: the graph
-    grid's cells (used when the spec has no ``graph_grid``); ``grid_margin`` (m): the grid
+    grid's cells (used when the spec has no ``graph_grid``; coarse generic defaults, fast to
+    build: a task sets its own, ``ClutteredMAV-v0`` needs 0.25 m × 0.125 m/s, see
+    docs/vertex_classification.md); ``grid_margin`` (m): the grid
     extends that far beyond the map bounds (the velocity axes one cell beyond the state
     limits); ``map_bounds``: ``(lo_0, hi_0, lo_1, hi_1, ...)`` of the perceived axes, the
     open region that is not a map violation (None: the finite state limits of those axes,
@@ -140,8 +142,8 @@ class VertexClassConfig:
     intensity_distance: float = 1.0
     belief_margin: int = 2
     ignore_collisions: bool = False
-    position_cell: float = 0.25
-    velocity_cell: float = 0.125
+    position_cell: float = 0.5
+    velocity_cell: float = 0.25
     grid_margin: float = 0.5
     map_bounds: tuple[float, ...] | None = None
     speed_limit: float | None = None
