@@ -20,9 +20,9 @@ the step limit, or when the
 :class:`~safe_explore.filters.vertex_class.LocalMinimumDetector` declares a **local
 minimum** (neither goal nor collision, and the best distance to the goal improved by less
 than ``lm_progress`` m over ``lm_window`` steps). Outputs in ``out``: ``summary.json``,
-``summary.csv`` (per job), ``report.md`` (totals, the dissertation's claims with measured
-verdicts, the local minima), ``safety_field.png`` (the edge-safety field with obstacles,
-trajectories and local minima), ``config.json`` and ``jobs/``.
+``summary.csv`` (per job), ``report.md`` and ``report.html`` (totals, the dissertation's
+claims with measured verdicts, the local minima), ``safety_field.png`` (the edge-safety
+field with obstacles, trajectories and local minima), ``config.json`` and ``jobs/``.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from safe_explore.experiments.config import (
     run_experiment,
     settings_field,
 )
+from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.vertex_class import (
     POLICIES,
@@ -52,7 +53,6 @@ from safe_explore.filters.vertex_class import (
 )
 from safe_explore.graphs.cache import cached_hypergraph
 from safe_explore.graphs.hypergraph import generate_hypergraph
-from safe_explore.io import atomic_write_text
 
 #: the experiment's settings of the filter (project choice, docs/vertex_classification.md):
 #: the field as the map, a 1 m/s design speed limit (the task's is 1.5 m/s: a lower design
@@ -270,7 +270,7 @@ def run_mav_vc(cfg: MAVVCConfig, out: str | Path, progress: bool = True
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
     _plot(results, cfg, out_dir / "safety_field.png")
-    atomic_write_text(out_dir / "report.md", report(cfg, results))
+    write_report(out_dir, report(cfg, results))
     return rows
 
 
