@@ -338,8 +338,8 @@ def report(cfg: MAVVCConfig, results: list[dict[str, Any]]) -> str:
                     for f in dataclasses.fields(vc)
                     if getattr(vc, f.name) != MAV_VC_PRESETS["vertex-class"].get(
                         f.name, f.default))
-    cmd = (f"safe-explore run mav-vc --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --max-steps {cfg.max_steps} --set "
+    cmd = (f"safe-explore run mav-vc --episodes {cfg.episodes} --set "
+           f"seeds={','.join(map(str, cfg.seeds))} --max-steps {cfg.max_steps} --set "
            f"policies={','.join(cfg.policies)} --set realizations={cfg.realizations} "
            f"--set blocks={cfg.blocks} {sets}").rstrip()
     minima = [dict(policy=r["row"]["policy"], **m) for r in results for m in r["minima"]]
