@@ -14,13 +14,19 @@ from safe_explore.experiments.quadrotor_sherpa import (
     run_quadrotor_sherpa,
 )
 
+GIF_FRAMES = 12
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
+    from safe_explore.experiments import episode_gif
+
     out = tmp_path_factory.mktemp("qs")
     cfg = QuadrotorSherpaConfig(agents=("random",), filters=("none", "penalty", "sherpa"),
                                 episodes=2, seeds=(0, 1), max_steps=40, executor="serial")
-    rows = run_quadrotor_sherpa(cfg, out, progress=False)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(episode_gif, "MAX_FRAMES", GIF_FRAMES)  # a short GIF keeps the test quick
+        rows = run_quadrotor_sherpa(cfg, out, progress=False)
     return out, rows
 
 
@@ -31,7 +37,6 @@ def _jobs(out):
 def _table(report: str, heading: str) -> list[dict[str, str]]:
     """The pipe table right under ``## heading`` as dicts of cell text."""
     lines = report.split(f"## {heading}\n", 1)[1].splitlines()
-    rows = [ln for ln in lines if ln.startswith("|")]
     start = next(i for i, ln in enumerate(lines) if ln.startswith("|"))
     rows = []
     for ln in lines[start:]:
@@ -157,7 +162,7 @@ def test_episode_gif_shows_the_first_filtered_job(run):
     out, _ = run
     frames = iio.imread(out / "episode.gif", index=None)
     sherpa = next(r for r in _jobs(out) if r["row"]["filter"] == "sherpa")
-    assert len(frames) == min(60, sherpa["episodes"][-1]["steps"]) > 1
+    assert len(frames) == min(GIF_FRAMES, sherpa["episodes"][-1]["steps"]) > 1
     assert not np.array_equal(frames[0], frames[-1])
     report = (out / "report.md").read_text()
     assert f"`episode.gif`: the last episode of sherpa / random, seed {sherpa['row']['seed']}" \

@@ -55,10 +55,11 @@ def _frame_steps(n_steps: int, max_frames: int) -> list[int]:
     return sorted({int(round(x)) for x in np.linspace(1, n_steps, max_frames)})
 
 
-def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int = MAX_FRAMES,
+def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int | None = None,
                 fps: float = 8.0) -> str:
-    """Write the GIF of ``result``'s recorded episode to ``path``; returns a line for the
-    report (what was written, or why not)."""
+    """Write the GIF of ``result``'s recorded episode to ``path`` (at most ``max_frames``
+    frames, default :data:`MAX_FRAMES`); returns a line for the report (what was written,
+    or why not)."""
     try:
         import imageio.v3 as iio
     except ImportError:
@@ -105,7 +106,7 @@ def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int = MAX_F
         a.set_animated(True)
     fig.canvas.draw()
     background = fig.canvas.copy_from_bbox(fig.bbox)
-    for k in _frame_steps(n_steps, max_frames):
+    for k in _frame_steps(n_steps, MAX_FRAMES if max_frames is None else max_frames):
         status = np.where((known_step >= 0) & (known_step <= k), final, 0)
         image.set_data(MAP_COLOURS[status].transpose(1, 0, 2))
         path_line.set_data(p[:k + 1, 0], p[:k + 1, 1])
