@@ -181,3 +181,17 @@ def test_episode_gif_without_imageio_writes_a_note(run, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "imageio.v3", None)
     note = episode_gif(first_filtered(_jobs(out)), Quadrotor2DEnv(), tmp_path / "e.gif")
     assert "needs imageio" in note and not (tmp_path / "e.gif").exists()
+
+
+def test_learning_curve_window_is_the_same_for_runs_of_unequal_length(run, monkeypatch):
+    out, _ = run
+    jobs = _jobs(out)
+    long = [dict(r, episodes=r["episodes"] * 15) for r in jobs if r["row"]["filter"] == "none"]
+    short = [dict(r, episodes=r["episodes"] * 10) for r in jobs if r["row"]["filter"] != "none"]
+    plots, figs = _capture(monkeypatch)
+    plots.learning_curves(long + short, out / "l.png")  # 30 and 20 episodes
+    ax = figs[0].axes[0]
+    assert ax.get_ylabel().endswith("(moving average over 2 episodes)")
+    # every curve starts at the window (x = w) and the 30-episode one is 30 - 2 + 1 long
+    assert {line.get_xdata()[0] for line in ax.get_lines()} == {2}
+    assert max(len(line.get_xdata()) for line in ax.get_lines()) == 29

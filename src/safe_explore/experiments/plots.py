@@ -39,19 +39,21 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
                     ylim: tuple[float, float] | None = (-0.02, 1.02), window: int | None = None,
                     second: tuple[str, str] | None = None) -> None:
     """Per-episode ``metric`` (moving average over ``window`` episodes, default a tenth of
-    the run, named on the axis; mean over seeds), optionally a ``second = (key, label)``
-    metric the same way, and cumulative crashes per filter × agent;
+    the shortest run, the same for every curve and named on the axis; mean over seeds),
+    optionally a ``second = (key, label)`` metric the same way, and cumulative crashes per
+    filter × agent;
     ``results[i]["episodes"]`` are dicts with ``metric`` (and ``second[0]``) and
     ``"fatal"``. Runs of unequal length (SB3 jobs stop at an episode count, so they are
     equal; others too) are cut to the shortest."""
     panels = 3 if second else 2
     fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4))
     ax1, ax_fatal = axes[0], axes[-1]
-    w_used = 1
-    for label, rs in group_results(results).items():
+    groups = group_results(results)
+    # one window for every curve (from the shortest run), so the axis label is true of all
+    n_min = min((len(r["episodes"]) for rs in groups.values() for r in rs), default=1)
+    w_used = w = max(1, n_min // 10) if window is None else max(1, min(window, n_min))
+    for label, rs in groups.items():
         n = min(len(r["episodes"]) for r in rs)
-        w = max(1, n // 10) if window is None else max(1, min(window, n))
-        w_used = w
         keys = [(ax1, metric)] + ([(axes[1], second[0])] if second else [])
         for ax, key in keys:
             values = np.mean([[ep[key] for ep in r["episodes"][:n]] for r in rs], axis=0)
