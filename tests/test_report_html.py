@@ -134,15 +134,11 @@ def _calls(fn, name: str, depth: int = 2) -> bool:
     return False
 
 
-# owned by another engineer while this landed: the CLI's ensure_report_html covers it
-PENDING = {"mav-vc"}
-
-
 def test_every_experiment_writes_its_page_after_its_report():
     from safe_explore.experiments.registry import EXPERIMENTS
 
     missing = {name for name, e in EXPERIMENTS.items()
-               if name not in PENDING and not _calls(e.run_fn(), "write_report")}
+               if not _calls(e.run_fn(), "write_report")}
     assert not missing, f"these experiments write report.md without report.html: {missing}"
 
 
