@@ -26,6 +26,7 @@ def test_serial_runs_are_repeatable(tmp_path, serial):
     assert _run(tmp_path / "again", "serial", None) == serial
 
 
+@pytest.mark.slow  # the default suite's process-vs-serial check: tests/test_experiment.py
 def test_process_executor_matches_serial(tmp_path, serial):
     summary, jobs = _run(tmp_path / "p3", "process", 3)
     assert len(jobs) == sc.N_JOBS
@@ -46,6 +47,7 @@ def test_ray_executor_matches_serial_any_worker_count(tmp_path, serial, workers)
     assert _run(tmp_path / f"r{workers}", "ray", workers) == serial
 
 
+@pytest.mark.slow
 def test_the_comparison_sees_a_different_run(tmp_path, serial):
     """Not vacuous: another seed set gives other numbers."""
     kw = sc.config_kwargs("serial") | {"seeds": (4, 5, 6)}
