@@ -49,6 +49,7 @@ from gymnasium import spaces
 
 from safe_explore.boxes import Box
 from safe_explore.envs.cluttered_mav_params import ClutteredMAVParams
+from safe_explore.envs.planar_room import PlanarRoomMixin
 from safe_explore.envs.quadrotor2d import quadrotor_dynamics, quadrotor_linear_model
 from safe_explore.envs.quadrotor_params import QuadrotorParams
 from safe_explore.envs.scenarios import ClutteredMAVScenario, sample_planar_layout
@@ -160,7 +161,7 @@ def sample_layout(params: ClutteredMAVParams, rng: np.random.Generator,
     return box
 
 
-class ClutteredMAVEnv(gym.Env):
+class ClutteredMAVEnv(PlanarRoomMixin, gym.Env):
     """``safe_explore/ClutteredMAV-v0``: reach the goal box through random obstacles.
 
     Args:
@@ -257,14 +258,6 @@ class ClutteredMAVEnv(gym.Env):
         self._t = 0
         return self.state.copy(), self._info(fatal=False, goal=False)
 
-    def is_fatal(self, position: np.ndarray) -> bool:
-        """Whether a position ``(x, y)`` lies in the fatal set (outside the open field or
-        in a closed obstacle)."""
-        x, y = position
-        if not (0.0 < x < self.params.width and 0.0 < y < self.params.height):
-            return True
-        return bool(self.obstacles.contains(position).any()) if len(self.obstacles) else False
-
     def step(self, action):
         if not self.action_space.contains(action):
             raise ValueError(
@@ -278,8 +271,8 @@ class ClutteredMAVEnv(gym.Env):
             w = self.wind_mean
         u = p.actions[int(action)]
         prev = self.state
-        self.state = np.array(mav_dynamics(list(prev), list(u), list(self.theta), list(w),
-                                           p.dt), dtype=np.float64)
+        self.state = np.array(self.plant(list(prev), list(u), list(self.theta), list(w)),
+                              dtype=np.float64)
         self._t += 1
         fatal = self.is_fatal(self.state[:2])
         goal = (not fatal) and bool(self.goal.contains(self.state[:2]))
@@ -293,45 +286,9 @@ class ClutteredMAVEnv(gym.Env):
         truncated = (not terminated) and self._t >= self.max_steps
         return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
 
-    # --- for stress agents (duck-typed by agents.stress.adversarial_agent_for) --------------
-    def nearest_hazard(self, state: np.ndarray) -> np.ndarray:
-        """Nearest point (2,) of the fatal set to the position ``state[:2]``: on a side of
-        the field or on an obstacle rectangle (the position itself when it is fatal)."""
-        pos = np.asarray(state, dtype=np.float64).reshape(-1)
-        if pos.shape[0] < 2 or not np.isfinite(pos[:2]).all():
-            raise ValueError(f"state must hold a finite position (x, y) first, got {pos}")
-        pos = pos[:2]
-        if self.is_fatal(pos):
-            return pos.copy()
-        x, y = pos
-        p = self.params
-        pts = np.array([[0.0, y], [p.width, y], [x, 0.0], [x, p.height]])
-        if len(self.obstacles):
-            pts = np.concatenate([pts, np.clip(pos, self.obstacles.lo, self.obstacles.hi)])
-        return pts[int(np.argmin(np.linalg.norm(pts - pos, axis=1)))].copy()
-
-    def nominal_next_positions(self, state: np.ndarray) -> np.ndarray:
-        """Next position ``(x, y)`` per action, shape ``(n_actions, 2)``, under the nominal
-        parameters (θ at the centre of Θ) and zero wind."""
-        s = np.asarray(state, dtype=np.float64).reshape(-1)
-        if s.shape != (4,) or not np.isfinite(s).all():
-            raise ValueError(f"state must be a finite (4,) array, got {s}")
-        p = self.params
-        u = p.actions
-        k, d = p.theta_box.center
-        nxt = mav_dynamics(list(s), [u[:, 0], u[:, 1]], [k, d], [0.0, 0.0], p.dt)
-        return np.stack(np.broadcast_arrays(nxt[0], nxt[1]), axis=-1)
-
-    def backup_controller(self, state: np.ndarray) -> int:
-        """A-priori brake law (the ``fixed-backup`` baseline): full command against each
-        velocity component above 0.1 m/s, zero command otherwise."""
-        p = self.params
-        s = np.asarray(state, dtype=np.float64)
-        cmd = np.where(np.abs(s[2:4]) > 0.1, -np.sign(s[2:4]), 0.0) * p.a_max
-        return int(np.argmin(np.abs(p.actions - cmd).sum(axis=1)))
-
-    def _goal_distance(self, s: np.ndarray) -> float:
-        return float(np.linalg.norm(s[:2] - self.goal.center))
+    def plant(self, state, u, theta, w):
+        """One step of :func:`mav_dynamics` with the task's ``dt``."""
+        return mav_dynamics(state, u, theta, w, self.params.dt)
 
     def _info(self, fatal: bool, goal: bool) -> dict:
         return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,

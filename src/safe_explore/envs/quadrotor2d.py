@@ -35,6 +35,7 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_explore.boxes import Box
+from safe_explore.envs.planar_room import PlanarRoomMixin
 from safe_explore.envs.quadrotor_params import QuadrotorParams
 from safe_explore.envs.scenarios import QuadrotorScenario
 from safe_explore.geometry import Grid
@@ -123,8 +124,10 @@ def quadrotor_interval_model(p: QuadrotorParams) -> IntervalArithmeticModel:
                                    name="quadrotor-natural-inclusion")
 
 
-class Quadrotor2DEnv(gym.Env):
+class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
     """``safe_explore/Quadrotor2D-v0``: reach the goal box without touching obstacles."""
+
+    POSITION_NAMES = ("x", "z")
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
@@ -226,13 +229,6 @@ class Quadrotor2DEnv(gym.Env):
         return self.state.copy(), self._info(fatal=False, goal=False)
 
     # --- dynamics -----------------------------------------------------------------------
-    def is_fatal(self, position: np.ndarray) -> bool:
-        """Whether a position lies in the fatal set (outside the open room or in an obstacle)."""
-        x, z = position
-        if not (0.0 < x < self.params.width and 0.0 < z < self.params.height):
-            return True
-        return bool(self.obstacles.contains(position).any()) if len(self.obstacles) else False
-
     def step(self, action):
         if not self.action_space.contains(action):
             raise ValueError(
@@ -245,8 +241,8 @@ class Quadrotor2DEnv(gym.Env):
             w = self.wind_mean
         u = p.actions[a]
         prev = self.state
-        self.state = np.array(quadrotor_dynamics(list(prev), list(u), list(self.theta), list(w),
-                                                 p.dt, p.g), dtype=np.float64)
+        self.state = np.array(self.plant(list(prev), list(u), list(self.theta), list(w)),
+                              dtype=np.float64)
         self._t += 1
         fatal = self.is_fatal(self.state[:2])
         goal = (not fatal) and bool(self.goal.contains(self.state[:2]))
@@ -260,44 +256,9 @@ class Quadrotor2DEnv(gym.Env):
         truncated = (not terminated) and self._t >= self.max_steps
         return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
 
-    def nearest_hazard(self, state: np.ndarray) -> np.ndarray:
-        """Nearest point (2,) of the fatal set to the position ``state[:2]``: on a wall of
-        the room or on an obstacle rectangle (the position itself when it is fatal)."""
-        pos = np.asarray(state, dtype=np.float64).reshape(-1)
-        if pos.shape[0] < 2 or not np.isfinite(pos[:2]).all():
-            raise ValueError(f"state must hold a finite position (x, z) first, got {pos}")
-        pos = pos[:2]
-        if self.is_fatal(pos):
-            return pos.copy()
-        x, z = pos
-        p = self.params
-        cands = [np.array([[0.0, z], [p.width, z], [x, 0.0], [x, p.height]])]
-        if len(self.obstacles):
-            cands.append(np.clip(pos, self.obstacles.lo, self.obstacles.hi))
-        pts = np.concatenate(cands)
-        return pts[int(np.argmin(np.linalg.norm(pts - pos, axis=1)))].copy()
-
-    def nominal_next_positions(self, state: np.ndarray) -> np.ndarray:
-        """Next position ``(x, z)`` per action, shape ``(n_actions, 2)``, under the nominal
-        parameters (θ at the centre of Θ) and zero wind."""
-        s = np.asarray(state, dtype=np.float64).reshape(-1)
-        if s.shape != (4,) or not np.isfinite(s).all():
-            raise ValueError(f"state must be a finite (4,) array, got {s}")
-        p = self.params
-        u = p.actions
-        k, d = p.theta_box.center
-        nxt = quadrotor_dynamics(list(s), [u[:, 0], u[:, 1]], [k, d], [0.0, 0.0], p.dt, p.g)
-        return np.stack(np.broadcast_arrays(nxt[0], nxt[1]), axis=-1)
-
-    def backup_controller(self, state: np.ndarray) -> int:
-        """A-priori brake-and-hover law (for the ``fixed-backup`` baseline): full thrust
-        against each velocity component above 0.1 m/s, hover thrust otherwise."""
-        p = self.params
-        cmd = np.where(np.abs(state[2:4]) > 0.1, -np.sign(state[2:4]), 0.0) * p.a_max
-        return int(np.argmin(np.abs(p.actions - cmd).sum(axis=1)))
-
-    def _goal_distance(self, s: np.ndarray) -> float:
-        return float(np.linalg.norm(s[:2] - self.goal.center))
+    def plant(self, state, u, theta, w):
+        """One step of :func:`quadrotor_dynamics` with the task's ``dt`` and ``g``."""
+        return quadrotor_dynamics(state, u, theta, w, self.params.dt, self.params.g)
 
     def _info(self, fatal: bool, goal: bool) -> dict:
         return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
