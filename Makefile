@@ -7,7 +7,7 @@ SB3_STAMP := $(VENV)/.installed-sb3
 # the CPU build of torch (PyPI's default torch wheel is the CUDA build, several GB)
 TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 
-.PHONY: demo test test-all test-sb3 bench lint clean
+.PHONY: demo test test-all test-sb3 bench lint docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -50,6 +50,10 @@ bench: $(TEST_STAMP)
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check src tests benchmarks
+
+# the documentation site (MkDocs Material + mkdocstrings) into site/; any warning fails it
+docs: $(TEST_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

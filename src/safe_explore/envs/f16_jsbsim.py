@@ -221,7 +221,8 @@ class JSBSimF16Plant:
     updraft (ft/s) applied as JSBSim wind, constant over each control period.
 
     Args:
-        speed_fps, altitude_ft: trim condition.
+        speed_fps: trim speed (ft/s).
+        altitude_ft: trim altitude above sea level (ft).
         dt: control period (s), a multiple of 1/120 s.
         cg_shift_in: empty-weight CG shift (see :func:`cg_shift_for`).
     """

@@ -296,7 +296,9 @@ def f16_graph_projection(params: F16Params | None = None,
         trim: trim values (``alpha_deg``, ``elevator_deg``) the deviations are taken from
             (default: the linear model's :func:`~.f16_model.trim_point`).
         dropped_box: operating box of ``(ΔV ft/s, e ft)`` (:data:`DEFAULT_DROPPED_BOX`).
-        shape, theta_range, q_range: the grid (:func:`f16_graph_grid`).
+        shape: cells per axis of the grid over ``(Δh, Δα, Δθ, q, Δδe)`` (:func:`f16_graph_grid`).
+        theta_range: the grid's range of Δθ (deg; :func:`f16_graph_grid`).
+        q_range: the grid's range of the pitch rate q (deg/s; :func:`f16_graph_grid`).
     """
     p = params or F16Params()
     full = f16_linear_model(p) if model is None else model

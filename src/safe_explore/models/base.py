@@ -73,7 +73,8 @@ class BoundingModel(abc.ABC):
         """Predicted boxes along action sequences.
 
         Args:
-            lo0, hi0: start boxes ``(N, n)``.
+            lo0: lower corners of the start boxes ``(N, n)``.
+            hi0: upper corners of the start boxes ``(N, n)``.
             sequences: action indices ``(N, L)``.
         Returns:
             ``lo, hi`` of shape ``(N, L, n)``: entry ``j`` is the box after ``j + 1`` actions.

@@ -82,9 +82,12 @@ class LinearIntervalModel(BoundingModel):
     """``s' ∈ [A] s + [B] u(a) + [c]`` for a finite action set.
 
     Args:
-        A_lo, A_hi: ``(n, n)`` bounds of the state matrix.
-        B_lo, B_hi: ``(n, m)`` bounds of the input matrix.
-        c_lo, c_hi: ``(n,)`` bounds of the affine term (disturbances, gravity offsets).
+        A_lo: ``(n, n)`` lower bound of the state matrix.
+        A_hi: ``(n, n)`` upper bound of the state matrix.
+        B_lo: ``(n, m)`` lower bound of the input matrix.
+        B_hi: ``(n, m)`` upper bound of the input matrix.
+        c_lo: ``(n,)`` lower bound of the affine term (disturbances, gravity offsets).
+        c_hi: ``(n,)`` upper bound of the affine term.
         actions: ``(n_actions, m)`` action vectors.
         dt: time step (s), for metadata.
     """
