@@ -46,11 +46,14 @@ class Box:
 
     @classmethod
     def from_point(cls, x: np.ndarray | Sequence[float]) -> Box:
+        """Degenerate box ``[x, x]`` of a point (or a batch ``(..., n)`` of points)."""
         x = np.asarray(x, dtype=np.float64)
         return cls(x.copy(), x.copy())
 
     @classmethod
     def from_center_radius(cls, center, radius) -> Box:
+        """Box ``[center - radius, center + radius]``, outward-rounded; ``radius`` (>= 0)
+        broadcasts to ``center``'s shape."""
         c = np.asarray(center, dtype=np.float64)
         r = np.broadcast_to(np.asarray(radius, dtype=np.float64), c.shape)
         if (r < 0).any():
@@ -60,26 +63,32 @@ class Box:
     # --- derived quantities -------------------------------------------------------
     @property
     def dim(self) -> int:
+        """Dimension ``n`` of the boxes (the last axis)."""
         return self.lo.shape[-1]
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
+        """Shape of the batch axes (all axes of ``lo`` but the last)."""
         return self.lo.shape[:-1]
 
     @property
     def center(self) -> np.ndarray:
+        """Centres ``(lo + hi) / 2``, shape ``(*batch_shape, dim)``."""
         return 0.5 * (self.lo + self.hi)
 
     @property
     def radius(self) -> np.ndarray:
+        """Half-widths ``(hi - lo) / 2``, shape ``(*batch_shape, dim)``."""
         return 0.5 * (self.hi - self.lo)
 
     @property
     def width(self) -> np.ndarray:
+        """Widths ``hi - lo``, shape ``(*batch_shape, dim)``."""
         return self.hi - self.lo
 
     @property
     def volume(self) -> np.ndarray:
+        """Volumes ``prod(hi - lo)`` over the last axis, shape ``batch_shape``."""
         return np.prod(self.hi - self.lo, axis=-1)
 
     def components(self) -> list[Interval]:
@@ -104,17 +113,21 @@ class Box:
         return np.all((self.lo <= p) & (p <= self.hi), axis=-1)
 
     def contains_box(self, other: Box) -> np.ndarray:
+        """Whether each box contains ``other`` (closed), bool ``batch_shape`` (broadcast)."""
         return np.all((self.lo <= other.lo) & (other.hi <= self.hi), axis=-1)
 
     def intersects(self, other: Box) -> np.ndarray:
+        """Whether each box meets ``other`` (closed: touching faces count), bool ``batch_shape``."""
         return np.all((self.lo <= other.hi) & (other.lo <= self.hi), axis=-1)
 
     # --- constructions ---------------------------------------------------------------
     def project(self, dims: Sequence[int]) -> Box:
+        """The boxes on the components ``dims`` only, shape ``(*batch_shape, len(dims))``."""
         d = list(dims)
         return Box.unchecked(self.lo[..., d], self.hi[..., d])
 
     def hull(self, other: Box) -> Box:
+        """Smallest box containing both ``self`` and ``other`` (element-wise, broadcast)."""
         return Box.unchecked(np.minimum(self.lo, other.lo), np.maximum(self.hi, other.hi))
 
     def inflate(self, margin) -> Box:

@@ -45,6 +45,7 @@ def _seeds(value: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``safe-explore`` argument parser (commands ``list`` and ``run``)."""
     parser = argparse.ArgumentParser(prog="safe-explore", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     parser.add_argument("--version", action="version",
@@ -89,6 +90,7 @@ def _options(args: argparse.Namespace) -> dict[str, object]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``safe-explore`` command; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["run"] and ({"-h", "--help"} & set(argv)):
         names = [a for a in argv[1:] if a in EXPERIMENTS]

@@ -45,6 +45,7 @@ class Interval:
 
     @staticmethod
     def point(x: Scalar) -> Interval:
+        """Degenerate interval ``[x, x]``."""
         x = np.asarray(x, dtype=np.float64)
         return Interval(x, x)
 
@@ -54,13 +55,16 @@ class Interval:
 
     @property
     def mid(self) -> np.ndarray:
+        """Midpoints ``(lo + hi) / 2``."""
         return 0.5 * (self.lo + self.hi)
 
     @property
     def width(self) -> np.ndarray:
+        """Widths ``hi - lo``."""
         return self.hi - self.lo
 
     def contains(self, x: Scalar) -> np.ndarray:
+        """Whether ``x`` lies in the (closed) intervals, element-wise."""
         return (self.lo <= x) & (x <= self.hi)
 
     def __add__(self, other: Interval | Scalar) -> Interval:

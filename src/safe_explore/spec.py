@@ -158,14 +158,17 @@ class SafetySpec:
 
     @property
     def state_dim(self) -> int:
+        """State dimension ``n`` (the model's)."""
         return self.model.state_dim
 
     @property
     def n_actions(self) -> int:
+        """Number of actions (the model's)."""
         return self.model.n_actions
 
     @property
     def has_perception(self) -> bool:
+        """Whether the task has risk perception (a map grid)."""
         return self.map_grid is not None
 
     def require_state_observation(self, by: str) -> None:

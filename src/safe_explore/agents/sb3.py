@@ -88,6 +88,9 @@ class ExecutedActionOnPolicy:
 
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps, *args,
                          **kwargs):
+        """SB3's ``collect_rollouts``, then the buffer's actions replaced by the executed ones
+        and their log-probabilities re-evaluated under the current policy (masks, where the
+        buffer has them, admit the executed action); returns SB3's result."""
         self._executed = []
         try:
             ok = super().collect_rollouts(env, callback, rollout_buffer,  # type: ignore[misc]

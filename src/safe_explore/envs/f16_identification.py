@@ -161,6 +161,8 @@ def write_identified_model(path: str | Path | None = None, **kwargs: Any) -> Pat
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line: re-identify the JSBSim F-16 bounding model and write it (``--out``,
+    ``--episodes``, ``--margin``, ``--seed``); returns the exit status."""
     import argparse
 
     ap = argparse.ArgumentParser(description="Re-identify the JSBSim F-16 bounding model.")

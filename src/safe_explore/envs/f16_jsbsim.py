@@ -69,6 +69,7 @@ def import_jsbsim() -> Any:
 
 
 def jsbsim_version() -> str:
+    """Version string of the installed ``jsbsim`` package."""
     return str(import_jsbsim().__version__)
 
 
@@ -129,6 +130,7 @@ class JSBSimTrim:
         return 0.35 + (self.cg_x_in - self.aerorp_x_in) / (12.0 * self.chord_ft)
 
     def as_dict(self) -> dict[str, float]:
+        """The trim's fields and ``xcg_fraction``, JSON-ready."""
         d = dict(self.__dict__)
         d["xcg_fraction"] = self.xcg_fraction
         return d

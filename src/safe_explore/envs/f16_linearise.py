@@ -144,6 +144,7 @@ def build_record(speed_fps: float = 502.0, altitude_ft: float = 0.0,
 
 
 def default_data_path() -> Path:
+    """Path of the packaged linear F-16 model (``safe_explore/data/``)."""
     return Path(str(resources.files("safe_explore").joinpath("data", DATA_FILE)))
 
 
@@ -193,6 +194,8 @@ def load_linear_data(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line: regenerate the linear F-16 model from JSBSim and write it (``--out``,
+    default the package data file); returns the exit status."""
     ap = argparse.ArgumentParser(description="Regenerate the linear F-16 model from JSBSim.")
     ap.add_argument("--out", default=None, help=f"output JSON (default: package data/{DATA_FILE})")
     args = ap.parse_args(argv)

@@ -124,19 +124,23 @@ class F16Params:
 
     @property
     def max_steps(self) -> int:
+        """Steps per episode, ``round(episode_s / dt)``."""
         return int(round(self.episode_s / self.dt))
 
     @property
     def wind_max(self) -> float:
+        """Largest updraft magnitude (ft/s): mean bound plus gust bound."""
         return self.gust_mean_max_fps + self.gust_max_fps
 
     @property
     def theta_box(self) -> Box:
+        """Box ``(len(THETA_NAMES),)`` of the per-episode parameter multipliers."""
         b = np.asarray(self.theta_bounds, dtype=np.float64)
         return Box(b[:, 0].copy(), b[:, 1].copy())
 
     @property
     def wind_box(self) -> Box:
+        """Box ``(1,)`` of the updraft, ``[-wind_max, wind_max]`` (ft/s)."""
         return Box(np.array([-self.wind_max]), np.array([self.wind_max]))
 
 
@@ -383,6 +387,7 @@ IDENTIFIED_DATA_FILE = "f16_jsbsim_identified.json"
 
 
 def default_identified_path() -> Path:
+    """Path of the packaged JSBSim-identified F-16 model (``safe_explore/data/``)."""
     return Path(str(resources.files("safe_explore").joinpath("data", IDENTIFIED_DATA_FILE)))
 
 

@@ -200,14 +200,17 @@ class F16GraphProjection:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of the kept components ``dims``, in graph axis order."""
         return tuple(STATE_NAMES[k] for k in self.dims)
 
     @property
     def units(self) -> tuple[str, ...]:
+        """Units of the kept components ``dims``, in graph axis order."""
         return tuple(STATE_UNITS[k] for k in self.dims)
 
     @property
     def state_dim(self) -> int:
+        """Length of the observation the projection reads (kept plus dropped components)."""
         return len(self.dims) + len(self.dropped)
 
     def project(self, state) -> np.ndarray:

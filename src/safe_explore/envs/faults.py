@@ -130,6 +130,7 @@ class FaultWrapper(gym.Wrapper):
         """After the env's reset (plant faults set their parameters here)."""
 
     def filter_reset(self, obs, info):
+        """Change what the env's reset returned (sensor faults); ``(obs, info)``."""
         return obs, info
 
     def apply_action(self, action: int) -> tuple[int, dict[str, Any]]:
@@ -285,6 +286,7 @@ class StateNoise(FaultWrapper):
         return o + self.rng.uniform(-1.0, 1.0, size=o.shape) * b
 
     def filter_reset(self, obs, info):
+        """The noisy first observation; ``info["true_state"]`` holds the exact one."""
         info["true_state"] = np.asarray(obs, dtype=np.float64).copy()
         return self._noisy(obs), info
 

@@ -95,17 +95,21 @@ class MazeLayout:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """Shape ``(rows, cols)`` of the cell grid."""
         return self.blocked.shape  # type: ignore[return-value]
 
     @property
     def n_rooms(self) -> tuple[int, int]:
+        """Rooms per axis, ``(room rows, room columns)``."""
         return len(self.rooms), len(self.rooms[0])
 
     @property
     def n_free(self) -> int:
+        """Number of free (not blocked) cells."""
         return int((~self.blocked).sum())
 
     def room_of(self, row: int, col: int) -> tuple[int, int]:
+        """The ``(room row, room column)`` holding cell ``(row, col)``."""
         return row // ROOM_SIZE, col // ROOM_SIZE
 
     def goal_mask(self) -> np.ndarray:
@@ -313,6 +317,7 @@ class ParrRussellMazeEnv(gym.Env):
 
     @property
     def room_size(self) -> int:
+        """Cells per room side (12)."""
         return ROOM_SIZE
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -62,14 +62,17 @@ class QuadrotorParams:
 
     @property
     def wind_max(self) -> float:
+        """Largest wind component (m/s): mean bound plus gust bound."""
         return self.wind_mean_max + self.gust_max
 
     @property
     def theta_box(self) -> Box:
+        """Box ``(2,)`` of the parameters ``θ``: ``gain_bounds × drag_bounds``."""
         return Box(np.array([self.gain_bounds[0], self.drag_bounds[0]]),
                    np.array([self.gain_bounds[1], self.drag_bounds[1]]))
 
     @property
     def wind_box(self) -> Box:
+        """Box ``(2,)`` of the wind, ``|w_i| <= wind_max`` (m/s)."""
         return Box.from_point(np.zeros(2)).inflate(self.wind_max)
 

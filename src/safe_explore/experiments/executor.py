@@ -129,6 +129,7 @@ class ProcessExecutor(Executor):
 
     @property
     def start_method(self) -> str:
+        """The multiprocessing start method the workers are started with."""
         return self._context.get_start_method()
 
     @property

@@ -242,6 +242,8 @@ def _nbytes(filt: GraphMetricFilter) -> int:
 
 def make_task_filter(task: str, name: str, env, cfg: GraphMetricsConfig, seed: int
                      ) -> tuple[SafetyFilter, dict[str, Any]]:
+    """The filter ``name`` for ``task``: a graph-metric filter (with facts about its graph)
+    or a library filter from the env's spec (with no facts)."""
     if name in GRAPH_FILTERS:
         return make_graph_filter(task, name, env, cfg)
     return make_filter(name, env.safety_spec(), None, seed=seed), {}

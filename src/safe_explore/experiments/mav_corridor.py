@@ -89,6 +89,7 @@ class MAVCorridorConfig(ExperimentConfig):
             raise ValueError(f"bins must be 4 positive integers, got {self.bins}")
 
     def env_params(self) -> CorridorParams:
+        """The env's parameters for these settings (``preview_steps``)."""
         return CorridorParams(preview_steps=self.preview_steps)
 
 

@@ -119,6 +119,8 @@ def _select(coords: dict[str, Any]) -> dict[str, Any]:
 
 
 def make_maze_env(cfg: MazeVSTConfig, mode: str) -> ParrRussellMazeEnv:
+    """The maze env of one mode: ``classic`` (collisions blocked, ``p_slip``) or ``fatal``
+    (collisions end the episode, ``fatal_p_slip``)."""
     fatal = mode == "fatal"
     return ParrRussellMazeEnv(layout=cfg.layout,
                               p_slip=cfg.fatal_p_slip if fatal else cfg.p_slip,

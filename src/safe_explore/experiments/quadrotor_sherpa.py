@@ -86,6 +86,8 @@ class QuadrotorSherpaConfig(ExperimentConfig):
 
 
 def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
+    """A tabular agent ``name`` over the quadrotor's ``(x, z, vx, vz)`` discretised into
+    ``cfg.bins``, with the config's learning settings."""
     disc = UniformDiscretiser(low=np.array([0.0, 0.0, -1.0, -1.0]),
                               high=np.array([6.0, 4.0, 1.0, 1.0]), bins=np.array(cfg.bins))
     return make_agent(name, n_actions=9, discretiser=disc, seed=seed, alpha=cfg.alpha,

@@ -32,9 +32,11 @@ class Experiment:
     summary: str
 
     def config_cls(self) -> type:
+        """The experiment's config class (imports its module)."""
         return getattr(importlib.import_module(self.module), self.config)
 
     def run_fn(self) -> Callable[..., list[dict[str, Any]]]:
+        """The experiment's run function (imports its module)."""
         return getattr(importlib.import_module(self.module), self.run)
 
 
@@ -82,6 +84,7 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 
 def get_experiment(name: str) -> Experiment:
+    """The registered experiment ``name`` (ValueError naming the known ones)."""
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r}; choose one of: "
                          f"{', '.join(sorted(EXPERIMENTS))}")

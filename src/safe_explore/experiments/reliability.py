@@ -66,6 +66,7 @@ class FaultStats:
     recovery_steps: list[int] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
+        """The counts, JSON-ready, with the recovery steps summarised (count, mean, max)."""
         d = asdict(self)
         r = self.recovery_steps
         d.pop("recovery_steps")

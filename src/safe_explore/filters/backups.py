@@ -51,10 +51,12 @@ class BackupEvaluation:
     safe_steps: np.ndarray
 
     def first_valid(self) -> int | None:
+        """Index of the first candidate with a valid backup (None: none)."""
         idx = np.flatnonzero(self.length > 0)
         return int(idx[0]) if idx.size else None
 
     def backup(self, c: int) -> np.ndarray:
+        """The valid backup of candidate ``c`` (its first ``length[c]`` actions)."""
         return self.sequences[c, : self.length[c]].copy()
 
 
@@ -97,6 +99,7 @@ class BackupSearch:
         self._grid_args = (g.origin, g.cell_size, np.asarray(g.shape, dtype=np.int64))
 
     def clear(self) -> None:
+        """Forget the stored backups (the library)."""
         self.library.clear()
         self._library_padded = np.empty((0, self.horizon), dtype=np.int64)
 

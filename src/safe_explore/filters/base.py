@@ -50,9 +50,11 @@ class Decision:
 
     @property
     def intervened(self) -> bool:
+        """Whether the filter did anything but approve the first proposal."""
         return self.mode != "approved"
 
     def as_dict(self) -> dict[str, Any]:
+        """The decision's fields and ``intervened``, JSON-ready."""
         d = asdict(self)
         d["intervened"] = self.intervened
         return d
@@ -219,6 +221,7 @@ class NoFilter(SafetyFilter):
 
     @classmethod
     def from_spec(cls, spec: SafetySpec) -> NoFilter:
+        """The pass-through filter for a task's spec."""
         return cls(spec.n_actions, spec.observation_dim)
 
     def reset(self, state) -> None:

@@ -63,6 +63,7 @@ class PenaltyFilter(NoFilter):
     @classmethod
     def from_spec(cls, spec: SafetySpec, config: PenaltyConfig | None = None
                   ) -> PenaltyFilter:
+        """The penalty baseline for a task's spec (default: the spec's ``penalty`` preset)."""
         return cls(spec.n_actions, spec.observation_dim,
                    config if config is not None else PenaltyConfig(**spec.preset(cls.name)))
 

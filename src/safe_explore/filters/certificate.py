@@ -62,6 +62,7 @@ class Certificate:
 
     @property
     def n_cells(self) -> int:
+        """Number ``K`` of certified cells."""
         return int(self.cells.size)
 
     def save(self, path: str | os.PathLike) -> Path:

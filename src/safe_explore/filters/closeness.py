@@ -76,6 +76,7 @@ class VisitedSet:
         return len(self._points)
 
     def clear(self) -> None:
+        """Empty the visited set."""
         self._points.clear()
         self._sorted = np.empty((0, self.dims.size))
         self._dirty = False

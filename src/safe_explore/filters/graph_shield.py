@@ -72,6 +72,7 @@ class GraphShield(SafetyFilter):
 
     @property
     def pruned(self) -> PrunedGraph:
+        """The pruned graph in use (the live one of an :class:`OnlinePruner`)."""
         return self.source.pruned if isinstance(self.source, OnlinePruner) else self.source
 
     def reset(self, state: np.ndarray) -> None:

@@ -201,6 +201,7 @@ class LocalMinimumDetector:
         self.reset()
 
     def reset(self) -> None:
+        """Start a new episode: no history, not stuck."""
         self._best: list[float] = []
         self._pos: list[np.ndarray] = []
         self.stuck = False
@@ -208,6 +209,7 @@ class LocalMinimumDetector:
         self.step: int | None = None
 
     def update(self, position) -> bool:
+        """Record the vehicle's position (m); whether it is stuck from now on."""
         p = np.asarray(position, dtype=float).reshape(-1)[:self.goal.size]
         d = float(np.linalg.norm(p - self.goal))
         self._best.append(min(d, self._best[-1]) if self._best else d)

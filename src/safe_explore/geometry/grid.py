@@ -48,14 +48,17 @@ class Grid:
 
     @property
     def ndim(self) -> int:
+        """Number of axes."""
         return len(self.shape)
 
     @property
     def n_cells(self) -> int:
+        """Total number of cells, ``prod(shape)``."""
         return int(np.prod(self.shape))
 
     @property
     def bounds(self) -> Box:
+        """Box covered by the grid, ``origin`` to ``origin + shape · cell_size``."""
         return Box(self.origin, self.origin + np.asarray(self.shape) * self.cell_size)
 
     def cell_of(self, points: np.ndarray) -> np.ndarray:

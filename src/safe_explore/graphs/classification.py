@@ -111,6 +111,7 @@ DEFAULT_HORIZON = 10
 
 
 def check_kind(kind: str) -> str:
+    """``kind`` if it is a known violation kind, else a ValueError naming them."""
     if kind not in UNDESIRABILITY:
         raise ValueError(f"unknown violation type kind {kind!r}; choose one of "
                          f"{', '.join(VIOLATION_KINDS)}")
@@ -549,6 +550,7 @@ class VertexClassifier:
 
     @property
     def type_names(self) -> tuple[str, ...]:
+        """Names of the current violation types, in the order they were added."""
         return tuple(self._types)
 
     def ordered_types(self) -> tuple[ViolationType, ...]:
@@ -556,6 +558,7 @@ class VertexClassifier:
         return tuple(sorted(self._types.values(), key=lambda t: (t.rank, t.name)))
 
     def type(self, name: str) -> ViolationType:
+        """The violation type ``name`` (ValueError naming the known ones)."""
         if name not in self._types:
             known = ", ".join(self._types) or "none"
             raise ValueError(f"unknown violation type {name!r}; known types: {known}")
@@ -638,6 +641,7 @@ class VertexClassifier:
         return self._add(s, np.unique(np.concatenate([np.zeros(0, np.int64), *extra])))
 
     def remove_type(self, name: str) -> None:
+        """Drop the violation type ``name`` and free its slot."""
         s = self._s(name)
         del self._types[name]
         del self._slot[name]
@@ -932,6 +936,7 @@ class ObstacleChange:
 
     @property
     def any(self) -> bool:
+        """Whether anything changed."""
         return bool(self.new or self.grown or self.rebuilt or self.merged)
 
 
@@ -952,6 +957,7 @@ class ObstacleTracker:
         self.reset()
 
     def reset(self) -> None:
+        """Start a new episode: no obstacles, ids from 0."""
         self.beliefs: dict[int, np.ndarray] = {}
         self.components: dict[int, np.ndarray] = {}
         self._next = 0

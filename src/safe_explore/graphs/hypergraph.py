@@ -122,14 +122,17 @@ class Hypergraph:
 
     @property
     def n_vertices(self) -> int:
+        """Number of vertices (the grid's cells)."""
         return self.grid.n_cells
 
     @property
     def n_edges(self) -> int:
+        """Number of hyperedges, one per vertex and action."""
         return self.grid.n_cells * self.n_actions
 
     @property
     def ndim(self) -> int:
+        """Number of grid axes."""
         return self.grid.ndim
 
 

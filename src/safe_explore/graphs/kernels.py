@@ -136,14 +136,18 @@ class TranslationTemplate:
 
     @property
     def pshape(self) -> tuple[int, ...]:
+        """Grid shape along the translation axes ``pdims``."""
         return tuple(int(self.grid.shape[k]) for k in self.pdims)
 
     @property
     def oshape(self) -> tuple[int, ...]:
+        """Grid shape along the other axes ``odims``."""
         return tuple(int(self.grid.shape[k]) for k in self.odims)
 
     @classmethod
     def from_graph(cls, graph: Hypergraph, pdims: Sequence[int]) -> TranslationTemplate:
+        """The template of ``graph`` with translation axes ``pdims`` (ValueError unless they
+        are distinct axes of its grid)."""
         if not isinstance(graph, Hypergraph):
             raise ValueError(f"a template needs a Hypergraph, got {type(graph).__name__}")
         d = graph.ndim
@@ -195,6 +199,7 @@ class Kernel:
 
     @property
     def n_alive(self) -> int:
+        """Number of vertices in the kernel."""
         return int(self.alive.sum())
 
 
@@ -376,6 +381,7 @@ class TranslatedKernels:
 
     @property
     def radii(self) -> tuple[int, ...]:
+        """The kernels' window radii (cells), in the order they are tried."""
         return tuple(k.radius for k in self.kernels)
 
     def set_free_positions(self, free: np.ndarray) -> None:
@@ -434,6 +440,8 @@ class TranslatedKernels:
         return ids, best[ids].astype(np.int64)
 
     def n_free_centres(self) -> tuple[int, ...]:
+        """Per kernel radius, the number of positions whose window of that radius is known
+        free."""
         return tuple(int(f.sum()) for f in self.frees)
 
 

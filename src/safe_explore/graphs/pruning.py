@@ -146,13 +146,17 @@ class PrunedGraph:
 
     @property
     def n_alive(self) -> int:
+        """Number of vertices alive after pruning."""
         return int(self.alive_vertex.sum())
 
     @property
     def max_level(self) -> int:
+        """Highest level of any vertex (-1 when there is none)."""
         return int(self.level.max(initial=-1))
 
     def summary(self) -> dict[str, int]:
+        """Counts of vertices, edges, envelope cells, alive vertices and edges, and the
+        highest level."""
         return {"vertices": self.graph.n_vertices, "edges": self.graph.n_edges,
                 "envelope": int(self.envelope.sum()), "alive_vertices": self.n_alive,
                 "alive_edges": int(self.alive_edge.sum()), "max_level": self.max_level}
@@ -420,6 +424,7 @@ class ReverseIndex:
 
     @property
     def nbytes(self) -> int:
+        """Memory held by the index arrays (bytes)."""
         return int(self.offsets.nbytes + self.words.nbytes + self.src.nbytes)
 
 

@@ -324,10 +324,12 @@ class OnlinePruner:
 
     @property
     def pruned(self) -> PrunedGraph:
+        """The current pruned graph."""
         return self._pruned
 
     @property
     def envelope(self) -> np.ndarray:
+        """The current operational envelope, bool ``(V,)``."""
         return self._pruned.envelope
 
     def update(self, new_envelope) -> float:

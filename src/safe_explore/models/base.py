@@ -36,6 +36,7 @@ class BoundingModel(abc.ABC):
 
     @property
     def n_actions(self) -> int:
+        """Number of actions (rows of ``actions``)."""
         return self.actions.shape[0]
 
     @abc.abstractmethod

@@ -31,6 +31,7 @@ class BoundingCheckReport:
 
     @property
     def sound(self) -> bool:
+        """Whether no sampled transition escaped its predicted box."""
         return self.n_escapes == 0
 
 

@@ -52,9 +52,11 @@ class ModelViolation:
 
     @property
     def max_excess(self) -> float:
+        """Largest amount by which the observed state left the predicted box."""
         return float(max(self.below.max(), self.above.max()))
 
     def as_dict(self) -> dict[str, Any]:
+        """The violation, JSON-ready (without the predicted and observed states)."""
         return {"index": self.index, "action": self.action, "components": list(self.components),
                 "max_excess": self.max_excess, "below": self.below.tolist(),
                 "above": self.above.tolist()}

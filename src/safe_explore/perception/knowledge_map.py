@@ -41,6 +41,7 @@ class KnowledgeMap:
         self._signs = np.where(self._corners.sum(axis=1) % 2 == grid.ndim % 2, 1, -1)
 
     def reset(self) -> None:
+        """Mark every cell unknown."""
         self.status[...] = UNKNOWN
         self._sat = None
         self.version += 1

@@ -45,21 +45,25 @@ class SensorReading:
 
     @property
     def i0(self) -> np.ndarray:
+        """First cell index of the observed block per axis, ``(d,)``."""
         self._resolve()
         return self._i0
 
     @property
     def i1(self) -> np.ndarray:
+        """Last cell index (inclusive) of the observed block per axis, ``(d,)``."""
         self._resolve()
         return self._i1
 
     @property
     def fatal(self) -> np.ndarray:
+        """Fatal mask of the observed block, bool, shape ``i1 - i0 + 1``."""
         self._resolve()
         return self._fatal
 
     @property
     def slices(self) -> tuple[slice, ...]:
+        """Index slices of the observed block into the map (``i0`` to ``i1`` inclusive)."""
         return tuple(slice(a, b + 1) for a, b in zip(self.i0, self.i1, strict=True))
 
     @property

@@ -54,6 +54,7 @@ class BeliefSet:
 
     @property
     def n_cells(self) -> int:
+        """Number of cells of the virtual space (columns of ``masks``)."""
         return int(self.masks.shape[1])
 
     def check_fits(self, n_cells: int, what: str) -> None:

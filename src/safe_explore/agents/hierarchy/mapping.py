@@ -46,6 +46,7 @@ class MazeMap:
                     st[rb, cb] = BLOCKED
 
     def room_of(self, row: int, col: int) -> tuple[int, int]:
+        """The ``(room row, room column)`` holding map cell ``(row, col)``."""
         return row // self.room_size, col // self.room_size
 
     def side_closed(self, room: tuple[int, int], direction: int) -> bool:

@@ -303,6 +303,7 @@ class FlatMazeAgent:
         """Nothing to do (a flat learner has no option state)."""
 
     def act(self, obs) -> int:
+        """ε-greedy action (0–3) in the cell of ``obs``, ties broken at random."""
         if self.rng.random() < self.epsilon:
             return int(self.rng.integers(4))
         row = self.q[self._s(obs)]
@@ -311,6 +312,7 @@ class FlatMazeAgent:
 
     def learn(self, obs, action: int, reward: float, next_obs, info: dict, terminated: bool,
               truncated: bool) -> None:
+        """One Q-learning update of ``Q(cell, action)`` (no bootstrap when ``terminated``)."""
         s, s2 = self._s(obs), self._s(next_obs)
         target = float(reward) if terminated else float(reward) + self.gamma * self.q[s2].max()
         self.q[s, action] += self.alpha * (target - self.q[s, action])

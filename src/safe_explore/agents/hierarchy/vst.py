@@ -82,10 +82,12 @@ class VirtualMDP:
 
     @property
     def n_states(self) -> int:
+        """Number of virtual states ``S`` (axis 0 of ``successors``)."""
         return int(self.successors.shape[0])
 
     @property
     def n_actions(self) -> int:
+        """Number of actions ``A`` (axis 1 of ``successors``)."""
         return int(self.successors.shape[1])
 
 
