@@ -4,6 +4,11 @@ site_description: Safe online robust exploration for RL control of UAVs
 docs_dir: docs
 site_dir: site
 strict: true
+# the hook lists each package's modules on its API page (docs/api/*.md); not a page itself
+hooks:
+  - docs/hooks/api_submodules.py
+exclude_docs: |
+  hooks/
 
 theme:
   name: material

@@ -52,22 +52,12 @@ def test_docs_site_builds_strict(tmp_path):
     # mkdocstrings rendered the modules' objects, not just the page's title
     assert 'id="safe_explore.filters.sherpa.Sherpa"' in api
     assert 'id="safe_explore.filters.certified.CertifiedFilter"' in api
-
-
-def _api_blocks() -> set[str]:
-    """The objects the API pages render (their ``::: name`` lines)."""
-    return {line.split()[1] for page in (ROOT / "docs" / "api").glob("*.md")
-            for line in page.read_text(encoding="utf-8").splitlines()
-            if line.startswith("::: ")}
-
-
-def test_api_pages_cover_every_public_module():
-    """Every public module has its ``::: module`` block in docs/api/ (a new module needs a
-    line on its package's page), and every block names an existing module."""
-    blocks = _api_blocks()
-    modules = set(public_modules()) - {"safe_explore"}
-    assert not modules - blocks, f"no API block in docs/api/ for: {sorted(modules - blocks)}"
-    assert not blocks - modules, f"API blocks naming no public module: {sorted(blocks - modules)}"
+    # every public module has its section on an API page (the hook lists new modules)
+    rendered = "".join(p.read_text(encoding="utf-8") for p in (site / "api").rglob("*.html"))
+    absent = [m for m in public_modules() if m != "safe_explore"
+              and f'id="{m}"' not in rendered]
+    assert not absent, f"public modules missing from the API reference: {absent}"
+    assert not (site / "hooks").exists(), "the build hook was published as a page"
 
 
 # --- every public name has a docstring ------------------------------------------------------
