@@ -99,6 +99,7 @@ from .pruning import (
     run_levels,
     witness_dtype,
 )
+from .structured_levels import MAX_PLANE_BYTES_PER_VERTEX, ProductStructure, StructuredSweeper
 
 #: violation kinds, most undesirable first
 VIOLATION_KINDS: tuple[str, ...] = ("collision", "map", "speed")
@@ -495,6 +496,10 @@ class VertexClassifier:
         index: the graph's :class:`~safe_explore.graphs.pruning.ReverseIndex` to share
             (None builds one).
         capacity: type slots allocated at first (grown by doubling).
+        structured: use the bitplane fast path (:mod:`~safe_explore.graphs.structured_levels`)
+            when the graph is translation invariant along its first axes (checked exactly
+            on every edge): None (default) when detected, False never. The results are the
+            same either way (tested).
 
     State per type slot: raw levels (``int32``), the engine's alive-action bitmask and
     witness per vertex, and a coefficient count (``uint8``): 8 bytes per vertex for 9
@@ -502,7 +507,8 @@ class VertexClassifier:
     """
 
     def __init__(self, graph: Hypergraph, horizon: int = DEFAULT_HORIZON,
-                 index: ReverseIndex | None = None, capacity: int = 4) -> None:
+                 index: ReverseIndex | None = None, capacity: int = 4,
+                 structured: bool | None = None) -> None:
         if not isinstance(graph, Hypergraph):
             raise ValueError(f"VertexClassifier needs a Hypergraph, got {type(graph).__name__}")
         if graph.n_actions > 255:
@@ -521,13 +527,23 @@ class VertexClassifier:
         self._base_values = np.empty(n_v, dtype=np.int32)
         self._base_alive = np.empty((n_v, self._nw), dtype=self._adt)
         self._base_wit = np.zeros(n_v, dtype=self._wdt)
-        sc = self._scratch
-        n = _init_sweep(graph.lo, graph.out, np.ones(n_v, dtype=bool), self._base_values,
-                        self._base_alive, self.cap, sc.queue)
-        run_levels(MODE_SWEEP, self.index, sc, graph, n, self._base_values, self._base_alive,
-                   self._base_wit, kmax=self.horizon)
         self._base_coef = np.empty(n_v, dtype=np.uint8)
-        self._full_coefficients(self._base_values, self._base_coef)
+        self._sweeper: StructuredSweeper | None = None
+        if structured is not False:
+            st = ProductStructure.detect(graph)
+            if st is not None and st.plane_bytes(self.horizon) <= max(
+                    1 << 26, MAX_PLANE_BYTES_PER_VERTEX * n_v):
+                self._sweeper = StructuredSweeper(st, self.horizon, n_v)
+        if self._sweeper is not None:
+            self._sweeper.build_base(self._base_values, self._base_alive, self._base_wit,
+                                     self._base_coef)
+        else:
+            sc = self._scratch
+            n = _init_sweep(graph.lo, graph.out, np.ones(n_v, dtype=bool), self._base_values,
+                            self._base_alive, self.cap, sc.queue)
+            run_levels(MODE_SWEEP, self.index, sc, graph, n, self._base_values,
+                       self._base_alive, self._base_wit, kmax=self.horizon)
+            self._full_coefficients(self._base_values, self._base_coef)
         self._mark = np.full(n_v, 2, dtype=np.int32)  # predecessor marker (MODE_DISTANCE)
         cap = max(1, int(capacity))
         self._values = np.empty((cap, n_v), dtype=np.int32)
@@ -600,6 +616,8 @@ class VertexClassifier:
                                        self._base_wit, self._base_coef, self._mark))
         total += sum(a.nbytes for a in vars(self._scratch).values()
                      if isinstance(a, np.ndarray))
+        if self._sweeper is not None:
+            total += self._sweeper.nbytes
         return total + self.index.nbytes
 
     # --- type management ---------------------------------------------------------------
@@ -695,6 +713,13 @@ class VertexClassifier:
         if new.size == 0:
             return 0
         self._member[s, new] = True
+        if self._sweeper is not None and self._count[s] == 0:
+            # the slot holds the base state: the bitplane sweep over the new cells' window
+            self._count[s] += new.size
+            n = self._sweeper.add_to_base(new, self._values[s], self._alive[s], self._wit[s],
+                                          self._coef[s])
+            self.last_changed = self.last_touched = n
+            return n
         self._count[s] += new.size
         g, sc = self.graph, self._scratch
         values, alive, wit = self._values[s], self._alive[s], self._wit[s]

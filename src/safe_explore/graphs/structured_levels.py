@@ -1,0 +1,474 @@
+"""Exact truncated level sweeps on bitplanes, for graphs that are translation invariant
+along their first axes (the vertex classification's fast path).
+
+**Structure.** The graph of a position–velocity model on a regular grid is translation
+invariant in position away from the grid's edge: the image box of vertex ``(p, w)``
+(``p`` the cell index along the first ``m`` axes, ``w`` the flat index of the other
+axes) under action ``a`` is ``(p + [δlo(w, a), δhi(w, a)]) × B(w, a)``, and it leaves the
+grid exactly when ``p + [δlo, δhi]`` does (or ``B`` does, for every ``p``).
+:meth:`ProductStructure.detect` derives that *profile* from the look-up matrices and then
+checks it against every edge: the profile reproduces ``lo``, ``hi`` (of every in-grid
+edge) and ``out`` exactly, or no structure is returned and the callers use the general
+engine. Nothing is assumed about the model: the check is the definition.
+
+With ``m = 2`` the first axis indexes *rows* and the second the *bits* of one 64-bit word
+per row (so ``shape[1] <= 64``); ``m = 1`` has one row. Vertex ``v = (r·NB + b)·W + w``.
+
+**Levels on bitplanes.** ``D_k`` (cells of level ``<= k``) is one bitplane per ``(row, w)``:
+``D_0 = V_j`` and ``D_{k+1} = D_k ∪ ⋂_a H^k_a`` where ``H^k_a`` (the vertices whose edge
+``a`` leaves the grid or whose image meets ``D_k``) is the union of the ``D_k`` planes of the
+velocity box ``B(w, a)``, dilated by the position offsets. These are the naive sweeps of
+the definition (``graphs.classification.levels_reference``), truncated at the horizon
+``L``, evaluated 64 cells per word. From the planes follow, per vertex, exactly the state
+a truncated sweep from scratch leaves (:func:`_extract`): the level (``<= L``, else the
+survivor value ``V + 1``), the alive actions of survivors (``H^{L-1}_a`` clear), a witness
+(an action first hit at level ``x - 1``: it attains ``x = 1 + least image level``) and
+the coefficient count (``#{a : H^{λ-2}_a clear}``, all actions at ``λ = 1``). So the
+incremental re-sweep of :mod:`~safe_explore.graphs.pruning` can continue from that state.
+
+**Windows.** A new violation set changes ``D_k`` only within ``k`` steps of its rows (the
+offsets are bounded): a type built from the base recomputes the planes of those rows only
+and compares them with the base's stored planes; only the vertices whose planes differ
+from the base are rewritten. On the MAV graph a 2 m obstacle touches about half the rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from .hypergraph import Hypergraph
+
+#: the bitplanes of the base and the scratch may take at most this many bytes per vertex
+MAX_PLANE_BYTES_PER_VERTEX = 96
+
+
+@nb.njit(cache=True)
+def _derive(lo, hi, out, n_rows, nbit, inner, m, found, dr0, dr1, db0, db1, vlo, vhi):
+    """Profile of each ``(w, a)`` from its first in-grid edge (``found`` False: none)."""
+    n_a = out.shape[1]
+    d = lo.shape[2]
+    for w in range(inner):
+        for a in range(n_a):
+            found[w, a] = False
+            for r in range(n_rows):
+                if found[w, a]:
+                    break
+                for b in range(nbit):
+                    v = (r * nbit + b) * inner + w
+                    if out[v, a]:
+                        continue
+                    if m == 2:
+                        dr0[w, a] = np.int64(lo[v, a, 0]) - r
+                        dr1[w, a] = np.int64(hi[v, a, 0]) - r
+                    else:
+                        dr0[w, a] = 0
+                        dr1[w, a] = 0
+                    db0[w, a] = np.int64(lo[v, a, m - 1]) - b
+                    db1[w, a] = np.int64(hi[v, a, m - 1]) - b
+                    for k in range(m, d):
+                        vlo[w, a, k - m] = lo[v, a, k]
+                        vhi[w, a, k - m] = hi[v, a, k]
+                    found[w, a] = True
+                    break
+
+
+@nb.njit(cache=True)
+def _verify(lo, hi, out, n_rows, nbit, inner, m, found, dr0, dr1, db0, db1, vlo, vhi):
+    """Does the profile reproduce ``out`` of every edge and ``lo``/``hi`` of every in-grid
+    edge exactly?"""
+    n_a = out.shape[1]
+    d = lo.shape[2]
+    for r in range(n_rows):
+        for b in range(nbit):
+            for w in range(inner):
+                v = (r * nbit + b) * inner + w
+                for a in range(n_a):
+                    if not found[w, a]:
+                        if not out[v, a]:
+                            return False
+                        continue
+                    p0 = r + dr0[w, a]
+                    p1 = r + dr1[w, a]
+                    q0 = b + db0[w, a]
+                    q1 = b + db1[w, a]
+                    o = p0 < 0 or p1 > n_rows - 1 or q0 < 0 or q1 > nbit - 1
+                    if o != out[v, a]:
+                        return False
+                    if o:
+                        continue
+                    if m == 2 and (np.int64(lo[v, a, 0]) != p0 or np.int64(hi[v, a, 0]) != p1):
+                        return False
+                    if np.int64(lo[v, a, m - 1]) != q0 or np.int64(hi[v, a, m - 1]) != q1:
+                        return False
+                    for k in range(m, d):
+                        if lo[v, a, k] != vlo[w, a, k - m] or hi[v, a, k] != vhi[w, a, k - m]:
+                            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _box_members(blo, bhi, vshape, box_w, box_n):
+    """Flat inner indices ``w`` of each velocity box ``blo[i]..bhi[i]`` (C order)."""
+    n_box, dv = blo.shape
+    cur = np.empty(max(dv, 1), dtype=np.int64)
+    for i in range(n_box):
+        n = 0
+        for k in range(dv):
+            cur[k] = blo[i, k]
+        while True:
+            f = 0
+            for k in range(dv):
+                f = f * vshape[k] + cur[k]
+            box_w[i, n] = f
+            n += 1
+            k = dv - 1
+            while k >= 0:
+                if cur[k] < bhi[i, k]:
+                    cur[k] += 1
+                    break
+                cur[k] = blo[i, k]
+                k -= 1
+            if k < 0:
+                break
+        box_n[i] = n
+
+
+@dataclass
+class ProductStructure:
+    """The translation-invariant profile of a graph (module docstring)."""
+
+    m: int  # translation axes (1 or 2)
+    n_rows: int  # R
+    nbit: int  # NB (<= 64)
+    inner: int  # W
+    n_actions: int
+    box: np.ndarray  # (W, A) int64 velocity-box id, -1: the edge always leaves the grid
+    dr0: np.ndarray  # (W, A) int64 row offsets
+    dr1: np.ndarray
+    db0: np.ndarray  # (W, A) int64 bit offsets
+    db1: np.ndarray
+    valid: np.ndarray  # (W, A) uint64: bits whose image stays in the grid along the bit axis
+    box_w: np.ndarray  # (n_box, k) int64 inner indices of each box
+    box_n: np.ndarray  # (n_box,) int64
+    reach_lo: int  # least row offset (<= 0)
+    reach_hi: int  # largest row offset (>= 0)
+
+    @classmethod
+    def detect(cls, graph: Hypergraph) -> ProductStructure | None:
+        """The structure with ``m = 2`` (else ``m = 1``) translation axes when the profile
+        reproduces the graph exactly; None otherwise."""
+        shape = tuple(int(s) for s in graph.grid.shape)
+        d = len(shape)
+        for m in (2, 1):
+            if d < m or shape[m - 1] > 64:
+                continue
+            s = cls._try(graph, shape, m)
+            if s is not None:
+                return s
+        return None
+
+    @classmethod
+    def _try(cls, graph: Hypergraph, shape: tuple[int, ...], m: int) -> ProductStructure | None:
+        n_a = graph.n_actions
+        n_rows = shape[0] if m == 2 else 1
+        nbit = shape[m - 1]
+        inner = int(np.prod(shape[m:], dtype=np.int64))
+        dv = len(shape) - m
+        found = np.zeros((inner, n_a), dtype=np.bool_)
+        dr0, dr1, db0, db1 = (np.zeros((inner, n_a), dtype=np.int64) for _ in range(4))
+        vlo = np.zeros((inner, n_a, max(dv, 1)), dtype=np.int64)
+        vhi = np.zeros((inner, n_a, max(dv, 1)), dtype=np.int64)
+        _derive(graph.lo, graph.hi, graph.out, n_rows, nbit, inner, m, found, dr0, dr1, db0,
+                db1, vlo, vhi)
+        if not _verify(graph.lo, graph.hi, graph.out, n_rows, nbit, inner, m, found, dr0, dr1,
+                       db0, db1, vlo, vhi):
+            return None
+        box = np.full((inner, n_a), -1, dtype=np.int64)
+        if found.any():
+            keys = np.concatenate([vlo, vhi], axis=2)[found][:, : 2 * dv]
+            if dv:
+                uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+            else:
+                uniq, inv = np.zeros((1, 0), np.int64), np.zeros(keys.shape[0], np.int64)
+            box[found] = inv.reshape(-1)
+            blo = np.ascontiguousarray(uniq[:, :dv], dtype=np.int64)
+            bhi = np.ascontiguousarray(uniq[:, dv:], dtype=np.int64)
+            size = np.prod(bhi - blo + 1, axis=1) if dv else np.ones(1, np.int64)
+            box_w = np.zeros((uniq.shape[0], int(size.max())), dtype=np.int64)
+            box_n = np.zeros(uniq.shape[0], dtype=np.int64)
+            _box_members(blo, bhi, np.asarray(shape[m:], dtype=np.int64), box_w, box_n)
+        else:
+            box_w = np.zeros((1, 1), dtype=np.int64)
+            box_n = np.zeros(1, dtype=np.int64)
+        lo_b = np.maximum(0, -db0)
+        hi_b = nbit - 1 - db1
+        bits = np.arange(nbit, dtype=np.int64)
+        ok = (bits >= lo_b[..., None]) & (bits <= hi_b[..., None])
+        valid = (ok.astype(np.uint64) << bits.astype(np.uint64)).sum(axis=2, dtype=np.uint64)
+        valid[~found] = 0
+        reach_lo = int(min(0, dr0[found].min(initial=0)))
+        reach_hi = int(max(0, dr1[found].max(initial=0)))
+        return cls(m, n_rows, nbit, inner, n_a, box, dr0, dr1, db0, db1, valid, box_w, box_n,
+                   reach_lo, reach_hi)
+
+    def plane_bytes(self, horizon: int) -> int:
+        """Bytes of the stored base planes plus one scratch set (``H`` dominates)."""
+        words = self.n_rows * self.inner
+        return 2 * 8 * words * ((horizon + 1) + horizon * self.n_actions)
+
+
+@nb.njit(cache=True, inline="always")
+def _mask(n):
+    if n >= 64:
+        return ~np.uint64(0)
+    return (np.uint64(1) << np.uint64(n)) - np.uint64(1)
+
+
+@nb.njit(cache=True)
+def _windows(r0, r1, n_rows, lcap, rlo, rhi, full, win):
+    """Row windows per level: ``win[k] = (c0, c1, e0, e1, q0, q1)``: the rows where
+    ``D_k`` may differ from the base, those where ``H^k`` may (= those of ``D_{k+1}``) and
+    the rows of ``D_k`` read. Returns the final window of ``D_L``."""
+    c0, c1 = r0, r1
+    for k in range(lcap):
+        if full:
+            e0, e1 = 0, n_rows - 1
+        else:
+            e0 = max(0, c0 - rhi)
+            e1 = min(n_rows - 1, c1 - rlo)
+        win[k, 0] = c0
+        win[k, 1] = c1
+        win[k, 2] = e0
+        win[k, 3] = e1
+        win[k, 4] = max(0, e0 + rlo)
+        win[k, 5] = min(n_rows - 1, e1 + rhi)
+        c0, c1 = e0, e1
+    win[lcap, 0] = c0
+    win[lcap, 1] = c1
+    win[lcap, 2] = c0
+    win[lcap, 3] = c1
+    win[lcap, 4] = c0
+    win[lcap, 5] = c1
+    return c0, c1
+
+
+@nb.njit(cache=True)
+def _sweep(full, win, lcap, nbit, box, dr0, dr1, db0, db1, valid, box_w, box_n, dn, hn, bd,
+           bh, u, diff):
+    """The planes ``D_1..D_L`` and ``H^0..H^{L-1}`` over the windows (``dn[0]`` set on rows
+    ``win[0, 0..1]``); ``diff[r, w]`` gets the bits whose planes differ from the base's
+    (``full``: no base, every row)."""
+    n_w, n_a = box.shape
+    n_rows = dn.shape[1]
+    n_box = box_n.shape[0]
+    allb = _mask(nbit)
+    for k in range(lcap):
+        c0, c1, e0, e1, q0, q1 = win[k, 0], win[k, 1], win[k, 2], win[k, 3], win[k, 4], win[k, 5]
+        if not full:
+            for r in range(q0, q1 + 1):
+                if r < c0 or r > c1:
+                    for w in range(n_w):
+                        dn[k, r, w] = bd[k, r, w]
+        for r in range(q0, q1 + 1):
+            for i in range(n_box):
+                x = np.uint64(0)
+                for j in range(box_n[i]):
+                    x |= dn[k, r, box_w[i, j]]
+                u[r, i] = x
+        for r in range(e0, e1 + 1):
+            for w in range(n_w):
+                acc = allb
+                dacc = np.uint64(0)
+                for a in range(n_a):
+                    i = box[w, a]
+                    h = allb
+                    if i >= 0:
+                        s0 = r + dr0[w, a]
+                        s1 = r + dr1[w, a]
+                        if s0 >= 0 and s1 < n_rows:
+                            x = np.uint64(0)
+                            for s in range(s0, s1 + 1):
+                                x |= u[s, i]
+                            y = np.uint64(0)
+                            for t in range(db0[w, a], db1[w, a] + 1):
+                                if t >= 0:
+                                    y |= x >> np.uint64(t)
+                                else:
+                                    y |= x << np.uint64(-t)
+                            h = (y | ~valid[w, a]) & allb
+                    hn[k, r, w, a] = h
+                    if not full:
+                        dacc |= h ^ bh[k, r, w, a]
+                    acc &= h
+                dn[k + 1, r, w] = dn[k, r, w] | acc
+                if not full:
+                    diff[r, w] |= dacc
+
+
+@nb.njit(cache=True)
+def _complete(win, lcap, dn, hn, bd, bh):
+    """Copy the base's planes into the rows of the final window that a level left
+    untouched (equal to the base there), so that :func:`_extract` reads one array."""
+    c0, c1 = win[lcap, 0], win[lcap, 1]
+    n_w = dn.shape[2]
+    n_a = hn.shape[3]
+    for k in range(lcap + 1):
+        for r in range(c0, c1 + 1):
+            if not (win[k, 4] <= r <= win[k, 5]):
+                for w in range(n_w):
+                    dn[k, r, w] = bd[k, r, w]
+            if k < lcap and not (win[k, 2] <= r <= win[k, 3]):
+                for w in range(n_w):
+                    for a in range(n_a):
+                        hn[k, r, w, a] = bh[k, r, w, a]
+
+
+@nb.njit(cache=True)
+def _extract(full, win, lcap, nbit, cap, dn, hn, diff, values, alive, wit, coef):
+    """Per vertex of the bits in ``diff`` (every vertex when ``full``) on the rows of the
+    final window: the state a truncated sweep from scratch leaves (module docstring).
+    Returns the number of vertices whose stored value changed. (The planes are read
+    directly: a helper taking the arrays costs reference counting per call.)"""
+    n_rows, n_w = dn.shape[1], dn.shape[2]
+    n_a = hn.shape[3]
+    nw = alive.shape[1]
+    bpw = alive.itemsize * 8
+    allb = _mask(nbit)
+    one = np.uint64(1)
+    r0, r1 = (0, n_rows - 1) if full else (win[lcap, 0], win[lcap, 1])
+    changed = 0
+    for r in range(r0, r1 + 1):
+        for w in range(n_w):
+            bits = allb if full else diff[r, w]
+            while bits != 0:
+                low = bits & (~bits + one)
+                bits ^= low
+                b = 0
+                while (low >> np.uint64(b)) != one:
+                    b += 1
+                bb = np.uint64(b)
+                v = (r * nbit + b) * n_w + w
+                x = lcap + 1
+                for k in range(lcap + 1):
+                    if (dn[k, r, w] >> bb) & one:
+                        x = k
+                        break
+                val = cap if x > lcap else x
+                if np.int64(values[v]) != val:
+                    changed += 1
+                values[v] = val
+                for j in range(nw):
+                    alive[v, j] = 0
+                if x > lcap:  # survivor: the edges not hit below L
+                    for a in range(n_a):
+                        if ((hn[lcap - 1, r, w, a] >> bb) & one) == 0:
+                            j = a // bpw
+                            alive[v, j] = alive[v, j] | (one << np.uint64(a - j * bpw))
+                    wit[v] = 0
+                elif x >= 2:  # an action first hit at level x - 1
+                    arg = 0
+                    for a in range(n_a):
+                        if ((hn[x - 1, r, w, a] >> bb) & one) != 0 and \
+                                ((hn[x - 2, r, w, a] >> bb) & one) == 0:
+                            arg = a
+                            break
+                    wit[v] = arg
+                else:
+                    wit[v] = 0
+                lam = min(x, lcap)
+                if lam == 0:
+                    coef[v] = 0
+                elif lam == 1:
+                    coef[v] = n_a
+                else:
+                    cnt = 0
+                    for a in range(n_a):
+                        if ((hn[lam - 2, r, w, a] >> bb) & one) == 0:
+                            cnt += 1
+                    coef[v] = cnt
+    return changed
+
+
+@nb.njit(cache=True)
+def _seed(ids, nbit, n_w, win, dn, bd, diff, full):
+    """``D_0 = base D_0 ∪ V`` on rows ``win[0, 0..1]``; the bits of ``V`` go to ``diff``
+    (cleared on the final window first)."""
+    r0, r1 = win[0, 0], win[0, 1]
+    lcap = win.shape[0] - 1
+    if not full:
+        for r in range(win[lcap, 0], win[lcap, 1] + 1):
+            for w in range(n_w):
+                diff[r, w] = 0
+    for r in range(r0, r1 + 1):
+        for w in range(n_w):
+            dn[0, r, w] = np.uint64(0) if full else bd[0, r, w]
+    for i in range(ids.shape[0]):
+        v = ids[i]
+        w = v % n_w
+        p = v // n_w
+        r = p // nbit
+        b = p - r * nbit
+        bit = np.uint64(1) << np.uint64(b)
+        if not full and not (bd[0, r, w] & bit):
+            diff[r, w] |= bit
+        dn[0, r, w] |= bit
+
+
+class StructuredSweeper:
+    """Bitplane level sweeps of one graph with a :class:`ProductStructure`, holding the base
+    state's planes (module docstring)."""
+
+    def __init__(self, structure: ProductStructure, horizon: int, n_vertices: int) -> None:
+        s = structure
+        self.s = s
+        self.horizon = int(horizon)
+        self.cap = int(n_vertices) + 1
+        lc = self.horizon
+        shp = (s.n_rows, s.inner)
+        self.dn = np.zeros((lc + 1, *shp), dtype=np.uint64)
+        self.hn = np.zeros((lc, *shp, s.n_actions), dtype=np.uint64)
+        self.bd = np.zeros((1, 1, 1), dtype=np.uint64)
+        self.bh = np.zeros((1, 1, 1, 1), dtype=np.uint64)
+        self.u = np.zeros((s.n_rows, s.box_n.shape[0]), dtype=np.uint64)
+        self.diff = np.zeros(shp, dtype=np.uint64)
+        self.win = np.zeros((lc + 1, 6), dtype=np.int64)
+        self.has_base = False
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in (self.dn, self.hn, self.bd, self.bh, self.u,
+                                          self.diff)))
+
+    def _run(self, full: bool, ids: np.ndarray, r0: int, r1: int) -> None:
+        s = self.s
+        _windows(r0, r1, s.n_rows, self.horizon, s.reach_lo, s.reach_hi, full, self.win)
+        _seed(ids, s.nbit, s.inner, self.win, self.dn, self.bd, self.diff, full)
+        _sweep(full, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0, s.db1,
+               s.valid, s.box_w, s.box_n, self.dn, self.hn, self.bd, self.bh, self.u,
+               self.diff)
+
+    def build_base(self, values, alive, wit, coef) -> None:
+        """The base state (no violation cell) into the arrays; its planes are kept."""
+        empty = np.zeros(0, dtype=np.int64)
+        self._run(True, empty, 0, self.s.n_rows - 1)
+        _extract(True, self.win, self.horizon, self.s.nbit, self.cap, self.dn, self.hn,
+                 self.diff, values, alive, wit, coef)
+        self.bd = self.dn.copy()
+        self.bh = self.hn.copy()
+        self.has_base = True
+
+    def add_to_base(self, ids: np.ndarray, values, alive, wit, coef) -> int:
+        """Arrays holding the base state become the state of violation cells ``ids``
+        (sorted unique); returns the number of vertices whose stored value changed."""
+        if not self.has_base:
+            raise RuntimeError("build_base first")
+        if ids.size == 0:
+            return 0
+        rows = ids // (self.s.nbit * self.s.inner)
+        self._run(False, ids, int(rows.min()), int(rows.max()))
+        _complete(self.win, self.horizon, self.dn, self.hn, self.bd, self.bh)
+        return int(_extract(False, self.win, self.horizon, self.s.nbit, self.cap, self.dn,
+                            self.hn, self.diff, values, alive, wit, coef))

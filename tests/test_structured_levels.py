@@ -1,0 +1,208 @@
+"""The bitplane fast path of the vertex classification (graphs.structured_levels) against
+the general engine and the naive sweep: same capped levels, coefficients and decisions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graph_cases import random_graph
+from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.filters.vertex_class import VertexClassConfig, VertexClassFilter
+from safe_explore.geometry.grid import Grid
+from safe_explore.graphs import Hypergraph
+from safe_explore.graphs import structured_levels as sl
+from safe_explore.graphs.classification import (
+    VertexClassifier,
+    coefficients_reference,
+    levels_reference,
+)
+from safe_explore.graphs.structured_levels import ProductStructure
+
+
+def structured_graph(rng: np.random.Generator, m: int) -> Hypergraph:
+    """A random graph translation invariant along its first ``m`` axes: a random profile
+    (row and bit offsets, a velocity box, always-out edges) per inner cell and action."""
+    nr = int(rng.integers(2, 7)) if m == 2 else 1
+    nb = int(rng.integers(2, 9))
+    vs = tuple(int(x) for x in rng.integers(1, 4, size=int(rng.integers(0, 3))))
+    shape = ((nr,) if m == 2 else ()) + (nb,) + vs
+    n_w = int(np.prod(vs)) if vs else 1
+    n_a = int(rng.integers(1, 4))
+    d = len(shape)
+    grid = Grid(np.zeros(d), 1.0, shape)
+    dr0 = rng.integers(-2, 1, size=(n_w, n_a))
+    dr1 = dr0 + rng.integers(0, 3, size=(n_w, n_a))
+    db0 = rng.integers(-2, 1, size=(n_w, n_a))
+    db1 = db0 + rng.integers(0, 3, size=(n_w, n_a))
+    vlo = np.zeros((n_w, n_a, len(vs)), dtype=np.int64)
+    vhi = np.zeros_like(vlo)
+    vout = rng.random((n_w, n_a)) < 0.1
+    for k, n in enumerate(vs):
+        c = rng.integers(0, n, size=(n_w, n_a))
+        wd = rng.integers(0, 3, size=(n_w, n_a))
+        vlo[..., k] = np.clip(c - wd // 2, 0, n - 1)
+        vhi[..., k] = np.clip(c + (wd + 1) // 2, 0, n - 1)
+    v_n = grid.n_cells
+    top = np.asarray(shape) - 1
+    lo = np.zeros((v_n, n_a, d), dtype=np.uint8)
+    hi = np.zeros_like(lo)
+    out = np.zeros((v_n, n_a), dtype=bool)
+    for v in range(v_n):
+        idx = np.unravel_index(v, shape)
+        r, b = (idx[0] if m == 2 else 0), idx[m - 1]
+        w = int(np.ravel_multi_index(idx[m:], vs)) if vs else 0
+        for a in range(n_a):
+            p0, p1 = r + dr0[w, a], r + dr1[w, a]
+            q0, q1 = b + db0[w, a], b + db1[w, a]
+            out[v, a] = vout[w, a] or p0 < 0 or p1 >= nr or q0 < 0 or q1 >= nb
+            pl = ([p0] if m == 2 else []) + [q0] + list(vlo[w, a])
+            ph = ([p1] if m == 2 else []) + [q1] + list(vhi[w, a])
+            lo[v, a] = np.clip(pl, 0, top)
+            hi[v, a] = np.clip(ph, 0, top)
+    return Hypergraph(grid, n_a, lo, hi, out, 0.1, {})
+
+
+def _capped(raw: np.ndarray, n_v: int, horizon: int) -> np.ndarray:
+    return np.where(raw == n_v + 1, horizon, np.minimum(raw, horizon))
+
+
+def _same_state(fast: VertexClassifier, slow: VertexClassifier, masks=None) -> None:
+    g, L = fast.graph, fast.horizon
+    assert fast.type_names == slow.type_names
+    for name in fast.type_names:
+        np.testing.assert_array_equal(fast.capped_levels(name), slow.capped_levels(name),
+                                      err_msg=name)
+        np.testing.assert_array_equal(fast._coef[fast._slot[name]],
+                                      slow._coef[slow._slot[name]], err_msg=name)
+        np.testing.assert_array_equal(fast.cells(name), slow.cells(name))
+        if masks is not None:
+            ref = levels_reference(g, masks[name])
+            np.testing.assert_array_equal(fast.capped_levels(name), _capped(ref, g.n_vertices, L))
+            np.testing.assert_allclose(fast.coefficients(name),
+                                       coefficients_reference(g, ref, L))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_fast_path_equals_the_engine_and_the_naive_sweep(seed):
+    """Random structured graphs, horizons 1-6: types added (fast path), grown, shrunk
+    (rebuilt), merged (re-sweep from the fast path's state) and re-added: the capped levels
+    and coefficients equal the general engine's and the naive sweep's at every step."""
+    rng = np.random.default_rng(seed)
+    g = structured_graph(rng, m=1 + seed % 2)
+    L = int(rng.integers(1, 7))
+    assert ProductStructure.detect(g) is not None
+    fast = VertexClassifier(g, L, capacity=1)
+    slow = VertexClassifier(g, L, capacity=1, structured=False)
+    assert fast._sweeper is not None and slow._sweeper is None
+    np.testing.assert_array_equal(_capped(fast._base_values, g.n_vertices, L),
+                                  _capped(slow._base_values, g.n_vertices, L))
+    np.testing.assert_array_equal(fast._base_coef, slow._base_coef)
+    masks = {}
+    for j, kind in enumerate(("collision", "map", "speed", "collision")):
+        masks[f"t{j}"] = rng.random(g.n_vertices) < rng.choice([0.02, 0.1, 0.3])
+        for vc in (fast, slow):
+            vc.add_type(f"t{j}", kind, masks[f"t{j}"])
+    _same_state(fast, slow, masks)
+    grown = masks["t0"] | (rng.random(g.n_vertices) < 0.1)
+    masks["t1"] = masks["t1"] & (rng.random(g.n_vertices) < 0.5)
+    masks["t0"] = grown | masks.pop("t2")
+    for vc in (fast, slow):
+        vc.extend_type("t0", grown)
+        vc.set_type("t1", np.flatnonzero(masks["t1"]))
+        vc.merge_types("t0", ["t2"])
+        vc.add_type("t4", "collision")  # empty, then its cells: the filter's first sighting
+        vc.set_type("t4", masks["t3"])
+    masks["t4"] = masks["t3"]
+    _same_state(fast, slow, masks)
+    # the state the fast path leaves is a valid start for the re-sweep (growth after it)
+    extra = rng.random(g.n_vertices) < 0.05
+    for vc in (fast, slow):
+        vc.extend_type("t4", extra)
+    masks["t4"] = masks["t4"] | extra
+    _same_state(fast, slow, masks)
+
+
+def test_detection_needs_every_edge_to_fit_the_profile():
+    rng = np.random.default_rng(5)
+    g = structured_graph(rng, m=2)
+    while ProductStructure.detect(g) is None or g.out.all():
+        g = structured_graph(rng, m=2)
+    s = ProductStructure.detect(g)
+    assert s.m in (1, 2)
+    v, a = map(int, np.argwhere(~g.out)[-1])
+    bad_hi = g.hi.copy()
+    k = g.ndim - 1
+    bad_hi[v, a, k] = bad_hi[v, a, k] - 1 if bad_hi[v, a, k] > g.lo[v, a, k] else \
+        bad_hi[v, a, k] + 1 if bad_hi[v, a, k] < g.grid.shape[k] - 1 else bad_hi[v, a, k]
+    if not np.array_equal(bad_hi, g.hi):
+        h = Hypergraph(g.grid, g.n_actions, g.lo, bad_hi, g.out, 0.1, {})
+        assert ProductStructure._try(h, tuple(g.grid.shape), s.m) is None
+    bad_out = g.out.copy()
+    bad_out[v, a] = True
+    h = Hypergraph(g.grid, g.n_actions, g.lo, g.hi, bad_out, 0.1, {})
+    assert ProductStructure._try(h, tuple(g.grid.shape), s.m) is None
+    # the classifier falls back to the general engine on graphs without the structure
+    g2 = random_graph(np.random.default_rng(1), max_dim=3, p_out=0.1)
+    if ProductStructure.detect(g2) is None:
+        assert VertexClassifier(g2, 3)._sweeper is None
+
+
+#: a coarse grid of the MAV (fast to build)
+COARSE = dict(map_bounds=(0.0, 10.0, 0.0, 10.0), position_cell=0.5, velocity_cell=0.25,
+              speed_limit=1.0, horizon=6)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return ClutteredMAVEnv(max_steps=120)
+
+
+def _slow_filter(spec, cfg, graph, monkeypatch):
+    with monkeypatch.context() as mp:
+        mp.setattr(sl.ProductStructure, "detect", classmethod(lambda cls, g: None))
+        f = VertexClassFilter(spec, cfg, graph=graph)
+    assert f.classifier._sweeper is None
+    return f
+
+
+def test_the_mav_graph_is_structured(env):
+    spec = env.safety_spec()
+    f = VertexClassFilter(spec, VertexClassConfig(**COARSE))
+    assert f.classifier._sweeper is not None and f.classifier._sweeper.s.m == 2
+
+
+@pytest.mark.parametrize("layout", [3, 7])
+def test_filter_decisions_and_updates_equal_the_general_engine(env, monkeypatch, layout):
+    """Along an episode with perception events (first sightings, growth, merges), the
+    fast-path filter and the general-engine filter hold the same capped levels and
+    coefficients after every update and take the same decisions."""
+    spec = env.safety_spec()
+    cfg = VertexClassConfig(**COARSE)
+    fast = VertexClassFilter(spec, cfg)
+    slow = _slow_filter(spec, cfg, fast.graph, monkeypatch)
+    rng = np.random.default_rng(layout)
+    obs, info = env.reset(seed=layout, options={"layout_seed": layout})
+    for f in (fast, slow):
+        f.reset(obs)
+        f.set_goal(env.goal.center)
+    n_updates = 0
+    for t in range(120):
+        for f in (fast, slow):
+            f.observe(info["sensor_reading"])
+        if len(fast.update_ms) > n_updates:
+            n_updates = len(fast.update_ms)
+            _same_state(fast.classifier, slow.classifier)
+        ranking = rng.permutation(fast.n_actions)
+        mode = ("goal", "safest", "filter")[t % 3]
+        res = [f.decide(obs, ranking) if mode == "filter" else f.control(obs, mode)
+               for f in (fast, slow)]
+        assert res[0][0] == res[1][0]
+        assert res[0][1].mode == res[1][1].mode
+        np.testing.assert_array_equal(fast.last_scores["sigma"], slow.last_scores["sigma"])
+        np.testing.assert_array_equal(fast.last_scores["levels"], slow.last_scores["levels"])
+        obs, _, term, trunc, info = env.step(res[0][0])
+        if term or trunc:
+            break
+    assert n_updates >= 2, "the episode should have perception events"
+    assert len(slow.update_ms) == n_updates
