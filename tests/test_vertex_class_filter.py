@@ -268,3 +268,54 @@ def test_rank_starts_with_the_controllers_action(env, filt):
         if term or trunc:
             break
         filt.observe(info["sensor_reading"])
+
+
+def test_update_model_regenerates_the_graph_and_every_type(env):
+    """``update_model``: a new model regenerates the graph over the same grid, keeps the
+    static types' cells with levels of the new graph, drops the obstacle types and
+    re-individuates them from the knowledge map at the next reading; the same model is a
+    no-op."""
+    from dataclasses import replace
+
+    from safe_explore.envs.cluttered_mav import mav_linear_model
+    from safe_explore.graphs.hypergraph import generate_hypergraph
+
+    spec = env.safety_spec()
+    f = VertexClassFilter(spec, VertexClassConfig(**COARSE))
+    obs, info = _start(f, env, layout=7)
+    for _ in range(40):
+        a, _ = f.control(obs, "goal")
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+        f.observe(info["sensor_reading"])
+    assert any(t.kind == "collision" for t in f.classifier.types)
+    old_graph, static = f.graph, {n: f.classifier.cells(n) for n in ("map", "speed")}
+    f.update_model(spec.model)
+    assert f.graph is old_graph
+    new = mav_linear_model(replace(env.params, gain_bounds=(0.4, 1.6), drag_bounds=(0.0, 0.6)))
+    f.update_model(new)
+    assert f.spec.model is new and f.graph is not old_graph
+    ref_graph = generate_hypergraph(new, old_graph.grid)
+    np.testing.assert_array_equal(f.graph.lo, ref_graph.lo)
+    np.testing.assert_array_equal(f.graph.out, ref_graph.out)
+    assert not (np.array_equal(f.graph.hi, old_graph.hi)
+                and np.array_equal(f.graph.lo, old_graph.lo)), "the model change should show"
+    assert f.classifier.type_names == ("map", "speed")
+    fresh = VertexClassFilter(spec.with_model(new), VertexClassConfig(**COARSE), graph=f.graph)
+    for n, cells in static.items():
+        np.testing.assert_array_equal(f.classifier.cells(n), cells)
+        np.testing.assert_array_equal(f.classifier.capped_levels(n),
+                                      fresh.classifier.capped_levels(n))
+        np.testing.assert_array_equal(f.classifier.coefficients(n),
+                                      fresh.classifier.coefficients(n))
+    f.observe(info["sensor_reading"])  # re-individuates from the knowledge map
+    obstacles = [t.name for t in f.classifier.types if t.kind == "collision"]
+    assert obstacles
+    ref = VertexClassifier(f.graph, f.config.horizon)
+    for name in obstacles:
+        ref.add_type(name, "collision", f.classifier.cells(name))
+        np.testing.assert_array_equal(ref.capped_levels(name), f.classifier.capped_levels(name))
+        np.testing.assert_array_equal(ref.coefficients(name), f.classifier.coefficients(name))
+    a, dec = f.control(obs, "safest")
+    assert dec.mode in ("approved", "stuck")

@@ -712,6 +712,13 @@ class VertexClassifier:
         self.last_changed = self.last_touched = 0
         if new.size == 0:
             return 0
+        sw = self._sweeper
+        if sw is not None and self._count[s] > 0:
+            every = np.union1d(np.flatnonzero(self._member[s]), new)
+            if sw.rebuild_pays(new.size, sw.rows_of(every)):
+                # a large growth (or merge): rebuild from the base on the bitplanes
+                self._load_base(s)
+                new = every
         self._member[s, new] = True
         if self._sweeper is not None and self._count[s] == 0:
             # the slot holds the base state: the bitplane sweep over the new cells' window

@@ -460,6 +460,23 @@ class StructuredSweeper:
         self.bh = self.hn.copy()
         self.has_base = True
 
+    #: measured on the MAV graph (one core): seconds per bitplane word-item of a window
+    #: (row × inner cell × action × level), and per new cell of an incremental re-sweep
+    SEC_PER_ITEM = 33e-9
+    SEC_PER_RESWEPT_CELL = 20e-6
+
+    def rebuild_pays(self, n_new: int, rows: np.ndarray) -> bool:
+        """Is rebuilding a type from the base over the window of its cells (on ``rows``)
+        expected to be faster than re-sweeping ``n_new`` added cells? (Either gives the same
+        capped levels and coefficients; this only picks the cheaper.)"""
+        s = self.s
+        span = int(rows.max() - rows.min() + 1) + self.horizon * (s.reach_hi - s.reach_lo)
+        items = min(span, s.n_rows) * s.inner * s.n_actions * self.horizon
+        return n_new * self.SEC_PER_RESWEPT_CELL > items * self.SEC_PER_ITEM + 3e-3
+
+    def rows_of(self, ids: np.ndarray) -> np.ndarray:
+        return ids // (self.s.nbit * self.s.inner)
+
     def add_to_base(self, ids: np.ndarray, values, alive, wit, coef) -> int:
         """Arrays holding the base state become the state of violation cells ``ids``
         (sorted unique); returns the number of vertices whose stored value changed."""
