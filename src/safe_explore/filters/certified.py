@@ -291,6 +291,68 @@ def _free_boxes(sat, sstr, i0, i1, valid, out):
         out[p] = valid[p] and _box_count(sat, sstr, i0[p], i1[p], d) == 0
 
 
+#: growth factor of the ladder of models the filter re-binds to after a model update
+#: (:func:`kernel_model`): an inflated model is rounded up to the next rung, so a run of
+#: detected escapes rebuilds the kernels once per rung, not once per escape
+REBIND_LADDER = 2.0
+#: the ladder's first rung per component where the declared bound has no width (model units)
+REBIND_UNIT = 1e-6
+
+
+def _round_up_growth(g: np.ndarray, unit: np.ndarray, factor: float) -> np.ndarray:
+    """Per component, ``g`` (≥ 0) rounded up to ``unit · factor^k`` (integer ``k ≥ 0``);
+    0 stays 0. The result is ≥ ``g`` componentwise."""
+    g = np.asarray(g, dtype=np.float64)
+    out = np.zeros_like(g)
+    pos = g > 0
+    if np.any(pos):
+        k = np.ceil(np.log(np.maximum(g[pos] / unit[pos], 1.0)) / math.log(factor))
+        r = unit[pos] * factor ** k
+        out[pos] = np.where(r >= g[pos], r, r * factor)
+    return out
+
+
+def kernel_model(model: BoundingModel, declared: BoundingModel,
+                 factor: float = REBIND_LADDER) -> BoundingModel:
+    """The model the certified filter builds its kernels for when asked to use ``model``.
+
+    When ``model`` is ``declared`` grown in its additive term (a
+    :class:`~safe_explore.models.linear.LinearIntervalModel` with the same ``A``, ``B``,
+    actions and ``dt`` and a wider ``[c]``, or an
+    :class:`~safe_explore.models.monitor.InflatedModel` of ``declared``, as the run-time
+    monitor makes them), the growth beyond ``declared`` is rounded up per component to the
+    next rung of a geometric ladder (``unit · factor^k``, ``unit`` = the declared ``[c]``
+    width, or :data:`REBIND_UNIT`). The result contains ``model`` (every box it predicts
+    contains ``model``'s), so it is a sound model wherever ``model`` is; and repeated
+    inflations land on few distinct rungs, whose kernels are built once per process.
+    Any other model is returned as it is."""
+    from safe_explore.models.linear import LinearIntervalModel
+    from safe_explore.models.monitor import InflatedModel
+
+    if model is declared:
+        return model
+    if (isinstance(model, LinearIntervalModel) and isinstance(declared, LinearIntervalModel)
+            and model.dt == declared.dt
+            and all(np.array_equal(getattr(model, k), getattr(declared, k))
+                    for k in ("A_lo", "A_hi", "B_lo", "B_hi", "actions"))):
+        unit = np.maximum(declared.c_hi - declared.c_lo, REBIND_UNIT)
+        g_lo = _round_up_growth(np.maximum(declared.c_lo - model.c_lo, 0.0), unit, factor)
+        g_hi = _round_up_growth(np.maximum(model.c_hi - declared.c_hi, 0.0), unit, factor)
+        c_lo = np.minimum(model.c_lo, declared.c_lo - g_lo)
+        c_hi = np.maximum(model.c_hi, declared.c_hi + g_hi)
+        if np.array_equal(c_lo, declared.c_lo) and np.array_equal(c_hi, declared.c_hi):
+            return declared
+        return LinearIntervalModel(declared.A_lo, declared.A_hi, declared.B_lo, declared.B_hi,
+                                   c_lo, c_hi, declared.actions, declared.dt)
+    if isinstance(model, InflatedModel) and model.base is declared:
+        unit = np.full(model.pad_lo.shape, REBIND_UNIT)
+        pad_lo = _round_up_growth(np.maximum(model.pad_lo, 0.0), unit, factor)
+        pad_hi = _round_up_growth(np.maximum(model.pad_hi, 0.0), unit, factor)
+        return InflatedModel(declared, np.maximum(pad_lo, model.pad_lo),
+                             np.maximum(pad_hi, model.pad_hi))
+    return model
+
+
 #: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a process
 _KERNEL_MEMO: dict[tuple, tuple[TranslationTemplate, list[Kernel]]] = {}
 
@@ -312,6 +374,12 @@ def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence
         _KERNEL_MEMO[key] = (template, kern.kernels)
     template, kernels = _KERNEL_MEMO[key]
     return TranslatedKernels(template, radii, kernels)
+
+
+def _same_bounds(a: BoundingModel, b: BoundingModel) -> bool:
+    """``a`` and ``b`` are the same ladder rung (equal ``[c]`` or equal pads)."""
+    keys = ("c_lo", "c_hi") if hasattr(a, "c_lo") else ("pad_lo", "pad_hi")
+    return all(hasattr(b, k) and np.array_equal(getattr(a, k), getattr(b, k)) for k in keys)
 
 
 class CertifiedFilter(SafetyFilter):
@@ -348,6 +416,8 @@ class CertifiedFilter(SafetyFilter):
         self.map = KnowledgeMap(spec.map_grid)
         self._pd = np.asarray(spec.perceived_dims, dtype=np.int64)
         self.grid = certified_grid(spec, cfg)
+        #: the task's declared model (the base of :func:`kernel_model`'s ladder)
+        self.declared_model = spec.model
         self._bind(spec.model)
         self._reading: SensorReading | None = None
         self._started = False
@@ -416,12 +486,18 @@ class CertifiedFilter(SafetyFilter):
         self._reading = validate_reading(reading, self.map.grid.shape)
 
     def update_model(self, model: BoundingModel) -> None:
-        """Use ``model`` from now on: ``C`` is rebuilt for it (the held plan is dropped; the
+        """Use ``model`` from now on: the filter binds to :func:`kernel_model` of it (``model``
+        itself, or a model containing it on the re-binding ladder, whose kernels are built
+        once per process), ``C`` is rebuilt for that (the held plan is dropped; the
         guarantee restarts from the state, ``stuck`` if it is not in the new ``C``)."""
-        if model is self.model:
+        bound = kernel_model(model, self.declared_model)
+        if model is self.model or bound is self.model:
             return
-        self.spec = self.spec.with_model(model)
-        self._bind(model)
+        if (bound is not model and isinstance(self.model, type(bound))
+                and _same_bounds(bound, self.model)):
+            return  # the same rung as now
+        self.spec = self.spec.with_model(bound)
+        self._bind(bound)
         self.plan = np.empty(0, dtype=np.int64)
         self._grow()
 
