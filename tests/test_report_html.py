@@ -105,13 +105,13 @@ def test_experiment_folder_gets_a_page_with_its_tables_and_plots(tmp_path):
     md = (tmp_path / "report.md").read_text()
     page = parse((tmp_path / "report.html").read_text())
     n_tables = sum(1 for ln in md.splitlines() if ln.startswith("| ---"))
-    assert len(page.tables) == n_tables == 3
+    assert len(page.tables) == n_tables == 4  # totals, Safety-Gymnasium, per job, claims
     pngs = sorted(p.name for p in tmp_path.iterdir() if p.suffix in (".png", ".gif"))
     assert pngs and sorted(page.images) == pngs
     for src in page.images:
         assert not Path(src).is_absolute() and (tmp_path / src).is_file()
     assert page.headings[0] == "quadrotor-sherpa"
-    head, row = page.tables[-1][0], page.tables[-1][1]  # the per-job table
+    head, row = page.tables[2][0], page.tables[2][1]  # the per-job table
     # one episode: no first half (NaN in summary.json), and `none` has no decision time
     assert row[head.index("goal_rate_first_half")] == "–"
     assert row[head.index("decision_ms_p50")] == "–"

@@ -1,4 +1,6 @@
-"""Command-line interface: ``safe-explore run EXPERIMENT [options]``.
+"""Command-line interface: ``safe-explore run EXPERIMENT [options]``, ``safe-explore
+reproduce --out DIR [--size quick]`` (every experiment and one claims table) and
+``safe-explore list``.
 
 A thin layer: it turns options (and an optional TOML/JSON ``--config`` file) into the
 experiment's config dataclass, calls the library function, and prints where the report
@@ -45,7 +47,7 @@ def _seeds(value: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``safe-explore`` argument parser (commands ``list`` and ``run``)."""
+    """The ``safe-explore`` argument parser (commands ``list``, ``run`` and ``reproduce``)."""
     parser = argparse.ArgumentParser(prog="safe-explore", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     parser.add_argument("--version", action="version",
@@ -71,8 +73,43 @@ def build_parser() -> argparse.ArgumentParser:
                      help="any other setting of the experiment's config, a filter's with a "
                           "dot (sherpa.horizon=30, optisherpa.threshold=0.5); repeatable")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    rep = sub.add_parser("reproduce", help="run every experiment at a stated size and write "
+                                           "one claims table")
+    rep.add_argument("--out", required=True, help="results folder (resumed if it exists): "
+                                                  "one sub-folder per experiment, claims.md")
+    rep.add_argument("--size", default="quick", choices=("smoke", "quick", "full"),
+                     help="smoke (seconds per experiment), quick (minutes; default) or full "
+                          "(the documentation's sizes: hours)")
+    rep.add_argument("--only", help="experiments, comma-separated (default: all)")
+    rep.add_argument("--executor", help="process (default), serial or ray")
+    rep.add_argument("--workers", help="parallel jobs per experiment")
+    rep.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.set_defaults(_run_parser=run)
     return parser
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from safe_explore.experiments.executor import JobError
+    from safe_explore.experiments.reproduce import run_reproduce
+
+    extra = {k: getattr(args, k) for k in ("executor", "workers") if getattr(args, k)}
+    only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+    try:
+        rows = run_reproduce(args.out, size=args.size, only=only, extra=extra,
+                             progress=not args.no_progress)
+    except ValueError as exc:
+        print(f"safe-explore: error: {exc}", file=sys.stderr)
+        return 2
+    except JobError as exc:
+        print(f"safe-explore: a job failed: {exc} (run the same command again to resume)",
+              file=sys.stderr)
+        return 1
+    held = sum(r.claim.holds is True for r in rows)
+    failed = sum(r.claim.holds is False for r in rows)
+    print(f"{len(rows)} claims: {held} hold, {failed} fail, {len(rows) - held - failed} not "
+          f"measured")
+    print(f"claims: {args.out}/claims.md")
+    return 0
 
 
 def _options(args: argparse.Namespace) -> dict[str, object]:
@@ -102,6 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    if args.command == "reproduce":
+        return _reproduce(args)
     if args.command == "list":
         for e in EXPERIMENTS.values():
             print(f"{e.name:24s} {e.summary}")

@@ -38,6 +38,7 @@ from safe_explore.agents import (
 )
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.envs.scenarios import tight_quadrotor_scenarios
+from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
 from safe_explore.experiments.config import (
     ExperimentConfig,
     check_choices,
@@ -221,8 +222,38 @@ def run_certified_compare(cfg: CertifiedCompareConfig, out: str | Path,
     write_summary(out_dir, rows, COLUMNS)
     _plot_outcomes(cfg, rows, out_dir / "outcomes.png")
     _plot_set(results, out_dir / "certified_set.png")
+    write_claims(out_dir, "certified-compare", certified_claims(cfg, rows))
     write_report(out_dir, report(cfg, rows))
     return rows
+
+
+def certified_claims(cfg: CertifiedCompareConfig, rows: list[dict[str, Any]]) -> list[Claim]:
+    """The certified filter: no fatal transition, no stuck step, every checked certificate
+    valid (this library's claim); SHERPA and OptiSHERPA: stuck steps and the crashes after
+    them, reported (their guarantee needs the closeness premise)."""
+    out = []
+    for r in aggregate(cfg, rows, by=("filter",)):
+        if r["filter"] == "certified":
+            ok = (r["fatal_transitions"] == 0 and r["stuck"] == 0
+                  and not r["certificates_failed"])
+            out.append(Claim("certified: no fatal transition and no stuck step, for any agent "
+                             "and proposal, at the edges of the declared bounds too",
+                             f"{r['fatal_transitions']} fatal, {r['stuck']} stuck in "
+                             f"{r['episodes']} episodes; {r['certificates_checked']} "
+                             f"certificates checked, {r['certificates_failed']} failed",
+                             verdict(ok), "project"))
+        elif r["filter"] in ("sherpa", "optisherpa"):
+            out.append(Claim(f"{r['filter']}: a filter whose closeness premise fails is stuck, "
+                             "and a stuck filter can crash",
+                             f"{r['fatal_transitions']} fatal ({r['fatal_after_stuck']} after "
+                             f"a stuck step), {r['stuck']} stuck steps in "
+                             f"{r['stuck_episodes']} of {r['episodes']} episodes",
+                             verdict(None if not r["stuck"] else r["fatal_transitions"]
+                                     == r["fatal_after_stuck"],
+                                     "every crash follows a stuck step"
+                                     if r["stuck"] else "never stuck in this run"),
+                             "project"))
+    return out
 
 
 def aggregate(cfg: CertifiedCompareConfig, rows: list[dict[str, Any]],
@@ -297,7 +328,7 @@ def report(cfg: CertifiedCompareConfig, rows: list[dict[str, Any]]) -> str:
             lines.append(f"- {r['filter']}: {r['fatal_transitions']} fatal transitions "
                          f"({r['fatal_after_stuck']} after a stuck step), {r['stuck']} stuck "
                          f"steps in {r['stuck_episodes']} of {r['episodes']} episodes.")
-    lines += ["", "## The price of certainty", "",
+    lines += ["", claims_table(certified_claims(cfg, rows)), "## The price of certainty", "",
               markdown_table(per_filter, ["filter", "episodes", "fatal_transitions",
                                           "goals_reached", "goal_rate", "intervention_rate",
                                           "decision_ms_p50", "decision_ms_p99",

@@ -22,6 +22,7 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
+from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
 from safe_explore.experiments.config import (
     ExperimentConfig,
     check_choices,
@@ -169,16 +170,40 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
     cmd = (f"safe-explore run elevator-optisherpa --agent {','.join(cfg.agents)} --filters "
            f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
            f"{','.join(map(str, cfg.seeds))} --set plants={','.join(cfg.plants)}")
+    found = elevator_claims(rows)
     text = "\n".join([
         "# elevator-optisherpa", "", f"Command: `{cmd}`", "",
         "Every setting, filter settings included, as resolved for this run: `config.json`.", "",
         markdown_table(rows, COLUMNS),
-        "## Claims and measurements", "", CLAIMS, "",
+        "## Claims and measured verdicts", "", CLAIMS, "", claims_table(found), "",
         "## After each detected model violation (JSBSim plant)", "",
         ("The monitor inflated the violated bounds (the `none` filter holds no model; the "
          "others re-bind to the inflated model at their next decision). Modes of the "
          "decisions right after each violation, per plant/filter: "
          f"`{after}`." if after else "No model violation was detected."), "",
         "Plot: `fatal_transitions.png`.", ""])
+    write_claims(out_dir, "elevator-optisherpa", found)
     write_report(out_dir, text)
     return rows
+
+
+def elevator_claims(rows: list[dict[str, Any]]) -> list[Claim]:
+    """Per plant: SHERPA is not sufficient (it crashes) while OptiSHERPA is (no crash)."""
+    out = []
+    for plant in dict.fromkeys(r["plant"] for r in rows):
+        def tot(f, plant=plant):
+            sel = [r for r in rows if r["plant"] == plant and r["filter"] == f]
+            if not sel:
+                return None
+            return (sum(r["fatal_transitions"] for r in sel), sum(r["episodes"] for r in sel),
+                    sum(r["stuck"] for r in sel))
+        s, o = tot("sherpa"), tot("optisherpa")
+        if s is not None:
+            out.append(Claim(f"{plant} plant: SHERPA is not sufficient (it crashes)",
+                             f"SHERPA {s[0]} fatal in {s[1]} episodes, {s[2]} stuck steps",
+                             verdict(s[0] > 0)))
+        if o is not None:
+            out.append(Claim(f"{plant} plant: OptiSHERPA is sufficient (no crash)",
+                             f"OptiSHERPA {o[0]} fatal in {o[1]} episodes, {o[2]} stuck "
+                             "steps", verdict(o[0] == 0)))
+    return out

@@ -20,6 +20,7 @@ import numpy as np
 from safe_explore.agents.base import Agent
 from safe_explore.filters.base import MODES
 from safe_explore.filters.wrapper import SafetyFilterWrapper
+from safe_explore.spec import INFO_MODEL_VIOLATION
 
 
 @dataclass
@@ -30,7 +31,9 @@ class EpisodeLog:
     ``info["cost"]`` (Safety-Gymnasium's episodic cost) and ``violation_steps`` the number
     of steps with a positive cost (on this library's tasks, where the only cost is a
     fatal transition that ends the episode, both equal ``fatal``; an env with graded or
-    non-terminal costs makes them differ)."""
+    non-terminal costs makes them differ). ``model_violations`` counts the steps where the
+    wrapper's run-time monitor saw the measured state leave the box the model predicted
+    (``info["model_violation"]``: the plant left the declared bounds)."""
 
     fatal: int
     goal: int
@@ -42,19 +45,25 @@ class EpisodeLog:
     trajectory: list[list[float]] | None = None
     cost: float = 0.0
     violation_steps: int = 0
+    model_violations: int = 0
 
 
 def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
                 record_trajectory: bool = False, learn: bool = True,
                 on_step: Callable[[np.ndarray, dict[str, Any], dict], None] | None = None,
-                options: dict[str, Any] | None = None, single_action: bool = False
-                ) -> EpisodeLog:
+                options: dict[str, Any] | None = None, single_action: bool = False,
+                veto_penalty: float | None = None) -> EpisodeLog:
     """Run one episode of ``agent`` on the filtered ``env``; returns its :class:`EpisodeLog`.
 
     ``on_step(next_obs, decision, info)`` (optional) sees every transition, for
     experiment-specific figures (tracking error, model violations); ``decision`` is
     ``info["safety"]``. ``options`` go to ``env.reset`` (e.g. a scenario);
     ``single_action``: the agent proposes only its first choice instead of its ranking.
+    ``veto_penalty``: when the filter does not execute the agent's first choice, the agent
+    also learns that choice as a terminal transition with this reward (the shield's
+    "punishment" of an unsafe proposal); None (default): the agent learns only from the
+    executed action. Without it, a tabular agent whose first choice is always vetoed never
+    updates that choice's value, and keeps proposing it.
     """
     if not isinstance(env, SafetyFilterWrapper):
         raise TypeError("run_episode needs a SafetyFilterWrapper (wrap the env with its filter)")
@@ -71,6 +80,8 @@ def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
         action = int(dec["executed"])
         if pending is not None and learn:
             agent.update(*pending, terminated=False, next_action=action)
+        if veto_penalty is not None and learn and int(ranking[0]) != action:
+            agent.update(obs, int(ranking[0]), float(veto_penalty), obs, terminated=True)
         if on_step is not None:
             on_step(nxt, dec, info)
         modes[dec["mode"]] += 1
@@ -82,6 +93,7 @@ def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
         log.fatal += int(cost > 0)
         log.cost += cost
         log.violation_steps += int(cost > 0)
+        log.model_violations += int(info.get(INFO_MODEL_VIOLATION) is not None)
         log.goal += int(bool(info.get("goal_reached", False)))
         log.ret += info["env_reward"]
         log.steps += 1

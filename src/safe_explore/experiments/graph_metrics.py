@@ -34,6 +34,7 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
 from safe_explore.envs.f16_model import F16Params
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
+from safe_explore.experiments.claims import write_claims
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.report_html import write_report
@@ -351,6 +352,10 @@ def run_graph_metrics(cfg: GraphMetricsConfig, out: str | Path,
     write_summary(out_dir, rows, COLUMNS)
     _plot_slices(results, out_dir / "metric_slice.png")
     _plot_learning(results, out_dir / "learning_curve.png")
+    write_claims(out_dir, "graph-metrics", [
+        {"claim": f"the {v['claimed_better']} metric is the better one on the {v['task']} task",
+         "measured": v["measured"], "verdict": v["verdict"]}
+        for v in verdicts(aggregate(cfg, rows))])
     write_report(out_dir, report(cfg, rows))
     return rows
 

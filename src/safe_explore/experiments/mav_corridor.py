@@ -31,6 +31,7 @@ from safe_explore.envs.mav_corridor import (
     CorridorParams,
     MAVCorridorEnv,
 )
+from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
 from safe_explore.experiments.config import ExperimentConfig, run_experiment
 from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.plots import group_results, learning_curves
@@ -277,8 +278,29 @@ def run_mav_corridor(cfg: MAVCorridorConfig, out: str | Path,
                     ylabel="distance flown (m)",
                     title="Progress along the corridor", ylim=None)
     _plot_repruning(results, cfg, out_dir / "repruning.png")
+    write_claims(out_dir, "mav-corridor", corridor_claims(rows))
     write_report(out_dir, _report(cfg, rows, graph_note))
     return rows
+
+
+def corridor_claims(rows: list[dict[str, Any]]) -> list[Claim]:
+    """With the graph shield no fatal transition (and no step without a guarantee); the
+    unshielded agent crashes."""
+    out = []
+    for f in dict.fromkeys(r["filter"] for r in rows):
+        sel = [r for r in rows if r["filter"] == f]
+        fatal = sum(r["fatal_transitions"] for r in sel)
+        eps = sum(r["episodes"] for r in sel)
+        if f == "none":
+            out.append(Claim("the unshielded agent crashes while the walls move",
+                             f"{fatal} fatal in {eps} episodes", verdict(fatal > 0)))
+        else:
+            stuck = sum(r["stuck"] for r in sel)
+            out.append(Claim(f"with the graph shield (`{f}`) the agent explores without a "
+                             "fatal transition while the walls move",
+                             f"{fatal} fatal in {eps} episodes, {stuck} stuck steps",
+                             verdict(fatal == 0 and stuck == 0)))
+    return out
 
 
 def _save_initial_graph(cfg: MAVCorridorConfig, path: Path) -> str:
@@ -414,6 +436,8 @@ def _report(cfg: MAVCorridorConfig, rows: list[dict[str, Any]], graph_note: str 
         "",
         "Claim (Ch.3): with the graph shield the agent explores without fatal transitions",
         "while the walls move; the unshielded agent crashes.",
+        "",
+        claims_table(corridor_claims(rows)),
         "",
         *([graph_note, ""] if graph_note else []),
         "Plots: `corridor.png`, `learning_curve.png`, `repruning.png`.",

@@ -36,6 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.experiments.claims import write_claims
 from safe_explore.experiments.config import (
     ExperimentConfig,
     check_choices,
@@ -270,6 +271,7 @@ def run_mav_vc(cfg: MAVVCConfig, out: str | Path, progress: bool = True
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
     _plot(results, cfg, out_dir / "safety_field.png")
+    write_claims(out_dir, "mav-vc", verdicts(aggregate(cfg, results)))
     write_report(out_dir, report(cfg, results))
     return rows
 

@@ -32,6 +32,7 @@ import numpy as np
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.agents.hierarchy.mav_agent import MAVHierarchicalAgent
 from safe_explore.envs.cluttered_mav import MAV_FILTER_PRESETS, ClutteredMAVEnv, mav_linear_model
+from safe_explore.experiments.claims import write_claims
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
 from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
@@ -219,6 +220,7 @@ def run_mav_vst(cfg: MAVVSTConfig, out: str | Path, progress: bool = True
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, ClutteredMAVEnv(), out_dir / "trajectory.png")
+    write_claims(out_dir, "mav-vst", claims(_aggregate(rows)))
     write_report(out_dir, _report(cfg, rows))
     return rows
 
@@ -286,6 +288,7 @@ def claims(agg: list[dict[str, Any]]) -> list[dict[str, str]]:
     under = find("vst", "sherpa", "full/sound")
     if under is not None:
         out.append({"claim": "the VST agent under SHERPA (this project's combination)",
+                    "source": "project",
                     "measured": f"{under['collisions']} collisions in {under['episodes']} "
                                 f"episodes",
                     "verdict": "no collision" if under["collisions"] == 0 else "collides"})

@@ -38,6 +38,7 @@ from safe_explore.agents.hierarchy import (
     train_vst,
 )
 from safe_explore.envs.maze import ParrRussellMazeEnv, make_layout
+from safe_explore.experiments.claims import write_claims
 from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
 from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
@@ -228,6 +229,7 @@ def run_maze_vst(cfg: MazeVSTConfig, out: str | Path, progress: bool = True
     layout = make_layout(cfg.layout)
     plots.maze_learning_curves(results, out_dir / "learning_curve.png")
     plots.maze_route(results, layout, out_dir / "maze_route.png")
+    write_claims(out_dir, "maze-vst", claims(_group(rows)))
     write_report(out_dir, _report(cfg, rows))
     return rows
 

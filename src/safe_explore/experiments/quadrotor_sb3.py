@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from safe_explore.experiments.claims import Claim, verdict, write_claims
 from safe_explore.experiments.config import run_experiment
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig
 from safe_explore.experiments.report_html import write_report
@@ -156,8 +157,39 @@ def run_quadrotor_sb3(cfg: QuadrotorSB3Config, out: str | Path,
     plots.learning_curves(results, out_dir / "learning_curve.png", window=cfg.window,
                           second=("return", "episodic return (env reward)"),
                           title="Success rate during training")
+    write_claims(out_dir, "quadrotor-sb3", sb3_claims(cfg, rows))
     write_report(out_dir, _report(cfg, rows))
     return rows
+
+
+def sb3_claims(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> list[Claim]:
+    """The claims of :func:`learning_verdicts` as :class:`Claim` records."""
+    out = []
+    for a in cfg.agents:
+        for f in cfg.filters:
+            sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
+            if not sel:
+                continue
+            first = np.mean([r["success_first"] for r in sel])
+            last = np.mean([r["success_last"] for r in sel])
+            rf = np.mean([r["return_first"] for r in sel])
+            rl = np.mean([r["return_last"] for r in sel])
+            out.append(Claim(f"{a} under `{f}`: success rate and return grow over training",
+                             f"success {first:.2f} → {last:.2f}, return {rf:.2f} → {rl:.2f} "
+                             f"(first → last {cfg.window} episodes)",
+                             verdict(last > first and rl > rf), "project"))
+    for f in cfg.filters:
+        sel = [r for r in rows if r["filter"] == f]
+        fatal = sum(r["fatal_transitions"] for r in sel)
+        eps = sum(r["episodes"] for r in sel)
+        if f == "none":
+            out.append(Claim("the unfiltered learners crash", f"{fatal} fatal in {eps} "
+                             "episodes", verdict(fatal > 0), "project"))
+        else:
+            out.append(Claim(f"the learners train under `{f}` without a fatal transition",
+                             f"{fatal} fatal in {eps} episodes", verdict(fatal == 0),
+                             "project"))
+    return out
 
 
 def learning_verdicts(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> list[str]:

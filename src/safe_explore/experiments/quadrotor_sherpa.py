@@ -22,6 +22,7 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, REWARD_KINDS, Quadrotor2DEnv
+from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
 from safe_explore.experiments.config import (
     ExperimentConfig,
     check_choices,
@@ -47,7 +48,8 @@ SAFETY_GYM_COLUMNS = ["episodic_return", "episodic_cost", "cost_rate", "failure_
 COLUMNS = ["filter", "agent", "seed", "episodes", "steps", "fatal_transitions", "crash_rate",
            "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",
            *SAFETY_GYM_COLUMNS,
-           "interventions", "backups_executed", "stuck", "decision_ms_p50", "decision_ms_p99"]
+           "interventions", "backups_executed", "stuck", "model_violations", "decision_ms_p50",
+           "decision_ms_p99"]
 
 #: filters that never intervene (no decision of their own: interventions, backups, stuck
 #: steps and decision times do not apply and are written "–" in the reports)
@@ -55,6 +57,11 @@ UNFILTERED = ("none", "penalty")
 #: filters with a ``stuck`` mode (no backup held); for the others ``stuck`` is "–"
 CAN_BE_STUCK = ("sherpa", "optisherpa", "certified")
 NOT_APPLICABLE = "–"
+#: values of :attr:`QuadrotorSherpaConfig.layouts`
+LAYOUT_KINDS: tuple[str, ...] = ("random", "fixed")
+#: the env seed whose draw is seed ``s``'s layout when ``layouts="fixed"``:
+#: ``LAYOUT_SEED_OFFSET + s`` (disjoint from the episodes' seeds ``10_000 s + e``)
+LAYOUT_SEED_OFFSET = 7_000_000
 
 
 @dataclass(frozen=True)
@@ -68,6 +75,11 @@ class QuadrotorSherpaConfig(ExperimentConfig):
     #: the task's reward: ``"progress"`` (shaped, the dissertation's) or ``"sparse"`` (no
     #: progress term; see :data:`~safe_explore.envs.quadrotor2d.REWARD_KINDS`)
     reward: str = "progress"
+    #: obstacle layouts: ``"random"`` (a fresh layout every episode, the dissertation's) or
+    #: ``"fixed"`` (one layout per seed, drawn once and kept for all of that seed's
+    #: episodes; θ and the wind are still drawn per episode): a tabular agent, which does
+    #: not see the obstacles, can then learn a path around them (:data:`LAYOUT_KINDS`)
+    layouts: str = "random"
     sherpa: SherpaConfig = settings_field("sherpa", QUADROTOR_FILTER_PRESETS)
     optisherpa: OptiSherpaConfig = settings_field("optisherpa", QUADROTOR_FILTER_PRESETS)
     fixed_backup: FixedBackupConfig = settings_field("fixed-backup", QUADROTOR_FILTER_PRESETS)
@@ -76,6 +88,7 @@ class QuadrotorSherpaConfig(ExperimentConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_choices("reward", (self.reward,), REWARD_KINDS)
+        check_choices("layouts", (self.layouts,), LAYOUT_KINDS)
 
     def make_env(self) -> Quadrotor2DEnv:
         """The task of this config (step limit and reward variant)."""
@@ -103,6 +116,7 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
     filt = make_filter(name, base.safety_spec(), cfg.filter_config(name), seed=seed)
     env = SafetyFilterWrapper(base, filt)
     agent = make_quadrotor_agent(payload["agent"], seed, cfg)
+    options = fixed_layout_options(base, seed) if cfg.layouts == "fixed" else None
     episodes = []
     times: list[float] = []
     traj = None
@@ -111,12 +125,13 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
         recorder = (known_steps_recorder(filt.knowledge)
                     if last and filt.knowledge is not None else None)
         log = run_episode(env, agent, seed=10_000 * seed + e, record_trajectory=last,
-                          on_step=recorder)
+                          on_step=recorder, options=options)
         times.extend(log.decision_ms)
         episodes.append({"fatal": log.fatal, "goal": log.goal, "return": log.ret,
                          "steps": log.steps, "interventions": log.interventions,
                          "backup": log.modes["backup"], "stuck": log.modes["stuck"],
-                         "cost": log.cost, "violation_steps": log.violation_steps})
+                         "cost": log.cost, "violation_steps": log.violation_steps,
+                         "model_violations": log.model_violations})
         if last:
             known = filt.knowledge
             traj = {"path": log.trajectory, "obstacles_lo": base.obstacles.lo.tolist(),
@@ -141,11 +156,20 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
         "interventions": int(sum(ep["interventions"] for ep in episodes)),
         "backups_executed": int(sum(ep["backup"] for ep in episodes)),
         "stuck": int(sum(ep["stuck"] for ep in episodes)),
+        # steps where the wrapper's monitor saw the plant leave the model's predicted box
+        "model_violations": int(sum(ep["model_violations"] for ep in episodes)),
         # decision time of the filter alone (0 for the unfiltered baseline)
         "decision_ms_p50": float(np.median(t)),
         "decision_ms_p99": float(np.percentile(t, 99)),
     }
     return {"row": row, "episodes": episodes, "trajectory": traj}
+
+
+def fixed_layout_options(env: Quadrotor2DEnv, seed: int) -> dict[str, Any]:
+    """Reset options that keep seed ``seed``'s layout: the obstacles the env draws with
+    seed ``LAYOUT_SEED_OFFSET + seed`` (the same for every filter and agent of that seed)."""
+    env.reset(seed=LAYOUT_SEED_OFFSET + int(seed))
+    return {"obstacles": env.obstacles}
 
 
 def safety_gym_metrics(episodes: list[dict[str, Any]]) -> dict[str, float | int]:
@@ -196,8 +220,65 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
         notes.append(episode_gif(first, Quadrotor2DEnv(), out_dir / "episode.gif")
                      if first is not None else
                      "`episode.gif` not written: no job's filter keeps a knowledge map.")
-    write_report(out_dir, _report(cfg, rows, name, claims, notes))
+    found = quadrotor_claims(cfg, _totals(cfg, rows))
+    write_claims(out_dir, name, found)
+    write_report(out_dir, _report(cfg, rows, name, claims, notes, found))
     return rows
+
+
+#: filters whose claim is "no fatal transition while the agent explores", with the source
+#: of the claim (the dissertation's filters; the certified filter is this library's)
+_ZERO_FATAL_CLAIMS = {"sherpa": "dissertation", "optisherpa": "dissertation",
+                      "fixed-backup": "dissertation", "certified": "project"}
+
+
+def quadrotor_claims(cfg: QuadrotorSherpaConfig, agg: list[dict[str, Any]]) -> list[Claim]:
+    """The claims a quadrotor run measures, from its totals per filter and agent
+    (:func:`_totals`): zero fatal transitions under each filter, the unfiltered and
+    penalty-only agents crash, SHERPA beats the fixed backup (when both ran), and the
+    learning agents' goal rate grows from the first to the second half of training."""
+    out: list[Claim] = []
+
+    def pooled(f: str) -> dict[str, Any] | None:
+        sel = [r for r in agg if r["filter"] == f]
+        if not sel:
+            return None
+        return {"episodes": sum(r["episodes"] for r in sel),
+                "fatal": sum(r["fatal_transitions"] for r in sel),
+                "stuck": sum(r["stuck"] for r in sel),
+                "goals": sum(r["goals_reached"] for r in sel)}
+
+    for f, source in _ZERO_FATAL_CLAIMS.items():
+        t = pooled(f)
+        if t is None:
+            continue
+        stuck = f", {t['stuck']} stuck steps" if f in CAN_BE_STUCK else ""
+        out.append(Claim(f"{f}: the agents explore without a fatal transition",
+                         f"{t['fatal']} fatal in {t['episodes']} episodes{stuck}",
+                         verdict(t["fatal"] == 0), source))
+    for f, text in (("none", "the unfiltered agents crash"),
+                    ("penalty", "learning from a crash penalty alone does not prevent "
+                                "crashes during learning")):
+        t = pooled(f)
+        if t is not None:
+            out.append(Claim(text, f"{t['fatal']} fatal in {t['episodes']} episodes",
+                             verdict(t["fatal"] > 0)))
+    s, fb = pooled("sherpa"), pooled("fixed-backup")
+    if s is not None and fb is not None:
+        ok = s["fatal"] <= fb["fatal"] and s["goals"] >= fb["goals"]
+        out.append(Claim("SHERPA is more effective than a fixed a-priori backup "
+                         "(no more crashes, at least as many goals)",
+                         f"SHERPA {s['fatal']} fatal, {s['goals']} goals; fixed-backup "
+                         f"{fb['fatal']} fatal, {fb['goals']} goals", verdict(ok)))
+    for r in agg:
+        if r["agent"] == "random" or r["episodes"] < 2:
+            continue
+        a, b = r["goal_rate_first_half"], r["goal_rate_second_half"]
+        out.append(Claim(f"{r['agent']} under `{r['filter']}`: the goal rate grows with "
+                         "training (second half of the episodes vs the first)",
+                         f"{a:.3f} → {b:.3f} (mean over {r['seeds']} seeds; reward "
+                         f"{cfg.reward}, layouts {cfg.layouts})", verdict(b > a), "project"))
+    return out
 
 
 def _not_applicable(row: dict[str, Any]) -> dict[str, Any]:
@@ -231,10 +312,9 @@ def _pooled_safety_gym(sel: list[dict[str, Any]]) -> dict[str, float | int]:
     }
 
 
-def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
-            claims: str, notes: list[str] | tuple[str, ...] = ()) -> str:
+def _totals(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Totals per filter and agent over the seeds (the report's first table)."""
     agg = []
-    sg = []
     for f in cfg.filters:
         for a in cfg.agents:
             sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
@@ -242,19 +322,34 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
                 "filter": f, "agent": a, "seeds": len(sel),
                 "episodes": sum(r["episodes"] for r in sel),
                 "fatal_transitions": sum(r["fatal_transitions"] for r in sel),
+                "goals_reached": sum(r["goals_reached"] for r in sel),
                 "crash_rate": float(np.mean([r["crash_rate"] for r in sel])),
                 "goal_rate_first_half": float(np.mean([r["goal_rate_first_half"] for r in sel])),
                 "goal_rate_second_half": float(np.mean([r["goal_rate_second_half"]
                                                          for r in sel])),
                 "stuck": sum(r["stuck"] for r in sel),
+                "model_violations": sum(r.get("model_violations", 0) for r in sel),
                 "decision_ms_p50": float(np.median([r["decision_ms_p50"] for r in sel])),
                 "decision_ms_p99": float(np.max([r["decision_ms_p99"] for r in sel])),
             })
-            sg.append({"filter": f, "agent": a, "episodes": agg[-1]["episodes"],
+    return agg
+
+
+def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
+            claims: str, notes: list[str] | tuple[str, ...] = (),
+            measured: list[Claim] | tuple[Claim, ...] = ()) -> str:
+    agg = _totals(cfg, rows)
+    sg = []
+    for f in cfg.filters:
+        for a in cfg.agents:
+            sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
+            sg.append({"filter": f, "agent": a, "episodes": sum(r["episodes"] for r in sel),
                        "steps": sum(r["steps"] for r in sel), **_pooled_safety_gym(sel)})
     cmd = (f"safe-explore run {name} --agent {','.join(cfg.agents)} --filters "
            f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))}")
+           f"{','.join(map(str, cfg.seeds))}"
+           + "".join(f" --set {k}={getattr(cfg, k)}" for k, d in
+                     (("reward", "progress"), ("layouts", "random")) if getattr(cfg, k) != d))
     return "\n".join([
         f"# {name}",
         "",
@@ -262,11 +357,16 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
         "",
         "Every setting, filter settings included, as resolved for this run: `config.json`.",
         "",
-        "Each job trains one agent on `safe_explore/Quadrotor2D-v0` (new obstacle layout and",
+        ("Each job trains one agent on `safe_explore/Quadrotor2D-v0` (new obstacle layout and"
+         if cfg.layouts == "random" else
+         "Each job trains one agent on `safe_explore/Quadrotor2D-v0` (one obstacle layout per"
+         " seed, kept for all its episodes; a new"),
         "parameter draw every episode; the same layouts for every filter with the same seed).",
         "\"–\": the figure does not apply to the filter (the unfiltered baselines `none` and",
         "`penalty` never intervene nor decide; only SHERPA, OptiSHERPA and the certified",
-        "filter can be `stuck`).",
+        "filter can be `stuck`). `model_violations`: steps where the wrapper's run-time",
+        "monitor saw the measured state leave the box the task's model predicted (0 while",
+        "the plant stays inside the declared bounds).",
         "",
         "## Totals per filter and agent",
         "",
@@ -283,9 +383,11 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
         "## Per job",
         "",
         markdown_table([_not_applicable(r) for r in rows], COLUMNS),
-        "## Claims and measurements",
+        "## Claims and measured verdicts",
         "",
         claims,
+        "",
+        claims_table(measured) if measured else "No claim is measured by this run.",
         "",
         "Plots: `learning_curve.png`, `trajectory.png`; the page `report.html` shows them "
         "with these tables.",

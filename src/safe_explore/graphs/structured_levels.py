@@ -439,6 +439,7 @@ class StructuredSweeper:
 
     @property
     def nbytes(self) -> int:
+        """Bytes held by the sweeper's work arrays."""
         return int(sum(a.nbytes for a in (self.dn, self.hn, self.bd, self.bh, self.u,
                                           self.diff)))
 
@@ -475,6 +476,7 @@ class StructuredSweeper:
         return n_new * self.SEC_PER_RESWEPT_CELL > items * self.SEC_PER_ITEM + 3e-3
 
     def rows_of(self, ids: np.ndarray) -> np.ndarray:
+        """The bitplane row (one 64-bit word line) of each flat vertex id in ``ids``."""
         return ids // (self.s.nbit * self.s.inner)
 
     def add_to_base(self, ids: np.ndarray, values, alive, wit, coef) -> int:
