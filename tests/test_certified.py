@@ -334,7 +334,9 @@ def test_a_model_update_rebuilds_the_set_and_never_fails_silently(env):
         obs, *_ = w.step(agent.rank_actions(obs)[:1])
     new = quadrotor_linear_model(wider)
     f.update_model(new)
-    assert f.model is new and f.plan.size == 0
+    # bound to the rung of the re-binding ladder above ``new``: a model containing it
+    assert np.all(f.model.c_lo <= new.c_lo) and np.all(f.model.c_hi >= new.c_hi)
+    assert f.plan.size == 0
     stuck0 = f.n_stuck
     for _ in range(40):
         obs, _, term, trunc, info = w.step(agent.rank_actions(obs)[:1])
@@ -342,7 +344,40 @@ def test_a_model_update_rebuilds_the_set_and_never_fails_silently(env):
             break
     assert not info["fatal"]
     assert f.n_stuck >= stuck0  # counted, whatever it is
-    assert check_certificate(f.certificate(), new).ok
+    assert check_certificate(f.certificate(), f.model).ok
+    assert check_certificate(f.certificate(), new).ok  # sound for the smaller model too
+
+
+def test_stuck_fallback_takes_the_longest_known_safe_rollout(env):
+    """``stuck`` (no certified set: an empty kernel library) near the right wall, moving
+    towards it: the fallback picks the action whose constant rollout stays known-safe
+    longest (recomputed here step by step with ``step_arrays``), i.e. it brakes."""
+    f = make_filter("certified", env.safety_spec())
+    obs, _ = env.reset(seed=1000, options={"obstacles": None})
+    s = np.array([5.2, 2.0, 1.0, 0.0])
+    f.reset(s)
+    f.map.status[...] = FREE  # everything inside the room known free
+    f.kernels.set_free_positions(np.zeros_like(f._pos_inside))  # C = ∅: stuck
+    f._map_version = f.map.version
+    ranking = np.arange(9)
+    a = f._evasive(s, ranking)
+    lim = f.spec.state_limits
+
+    def prefix(act):
+        lo = hi = s[None]
+        k = 0
+        for _ in range(max(f.config.horizon, 10)):
+            lo, hi = f.model.step_arrays(lo, hi, np.array([act]))
+            ok = (np.all(lo >= lim.lo) and np.all(hi <= lim.hi)
+                  and f.map.known_safe(lo[:, f._pd], hi[:, f._pd])[0])
+            if not ok:
+                break
+            k += 1
+        return k
+
+    p = [prefix(b) for b in range(9)]
+    assert p[a] == max(p) and max(p) > min(p)
+    assert env.params.actions[a][0] < 0  # accelerates away from the wall
 
 
 def test_free_centres_equal_a_brute_force_window_scan():

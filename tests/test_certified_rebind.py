@@ -50,32 +50,29 @@ def test_round_up_growth_is_never_below_and_lands_on_rungs():
 
 
 def test_kernel_model_contains_the_model_and_uses_few_rungs():
+    """A fault that comes back (10 gusts, 3 escapes each of a similar size, the monitor
+    relaxing to the declared model in between): 30 distinct inflated models, few rungs."""
     rng = np.random.default_rng(1)
     declared = _declared()
     assert kernel_model(declared, declared) is declared
     mon = ModelViolationMonitor(declared)
-    rungs = set()
-    per_bound = [set() for _ in range(2 * declared.state_dim)]
-    model = declared
     n = declared.state_dim
-    gusty = np.zeros(n)
-    gusty[2:] = 1.0  # escapes in the velocity components, as a gust beyond W makes them
-    for _ in range(30):  # a run of escapes, each inflating the monitor's model a little
-        v = _violation(model, rng.uniform(0, 0.02, n) * gusty * (rng.random(n) > 0.5),
-                       rng.uniform(0, 0.02, n) * gusty * (rng.random(n) > 0.5))
-        mon.model = model
-        model = mon.inflate(v)
-        k = kernel_model(model, declared)
-        assert isinstance(k, LinearIntervalModel)
-        assert np.all(k.c_lo <= model.c_lo) and np.all(k.c_hi >= model.c_hi)
-        assert _contains(k, model, rng)
-        rungs.add((k.c_lo.tobytes(), k.c_hi.tobytes()))
-        for j, v in enumerate(np.concatenate([k.c_lo, k.c_hi])):
-            per_bound[j].add(float(v))
-    # the bounds only grow, each through its few rungs: a new kernel only when one of them
-    # steps up (at most the sum of their rung counts), not once per inflation
-    assert len(rungs) <= sum(len(b) - 1 for b in per_bound) + 1
-    assert len(rungs) <= 12
+    rungs, exact = set(), set()
+    for _ in range(10):
+        model = declared  # relaxed after the previous gust
+        for _ in range(3):
+            above = np.zeros(n)
+            above[2:] = 0.02 * rng.uniform(0.8, 1.2, n - 2)  # velocity components
+            mon.model = model
+            model = mon.inflate(_violation(model, np.zeros(n), above))
+            k = kernel_model(model, declared)
+            assert isinstance(k, LinearIntervalModel)
+            assert np.all(k.c_lo <= model.c_lo) and np.all(k.c_hi >= model.c_hi)
+            assert _contains(k, model, rng)
+            rungs.add((k.c_lo.tobytes(), k.c_hi.tobytes()))
+            exact.add((model.c_lo.tobytes(), model.c_hi.tobytes()))
+    assert len(exact) == 30
+    assert len(rungs) <= 10  # kernels built once per rung and reused
 
 
 def test_the_containment_check_sees_a_model_that_is_too_small():

@@ -23,8 +23,9 @@ Per step, at measured state ``s`` with the agent's proposal or ranking:
    is executed (mode ``recovery``);
 4. ``stuck`` only when the state is neither in ``C`` nor on a held plan: at the start of an
    episode whose start state is not certified, or after a model change (``update_model``)
-   rebuilt ``C`` for a new model. Best effort then: the first action whose predicted box is
-   known-safe, else the proposal; :attr:`CertifiedFilter.n_stuck` counts these steps.
+   rebuilt ``C`` for a new model. Best effort then: the action whose constant-action
+   rollout stays known-safe for the most steps, else the proposal;
+   :attr:`CertifiedFilter.n_stuck` counts these steps.
 
 **Invariant** (proved in docs/methods.md §10): after every decision, either the next state
 lies in a box of ``C``'s cells or the held plan is valid from the box that contains it and
@@ -291,10 +292,14 @@ def _free_boxes(sat, sstr, i0, i1, valid, out):
         out[p] = valid[p] and _box_count(sat, sstr, i0[p], i1[p], d) == 0
 
 
+#: steps the ``stuck`` fallback looks ahead at least (:meth:`CertifiedFilter._evasive`)
+EVASION_STEPS = 10
 #: growth factor of the ladder of models the filter re-binds to after a model update
 #: (:func:`kernel_model`): an inflated model is rounded up to the next rung, so a run of
 #: detected escapes rebuilds the kernels once per rung, not once per escape
-REBIND_LADDER = 2.0
+REBIND_LADDER = 1.25
+#: the ladder's first rung, as a fraction of the declared ``[c]`` width of the component
+REBIND_UNIT_FRACTION = 0.125
 #: the ladder's first rung per component where the declared bound has no width (model units)
 REBIND_UNIT = 1e-6
 
@@ -321,10 +326,11 @@ def kernel_model(model: BoundingModel, declared: BoundingModel,
     actions and ``dt`` and a wider ``[c]``, or an
     :class:`~safe_explore.models.monitor.InflatedModel` of ``declared``, as the run-time
     monitor makes them), the growth beyond ``declared`` is rounded up per component to the
-    next rung of a geometric ladder (``unit · factor^k``, ``unit`` = the declared ``[c]``
-    width, or :data:`REBIND_UNIT`). The result contains ``model`` (every box it predicts
-    contains ``model``'s), so it is a sound model wherever ``model`` is; and repeated
-    inflations land on few distinct rungs, whose kernels are built once per process.
+    next rung of a geometric ladder (``unit · factor^k``, ``unit`` =
+    :data:`REBIND_UNIT_FRACTION` × the declared ``[c]`` width, or :data:`REBIND_UNIT`).
+    The result contains ``model`` (every box it predicts contains ``model``'s), so it is a
+    sound model wherever ``model`` is; and repeated inflations land on few distinct rungs,
+    whose kernels are built once per process.
     Any other model is returned as it is."""
     from safe_explore.models.linear import LinearIntervalModel
     from safe_explore.models.monitor import InflatedModel
@@ -335,7 +341,7 @@ def kernel_model(model: BoundingModel, declared: BoundingModel,
             and model.dt == declared.dt
             and all(np.array_equal(getattr(model, k), getattr(declared, k))
                     for k in ("A_lo", "A_hi", "B_lo", "B_hi", "actions"))):
-        unit = np.maximum(declared.c_hi - declared.c_lo, REBIND_UNIT)
+        unit = np.maximum(REBIND_UNIT_FRACTION * (declared.c_hi - declared.c_lo), REBIND_UNIT)
         g_lo = _round_up_growth(np.maximum(declared.c_lo - model.c_lo, 0.0), unit, factor)
         g_hi = _round_up_growth(np.maximum(model.c_hi - declared.c_hi, 0.0), unit, factor)
         c_lo = np.minimum(model.c_lo, declared.c_lo - g_lo)
@@ -626,15 +632,24 @@ class CertifiedFilter(SafetyFilter):
         return self._record(ranking[0], self._evasive(s, ranking), "stuck", ranking.size, t0)
 
     def _evasive(self, s: np.ndarray, ranking: np.ndarray) -> int:
-        """Best effort without a guarantee: the first action (ranking order, then index)
-        whose predicted box is known-safe, else the proposal."""
+        """Best effort without a guarantee: the action whose constant-action rollout from
+        ``s`` stays known-safe and inside the limits for the most steps (up to
+        ``max(horizon, EVASION_STEPS)``; ties: ranking order, then index), else the
+        proposal. Used only in ``stuck``, which needs a broken assumption or an
+        uncertified start."""
         order = list(ranking) + [a for a in range(self.n_actions) if a not in set(ranking)]
         acts = np.asarray(order, dtype=np.int64)
-        n = self.state_dim
-        lo, hi = self.model.step_arrays(np.broadcast_to(s, (acts.size, n)),
-                                        np.broadcast_to(s, (acts.size, n)), acts)
-        ok = np.flatnonzero(self._safe(lo, hi))
-        return int(acts[ok[0]]) if ok.size else int(ranking[0])
+        c, n = acts.size, self.state_dim
+        L = max(self.config.horizon, EVASION_STEPS)
+        lo, hi = self.model.rollout_arrays(np.broadcast_to(s, (c, n)),
+                                           np.broadcast_to(s, (c, n)),
+                                           np.repeat(acts[:, None], L, axis=1))
+        safe = self._safe(lo.reshape(c * L, n), hi.reshape(c * L, n)).reshape(c, L)
+        prefix = np.argmin(np.concatenate([safe, np.zeros((c, 1), dtype=bool)], axis=1),
+                           axis=1)  # leading known-safe steps per action
+        if prefix.max() == 0:
+            return int(ranking[0])
+        return int(acts[int(np.argmax(prefix))])  # argmax: the first of the longest
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
         ms = (time.perf_counter() - t0) * 1e3
