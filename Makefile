@@ -19,10 +19,12 @@ $(TEST_STAMP): $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(TEST_STAMP)
 
-# main job: a SHERPA-filtered Q-learning agent on the quadrotor task (a few minutes)
+# main job: Q-learning on the quadrotor task with and without SHERPA, in the setting where
+# its goal rate visibly grows (sparse reward, coarse bins: LEARNING_VISIBLE); a few minutes
 demo: $(STAMP)
 	$(BIN)/safe-explore run quadrotor-sherpa --agent qlearning --filters none,sherpa \
-		--episodes 200 --seeds 2 --out results/demo
+		--episodes 400 --seeds 2 --max-steps 200 --set reward=sparse --set bins=6,4,3,3 \
+		--out results/demo
 
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q

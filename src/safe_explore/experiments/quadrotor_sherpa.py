@@ -57,6 +57,12 @@ UNFILTERED = ("none", "penalty")
 #: filters with a ``stuck`` mode (no backup held); for the others ``stuck`` is "–"
 CAN_BE_STUCK = ("sherpa", "optisherpa", "certified")
 NOT_APPLICABLE = "–"
+#: settings under which tabular Q-learning's goal rate visibly grows with training (``make
+#: demo``, ``safe-explore reproduce``): no progress term in the reward, a coarser
+#: discretisation (1 m × 1 m × 3 × 3 velocity bins: fewer states to learn) and 20 s
+#: episodes; chosen on seeds 0 and 1 (docs/quadrotor.md, "Learning visible")
+LEARNING_VISIBLE: dict[str, Any] = {"reward": "sparse", "bins": (6, 4, 3, 3),
+                                    "max_steps": 200}
 #: values of :attr:`QuadrotorSherpaConfig.layouts`
 LAYOUT_KINDS: tuple[str, ...] = ("random", "fixed")
 #: the env seed whose draw is seed ``s``'s layout when ``layouts="fixed"``:

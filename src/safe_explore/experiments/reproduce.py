@@ -30,6 +30,7 @@ from safe_explore.experiments.claims import (
     Claim,
     read_claims,
 )
+from safe_explore.experiments.quadrotor_sherpa import LEARNING_VISIBLE
 from safe_explore.experiments.registry import EXPERIMENTS, get_experiment, make_config
 from safe_explore.io import atomic_write_csv, atomic_write_json, atomic_write_text
 
@@ -59,8 +60,7 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
                           "dqn_learning_starts": 20, "window": 1},
     },
     "quick": {
-        "quadrotor-sherpa": {"episodes": 300, "seeds": (0, 1), "reward": "sparse",
-                             "layouts": "fixed"},
+        "quadrotor-sherpa": {"episodes": 400, "seeds": (0, 1), **LEARNING_VISIBLE},
         "quadrotor-compare": {"episodes": 30, "seeds": (0, 1)},
         "elevator-optisherpa": {"episodes": 10, "seeds": (0,), "plants": ("linear",)},
         "mav-corridor": {"episodes": 50, "seeds": (0, 1)},
@@ -73,8 +73,7 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
                           "window": 20},
     },
     "full": {
-        "quadrotor-sherpa": {"episodes": 300, "seeds": (0, 1, 2, 3), "reward": "sparse",
-                             "layouts": "fixed"},
+        "quadrotor-sherpa": {"episodes": 400, "seeds": (0, 1, 2, 3), **LEARNING_VISIBLE},
         "quadrotor-compare": {"episodes": 100, "seeds": (0, 1)},
         "elevator-optisherpa": {"episodes": 25, "seeds": (0, 1),
                                 "plants": ("linear", "jsbsim")},
