@@ -714,11 +714,18 @@ class VertexClassifier:
             return 0
         sw = self._sweeper
         if sw is not None and self._count[s] > 0:
-            every = np.union1d(np.flatnonzero(self._member[s]), new)
-            if sw.rebuild_pays(new.size, sw.rows_of(every)):
+            # the rows of V_j ∪ new (their extent is all the cost model needs; a sorted
+            # union of the ids cost 10-30 ms on the MAV graph)
+            rows = np.flatnonzero(self._member[s].reshape(sw.s.n_rows, -1).any(axis=1))
+            nr = sw.rows_of(new)
+            span = np.array([min(int(rows[0]), int(nr.min())),
+                             max(int(rows[-1]), int(nr.max()))], dtype=np.int64)
+            if sw.rebuild_pays(new.size, span):
                 # a large growth (or merge): rebuild from the base on the bitplanes
+                mask = self._member[s].copy()
+                mask[new] = True
                 self._load_base(s)
-                new = every
+                new = np.flatnonzero(mask)
         self._member[s, new] = True
         if self._sweeper is not None and self._count[s] == 0:
             # the slot holds the base state: the bitplane sweep over the new cells' window
