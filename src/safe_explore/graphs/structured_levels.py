@@ -257,92 +257,211 @@ def _windows(r0, r1, n_rows, lcap, rlo, rhi, full, win):
 
 @nb.njit(cache=True)
 def _sweep(full, win, lcap, nbit, box, dr0, dr1, db0, db1, valid, box_w, box_n, dn, hn, bd,
-           bh, u, diff):
+           bh, u, diff, tx, ty, acc, dacc):
     """The planes ``D_1..D_L`` and ``H^0..H^{L-1}`` over the windows (``dn[0]`` set on rows
-    ``win[0, 0..1]``); ``diff[r, w]`` gets the bits whose planes differ from the base's
-    (``full``: no base, every row)."""
+    ``win[0, 0..1]``); ``diff[w, r]`` gets the bits whose planes differ from the base's
+    (``full``: no base, every row). Planes are stored row-innermost (``dn[k, w, r]``,
+    ``hn[k, w, a, r]``, ``u[box, r]``) so that every inner loop runs over the rows of a
+    window with loop-invariant offsets and vectorizes; ``tx``, ``ty``, ``acc``, ``dacc``
+    are row scratch vectors."""
     n_w, n_a = box.shape
-    n_rows = dn.shape[1]
+    n_rows = dn.shape[2]
     n_box = box_n.shape[0]
     allb = _mask(nbit)
+    zero = np.uint64(0)
     for k in range(lcap):
         c0, c1, e0, e1, q0, q1 = win[k, 0], win[k, 1], win[k, 2], win[k, 3], win[k, 4], win[k, 5]
         if not full:
-            for r in range(q0, q1 + 1):
-                if r < c0 or r > c1:
-                    for w in range(n_w):
-                        dn[k, r, w] = bd[k, r, w]
-        for r in range(q0, q1 + 1):
-            for i in range(n_box):
-                x = np.uint64(0)
-                for j in range(box_n[i]):
-                    x |= dn[k, r, box_w[i, j]]
-                u[r, i] = x
-        for r in range(e0, e1 + 1):
             for w in range(n_w):
-                acc = allb
-                dacc = np.uint64(0)
-                for a in range(n_a):
-                    i = box[w, a]
-                    h = allb
-                    if i >= 0:
-                        s0 = r + dr0[w, a]
-                        s1 = r + dr1[w, a]
-                        if s0 >= 0 and s1 < n_rows:
-                            x = np.uint64(0)
-                            for s in range(s0, s1 + 1):
-                                x |= u[s, i]
-                            y = np.uint64(0)
-                            for t in range(db0[w, a], db1[w, a] + 1):
-                                if t >= 0:
-                                    y |= x >> np.uint64(t)
-                                else:
-                                    y |= x << np.uint64(-t)
-                            h = (y | ~valid[w, a]) & allb
-                    hn[k, r, w, a] = h
-                    if not full:
-                        dacc |= h ^ bh[k, r, w, a]
-                    acc &= h
-                dn[k + 1, r, w] = dn[k, r, w] | acc
+                for r in range(q0, min(c0, q1 + 1)):
+                    dn[k, w, r] = bd[k, w, r]
+                for r in range(max(c1 + 1, q0), q1 + 1):
+                    dn[k, w, r] = bd[k, w, r]
+        for i in range(n_box):
+            for r in range(q0, q1 + 1):
+                u[i, r] = zero
+            for j in range(box_n[i]):
+                ww = box_w[i, j]
+                for r in range(q0, q1 + 1):
+                    u[i, r] |= dn[k, ww, r]
+        for w in range(n_w):
+            for r in range(e0, e1 + 1):
+                acc[r] = allb
+                dacc[r] = zero
+            for a in range(n_a):
+                i = box[w, a]
+                d0 = dr0[w, a]
+                d1 = dr1[w, a]
+                for r in range(e0, e1 + 1):
+                    ty[r] = allb
+                if i >= 0:  # rows whose image stays in the grid along the rows
+                    lo_r = max(e0, -d0)
+                    hi_r = min(e1, n_rows - 1 - d1)
+                    if lo_r <= hi_r:
+                        for r in range(lo_r, hi_r + 1):
+                            tx[r] = zero
+                        for sft in range(d0, d1 + 1):
+                            for r in range(lo_r, hi_r + 1):
+                                tx[r] |= u[i, r + sft]
+                        vinv = ~valid[w, a]
+                        for r in range(lo_r, hi_r + 1):
+                            ty[r] = vinv
+                        for t in range(db0[w, a], db1[w, a] + 1):
+                            if t >= 0:
+                                sh = np.uint64(t)
+                                for r in range(lo_r, hi_r + 1):
+                                    ty[r] |= tx[r] >> sh
+                            else:
+                                sh = np.uint64(-t)
+                                for r in range(lo_r, hi_r + 1):
+                                    ty[r] |= tx[r] << sh
+                        for r in range(lo_r, hi_r + 1):
+                            ty[r] &= allb
+                for r in range(e0, e1 + 1):
+                    hn[k, w, a, r] = ty[r]
+                    acc[r] &= ty[r]
                 if not full:
-                    diff[r, w] |= dacc
+                    for r in range(e0, e1 + 1):
+                        dacc[r] |= ty[r] ^ bh[k, w, a, r]
+            for r in range(e0, e1 + 1):
+                dn[k + 1, w, r] = dn[k, w, r] | acc[r]
+            if not full:
+                for r in range(e0, e1 + 1):
+                    diff[w, r] |= dacc[r]
+
+
+def _fused_terms(st: ProductStructure) -> np.ndarray | None:
+    """Per ``(w, a)``: ``[box, three row offsets, three (right, left) shift pairs]`` for
+    :func:`_sweep3`, or None when a row or bit span exceeds 3. A span of 1 or 2 repeats its
+    last term (OR is idempotent), and a bit offset ``t`` is the pair ``(t, 0)`` for
+    ``t >= 0``, else ``(0, -t)``: ``(x >> p) << q`` is exactly the shift by ``t``."""
+    found = st.box >= 0
+    rs = st.dr1 - st.dr0
+    bs = st.db1 - st.db0
+    if found.any() and (rs[found].max() > 2 or bs[found].max() > 2):
+        return None
+    pk = np.zeros((*st.box.shape, 10), dtype=np.int64)
+    pk[..., 0] = st.box
+    for j in range(3):
+        pk[..., 1 + j] = st.dr0 + np.minimum(j, rs)
+        t = st.db0 + np.minimum(j, bs)
+        pk[..., 4 + 2 * j] = np.maximum(t, 0)
+        pk[..., 5 + 2 * j] = np.maximum(-t, 0)
+    pk[~found, 1:] = 0
+    return pk
 
 
 @nb.njit(cache=True)
-def _complete(win, lcap, dn, hn, bd, bh):
-    """Copy the base's planes into the rows of the final window that a level left
-    untouched (equal to the base there), so that :func:`_extract` reads one array."""
-    c0, c1 = win[lcap, 0], win[lcap, 1]
-    n_w = dn.shape[2]
-    n_a = hn.shape[3]
-    for k in range(lcap + 1):
-        for r in range(c0, c1 + 1):
-            if not (win[k, 4] <= r <= win[k, 5]):
-                for w in range(n_w):
-                    dn[k, r, w] = bd[k, r, w]
-            if k < lcap and not (win[k, 2] <= r <= win[k, 3]):
-                for w in range(n_w):
-                    for a in range(n_a):
-                        hn[k, r, w, a] = bh[k, r, w, a]
+def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, diff, acc,
+            dacc):
+    """:func:`_sweep` with every row and bit span at most 3 (:func:`_fused_terms`): one
+    branch-free loop over the rows per ``(w, a)`` (it vectorizes), with the same planes."""
+    n_w, n_a = pk.shape[0], pk.shape[1]
+    n_rows = dn.shape[2]
+    n_box = box_n.shape[0]
+    allb = _mask(nbit)
+    zero = np.uint64(0)
+    for k in range(lcap):
+        c0, c1, e0, e1, q0, q1 = win[k, 0], win[k, 1], win[k, 2], win[k, 3], win[k, 4], win[k, 5]
+        if not full:
+            for w in range(n_w):
+                for r in range(q0, min(c0, q1 + 1)):
+                    dn[k, w, r] = bd[k, w, r]
+                for r in range(max(c1 + 1, q0), q1 + 1):
+                    dn[k, w, r] = bd[k, w, r]
+        for i in range(n_box):
+            for r in range(q0, q1 + 1):
+                u[i, r] = zero
+            for j in range(box_n[i]):
+                ww = box_w[i, j]
+                for r in range(q0, q1 + 1):
+                    u[i, r] |= dn[k, ww, r]
+        for w in range(n_w):
+            for r in range(e0, e1 + 1):
+                acc[r] = allb
+                dacc[r] = zero
+            for a in range(n_a):
+                i = pk[w, a, 0]
+                if i < 0:  # the edge always leaves the grid
+                    lo_r, hi_r = e1 + 1, e1
+                else:
+                    lo_r = max(e0, -pk[w, a, 1])
+                    hi_r = min(e1, n_rows - 1 - pk[w, a, 3])
+                # rows whose image leaves the grid along the rows: H = every bit
+                for r in range(e0, min(lo_r, e1 + 1)):
+                    hn[k, w, a, r] = allb
+                    if not full:
+                        dacc[r] |= allb ^ bh[k, w, a, r]
+                for r in range(max(hi_r + 1, e0), e1 + 1):
+                    hn[k, w, a, r] = allb
+                    if not full:
+                        dacc[r] |= allb ^ bh[k, w, a, r]
+                if lo_r > hi_r:
+                    continue
+                o0, o1, o2 = pk[w, a, 1], pk[w, a, 2], pk[w, a, 3]
+                p0, q0_ = np.uint64(pk[w, a, 4]), np.uint64(pk[w, a, 5])
+                p1, q1_ = np.uint64(pk[w, a, 6]), np.uint64(pk[w, a, 7])
+                p2, q2_ = np.uint64(pk[w, a, 8]), np.uint64(pk[w, a, 9])
+                vinv = ~valid[w, a] & allb
+                if full:
+                    for r in range(lo_r, hi_r + 1):
+                        x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
+                        h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
+                             | ((x >> p2) << q2_)) & allb
+                        hn[k, w, a, r] = h
+                        acc[r] &= h
+                else:
+                    for r in range(lo_r, hi_r + 1):
+                        x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
+                        h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
+                             | ((x >> p2) << q2_)) & allb
+                        hn[k, w, a, r] = h
+                        acc[r] &= h
+                        dacc[r] |= h ^ bh[k, w, a, r]
+            for r in range(e0, e1 + 1):
+                dn[k + 1, w, r] = dn[k, w, r] | acc[r]
+            if not full:
+                for r in range(e0, e1 + 1):
+                    diff[w, r] |= dacc[r]
 
 
 @nb.njit(cache=True)
-def _extract(full, win, lcap, nbit, cap, dn, hn, diff, values, alive, wit, coef):
+def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wit, coef):
     """Per vertex of the bits in ``diff`` (every vertex when ``full``) on the rows of the
     final window: the state a truncated sweep from scratch leaves (module docstring).
-    Returns the number of vertices whose stored value changed. (The planes are read
-    directly: a helper taking the arrays costs reference counting per call.)"""
-    n_rows, n_w = dn.shape[1], dn.shape[2]
-    n_a = hn.shape[3]
+    Returns the number of vertices whose stored value changed.
+
+    The planes of one word ``(w, r)`` are gathered first (``D_k`` from ``dn`` on the rows
+    level ``k`` read, ``win[k, 4..5]``, ``H^k`` on the rows it computed, ``win[k, 2..3]``,
+    and from the base's ``bd``/``bh`` elsewhere: equal to the base there), then its bits
+    are read from the gathered copy."""
+    n_w, n_rows = dn.shape[1], dn.shape[2]
+    n_a = hn.shape[2]
     nw = alive.shape[1]
     bpw = alive.itemsize * 8
     allb = _mask(nbit)
     one = np.uint64(1)
     r0, r1 = (0, n_rows - 1) if full else (win[lcap, 0], win[lcap, 1])
+    ld = np.empty(lcap + 1, dtype=np.uint64)
+    lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
     changed = 0
-    for r in range(r0, r1 + 1):
-        for w in range(n_w):
-            bits = allb if full else diff[r, w]
+    for w in range(n_w):
+        for r in range(r0, r1 + 1):
+            bits = allb if full else diff[w, r]
+            if bits == 0:
+                continue
+            for k in range(lcap + 1):
+                if full or win[k, 4] <= r <= win[k, 5]:
+                    ld[k] = dn[k, w, r]
+                else:
+                    ld[k] = bd[k, w, r]
+            for k in range(lcap):
+                if full or win[k, 2] <= r <= win[k, 3]:
+                    for a in range(n_a):
+                        lh[k, a] = hn[k, w, a, r]
+                else:
+                    for a in range(n_a):
+                        lh[k, a] = bh[k, w, a, r]
             while bits != 0:
                 low = bits & (~bits + one)
                 bits ^= low
@@ -353,7 +472,7 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, diff, values, alive, wit, coef)
                 v = (r * nbit + b) * n_w + w
                 x = lcap + 1
                 for k in range(lcap + 1):
-                    if (dn[k, r, w] >> bb) & one:
+                    if (ld[k] >> bb) & one:
                         x = k
                         break
                 val = cap if x > lcap else x
@@ -364,15 +483,15 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, diff, values, alive, wit, coef)
                     alive[v, j] = 0
                 if x > lcap:  # survivor: the edges not hit below L
                     for a in range(n_a):
-                        if ((hn[lcap - 1, r, w, a] >> bb) & one) == 0:
+                        if ((lh[lcap - 1, a] >> bb) & one) == 0:
                             j = a // bpw
                             alive[v, j] = alive[v, j] | (one << np.uint64(a - j * bpw))
                     wit[v] = 0
                 elif x >= 2:  # an action first hit at level x - 1
                     arg = 0
                     for a in range(n_a):
-                        if ((hn[x - 1, r, w, a] >> bb) & one) != 0 and \
-                                ((hn[x - 2, r, w, a] >> bb) & one) == 0:
+                        if ((lh[x - 1, a] >> bb) & one) != 0 and \
+                                ((lh[x - 2, a] >> bb) & one) == 0:
                             arg = a
                             break
                     wit[v] = arg
@@ -386,7 +505,7 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, diff, values, alive, wit, coef)
                 else:
                     cnt = 0
                     for a in range(n_a):
-                        if ((hn[lam - 2, r, w, a] >> bb) & one) == 0:
+                        if ((lh[lam - 2, a] >> bb) & one) == 0:
                             cnt += 1
                     coef[v] = cnt
     return changed
@@ -399,12 +518,12 @@ def _seed(ids, nbit, n_w, win, dn, bd, diff, full):
     r0, r1 = win[0, 0], win[0, 1]
     lcap = win.shape[0] - 1
     if not full:
-        for r in range(win[lcap, 0], win[lcap, 1] + 1):
-            for w in range(n_w):
-                diff[r, w] = 0
-    for r in range(r0, r1 + 1):
         for w in range(n_w):
-            dn[0, r, w] = np.uint64(0) if full else bd[0, r, w]
+            for r in range(win[lcap, 0], win[lcap, 1] + 1):
+                diff[w, r] = 0
+    for w in range(n_w):
+        for r in range(r0, r1 + 1):
+            dn[0, w, r] = np.uint64(0) if full else bd[0, w, r]
     for i in range(ids.shape[0]):
         v = ids[i]
         w = v % n_w
@@ -412,9 +531,9 @@ def _seed(ids, nbit, n_w, win, dn, bd, diff, full):
         r = p // nbit
         b = p - r * nbit
         bit = np.uint64(1) << np.uint64(b)
-        if not full and not (bd[0, r, w] & bit):
-            diff[r, w] |= bit
-        dn[0, r, w] |= bit
+        if not full and not (bd[0, w, r] & bit):
+            diff[w, r] |= bit
+        dn[0, w, r] |= bit
 
 
 class StructuredSweeper:
@@ -427,36 +546,44 @@ class StructuredSweeper:
         self.horizon = int(horizon)
         self.cap = int(n_vertices) + 1
         lc = self.horizon
-        shp = (s.n_rows, s.inner)
-        self.dn = np.zeros((lc + 1, *shp), dtype=np.uint64)
-        self.hn = np.zeros((lc, *shp, s.n_actions), dtype=np.uint64)
+        # row-innermost planes: dn[k, w, r], hn[k, w, a, r], u[box, r], diff[w, r]
+        self.dn = np.zeros((lc + 1, s.inner, s.n_rows), dtype=np.uint64)
+        self.hn = np.zeros((lc, s.inner, s.n_actions, s.n_rows), dtype=np.uint64)
         self.bd = np.zeros((1, 1, 1), dtype=np.uint64)
         self.bh = np.zeros((1, 1, 1, 1), dtype=np.uint64)
-        self.u = np.zeros((s.n_rows, s.box_n.shape[0]), dtype=np.uint64)
-        self.diff = np.zeros(shp, dtype=np.uint64)
+        self.u = np.zeros((s.box_n.shape[0], s.n_rows), dtype=np.uint64)
+        self.diff = np.zeros((s.inner, s.n_rows), dtype=np.uint64)
+        self.rowtmp = np.zeros((4, s.n_rows), dtype=np.uint64)
         self.win = np.zeros((lc + 1, 6), dtype=np.int64)
         self.has_base = False
+        #: the fused kernel's terms (None: a span exceeds 3, the general loop kernel runs)
+        self.fused = _fused_terms(s)
 
     @property
     def nbytes(self) -> int:
         """Bytes held by the sweeper's work arrays."""
         return int(sum(a.nbytes for a in (self.dn, self.hn, self.bd, self.bh, self.u,
-                                          self.diff)))
+                                          self.diff, self.rowtmp)))
 
     def _run(self, full: bool, ids: np.ndarray, r0: int, r1: int) -> None:
         s = self.s
         _windows(r0, r1, s.n_rows, self.horizon, s.reach_lo, s.reach_hi, full, self.win)
         _seed(ids, s.nbit, s.inner, self.win, self.dn, self.bd, self.diff, full)
+        if self.fused is not None:
+            _sweep3(full, self.win, self.horizon, s.nbit, self.fused, s.valid, s.box_w,
+                    s.box_n, self.dn, self.hn, self.bd, self.bh, self.u, self.diff,
+                    self.rowtmp[2], self.rowtmp[3])
+            return
         _sweep(full, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0, s.db1,
                s.valid, s.box_w, s.box_n, self.dn, self.hn, self.bd, self.bh, self.u,
-               self.diff)
+               self.diff, self.rowtmp[0], self.rowtmp[1], self.rowtmp[2], self.rowtmp[3])
 
     def build_base(self, values, alive, wit, coef) -> None:
         """The base state (no violation cell) into the arrays; its planes are kept."""
         empty = np.zeros(0, dtype=np.int64)
         self._run(True, empty, 0, self.s.n_rows - 1)
         _extract(True, self.win, self.horizon, self.s.nbit, self.cap, self.dn, self.hn,
-                 self.diff, values, alive, wit, coef)
+                 self.bd, self.bh, self.diff, values, alive, wit, coef)
         self.bd = self.dn.copy()
         self.bh = self.hn.copy()
         self.has_base = True
@@ -488,6 +615,5 @@ class StructuredSweeper:
             return 0
         rows = ids // (self.s.nbit * self.s.inner)
         self._run(False, ids, int(rows.min()), int(rows.max()))
-        _complete(self.win, self.horizon, self.dn, self.hn, self.bd, self.bh)
         return int(_extract(False, self.win, self.horizon, self.s.nbit, self.cap, self.dn,
-                            self.hn, self.diff, values, alive, wit, coef))
+                            self.hn, self.bd, self.bh, self.diff, values, alive, wit, coef))
