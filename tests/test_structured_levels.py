@@ -20,9 +20,10 @@ from safe_explore.graphs.classification import (
 from safe_explore.graphs.structured_levels import ProductStructure
 
 
-def structured_graph(rng: np.random.Generator, m: int) -> Hypergraph:
+def structured_graph(rng: np.random.Generator, m: int, max_span: int = 3) -> Hypergraph:
     """A random graph translation invariant along its first ``m`` axes: a random profile
-    (row and bit offsets, a velocity box, always-out edges) per inner cell and action."""
+    (row and bit offsets spanning 1..``max_span`` cells, a velocity box, always-out edges)
+    per inner cell and action."""
     nr = int(rng.integers(2, 7)) if m == 2 else 1
     nb = int(rng.integers(2, 9))
     vs = tuple(int(x) for x in rng.integers(1, 4, size=int(rng.integers(0, 3))))
@@ -32,9 +33,9 @@ def structured_graph(rng: np.random.Generator, m: int) -> Hypergraph:
     d = len(shape)
     grid = Grid(np.zeros(d), 1.0, shape)
     dr0 = rng.integers(-2, 1, size=(n_w, n_a))
-    dr1 = dr0 + rng.integers(0, 3, size=(n_w, n_a))
+    dr1 = dr0 + rng.integers(0, max_span, size=(n_w, n_a))
     db0 = rng.integers(-2, 1, size=(n_w, n_a))
-    db1 = db0 + rng.integers(0, 3, size=(n_w, n_a))
+    db1 = db0 + rng.integers(0, max_span, size=(n_w, n_a))
     vlo = np.zeros((n_w, n_a, len(vs)), dtype=np.int64)
     vhi = np.zeros_like(vlo)
     vout = rng.random((n_w, n_a)) < 0.1
@@ -121,6 +122,111 @@ def test_fast_path_equals_the_engine_and_the_naive_sweep(seed):
         vc.extend_type("t4", extra)
     masks["t4"] = masks["t4"] | extra
     _same_state(fast, slow, masks)
+
+
+def _kernel_sweepers(g: Hypergraph, L: int):
+    st = ProductStructure.detect(g)
+    fused = sl.StructuredSweeper(st, L, g.n_vertices)
+    loop = sl.StructuredSweeper(st, L, g.n_vertices)
+    loop.fused = None
+    return fused, loop
+
+
+def _state(g: Hypergraph, L: int):
+    vc = VertexClassifier(g, L, capacity=1, structured=False)
+    return [np.zeros_like(a) for a in (vc._base_values, vc._base_alive, vc._base_wit,
+                                       vc._base_coef)]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_fused_kernel_equals_the_loop_kernel(seed):
+    """The fused sweep kernel (every span <= 3) leaves the same planes, the same extracted
+    state and the same change counts as the general loop kernel: for the base and for
+    random violation sets added to it."""
+    rng = np.random.default_rng(100 + seed)
+    g = structured_graph(rng, m=1 + seed % 2)
+    L = int(rng.integers(1, 7))
+    fused, loop = _kernel_sweepers(g, L)
+    assert fused.fused is not None
+    out = []
+    for sw in (fused, loop):
+        base = _state(g, L)
+        sw.build_base(*base)
+        res = [base]
+        for p in (0.02, 0.1, 0.3):
+            ids = np.flatnonzero(np.random.default_rng(seed).random(g.n_vertices) < p)
+            st = [a.copy() for a in base]
+            n = sw.add_to_base(ids, *st)
+            res.append(st + [np.array(n), sw.diff.copy()])
+        out.append((res, sw.bd, sw.bh))
+    (ra, bda, bha), (rb, bdb, bhb) = out
+    np.testing.assert_array_equal(bda, bdb)
+    np.testing.assert_array_equal(bha, bhb)
+    for xa, xb in zip(ra, rb, strict=True):
+        for a, b in zip(xa, xb, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_wide_spans_use_the_loop_kernel_and_equal_the_naive_sweep(seed):
+    """Offsets spanning up to 5 rows or bits: no fused terms; the loop kernel's capped
+    levels and coefficients equal the general engine's and the naive sweep's."""
+    rng = np.random.default_rng(200 + seed)
+    g = structured_graph(rng, m=1 + seed % 2, max_span=5)
+    while sl._fused_terms(ProductStructure.detect(g)) is not None:
+        g = structured_graph(rng, m=1 + seed % 2, max_span=5)
+    L = int(rng.integers(1, 6))
+    fast = VertexClassifier(g, L, capacity=1)
+    slow = VertexClassifier(g, L, capacity=1, structured=False)
+    assert fast._sweeper is not None and fast._sweeper.fused is None
+    masks = {}
+    for j, kind in enumerate(("collision", "map")):
+        masks[f"t{j}"] = rng.random(g.n_vertices) < 0.1
+        for vc in (fast, slow):
+            vc.add_type(f"t{j}", kind, masks[f"t{j}"])
+    _same_state(fast, slow, masks)
+
+
+@pytest.mark.parametrize("rebuild", [True, False])
+@pytest.mark.parametrize("seed", range(6))
+def test_growth_and_merge_on_either_path_equal_the_engine(monkeypatch, seed, rebuild):
+    """Growths and merges after the fast path, forced through the rebuild from the base
+    (the row extent of ``V_j ∪ new`` read from the member mask) or through the re-sweep:
+    capped levels, coefficients and cells equal the general engine's and the naive
+    sweep's after every step."""
+    rng = np.random.default_rng(300 + seed)
+    g = structured_graph(rng, m=1 + seed % 2)
+    L = int(rng.integers(1, 7))
+    fast = VertexClassifier(g, L, capacity=1)
+    slow = VertexClassifier(g, L, capacity=1, structured=False)
+    seen = []
+    orig = fast._sweeper.rebuild_pays
+
+    def pays(n_new, rows):
+        seen.append((int(np.min(rows)), int(np.max(rows))))
+        orig(n_new, rows)
+        return rebuild
+
+    monkeypatch.setattr(fast._sweeper, "rebuild_pays", pays)
+    masks = {"a": rng.random(g.n_vertices) < 0.05, "b": rng.random(g.n_vertices) < 0.05}
+    for vc in (fast, slow):
+        for n in ("a", "b"):
+            vc.add_type(n, "collision")
+            vc.set_type(n, masks[n])
+    _same_state(fast, slow, masks)
+    for _step in range(3):
+        grow = rng.random(g.n_vertices) < 0.08
+        masks["a"] = masks["a"] | grow
+        for vc in (fast, slow):
+            vc.set_type("a", np.flatnonzero(masks["a"]))
+        _same_state(fast, slow, masks)
+    masks["a"] = masks["a"] | masks.pop("b")
+    for vc in (fast, slow):
+        vc.merge_types("a", ["b"])
+    _same_state(fast, slow, masks)
+    rows = fast._sweeper.rows_of(np.flatnonzero(masks["a"]))
+    if seen:  # the extent passed to the cost model is that of the cells after the step
+        assert seen[-1] == (int(rows.min()), int(rows.max()))
 
 
 def test_detection_needs_every_edge_to_fit_the_profile():
