@@ -225,7 +225,8 @@ def test_sensor_faults_and_the_map():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fault", sorted(QUADROTOR_FAULTS))
-@pytest.mark.parametrize("name", ["none", "sherpa", "optisherpa", "fixed-backup", "certified"])
+@pytest.mark.parametrize("name", ["none", "penalty", "sherpa", "optisherpa", "fixed-backup",
+                                  "certified"])
 def test_200_episodes_per_fault_and_filter(fault, name, tmp_path):
     st = fault_run(quad(40), fault, name, episodes=200, seed=11)
     d = st.as_dict()
