@@ -233,9 +233,10 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
 
 
 #: filters whose claim is "no fatal transition while the agent explores", with the source
-#: of the claim (the dissertation's filters; the certified filter is this library's)
+#: of the claim (SHERPA's and OptiSHERPA's are the dissertation's; the fixed-backup
+#: baseline's, by design of its controller, and the certified filter's are this library's)
 _ZERO_FATAL_CLAIMS = {"sherpa": "dissertation", "optisherpa": "dissertation",
-                      "fixed-backup": "dissertation", "certified": "project"}
+                      "fixed-backup": "project", "certified": "project"}
 
 
 def quadrotor_claims(cfg: QuadrotorSherpaConfig, agg: list[dict[str, Any]]) -> list[Claim]:
