@@ -23,7 +23,7 @@ $(TEST_STAMP): $(STAMP)
 # its goal rate visibly grows (sparse reward, coarse bins: LEARNING_VISIBLE); a few minutes
 demo: $(STAMP)
 	$(BIN)/safe-explore run quadrotor-sherpa --agent qlearning --filters none,sherpa \
-		--episodes 400 --seeds 2 --max-steps 200 --set reward=sparse --set bins=6,4,3,3 \
+		--episodes 250 --seeds 2 --max-steps 200 --set reward=sparse --set bins=6,4,3,3 \
 		--out results/demo
 
 test: $(TEST_STAMP)
