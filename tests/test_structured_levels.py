@@ -312,3 +312,83 @@ def test_filter_decisions_and_updates_equal_the_general_engine(env, monkeypatch,
             break
     assert n_updates >= 2, "the episode should have perception events"
     assert len(slow.update_ms) == n_updates
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_type_planes_growth_equals_the_rebuild_from_the_base(seed):
+    """Growths swept on from a type's own planes (``sweep_type``, new cells' windows only,
+    changed vertices written) leave, at every vertex, the same values, alive masks,
+    witnesses and coefficients as the rebuild from the base (``add_to_base`` of all the
+    cells), and capped levels equal to the naive sweep's: both kernels."""
+    rng = np.random.default_rng(400 + seed)
+    g = structured_graph(rng, m=1 + seed % 2)
+    L = int(rng.integers(1, 7))
+    st = ProductStructure.detect(g)
+    n_rows = st.n_rows
+    for sw in _kernel_sweepers(g, L):
+        base = _state(g, L)
+        sw.build_base(*base)
+        planes = sw.new_planes()
+        cur = [a.copy() for a in base]
+        mask = np.zeros(g.n_vertices, dtype=bool)
+        for _step in range(5):
+            new = rng.random(g.n_vertices) < rng.choice([0.005, 0.03, 0.1])
+            if rng.random() < 0.5 and n_rows > 1:  # clustered in a few rows
+                r0 = int(rng.integers(0, n_rows))
+                rows = sw.rows_of(np.arange(g.n_vertices))
+                new &= np.abs(rows - r0) <= int(rng.integers(0, 2))
+            new &= ~mask
+            sw.sweep_type(planes, np.flatnonzero(new), *cur)
+            mask |= new
+            ref = [a.copy() for a in base]
+            sw.add_to_base(np.flatnonzero(mask), *ref)
+            for a, b in zip(cur, ref, strict=True):
+                np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(_capped(cur[0], g.n_vertices, L),
+                                          _capped(levels_reference(g, mask), g.n_vertices, L))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_random_event_sequences_equal_the_engine_and_the_naive_sweep(monkeypatch, seed):
+    """Random sequences of first sightings, growths (through the type's planes or the
+    re-sweep, chosen at random), shrinks, merges and removals: capped levels,
+    coefficients and cells equal the general engine's and the naive sweep's after every
+    event."""
+    rng = np.random.default_rng(500 + seed)
+    g = structured_graph(rng, m=1 + seed % 2)
+    L = int(rng.integers(1, 7))
+    fast = VertexClassifier(g, L, capacity=1)
+    slow = VertexClassifier(g, L, capacity=1, structured=False)
+    monkeypatch.setattr(fast._sweeper, "rebuild_pays", lambda n, rows: bool(rng.random() < 0.7))
+    masks: dict[str, np.ndarray] = {}
+    k = 0
+    for _event in range(20):
+        op = rng.choice(["add", "grow", "grow", "grow", "shrink", "merge", "remove"])
+        names = list(masks)
+        if op == "add" or not names:
+            name, k = f"o{k}", k + 1
+            masks[name] = rng.random(g.n_vertices) < rng.choice([0.01, 0.05, 0.2])
+            for vc in (fast, slow):
+                vc.add_type(name, "collision")
+                vc.set_type(name, masks[name])
+        elif op == "grow":
+            name = names[int(rng.integers(len(names)))]
+            masks[name] = masks[name] | (rng.random(g.n_vertices) < rng.choice([0.002, 0.05]))
+            for vc in (fast, slow):
+                vc.set_type(name, np.flatnonzero(masks[name]))
+        elif op == "shrink":
+            name = names[int(rng.integers(len(names)))]
+            masks[name] = masks[name] & (rng.random(g.n_vertices) < 0.7)
+            for vc in (fast, slow):
+                vc.set_type(name, np.flatnonzero(masks[name]))
+        elif op == "merge" and len(names) > 1:
+            keep, other = names[0], names[-1]
+            masks[keep] = masks[keep] | masks.pop(other)
+            for vc in (fast, slow):
+                vc.merge_types(keep, [other])
+        elif op == "remove":
+            name = names[int(rng.integers(len(names)))]
+            del masks[name]
+            for vc in (fast, slow):
+                vc.remove_type(name)
+        _same_state(fast, slow, masks)

@@ -99,7 +99,12 @@ from .pruning import (
     run_levels,
     witness_dtype,
 )
-from .structured_levels import MAX_PLANE_BYTES_PER_VERTEX, ProductStructure, StructuredSweeper
+from .structured_levels import (
+    MAX_PLANE_BYTES_PER_VERTEX,
+    ProductStructure,
+    StructuredSweeper,
+    TypePlanes,
+)
 
 #: violation kinds, most undesirable first
 VIOLATION_KINDS: tuple[str, ...] = ("collision", "map", "speed")
@@ -552,6 +557,10 @@ class VertexClassifier:
         self._coef = np.empty((cap, n_v), dtype=np.uint8)
         self._member = np.zeros((cap, n_v), dtype=bool)  # V_j of each slot
         self._count = np.zeros(cap, dtype=np.int64)
+        # per slot (fast path): the type's bitplanes, allocated at its first sweep, and
+        # whether they hold its current cells (False after a re-sweep of the engine)
+        self._planes: list[TypePlanes | None] = [None] * cap
+        self._planes_ok = np.ones(cap, dtype=bool)
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
         self._free = list(range(cap - 1, -1, -1))
@@ -618,6 +627,7 @@ class VertexClassifier:
                      if isinstance(a, np.ndarray))
         if self._sweeper is not None:
             total += self._sweeper.nbytes
+            total += sum(p.nbytes for p in self._planes if p is not None)
         return total + self.index.nbytes
 
     # --- type management ---------------------------------------------------------------
@@ -681,6 +691,8 @@ class VertexClassifier:
                 b = np.zeros((new, *a.shape[1:]), dtype=a.dtype)
                 b[:old] = a
                 setattr(self, attr, b)
+            self._planes = self._planes + [None] * (new - old)
+            self._planes_ok = np.concatenate([self._planes_ok, np.ones(new - old, bool)])
             self._free = list(range(new - 1, old - 1, -1))
         return self._free.pop()
 
@@ -691,6 +703,9 @@ class VertexClassifier:
         np.copyto(self._coef[s], self._base_coef)
         self._member[s] = False
         self._count[s] = 0
+        if self._planes[s] is not None:
+            self._planes[s].clear()
+        self._planes_ok[s] = True
 
     def _full_coefficients(self, values: np.ndarray, coef: np.ndarray) -> None:
         g = self.graph
@@ -720,20 +735,28 @@ class VertexClassifier:
             nr = sw.rows_of(new)
             span = np.array([min(int(rows[0]), int(nr.min())),
                              max(int(rows[-1]), int(nr.max()))], dtype=np.int64)
-            if sw.rebuild_pays(new.size, span):
-                # a large growth (or merge): rebuild from the base on the bitplanes
+            planes = sw.rebuild_pays(new.size, span)
+            if planes and not self._planes_ok[s]:
+                # a large growth (or merge) after a re-sweep of the engine: the type's
+                # planes are stale; rebuild from the base on the bitplanes
                 mask = self._member[s].copy()
                 mask[new] = True
                 self._load_base(s)
                 new = np.flatnonzero(mask)
+        else:
+            planes = sw is not None  # the slot holds the base state
         self._member[s, new] = True
-        if self._sweeper is not None and self._count[s] == 0:
-            # the slot holds the base state: the bitplane sweep over the new cells' window
+        if planes:
+            # the bitplane sweep over the new cells' window, on from the type's own planes
+            # (the base's for a slot in the base state); only changed vertices are written
+            if self._planes[s] is None:
+                self._planes[s] = sw.new_planes()
             self._count[s] += new.size
-            n = self._sweeper.add_to_base(new, self._values[s], self._alive[s], self._wit[s],
-                                          self._coef[s])
+            n = sw.sweep_type(self._planes[s], new, self._values[s], self._alive[s],
+                              self._wit[s], self._coef[s])
             self.last_changed = self.last_touched = n
             return n
+        self._planes_ok[s] = False  # the engine's re-sweep does not update the planes
         self._count[s] += new.size
         g, sc = self.graph, self._scratch
         values, alive, wit = self._values[s], self._alive[s], self._wit[s]

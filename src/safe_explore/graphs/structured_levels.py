@@ -317,12 +317,12 @@ def _sweep(full, win, lcap, nbit, box, dr0, dr1, db0, db1, valid, box_w, box_n, 
                                     ty[r] |= tx[r] << sh
                         for r in range(lo_r, hi_r + 1):
                             ty[r] &= allb
+                if not full:  # before the write: ``bh`` may be ``hn`` (in place)
+                    for r in range(e0, e1 + 1):
+                        dacc[r] |= ty[r] ^ bh[k, w, a, r]
                 for r in range(e0, e1 + 1):
                     hn[k, w, a, r] = ty[r]
                     acc[r] &= ty[r]
-                if not full:
-                    for r in range(e0, e1 + 1):
-                        dacc[r] |= ty[r] ^ bh[k, w, a, r]
             for r in range(e0, e1 + 1):
                 dn[k + 1, w, r] = dn[k, w, r] | acc[r]
             if not full:
@@ -353,9 +353,12 @@ def _fused_terms(st: ProductStructure) -> np.ndarray | None:
 
 @nb.njit(cache=True)
 def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, diff, acc,
-            dacc):
+            dacc, inplace=False):
     """:func:`_sweep` with every row and bit span at most 3 (:func:`_fused_terms`): one
-    branch-free loop over the rows per ``(w, a)`` (it vectorizes), with the same planes."""
+    branch-free loop over the rows per ``(w, a)`` (it vectorizes), with the same planes.
+    ``inplace``: ``bd``/``bh`` are ``dn``/``hn`` themselves (a type's own planes); the
+    loops then read the old planes from ``dn``/``hn`` (no aliasing check defeats the
+    vectorization)."""
     n_w, n_a = pk.shape[0], pk.shape[1]
     n_rows = dn.shape[2]
     n_box = box_n.shape[0]
@@ -363,7 +366,7 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
     zero = np.uint64(0)
     for k in range(lcap):
         c0, c1, e0, e1, q0, q1 = win[k, 0], win[k, 1], win[k, 2], win[k, 3], win[k, 4], win[k, 5]
-        if not full:
+        if not full and not inplace:
             for w in range(n_w):
                 for r in range(q0, min(c0, q1 + 1)):
                     dn[k, w, r] = bd[k, w, r]
@@ -389,13 +392,13 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
                     hi_r = min(e1, n_rows - 1 - pk[w, a, 3])
                 # rows whose image leaves the grid along the rows: H = every bit
                 for r in range(e0, min(lo_r, e1 + 1)):
-                    hn[k, w, a, r] = allb
                     if not full:
                         dacc[r] |= allb ^ bh[k, w, a, r]
+                    hn[k, w, a, r] = allb
                 for r in range(max(hi_r + 1, e0), e1 + 1):
-                    hn[k, w, a, r] = allb
                     if not full:
                         dacc[r] |= allb ^ bh[k, w, a, r]
+                    hn[k, w, a, r] = allb
                 if lo_r > hi_r:
                     continue
                 o0, o1, o2 = pk[w, a, 1], pk[w, a, 2], pk[w, a, 3]
@@ -410,14 +413,22 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
                              | ((x >> p2) << q2_)) & allb
                         hn[k, w, a, r] = h
                         acc[r] &= h
+                elif inplace:
+                    for r in range(lo_r, hi_r + 1):
+                        x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
+                        h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
+                             | ((x >> p2) << q2_)) & allb
+                        dacc[r] |= h ^ hn[k, w, a, r]
+                        hn[k, w, a, r] = h
+                        acc[r] &= h
                 else:
                     for r in range(lo_r, hi_r + 1):
                         x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
                         h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
                              | ((x >> p2) << q2_)) & allb
+                        dacc[r] |= h ^ bh[k, w, a, r]
                         hn[k, w, a, r] = h
                         acc[r] &= h
-                        dacc[r] |= h ^ bh[k, w, a, r]
             for r in range(e0, e1 + 1):
                 dn[k + 1, w, r] = dn[k, w, r] | acc[r]
             if not full:
@@ -617,3 +628,80 @@ class StructuredSweeper:
         self._run(False, ids, int(rows.min()), int(rows.max()))
         return int(_extract(False, self.win, self.horizon, self.s.nbit, self.cap, self.dn,
                             self.hn, self.bd, self.bh, self.diff, values, alive, wit, coef))
+
+    def new_planes(self) -> TypePlanes:
+        """Empty planes for one type (they stand for the base's until a sweep writes them)."""
+        if not self.has_base:
+            raise RuntimeError("build_base first")
+        return TypePlanes(np.empty_like(self.bd), np.empty_like(self.bh))
+
+    def sweep_type(self, planes: TypePlanes, ids: np.ndarray, values, alive, wit,
+                   coef) -> int:
+        """Add violation cells ``ids`` (sorted unique, none of them in the type yet) to the
+        type whose planes are ``planes`` and whose state is in the arrays, in place.
+
+        The arrays must hold the state extracted from ``planes`` (the base state for fresh
+        planes). ``D_k`` only grows with the violation set, and it changes only within
+        ``k`` steps of the rows of ``ids``, so the sweep runs over the windows of ``ids``
+        alone, starting from the type's own planes, and only the vertices whose planes
+        changed are rewritten. Returns the number of vertices whose stored value changed.
+        """
+        if ids.size == 0:
+            return 0
+        s = self.s
+        rows = ids // (s.nbit * s.inner)
+        _windows(int(rows.min()), int(rows.max()), s.n_rows, self.horizon, s.reach_lo,
+                 s.reach_hi, False, self.win)
+        # rows read or written: the type's planes must hold its state there (base rows
+        # are copied in where the planes have not been written yet)
+        need0 = int(self.win[:, 4].min())
+        need1 = int(self.win[:, 5].max())
+        planes.cover(need0, need1, self.bd, self.bh)
+        dn, hn = planes.dn, planes.hn
+        _seed(ids, s.nbit, s.inner, self.win, dn, dn, self.diff, False)
+        if self.fused is not None:
+            _sweep3(False, self.win, self.horizon, s.nbit, self.fused, s.valid, s.box_w,
+                    s.box_n, dn, hn, dn, hn, self.u, self.diff, self.rowtmp[2],
+                    self.rowtmp[3], True)
+        else:
+            _sweep(False, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0,
+                   s.db1, s.valid, s.box_w, s.box_n, dn, hn, dn, hn, self.u, self.diff,
+                   self.rowtmp[0], self.rowtmp[1], self.rowtmp[2], self.rowtmp[3])
+        return int(_extract(False, self.win, self.horizon, s.nbit, self.cap, dn, hn, dn, hn,
+                            self.diff, values, alive, wit, coef))
+
+
+class TypePlanes:
+    """One violation type's bitplanes ``D_0..D_L`` and ``H^0..H^{L-1}`` (the layout of
+    :class:`StructuredSweeper`'s), written on the rows ``r0..r1`` only: the type's planes
+    equal the base's on every other row."""
+
+    def __init__(self, dn: np.ndarray, hn: np.ndarray) -> None:
+        self.dn = dn
+        self.hn = hn
+        self.r0 = 0
+        self.r1 = -1  # no row written: the base's planes
+
+    def clear(self) -> None:
+        """Back to the base's planes (no row written)."""
+        self.r0, self.r1 = 0, -1
+
+    def cover(self, q0: int, q1: int, bd: np.ndarray, bh: np.ndarray) -> None:
+        """Make rows ``q0..q1`` hold the type's planes: copy the base's planes ``bd``/``bh``
+        to the rows of ``q0..q1`` not written yet (the written rows become the hull)."""
+        if self.r0 > self.r1:
+            spans = [(q0, q1)]
+            lo, hi = q0, q1
+        else:
+            lo, hi = min(q0, self.r0), max(q1, self.r1)
+            spans = [(lo, self.r0 - 1), (self.r1 + 1, hi)]
+        for a, b in spans:
+            if a <= b:
+                self.dn[..., a:b + 1] = bd[..., a:b + 1]
+                self.hn[..., a:b + 1] = bh[..., a:b + 1]
+        self.r0, self.r1 = lo, hi
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the two plane arrays."""
+        return int(self.dn.nbytes + self.hn.nbytes)
