@@ -155,6 +155,10 @@ class ProductStructure:
     box_n: np.ndarray  # (n_box,) int64
     reach_lo: int  # least row offset (<= 0)
     reach_hi: int  # largest row offset (>= 0)
+    #: with two velocity axes: ``(n_box, 4)`` int64 ``[xlo, xhi, ylo, yhi]`` of each box
+    #: (its members are ``x * ny + y``), else None
+    box_xy: np.ndarray | None = None
+    ny: int = 0  # the size of the last velocity axis (with ``box_xy``)
 
     @classmethod
     def detect(cls, graph: Hypergraph) -> ProductStructure | None:
@@ -211,8 +215,12 @@ class ProductStructure:
         valid[~found] = 0
         reach_lo = int(min(0, dr0[found].min(initial=0)))
         reach_hi = int(max(0, dr1[found].max(initial=0)))
+        box_xy = None
+        if dv == 2 and found.any():
+            box_xy = np.ascontiguousarray(np.stack([blo[:, 0], bhi[:, 0], blo[:, 1], bhi[:, 1]],
+                                                   axis=1), dtype=np.int64)
         return cls(m, n_rows, nbit, inner, n_a, box, dr0, dr1, db0, db1, valid, box_w, box_n,
-                   reach_lo, reach_hi)
+                   reach_lo, reach_hi, box_xy, int(shape[-1]) if box_xy is not None else 0)
 
     def plane_bytes(self, horizon: int) -> int:
         """Bytes of the stored base planes plus one scratch set (``H`` dominates)."""
@@ -353,12 +361,13 @@ def _fused_terms(st: ProductStructure) -> np.ndarray | None:
 
 @nb.njit(cache=True)
 def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, diff, acc,
-            dacc, inplace=False):
+            dacc, inplace=False, ux=None, yr=None, ny=0, t=None):
     """:func:`_sweep` with every row and bit span at most 3 (:func:`_fused_terms`): one
     branch-free loop over the rows per ``(w, a)`` (it vectorizes), with the same planes.
     ``inplace``: ``bd``/``bh`` are ``dn``/``hn`` themselves (a type's own planes); the
     loops then read the old planes from ``dn``/``hn`` (no aliasing check defeats the
-    vectorization)."""
+    vectorization). ``ux``/``yr``/``ny``/``t`` (:func:`_box_axes`): the velocity boxes are
+    products of two ranges, and their union is taken one axis after the other."""
     n_w, n_a = pk.shape[0], pk.shape[1]
     n_rows = dn.shape[2]
     n_box = box_n.shape[0]
@@ -372,13 +381,32 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
                     dn[k, w, r] = bd[k, w, r]
                 for r in range(max(c1 + 1, q0), q1 + 1):
                     dn[k, w, r] = bd[k, w, r]
-        for i in range(n_box):
-            for r in range(q0, q1 + 1):
-                u[i, r] = zero
-            for j in range(box_n[i]):
-                ww = box_w[i, j]
+        if ux is not None:  # per axis: t[x, j] = ⋃ of y in range j, then ⋃ of x
+            n_j = yr.shape[0]
+            for x in range(n_w // ny):
+                for j in range(n_j):
+                    row = x * n_j + j
+                    for r in range(q0, q1 + 1):
+                        t[row, r] = zero
+                    for y in range(yr[j, 0], yr[j, 1] + 1):
+                        ww = x * ny + y
+                        for r in range(q0, q1 + 1):
+                            t[row, r] |= dn[k, ww, r]
+            for i in range(n_box):
                 for r in range(q0, q1 + 1):
-                    u[i, r] |= dn[k, ww, r]
+                    u[i, r] = zero
+                for x in range(ux[i, 0], ux[i, 1] + 1):
+                    row = x * n_j + ux[i, 2]
+                    for r in range(q0, q1 + 1):
+                        u[i, r] |= t[row, r]
+        else:
+            for i in range(n_box):
+                for r in range(q0, q1 + 1):
+                    u[i, r] = zero
+                for j in range(box_n[i]):
+                    ww = box_w[i, j]
+                    for r in range(q0, q1 + 1):
+                        u[i, r] |= dn[k, ww, r]
         for w in range(n_w):
             for r in range(e0, e1 + 1):
                 acc[r] = allb
@@ -434,6 +462,17 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
             if not full:
                 for r in range(e0, e1 + 1):
                     diff[w, r] |= dacc[r]
+
+
+def _box_axes(st: ProductStructure):
+    """For the per-axis union of :func:`_sweep3`: ``ux`` ``(n_box, 3)`` = ``[xlo, xhi, j]``
+    with ``yr[j]`` the box's range of the last axis, ``yr`` ``(J, 2)`` the distinct ranges;
+    None without ``box_xy``."""
+    if st.box_xy is None:
+        return None
+    yr, inv = np.unique(st.box_xy[:, 2:4], axis=0, return_inverse=True)
+    ux = np.stack([st.box_xy[:, 0], st.box_xy[:, 1], inv.reshape(-1)], axis=1)
+    return np.ascontiguousarray(ux, dtype=np.int64), np.ascontiguousarray(yr, dtype=np.int64)
 
 
 @nb.njit(cache=True)
@@ -523,6 +562,42 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wi
 
 
 @nb.njit(cache=True)
+def _copy_rows(dn, hn, bd, bh, r0, r1):
+    """``dn[..., r0..r1] = bd[..., r0..r1]`` and the same for ``hn``/``bh``."""
+    for k in range(bd.shape[0]):
+        for w in range(bd.shape[1]):
+            for r in range(r0, r1 + 1):
+                dn[k, w, r] = bd[k, w, r]
+    for k in range(bh.shape[0]):
+        for w in range(bh.shape[1]):
+            for a in range(bh.shape[2]):
+                for r in range(r0, r1 + 1):
+                    hn[k, w, a, r] = bh[k, w, a, r]
+
+
+@nb.njit(cache=True)
+def _fill(dn, hn, bd, bh, win, lcap, r0, r1):
+    """After a sweep from the base into ``dn``/``hn``: the base's planes on the rows of
+    ``r0..r1`` the sweep did not write (``D_k`` was written on ``win[k, 4..5]`` for
+    ``k < L`` and ``D_L`` on ``win[L, 0..1]``; ``H^k`` on ``win[k, 2..3]``)."""
+    for k in range(lcap + 1):
+        a, b = (win[k, 4], win[k, 5]) if k < lcap else (win[k, 0], win[k, 1])
+        for w in range(bd.shape[1]):
+            for r in range(r0, min(a, r1 + 1)):
+                dn[k, w, r] = bd[k, w, r]
+            for r in range(max(b + 1, r0), r1 + 1):
+                dn[k, w, r] = bd[k, w, r]
+    for k in range(lcap):
+        a, b = win[k, 2], win[k, 3]
+        for w in range(bh.shape[1]):
+            for x in range(bh.shape[2]):
+                for r in range(r0, min(a, r1 + 1)):
+                    hn[k, w, x, r] = bh[k, w, x, r]
+                for r in range(max(b + 1, r0), r1 + 1):
+                    hn[k, w, x, r] = bh[k, w, x, r]
+
+
+@nb.njit(cache=True)
 def _seed(ids, nbit, n_w, win, dn, bd, diff, full):
     """``D_0 = base D_0 ∪ V`` on rows ``win[0, 0..1]``; the bits of ``V`` go to ``diff``
     (cleared on the final window first)."""
@@ -569,6 +644,16 @@ class StructuredSweeper:
         self.has_base = False
         #: the fused kernel's terms (None: a span exceeds 3, the general loop kernel runs)
         self.fused = _fused_terms(s)
+        #: the per-axis union of the velocity boxes (None: box by box)
+        self.axes = _box_axes(s) if self.fused is not None else None
+        if self.axes is not None:
+            self.tbox = np.zeros((s.inner // s.ny * self.axes[1].shape[0], s.n_rows),
+                                 dtype=np.uint64)
+
+    def _axes_args(self) -> tuple:
+        if self.axes is None:
+            return None, None, 0, None
+        return self.axes[0], self.axes[1], self.s.ny, self.tbox
 
     @property
     def nbytes(self) -> int:
@@ -583,7 +668,7 @@ class StructuredSweeper:
         if self.fused is not None:
             _sweep3(full, self.win, self.horizon, s.nbit, self.fused, s.valid, s.box_w,
                     s.box_n, self.dn, self.hn, self.bd, self.bh, self.u, self.diff,
-                    self.rowtmp[2], self.rowtmp[3])
+                    self.rowtmp[2], self.rowtmp[3], False, *self._axes_args())
             return
         _sweep(full, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0, s.db1,
                s.valid, s.box_w, s.box_n, self.dn, self.hn, self.bd, self.bh, self.u,
@@ -656,17 +741,25 @@ class StructuredSweeper:
         # are copied in where the planes have not been written yet)
         need0 = int(self.win[:, 4].min())
         need1 = int(self.win[:, 5].max())
-        planes.cover(need0, need1, self.bd, self.bh)
         dn, hn = planes.dn, planes.hn
-        _seed(ids, s.nbit, s.inner, self.win, dn, dn, self.diff, False)
+        fresh = planes.r0 > planes.r1
+        if fresh:  # the type's planes are the base's: sweep from the base's, fill after
+            bd, bh = self.bd, self.bh
+        else:  # in place: rows not written yet get the base's planes first
+            planes.cover(need0, need1, self.bd, self.bh)
+            bd, bh = dn, hn
+        _seed(ids, s.nbit, s.inner, self.win, dn, bd, self.diff, False)
         if self.fused is not None:
             _sweep3(False, self.win, self.horizon, s.nbit, self.fused, s.valid, s.box_w,
-                    s.box_n, dn, hn, dn, hn, self.u, self.diff, self.rowtmp[2],
-                    self.rowtmp[3], True)
+                    s.box_n, dn, hn, bd, bh, self.u, self.diff, self.rowtmp[2],
+                    self.rowtmp[3], not fresh, *self._axes_args())
         else:
             _sweep(False, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0,
-                   s.db1, s.valid, s.box_w, s.box_n, dn, hn, dn, hn, self.u, self.diff,
+                   s.db1, s.valid, s.box_w, s.box_n, dn, hn, bd, bh, self.u, self.diff,
                    self.rowtmp[0], self.rowtmp[1], self.rowtmp[2], self.rowtmp[3])
+        if fresh:
+            _fill(dn, hn, self.bd, self.bh, self.win, self.horizon, need0, need1)
+            planes.r0, planes.r1 = need0, need1
         return int(_extract(False, self.win, self.horizon, s.nbit, self.cap, dn, hn, dn, hn,
                             self.diff, values, alive, wit, coef))
 
@@ -697,8 +790,7 @@ class TypePlanes:
             spans = [(lo, self.r0 - 1), (self.r1 + 1, hi)]
         for a, b in spans:
             if a <= b:
-                self.dn[..., a:b + 1] = bd[..., a:b + 1]
-                self.hn[..., a:b + 1] = bh[..., a:b + 1]
+                _copy_rows(self.dn, self.hn, bd, bh, a, b)
         self.r0, self.r1 = lo, hi
 
     @property
