@@ -351,13 +351,14 @@ def test_type_planes_growth_equals_the_rebuild_from_the_base(seed):
 @pytest.mark.parametrize("seed", range(10))
 def test_random_event_sequences_equal_the_engine_and_the_naive_sweep(monkeypatch, seed):
     """Random sequences of first sightings, growths (through the type's planes or the
-    re-sweep, chosen at random), shrinks, merges and removals: capped levels,
+    re-sweep, chosen at random; 1-3 plane buffers), shrinks, merges and removals: capped levels,
     coefficients and cells equal the general engine's and the naive sweep's after every
     event."""
     rng = np.random.default_rng(500 + seed)
     g = structured_graph(rng, m=1 + seed % 2)
     L = int(rng.integers(1, 7))
     fast = VertexClassifier(g, L, capacity=1)
+    fast.PLANE_BUFFERS = 1 + seed % 3  # types give up their planes to others
     slow = VertexClassifier(g, L, capacity=1, structured=False)
     monkeypatch.setattr(fast._sweeper, "rebuild_pays", lambda n, rows: bool(rng.random() < 0.7))
     masks: dict[str, np.ndarray] = {}

@@ -557,10 +557,13 @@ class VertexClassifier:
         self._coef = np.empty((cap, n_v), dtype=np.uint8)
         self._member = np.zeros((cap, n_v), dtype=bool)  # V_j of each slot
         self._count = np.zeros(cap, dtype=np.int64)
-        # per slot (fast path): the type's bitplanes, allocated at its first sweep, and
+        # per slot (fast path): the type's bitplanes (None: not held; at most
+        # PLANE_BUFFERS types hold them, the least recently swept gives them up) and
         # whether they hold its current cells (False after a re-sweep of the engine)
         self._planes: list[TypePlanes | None] = [None] * cap
         self._planes_ok = np.ones(cap, dtype=bool)
+        self._plane_free: list[TypePlanes] = []
+        self._plane_lru: list[int] = []  # slots holding planes, least recently swept first
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
         self._free = list(range(cap - 1, -1, -1))
@@ -628,6 +631,7 @@ class VertexClassifier:
         if self._sweeper is not None:
             total += self._sweeper.nbytes
             total += sum(p.nbytes for p in self._planes if p is not None)
+            total += sum(p.nbytes for p in self._plane_free)
         return total + self.index.nbytes
 
     # --- type management ---------------------------------------------------------------
@@ -673,6 +677,7 @@ class VertexClassifier:
         s = self._s(name)
         del self._types[name]
         del self._slot[name]
+        self._release_planes(s)
         self._free.append(s)
 
     def reset(self) -> None:
@@ -695,6 +700,38 @@ class VertexClassifier:
             self._planes_ok = np.concatenate([self._planes_ok, np.ones(new - old, bool)])
             self._free = list(range(new - 1, old - 1, -1))
         return self._free.pop()
+
+    #: at most this many types hold bitplanes of their own (about 19 MB each on the MAV
+    #: graph); a type without them is rebuilt from the base when it grows
+    PLANE_BUFFERS = 4
+
+    def _release_planes(self, s: int) -> None:
+        p = self._planes[s]
+        if p is not None:
+            p.clear()
+            self._planes[s] = None
+            self._plane_lru.remove(s)
+            self._plane_free.append(p)
+
+    def _take_planes(self, s: int) -> TypePlanes:
+        """The planes of slot ``s``: its own (now the most recently swept), else free ones,
+        else those of the least recently swept type (which then has none)."""
+        p = self._planes[s]
+        if p is not None:
+            self._plane_lru.remove(s)
+        else:
+            if self._plane_free:
+                p = self._plane_free.pop()
+            elif len(self._plane_lru) < self.PLANE_BUFFERS:
+                p = self._sweeper.new_planes()
+            else:
+                old = self._plane_lru[0]
+                p = self._planes[old]
+                self._release_planes(old)
+                self._plane_free.pop()
+            self._planes[s] = p
+        self._plane_lru.append(s)
+        return p
 
     def _load_base(self, s: int) -> None:
         np.copyto(self._values[s], self._base_values)
@@ -736,9 +773,9 @@ class VertexClassifier:
             span = np.array([min(int(rows[0]), int(nr.min())),
                              max(int(rows[-1]), int(nr.max()))], dtype=np.int64)
             planes = sw.rebuild_pays(new.size, span)
-            if planes and not self._planes_ok[s]:
-                # a large growth (or merge) after a re-sweep of the engine: the type's
-                # planes are stale; rebuild from the base on the bitplanes
+            if planes and (self._planes[s] is None or not self._planes_ok[s]):
+                # a large growth (or merge) after a re-sweep of the engine (the type's
+                # planes are stale) or without planes: rebuild from the base on them
                 mask = self._member[s].copy()
                 mask[new] = True
                 self._load_base(s)
@@ -749,10 +786,9 @@ class VertexClassifier:
         if planes:
             # the bitplane sweep over the new cells' window, on from the type's own planes
             # (the base's for a slot in the base state); only changed vertices are written
-            if self._planes[s] is None:
-                self._planes[s] = sw.new_planes()
+            pl = self._take_planes(s)
             self._count[s] += new.size
-            n = sw.sweep_type(self._planes[s], new, self._values[s], self._alive[s],
+            n = sw.sweep_type(pl, new, self._values[s], self._alive[s],
                               self._wit[s], self._coef[s])
             self.last_changed = self.last_touched = n
             return n
