@@ -198,15 +198,32 @@ def test_reverse_index_layouts_decode_every_in_grid_edge(case):
         assert ix.geom[0] == g.ndim and ix.geom[1] == 1  # one word per cell
 
 
+def _layout_seeds(case: str) -> int:
+    return 6 if case in ("a70", "wide", "u16") else 12
+
+
 @pytest.mark.parametrize("case", LAYOUT_CASES)
 @pytest.mark.parametrize("kind", ["operative", "proximity"])
 def test_incremental_equals_prune_and_bfs_on_every_layout(kind, case):
     """Every layout, against independent oracles (synchronous sweeps on explicit targets for
     the operative metric, a brute-force BFS for the proximity), after each batch of a
     perception sequence, a reset, a dropped fatal vertex and with one index shared by the
-    metric and the from-scratch functions."""
-    n_seeds = 6 if case in ("a70", "wide", "u16") else 12
-    for seed in range(n_seeds):
+    metric and the from-scratch functions. The first half of the seeds; the slow twin
+    below runs the other half."""
+    _check_incremental(kind, case, range(_layout_seeds(case) // 2))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", LAYOUT_CASES)
+@pytest.mark.parametrize("kind", ["operative", "proximity"])
+def test_incremental_equals_prune_and_bfs_on_every_layout_more_seeds(kind, case):
+    """The other half of the seeds of the test above."""
+    n = _layout_seeds(case)
+    _check_incremental(kind, case, range(n // 2, n))
+
+
+def _check_incremental(kind: str, case: str, seeds) -> None:
+    for seed in seeds:
         rng = np.random.default_rng(1000 + seed)
         g = layout_graph(rng, case)
         env = rng.random(g.n_vertices) < 0.9

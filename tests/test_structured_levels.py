@@ -84,7 +84,14 @@ def _same_state(fast: VertexClassifier, slow: VertexClassifier, masks=None) -> N
                                        coefficients_reference(g, ref, L))
 
 
-@pytest.mark.parametrize("seed", range(40))
+
+def _seeds(total: int, default: int) -> list:
+    """Seeds ``0..total-1``: the first ``default`` in the default suite, the rest slow
+    (the suite's time budget; ``pytest -m slow`` runs them all)."""
+    return [s if s < default else pytest.param(s, marks=pytest.mark.slow)
+            for s in range(total)]
+
+@pytest.mark.parametrize("seed", _seeds(40, 12))
 def test_fast_path_equals_the_engine_and_the_naive_sweep(seed):
     """Random structured graphs, horizons 1-6: types added (fast path), grown, shrunk
     (rebuilt), merged (re-sweep from the fast path's state) and re-added: the capped levels
@@ -138,7 +145,7 @@ def _state(g: Hypergraph, L: int):
                                        vc._base_coef)]
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", _seeds(12, 6))
 def test_fused_kernel_equals_the_loop_kernel(seed):
     """The fused sweep kernel (every span <= 3) leaves the same planes, the same extracted
     state and the same change counts as the general loop kernel: for the base and for
@@ -167,7 +174,7 @@ def test_fused_kernel_equals_the_loop_kernel(seed):
             np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("seed", _seeds(8, 4))
 def test_wide_spans_use_the_loop_kernel_and_equal_the_naive_sweep(seed):
     """Offsets spanning up to 5 rows or bits: no fused terms; the loop kernel's capped
     levels and coefficients equal the general engine's and the naive sweep's."""
@@ -314,7 +321,7 @@ def test_filter_decisions_and_updates_equal_the_general_engine(env, monkeypatch,
     assert len(slow.update_ms) == n_updates
 
 
-@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("seed", _seeds(10, 4))
 def test_type_planes_growth_equals_the_rebuild_from_the_base(seed):
     """Growths swept on from a type's own planes (``sweep_type``, new cells' windows only,
     changed vertices written) leave, at every vertex, the same values, alive masks,
@@ -348,7 +355,7 @@ def test_type_planes_growth_equals_the_rebuild_from_the_base(seed):
                                           _capped(levels_reference(g, mask), g.n_vertices, L))
 
 
-@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("seed", _seeds(10, 4))
 def test_random_event_sequences_equal_the_engine_and_the_naive_sweep(monkeypatch, seed):
     """Random sequences of first sightings, growths (through the type's planes or the
     re-sweep, chosen at random; 1-3 plane buffers), shrinks, merges and removals: capped levels,
