@@ -34,6 +34,7 @@ import numpy as np
 from safe_explore.boxes import Box
 from safe_explore.geometry.grid import Grid
 from safe_explore.models.base import BoundingModel
+from safe_explore.models.hold_law import HoldLaw
 
 #: ``info`` keys through which an env hands the filter what changed (see module docstring)
 INFO_READING = "sensor_reading"
@@ -75,6 +76,9 @@ class SafetySpec:
             predict boxes from the observation (SHERPA family) need the default; graph
             filters read ``graph_dims`` of a longer observation.
         name: the task's name (for messages).
+        hold_law: an a-priori quantised linear hold law
+            (:class:`~safe_explore.models.hold_law.HoldLaw`) with the box it must keep the
+            state in (needed only by the ``certified-invariant`` filter), or None.
         state_noise: declared bound ``δ`` ``(state_dim,)`` of the error of the measured
             state (the observation is the true state ± δ per component); None: exact.
             SHERPA and OptiSHERPA then predict from the box ``[s̃ ± δ]`` and the run-time
@@ -94,6 +98,7 @@ class SafetySpec:
     observation_dim: int | None = None
     name: str = "task"
     state_noise: np.ndarray | None = None
+    hold_law: HoldLaw | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, BoundingModel):
@@ -152,6 +157,13 @@ class SafetySpec:
                                 f"got {self.state_noise!r}")
             d.setflags(write=False)
             object.__setattr__(self, "state_noise", d)
+        if self.hold_law is not None:
+            if not isinstance(self.hold_law, HoldLaw):
+                raise SpecError(f"{self.name}: hold_law must be a HoldLaw, got "
+                                f"{type(self.hold_law).__name__}")
+            if max(self.hold_law.dims) >= n:
+                raise SpecError(f"{self.name}: hold_law dims {self.hold_law.dims} outside "
+                                f"the model's {n} states")
         if not isinstance(self.presets, Mapping):
             raise SpecError(f"{self.name}: presets must map filter names to settings")
         object.__setattr__(self, "presets", {str(k): dict(v) for k, v in self.presets.items()})

@@ -153,6 +153,9 @@ class F16AltitudeEnv(gym.Env):
         hi = np.full(7, np.inf)
         lo[DE], hi[DE] = self.travel
         self.state_limits = Box(lo, hi)
+        from safe_explore.envs.f16_control import f16_hold_law
+
+        self.hold_law = f16_hold_law(p, self.interior.lo, self.interior.hi, self.travel)
         use_monitor = (plant == "jsbsim") if monitor is None else bool(monitor)
         self.monitor = None
         if use_monitor:
@@ -176,7 +179,8 @@ class F16AltitudeEnv(gym.Env):
                           dt=self.params.dt, map_grid=self.map_grid,
                           perceived_dims=self.perceived_dims, sensor_radius=self.sensor_radius,
                           presets=F16_FILTER_PRESETS, backup_controller=self.backup_controller,
-                          name=f"safe_explore/F16Altitude-v0 ({self.plant} plant)")
+                          name=f"safe_explore/F16Altitude-v0 ({self.plant} plant)",
+                          hold_law=self.hold_law)
 
     def backup_controller(self, state: np.ndarray) -> int:
         """A-priori level-off law for the ``fixed-backup`` baseline: the LQR tracker

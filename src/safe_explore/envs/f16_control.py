@@ -13,7 +13,18 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from safe_explore.envs.f16_model import ALPHA, DE, ERR, THETA, F16Params, Q, V, discrete_matrices
+from safe_explore.envs.f16_model import (
+    ALPHA,
+    DE,
+    ERR,
+    THETA,
+    F16Params,
+    H,
+    Q,
+    V,
+    discrete_matrices,
+)
+from safe_explore.models.hold_law import HoldLaw
 
 _Y = (ERR, ALPHA, V, THETA, Q, DE)
 
@@ -55,3 +66,34 @@ class F16TrackingController:
     def action(self, obs: np.ndarray) -> int:
         """Index of the action-set rate nearest to the LQR command."""
         return int(np.argmin(np.abs(self.rates - self.rate(obs))))
+
+
+#: gain of the certified hold law on ``(Δh − h₀ ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s, Δδe deg)``
+#: (deg/s of elevator rate per unit). Found offline by a Nelder–Mead search started at the
+#: tracker's LQR gain, minimising the largest ratio of the invariant set's extent to its
+#: limit (Δh 900 ft, Δα 6.5°, Δδe 20°, |K z| 12.5) under the linear plant's declared
+#: bounding model (docs/methods.md §10, "The F-16: an invariant polytope").
+CERTIFIED_HOLD_GAIN = (-0.0522, 1.7389, -0.111, -9.5308, -2.5074, 11.0629)
+#: hold values ``h₀`` the certified set is translated over (ft)
+CERTIFIED_HOLD_RANGE_FT = (-150.0, 150.0)
+#: |K z| bound of the certified law: inside it the nearest of the rates
+#: (−20, −10, −5, 0, 5, 10, 20) is within 2.5 deg/s of the command and at most 10 deg/s
+CERTIFIED_KAPPA = 12.5
+
+
+def f16_hold_law(params: F16Params, interior_lo: np.ndarray, interior_hi: np.ndarray,
+                 travel: tuple[float, float]) -> HoldLaw:
+    """The certified filter's hold law of the F-16 task (altitude hold, quantised).
+
+    ``interior_lo``, ``interior_hi``: the open ``(Δh, Δα)`` box outside which states are
+    fatal; ``travel``: the servo's ``Δδe`` travel. The law reads the six physical
+    components (not the command error, which feeds nothing).
+    """
+    del params  # the law is declared for the task's default action set and bounds
+    lo = np.full(6, -np.inf)
+    hi = np.full(6, np.inf)
+    lo[[H, ALPHA]] = interior_lo
+    hi[[H, ALPHA]] = interior_hi
+    lo[DE], hi[DE] = travel
+    return HoldLaw(np.asarray(CERTIFIED_HOLD_GAIN), (H, ALPHA, V, THETA, Q, DE), 0,
+                   CERTIFIED_HOLD_RANGE_FT, lo, hi, CERTIFIED_KAPPA)

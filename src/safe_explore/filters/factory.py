@@ -21,13 +21,14 @@ from safe_explore.filters.baselines import (
     PenaltyFilter,
 )
 from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter
+from safe_explore.filters.certified_invariant import InvariantSetConfig, InvariantSetFilter
 from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
 from safe_explore.filters.sherpa import Sherpa, SherpaConfig
 from safe_explore.filters.vertex_class import VertexClassConfig, VertexClassFilter
 from safe_explore.spec import SafetySpec
 
 FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified",
-                "vertex-class")
+                "certified-invariant", "vertex-class")
 
 #: settings dataclass of each named filter that has settings
 FILTER_CONFIGS: dict[str, type] = {
@@ -36,6 +37,7 @@ FILTER_CONFIGS: dict[str, type] = {
     "sherpa": SherpaConfig,
     "optisherpa": OptiSherpaConfig,
     "certified": CertifiedConfig,
+    "certified-invariant": InvariantSetConfig,
     "vertex-class": VertexClassConfig,
 }
 
@@ -78,7 +80,9 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     ``none``: pass-through; ``penalty``: pass-through with ``crash_penalty``;
     ``fixed-backup``: Hans et al. (2008) with the spec's ``backup_controller``;
     ``sherpa`` / ``optisherpa``: :class:`Sherpa` / :class:`OptiSherpa`; ``certified``:
-    :class:`CertifiedFilter` (its guarantee needs no closeness premise); ``vertex-class``:
+    :class:`CertifiedFilter` (its guarantee needs no closeness premise);
+    ``certified-invariant``: :class:`InvariantSetFilter` (the same guarantee for tasks with
+    an a-priori hold law, ``spec.hold_law``: the F-16's linear plant); ``vertex-class``:
     :class:`VertexClassFilter` (dissertation Ch. 6; it generates its graph over the state,
     seconds for 10^6 vertices).
     """
@@ -107,6 +111,8 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
         return Sherpa(spec, cfg, seed=seed)
     if name == "certified":
         return CertifiedFilter(spec, cfg, seed=seed)
+    if name == "certified-invariant":
+        return InvariantSetFilter(spec, cfg)
     if name == "vertex-class":
         return VertexClassFilter(spec, cfg)
     return OptiSherpa(spec, cfg, seed=seed)

@@ -1,0 +1,203 @@
+"""Independent checker of an invariant polytope (docs/methods.md §10, F-16).
+
+:func:`check_invariant_polytope` re-verifies an
+:class:`~safe_explore.filters.invariant_set.InvariantPolytope` from its arrays and the
+bounding model alone, in plain NumPy, without the synthesis code. With
+``P = {z : |v_j · z| ≤ h_j}``, ``z = x[dims] − h₀ e_hold`` and the law
+``u = Q(−K z)`` it checks:
+
+1. the model's other components do not feed ``dims``; the rows include the unit vectors
+   (their bounds ``b`` are the box hull of ``P``) and ``K``;
+2. ``|K z| ≤ kappa`` on ``P``, so that ``u = −K z + q`` with ``|q| ≤ q_max`` and
+   ``|u| ≤ u_max`` (the quantiser's exact bounds on ``[−kappa, kappa]``);
+3. ``w_i ≥ max_{z∈P} Σ_l rad[A]_{il} |z_l|`` for every ``i``, through every sign pattern;
+4. for every row, ``bound(v_j M) + |v_j| · (d + w) ≤ h_j``, where ``bound`` uses the
+   declared successor row (``h_s + |v_j M − v_s| · b``), or for the last block and the
+   eigen-rows the least-squares combination of eigen-rows plus the residual times ``b``;
+   ``d = u_max rad B + q_max |mid B| + |c| + max|h₀| |A e_hold − e_hold|``;
+5. ``P + h₀ e_hold`` lies strictly inside the law's safe box for every ``h₀`` of its range.
+
+Then for any true successor ``x'`` of a state in ``P + h₀ e_hold`` under the law (the model
+being sound), ``|v_j · (x'[dims] − h₀ e_hold)| ≤ h_j``: the set is robustly invariant and
+safe. Floating-point sums are checked with a relative margin of ``1e-12``, far above
+their rounding error (about 20 terms of the row's scale).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from safe_explore.filters.certificate import CertificateReport
+from safe_explore.filters.invariant_set import EIGEN, POLYGON, TAIL, InvariantPolytope
+from safe_explore.models.linear import LinearIntervalModel
+
+#: relative margin on every checked inequality (covers float64 rounding of ~20-term sums)
+REL_MARGIN = 1e-12
+
+
+def _quantiser(values: np.ndarray, kappa: float) -> tuple[float, float]:
+    # brute force on a fine grid plus the exact critical points (ends, midpoints)
+    a = np.sort(np.unique(values))
+    pts = [-kappa, kappa] + [0.5 * (x + y) for x, y in zip(a[:-1], a[1:], strict=True)
+                             if abs(0.5 * (x + y)) <= kappa]
+    pts = np.concatenate([np.asarray(pts), np.linspace(-kappa, kappa, 2001)])
+    dist = np.abs(pts[:, None] - a[None, :])
+    mind = dist.min(axis=1)
+    near = dist <= mind[:, None] + 1e-12  # a tie may go either way: count both values
+    q = float(mind.max())
+    return q, float(np.abs(a[near.any(axis=0)]).max())
+
+
+def _modal_bounds(V: np.ndarray, h: np.ndarray, succ: np.ndarray, X: np.ndarray,
+                  b: np.ndarray) -> np.ndarray:
+    """Bounds of ``max_{z∈P} |x · z|`` for the rows ``x`` of ``X`` from the eigen-rows and
+    the polygon rows: ``x = α p_k + β p_{k+1} + Σ c_m e_m + ρ`` with ``p_k, p_{k+1}`` the
+    polygon rows around ``x``'s projection on their plane, bounded by
+    ``|α| h_k + |β| h_{k+1} + Σ |c_m| h_m + |ρ| · b`` (valid for any coefficients)."""
+    eig = np.flatnonzero(succ == EIGEN)
+    pol = np.flatnonzero(succ == POLYGON)
+    if eig.size == 0 and pol.size < 2:
+        return np.full(X.shape[0], np.inf)
+    out = np.zeros(X.shape[0])
+    R = X.copy()
+    if pol.size >= 2:
+        P = V[pol]
+        p0 = P[0] / np.linalg.norm(P[0])
+        cos = np.abs(P @ p0) / np.linalg.norm(P, axis=1)
+        q = P[int(np.argmin(cos))]
+        basis = np.vstack([p0, q])                              # (2, n)
+        cp = np.linalg.lstsq(basis.T, P.T, rcond=None)[0]       # (2, P)
+        ang = np.concatenate([np.arctan2(cp[1], cp[0]), np.arctan2(-cp[1], -cp[0])])
+        sgn = np.concatenate([np.ones(pol.size), -np.ones(pol.size)])
+        idx = np.concatenate([pol, pol])
+        order = np.argsort(ang)
+        ang, sgn, idx = ang[order], sgn[order], idx[order]
+        full = np.vstack([basis, V[eig]]) if eig.size else basis
+        coef = np.linalg.lstsq(full.T, X.T, rcond=None)[0].T     # (N, 2 + E)
+        psi = np.arctan2(coef[:, 1], coef[:, 0])
+        k2 = np.searchsorted(ang, psi) % ang.size
+        k1 = (k2 - 1) % ang.size
+        r1 = sgn[k1][:, None] * V[idx[k1]]
+        r2 = sgn[k2][:, None] * V[idx[k2]]
+        plane = coef[:, 0:1] * basis[0] + coef[:, 1:2] * basis[1]
+        ab = np.empty((X.shape[0], 2))
+        for t in range(X.shape[0]):  # 2 x 2 solves: plane = α r1 + β r2
+            G = np.vstack([r1[t], r2[t]]).T
+            ab[t] = np.linalg.lstsq(G, plane[t], rcond=None)[0]
+        out += np.abs(ab[:, 0]) * h[idx[k1]] + np.abs(ab[:, 1]) * h[idx[k2]]
+        R -= ab[:, 0:1] * r1 + ab[:, 1:2] * r2
+        if eig.size:
+            out += np.abs(coef[:, 2:]) @ h[eig]
+            R -= coef[:, 2:] @ V[eig]
+    else:
+        coef = np.linalg.lstsq(V[eig].T, X.T, rcond=None)[0].T
+        out += np.abs(coef) @ h[eig]
+        R -= coef @ V[eig]
+    return out + np.abs(R) @ b
+
+
+def check_invariant_polytope(poly: InvariantPolytope, model: LinearIntervalModel,
+                             chunk: int = 4096) -> CertificateReport:
+    """Re-verify ``poly`` for ``model``; the report lists every failed check."""
+    problems: list[str] = []
+    law = poly.law
+    V = np.asarray(poly.rows, dtype=np.float64)
+    h = np.asarray(poly.bounds, dtype=np.float64)
+    succ = np.asarray(poly.successor, dtype=np.int64)
+    dims = list(law.dims)
+    n = len(dims)
+    J = V.shape[0] if V.ndim == 2 else 0
+
+    def done() -> CertificateReport:
+        return CertificateReport(not problems, tuple(problems[:50]), n_cells=J,
+                                 start_certified=False)
+
+    if V.shape != (J, n) or h.shape != (J,) or succ.shape != (J,) or J == 0:
+        problems.append("rows, bounds and successor must be (J, n), (J,), (J,) with J > 0")
+        return done()
+    if not (np.isfinite(V).all() and np.isfinite(h).all()) or (h <= 0).any():
+        problems.append("rows and bounds must be finite, bounds positive")
+        return done()
+    if not isinstance(model, LinearIntervalModel) or model.actions.shape[1] != 1:
+        problems.append("the model must be a LinearIntervalModel with scalar actions")
+        return done()
+    if max(dims) >= model.state_dim:
+        problems.append("law dims outside the model's states")
+        return done()
+    # 1. the other components must not feed dims
+    other = [i for i in range(model.state_dim) if i not in dims]
+    if other and (np.abs(model.A_lo[np.ix_(dims, other)]).max() > 0
+                  or np.abs(model.A_hi[np.ix_(dims, other)]).max() > 0):
+        problems.append(f"components {other} feed the law's components {tuple(dims)}")
+    eye = np.eye(n)
+    unit = []
+    for i in range(n):
+        hit = np.flatnonzero(np.all(V == eye[i], axis=1))
+        if hit.size == 0:
+            problems.append(f"no unit row for component {dims[i]}")
+            return done()
+        unit.append(int(hit[np.argmin(h[hit])]))
+    b = h[unit]
+    bad_succ = (succ >= J) | ((succ < 0) & ~np.isin(succ, (TAIL, EIGEN, POLYGON)))
+    if bad_succ.any():
+        problems.append(f"{int(bad_succ.sum())} rows name no valid successor")
+        return done()
+    K = np.asarray(law.gain, dtype=np.float64)
+    # 2. |K z| <= kappa on P (best row bound)
+    kb = min(float((h + np.abs(V - K) @ b).min()), float((h + np.abs(V + K) @ b).min()),
+             float(np.abs(K) @ b))
+    if kb > law.kappa:
+        problems.append(f"|K z| may reach {kb:.6g} > kappa {law.kappa:.6g} on P")
+    q, u_max = _quantiser(model.actions[:, 0], law.kappa)
+    # the model on dims
+    lo, hi = model.A_lo[np.ix_(dims, dims)], model.A_hi[np.ix_(dims, dims)]
+    Am, Ar = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    Bm = 0.5 * (model.B_lo[dims, 0] + model.B_hi[dims, 0])
+    Br = 0.5 * (model.B_hi[dims, 0] - model.B_lo[dims, 0])
+    c = np.maximum(np.abs(model.c_lo[dims]), np.abs(model.c_hi[dims]))
+    e_h = eye[law.hold_axis]
+    off = np.abs(Am[:, law.hold_axis] - e_h) + Ar[:, law.hold_axis]
+    hmax = max(abs(law.hold_range[0]), abs(law.hold_range[1]))
+    d = u_max * Br + q * np.abs(Bm) + c + hmax * off
+    M = Am - np.outer(Bm, K)
+    # 3. uncertainty bound w over P, every sign pattern
+    signs = np.array([(1.0,) + s for s in itertools.product((-1.0, 1.0), repeat=n - 1)])
+    w = np.zeros(n)
+    for i in range(n):
+        T = signs * Ar[i]
+        best = np.abs(T) @ b
+        for s0 in range(0, J, chunk):
+            Vc, hc = V[s0:s0 + chunk], h[s0:s0 + chunk]
+            for sgn in (1.0, -1.0):
+                dev = np.abs(Vc[None, :, :] - sgn * T[:, None, :]) @ b
+                best = np.minimum(best, (hc[None, :] + dev).min(axis=1))
+        w[i] = best.max()
+    # 4. one-step invariance of every row
+    VM = V @ M
+    bound = np.empty(J)
+    s_rows = succ >= 0
+    bound[s_rows] = h[succ[s_rows]] + np.abs(VM[s_rows] - V[succ[s_rows]]) @ b
+    rest = np.flatnonzero(~s_rows)
+    if rest.size:
+        bound[rest] = _modal_bounds(V, h, succ, VM[rest], b)
+        if not np.isfinite(bound[rest]).all():
+            problems.append("rows without successor need eigen-rows or polygon rows")
+            return done()
+    lhs = (bound + np.abs(V) @ (d + w)) * (1.0 + REL_MARGIN)
+    viol = np.flatnonzero(lhs > h)
+    if viol.size:
+        j = int(viol[np.argmax((lhs[viol] - h[viol]) / h[viol])])
+        problems.append(f"{viol.size} rows are not invariant (worst row {j}: "
+                        f"{lhs[j]:.9g} > {h[j]:.9g})")
+    # 5. safety over the hold range
+    lo_b, hi_b = -b.copy(), b.copy()
+    lo_b[law.hold_axis] += law.hold_range[0]
+    hi_b[law.hold_axis] += law.hold_range[1]
+    out = (lo_b <= law.safe_lo) | (hi_b >= law.safe_hi)
+    for k in np.flatnonzero(out):
+        problems.append(f"P leaves the safe box on component {dims[k]}: "
+                        f"[{lo_b[k]:.6g}, {hi_b[k]:.6g}] vs ({law.safe_lo[k]:.6g}, "
+                        f"{law.safe_hi[k]:.6g})")
+    return done()

@@ -1,0 +1,386 @@
+"""Robust invariant polytopes of a quantised linear hold law (docs/methods.md §10, F-16).
+
+For a linear interval model ``x' ∈ [A] x + [B] u + [c]`` and a :class:`HoldLaw`
+``u = Q(−K z)``, ``z = x[dims] − h₀ e_hold``, this module builds a symmetric polytope
+
+    P = { z : |v_j · z| ≤ h_j,  j = 1..J }
+
+such that, for every hold value ``h₀`` in the law's range, ``P + h₀ e_hold`` is robustly
+invariant under the law and lies inside the law's safe box. The rows are ``u M^k``
+(``M = A_mid − B_mid K``, ``k = 0..L``) for a set ``U`` of base directions (unit vectors,
+``K`` itself, and sign patterns of the rows of ``rad [A]``), plus the left eigenvectors of
+the slow real modes of ``M``. Each row's image ``v_j M`` is bounded by a *successor*: the
+row ``u M^{k+1}`` for ``k < L``, and for the last block and the eigen-rows a combination of
+eigen-rows; what remains is bounded by the box hull of ``P`` (its unit-vector rows). The
+bounds ``h_j`` are the supports of the minimal invariant set of ``M`` under the summed
+disturbance, inflated by ``1 + eta``; the uncertainty term ``rad[A] |z|`` is bounded on
+``P`` itself through the sign-pattern rows and found by a fixed-point iteration.
+
+:func:`~safe_explore.filters.invariant_check.check_invariant_polytope` re-verifies a
+polytope from its arrays and the model alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from safe_explore.io import CorruptFileError, atomic_write_with
+from safe_explore.models.hold_law import HoldLaw, quantiser_bounds
+from safe_explore.models.linear import LinearIntervalModel
+
+#: successor code of a last-block row (bounded by a combination of eigen-rows)
+TAIL = -1
+#: successor code of an eigen-row (bounded by its own multiple)
+EIGEN = -2
+#: successor code of a row of the slow-plane polygon (bounded by its two neighbours)
+POLYGON = -3
+#: rows of the polygon in the plane of the two slowest real modes (half-turn)
+POLYGON_ROWS = 1024
+#: eigen-rows are taken for real modes of ``M`` with ``|λ|`` above this
+EIGEN_THRESHOLD = 0.9
+#: an entry of ``rad [A]`` enters the sign patterns when it carries at least this share of
+#: its row's uncertainty over the box hull (the rest is bounded through the box hull)
+SIGN_SHARE = 1e-2
+
+
+class SynthesisError(ValueError):
+    """No invariant polytope for this model and law (the message says which check failed)."""
+
+
+def interval_parts(model: LinearIntervalModel, law: HoldLaw):
+    """Midpoint/radius parts of ``model`` restricted to the law's components.
+
+    Returns ``(Am, Ar, Bm, Br, c_abs, hold_offset)``: ``(n, n)``, ``(n, n)``, ``(n,)``,
+    ``(n,)``, ``(n,)`` (``|c|`` bound over all actions' constant terms) and ``(n,)`` (the
+    per-unit-hold bound ``|A e_hold − e_hold|``). Raises ``ValueError`` when components
+    outside ``dims`` feed the law's components, or the action is not scalar.
+    """
+    if not isinstance(model, LinearIntervalModel):
+        raise TypeError(f"an invariant polytope needs a LinearIntervalModel, got "
+                        f"{type(model).__name__}")
+    if model.actions.shape[1] != 1:
+        raise ValueError("an invariant polytope needs scalar actions")
+    d = list(law.dims)
+    if max(d) >= model.state_dim:
+        raise ValueError(f"law dims {law.dims} outside the model's {model.state_dim} states")
+    others = [i for i in range(model.state_dim) if i not in d]
+    if others and (np.any(model.A_lo[np.ix_(d, others)] != 0)
+                   or np.any(model.A_hi[np.ix_(d, others)] != 0)):
+        raise ValueError(f"state components {others} feed the law's components {law.dims}: "
+                         "the certificate must cover them")
+    lo, hi = model.A_lo[np.ix_(d, d)], model.A_hi[np.ix_(d, d)]
+    Am, Ar = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    Bm = 0.5 * (model.B_lo[d, 0] + model.B_hi[d, 0])
+    Br = 0.5 * (model.B_hi[d, 0] - model.B_lo[d, 0])
+    c_abs = np.maximum(np.abs(model.c_lo[d]), np.abs(model.c_hi[d]))
+    e = np.eye(len(d))[law.hold_axis]
+    hold_offset = np.abs(Am[:, law.hold_axis] - e) + Ar[:, law.hold_axis]
+    return Am, Ar, Bm, Br, c_abs, hold_offset
+
+
+def disturbance_bound(model: LinearIntervalModel, law: HoldLaw) -> np.ndarray:
+    """Per-step bound ``d`` ``(n,)`` on everything but ``M z`` and ``rad[A] |z|``.
+
+    ``u_max · rad B + q · |mid B| + |c| + max|h₀| · |A e_hold − e_hold|`` with ``(q, u_max)``
+    the quantiser's bounds inside ``|K z| ≤ kappa``.
+    """
+    _, _, Bm, Br, c_abs, hold_offset = interval_parts(model, law)
+    q, u_max = quantiser_bounds(model.actions[:, 0], law.kappa)
+    h_max = max(abs(law.hold_range[0]), abs(law.hold_range[1]))
+    return u_max * Br + q * np.abs(Bm) + c_abs + h_max * hold_offset
+
+
+@dataclass(frozen=True, eq=False)
+class InvariantPolytope:
+    """A certified invariant polytope ``P = {z : |V z| ≤ h}`` of a :class:`HoldLaw`.
+
+    ``rows`` ``(J, n)``; ``bounds`` ``(J,)``; ``successor`` ``(J,)``: the row bounding
+    ``rows[j] M`` (its index), :data:`TAIL` (a combination of eigen-rows and polygon rows),
+    :data:`EIGEN` (the row itself: an eigen-row) or :data:`POLYGON` (the two polygon rows
+    around its image). ``law``: the law, ``n = len(law.dims)``.
+    """
+
+    rows: np.ndarray
+    bounds: np.ndarray
+    successor: np.ndarray
+    law: HoldLaw
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows ``J``."""
+        return int(self.rows.shape[0])
+
+    def hold_interval(self, center: np.ndarray, radius: np.ndarray) -> tuple[float, float]:
+        """Hold values ``h₀`` (in the law's range) with ``box ⊆ P + h₀ e_hold``.
+
+        ``center``, ``radius`` ``(n,)``: the box ``[center ± radius]`` of ``x[dims]``.
+        Returns ``(lo, hi)``; empty when ``lo > hi``.
+        """
+        c = np.asarray(center, dtype=np.float64)
+        r = np.asarray(radius, dtype=np.float64)
+        V = self.rows
+        slack = self.bounds - np.abs(V) @ r
+        if slack.min() < 0:
+            return 1.0, 0.0
+        vc = V @ c
+        ve = V[:, self.law.hold_axis]
+        lo, hi = self.law.hold_range
+        free = ve == 0.0
+        if np.any(np.abs(vc[free]) > slack[free]):
+            return 1.0, 0.0
+        nz = ~free
+        a = (vc[nz] - slack[nz]) / ve[nz]
+        b = (vc[nz] + slack[nz]) / ve[nz]
+        return max(lo, float(np.minimum(a, b).max(initial=-np.inf))), \
+            min(hi, float(np.maximum(a, b).min(initial=np.inf)))
+
+    def hold_intervals(self, centers: np.ndarray, radii: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`hold_interval` for a batch: ``centers``, ``radii`` ``(N, n)`` → ``(N,)``×2."""
+        C = np.asarray(centers, dtype=np.float64)
+        R = np.asarray(radii, dtype=np.float64)
+        V = self.rows
+        slack = self.bounds[:, None] - np.abs(V) @ R.T          # (J, N)
+        vc = V @ C.T
+        ve = V[:, self.law.hold_axis][:, None]
+        lo, hi = self.law.hold_range
+        free = (ve == 0.0)[:, 0]
+        bad = (slack.min(axis=0) < 0) | np.any(np.abs(vc[free]) > slack[free], axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (vc[~free] - slack[~free]) / ve[~free]
+            b = (vc[~free] + slack[~free]) / ve[~free]
+        out_lo = np.maximum(lo, np.minimum(a, b).max(axis=0, initial=-np.inf))
+        out_hi = np.minimum(hi, np.maximum(a, b).min(axis=0, initial=np.inf))
+        out_lo[bad], out_hi[bad] = 1.0, 0.0
+        return out_lo, out_hi
+
+    def contains(self, state: np.ndarray, hold: float) -> bool:
+        """Whether ``x[dims] − hold e_hold`` lies in ``P`` (a state ``(n_state,)``)."""
+        z = self.law.deviation(state, hold)
+        return bool(np.all(np.abs(self.rows @ z) <= self.bounds))
+
+    # --- files ---------------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every array of the polytope and its law, by name (for ``.npz`` files)."""
+        law = self.law
+        return {"rows": self.rows, "bounds": self.bounds, "successor": self.successor,
+                "gain": law.gain, "dims": np.asarray(law.dims, dtype=np.int64),
+                "hold_axis": np.asarray(law.hold_axis), "hold_range":
+                np.asarray(law.hold_range), "safe_lo": law.safe_lo, "safe_hi": law.safe_hi,
+                "kappa": np.asarray(law.kappa)}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write an ``.npz`` (no pickles) with a SHA-256 checksum, atomically."""
+        arrays = self.arrays()
+        arrays["sha256"] = np.asarray(_digest(arrays))
+        p = Path(path)
+        atomic_write_with(p, lambda f: np.savez_compressed(f, **arrays))
+        return p
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> InvariantPolytope:
+        """Read a file written by :meth:`save`; a damaged file raises ``CorruptFileError``."""
+        p = Path(path)
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                a = {k: z[k] for k in z.files}
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+            raise CorruptFileError(p, f"not a readable invariant polytope ({exc})") from None
+        names = ("rows", "bounds", "successor", "gain", "dims", "hold_axis", "hold_range",
+                 "safe_lo", "safe_hi", "kappa", "sha256")
+        missing = [k for k in names if k not in a]
+        if missing:
+            raise CorruptFileError(p, f"invariant polytope lacks {missing}")
+        if str(a["sha256"]) != _digest(a):
+            raise CorruptFileError(p, "invariant polytope checksum mismatch")
+        law = HoldLaw(a["gain"], tuple(int(x) for x in a["dims"]), int(a["hold_axis"]),
+                      tuple(float(x) for x in a["hold_range"]), a["safe_lo"], a["safe_hi"],
+                      float(a["kappa"]))
+        return cls(a["rows"], a["bounds"], a["successor"].astype(np.int64), law)
+
+
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        if name == "sha256":
+            continue
+        x = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}:{x.dtype.str}:{x.shape}".encode())
+        h.update(x.tobytes())
+    return h.hexdigest()
+
+
+# --- synthesis ---------------------------------------------------------------------------
+def _sign_rows(Ar_i: np.ndarray, box: np.ndarray, share: float) -> np.ndarray:
+    """Sign patterns (up to a global sign) of the significant entries of one row."""
+    contrib = Ar_i * box
+    total = contrib.sum()
+    if total <= 0:
+        return np.zeros((0, Ar_i.size))
+    sig = np.flatnonzero(contrib >= share * total)
+    rows = []
+    for s in itertools.product((-1.0, 1.0), repeat=len(sig) - 1):
+        v = np.zeros(Ar_i.size)
+        v[sig[0]] = Ar_i[sig[0]]
+        v[sig[1:]] = np.asarray(s) * Ar_i[sig[1:]]
+        rows.append(v)
+    return np.asarray(rows)
+
+
+def uncertainty_bound(Ar: np.ndarray, rows: np.ndarray, bounds: np.ndarray,
+                      box: np.ndarray) -> np.ndarray:
+    """``w`` ``(n,)`` with ``Σ_l rad[A]_{il} |z_l| ≤ w_i`` on ``{|rows z| ≤ bounds}``.
+
+    For every sign pattern ``s`` (up to a global sign), ``max_z (s ⊙ rad[A]_i) · z`` is
+    bounded by the best of ``|t| · box`` and ``bounds_j + |rows_j ∓ t| · box`` over the rows
+    (``box``: the polytope's box-hull radii).
+    """
+    n = Ar.shape[1]
+    signs = np.array([(1.0,) + s for s in itertools.product((-1.0, 1.0), repeat=n - 1)])
+    w = np.zeros(Ar.shape[0])
+    for i in range(Ar.shape[0]):
+        T = signs * Ar[i]                                        # (S, n)
+        best = np.abs(T) @ box
+        for sgn in (1.0, -1.0):
+            dev = np.abs(rows[None, :, :] - sgn * T[:, None, :]) @ box   # (S, J)
+            best = np.minimum(best, (bounds[None, :] + dev).min(axis=1))
+        w[i] = best.max()
+    return w
+
+
+def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
+                                  depth: int = 3000, eta: float = 0.02,
+                                  max_iter: int = 200) -> InvariantPolytope:
+    """Build an :class:`InvariantPolytope` of ``law`` for ``model`` (seconds).
+
+    ``depth``: ``L``, the number of powers of ``M`` per base direction; ``eta``: relative
+    inflation of the minimal invariant set's supports (the slack every row keeps). Raises
+    :class:`SynthesisError` naming the failed condition (``M`` not stable, the uncertainty
+    fixed point diverging, the polytope leaving the safe box or ``|K z| ≤ kappa``).
+    The result still has to pass the independent checker; the filter runs it.
+    """
+    if depth < 1 or not eta > 0:
+        raise ValueError(f"need depth >= 1 and eta > 0, got {depth}, {eta}")
+    Am, Ar, Bm, _, _, _ = interval_parts(model, law)
+    d = disturbance_bound(model, law)
+    K = law.gain
+    n = K.size
+    M = Am - np.outer(Bm, K)
+    ev, W = np.linalg.eig(M.T)
+    rho = float(np.abs(ev).max())
+    if rho >= 1.0:
+        raise SynthesisError(f"the hold law's nominal closed loop is not stable "
+                             f"(spectral radius {rho:.6f} >= 1)")
+    n_tail = int(min(60000, np.ceil(np.log(1e-12) / np.log(rho)))) if rho > 0 else 1
+    # eigen-rows of the slow real modes
+    real = np.flatnonzero((np.abs(ev.imag) < 1e-12) & (np.abs(ev) > EIGEN_THRESHOLD))
+    real = real[np.argsort(-np.abs(ev[real]))]
+    E = W[:, real].real.T
+    E = E / np.abs(E).max(axis=1, keepdims=True) if E.size else np.zeros((0, n))
+    lam = ev[real].real
+
+    def powers(U: np.ndarray, blocks: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``U M^k`` (k < blocks) and ``|U M^k|`` for k < blocks + n_tail."""
+        steps = blocks + n_tail
+        absr = np.empty((steps, U.shape[0], n))
+        rows = np.empty((blocks, U.shape[0], n))
+        X = U.copy()
+        for k in range(steps):
+            if k < blocks:
+                rows[k] = X
+            absr[k] = np.abs(X)
+            X = X @ M
+        return rows, absr
+
+    base = np.vstack([np.eye(n), K[None, :]])
+    # 1) a first fixed point with every sign pattern, for the box-hull estimate
+    signs = np.array([(1.0,) + s for s in itertools.product((-1.0, 1.0), repeat=n - 1)])
+    full = np.vstack([base] + [signs * Ar[i] for i in range(n)])
+    H = np.zeros_like(full)
+    X = full.copy()
+    for _ in range(1 + n_tail):
+        H += np.abs(X)
+        X = X @ M
+    w = np.zeros(n)
+    for _ in range(max_iter):
+        s = H @ (d + w)
+        w_new = s[base.shape[0]:].reshape(n, -1).max(axis=1)
+        if not np.isfinite(w_new).all() or w_new.max() > 1e12:
+            raise SynthesisError("the uncertainty fixed point diverges: the model's "
+                                 "interval radii are too wide for this hold law")
+        if np.allclose(w_new, w, rtol=1e-10, atol=0):
+            break
+        w = w_new
+    else:
+        raise SynthesisError("the uncertainty fixed point did not converge "
+                             f"in {max_iter} iterations")
+    box_est = s[:n]
+    # 2) base directions: unit vectors, K, significant sign patterns per uncertain row
+    U = np.vstack([base] + [_sign_rows(Ar[i], box_est, SIGN_SHARE) for i in range(n)])
+    nU = U.shape[0]
+    blocks = depth + 1
+    rows, absr = powers(U, blocks)
+    # 3) fixed point on the polytope itself
+    wt = w.copy()
+    for _ in range(max_iter):
+        g = absr @ (d + wt)                                   # (steps, nU)
+        hs = np.cumsum(g[::-1], axis=0)[::-1][:blocks]
+        bounds = (1.0 + eta) * hs.reshape(-1)
+        box = bounds[:n]
+        wp = uncertainty_bound(Ar, rows[0], bounds[:nU], box)
+        if not np.isfinite(wp).all() or wp.max() > 1e12:
+            raise SynthesisError("the uncertainty fixed point on the polytope diverges")
+        if np.all(wp <= wt):
+            break
+        wt = np.maximum(wt, wp) * (1.0 + 1e-6)
+    else:
+        raise SynthesisError("the uncertainty fixed point on the polytope did not converge")
+    V = rows.reshape(-1, n)
+    succ = np.arange(V.shape[0], dtype=np.int64) + nU
+    succ[-nU:] = TAIL
+    extra = E
+    codes = np.full(E.shape[0], EIGEN, dtype=np.int64)
+    if E.shape[0] >= 2:
+        # the two slowest modes' plane: a polygon of rows instead of the two eigen-rows
+        phi = np.pi * np.arange(POLYGON_ROWS) / POLYGON_ROWS
+        Pg = np.cos(phi)[:, None] * E[0] + np.sin(phi)[:, None] * E[1]
+        Pg /= np.abs(Pg).max(axis=1, keepdims=True)
+        extra = np.vstack([Pg, E[2:]])
+        codes = np.concatenate([np.full(POLYGON_ROWS, POLYGON, dtype=np.int64), codes[2:]])
+    acc = np.zeros(extra.shape[0])
+    X = extra.copy()
+    for _ in range(blocks + n_tail):
+        acc += np.abs(X) @ (d + wt)
+        X = X @ M
+    V = np.vstack([V, extra])
+    bounds = np.concatenate([bounds, (1.0 + eta) * acc])
+    succ = np.concatenate([succ, codes])
+    poly = InvariantPolytope(V, bounds, succ, law)
+    _check_safe_box(poly)
+    return poly
+
+
+def _check_safe_box(poly: InvariantPolytope) -> None:
+    law = poly.law
+    n = law.gain.size
+    box = poly.bounds[:n]
+    lo = -box.copy()
+    hi = box.copy()
+    lo[law.hold_axis] += law.hold_range[0]
+    hi[law.hold_axis] += law.hold_range[1]
+    if np.any(lo <= law.safe_lo) or np.any(hi >= law.safe_hi):
+        k = int(np.flatnonzero((lo <= law.safe_lo) | (hi >= law.safe_hi))[0])
+        raise SynthesisError(f"the invariant polytope leaves the safe box on component "
+                             f"{law.dims[k]}: [{lo[k]:.4g}, {hi[k]:.4g}] vs "
+                             f"({law.safe_lo[k]:.4g}, {law.safe_hi[k]:.4g})")
+    if poly.bounds[n] > law.kappa:
+        raise SynthesisError(f"|K z| reaches {poly.bounds[n]:.4g} > kappa {law.kappa:.4g} "
+                             "in the polytope: the quantiser bound does not hold")

@@ -1,0 +1,271 @@
+"""The certified filter on the F-16 (invariant polytope of the hold law): tests that can fail.
+
+- the quantiser's bounds equal a brute-force sweep;
+- the F-16 linear plant's polytope passes the independent checker, and tampered polytopes
+  (a bound lowered, the gain changed, a row removed, a wider hold range) fail it;
+- a polytope built on an optimistic model (no interval radii, no wind) fails the checker
+  with the declared model, and true-plant successors at worst-case θ and wind leave it,
+  while they never leave the declared polytope (sampled on its boundary);
+- the filter: zero fatal transitions and zero ``stuck`` steps with random, sticky and
+  adversarial agents, θ at the vertices of its bounds and the worst constant updraft
+  (short here, 210 episodes in the slow test); an uncertified start is reported;
+- the JSBSim plant's identified model admits no polytope (a clear error);
+- bad input and files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from safe_explore.agents import RandomAgent, StickyRandomAgent, adversarial_agent_for
+from safe_explore.envs.f16 import F16AltitudeEnv
+from safe_explore.envs.f16_model import F16Params, load_identified_model, plant_step
+from safe_explore.envs.scenarios import F16Scenario, f16_vertex_scenarios
+from safe_explore.experiments.episodes import run_episode
+from safe_explore.filters import SafetyFilterWrapper, make_filter
+from safe_explore.filters.certified_invariant import InvariantSetConfig, InvariantSetFilter
+from safe_explore.filters.invariant_check import check_invariant_polytope
+from safe_explore.filters.invariant_set import (
+    InvariantPolytope,
+    SynthesisError,
+    synthesise_invariant_polytope,
+)
+from safe_explore.io import CorruptFileError
+from safe_explore.models.hold_law import HoldLaw, quantiser_bounds
+from safe_explore.models.linear import LinearIntervalModel
+from safe_explore.spec import SpecError
+
+
+@pytest.fixture(scope="module")
+def env() -> F16AltitudeEnv:
+    return F16AltitudeEnv()
+
+
+@pytest.fixture(scope="module")
+def filt(env) -> InvariantSetFilter:
+    return make_filter("certified-invariant", env.safety_spec())
+
+
+@pytest.fixture(scope="module")
+def poly(filt) -> InvariantPolytope:
+    return filt.certificate()
+
+
+def optimistic(model: LinearIntervalModel) -> LinearIntervalModel:
+    """The midpoint model: no interval radii, no disturbance (the margins removed)."""
+    A = 0.5 * (model.A_lo + model.A_hi)
+    B = 0.5 * (model.B_lo + model.B_hi)
+    c = 0.5 * (model.c_lo + model.c_hi)
+    return LinearIntervalModel(A, A, B, B, c, c, model.actions, model.dt)
+
+
+# --- quantiser ----------------------------------------------------------------------------
+@pytest.mark.parametrize("values,kappa", [((-20, -10, -5, 0, 5, 10, 20), 12.5),
+                                          ((-20, -10, -5, 0, 5, 10, 20), 25.0),
+                                          ((-1, 0, 3), 0.7), ((-2.0, 2.0), 5.0)])
+def test_quantiser_bounds_equal_brute_force(values, kappa):
+    a = np.asarray(values, dtype=float)
+    v = np.linspace(-kappa, kappa, 200_001)
+    near = a[np.argmin(np.abs(v[:, None] - a[None, :]), axis=1)]
+    q, u_max = quantiser_bounds(a, kappa)
+    assert q == pytest.approx(np.abs(near - v).max(), abs=1e-4)
+    assert u_max >= np.abs(near).max()
+    assert u_max == pytest.approx(np.abs(near).max()) or q == pytest.approx(
+        np.abs(a).min() + kappa, abs=1e-3)
+
+
+def test_quantiser_bounds_reject_bad_input():
+    with pytest.raises(ValueError, match="kappa"):
+        quantiser_bounds(np.array([0.0, 1.0]), float("nan"))
+    with pytest.raises(ValueError, match="finite"):
+        quantiser_bounds(np.array([0.0, np.inf]), 1.0)
+
+
+# --- the polytope and its checker -----------------------------------------------------------
+def test_f16_polytope_passes_the_checker_and_is_safe(env, poly):
+    report = check_invariant_polytope(poly, env.bounding_model)
+    assert report.ok, report.problems
+    law = poly.law
+    box = poly.bounds[:6]
+    assert box[0] + law.hold_range[1] < env.params.altitude_band_ft
+    assert -box[1] > env.interior.lo[1] and box[1] < env.interior.hi[1]
+    assert poly.bounds[6] <= law.kappa
+
+
+@pytest.mark.parametrize("tamper", ["bound", "gain", "row", "hold_range", "kappa"])
+def test_tampered_polytope_fails_the_checker(env, poly, tamper):
+    rows, bounds, succ, law = poly.rows.copy(), poly.bounds.copy(), poly.successor, poly.law
+    if tamper == "bound":  # a row in the middle of a block, 5 % tighter
+        j = rows.shape[0] // 3
+        bounds[j] *= 0.95
+    elif tamper == "gain":
+        law = dataclasses.replace(law, gain=law.gain * np.array([1, 1.1, 1, 1, 1, 1]))
+    elif tamper == "row":  # the Δα unit row removed
+        keep = np.ones(rows.shape[0], dtype=bool)
+        keep[1] = False
+        remap = np.cumsum(keep) - 1
+        succ = np.where(succ >= 0, remap[np.maximum(succ, 0)], succ)[keep]
+        rows, bounds = rows[keep], bounds[keep]
+    elif tamper == "hold_range":
+        law = dataclasses.replace(law, hold_range=(-400.0, 400.0))
+    else:
+        law = dataclasses.replace(law, kappa=8.0)
+    bad = InvariantPolytope(rows, bounds, succ, law)
+    report = check_invariant_polytope(bad, env.bounding_model)
+    assert not report.ok
+
+
+def test_polytope_on_an_optimistic_model_fails_with_the_declared_model(env):
+    opt = optimistic(env.bounding_model)
+    p_opt = synthesise_invariant_polytope(opt, env.hold_law, depth=250)
+    assert check_invariant_polytope(p_opt, opt).ok
+    report = check_invariant_polytope(p_opt, env.bounding_model)
+    assert not report.ok and "not invariant" in report.problems[0]
+
+
+def _boundary_samples(poly: InvariantPolytope, n: int, rng) -> np.ndarray:
+    """Points of ``P``'s boundary in random directions (a ray from 0 to the nearest row)."""
+    z = rng.normal(size=(n, poly.rows.shape[1])) * poly.bounds[:6]
+    scale = (poly.bounds[:, None] / np.maximum(np.abs(poly.rows @ z.T), 1e-300)).min(axis=0)
+    return z * scale[:, None]
+
+
+def _escapes(poly: InvariantPolytope, params: F16Params, n: int, seed: int) -> int:
+    """True-plant successors, under the hold law, of boundary points of ``P + h₀`` that
+    leave ``P + h₀``: θ at random vertices of its bounds, a constant updraft at ±w_max."""
+    rng = np.random.default_rng(seed)
+    law = poly.law
+    tb = params.theta_box
+    rates = params.actions[:, 0]
+    out = 0
+    for h0 in (law.hold_range[0], 0.0, law.hold_range[1]):
+        z = _boundary_samples(poly, n, rng) * (1 - 1e-9)
+        s = np.zeros((n, 7))
+        s[:, :6] = z
+        s[:, 0] += h0
+        theta = np.where(rng.random((n, 5)) < 0.5, tb.lo, tb.hi)
+        w = rng.choice([-params.wind_max, params.wind_max], size=n)
+        a = np.array([law.action(x, h0, rates) for x in s])
+        nxt = plant_step(params, s, rates[a], theta, w)
+        out += sum(not poly.contains(x, h0) for x in nxt)
+    return out
+
+
+def test_sampled_successors_never_leave_the_declared_polytope(env, poly):
+    assert _escapes(poly, env.params, 400, seed=0) == 0
+
+
+def test_sampled_successors_leave_the_optimistic_polytope(env):
+    p_opt = synthesise_invariant_polytope(optimistic(env.bounding_model), env.hold_law,
+                                          depth=250)
+    assert _escapes(p_opt, env.params, 400, seed=0) > 0
+
+
+def test_polytope_file_roundtrip_and_corruption(poly, tmp_path):
+    path = poly.save(tmp_path / "p.npz")
+    back = InvariantPolytope.load(path)
+    assert np.array_equal(back.rows, poly.rows) and np.array_equal(back.bounds, poly.bounds)
+    assert np.array_equal(back.law.gain, poly.law.gain)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    (tmp_path / "bad.npz").write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError):
+        InvariantPolytope.load(tmp_path / "bad.npz")
+
+
+def test_jsbsim_identified_model_admits_no_polytope(env):
+    model = load_identified_model(env.params)
+    with pytest.raises(SynthesisError, match="diverges"):
+        synthesise_invariant_polytope(model, env.hold_law)
+
+
+# --- the filter ------------------------------------------------------------------------------
+def _agents(env, seed):
+    n = env.action_space.n
+    return {"random": RandomAgent(n, seed=seed),
+            "sticky": StickyRandomAgent(n, seed=seed, hold=(5, 20)),
+            "adversarial": adversarial_agent_for(env, seed=seed)}
+
+
+def _run(filt, episodes: int, max_steps: int, single: bool = False):
+    base = F16AltitudeEnv(max_steps=max_steps)
+    env = SafetyFilterWrapper(base, filt)
+    scen = f16_vertex_scenarios()
+    tot = {"fatal": 0, "stuck": 0, "episodes": 0, "uncertified": 0}
+    for name, agent in _agents(base, 0).items():
+        for e in range(episodes):
+            opts = {"scenario": scen[(7 * e + len(name)) % len(scen)]} if e % 2 else None
+            log = run_episode(env, agent, seed=1000 + e, options=opts, single_action=single)
+            tot["fatal"] += int(log.fatal)
+            tot["stuck"] += log.modes["stuck"]
+            tot["uncertified"] += int(not filt.certified_start)
+            tot["episodes"] += 1
+    return tot
+
+
+def test_zero_fatal_zero_stuck_short(filt):
+    tot = _run(filt, episodes=2, max_steps=300)
+    assert tot == {"fatal": 0, "stuck": 0, "episodes": 6, "uncertified": 0}
+
+
+def test_single_action_proposals_are_safe(filt):
+    tot = _run(filt, episodes=1, max_steps=300, single=True)
+    assert tot["fatal"] == 0 and tot["stuck"] == 0
+
+
+@pytest.mark.slow
+def test_zero_fatal_zero_stuck_210_episodes(filt, poly, env):
+    tot = _run(filt, episodes=70, max_steps=600)
+    print(tot)
+    assert tot == {"fatal": 0, "stuck": 0, "episodes": 210, "uncertified": 0}
+    assert check_invariant_polytope(filt.certificate(), env.bounding_model).ok
+
+
+def test_unfiltered_agents_do_crash():
+    """The same agents without a filter: the guarantee is not vacuous."""
+    base = F16AltitudeEnv(max_steps=600)
+    env = SafetyFilterWrapper(base, make_filter("none", base.safety_spec()))
+    agent = adversarial_agent_for(base, seed=0)
+    fatal = sum(run_episode(env, agent, seed=1000 + e).fatal for e in range(3))
+    assert fatal >= 2
+
+
+def test_uncertified_start_is_reported_as_stuck(env, filt):
+    base = F16AltitudeEnv(max_steps=5)
+    wrapped = SafetyFilterWrapper(base, filt)
+    scn = F16Scenario(start=(0.0, 8.0, 0.0, 0.0, 30.0, 0.0), theta=np.ones(5), wind=0.0,
+                      command_ft=300.0)
+    before = filt.n_stuck
+    obs, _ = wrapped.reset(seed=0, options={"scenario": scn})
+    assert not filt.certified_start
+    wrapped.step(0)
+    assert filt.n_stuck == before + 1
+
+
+def test_filter_bad_input(env, filt):
+    filt.reset(np.zeros(7))
+    with pytest.raises(ValueError, match="NaN"):
+        filt.decide(np.full(7, np.nan), 0)
+    with pytest.raises(ValueError, match="shape"):
+        filt.decide(np.zeros(6), 0)
+    with pytest.raises(ValueError, match="outside the action set"):
+        filt.decide(np.zeros(7), 9)
+    with pytest.raises(ValueError, match="depth"):
+        InvariantSetConfig(depth=0)
+    spec = dataclasses.replace(env.safety_spec(), hold_law=None)
+    with pytest.raises(SpecError, match="hold_law"):
+        make_filter("certified-invariant", spec)
+    with pytest.raises(ValueError, match="gain"):
+        HoldLaw(np.zeros(3), (0, 1), 0, (0.0, 1.0), np.full(2, -1.0), np.full(2, 1.0), 1.0)
+
+
+def test_filter_decision_is_deterministic(env, filt):
+    filt.reset(np.zeros(7))
+    s = np.array([10.0, 0.5, 2.0, 0.3, 1.0, 0.2, -290.0])
+    a1, d1 = filt.decide(s, [6, 0, 3])
+    filt.reset(np.zeros(7))
+    a2, d2 = filt.decide(s, [6, 0, 3])
+    assert (a1, d1.mode) == (a2, d2.mode)
