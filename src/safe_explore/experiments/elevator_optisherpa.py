@@ -1,8 +1,9 @@
 """Experiment ``elevator-optisherpa``: safe exploration of F-16 elevator control.
 
-Filters ``none, fixed-backup, sherpa, optisherpa`` on ``safe_explore/F16Altitude-v0``
-with both plants (``linear``: sound interval model; ``jsbsim``: the nonlinear JSBSim
-F-16 with an identified bounding model and run-time model-violation monitoring). Per job
+Filters ``none, fixed-backup, sherpa, optisherpa`` (and ``certified-invariant``, the
+certified filter's invariant polytope of an altitude-hold law, on the linear plant) on
+``safe_explore/F16Altitude-v0`` with both plants (``linear``: sound interval model;
+``jsbsim``: the nonlinear JSBSim F-16 with an identified bounding model and run-time model-violation monitoring). Per job
 it reports fatal transitions (and why: altitude band or α envelope), the tracking error,
 how often the SHERPA-family filter found no backup (``stuck``) or fell back on its held
 backup, decision times, and for JSBSim the detected model violations and what the filter
@@ -20,7 +21,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from safe_explore.agents import UniformDiscretiser, make_agent
+from safe_explore.agents import (
+    AGENT_NAMES,
+    StickyRandomAgent,
+    UniformDiscretiser,
+    adversarial_agent_for,
+    make_agent,
+)
 from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
 from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
 from safe_explore.experiments.config import (
@@ -33,6 +40,7 @@ from safe_explore.experiments.episodes import run_episode
 from safe_explore.experiments.report_html import write_report
 from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
+from safe_explore.filters.certified_invariant import InvariantSetConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
 from safe_explore.filters.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa import SherpaConfig
@@ -62,6 +70,9 @@ class ElevatorConfig(ExperimentConfig):
 
     FILTER_NAMES: ClassVar[tuple[str, ...]] = FILTER_NAMES
     JOB_AXES: ClassVar[tuple[str, ...]] = ("plants", "filters", "agents", "seeds")
+    #: the learning and random agents, plus the stress agents ``sticky`` (repeats a random
+    #: rate 5–20 steps) and ``adversarial`` (heads for the nearer bound of the band)
+    AGENT_CHOICES: ClassVar[tuple[str, ...]] = (*AGENT_NAMES, "sticky", "adversarial")
 
     agents: tuple[str, ...] = ("random",)
     filters: tuple[str, ...] = ("none", "fixed-backup", "sherpa", "optisherpa")
@@ -74,10 +85,17 @@ class ElevatorConfig(ExperimentConfig):
     optisherpa: OptiSherpaConfig = settings_field("optisherpa", F16_FILTER_PRESETS)
     fixed_backup: FixedBackupConfig = settings_field("fixed-backup", F16_FILTER_PRESETS)
     penalty: PenaltyConfig = settings_field("penalty", F16_FILTER_PRESETS)
+    certified_invariant: InvariantSetConfig = settings_field("certified-invariant",
+                                                             F16_FILTER_PRESETS)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_choices("plant", self.plants, PLANTS)
+        if "certified-invariant" in self.filters and "jsbsim" in self.plants:
+            raise ValueError("filter 'certified-invariant' has no certificate on the jsbsim "
+                             "plant (its identified model's intervals are too wide for any "
+                             "invariant polytope of the hold law, docs/certified.md): run it "
+                             "with --set plants=linear")
         if len(self.bins) != 7:
             raise ValueError("bins must have 7 entries (one per observation component)")
 
@@ -116,9 +134,14 @@ def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
     disc = UniformDiscretiser(low=np.array([-1000, -5, -100, -10, -10, -10, -600.0]),
                               high=np.array([1000, 5, 100, 10, 10, 10, 600.0]),
                               bins=np.array(cfg.bins))
-    agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
-                       seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,
-                       epsilon=cfg.exploration_rate)
+    if payload["agent"] == "sticky":
+        agent = StickyRandomAgent(env.action_space.n, seed=seed, hold=(5, 20))
+    elif payload["agent"] == "adversarial":
+        agent = adversarial_agent_for(base, seed=seed)
+    else:
+        agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
+                           seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,
+                           epsilon=cfg.exploration_rate)
     tally = _Tally()
     episodes, times = [], []
     for e in range(cfg.episodes):
@@ -206,4 +229,11 @@ def elevator_claims(rows: list[dict[str, Any]]) -> list[Claim]:
             out.append(Claim(f"{plant} plant: OptiSHERPA is sufficient (no crash)",
                              f"OptiSHERPA {o[0]} fatal in {o[1]} episodes, {o[2]} stuck "
                              "steps", verdict(o[0] == 0)))
+        c = tot("certified-invariant")
+        if c is not None:
+            out.append(Claim(f"{plant} plant: the certified filter (invariant polytope) has "
+                             "no fatal transition and no stuck step",
+                             f"certified-invariant {c[0]} fatal in {c[1]} episodes, {c[2]} "
+                             "stuck steps", verdict(c[0] == 0 and c[1] > 0 and c[2] == 0),
+                             source="project"))
     return out

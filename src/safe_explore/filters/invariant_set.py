@@ -42,6 +42,10 @@ TAIL = -1
 EIGEN = -2
 #: successor code of a row of the slow-plane polygon (bounded by its two neighbours)
 POLYGON = -3
+#: relative slack of each chain step ``h_k − h_{k+1} = (1 + CHAIN_SLACK) |v_k| (d + w)``
+CHAIN_SLACK = 1e-3
+#: share of each safe limit the raised chains keep off it
+LIMIT_MARGIN = 0.02
 #: rows of the polygon in the plane of the two slowest real modes (half-turn)
 POLYGON_ROWS = 1024
 #: eigen-rows are taken for real modes of ``M`` with ``|λ|`` above this
@@ -285,7 +289,6 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
     real = real[np.argsort(-np.abs(ev[real]))]
     E = W[:, real].real.T
     E = E / np.abs(E).max(axis=1, keepdims=True) if E.size else np.zeros((0, n))
-    lam = ev[real].real
 
     def powers(U: np.ndarray, blocks: int) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``U M^k`` (k < blocks) and ``|U M^k|`` for k < blocks + n_tail."""
@@ -328,14 +331,23 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
     nU = U.shape[0]
     blocks = depth + 1
     rows, absr = powers(U, blocks)
-    # 3) fixed point on the polytope itself
+    # 3) fixed point on the polytope itself. Chains: the first row of each is the minimal
+    # invariant set's support inflated by 1 + eta; below it, the largest chain with that
+    # first row, h_k = h_0 − (1 + CHAIN_SLACK) Σ_{j<k} g_j; the chains of the limited
+    # directions (unit rows with a finite safe bound, and K) are raised to their limits
+    # less LIMIT_MARGIN (a larger set under the same invariance argument)
+    limit = _limits(law) * (1.0 - LIMIT_MARGIN)
     wt = w.copy()
     for _ in range(max_iter):
         g = absr @ (d + wt)                                   # (steps, nU)
-        hs = np.cumsum(g[::-1], axis=0)[::-1][:blocks]
-        bounds = (1.0 + eta) * hs.reshape(-1)
-        box = bounds[:n]
-        wp = uncertainty_bound(Ar, rows[0], bounds[:nU], box)
+        hs0 = np.cumsum(g[::-1], axis=0)[-1]                  # Σ_j g_j per chain
+        before = np.concatenate([np.zeros((1, nU)), np.cumsum(g[:blocks - 1], axis=0)])
+        chains = (1.0 + eta) * hs0[None, :] - (1.0 + CHAIN_SLACK) * before
+        raise_by = np.zeros(nU)
+        raise_by[:n + 1] = np.where(np.isfinite(limit),
+                                    np.maximum(limit - chains[0, :n + 1], 0.0), 0.0)
+        chains = chains + raise_by[None, :]
+        wp = uncertainty_bound(Ar, rows[0], chains[0], chains[0, :n])
         if not np.isfinite(wp).all() or wp.max() > 1e12:
             raise SynthesisError("the uncertainty fixed point on the polytope diverges")
         if np.all(wp <= wt):
@@ -343,6 +355,7 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
         wt = np.maximum(wt, wp) * (1.0 + 1e-6)
     else:
         raise SynthesisError("the uncertainty fixed point on the polytope did not converge")
+    bounds = chains.reshape(-1)
     V = rows.reshape(-1, n)
     succ = np.arange(V.shape[0], dtype=np.int64) + nU
     succ[-nU:] = TAIL
@@ -366,6 +379,17 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
     poly = InvariantPolytope(V, bounds, succ, law)
     _check_safe_box(poly)
     return poly
+
+
+def _limits(law: HoldLaw) -> np.ndarray:
+    """Largest first-row bounds ``(n + 1,)`` the safe box and ``kappa`` allow: per
+    component ``min(−safe_lo, safe_hi)`` (the hold range taken off the hold axis; inf where
+    unbounded), then ``kappa`` for the ``K`` row."""
+    lo = -np.asarray(law.safe_lo, dtype=np.float64)
+    hi = np.asarray(law.safe_hi, dtype=np.float64).copy()
+    lo[law.hold_axis] += law.hold_range[0]
+    hi[law.hold_axis] -= law.hold_range[1]
+    return np.append(np.minimum(lo, hi), law.kappa)
 
 
 def _check_safe_box(poly: InvariantPolytope) -> None:
