@@ -3,8 +3,9 @@
 Filters ``none, fixed-backup, sherpa, optisherpa`` (and ``certified-invariant``, the
 certified filter's invariant polytope of an altitude-hold law, on the linear plant) on
 ``safe_explore/F16Altitude-v0`` with both plants (``linear``: sound interval model;
-``jsbsim``: the nonlinear JSBSim F-16 with an identified bounding model and run-time model-violation monitoring). Per job
-it reports fatal transitions (and why: altitude band or α envelope), the tracking error,
+``jsbsim``: the nonlinear JSBSim F-16 with an identified bounding model and run-time
+model-violation monitoring). Per job it reports fatal transitions (and why: altitude band
+or α envelope), the tracking error,
 how often the SHERPA-family filter found no backup (``stuck``) or fell back on its held
 backup, decision times, and for JSBSim the detected model violations and what the filter
 did at the step after each (the monitor inflates the model; the filter re-binds to it).
