@@ -128,7 +128,8 @@ def bench_jsbsim(n_steps: int) -> dict[str, Any] | None:
 
 
 def bench_filters(episodes: int) -> dict[str, Any]:
-    """SHERPA and OptiSHERPA decision time on the linear plant (random proposals).
+    """SHERPA, OptiSHERPA and certified-invariant decision time on the linear plant
+    (random rankings).
 
     Settings: the F-16 presets (``safe_explore.envs.f16.F16_FILTER_PRESETS``, carried by
     ``env.safety_spec()``); OptiSHERPA evaluates 8 candidates (proposal, 6 neighbours,
@@ -140,9 +141,15 @@ def bench_filters(episodes: int) -> dict[str, Any]:
     from safe_explore.filters import make_filter
 
     out: dict[str, Any] = {}
-    for name in ("sherpa", "optisherpa"):
+    from safe_explore.filters.certified_invariant import _CACHE
+    from safe_explore.filters.invariant_check import check_invariant_polytope
+
+    for name in ("sherpa", "optisherpa", "certified-invariant"):
         env = F16AltitudeEnv()
+        _CACHE.clear()
+        t0 = time.perf_counter()
         f = make_filter(name, env.safety_spec(), seed=0)
+        build_s = time.perf_counter() - t0
         rng = np.random.default_rng(0)
         times, fatal = [], 0
         for ep in range(episodes + 1):
@@ -161,7 +168,12 @@ def bench_filters(episodes: int) -> dict[str, Any]:
         t = np.asarray(times)
         out[name] = {"episodes": episodes, "decisions": int(t.size), "fatal_transitions": fatal,
                      "decision_ms_median": float(np.median(t)),
-                     "decision_ms_p99": float(np.percentile(t, 99))}
+                     "decision_ms_p99": float(np.percentile(t, 99)), "build_s": build_s}
+        if name == "certified-invariant":
+            t0 = time.perf_counter()
+            ok = check_invariant_polytope(f.certificate(), env.bounding_model).ok
+            out[name].update(check_s=time.perf_counter() - t0, check_ok=ok,
+                             rows=f.certificate().n_rows, stuck=f.n_stuck)
     return out
 
 
@@ -185,6 +197,11 @@ def main(argv: list[str] | None = None) -> int:
             row("sherpa_decision_ms_p99", filt["sherpa"]["decision_ms_p99"], "ms"),
             row("optisherpa_decision_ms_median", filt["optisherpa"]["decision_ms_median"], "ms"),
             row("optisherpa_decision_ms_p99", filt["optisherpa"]["decision_ms_p99"], "ms")]
+    ci = filt["certified-invariant"]
+    rows += [row("certified_invariant_decision_ms_median", ci["decision_ms_median"], "ms"),
+             row("certified_invariant_decision_ms_p99", ci["decision_ms_p99"], "ms"),
+             row("certified_invariant_build_s", ci["build_s"], "s (synthesis + check)"),
+             row("certified_invariant_check_s", ci["check_s"], "s")]
     if jsb is not None:
         rows += [row("jsbsim_env_steps_per_s", jsb["steps_per_s"], "steps/s (LQR)"),
                  row("jsbsim_realtime_factor", jsb["realtime_factor"], "x real time"),

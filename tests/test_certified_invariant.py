@@ -269,3 +269,18 @@ def test_filter_decision_is_deterministic(env, filt):
     filt.reset(np.zeros(7))
     a2, d2 = filt.decide(s, [6, 0, 3])
     assert (a1, d1.mode) == (a2, d2.mode)
+
+
+def test_batched_hold_intervals_equal_the_per_box_test(poly):
+    rng = np.random.default_rng(0)
+    C = rng.normal(size=(600, 6)) * poly.bounds[:6] * 0.3
+    R = np.abs(rng.normal(size=(600, 6))) * 0.05
+    lo, hi = poly.hold_intervals(C, R)
+    n_in = 0
+    for i in range(C.shape[0]):
+        a, b = poly.hold_interval(C[i], R[i])
+        assert (a > b) == (lo[i] > hi[i])
+        if a <= b:
+            n_in += 1
+            assert (a, b) == pytest.approx((lo[i], hi[i]), abs=1e-9)
+    assert 20 < n_in < 580  # both outcomes occur

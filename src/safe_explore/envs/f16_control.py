@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from safe_explore.agents.base import NonLearningAgent
 from safe_explore.envs.f16_model import (
     ALPHA,
     DE,
@@ -97,3 +98,22 @@ def f16_hold_law(params: F16Params, interior_lo: np.ndarray, interior_hi: np.nda
     lo[DE], hi[DE] = travel
     return HoldLaw(np.asarray(CERTIFIED_HOLD_GAIN), (H, ALPHA, V, THETA, Q, DE), 0,
                    CERTIFIED_HOLD_RANGE_FT, lo, hi, CERTIFIED_KAPPA)
+
+
+class F16TrackerAgent(NonLearningAgent):
+    """The LQR tracker as an agent that does not learn: it ranks the elevator rates by
+    their distance to :meth:`F16TrackingController.rate` (nearest first; ties: lower
+    index). A well-behaved pilot, to measure what a filter costs a good controller."""
+
+    def __init__(self, params: F16Params | None = None, seed: int | None = None) -> None:
+        self.controller = F16TrackingController(params)
+        super().__init__(n_actions=self.controller.rates.size, seed=seed, obs_dim=7)
+
+    def preferences(self, obs) -> np.ndarray:
+        """``−|rate − LQR command|`` per action ``(n_actions,)``."""
+        o = self.validate_obs(obs)
+        return -np.abs(self.controller.rates - self.controller.rate(o))
+
+    def rank_actions(self, obs) -> np.ndarray:
+        """Actions nearest the LQR command first (stable order on ties)."""
+        return np.argsort(-self.preferences(obs), kind="stable").astype(np.int64)

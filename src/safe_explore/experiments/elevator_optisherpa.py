@@ -30,6 +30,7 @@ from safe_explore.agents import (
     make_agent,
 )
 from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
+from safe_explore.envs.f16_control import F16TrackerAgent
 from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
 from safe_explore.experiments.config import (
     ExperimentConfig,
@@ -71,9 +72,11 @@ class ElevatorConfig(ExperimentConfig):
 
     FILTER_NAMES: ClassVar[tuple[str, ...]] = FILTER_NAMES
     JOB_AXES: ClassVar[tuple[str, ...]] = ("plants", "filters", "agents", "seeds")
-    #: the learning and random agents, plus the stress agents ``sticky`` (repeats a random
-    #: rate 5–20 steps) and ``adversarial`` (heads for the nearer bound of the band)
-    AGENT_CHOICES: ClassVar[tuple[str, ...]] = (*AGENT_NAMES, "sticky", "adversarial")
+    #: the learning and random agents, the stress agents ``sticky`` (repeats a random rate
+    #: 5–20 steps) and ``adversarial`` (heads for the nearer bound of the band), and
+    #: ``tracker`` (the LQR tracker's ranking: what a filter costs a good pilot)
+    AGENT_CHOICES: ClassVar[tuple[str, ...]] = (*AGENT_NAMES, "sticky", "adversarial",
+                                                "tracker")
 
     agents: tuple[str, ...] = ("random",)
     filters: tuple[str, ...] = ("none", "fixed-backup", "sherpa", "optisherpa")
@@ -139,6 +142,8 @@ def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
         agent = StickyRandomAgent(env.action_space.n, seed=seed, hold=(5, 20))
     elif payload["agent"] == "adversarial":
         agent = adversarial_agent_for(base, seed=seed)
+    elif payload["agent"] == "tracker":
+        agent = F16TrackerAgent(base.params, seed=seed)
     else:
         agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
                            seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,

@@ -30,6 +30,7 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from safe_explore.io import CorruptFileError, atomic_write_with
@@ -148,23 +149,24 @@ class InvariantPolytope:
 
     def hold_intervals(self, centers: np.ndarray, radii: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`hold_interval` for a batch: ``centers``, ``radii`` ``(N, n)`` → ``(N,)``×2."""
-        C = np.asarray(centers, dtype=np.float64)
-        R = np.asarray(radii, dtype=np.float64)
-        V = self.rows
-        slack = self.bounds[:, None] - np.abs(V) @ R.T          # (J, N)
-        vc = V @ C.T
-        ve = V[:, self.law.hold_axis][:, None]
+        """:meth:`hold_interval` for a batch: ``centers``, ``radii`` ``(N, n)`` → ``(N,)``×2
+        (a Numba loop over the rows that stops at the first row a box cannot meet)."""
+        C = np.ascontiguousarray(centers, dtype=np.float64)
+        R = np.ascontiguousarray(radii, dtype=np.float64)
         lo, hi = self.law.hold_range
-        free = (ve == 0.0)[:, 0]
-        bad = (slack.min(axis=0) < 0) | np.any(np.abs(vc[free]) > slack[free], axis=0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a = (vc[~free] - slack[~free]) / ve[~free]
-            b = (vc[~free] + slack[~free]) / ve[~free]
-        out_lo = np.maximum(lo, np.minimum(a, b).max(axis=0, initial=-np.inf))
-        out_hi = np.minimum(hi, np.maximum(a, b).min(axis=0, initial=np.inf))
-        out_lo[bad], out_hi[bad] = 1.0, 0.0
+        out_lo = np.empty(C.shape[0])
+        out_hi = np.empty(C.shape[0])
+        _hold_kernel(self.rows, self._abs_rows, self.bounds, int(self.law.hold_axis),
+                     float(lo), float(hi), C, R, out_lo, out_hi)
         return out_lo, out_hi
+
+    @property
+    def _abs_rows(self) -> np.ndarray:
+        a = self.__dict__.get("_abs_cache")
+        if a is None:
+            a = np.abs(self.rows)
+            object.__setattr__(self, "_abs_cache", a)
+        return a
 
     def contains(self, state: np.ndarray, hold: float) -> bool:
         """Whether ``x[dims] − hold e_hold`` lies in ``P`` (a state ``(n_state,)``)."""
@@ -209,6 +211,43 @@ class InvariantPolytope:
                       tuple(float(x) for x in a["hold_range"]), a["safe_lo"], a["safe_hi"],
                       float(a["kappa"]))
         return cls(a["rows"], a["bounds"], a["successor"].astype(np.int64), law)
+
+
+@nb.njit(cache=True)
+def _hold_kernel(V, absV, h, axis, lo, hi, C, R, out_lo, out_hi):
+    """Per box ``i``: the hold values ``[out_lo, out_hi]`` with ``box_i ⊆ P + h₀ e_axis``
+    (empty, ``lo > hi``, as soon as one row rules every hold value out)."""
+    J, n = V.shape
+    for i in range(C.shape[0]):
+        a, b = lo, hi
+        for j in range(J):
+            vc = 0.0
+            vr = 0.0
+            for k in range(n):
+                vc += V[j, k] * C[i, k]
+                vr += absV[j, k] * R[i, k]
+            slack = h[j] - vr
+            ve = V[j, axis]
+            if slack < 0.0:
+                a, b = 1.0, 0.0
+                break
+            if ve == 0.0:
+                if abs(vc) > slack:
+                    a, b = 1.0, 0.0
+                    break
+                continue
+            t1 = (vc - slack) / ve
+            t2 = (vc + slack) / ve
+            if t1 > t2:
+                t1, t2 = t2, t1
+            if t1 > a:
+                a = t1
+            if t2 < b:
+                b = t2
+            if a > b:
+                break
+        out_lo[i] = a
+        out_hi[i] = b
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
