@@ -551,12 +551,19 @@ class VertexClassifier:
             self._full_coefficients(self._base_values, self._base_coef)
         self._mark = np.full(n_v, 2, dtype=np.int32)  # predecessor marker (MODE_DISTANCE)
         cap = max(1, int(capacity))
+        # every slot starts as the base state: the slots' pages are touched here, at
+        # construction, not at a type's first sighting (page faults: 20-37 ms per slot of
+        # the MAV graph), and a slot is reset only where it may differ from the base
+        # (``_dirty``: a vertex id range per slot)
         self._values = np.empty((cap, n_v), dtype=np.int32)
         self._alive = np.empty((cap, n_v, self._nw), dtype=self._adt)
         self._wit = np.empty((cap, n_v), dtype=self._wdt)
         self._coef = np.empty((cap, n_v), dtype=np.uint8)
+        self._fill_base(0, cap)
         self._member = np.zeros((cap, n_v), dtype=bool)  # V_j of each slot
+        self._member.fill(False)
         self._count = np.zeros(cap, dtype=np.int64)
+        self._dirty = np.zeros((cap, 2), dtype=np.int64)  # [lo, hi): may differ from base
         # per slot (fast path): the type's bitplanes (None: not held; at most
         # PLANE_BUFFERS types hold them, the least recently swept gives them up) and
         # whether they hold its current cells (False after a re-sweep of the engine)
@@ -564,6 +571,11 @@ class VertexClassifier:
         self._planes_ok = np.ones(cap, dtype=bool)
         self._plane_free: list[TypePlanes] = []
         self._plane_lru: list[int] = []  # slots holding planes, least recently swept first
+        if self._sweeper is not None:  # allocated and touched here (first touch: 30-50 ms)
+            for _ in range(self.PLANE_BUFFERS):
+                p = self._sweeper.new_planes()
+                p.touch()
+                self._plane_free.append(p)
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
         self._free = list(range(cap - 1, -1, -1))
@@ -691,11 +703,13 @@ class VertexClassifier:
         if not self._free:
             old = self._values.shape[0]
             new = 2 * old
-            for attr in ("_values", "_alive", "_wit", "_coef", "_member", "_count"):
+            for attr in ("_values", "_alive", "_wit", "_coef", "_member", "_count",
+                         "_dirty"):
                 a = getattr(self, attr)
                 b = np.zeros((new, *a.shape[1:]), dtype=a.dtype)
                 b[:old] = a
                 setattr(self, attr, b)
+            self._fill_base(old, new)
             self._planes = self._planes + [None] * (new - old)
             self._planes_ok = np.concatenate([self._planes_ok, np.ones(new - old, bool)])
             self._free = list(range(new - 1, old - 1, -1))
@@ -720,10 +734,8 @@ class VertexClassifier:
         if p is not None:
             self._plane_lru.remove(s)
         else:
-            if self._plane_free:
-                p = self._plane_free.pop()
-            elif len(self._plane_lru) < self.PLANE_BUFFERS:
-                p = self._sweeper.new_planes()
+            if len(self._plane_lru) < self.PLANE_BUFFERS:
+                p = self._plane_free.pop() if self._plane_free else self._sweeper.new_planes()
             else:
                 old = self._plane_lru[0]
                 p = self._planes[old]
@@ -733,11 +745,42 @@ class VertexClassifier:
         self._plane_lru.append(s)
         return p
 
+    def _fill_base(self, s0: int, s1: int) -> None:
+        """Slots ``s0..s1-1`` hold the base state (every page written)."""
+        for s in range(s0, s1):
+            np.copyto(self._values[s], self._base_values)
+            np.copyto(self._alive[s], self._base_alive)
+            np.copyto(self._wit[s], self._base_wit)
+            np.copyto(self._coef[s], self._base_coef)
+
+    def _mark_dirty(self, s: int, lo: int, hi: int) -> None:
+        """Slot ``s`` may differ from the base on the vertex ids ``lo..hi-1`` (too)."""
+        d = self._dirty[s]
+        if d[0] >= d[1]:
+            d[0], d[1] = lo, hi
+        else:
+            d[0], d[1] = min(d[0], lo), max(d[1], hi)
+
+    def _pred_range(self, lo: int, hi: int) -> tuple[int, int]:
+        """A vertex id range ``[a, b)`` holding the vertices ``lo..hi`` and all their
+        predecessors (the fast path's row offsets bound them; else every vertex)."""
+        sw = self._sweeper
+        if sw is None:
+            return 0, self.graph.n_vertices
+        st = sw.s
+        per_row = st.nbit * st.inner
+        r0 = max(0, lo // per_row - st.reach_hi)
+        r1 = min(st.n_rows - 1, hi // per_row - st.reach_lo)
+        return r0 * per_row, (r1 + 1) * per_row
+
     def _load_base(self, s: int) -> None:
-        np.copyto(self._values[s], self._base_values)
-        np.copyto(self._alive[s], self._base_alive)
-        np.copyto(self._wit[s], self._base_wit)
-        np.copyto(self._coef[s], self._base_coef)
+        lo, hi = int(self._dirty[s, 0]), int(self._dirty[s, 1])
+        if lo < hi:  # only where the slot may differ from the base
+            np.copyto(self._values[s, lo:hi], self._base_values[lo:hi])
+            np.copyto(self._alive[s, lo:hi], self._base_alive[lo:hi])
+            np.copyto(self._wit[s, lo:hi], self._base_wit[lo:hi])
+            np.copyto(self._coef[s, lo:hi], self._base_coef[lo:hi])
+            self._dirty[s] = 0
         self._member[s] = False
         self._count[s] = 0
         if self._planes[s] is not None:
@@ -790,6 +833,7 @@ class VertexClassifier:
             self._count[s] += new.size
             n = sw.sweep_type(pl, new, self._values[s], self._alive[s],
                               self._wit[s], self._coef[s])
+            self._mark_dirty(s, *sw.written)
             self.last_changed = self.last_touched = n
             return n
         self._planes_ok[s] = False  # the engine's re-sweep does not update the planes
@@ -801,11 +845,14 @@ class VertexClassifier:
             n += run_levels(MODE_RESWEEP, self.index, sc, g, n, values, alive, wit,
                             kmax=self.horizon)
         changed = sc.queue[:n]
+        if n:  # written: the changed vertices and their predecessors (alive, witness)
+            self._mark_dirty(s, *self._pred_range(int(changed.min()), int(changed.max())))
         # the capped level changed (a changed value decreased, so it is not a survivor's)
         low = changed[values[changed] < self.horizon]
         self.last_changed = int(n)
         if low.size > g.n_vertices // 8:  # most of the graph: one full pass is cheaper
             self._full_coefficients(values, self._coef[s])
+            self._mark_dirty(s, 0, g.n_vertices)
             self.last_touched = g.n_vertices
         elif low.size:
             k = low.size
@@ -816,6 +863,7 @@ class VertexClassifier:
             touched = sc.queue
             _coef_some(touched, m, g.lo, g.hi, g.out, self._strd, values, self.horizon,
                        self._coef[s])
+            self._mark_dirty(s, int(touched[:m].min()), int(touched[:m].max()) + 1)
             _reset_marks(touched, m, self._mark, np.int32(2))
             self.last_touched = int(m)
         return int(n)

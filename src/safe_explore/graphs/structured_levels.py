@@ -642,6 +642,8 @@ class StructuredSweeper:
         self.rowtmp = np.zeros((4, s.n_rows), dtype=np.uint64)
         self.win = np.zeros((lc + 1, 6), dtype=np.int64)
         self.has_base = False
+        #: the vertex id range ``[lo, hi)`` the last :meth:`sweep_type` may have written
+        self.written = (0, 0)
         #: the fused kernel's terms (None: a span exceeds 3, the general loop kernel runs)
         self.fused = _fused_terms(s)
         #: the per-axis union of the velocity boxes (None: box by box)
@@ -731,6 +733,7 @@ class StructuredSweeper:
         alone, starting from the type's own planes, and only the vertices whose planes
         changed are rewritten. Returns the number of vertices whose stored value changed.
         """
+        self.written = (0, 0)
         if ids.size == 0:
             return 0
         s = self.s
@@ -760,6 +763,9 @@ class StructuredSweeper:
         if fresh:
             _fill(dn, hn, self.bd, self.bh, self.win, self.horizon, need0, need1)
             planes.r0, planes.r1 = need0, need1
+        per_row = s.nbit * s.inner
+        self.written = (int(self.win[self.horizon, 0]) * per_row,
+                        (int(self.win[self.horizon, 1]) + 1) * per_row)
         return int(_extract(False, self.win, self.horizon, s.nbit, self.cap, dn, hn, dn, hn,
                             self.diff, values, alive, wit, coef))
 
@@ -774,6 +780,11 @@ class TypePlanes:
         self.hn = hn
         self.r0 = 0
         self.r1 = -1  # no row written: the base's planes
+
+    def touch(self) -> None:
+        """Write every page of the planes once (their first touch costs page faults)."""
+        self.dn.fill(0)
+        self.hn.fill(0)
 
     def clear(self) -> None:
         """Back to the base's planes (no row written)."""
