@@ -108,6 +108,7 @@ def classification(env: ClutteredMAVEnv, cfg: VertexClassConfig, graph, layout: 
     t4 = time.perf_counter()
     for k, cells in enumerate(obstacles):
         vc.add_type(f"obstacle-{k}", "collision", cells)
+    vc.materialize()  # every type's arrays written (the lazy fast path defers them)
     t5, c5 = time.perf_counter(), time.thread_time()
     del vc
     gc.collect()

@@ -74,8 +74,8 @@ def _same_state(fast: VertexClassifier, slow: VertexClassifier, masks=None) -> N
     for name in fast.type_names:
         np.testing.assert_array_equal(fast.capped_levels(name), slow.capped_levels(name),
                                       err_msg=name)
-        np.testing.assert_array_equal(fast._coef[fast._slot[name]],
-                                      slow._coef[slow._slot[name]], err_msg=name)
+        np.testing.assert_array_equal(fast.coefficients(name), slow.coefficients(name),
+                                      err_msg=name)
         np.testing.assert_array_equal(fast.cells(name), slow.cells(name))
         if masks is not None:
             ref = levels_reference(g, masks[name])

@@ -447,19 +447,24 @@ def _touch(x, o, h, lower):
 
 
 @nb.njit(cache=True)
+def _touch_boxes(lo, hi, dims, origin, h, i0, i1):
+    """The cells each image box ``lo[b]..hi[b]`` (model coordinates; graph axis ``k`` is
+    model component ``dims[k]``) touches (:meth:`Grid.touching`): ``i0[b]..i1[b]``."""
+    for b in range(lo.shape[0]):
+        for k in range(dims.shape[0]):
+            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True)
+            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False)
+
+
+@nb.njit(cache=True)
 def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, inten, lcap,
                   n_a, ranks, n_ranks, i0, i1, sigma, emin, adm):
-    """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` (model
-    coordinates; graph axis ``k`` is model component ``dims[k]``) touches
-    (:meth:`Grid.touching`), their scores (:func:`_box_scores`) and the lexicographic
+    """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` touches
+    (:func:`_touch_boxes`), their scores (:func:`_box_scores`) and the lexicographic
     one-step screen: per rank ``r = 0..n_ranks-1`` keep the admissible actions avoiding the
     most types of rank ``r`` (``ranks[t] < 0``: a type left out of the screen)."""
     n_b = lo.shape[0]
-    d = dims.shape[0]
-    for b in range(n_b):
-        for k in range(d):
-            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True)
-            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False)
+    _touch_boxes(lo, hi, dims, origin, h, i0, i1)
     _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigma, emin)
     n_t = slots.shape[0]
     for b in range(n_b):
@@ -571,6 +576,7 @@ class VertexClassifier:
         self._planes_ok = np.ones(cap, dtype=bool)
         self._plane_free: list[TypePlanes] = []
         self._plane_lru: list[int] = []  # slots holding planes, least recently swept first
+        self._lazy: set[int] = set()  # slots whose planes hold pending vertex states
         if self._sweeper is not None:  # allocated and touched here (first touch: 30-50 ms)
             for _ in range(self.PLANE_BUFFERS):
                 p = self._sweeper.new_planes()
@@ -615,19 +621,32 @@ class VertexClassifier:
         """Stored levels ``(V,)`` int32 of type ``name`` (read-only): exact below the
         horizon ``L``, upper bounds from ``L`` on (survivors of the truncated sweep
         ``V + 1``); use :meth:`capped_levels` for ``ℓ_j``."""
-        v = self._values[self._s(name)].view()
+        s = self._s(name)
+        self._materialize(s)
+        v = self._values[s].view()
         v.flags.writeable = False
         return v
 
     def capped_levels(self, name: str) -> np.ndarray:
         """``ℓ_j = min(level_j, L)`` (survivors ``L``), ``(V,)`` int32."""
-        raw = self._values[self._s(name)]
+        s = self._s(name)
+        self._materialize(s)
+        raw = self._values[s]
         return np.where(raw == self.cap, self.horizon, np.minimum(raw, self.horizon)
                         ).astype(np.int32)
 
     def coefficients(self, name: str) -> np.ndarray:
         """``c_j``, ``(V,)`` float64 in ``[0, 1]``."""
-        return self._coef[self._s(name)] / float(self.graph.n_actions)
+        s = self._s(name)
+        self._materialize(s)
+        return self._coef[s] / float(self.graph.n_actions)
+
+    def materialize(self) -> None:
+        """Write every vertex state still held only by a type's bitplanes into the type's
+        arrays (lazy fast path, :attr:`LAZY`); the readers of this class do it themselves
+        for the vertices they read."""
+        for s in list(self._lazy):
+            self._materialize(s)
 
     def cells(self, name: str) -> np.ndarray:
         """Sorted vertex ids of ``V_j``."""
@@ -658,7 +677,10 @@ class VertexClassifier:
         self._types[name] = t
         self._slot[name] = s
         self._load_base(s)
-        return self._add(s, ids)
+        n = self._add(s, ids)
+        if static:  # written now (the classification), not at a later event
+            self._materialize(s)
+        return n
 
     def extend_type(self, name: str, cells) -> int:
         """Add violation cells to ``name`` (levels only decrease: incremental re-sweep)."""
@@ -718,14 +740,38 @@ class VertexClassifier:
     #: at most this many types hold bitplanes of their own (about 19 MB each on the MAV
     #: graph); a type without them is rebuilt from the base when it grows
     PLANE_BUFFERS = 4
+    #: a sweep on the bitplanes leaves the changed vertices' states in the type's planes
+    #: (``TypePlanes.pending``) and writes them into the arrays only when something reads
+    #: them (:meth:`_materialize`: a decision's cells, the engine's re-sweep, the accessors,
+    #: a type giving up its planes); False: written at once. Same values either way
+    LAZY = True
+
+    def _materialize(self, s: int, boxes: tuple | None = None) -> None:
+        """Write slot ``s``'s pending vertex states (only those of ``boxes = (i0, i1,
+        shape)`` when given) into its arrays."""
+        if s not in self._lazy:
+            return
+        p = self._planes[s]
+        self._sweeper.materialize(p, self._values[s], self._alive[s], self._wit[s],
+                                  self._coef[s], boxes)
+        if not p.has_pending:
+            self._lazy.discard(s)
+
+    def _materialize_boxes(self, i0: np.ndarray, i1: np.ndarray) -> None:
+        """Write the pending states of the cells of the index boxes ``i0[b]..i1[b]``."""
+        for s in list(self._lazy):
+            self._materialize(s, (i0, i1, self._shape))
 
     def _release_planes(self, s: int) -> None:
+        """Slot ``s`` gives up its planes (its pending states are dropped: the caller
+        writes them first, or resets the slot)."""
         p = self._planes[s]
         if p is not None:
             p.clear()
             self._planes[s] = None
             self._plane_lru.remove(s)
             self._plane_free.append(p)
+        self._lazy.discard(s)
 
     def _take_planes(self, s: int) -> TypePlanes:
         """The planes of slot ``s``: its own (now the most recently swept), else free ones,
@@ -739,6 +785,7 @@ class VertexClassifier:
             else:
                 old = self._plane_lru[0]
                 p = self._planes[old]
+                self._materialize(old)  # its arrays become its state
                 self._release_planes(old)
                 self._plane_free.pop()
             self._planes[s] = p
@@ -785,6 +832,7 @@ class VertexClassifier:
         self._count[s] = 0
         if self._planes[s] is not None:
             self._planes[s].clear()
+        self._lazy.discard(s)
         self._planes_ok[s] = True
 
     def _full_coefficients(self, values: np.ndarray, coef: np.ndarray) -> None:
@@ -832,10 +880,13 @@ class VertexClassifier:
             pl = self._take_planes(s)
             self._count[s] += new.size
             n = sw.sweep_type(pl, new, self._values[s], self._alive[s],
-                              self._wit[s], self._coef[s])
+                              self._wit[s], self._coef[s], lazy=self.LAZY)
             self._mark_dirty(s, *sw.written)
+            if pl.has_pending:
+                self._lazy.add(s)
             self.last_changed = self.last_touched = n
             return n
+        self._materialize(s)  # the engine reads and writes the arrays
         self._planes_ok[s] = False  # the engine's re-sweep does not update the planes
         self._count[s] += new.size
         g, sc = self.graph, self._scratch
@@ -903,6 +954,11 @@ class VertexClassifier:
         inten = self._check_intensities(intensities)
         cells = self._check_vertices(vertices)
         g = self.graph
+        if self._lazy:  # the images of the cells' edges (those leaving the grid: empty)
+            i0 = g.lo[cells].reshape(-1, g.ndim).astype(np.int64)
+            i1 = g.hi[cells].reshape(-1, g.ndim).astype(np.int64)
+            i1[g.out[cells].reshape(-1)] = -1
+            self._materialize_boxes(i0, i1)
         slots = np.asarray([self._slot[n] for n in self._types], dtype=np.int64)
         sigma = np.empty(g.n_actions)
         emin = np.empty((g.n_actions, slots.size), dtype=np.int64)
@@ -922,6 +978,8 @@ class VertexClassifier:
         if i0.ndim != 2 or i0.shape != i1.shape or i0.shape[1] != d:
             raise ValueError(f"boxes must be two (B, {d}) index arrays, got {i0.shape} and "
                              f"{i1.shape}")
+        if self._lazy:
+            self._materialize_boxes(i0, i1)
         slots = np.asarray([self._slot[n] for n in self._types], dtype=np.int64)
         sigma = np.empty(i0.shape[0])
         emin = np.empty((i0.shape[0], slots.size), dtype=np.int64)
@@ -948,6 +1006,9 @@ class VertexClassifier:
         sigma = np.empty(n_b)
         emin = np.empty((n_b, slots.size), dtype=np.int64)
         adm = np.empty(n_b, dtype=np.bool_)
+        if self._lazy:  # the cells the kernel reads: the same boxes
+            _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1)
+            self._materialize_boxes(i0, i1)
         _image_scores(lo, hi, dims, g.origin, g.cell_size, self._shape, self._strd,
                       self._values, self._coef, slots, inten, np.int64(self.horizon),
                       self.graph.n_actions, screen_ranks, len(VIOLATION_KINDS), i0, i1, sigma,

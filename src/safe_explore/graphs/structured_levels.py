@@ -263,6 +263,74 @@ def _windows(r0, r1, n_rows, lcap, rlo, rhi, full, win):
     return c0, c1
 
 
+# Shared blocks of the two sweep kernels. Row loops run over unsigned indices: with signed
+# ones Numba emits wrap-around code for negative indices on every access, which keeps LLVM
+# from vectorizing them.
+@nb.njit(cache=True, inline="always")
+def _base_rows(k, c0, c1, q0, q1, dn, bd):
+    """``D_k`` on the rows ``q0..q1`` read outside ``c0..c1`` (where it may differ) is the
+    base's."""
+    for w in range(dn.shape[1]):
+        for r in range(np.uint64(q0), np.uint64(max(q0, min(c0, q1 + 1)))):
+            dn[k, w, r] = bd[k, w, r]
+        for r in range(np.uint64(max(c1 + 1, q0)), np.uint64(q1 + 1)):
+            dn[k, w, r] = bd[k, w, r]
+
+
+@nb.njit(cache=True, inline="always")
+def _union(k, q0, q1, dn, u, box_w, box_n, ux, yr, ny, t):
+    """``u[i, q0..q1]``: the union of the ``D_k`` planes of velocity box ``i``. With
+    ``ux``/``yr``/``ny``/``t`` (:func:`_box_axes`; boxes that are products of two ranges)
+    one axis after the other, else box by box."""
+    zero = np.uint64(0)
+    uq0, uq1 = np.uint64(q0), np.uint64(q1 + 1)
+    if ux is not None:  # per axis: t[x, j] = ⋃ of y in range j, then ⋃ of x
+        n_j = yr.shape[0]
+        for x in range(dn.shape[1] // ny):
+            for j in range(n_j):
+                row = x * n_j + j
+                for r in range(uq0, uq1):
+                    t[row, r] = zero
+                for y in range(yr[j, 0], yr[j, 1] + 1):
+                    ww = x * ny + y
+                    for r in range(uq0, uq1):
+                        t[row, r] |= dn[k, ww, r]
+        for i in range(box_n.shape[0]):
+            for r in range(uq0, uq1):
+                u[i, r] = zero
+            for x in range(ux[i, 0], ux[i, 1] + 1):
+                row = x * n_j + ux[i, 2]
+                for r in range(uq0, uq1):
+                    u[i, r] |= t[row, r]
+    else:
+        for i in range(box_n.shape[0]):
+            for r in range(uq0, uq1):
+                u[i, r] = zero
+            for j in range(box_n[i]):
+                ww = box_w[i, j]
+                for r in range(uq0, uq1):
+                    u[i, r] |= dn[k, ww, r]
+
+
+@nb.njit(cache=True, inline="always")
+def _word_start(e0, e1, acc, dacc, allb):
+    """Reset the row accumulators of one inner cell: ``⋂_a H`` and the changed bits."""
+    for r in range(np.uint64(e0), np.uint64(e1 + 1)):
+        acc[r] = allb
+        dacc[r] = np.uint64(0)
+
+
+@nb.njit(cache=True, inline="always")
+def _word_end(k, w, e0, e1, full, dn, acc, dacc, diff):
+    """``D_{k+1} = D_k ∪ ⋂_a H^k_a`` on rows ``e0..e1`` of inner cell ``w``; the changed
+    bits go to ``diff`` (not ``full``)."""
+    for r in range(np.uint64(e0), np.uint64(e1 + 1)):
+        dn[k + 1, w, r] = dn[k, w, r] | acc[r]
+    if not full:
+        for r in range(np.uint64(e0), np.uint64(e1 + 1)):
+            diff[w, r] |= dacc[r]
+
+
 @nb.njit(cache=True)
 def _sweep(full, win, lcap, nbit, box, dr0, dr1, db0, db1, valid, box_w, box_n, dn, hn, bd,
            bh, u, diff, tx, ty, acc, dacc):
@@ -274,28 +342,15 @@ def _sweep(full, win, lcap, nbit, box, dr0, dr1, db0, db1, valid, box_w, box_n, 
     are row scratch vectors."""
     n_w, n_a = box.shape
     n_rows = dn.shape[2]
-    n_box = box_n.shape[0]
     allb = _mask(nbit)
     zero = np.uint64(0)
     for k in range(lcap):
         c0, c1, e0, e1, q0, q1 = win[k, 0], win[k, 1], win[k, 2], win[k, 3], win[k, 4], win[k, 5]
         if not full:
-            for w in range(n_w):
-                for r in range(q0, min(c0, q1 + 1)):
-                    dn[k, w, r] = bd[k, w, r]
-                for r in range(max(c1 + 1, q0), q1 + 1):
-                    dn[k, w, r] = bd[k, w, r]
-        for i in range(n_box):
-            for r in range(q0, q1 + 1):
-                u[i, r] = zero
-            for j in range(box_n[i]):
-                ww = box_w[i, j]
-                for r in range(q0, q1 + 1):
-                    u[i, r] |= dn[k, ww, r]
+            _base_rows(k, c0, c1, q0, q1, dn, bd)
+        _union(k, q0, q1, dn, u, box_w, box_n, None, None, 0, None)
         for w in range(n_w):
-            for r in range(e0, e1 + 1):
-                acc[r] = allb
-                dacc[r] = zero
+            _word_start(e0, e1, acc, dacc, allb)
             for a in range(n_a):
                 i = box[w, a]
                 d0 = dr0[w, a]
@@ -331,11 +386,7 @@ def _sweep(full, win, lcap, nbit, box, dr0, dr1, db0, db1, valid, box_w, box_n, 
                 for r in range(e0, e1 + 1):
                     hn[k, w, a, r] = ty[r]
                     acc[r] &= ty[r]
-            for r in range(e0, e1 + 1):
-                dn[k + 1, w, r] = dn[k, w, r] | acc[r]
-            if not full:
-                for r in range(e0, e1 + 1):
-                    diff[w, r] |= dacc[r]
+            _word_end(k, w, e0, e1, full, dn, acc, dacc, diff)
 
 
 def _fused_terms(st: ProductStructure) -> np.ndarray | None:
@@ -361,56 +412,27 @@ def _fused_terms(st: ProductStructure) -> np.ndarray | None:
 
 @nb.njit(cache=True)
 def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, diff, acc,
-            dacc, inplace=False, ux=None, yr=None, ny=0, t=None):
+            dacc, tmp, inplace=False, ux=None, yr=None, ny=0, t=None):
     """:func:`_sweep` with every row and bit span at most 3 (:func:`_fused_terms`): one
-    branch-free loop over the rows per ``(w, a)`` (it vectorizes), with the same planes.
-    ``inplace``: ``bd``/``bh`` are ``dn``/``hn`` themselves (a type's own planes); the
-    loops then read the old planes from ``dn``/``hn`` (no aliasing check defeats the
-    vectorization). ``ux``/``yr``/``ny``/``t`` (:func:`_box_axes`): the velocity boxes are
-    products of two ranges, and their union is taken one axis after the other."""
+    branch-free loop over the rows per ``(w, a)``, with the same planes. ``inplace``:
+    ``bd``/``bh`` are ``dn``/``hn`` themselves (a type's own planes); ``H`` is then
+    computed into the row scratch ``tmp`` and compared with the old planes before it is
+    written. ``ux``/``yr``/``ny``/``t`` (:func:`_box_axes`): the velocity boxes are
+    products of two ranges, and their union is taken one axis after the other.
+
+    Every row loop runs over unsigned indices and writes at most two arrays besides the
+    one it reads, so that LLVM vectorizes it (more arrays exceed the number of runtime
+    aliasing checks it inserts)."""
     n_w, n_a = pk.shape[0], pk.shape[1]
     n_rows = dn.shape[2]
-    n_box = box_n.shape[0]
     allb = _mask(nbit)
-    zero = np.uint64(0)
     for k in range(lcap):
         c0, c1, e0, e1, q0, q1 = win[k, 0], win[k, 1], win[k, 2], win[k, 3], win[k, 4], win[k, 5]
         if not full and not inplace:
-            for w in range(n_w):
-                for r in range(q0, min(c0, q1 + 1)):
-                    dn[k, w, r] = bd[k, w, r]
-                for r in range(max(c1 + 1, q0), q1 + 1):
-                    dn[k, w, r] = bd[k, w, r]
-        if ux is not None:  # per axis: t[x, j] = ⋃ of y in range j, then ⋃ of x
-            n_j = yr.shape[0]
-            for x in range(n_w // ny):
-                for j in range(n_j):
-                    row = x * n_j + j
-                    for r in range(q0, q1 + 1):
-                        t[row, r] = zero
-                    for y in range(yr[j, 0], yr[j, 1] + 1):
-                        ww = x * ny + y
-                        for r in range(q0, q1 + 1):
-                            t[row, r] |= dn[k, ww, r]
-            for i in range(n_box):
-                for r in range(q0, q1 + 1):
-                    u[i, r] = zero
-                for x in range(ux[i, 0], ux[i, 1] + 1):
-                    row = x * n_j + ux[i, 2]
-                    for r in range(q0, q1 + 1):
-                        u[i, r] |= t[row, r]
-        else:
-            for i in range(n_box):
-                for r in range(q0, q1 + 1):
-                    u[i, r] = zero
-                for j in range(box_n[i]):
-                    ww = box_w[i, j]
-                    for r in range(q0, q1 + 1):
-                        u[i, r] |= dn[k, ww, r]
+            _base_rows(k, c0, c1, q0, q1, dn, bd)
+        _union(k, q0, q1, dn, u, box_w, box_n, ux, yr, ny, t)
         for w in range(n_w):
-            for r in range(e0, e1 + 1):
-                acc[r] = allb
-                dacc[r] = zero
+            _word_start(e0, e1, acc, dacc, allb)
             for a in range(n_a):
                 i = pk[w, a, 0]
                 if i < 0:  # the edge always leaves the grid
@@ -429,39 +451,32 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
                     hn[k, w, a, r] = allb
                 if lo_r > hi_r:
                     continue
-                o0, o1, o2 = pk[w, a, 1], pk[w, a, 2], pk[w, a, 3]
+                # row offsets as unsigned (r + o >= 0 on these rows: wrapping sums)
+                o0, o1, o2 = np.uint64(pk[w, a, 1]), np.uint64(pk[w, a, 2]), np.uint64(pk[w, a, 3])
                 p0, q0_ = np.uint64(pk[w, a, 4]), np.uint64(pk[w, a, 5])
                 p1, q1_ = np.uint64(pk[w, a, 6]), np.uint64(pk[w, a, 7])
                 p2, q2_ = np.uint64(pk[w, a, 8]), np.uint64(pk[w, a, 9])
                 vinv = ~valid[w, a] & allb
+                ulo, uhi = np.uint64(lo_r), np.uint64(hi_r + 1)
+                hrow = tmp if inplace else hn[k, w, a]
+                for r in range(ulo, uhi):
+                    x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
+                    hrow[r] = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
+                               | ((x >> p2) << q2_)) & allb
                 if full:
-                    for r in range(lo_r, hi_r + 1):
-                        x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
-                        h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
-                             | ((x >> p2) << q2_)) & allb
-                        hn[k, w, a, r] = h
-                        acc[r] &= h
+                    for r in range(ulo, uhi):
+                        acc[r] &= hrow[r]
                 elif inplace:
-                    for r in range(lo_r, hi_r + 1):
-                        x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
-                        h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
-                             | ((x >> p2) << q2_)) & allb
-                        dacc[r] |= h ^ hn[k, w, a, r]
-                        hn[k, w, a, r] = h
-                        acc[r] &= h
+                    for r in range(ulo, uhi):
+                        dacc[r] |= hrow[r] ^ hn[k, w, a, r]
+                        acc[r] &= hrow[r]
+                    for r in range(ulo, uhi):
+                        hn[k, w, a, r] = hrow[r]
                 else:
-                    for r in range(lo_r, hi_r + 1):
-                        x = u[i, r + o0] | u[i, r + o1] | u[i, r + o2]
-                        h = (vinv | ((x >> p0) << q0_) | ((x >> p1) << q1_)
-                             | ((x >> p2) << q2_)) & allb
-                        dacc[r] |= h ^ bh[k, w, a, r]
-                        hn[k, w, a, r] = h
-                        acc[r] &= h
-            for r in range(e0, e1 + 1):
-                dn[k + 1, w, r] = dn[k, w, r] | acc[r]
-            if not full:
-                for r in range(e0, e1 + 1):
-                    diff[w, r] |= dacc[r]
+                    for r in range(ulo, uhi):
+                        dacc[r] |= hrow[r] ^ bh[k, w, a, r]
+                        acc[r] &= hrow[r]
+            _word_end(k, w, e0, e1, full, dn, acc, dacc, diff)
 
 
 def _box_axes(st: ProductStructure):
@@ -475,6 +490,65 @@ def _box_axes(st: ProductStructure):
     return np.ascontiguousarray(ux, dtype=np.int64), np.ascontiguousarray(yr, dtype=np.int64)
 
 
+@nb.njit(cache=True, inline="always")
+def _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, coef):
+    """The state of the vertices of the bits ``bits`` of word ``(w, r)`` from its gathered
+    planes ``ld`` (``D_0..D_L``) and ``lh`` (``H^k_a``) into the arrays (module docstring);
+    returns the number of them whose stored value changed."""
+    n_a = lh.shape[1]
+    nw = alive.shape[1]
+    bpw = alive.itemsize * 8
+    one = np.uint64(1)
+    changed = 0
+    while bits != 0:
+        low = bits & (~bits + one)
+        bits ^= low
+        b = 0
+        while (low >> np.uint64(b)) != one:
+            b += 1
+        bb = np.uint64(b)
+        v = (r * nbit + b) * n_w + w
+        x = lcap + 1
+        for k in range(lcap + 1):
+            if (ld[k] >> bb) & one:
+                x = k
+                break
+        val = cap if x > lcap else x
+        if np.int64(values[v]) != val:
+            changed += 1
+        values[v] = val
+        for j in range(nw):
+            alive[v, j] = 0
+        if x > lcap:  # survivor: the edges not hit below L
+            for a in range(n_a):
+                if ((lh[lcap - 1, a] >> bb) & one) == 0:
+                    j = a // bpw
+                    alive[v, j] = alive[v, j] | (one << np.uint64(a - j * bpw))
+            wit[v] = 0
+        elif x >= 2:  # an action first hit at level x - 1
+            arg = 0
+            for a in range(n_a):
+                if ((lh[x - 1, a] >> bb) & one) != 0 and \
+                        ((lh[x - 2, a] >> bb) & one) == 0:
+                    arg = a
+                    break
+            wit[v] = arg
+        else:
+            wit[v] = 0
+        lam = min(x, lcap)
+        if lam == 0:
+            coef[v] = 0
+        elif lam == 1:
+            coef[v] = n_a
+        else:
+            cnt = 0
+            for a in range(n_a):
+                if ((lh[lam - 2, a] >> bb) & one) == 0:
+                    cnt += 1
+            coef[v] = cnt
+    return changed
+
+
 @nb.njit(cache=True)
 def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wit, coef):
     """Per vertex of the bits in ``diff`` (every vertex when ``full``) on the rows of the
@@ -484,13 +558,10 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wi
     The planes of one word ``(w, r)`` are gathered first (``D_k`` from ``dn`` on the rows
     level ``k`` read, ``win[k, 4..5]``, ``H^k`` on the rows it computed, ``win[k, 2..3]``,
     and from the base's ``bd``/``bh`` elsewhere: equal to the base there), then its bits
-    are read from the gathered copy."""
+    are read from the gathered copy (:func:`_extract_word`)."""
     n_w, n_rows = dn.shape[1], dn.shape[2]
     n_a = hn.shape[2]
-    nw = alive.shape[1]
-    bpw = alive.itemsize * 8
     allb = _mask(nbit)
-    one = np.uint64(1)
     r0, r1 = (0, n_rows - 1) if full else (win[lcap, 0], win[lcap, 1])
     ld = np.empty(lcap + 1, dtype=np.uint64)
     lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
@@ -512,53 +583,110 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wi
                 else:
                     for a in range(n_a):
                         lh[k, a] = bh[k, w, a, r]
-            while bits != 0:
-                low = bits & (~bits + one)
-                bits ^= low
-                b = 0
-                while (low >> np.uint64(b)) != one:
-                    b += 1
-                bb = np.uint64(b)
-                v = (r * nbit + b) * n_w + w
-                x = lcap + 1
-                for k in range(lcap + 1):
-                    if (ld[k] >> bb) & one:
-                        x = k
-                        break
-                val = cap if x > lcap else x
-                if np.int64(values[v]) != val:
-                    changed += 1
-                values[v] = val
-                for j in range(nw):
-                    alive[v, j] = 0
-                if x > lcap:  # survivor: the edges not hit below L
-                    for a in range(n_a):
-                        if ((lh[lcap - 1, a] >> bb) & one) == 0:
-                            j = a // bpw
-                            alive[v, j] = alive[v, j] | (one << np.uint64(a - j * bpw))
-                    wit[v] = 0
-                elif x >= 2:  # an action first hit at level x - 1
-                    arg = 0
-                    for a in range(n_a):
-                        if ((lh[x - 1, a] >> bb) & one) != 0 and \
-                                ((lh[x - 2, a] >> bb) & one) == 0:
-                            arg = a
-                            break
-                    wit[v] = arg
-                else:
-                    wit[v] = 0
-                lam = min(x, lcap)
-                if lam == 0:
-                    coef[v] = 0
-                elif lam == 1:
-                    coef[v] = n_a
-                else:
-                    cnt = 0
-                    for a in range(n_a):
-                        if ((lh[lam - 2, a] >> bb) & one) == 0:
-                            cnt += 1
-                    coef[v] = cnt
+            changed += _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive,
+                                     wit, coef)
     return changed
+
+
+@nb.njit(cache=True)
+def _extract_pending(dn, hn, pending, r0, r1, lcap, nbit, cap, values, alive, wit, coef):
+    """The state of every vertex of ``pending`` (rows ``r0..r1``, where a type's own planes
+    ``dn``/``hn`` are written) into the arrays; ``pending`` is cleared there."""
+    n_w = dn.shape[1]
+    n_a = hn.shape[2]
+    ld = np.empty(lcap + 1, dtype=np.uint64)
+    lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
+    for w in range(n_w):
+        for r in range(r0, r1 + 1):
+            bits = pending[w, r]
+            if bits == 0:
+                continue
+            for k in range(lcap + 1):
+                ld[k] = dn[k, w, r]
+            for k in range(lcap):
+                for a in range(n_a):
+                    lh[k, a] = hn[k, w, a, r]
+            _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, coef)
+            pending[w, r] = 0
+
+
+@nb.njit(cache=True)
+def _extract_boxes(i0, i1, m, shape, dn, hn, pending, lcap, cap, values, alive, wit, coef):
+    """:func:`_extract_pending` restricted to the vertices of the inclusive index boxes
+    ``i0[b]..i1[b]`` (``(B, d)`` grid indices, unclipped: a box leaving the grid is
+    skipped, nothing of it is read). Returns the number of vertices written."""
+    n_b, d = i0.shape
+    n_w = dn.shape[1]
+    n_a = hn.shape[2]
+    nbit = shape[m - 1]
+    one = np.uint64(1)
+    ld = np.empty(lcap + 1, dtype=np.uint64)
+    lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
+    cur = np.empty(max(d - m, 1), dtype=np.int64)
+    n = 0
+    for b in range(n_b):
+        off = False
+        for k in range(d):
+            if i0[b, k] < 0 or i1[b, k] >= shape[k] or i1[b, k] < i0[b, k]:
+                off = True
+        if off:
+            continue
+        q0, q1 = i0[b, m - 1], i1[b, m - 1]
+        span = q1 - q0 + 1
+        mask = (~np.uint64(0) if span >= 64 else (one << np.uint64(span)) - one) \
+            << np.uint64(q0)
+        ra, rb = (i0[b, 0], i1[b, 0]) if m == 2 else (0, 0)
+        for r in range(ra, rb + 1):
+            for k in range(m, d):
+                cur[k - m] = i0[b, k]
+            while True:
+                w = 0
+                for k in range(m, d):
+                    w = w * shape[k] + cur[k - m]
+                bits = pending[w, r] & mask
+                if bits != 0:
+                    for k in range(lcap + 1):
+                        ld[k] = dn[k, w, r]
+                    for k in range(lcap):
+                        for a in range(n_a):
+                            lh[k, a] = hn[k, w, a, r]
+                    _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive,
+                                  wit, coef)
+                    pending[w, r] ^= bits
+                    n += 1
+                k = d - 1
+                while k >= m:
+                    if cur[k - m] < i1[b, k]:
+                        cur[k - m] += 1
+                        break
+                    cur[k - m] = i0[b, k]
+                    k -= 1
+                if k < m:
+                    break
+    return n
+
+
+@nb.njit(cache=True)
+def _popcount(x):
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return np.int64((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@nb.njit(cache=True)
+def _count_changed(dn, old, r0, r1, o0):
+    """The vertices of rows ``r0..r1`` whose level (the least ``k`` with the vertex in
+    ``D_k``) differs between the planes ``dn`` and ``old`` (``old``'s rows start at row
+    ``o0``): the vertices whose stored value a sweep changes."""
+    n = 0
+    for w in range(dn.shape[1]):
+        for r in range(r0, r1 + 1):
+            x = np.uint64(0)
+            for k in range(dn.shape[0]):
+                x |= dn[k, w, r] ^ old[k, w, r - o0]
+            n += _popcount(x)
+    return n
 
 
 @nb.njit(cache=True)
@@ -643,6 +771,7 @@ class StructuredSweeper:
         self.win = np.zeros((lc + 1, 6), dtype=np.int64)
         self.has_base = False
         #: the vertex id range ``[lo, hi)`` the last :meth:`sweep_type` may have written
+        #: (or, when lazy, left to :meth:`materialize`)
         self.written = (0, 0)
         #: the fused kernel's terms (None: a span exceeds 3, the general loop kernel runs)
         self.fused = _fused_terms(s)
@@ -670,7 +799,8 @@ class StructuredSweeper:
         if self.fused is not None:
             _sweep3(full, self.win, self.horizon, s.nbit, self.fused, s.valid, s.box_w,
                     s.box_n, self.dn, self.hn, self.bd, self.bh, self.u, self.diff,
-                    self.rowtmp[2], self.rowtmp[3], False, *self._axes_args())
+                    self.rowtmp[2], self.rowtmp[3], self.rowtmp[1], False,
+                    *self._axes_args())
             return
         _sweep(full, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0, s.db1,
                s.valid, s.box_w, s.box_n, self.dn, self.hn, self.bd, self.bh, self.u,
@@ -720,18 +850,22 @@ class StructuredSweeper:
         """Empty planes for one type (they stand for the base's until a sweep writes them)."""
         if not self.has_base:
             raise RuntimeError("build_base first")
-        return TypePlanes(np.empty_like(self.bd), np.empty_like(self.bh))
+        return TypePlanes(np.empty_like(self.bd), np.empty_like(self.bh),
+                          np.zeros_like(self.diff))
 
     def sweep_type(self, planes: TypePlanes, ids: np.ndarray, values, alive, wit,
-                   coef) -> int:
+                   coef, lazy: bool = False) -> int:
         """Add violation cells ``ids`` (sorted unique, none of them in the type yet) to the
         type whose planes are ``planes`` and whose state is in the arrays, in place.
 
         The arrays must hold the state extracted from ``planes`` (the base state for fresh
-        planes). ``D_k`` only grows with the violation set, and it changes only within
-        ``k`` steps of the rows of ``ids``, so the sweep runs over the windows of ``ids``
-        alone, starting from the type's own planes, and only the vertices whose planes
-        changed are rewritten. Returns the number of vertices whose stored value changed.
+        planes), except at the vertices of ``planes.pending``. ``D_k`` only grows with the
+        violation set, and it changes only within ``k`` steps of the rows of ``ids``, so the
+        sweep runs over the windows of ``ids`` alone, starting from the type's own planes,
+        and only the vertices whose planes changed are rewritten. ``lazy``: they are not
+        written but added to ``planes.pending`` (:meth:`materialize` writes them; the planes
+        are the type's state). Returns the number of vertices whose stored value changed
+        (with ``lazy``: whose stored value the writes will change).
         """
         self.written = (0, 0)
         if ids.size == 0:
@@ -751,11 +885,14 @@ class StructuredSweeper:
         else:  # in place: rows not written yet get the base's planes first
             planes.cover(need0, need1, self.bd, self.bh)
             bd, bh = dn, hn
+        f0, f1 = int(self.win[self.horizon, 0]), int(self.win[self.horizon, 1])
+        if lazy and not fresh:  # the levels before the sweep (the count of changed values)
+            old_d = np.ascontiguousarray(dn[:, :, f0:f1 + 1])
         _seed(ids, s.nbit, s.inner, self.win, dn, bd, self.diff, False)
         if self.fused is not None:
             _sweep3(False, self.win, self.horizon, s.nbit, self.fused, s.valid, s.box_w,
                     s.box_n, dn, hn, bd, bh, self.u, self.diff, self.rowtmp[2],
-                    self.rowtmp[3], not fresh, *self._axes_args())
+                    self.rowtmp[3], self.rowtmp[1], not fresh, *self._axes_args())
         else:
             _sweep(False, self.win, self.horizon, s.nbit, s.box, s.dr0, s.dr1, s.db0,
                    s.db1, s.valid, s.box_w, s.box_n, dn, hn, bd, bh, self.u, self.diff,
@@ -764,10 +901,37 @@ class StructuredSweeper:
             _fill(dn, hn, self.bd, self.bh, self.win, self.horizon, need0, need1)
             planes.r0, planes.r1 = need0, need1
         per_row = s.nbit * s.inner
-        self.written = (int(self.win[self.horizon, 0]) * per_row,
-                        (int(self.win[self.horizon, 1]) + 1) * per_row)
+        self.written = (f0 * per_row, (f1 + 1) * per_row)
+        if lazy:
+            planes.defer(self.diff, f0, f1)
+            if fresh:
+                return int(_count_changed(dn, self.bd, f0, f1, 0))
+            return int(_count_changed(dn, old_d, f0, f1, f0))
         return int(_extract(False, self.win, self.horizon, s.nbit, self.cap, dn, hn, dn, hn,
                             self.diff, values, alive, wit, coef))
+
+    def materialize(self, planes: TypePlanes, values, alive, wit, coef,
+                    boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                    ) -> tuple[int, int]:
+        """Write the state of the vertices of ``planes.pending`` into the arrays, from the
+        type's planes; with ``boxes = (i0, i1, shape)`` only those of the inclusive index
+        boxes ``i0[b]..i1[b]`` (``(B, d)``) of the grid of ``shape``. Returns the vertex id
+        range ``[lo, hi)`` written (``(0, 0)``: none)."""
+        if planes.p0 > planes.p1:
+            return 0, 0
+        s = self.s
+        per_row = s.nbit * s.inner
+        span = (planes.p0 * per_row, (planes.p1 + 1) * per_row)
+        if boxes is None:
+            _extract_pending(planes.dn, planes.hn, planes.pending, planes.p0, planes.p1,
+                             self.horizon, s.nbit, self.cap, values, alive, wit, coef)
+            planes.p0, planes.p1 = 0, -1
+            return span
+        if _extract_boxes(boxes[0], boxes[1], s.m, boxes[2], planes.dn, planes.hn,
+                          planes.pending, self.horizon, self.cap, values, alive, wit,
+                          coef) == 0:
+            return 0, 0
+        return span
 
 
 class TypePlanes:
@@ -775,20 +939,43 @@ class TypePlanes:
     :class:`StructuredSweeper`'s), written on the rows ``r0..r1`` only: the type's planes
     equal the base's on every other row."""
 
-    def __init__(self, dn: np.ndarray, hn: np.ndarray) -> None:
+    def __init__(self, dn: np.ndarray, hn: np.ndarray, pending: np.ndarray) -> None:
         self.dn = dn
         self.hn = hn
         self.r0 = 0
         self.r1 = -1  # no row written: the base's planes
+        #: ``(w, r)`` words: the vertices whose state in the type's arrays is stale (the
+        #: planes hold it), on rows ``p0..p1`` only
+        self.pending = pending
+        self.p0 = 0
+        self.p1 = -1
 
     def touch(self) -> None:
         """Write every page of the planes once (their first touch costs page faults)."""
         self.dn.fill(0)
         self.hn.fill(0)
+        self.pending.fill(0)
+
+    def defer(self, bits: np.ndarray, r0: int, r1: int) -> None:
+        """The vertices of ``bits`` (``(w, r)`` words) on rows ``r0..r1`` become pending."""
+        self.pending[:, r0:r1 + 1] |= bits[:, r0:r1 + 1]
+        if self.p0 > self.p1:
+            self.p0, self.p1 = r0, r1
+        else:
+            self.p0, self.p1 = min(self.p0, r0), max(self.p1, r1)
+
+    @property
+    def has_pending(self) -> bool:
+        """Whether some vertex's state is held by the planes only."""
+        return self.p0 <= self.p1
 
     def clear(self) -> None:
-        """Back to the base's planes (no row written)."""
+        """Back to the base's planes (no row written, nothing pending: the arrays must be
+        reset to the base's state too)."""
         self.r0, self.r1 = 0, -1
+        if self.p0 <= self.p1:
+            self.pending[:, self.p0:self.p1 + 1] = 0
+        self.p0, self.p1 = 0, -1
 
     def cover(self, q0: int, q1: int, bd: np.ndarray, bh: np.ndarray) -> None:
         """Make rows ``q0..q1`` hold the type's planes: copy the base's planes ``bd``/``bh``
@@ -806,5 +993,5 @@ class TypePlanes:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the two plane arrays."""
-        return int(self.dn.nbytes + self.hn.nbytes)
+        """Bytes of the plane arrays and the pending words."""
+        return int(self.dn.nbytes + self.hn.nbytes + self.pending.nbytes)
