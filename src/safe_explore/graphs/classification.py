@@ -581,6 +581,7 @@ class VertexClassifier:
             for _ in range(self.PLANE_BUFFERS):
                 p = self._sweeper.new_planes()
                 p.touch()
+                self._sweeper.clean(p)
                 self._plane_free.append(p)
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
@@ -715,10 +716,14 @@ class VertexClassifier:
         self._free.append(s)
 
     def reset(self) -> None:
-        """Remove every non-static type (an episode's perceived obstacles)."""
+        """Remove every non-static type (an episode's perceived obstacles). The free plane
+        buffers get the base's planes back here, so that the episode's first sightings
+        skip those copies."""
         for t in list(self._types.values()):
             if not t.static:
                 self.remove_type(t.name)
+        for p in self._plane_free:
+            self._sweeper.clean(p)
 
     # --- internals ---------------------------------------------------------------------------
     def _take_slot(self) -> int:
@@ -775,7 +780,8 @@ class VertexClassifier:
 
     def _take_planes(self, s: int) -> TypePlanes:
         """The planes of slot ``s``: its own (now the most recently swept), else free ones,
-        else those of the least recently swept type (which then has none)."""
+        else those of the least recently swept type without pending states (else of the
+        least recently swept type), which then has none."""
         p = self._planes[s]
         if p is not None:
             self._plane_lru.remove(s)
@@ -783,9 +789,12 @@ class VertexClassifier:
             if len(self._plane_lru) < self.PLANE_BUFFERS:
                 p = self._plane_free.pop() if self._plane_free else self._sweeper.new_planes()
             else:
-                old = self._plane_lru[0]
+                # the least recently swept type whose arrays hold its state, else the
+                # least recently swept one (its pending states are written first)
+                old = next((o for o in self._plane_lru if o not in self._lazy),
+                           self._plane_lru[0])
                 p = self._planes[old]
-                self._materialize(old)  # its arrays become its state
+                self._materialize(old)
                 self._release_planes(old)
                 self._plane_free.pop()
             self._planes[s] = p

@@ -690,39 +690,47 @@ def _count_changed(dn, old, r0, r1, o0):
 
 
 @nb.njit(cache=True)
-def _copy_rows(dn, hn, bd, bh, r0, r1):
-    """``dn[..., r0..r1] = bd[..., r0..r1]`` and the same for ``hn``/``bh``."""
+def _copy_rows(dn, hn, bd, bh, r0, r1, isbase):
+    """``dn[..., r]  = bd[..., r]`` and the same for ``hn``/``bh`` on the rows ``r0..r1``
+    that do not hold the base's planes already (``isbase[r]``)."""
     for k in range(bd.shape[0]):
         for w in range(bd.shape[1]):
             for r in range(r0, r1 + 1):
-                dn[k, w, r] = bd[k, w, r]
+                if not isbase[r]:
+                    dn[k, w, r] = bd[k, w, r]
     for k in range(bh.shape[0]):
         for w in range(bh.shape[1]):
             for a in range(bh.shape[2]):
                 for r in range(r0, r1 + 1):
-                    hn[k, w, a, r] = bh[k, w, a, r]
+                    if not isbase[r]:
+                        hn[k, w, a, r] = bh[k, w, a, r]
 
 
 @nb.njit(cache=True)
-def _fill(dn, hn, bd, bh, win, lcap, r0, r1):
+def _fill(dn, hn, bd, bh, win, lcap, r0, r1, isbase):
     """After a sweep from the base into ``dn``/``hn``: the base's planes on the rows of
     ``r0..r1`` the sweep did not write (``D_k`` was written on ``win[k, 4..5]`` for
-    ``k < L`` and ``D_L`` on ``win[L, 0..1]``; ``H^k`` on ``win[k, 2..3]``)."""
+    ``k < L`` and ``D_L`` on ``win[L, 0..1]``; ``H^k`` on ``win[k, 2..3]``), except those
+    that hold them already (``isbase[r]``)."""
     for k in range(lcap + 1):
         a, b = (win[k, 4], win[k, 5]) if k < lcap else (win[k, 0], win[k, 1])
         for w in range(bd.shape[1]):
             for r in range(r0, min(a, r1 + 1)):
-                dn[k, w, r] = bd[k, w, r]
+                if not isbase[r]:
+                    dn[k, w, r] = bd[k, w, r]
             for r in range(max(b + 1, r0), r1 + 1):
-                dn[k, w, r] = bd[k, w, r]
+                if not isbase[r]:
+                    dn[k, w, r] = bd[k, w, r]
     for k in range(lcap):
         a, b = win[k, 2], win[k, 3]
         for w in range(bh.shape[1]):
             for x in range(bh.shape[2]):
                 for r in range(r0, min(a, r1 + 1)):
-                    hn[k, w, x, r] = bh[k, w, x, r]
+                    if not isbase[r]:
+                        hn[k, w, x, r] = bh[k, w, x, r]
                 for r in range(max(b + 1, r0), r1 + 1):
-                    hn[k, w, x, r] = bh[k, w, x, r]
+                    if not isbase[r]:
+                        hn[k, w, x, r] = bh[k, w, x, r]
 
 
 @nb.njit(cache=True)
@@ -853,6 +861,17 @@ class StructuredSweeper:
         return TypePlanes(np.empty_like(self.bd), np.empty_like(self.bh),
                           np.zeros_like(self.diff))
 
+    def clean(self, planes: TypePlanes) -> None:
+        """Make every row of the buffer ``planes`` hold the base's planes (``isbase``), so
+        that a later sweep into it skips their copies; for buffers no type holds."""
+        planes.clear()
+        nb_ = ~planes.isbase
+        if nb_.any():
+            rows = np.flatnonzero(nb_)
+            _copy_rows(planes.dn, planes.hn, self.bd, self.bh, int(rows[0]), int(rows[-1]),
+                       planes.isbase)
+            planes.isbase[:] = True
+
     def sweep_type(self, planes: TypePlanes, ids: np.ndarray, values, alive, wit,
                    coef, lazy: bool = False) -> int:
         """Add violation cells ``ids`` (sorted unique, none of them in the type yet) to the
@@ -898,8 +917,10 @@ class StructuredSweeper:
                    s.db1, s.valid, s.box_w, s.box_n, dn, hn, bd, bh, self.u, self.diff,
                    self.rowtmp[0], self.rowtmp[1], self.rowtmp[2], self.rowtmp[3])
         if fresh:
-            _fill(dn, hn, self.bd, self.bh, self.win, self.horizon, need0, need1)
+            _fill(dn, hn, self.bd, self.bh, self.win, self.horizon, need0, need1,
+                  planes.isbase)
             planes.r0, planes.r1 = need0, need1
+        planes.isbase[need0:need1 + 1] = False  # (rows the sweep or the fill wrote)
         per_row = s.nbit * s.inner
         self.written = (f0 * per_row, (f1 + 1) * per_row)
         if lazy:
@@ -949,12 +970,15 @@ class TypePlanes:
         self.pending = pending
         self.p0 = 0
         self.p1 = -1
+        #: rows on which the buffer holds the base's planes (copies of them are skipped)
+        self.isbase = np.zeros(dn.shape[2], dtype=np.bool_)
 
     def touch(self) -> None:
         """Write every page of the planes once (their first touch costs page faults)."""
         self.dn.fill(0)
         self.hn.fill(0)
         self.pending.fill(0)
+        self.isbase[:] = False
 
     def defer(self, bits: np.ndarray, r0: int, r1: int) -> None:
         """The vertices of ``bits`` (``(w, r)`` words) on rows ``r0..r1`` become pending."""
@@ -988,7 +1012,7 @@ class TypePlanes:
             spans = [(lo, self.r0 - 1), (self.r1 + 1, hi)]
         for a, b in spans:
             if a <= b:
-                _copy_rows(self.dn, self.hn, bd, bh, a, b)
+                _copy_rows(self.dn, self.hn, bd, bh, a, b, self.isbase)
         self.r0, self.r1 = lo, hi
 
     @property
