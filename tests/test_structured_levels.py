@@ -400,3 +400,144 @@ def test_random_event_sequences_equal_the_engine_and_the_naive_sweep(monkeypatch
             for vc in (fast, slow):
                 vc.remove_type(name)
         _same_state(fast, slow, masks)
+
+
+def _random_boxes(rng: np.random.Generator, shape, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random inclusive index boxes (some leave the grid)."""
+    shape = np.asarray(shape)
+    i0 = rng.integers(-1, shape, size=(n, shape.size))
+    i1 = i0 + rng.integers(0, 3, size=(n, shape.size))
+    return i0.astype(np.int64), i1.astype(np.int64)
+
+
+@pytest.mark.parametrize("seed", _seeds(12, 4))
+def test_lazy_states_equal_the_eager_ones_along_random_events(seed):
+    """The lazy fast path (``LAZY``: a sweep leaves the changed vertices' states in the
+    type's planes, readers write the cells they read) against the eager one (every state
+    written at once), along random first sightings, growths (planes or re-sweep), shrinks,
+    merges and removals: after every event, box and edge scores of random cells are equal
+    (read before anything else is materialized), and at the end every stored value, alive
+    mask, witness and coefficient is equal (with enough plane buffers that both take the
+    same paths; with 1-3 buffers the capped levels and coefficients, which do not depend on
+    the path, equal the naive sweep's)."""
+    rng = np.random.default_rng(700 + seed)
+    g = structured_graph(rng, m=1 + seed % 2)
+    L = int(rng.integers(1, 7))
+    few = seed % 2 == 1
+    n_buf = 1 + seed % 3 if few else 64
+    vcs = []
+    for lazy in (True, False):
+        vc = VertexClassifier(g, L, capacity=1)
+        vc.PLANE_BUFFERS = n_buf
+        vc.LAZY = lazy
+        vcs.append(vc)
+    lazy_vc, eager = vcs
+
+    def pays(n, rows):  # the same path choice in both (a function of the event)
+        return (7 * int(n) + int(rows[0]) + int(rows[-1])) % 10 < 7
+
+    for vc in vcs:
+        vc._sweeper.rebuild_pays = pays
+    masks: dict[str, np.ndarray] = {}
+    k = 0
+    pending_reads = 0
+    shape = tuple(g.grid.shape)
+    for _event in range(20):
+        op = rng.choice(["add", "add", "grow", "grow", "grow", "shrink", "merge", "remove"])
+        names = list(masks)
+        if op == "add" or not names:
+            name, k = f"o{k}", k + 1
+            masks[name] = rng.random(g.n_vertices) < rng.choice([0.01, 0.05, 0.2])
+            for vc in vcs:
+                vc.add_type(name, "collision")
+                vc.set_type(name, masks[name])
+        elif op == "grow":
+            name = names[int(rng.integers(len(names)))]
+            masks[name] = masks[name] | (rng.random(g.n_vertices) < rng.choice([0.002, 0.05]))
+            for vc in vcs:
+                vc.set_type(name, np.flatnonzero(masks[name]))
+        elif op == "shrink":
+            name = names[int(rng.integers(len(names)))]
+            masks[name] = masks[name] & (rng.random(g.n_vertices) < 0.7)
+            for vc in vcs:
+                vc.set_type(name, np.flatnonzero(masks[name]))
+        elif op == "merge" and len(names) > 1:
+            keep, other = names[0], names[-1]
+            masks[keep] = masks[keep] | masks.pop(other)
+            for vc in vcs:
+                vc.merge_types(keep, [other])
+        elif op == "remove":
+            name = names[int(rng.integers(len(names)))]
+            del masks[name]
+            for vc in vcs:
+                vc.remove_type(name)
+        assert not eager._lazy
+        if not masks:
+            continue
+        pending_reads += bool(lazy_vc._lazy)
+        inten = rng.random(len(masks)) + 0.1
+        i0, i1 = _random_boxes(rng, shape, 6)
+        for a, b in zip(lazy_vc.box_scores(i0, i1, inten), eager.box_scores(i0, i1, inten),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+        v = rng.integers(0, g.n_vertices, size=2)
+        for a, b in zip(lazy_vc.edge_scores(v, inten), eager.edge_scores(v, inten),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert pending_reads > 0, "the lazy classifier should have read pending states"
+    lazy_vc.materialize()
+    assert not lazy_vc._lazy
+    for name in masks:
+        ref = _capped(levels_reference(g, masks[name]), g.n_vertices, L)
+        for vc in vcs:
+            np.testing.assert_array_equal(vc.capped_levels(name), ref)
+            np.testing.assert_allclose(vc.coefficients(name),
+                                       coefficients_reference(g, levels_reference(
+                                           g, masks[name]), L))
+        if not few:  # the same paths: the same raw state
+            s, t = lazy_vc._slot[name], eager._slot[name]
+            for arr in ("_values", "_alive", "_wit", "_coef"):
+                np.testing.assert_array_equal(getattr(lazy_vc, arr)[s],
+                                              getattr(eager, arr)[t], err_msg=arr)
+
+
+@pytest.mark.parametrize("layout", [3, 7])
+def test_lazy_filter_decides_as_the_eager_one(env, layout):
+    """Along an episode, a filter on the lazy fast path and one that writes every state at
+    once take the same decisions with the same ``σ`` and one-step levels at every step, a
+    decision right after a perception event included (nothing but the decision reads the
+    classifier in between), and hold equal capped levels and coefficients at the end."""
+    spec = env.safety_spec()
+    cfg = VertexClassConfig(**COARSE)
+    lazy = VertexClassFilter(spec, cfg)
+    eager = VertexClassFilter(spec, cfg, graph=lazy.graph)
+    eager.classifier.LAZY = False
+    assert lazy.classifier.LAZY
+    rng = np.random.default_rng(layout)
+    obs, info = env.reset(seed=layout, options={"layout_seed": layout})
+    for f in (lazy, eager):
+        f.reset(obs)
+        f.set_goal(env.goal.center)
+    pending = 0
+    for t in range(120):
+        for f in (lazy, eager):
+            f.observe(info["sensor_reading"])
+        pending += bool(lazy.classifier._lazy)
+        ranking = rng.permutation(lazy.n_actions)
+        mode = ("goal", "safest", "filter")[t % 3]
+        res = [f.decide(obs, ranking) if mode == "filter" else f.control(obs, mode)
+               for f in (lazy, eager)]
+        assert res[0][0] == res[1][0]
+        assert res[0][1].mode == res[1][1].mode
+        np.testing.assert_array_equal(lazy.last_scores["sigma"], eager.last_scores["sigma"])
+        np.testing.assert_array_equal(lazy.last_scores["levels"], eager.last_scores["levels"])
+        obs, _, term, trunc, info = env.step(res[0][0])
+        if term or trunc:
+            break
+    assert pending > 0, "the lazy filter should have decided with pending states"
+    assert lazy.classifier.type_names == eager.classifier.type_names
+    for name in lazy.classifier.type_names:
+        np.testing.assert_array_equal(lazy.classifier.capped_levels(name),
+                                      eager.classifier.capped_levels(name))
+        np.testing.assert_array_equal(lazy.classifier.coefficients(name),
+                                      eager.classifier.coefficients(name))

@@ -104,6 +104,7 @@ from .structured_levels import (
     ProductStructure,
     StructuredSweeper,
     TypePlanes,
+    _extract_boxes_slots,
 )
 
 #: violation kinds, most undesirable first
@@ -457,6 +458,16 @@ def _touch_boxes(lo, hi, dims, origin, h, i0, i1):
 
 
 @nb.njit(cache=True)
+def _image_materialize(lo, hi, dims, origin, h, i0, i1, m, shape, dn_all, hn_all, pend_all,
+                       bufs, slots, lcap, cap, values, alive, wit, coef):
+    """The pending states (lazy fast path) of the cells :func:`_image_scores` reads for
+    the image boxes ``lo[b]..hi[b]``, written into the types' arrays (one call)."""
+    _touch_boxes(lo, hi, dims, origin, h, i0, i1)
+    _extract_boxes_slots(i0, i1, m, shape, dn_all, hn_all, pend_all, bufs, slots, lcap, cap,
+                         values, alive, wit, coef)
+
+
+@nb.njit(cache=True)
 def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, inten, lcap,
                   n_a, ranks, n_ranks, i0, i1, sigma, emin, adm):
     """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` touches
@@ -578,11 +589,14 @@ class VertexClassifier:
         self._plane_lru: list[int] = []  # slots holding planes, least recently swept first
         self._lazy: set[int] = set()  # slots whose planes hold pending vertex states
         if self._sweeper is not None:  # allocated and touched here (first touch: 30-50 ms)
-            for _ in range(self.PLANE_BUFFERS):
-                p = self._sweeper.new_planes()
+            for p in self._sweeper.new_buffers(self.PLANE_BUFFERS):
                 p.touch()
                 self._sweeper.clean(p)
                 self._plane_free.append(p)
+            self._stack = self._sweeper.stack
+        else:
+            self._stack = (np.zeros((1, 1, 1, 1), np.uint64),
+                           np.zeros((1, 1, 1, 1, 1), np.uint64), np.zeros((1, 1, 1), np.uint64))
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
         self._free = list(range(cap - 1, -1, -1))
@@ -762,10 +776,22 @@ class VertexClassifier:
         if not p.has_pending:
             self._lazy.discard(s)
 
+    def _lazy_buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(bufs, slots)`` of the slots with pending states whose planes are in the
+        sweeper's stack (for :func:`_extract_boxes_slots`)."""
+        ss = [s for s in self._lazy if self._planes[s].index >= 0]
+        return (np.asarray([self._planes[s].index for s in ss], dtype=np.int64),
+                np.asarray(ss, dtype=np.int64))
+
     def _materialize_boxes(self, i0: np.ndarray, i1: np.ndarray) -> None:
         """Write the pending states of the cells of the index boxes ``i0[b]..i1[b]``."""
-        for s in list(self._lazy):
+        for s in [s for s in self._lazy if self._planes[s].index < 0]:
             self._materialize(s, (i0, i1, self._shape))
+        bufs, slots = self._lazy_buffers()
+        if bufs.size:
+            _extract_boxes_slots(i0, i1, self._sweeper.s.m, self._shape, *self._stack, bufs,
+                                 slots, self.horizon, self.cap, self._values, self._alive,
+                                 self._wit, self._coef)
 
     def _release_planes(self, s: int) -> None:
         """Slot ``s`` gives up its planes (its pending states are dropped: the caller
@@ -1016,8 +1042,15 @@ class VertexClassifier:
         emin = np.empty((n_b, slots.size), dtype=np.int64)
         adm = np.empty(n_b, dtype=np.bool_)
         if self._lazy:  # the cells the kernel reads: the same boxes
-            _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1)
-            self._materialize_boxes(i0, i1)
+            bufs, lslots = self._lazy_buffers()
+            if bufs.size < len(self._lazy):
+                _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1)
+                self._materialize_boxes(i0, i1)
+            else:
+                _image_materialize(lo, hi, dims, g.origin, g.cell_size, i0, i1,
+                                   self._sweeper.s.m, self._shape, *self._stack, bufs,
+                                   lslots, np.int64(self.horizon), self.cap, self._values,
+                                   self._alive, self._wit, self._coef)
         _image_scores(lo, hi, dims, g.origin, g.cell_size, self._shape, self._strd,
                       self._values, self._coef, slots, inten, np.int64(self.horizon),
                       self.graph.n_actions, screen_ranks, len(VIOLATION_KINDS), i0, i1, sigma,

@@ -491,11 +491,14 @@ def _box_axes(st: ProductStructure):
 
 
 @nb.njit(cache=True, inline="always")
-def _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, coef):
-    """The state of the vertices of the bits ``bits`` of word ``(w, r)`` from its gathered
-    planes ``ld`` (``D_0..D_L``) and ``lh`` (``H^k_a``) into the arrays (module docstring);
-    returns the number of them whose stored value changed."""
-    n_a = lh.shape[1]
+def _extract_word(w, r, bits, ld, lh, wi, ri, lcap, nbit, n_w, cap, values, alive, wit,
+                  coef):
+    """The state of the vertices of the bits ``bits`` of word ``(w, r)`` into the arrays
+    (module docstring), from the planes ``ld[k, wi, ri]`` (``D_k``) and ``lh[k, wi, a, ri]``
+    (``H^k_a``): a type's planes (``wi, ri = w, r``: only the levels a vertex needs are
+    read) or a gathered copy of the word's. Returns the number of vertices whose stored
+    value changed."""
+    n_a = lh.shape[2]
     nw = alive.shape[1]
     bpw = alive.itemsize * 8
     one = np.uint64(1)
@@ -510,7 +513,7 @@ def _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, 
         v = (r * nbit + b) * n_w + w
         x = lcap + 1
         for k in range(lcap + 1):
-            if (ld[k] >> bb) & one:
+            if (ld[k, wi, ri] >> bb) & one:
                 x = k
                 break
         val = cap if x > lcap else x
@@ -521,15 +524,15 @@ def _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, 
             alive[v, j] = 0
         if x > lcap:  # survivor: the edges not hit below L
             for a in range(n_a):
-                if ((lh[lcap - 1, a] >> bb) & one) == 0:
+                if ((lh[lcap - 1, wi, a, ri] >> bb) & one) == 0:
                     j = a // bpw
                     alive[v, j] = alive[v, j] | (one << np.uint64(a - j * bpw))
             wit[v] = 0
         elif x >= 2:  # an action first hit at level x - 1
             arg = 0
             for a in range(n_a):
-                if ((lh[x - 1, a] >> bb) & one) != 0 and \
-                        ((lh[x - 2, a] >> bb) & one) == 0:
+                if ((lh[x - 1, wi, a, ri] >> bb) & one) != 0 and \
+                        ((lh[x - 2, wi, a, ri] >> bb) & one) == 0:
                     arg = a
                     break
             wit[v] = arg
@@ -543,7 +546,7 @@ def _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, 
         else:
             cnt = 0
             for a in range(n_a):
-                if ((lh[lam - 2, a] >> bb) & one) == 0:
+                if ((lh[lam - 2, wi, a, ri] >> bb) & one) == 0:
                     cnt += 1
             coef[v] = cnt
     return changed
@@ -563,8 +566,8 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wi
     n_a = hn.shape[2]
     allb = _mask(nbit)
     r0, r1 = (0, n_rows - 1) if full else (win[lcap, 0], win[lcap, 1])
-    ld = np.empty(lcap + 1, dtype=np.uint64)
-    lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
+    ld = np.empty((lcap + 1, 1, 1), dtype=np.uint64)
+    lh = np.empty((max(lcap, 1), 1, n_a, 1), dtype=np.uint64)
     changed = 0
     for w in range(n_w):
         for r in range(r0, r1 + 1):
@@ -573,18 +576,18 @@ def _extract(full, win, lcap, nbit, cap, dn, hn, bd, bh, diff, values, alive, wi
                 continue
             for k in range(lcap + 1):
                 if full or win[k, 4] <= r <= win[k, 5]:
-                    ld[k] = dn[k, w, r]
+                    ld[k, 0, 0] = dn[k, w, r]
                 else:
-                    ld[k] = bd[k, w, r]
+                    ld[k, 0, 0] = bd[k, w, r]
             for k in range(lcap):
                 if full or win[k, 2] <= r <= win[k, 3]:
                     for a in range(n_a):
-                        lh[k, a] = hn[k, w, a, r]
+                        lh[k, 0, a, 0] = hn[k, w, a, r]
                 else:
                     for a in range(n_a):
-                        lh[k, a] = bh[k, w, a, r]
-            changed += _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive,
-                                     wit, coef)
+                        lh[k, 0, a, 0] = bh[k, w, a, r]
+            changed += _extract_word(w, r, bits, ld, lh, 0, 0, lcap, nbit, n_w, cap, values,
+                                     alive, wit, coef)
     return changed
 
 
@@ -593,20 +596,13 @@ def _extract_pending(dn, hn, pending, r0, r1, lcap, nbit, cap, values, alive, wi
     """The state of every vertex of ``pending`` (rows ``r0..r1``, where a type's own planes
     ``dn``/``hn`` are written) into the arrays; ``pending`` is cleared there."""
     n_w = dn.shape[1]
-    n_a = hn.shape[2]
-    ld = np.empty(lcap + 1, dtype=np.uint64)
-    lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
     for w in range(n_w):
         for r in range(r0, r1 + 1):
             bits = pending[w, r]
             if bits == 0:
                 continue
-            for k in range(lcap + 1):
-                ld[k] = dn[k, w, r]
-            for k in range(lcap):
-                for a in range(n_a):
-                    lh[k, a] = hn[k, w, a, r]
-            _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive, wit, coef)
+            _extract_word(w, r, bits, dn, hn, w, r, lcap, nbit, n_w, cap, values, alive, wit,
+                          coef)
             pending[w, r] = 0
 
 
@@ -617,11 +613,8 @@ def _extract_boxes(i0, i1, m, shape, dn, hn, pending, lcap, cap, values, alive, 
     skipped, nothing of it is read). Returns the number of vertices written."""
     n_b, d = i0.shape
     n_w = dn.shape[1]
-    n_a = hn.shape[2]
     nbit = shape[m - 1]
     one = np.uint64(1)
-    ld = np.empty(lcap + 1, dtype=np.uint64)
-    lh = np.empty((max(lcap, 1), n_a), dtype=np.uint64)
     cur = np.empty(max(d - m, 1), dtype=np.int64)
     n = 0
     for b in range(n_b):
@@ -645,13 +638,8 @@ def _extract_boxes(i0, i1, m, shape, dn, hn, pending, lcap, cap, values, alive, 
                     w = w * shape[k] + cur[k - m]
                 bits = pending[w, r] & mask
                 if bits != 0:
-                    for k in range(lcap + 1):
-                        ld[k] = dn[k, w, r]
-                    for k in range(lcap):
-                        for a in range(n_a):
-                            lh[k, a] = hn[k, w, a, r]
-                    _extract_word(w, r, bits, ld, lh, lcap, nbit, n_w, cap, values, alive,
-                                  wit, coef)
+                    _extract_word(w, r, bits, dn, hn, w, r, lcap, nbit, n_w, cap, values,
+                                  alive, wit, coef)
                     pending[w, r] ^= bits
                     n += 1
                 k = d - 1
@@ -663,6 +651,23 @@ def _extract_boxes(i0, i1, m, shape, dn, hn, pending, lcap, cap, values, alive, 
                     k -= 1
                 if k < m:
                     break
+    return n
+
+
+@nb.njit(cache=True)
+def _extract_boxes_slots(i0, i1, m, shape, dn_all, hn_all, pend_all, bufs, slots, lcap, cap,
+                         values, alive, wit, coef):
+    """:func:`_extract_boxes` for several types at once: type ``t`` with ``bufs[t] >= 0``
+    has the planes ``dn_all[bufs[t]]``, ``hn_all[...]``, ``pend_all[...]`` and the arrays
+    of slot ``slots[t]``. Returns the number of words written."""
+    n = 0
+    for t in range(bufs.shape[0]):
+        bi = bufs[t]
+        if bi < 0:
+            continue
+        j = slots[t]
+        n += _extract_boxes(i0, i1, m, shape, dn_all[bi], hn_all[bi], pend_all[bi], lcap,
+                            cap, values[j], alive[j], wit[j], coef[j])
     return n
 
 
@@ -861,6 +866,24 @@ class StructuredSweeper:
         return TypePlanes(np.empty_like(self.bd), np.empty_like(self.bh),
                           np.zeros_like(self.diff))
 
+    def new_buffers(self, n: int) -> list[TypePlanes]:
+        """``n`` planes as :meth:`new_planes`, stored in three stacked arrays
+        (:attr:`stack`: ``dn``, ``hn``, ``pending``, buffer first) so that one kernel can
+        read them all; each knows its ``index`` in the stack."""
+        if not self.has_base:
+            raise RuntimeError("build_base first")
+        dn = np.empty((n, *self.bd.shape), dtype=np.uint64)
+        hn = np.empty((n, *self.bh.shape), dtype=np.uint64)
+        pend = np.zeros((n, *self.diff.shape), dtype=np.uint64)
+        #: the stacked arrays of :meth:`new_buffers`
+        self.stack = (dn, hn, pend)
+        out = []
+        for i in range(n):
+            p = TypePlanes(dn[i], hn[i], pend[i])
+            p.index = i
+            out.append(p)
+        return out
+
     def clean(self, planes: TypePlanes) -> None:
         """Make every row of the buffer ``planes`` hold the base's planes (``isbase``), so
         that a later sweep into it skips their copies; for buffers no type holds."""
@@ -972,6 +995,8 @@ class TypePlanes:
         self.p1 = -1
         #: rows on which the buffer holds the base's planes (copies of them are skipped)
         self.isbase = np.zeros(dn.shape[2], dtype=np.bool_)
+        #: position in :attr:`StructuredSweeper.stack` (-1: planes of their own)
+        self.index = -1
 
     def touch(self) -> None:
         """Write every page of the planes once (their first touch costs page faults)."""
