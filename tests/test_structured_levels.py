@@ -541,3 +541,40 @@ def test_lazy_filter_decides_as_the_eager_one(env, layout):
                                       eager.classifier.capped_levels(name))
         np.testing.assert_array_equal(lazy.classifier.coefficients(name),
                                       eager.classifier.coefficients(name))
+
+
+def test_a_reused_slot_equals_a_fresh_one(env):
+    """A slot reset to the base only where it may differ from it (``_dirty``: the rows a
+    sweep wrote, the rows of the engine's changed vertices and their predecessors, the
+    coefficients it refreshed) holds, for its next type, exactly the raw state a fresh
+    classifier gives that type: after plane sweeps, engine re-sweeps and a removal."""
+    spec = env.safety_spec()
+    g = VertexClassFilter(spec, VertexClassConfig(**COARSE)).graph
+    rng = np.random.default_rng(11)
+    shape = g.grid.shape
+    inner = int(np.prod(shape[2:]))
+    per_row = shape[1] * inner
+
+    def block(r0, r1, b0, b1):  # every velocity of the position cells of a block
+        pos = (np.arange(r0, r1)[:, None] * shape[1] + np.arange(b0, b1)).reshape(-1)
+        return (pos[:, None] * inner + np.arange(inner)).reshape(-1)
+
+    used = VertexClassifier(g, 2, capacity=1)
+    used.add_type("a", "collision", block(16, 18, 4, 6))
+    for _ in range(6):  # small growths: the engine's re-sweep, few changed vertices
+        used.extend_type("a", rng.integers(4 * per_row, 6 * per_row, size=3))
+    assert not used._planes_ok[used._slot["a"]]
+    lo, hi = used._dirty[used._slot["a"]]
+    assert 0 < hi - lo < g.n_vertices  # (a partial reset is exercised)
+    used.add_type("c", "collision", block(8, 10, 2, 5))  # a second slot, kept
+    used.remove_type("a")
+    cells = block(10, 13, 12, 16)
+    used.add_type("b", "collision", cells)
+    fresh = VertexClassifier(g, 2, capacity=1)
+    fresh.add_type("b", "collision", cells)
+    used.materialize()
+    fresh.materialize()
+    s, t = used._slot["b"], fresh._slot["b"]
+    for arr in ("_values", "_alive", "_wit", "_coef"):
+        np.testing.assert_array_equal(getattr(used, arr)[s], getattr(fresh, arr)[t],
+                                      err_msg=arr)
