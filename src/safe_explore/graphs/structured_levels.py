@@ -420,9 +420,10 @@ def _sweep3(full, win, lcap, nbit, pk, valid, box_w, box_n, dn, hn, bd, bh, u, d
     written. ``ux``/``yr``/``ny``/``t`` (:func:`_box_axes`): the velocity boxes are
     products of two ranges, and their union is taken one axis after the other.
 
-    Every row loop runs over unsigned indices and writes at most two arrays besides the
-    one it reads, so that LLVM vectorizes it (more arrays exceed the number of runtime
-    aliasing checks it inserts)."""
+    The main row loops (the union, ``H`` and the accumulators) run over unsigned indices
+    and write at most two arrays besides the one they read, so that LLVM vectorizes them
+    (with signed indices Numba emits wrap-around code per access, and more arrays exceed
+    the runtime aliasing checks LLVM inserts; checked on the disassembly, 2026-12-22)."""
     n_w, n_a = pk.shape[0], pk.shape[1]
     n_rows = dn.shape[2]
     allb = _mask(nbit)
