@@ -506,7 +506,9 @@ def test_lazy_filter_decides_as_the_eager_one(env, layout):
     """Along an episode, a filter on the lazy fast path and one that writes every state at
     once take the same decisions with the same ``σ`` and one-step levels at every step, a
     decision right after a perception event included (nothing but the decision reads the
-    classifier in between), and hold equal capped levels and coefficients at the end."""
+    classifier in between), and hold equal capped levels and coefficients at the end; also
+    after ``action_mask``, which restores a deep copy of each filter (the copy's plane
+    buffers must stay the ones its kernels read)."""
     spec = env.safety_spec()
     cfg = VertexClassConfig(**COARSE)
     lazy = VertexClassFilter(spec, cfg)
@@ -523,6 +525,8 @@ def test_lazy_filter_decides_as_the_eager_one(env, layout):
         for f in (lazy, eager):
             f.observe(info["sensor_reading"])
         pending += bool(lazy.classifier._lazy)
+        if t % 7 == 3:  # probes every action, then restores a deep copy of the filter
+            np.testing.assert_array_equal(lazy.action_mask(obs), eager.action_mask(obs))
         ranking = rng.permutation(lazy.n_actions)
         mode = ("goal", "safest", "filter")[t % 3]
         res = [f.decide(obs, ranking) if mode == "filter" else f.control(obs, mode)

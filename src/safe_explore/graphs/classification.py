@@ -779,13 +779,13 @@ class VertexClassifier:
     def _lazy_buffers(self) -> tuple[np.ndarray, np.ndarray]:
         """``(bufs, slots)`` of the slots with pending states whose planes are in the
         sweeper's stack (for :func:`_extract_boxes_slots`)."""
-        ss = [s for s in self._lazy if self._planes[s].index >= 0]
+        ss = [s for s in self._lazy if self._planes[s].stack is self._stack]
         return (np.asarray([self._planes[s].index for s in ss], dtype=np.int64),
                 np.asarray(ss, dtype=np.int64))
 
     def _materialize_boxes(self, i0: np.ndarray, i1: np.ndarray) -> None:
         """Write the pending states of the cells of the index boxes ``i0[b]..i1[b]``."""
-        for s in [s for s in self._lazy if self._planes[s].index < 0]:
+        for s in [s for s in self._lazy if self._planes[s].stack is not self._stack]:
             self._materialize(s, (i0, i1, self._shape))
         bufs, slots = self._lazy_buffers()
         if bufs.size:

@@ -864,8 +864,13 @@ class StructuredSweeper:
         """Empty planes for one type (they stand for the base's until a sweep writes them)."""
         if not self.has_base:
             raise RuntimeError("build_base first")
-        return TypePlanes(np.empty_like(self.bd), np.empty_like(self.bh),
-                          np.zeros_like(self.diff))
+        return TypePlanes(self._alloc(1), 0)
+
+    def _alloc(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stacked arrays for ``n`` plane buffers: ``dn``, ``hn``, ``pending``."""
+        return (np.empty((n, *self.bd.shape), dtype=np.uint64),
+                np.empty((n, *self.bh.shape), dtype=np.uint64),
+                np.zeros((n, *self.diff.shape), dtype=np.uint64))
 
     def new_buffers(self, n: int) -> list[TypePlanes]:
         """``n`` planes as :meth:`new_planes`, stored in three stacked arrays
@@ -873,17 +878,9 @@ class StructuredSweeper:
         read them all; each knows its ``index`` in the stack."""
         if not self.has_base:
             raise RuntimeError("build_base first")
-        dn = np.empty((n, *self.bd.shape), dtype=np.uint64)
-        hn = np.empty((n, *self.bh.shape), dtype=np.uint64)
-        pend = np.zeros((n, *self.diff.shape), dtype=np.uint64)
         #: the stacked arrays of :meth:`new_buffers`
-        self.stack = (dn, hn, pend)
-        out = []
-        for i in range(n):
-            p = TypePlanes(dn[i], hn[i], pend[i])
-            p.index = i
-            out.append(p)
-        return out
+        self.stack = self._alloc(n)
+        return [TypePlanes(self.stack, i) for i in range(n)]
 
     def clean(self, planes: TypePlanes) -> None:
         """Make every row of the buffer ``planes`` hold the base's planes (``isbase``), so
@@ -984,20 +981,34 @@ class TypePlanes:
     :class:`StructuredSweeper`'s), written on the rows ``r0..r1`` only: the type's planes
     equal the base's on every other row."""
 
-    def __init__(self, dn: np.ndarray, hn: np.ndarray, pending: np.ndarray) -> None:
-        self.dn = dn
-        self.hn = hn
+    def __init__(self, stack: tuple[np.ndarray, np.ndarray, np.ndarray], index: int) -> None:
+        #: the stacked arrays ``(dn, hn, pending)`` (buffer first) holding these planes at
+        #: ``index``; the planes are read through them (not held as views), so a deep copy
+        #: of a classifier keeps every buffer in the copied stack its kernels read
+        self.stack = stack
+        self.index = int(index)
         self.r0 = 0
         self.r1 = -1  # no row written: the base's planes
-        #: ``(w, r)`` words: the vertices whose state in the type's arrays is stale (the
-        #: planes hold it), on rows ``p0..p1`` only
-        self.pending = pending
-        self.p0 = 0
+        self.p0 = 0  # pending words on rows p0..p1 only
         self.p1 = -1
         #: rows on which the buffer holds the base's planes (copies of them are skipped)
-        self.isbase = np.zeros(dn.shape[2], dtype=np.bool_)
-        #: position in :attr:`StructuredSweeper.stack` (-1: planes of their own)
-        self.index = -1
+        self.isbase = np.zeros(stack[0].shape[3], dtype=np.bool_)
+
+    @property
+    def dn(self) -> np.ndarray:
+        """``D_k`` planes, ``(L + 1, W, R)``."""
+        return self.stack[0][self.index]
+
+    @property
+    def hn(self) -> np.ndarray:
+        """``H^k_a`` planes, ``(L, W, A, R)``."""
+        return self.stack[1][self.index]
+
+    @property
+    def pending(self) -> np.ndarray:
+        """``(W, R)`` words: the vertices whose state in the type's arrays is stale (the
+        planes hold it)."""
+        return self.stack[2][self.index]
 
     def touch(self) -> None:
         """Write every page of the planes once (their first touch costs page faults)."""
