@@ -686,12 +686,16 @@ def _count_changed(dn, old, r0, r1, o0):
     ``D_k``) differs between the planes ``dn`` and ``old`` (``old``'s rows start at row
     ``o0``): the vertices whose stored value a sweep changes."""
     n = 0
+    x = np.empty(dn.shape[2], dtype=np.uint64)
+    ur0, ur1, uo = np.uint64(r0), np.uint64(r1 + 1), np.uint64(o0)
     for w in range(dn.shape[1]):
-        for r in range(r0, r1 + 1):
-            x = np.uint64(0)
-            for k in range(dn.shape[0]):
-                x |= dn[k, w, r] ^ old[k, w, r - o0]
-            n += _popcount(x)
+        for r in range(ur0, ur1):
+            x[r] = 0
+        for k in range(dn.shape[0]):
+            for r in range(ur0, ur1):
+                x[r] |= dn[k, w, r] ^ old[k, w, r - uo]
+        for r in range(ur0, ur1):
+            n += _popcount(x[r])
     return n
 
 
