@@ -104,6 +104,7 @@ from .structured_levels import (
     ProductStructure,
     StructuredSweeper,
     TypePlanes,
+    _extract_boxes_slots,
 )
 
 #: violation kinds, most undesirable first
@@ -447,19 +448,34 @@ def _touch(x, o, h, lower):
 
 
 @nb.njit(cache=True)
+def _touch_boxes(lo, hi, dims, origin, h, i0, i1):
+    """The cells each image box ``lo[b]..hi[b]`` (model coordinates; graph axis ``k`` is
+    model component ``dims[k]``) touches (:meth:`Grid.touching`): ``i0[b]..i1[b]``."""
+    for b in range(lo.shape[0]):
+        for k in range(dims.shape[0]):
+            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True)
+            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False)
+
+
+@nb.njit(cache=True)
+def _image_materialize(lo, hi, dims, origin, h, i0, i1, m, shape, dn_all, hn_all, pend_all,
+                       bufs, slots, lcap, cap, values, alive, wit, coef):
+    """The pending states (lazy fast path) of the cells :func:`_image_scores` reads for
+    the image boxes ``lo[b]..hi[b]``, written into the types' arrays (one call)."""
+    _touch_boxes(lo, hi, dims, origin, h, i0, i1)
+    _extract_boxes_slots(i0, i1, m, shape, dn_all, hn_all, pend_all, bufs, slots, lcap, cap,
+                         values, alive, wit, coef)
+
+
+@nb.njit(cache=True)
 def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, inten, lcap,
                   n_a, ranks, n_ranks, i0, i1, sigma, emin, adm):
-    """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` (model
-    coordinates; graph axis ``k`` is model component ``dims[k]``) touches
-    (:meth:`Grid.touching`), their scores (:func:`_box_scores`) and the lexicographic
+    """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` touches
+    (:func:`_touch_boxes`), their scores (:func:`_box_scores`) and the lexicographic
     one-step screen: per rank ``r = 0..n_ranks-1`` keep the admissible actions avoiding the
     most types of rank ``r`` (``ranks[t] < 0``: a type left out of the screen)."""
     n_b = lo.shape[0]
-    d = dims.shape[0]
-    for b in range(n_b):
-        for k in range(d):
-            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True)
-            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False)
+    _touch_boxes(lo, hi, dims, origin, h, i0, i1)
     _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigma, emin)
     n_t = slots.shape[0]
     for b in range(n_b):
@@ -551,12 +567,19 @@ class VertexClassifier:
             self._full_coefficients(self._base_values, self._base_coef)
         self._mark = np.full(n_v, 2, dtype=np.int32)  # predecessor marker (MODE_DISTANCE)
         cap = max(1, int(capacity))
+        # every slot starts as the base state: the slots' pages are touched here, at
+        # construction, not at a type's first sighting (page faults: 20-37 ms per slot of
+        # the MAV graph), and a slot is reset only where it may differ from the base
+        # (``_dirty``: a vertex id range per slot)
         self._values = np.empty((cap, n_v), dtype=np.int32)
         self._alive = np.empty((cap, n_v, self._nw), dtype=self._adt)
         self._wit = np.empty((cap, n_v), dtype=self._wdt)
         self._coef = np.empty((cap, n_v), dtype=np.uint8)
+        self._fill_base(0, cap)
         self._member = np.zeros((cap, n_v), dtype=bool)  # V_j of each slot
+        self._member.fill(False)
         self._count = np.zeros(cap, dtype=np.int64)
+        self._dirty = np.zeros((cap, 2), dtype=np.int64)  # [lo, hi): may differ from base
         # per slot (fast path): the type's bitplanes (None: not held; at most
         # PLANE_BUFFERS types hold them, the least recently swept gives them up) and
         # whether they hold its current cells (False after a re-sweep of the engine)
@@ -564,6 +587,16 @@ class VertexClassifier:
         self._planes_ok = np.ones(cap, dtype=bool)
         self._plane_free: list[TypePlanes] = []
         self._plane_lru: list[int] = []  # slots holding planes, least recently swept first
+        self._lazy: set[int] = set()  # slots whose planes hold pending vertex states
+        if self._sweeper is not None:  # allocated and touched here (first touch: 30-50 ms)
+            for p in self._sweeper.new_buffers(self.PLANE_BUFFERS):
+                p.touch()
+                self._sweeper.clean(p)
+                self._plane_free.append(p)
+            self._stack = self._sweeper.stack
+        else:
+            self._stack = (np.zeros((1, 1, 1, 1), np.uint64),
+                           np.zeros((1, 1, 1, 1, 1), np.uint64), np.zeros((1, 1, 1), np.uint64))
         self._types: dict[str, ViolationType] = {}
         self._slot: dict[str, int] = {}
         self._free = list(range(cap - 1, -1, -1))
@@ -603,19 +636,32 @@ class VertexClassifier:
         """Stored levels ``(V,)`` int32 of type ``name`` (read-only): exact below the
         horizon ``L``, upper bounds from ``L`` on (survivors of the truncated sweep
         ``V + 1``); use :meth:`capped_levels` for ``ℓ_j``."""
-        v = self._values[self._s(name)].view()
+        s = self._s(name)
+        self._materialize(s)
+        v = self._values[s].view()
         v.flags.writeable = False
         return v
 
     def capped_levels(self, name: str) -> np.ndarray:
         """``ℓ_j = min(level_j, L)`` (survivors ``L``), ``(V,)`` int32."""
-        raw = self._values[self._s(name)]
+        s = self._s(name)
+        self._materialize(s)
+        raw = self._values[s]
         return np.where(raw == self.cap, self.horizon, np.minimum(raw, self.horizon)
                         ).astype(np.int32)
 
     def coefficients(self, name: str) -> np.ndarray:
         """``c_j``, ``(V,)`` float64 in ``[0, 1]``."""
-        return self._coef[self._s(name)] / float(self.graph.n_actions)
+        s = self._s(name)
+        self._materialize(s)
+        return self._coef[s] / float(self.graph.n_actions)
+
+    def materialize(self) -> None:
+        """Write every vertex state still held only by a type's bitplanes into the type's
+        arrays (lazy fast path, :attr:`LAZY`); the readers of this class do it themselves
+        for the vertices they read."""
+        for s in list(self._lazy):
+            self._materialize(s)
 
     def cells(self, name: str) -> np.ndarray:
         """Sorted vertex ids of ``V_j``."""
@@ -646,7 +692,10 @@ class VertexClassifier:
         self._types[name] = t
         self._slot[name] = s
         self._load_base(s)
-        return self._add(s, ids)
+        n = self._add(s, ids)
+        if static:  # written now (the classification), not at a later event
+            self._materialize(s)
+        return n
 
     def extend_type(self, name: str, cells) -> int:
         """Add violation cells to ``name`` (levels only decrease: incremental re-sweep)."""
@@ -681,21 +730,27 @@ class VertexClassifier:
         self._free.append(s)
 
     def reset(self) -> None:
-        """Remove every non-static type (an episode's perceived obstacles)."""
+        """Remove every non-static type (an episode's perceived obstacles). The free plane
+        buffers get the base's planes back here, so that the episode's first sightings
+        skip those copies."""
         for t in list(self._types.values()):
             if not t.static:
                 self.remove_type(t.name)
+        for p in self._plane_free:
+            self._sweeper.clean(p)
 
     # --- internals ---------------------------------------------------------------------------
     def _take_slot(self) -> int:
         if not self._free:
             old = self._values.shape[0]
             new = 2 * old
-            for attr in ("_values", "_alive", "_wit", "_coef", "_member", "_count"):
+            for attr in ("_values", "_alive", "_wit", "_coef", "_member", "_count",
+                         "_dirty"):
                 a = getattr(self, attr)
                 b = np.zeros((new, *a.shape[1:]), dtype=a.dtype)
                 b[:old] = a
                 setattr(self, attr, b)
+            self._fill_base(old, new)
             self._planes = self._planes + [None] * (new - old)
             self._planes_ok = np.concatenate([self._planes_ok, np.ones(new - old, bool)])
             self._free = list(range(new - 1, old - 1, -1))
@@ -704,44 +759,115 @@ class VertexClassifier:
     #: at most this many types hold bitplanes of their own (about 19 MB each on the MAV
     #: graph); a type without them is rebuilt from the base when it grows
     PLANE_BUFFERS = 4
+    #: a sweep on the bitplanes leaves the changed vertices' states in the type's planes
+    #: (``TypePlanes.pending``) and writes them into the arrays only when something reads
+    #: them (:meth:`_materialize`: a decision's cells, the engine's re-sweep, the accessors,
+    #: a type giving up its planes); False: written at once. Same values either way
+    LAZY = True
+
+    def _materialize(self, s: int, boxes: tuple | None = None) -> None:
+        """Write slot ``s``'s pending vertex states (only those of ``boxes = (i0, i1,
+        shape)`` when given) into its arrays."""
+        if s not in self._lazy:
+            return
+        p = self._planes[s]
+        self._sweeper.materialize(p, self._values[s], self._alive[s], self._wit[s],
+                                  self._coef[s], boxes)
+        if not p.has_pending:
+            self._lazy.discard(s)
+
+    def _lazy_buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(bufs, slots)`` of the slots with pending states whose planes are in the
+        sweeper's stack (for :func:`_extract_boxes_slots`)."""
+        ss = [s for s in self._lazy if self._planes[s].stack is self._stack]
+        return (np.asarray([self._planes[s].index for s in ss], dtype=np.int64),
+                np.asarray(ss, dtype=np.int64))
+
+    def _materialize_boxes(self, i0: np.ndarray, i1: np.ndarray) -> None:
+        """Write the pending states of the cells of the index boxes ``i0[b]..i1[b]``."""
+        for s in [s for s in self._lazy if self._planes[s].stack is not self._stack]:
+            self._materialize(s, (i0, i1, self._shape))
+        bufs, slots = self._lazy_buffers()
+        if bufs.size:
+            _extract_boxes_slots(i0, i1, self._sweeper.s.m, self._shape, *self._stack, bufs,
+                                 slots, self.horizon, self.cap, self._values, self._alive,
+                                 self._wit, self._coef)
 
     def _release_planes(self, s: int) -> None:
+        """Slot ``s`` gives up its planes (its pending states are dropped: the caller
+        writes them first, or resets the slot)."""
         p = self._planes[s]
         if p is not None:
             p.clear()
             self._planes[s] = None
             self._plane_lru.remove(s)
             self._plane_free.append(p)
+        self._lazy.discard(s)
 
     def _take_planes(self, s: int) -> TypePlanes:
         """The planes of slot ``s``: its own (now the most recently swept), else free ones,
-        else those of the least recently swept type (which then has none)."""
+        else those of the least recently swept type without pending states (else of the
+        least recently swept type), which then has none."""
         p = self._planes[s]
         if p is not None:
             self._plane_lru.remove(s)
         else:
-            if self._plane_free:
-                p = self._plane_free.pop()
-            elif len(self._plane_lru) < self.PLANE_BUFFERS:
-                p = self._sweeper.new_planes()
+            if len(self._plane_lru) < self.PLANE_BUFFERS:
+                p = self._plane_free.pop() if self._plane_free else self._sweeper.new_planes()
             else:
-                old = self._plane_lru[0]
+                # the least recently swept type whose arrays hold its state, else the
+                # least recently swept one (its pending states are written first)
+                old = next((o for o in self._plane_lru if o not in self._lazy),
+                           self._plane_lru[0])
                 p = self._planes[old]
+                self._materialize(old)
                 self._release_planes(old)
                 self._plane_free.pop()
             self._planes[s] = p
         self._plane_lru.append(s)
         return p
 
+    def _fill_base(self, s0: int, s1: int) -> None:
+        """Slots ``s0..s1-1`` hold the base state (every page written)."""
+        for s in range(s0, s1):
+            np.copyto(self._values[s], self._base_values)
+            np.copyto(self._alive[s], self._base_alive)
+            np.copyto(self._wit[s], self._base_wit)
+            np.copyto(self._coef[s], self._base_coef)
+
+    def _mark_dirty(self, s: int, lo: int, hi: int) -> None:
+        """Slot ``s`` may differ from the base on the vertex ids ``lo..hi-1`` (too)."""
+        d = self._dirty[s]
+        if d[0] >= d[1]:
+            d[0], d[1] = lo, hi
+        else:
+            d[0], d[1] = min(d[0], lo), max(d[1], hi)
+
+    def _pred_range(self, lo: int, hi: int) -> tuple[int, int]:
+        """A vertex id range ``[a, b)`` holding the vertices ``lo..hi`` and all their
+        predecessors (the fast path's row offsets bound them; else every vertex)."""
+        sw = self._sweeper
+        if sw is None:
+            return 0, self.graph.n_vertices
+        st = sw.s
+        per_row = st.nbit * st.inner
+        r0 = max(0, lo // per_row - st.reach_hi)
+        r1 = min(st.n_rows - 1, hi // per_row - st.reach_lo)
+        return r0 * per_row, (r1 + 1) * per_row
+
     def _load_base(self, s: int) -> None:
-        np.copyto(self._values[s], self._base_values)
-        np.copyto(self._alive[s], self._base_alive)
-        np.copyto(self._wit[s], self._base_wit)
-        np.copyto(self._coef[s], self._base_coef)
+        lo, hi = int(self._dirty[s, 0]), int(self._dirty[s, 1])
+        if lo < hi:  # only where the slot may differ from the base
+            np.copyto(self._values[s, lo:hi], self._base_values[lo:hi])
+            np.copyto(self._alive[s, lo:hi], self._base_alive[lo:hi])
+            np.copyto(self._wit[s, lo:hi], self._base_wit[lo:hi])
+            np.copyto(self._coef[s, lo:hi], self._base_coef[lo:hi])
+            self._dirty[s] = 0
         self._member[s] = False
         self._count[s] = 0
         if self._planes[s] is not None:
             self._planes[s].clear()
+        self._lazy.discard(s)
         self._planes_ok[s] = True
 
     def _full_coefficients(self, values: np.ndarray, coef: np.ndarray) -> None:
@@ -789,9 +915,13 @@ class VertexClassifier:
             pl = self._take_planes(s)
             self._count[s] += new.size
             n = sw.sweep_type(pl, new, self._values[s], self._alive[s],
-                              self._wit[s], self._coef[s])
+                              self._wit[s], self._coef[s], lazy=self.LAZY)
+            self._mark_dirty(s, *sw.written)
+            if pl.has_pending:
+                self._lazy.add(s)
             self.last_changed = self.last_touched = n
             return n
+        self._materialize(s)  # the engine reads and writes the arrays
         self._planes_ok[s] = False  # the engine's re-sweep does not update the planes
         self._count[s] += new.size
         g, sc = self.graph, self._scratch
@@ -801,11 +931,14 @@ class VertexClassifier:
             n += run_levels(MODE_RESWEEP, self.index, sc, g, n, values, alive, wit,
                             kmax=self.horizon)
         changed = sc.queue[:n]
+        if n:  # written: the changed vertices and their predecessors (alive, witness)
+            self._mark_dirty(s, *self._pred_range(int(changed.min()), int(changed.max())))
         # the capped level changed (a changed value decreased, so it is not a survivor's)
         low = changed[values[changed] < self.horizon]
         self.last_changed = int(n)
         if low.size > g.n_vertices // 8:  # most of the graph: one full pass is cheaper
             self._full_coefficients(values, self._coef[s])
+            self._mark_dirty(s, 0, g.n_vertices)
             self.last_touched = g.n_vertices
         elif low.size:
             k = low.size
@@ -816,6 +949,7 @@ class VertexClassifier:
             touched = sc.queue
             _coef_some(touched, m, g.lo, g.hi, g.out, self._strd, values, self.horizon,
                        self._coef[s])
+            self._mark_dirty(s, int(touched[:m].min()), int(touched[:m].max()) + 1)
             _reset_marks(touched, m, self._mark, np.int32(2))
             self.last_touched = int(m)
         return int(n)
@@ -855,6 +989,11 @@ class VertexClassifier:
         inten = self._check_intensities(intensities)
         cells = self._check_vertices(vertices)
         g = self.graph
+        if self._lazy:  # the images of the cells' edges (those leaving the grid: empty)
+            i0 = g.lo[cells].reshape(-1, g.ndim).astype(np.int64)
+            i1 = g.hi[cells].reshape(-1, g.ndim).astype(np.int64)
+            i1[g.out[cells].reshape(-1)] = -1
+            self._materialize_boxes(i0, i1)
         slots = np.asarray([self._slot[n] for n in self._types], dtype=np.int64)
         sigma = np.empty(g.n_actions)
         emin = np.empty((g.n_actions, slots.size), dtype=np.int64)
@@ -874,6 +1013,8 @@ class VertexClassifier:
         if i0.ndim != 2 or i0.shape != i1.shape or i0.shape[1] != d:
             raise ValueError(f"boxes must be two (B, {d}) index arrays, got {i0.shape} and "
                              f"{i1.shape}")
+        if self._lazy:
+            self._materialize_boxes(i0, i1)
         slots = np.asarray([self._slot[n] for n in self._types], dtype=np.int64)
         sigma = np.empty(i0.shape[0])
         emin = np.empty((i0.shape[0], slots.size), dtype=np.int64)
@@ -900,6 +1041,16 @@ class VertexClassifier:
         sigma = np.empty(n_b)
         emin = np.empty((n_b, slots.size), dtype=np.int64)
         adm = np.empty(n_b, dtype=np.bool_)
+        if self._lazy:  # the cells the kernel reads: the same boxes
+            bufs, lslots = self._lazy_buffers()
+            if bufs.size < len(self._lazy):
+                _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1)
+                self._materialize_boxes(i0, i1)
+            else:
+                _image_materialize(lo, hi, dims, g.origin, g.cell_size, i0, i1,
+                                   self._sweeper.s.m, self._shape, *self._stack, bufs,
+                                   lslots, np.int64(self.horizon), self.cap, self._values,
+                                   self._alive, self._wit, self._coef)
         _image_scores(lo, hi, dims, g.origin, g.cell_size, self._shape, self._strd,
                       self._values, self._coef, slots, inten, np.int64(self.horizon),
                       self.graph.n_actions, screen_ranks, len(VIOLATION_KINDS), i0, i1, sigma,
