@@ -93,6 +93,9 @@ def test_f16_polytope_passes_the_checker_and_is_safe(env, poly):
     assert box[0] + law.hold_range[1] < env.params.altitude_band_ft
     assert -box[1] > env.interior.lo[1] and box[1] < env.interior.hi[1]
     assert poly.bounds[6] <= law.kappa
+    # no step of any rate from the set reaches the servo's stops (the model's domain)
+    step = np.abs(env.params.actions).max() * env.params.dt
+    assert env.travel[0] < -box[5] - step and box[5] + step < env.travel[1]
 
 
 @pytest.mark.parametrize("tamper", ["bound", "gain", "row", "hold_range", "kappa"])

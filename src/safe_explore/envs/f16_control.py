@@ -87,15 +87,18 @@ def f16_hold_law(params: F16Params, interior_lo: np.ndarray, interior_hi: np.nda
     """The certified filter's hold law of the F-16 task (altitude hold, quantised).
 
     ``interior_lo``, ``interior_hi``: the open ``(Δh, Δα)`` box outside which states are
-    fatal; ``travel``: the servo's ``Δδe`` travel. The law reads the six physical
-    components (not the command error, which feeds nothing).
+    fatal; ``travel``: the servo's ``Δδe`` travel, of which the safe box keeps one step of
+    the largest rate (the bounding model is sound only while the servo stays off its
+    stops). The law reads the six physical components (not the command error, which feeds
+    nothing).
     """
-    del params  # the law is declared for the task's default action set and bounds
+    step = float(np.abs(params.actions).max()) * params.dt  # largest servo move per step
     lo = np.full(6, -np.inf)
     hi = np.full(6, np.inf)
     lo[[H, ALPHA]] = interior_lo
     hi[[H, ALPHA]] = interior_hi
-    lo[DE], hi[DE] = travel
+    # no step of any rate from the set may reach the servo's stops (the model's domain)
+    lo[DE], hi[DE] = travel[0] + step, travel[1] - step
     return HoldLaw(np.asarray(CERTIFIED_HOLD_GAIN), (H, ALPHA, V, THETA, Q, DE), 0,
                    CERTIFIED_HOLD_RANGE_FT, lo, hi, CERTIFIED_KAPPA)
 

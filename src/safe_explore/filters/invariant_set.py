@@ -132,10 +132,11 @@ class InvariantPolytope:
         c = np.asarray(center, dtype=np.float64)
         r = np.asarray(radius, dtype=np.float64)
         V = self.rows
-        slack = self.bounds - np.abs(V) @ r
+        vc = V @ c
+        vr = np.abs(V) @ r
+        slack = self.bounds - vr - 1e-12 * (self.bounds + vr + np.abs(vc))
         if slack.min() < 0:
             return 1.0, 0.0
-        vc = V @ c
         ve = V[:, self.law.hold_axis]
         lo, hi = self.law.hold_range
         free = ve == 0.0
@@ -226,7 +227,8 @@ def _hold_kernel(V, absV, h, axis, lo, hi, C, R, out_lo, out_hi):
             for k in range(n):
                 vc += V[j, k] * C[i, k]
                 vr += absV[j, k] * R[i, k]
-            slack = h[j] - vr
+            # a relative margin far above the rounding of these 2n-term sums
+            slack = h[j] - vr - 1e-12 * (h[j] + vr + abs(vc))
             ve = V[j, axis]
             if slack < 0.0:
                 a, b = 1.0, 0.0
