@@ -118,6 +118,10 @@ def test_every_filter_builds_from_the_spec_alone(env_name):
     spec = ENVS[env_name]().safety_spec()
     assert spec.presets == {}
     for name in FILTER_NAMES:
+        if name == "certified-invariant":  # needs a declared hold law: named error
+            with pytest.raises(SpecError, match=rf"{spec.name}.*hold_law"):
+                make_filter(name, spec, seed=0)
+            continue
         f = make_filter(name, spec, seed=0)
         assert f.state_dim == spec.state_dim and f.n_actions == 3
 

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.mav_corridor import MAVCorridorEnv
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.experiments.mav_corridor import corridor_envelope_bounds
@@ -91,8 +92,19 @@ def _preview_case(fallback: str):
     return build
 
 
+def _f16_case(name: str):
+    def build(graphs):
+        env = F16AltitudeEnv(max_steps=12)
+        return env, make_filter(name, env.safety_spec(), seed=0)
+    return build
+
+
+#: filters that need a task's a-priori hold law (the F-16's), not the quadrotor's
+F16_ONLY = ("certified-invariant",)
 #: every filter the library exposes, each on a task it suits
-CASES = {**{f"quadrotor/{name}": _quad_case(name) for name in FILTER_NAMES},
+CASES = {**{f"quadrotor/{name}": _quad_case(name) for name in FILTER_NAMES
+            if name not in F16_ONLY},
+         **{f"f16/{name}": _f16_case(name) for name in F16_ONLY},
          "quadrotor/graph-metric": _graph_metric_case,
          "corridor/graph-shield-fixed": _graph_shield_case,
          "corridor/graph-shield": _preview_case("anchor"),
