@@ -113,7 +113,7 @@ def test_tampered_polytope_fails_the_checker(env, poly, tamper):
         succ = np.where(succ >= 0, remap[np.maximum(succ, 0)], succ)[keep]
         rows, bounds = rows[keep], bounds[keep]
     elif tamper == "hold_range":
-        law = dataclasses.replace(law, hold_range=(-400.0, 400.0))
+        law = dataclasses.replace(law, hold_range=(-700.0, 700.0))
     else:
         law = dataclasses.replace(law, kappa=8.0)
     bad = InvariantPolytope(rows, bounds, succ, law)

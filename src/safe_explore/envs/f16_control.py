@@ -70,13 +70,15 @@ class F16TrackingController:
 
 
 #: gain of the certified hold law on ``(Δh − h₀ ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s, Δδe deg)``
-#: (deg/s of elevator rate per unit). Found offline by a Nelder–Mead search started at the
-#: tracker's LQR gain, minimising the largest ratio of the invariant set's extent to its
-#: limit (Δh 900 ft, Δα 6.5°, Δδe 20°, |K z| 12.5) under the linear plant's declared
-#: bounding model (docs/methods.md §10, "The F-16: an invariant polytope").
-CERTIFIED_HOLD_GAIN = (-0.0522, 1.7389, -0.111, -9.5308, -2.5074, 11.0629)
-#: hold values ``h₀`` the certified set is translated over (ft)
-CERTIFIED_HOLD_RANGE_FT = (-150.0, 150.0)
+#: (deg/s of elevator rate per unit). Found offline by a Nelder–Mead search (random
+#: restarts) started at the tracker's LQR gain, minimising the largest ratio of a bound on
+#: the invariant set's box hull to its limit (Δh 500 ft, Δα 6.5°, Δδe 20°, |K z| 12.5)
+#: under the linear plant's declared bounding model (docs/methods.md §10, "The F-16: an
+#: invariant polytope"); the small altitude extent leaves room for hold values ±500 ft.
+CERTIFIED_HOLD_GAIN = (-0.0637, 2.6094, -0.1042, -7.4172, -2.9253, 9.7133)
+#: hold values ``h₀`` the certified set is translated over (ft); ±550 ft takes the set's
+#: altitude extent past the ±1000 ft band
+CERTIFIED_HOLD_RANGE_FT = (-500.0, 500.0)
 #: |K z| bound of the certified law: inside it the nearest of the rates
 #: (−20, −10, −5, 0, 5, 10, 20) is within 2.5 deg/s of the command and at most 10 deg/s
 CERTIFIED_KAPPA = 12.5
