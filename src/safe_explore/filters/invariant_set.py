@@ -302,7 +302,7 @@ def uncertainty_bound(Ar: np.ndarray, rows: np.ndarray, bounds: np.ndarray,
 
 
 def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
-                                  depth: int = 3000, eta: float = 0.02,
+                                  depth: int = 250, eta: float = 0.02,
                                   max_iter: int = 200) -> InvariantPolytope:
     """Build an :class:`InvariantPolytope` of ``law`` for ``model`` (seconds).
 
