@@ -2,17 +2,18 @@
 
 Flies the JSBSim F-16 under the certified hold law with ε-random actions, identifies an
 interval model (``identify_f16``, margin 1.0) from the transitions inside ever narrower
-boxes around trim, and tries to build the invariant polytope of the hold law for each.
+boxes around trim (data: ``collect_f16_transitions`` with the hold law as controller), and
+tries to build the invariant polytope of the hold law for each.
 Prints, per box, the widest interval radii and the outcome. On 2026-12-22 every box
-failed with "the uncertainty fixed point diverges" (60 episodes, 29,891 transitions,
-about 25 s). The stored identified model fails the same way.
+failed with "the uncertainty fixed point diverges" (60 episodes, under a minute). The
+stored identified model fails the same way.
 """
 
 import numpy as np
 
 from safe_explore.envs.f16 import F16AltitudeEnv
-from safe_explore.envs.f16_identification import identify_f16
-from safe_explore.envs.f16_model import F16Params, f16_linear_model, load_identified_model
+from safe_explore.envs.f16_identification import collect_f16_transitions, identify_f16
+from safe_explore.envs.f16_model import F16Params, load_identified_model
 from safe_explore.filters.invariant_set import SynthesisError, synthesise_invariant_polytope
 
 #: (|Δα| deg, |q| deg/s, |Δθ| deg, |Δδe| deg, |ΔV| ft/s) boxes the data are cut to
@@ -21,25 +22,14 @@ BOXES = [(7, 8, 8, 4, 170), (4, 5, 5, 3, 60), (2.5, 3, 3, 2, 30)]
 
 def main(episodes: int = 60, seed: int = 0) -> None:
     p = F16Params()
-    env = F16AltitudeEnv(p, plant="jsbsim", monitor=False, bounding_model=f16_linear_model(p))
+    env = F16AltitudeEnv(p, plant="jsbsim", monitor=False)  # its trim: its law's safe box
     law, rates = env.hold_law, p.actions[:, 0]
-    rng = np.random.default_rng(seed)
-    S, A, S1 = [], [], []
-    for k in range(episodes):
-        eps = (0.1, 0.3, 0.5)[k % 3]
-        obs, _ = env.reset(seed=seed + k)
-        for _ in range(p.max_steps):
-            a = int(rng.integers(7)) if rng.random() < eps else law.action(obs, 0.0, rates)
-            nxt, _, term, trunc, _ = env.step(a)
-            S.append(obs)
-            A.append(a)
-            S1.append(nxt)
-            obs = nxt
-            if term or trunc:
-                break
     env.close()
-    S, A, S1 = np.array(S), np.array(A), np.array(S1)
-    print(f"{len(S)} transitions")
+    (S, A, S1), meta = collect_f16_transitions(
+        p, "jsbsim", episodes, seed, epsilons=(0.1, 0.3, 0.5),
+        controller=lambda obs: law.action(obs, 0.0, rates))
+    print(f"{len(S)} transitions ({meta['dropped_saturated']} with the servo at a stop "
+          "dropped)")
     cases = [("stored identified model", load_identified_model(p))]
     for box in BOXES:
         a, q, th, de, v = box

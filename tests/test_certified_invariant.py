@@ -72,9 +72,7 @@ def test_quantiser_bounds_equal_brute_force(values, kappa):
     near = a[np.argmin(np.abs(v[:, None] - a[None, :]), axis=1)]
     q, u_max = quantiser_bounds(a, kappa)
     assert q == pytest.approx(np.abs(near - v).max(), abs=1e-4)
-    assert u_max >= np.abs(near).max()
-    assert u_max == pytest.approx(np.abs(near).max()) or q == pytest.approx(
-        np.abs(a).min() + kappa, abs=1e-3)
+    assert u_max == pytest.approx(np.abs(near).max())
 
 
 def test_quantiser_bounds_reject_bad_input():
@@ -274,14 +272,28 @@ def test_filter_decision_is_deterministic(env, filt):
     assert (a1, d1.mode) == (a2, d2.mode)
 
 
-def test_batched_hold_intervals_equal_the_per_box_test(poly):
+def _hold_interval_reference(poly: InvariantPolytope, c: np.ndarray, r: np.ndarray):
+    """The row-by-row definition in NumPy: every row's interval of h₀, intersected."""
+    V, h = poly.rows, poly.bounds
+    vc, vr = V @ c, np.abs(V) @ r
+    slack = h - vr - 1e-12 * (h + vr + np.abs(vc))
+    ve = V[:, poly.law.hold_axis]
+    free = ve == 0.0
+    if slack.min() < 0 or np.any(np.abs(vc[free]) > slack[free]):
+        return 1.0, 0.0
+    a, b = (vc[~free] - slack[~free]) / ve[~free], (vc[~free] + slack[~free]) / ve[~free]
+    lo, hi = poly.law.hold_range
+    return max(lo, np.minimum(a, b).max()), min(hi, np.maximum(a, b).min())
+
+
+def test_batched_hold_intervals_equal_the_row_by_row_definition(poly):
     rng = np.random.default_rng(0)
     C = rng.normal(size=(600, 6)) * poly.bounds[:6] * 0.3
     R = np.abs(rng.normal(size=(600, 6))) * 0.05
     lo, hi = poly.hold_intervals(C, R)
     n_in = 0
     for i in range(C.shape[0]):
-        a, b = poly.hold_interval(C[i], R[i])
+        a, b = _hold_interval_reference(poly, C[i], R[i])
         assert (a > b) == (lo[i] > hi[i])
         if a <= b:
             n_in += 1

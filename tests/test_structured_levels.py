@@ -285,6 +285,20 @@ def test_the_mav_graph_is_structured(env):
     assert f.classifier._sweeper is not None and f.classifier._sweeper.s.m == 2
 
 
+def _decide_alike(a, b, obs, rng, t: int) -> int:
+    """One step of two filters on the same random ranking (the goal, safest and filter
+    policies in turn): same action and mode, same ``σ`` and one-step levels; the action."""
+    ranking = rng.permutation(a.n_actions)
+    mode = ("goal", "safest", "filter")[t % 3]
+    res = [f.decide(obs, ranking) if mode == "filter" else f.control(obs, mode)
+           for f in (a, b)]
+    assert res[0][0] == res[1][0]
+    assert res[0][1].mode == res[1][1].mode
+    np.testing.assert_array_equal(a.last_scores["sigma"], b.last_scores["sigma"])
+    np.testing.assert_array_equal(a.last_scores["levels"], b.last_scores["levels"])
+    return res[0][0]
+
+
 @pytest.mark.parametrize("layout", [3, 7])
 def test_filter_decisions_and_updates_equal_the_general_engine(env, monkeypatch, layout):
     """Along an episode with perception events (first sightings, growth, merges), the
@@ -306,15 +320,7 @@ def test_filter_decisions_and_updates_equal_the_general_engine(env, monkeypatch,
         if len(fast.update_ms) > n_updates:
             n_updates = len(fast.update_ms)
             _same_state(fast.classifier, slow.classifier)
-        ranking = rng.permutation(fast.n_actions)
-        mode = ("goal", "safest", "filter")[t % 3]
-        res = [f.decide(obs, ranking) if mode == "filter" else f.control(obs, mode)
-               for f in (fast, slow)]
-        assert res[0][0] == res[1][0]
-        assert res[0][1].mode == res[1][1].mode
-        np.testing.assert_array_equal(fast.last_scores["sigma"], slow.last_scores["sigma"])
-        np.testing.assert_array_equal(fast.last_scores["levels"], slow.last_scores["levels"])
-        obs, _, term, trunc, info = env.step(res[0][0])
+        obs, _, term, trunc, info = env.step(_decide_alike(fast, slow, obs, rng, t))
         if term or trunc:
             break
     assert n_updates >= 2, "the episode should have perception events"
@@ -527,15 +533,7 @@ def test_lazy_filter_decides_as_the_eager_one(env, layout):
         pending += bool(lazy.classifier._lazy)
         if t % 7 == 3:  # probes every action, then restores a deep copy of the filter
             np.testing.assert_array_equal(lazy.action_mask(obs), eager.action_mask(obs))
-        ranking = rng.permutation(lazy.n_actions)
-        mode = ("goal", "safest", "filter")[t % 3]
-        res = [f.decide(obs, ranking) if mode == "filter" else f.control(obs, mode)
-               for f in (lazy, eager)]
-        assert res[0][0] == res[1][0]
-        assert res[0][1].mode == res[1][1].mode
-        np.testing.assert_array_equal(lazy.last_scores["sigma"], eager.last_scores["sigma"])
-        np.testing.assert_array_equal(lazy.last_scores["levels"], eager.last_scores["levels"])
-        obs, _, term, trunc, info = env.step(res[0][0])
+        obs, _, term, trunc, info = env.step(_decide_alike(lazy, eager, obs, rng, t))
         if term or trunc:
             break
     assert pending > 0, "the lazy filter should have decided with pending states"

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -41,19 +41,22 @@ from safe_explore.models.linear import LinearIntervalModel
 
 def collect_f16_transitions(params: Any = None, plant: str = "jsbsim", n_episodes: int = 40,
                             seed: int = 0,
-                            epsilons: Sequence[float] = (0.1, 0.3, 0.5, 0.7)
+                            epsilons: Sequence[float] = (0.1, 0.3, 0.5, 0.7),
+                            controller: Callable[[np.ndarray], int] | None = None
                             ) -> tuple[Transitions, dict[str, Any]]:
-    """Transitions of the F-16 env under the LQR tracker with ε-random exploration.
+    """Transitions of the F-16 env under a controller with ε-random exploration.
 
-    Episode ``k`` uses ``epsilons[k % len]`` (probability of a uniformly random action per
-    step) and reset seed ``seed + k``; episodes stop at a fatal transition. Transitions in
-    which the servo saturates (outside the model's domain) are dropped.
+    ``controller``: observation ``(7,)`` → action index; None: the LQR tracker
+    (:class:`~safe_explore.envs.f16_control.F16TrackingController`). Episode ``k`` uses
+    ``epsilons[k % len]`` (probability of a uniformly random action per step) and reset
+    seed ``seed + k``; episodes stop at a fatal transition or the step limit. Transitions
+    in which the servo saturates (outside the model's domain) are dropped.
     """
 
     p = params or F16Params()
     # the declared model is not used here (no monitor): the linear enclosure stands in
     env = F16AltitudeEnv(p, plant=plant, monitor=False, bounding_model=f16_linear_model(p))
-    ctrl = F16TrackingController(p)
+    ctrl = F16TrackingController(p).action if controller is None else controller
     rng = np.random.default_rng(seed)
     S, A, S1 = [], [], []
     fatal = 0
@@ -64,7 +67,7 @@ def collect_f16_transitions(params: Any = None, plant: str = "jsbsim", n_episode
         obs, _ = env.reset(seed=seed + k)
         while True:
             act = int(rng.integers(env.action_space.n)) if rng.random() < eps else \
-                ctrl.action(obs)
+                ctrl(obs)
             nxt, _r, term, trunc, info = env.step(act)
             end = obs[DE] + p.actions[act, 0] * p.dt
             if lo <= end <= hi:

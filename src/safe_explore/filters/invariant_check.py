@@ -69,11 +69,12 @@ def _modal_bounds(V: np.ndarray, h: np.ndarray, succ: np.ndarray, X: np.ndarray,
         q = P[int(np.argmin(cos))]
         basis = np.vstack([p0, q])                              # (2, n)
         cp = np.linalg.lstsq(basis.T, P.T, rcond=None)[0]       # (2, P)
-        ang = np.concatenate([np.arctan2(cp[1], cp[0]), np.arctan2(-cp[1], -cp[0])])
+        cps = np.concatenate([cp, -cp], axis=1)                  # ± each polygon row
+        ang = np.arctan2(cps[1], cps[0])
         sgn = np.concatenate([np.ones(pol.size), -np.ones(pol.size)])
         idx = np.concatenate([pol, pol])
         order = np.argsort(ang)
-        ang, sgn, idx = ang[order], sgn[order], idx[order]
+        ang, sgn, idx, cps = ang[order], sgn[order], idx[order], cps[:, order]
         full = np.vstack([basis, V[eig]]) if eig.size else basis
         coef = np.linalg.lstsq(full.T, X.T, rcond=None)[0].T     # (N, 2 + E)
         psi = np.arctan2(coef[:, 1], coef[:, 0])
@@ -81,11 +82,9 @@ def _modal_bounds(V: np.ndarray, h: np.ndarray, succ: np.ndarray, X: np.ndarray,
         k1 = (k2 - 1) % ang.size
         r1 = sgn[k1][:, None] * V[idx[k1]]
         r2 = sgn[k2][:, None] * V[idx[k2]]
-        plane = coef[:, 0:1] * basis[0] + coef[:, 1:2] * basis[1]
-        ab = np.empty((X.shape[0], 2))
-        for t in range(X.shape[0]):  # 2 x 2 solves: plane = α r1 + β r2
-            G = np.vstack([r1[t], r2[t]]).T
-            ab[t] = np.linalg.lstsq(G, plane[t], rcond=None)[0]
+        # plane part = α r1 + β r2, solved in the plane's coordinates (batched 2 x 2)
+        G = np.stack([cps[:, k1].T, cps[:, k2].T], axis=-1)     # (N, 2, 2)
+        ab = np.linalg.solve(G, coef[:, :2, None])[..., 0]
         out += np.abs(ab[:, 0]) * h[idx[k1]] + np.abs(ab[:, 1]) * h[idx[k2]]
         R -= ab[:, 0:1] * r1 + ab[:, 1:2] * r2
         if eig.size:

@@ -127,26 +127,12 @@ class InvariantPolytope:
         """Hold values ``h₀`` (in the law's range) with ``box ⊆ P + h₀ e_hold``.
 
         ``center``, ``radius`` ``(n,)``: the box ``[center ± radius]`` of ``x[dims]``.
-        Returns ``(lo, hi)``; empty when ``lo > hi``.
+        Returns ``(lo, hi)``; empty when ``lo > hi``. Each row ``j`` allows the ``h₀`` with
+        ``|v_j · (center − h₀ e_hold)| + |v_j| · radius ≤ h_j`` (less a relative rounding
+        margin of 1e-12); the result intersects them with the range.
         """
-        c = np.asarray(center, dtype=np.float64)
-        r = np.asarray(radius, dtype=np.float64)
-        V = self.rows
-        vc = V @ c
-        vr = np.abs(V) @ r
-        slack = self.bounds - vr - 1e-12 * (self.bounds + vr + np.abs(vc))
-        if slack.min() < 0:
-            return 1.0, 0.0
-        ve = V[:, self.law.hold_axis]
-        lo, hi = self.law.hold_range
-        free = ve == 0.0
-        if np.any(np.abs(vc[free]) > slack[free]):
-            return 1.0, 0.0
-        nz = ~free
-        a = (vc[nz] - slack[nz]) / ve[nz]
-        b = (vc[nz] + slack[nz]) / ve[nz]
-        return max(lo, float(np.minimum(a, b).max(initial=-np.inf))), \
-            min(hi, float(np.maximum(a, b).min(initial=np.inf)))
+        lo, hi = self.hold_intervals(np.reshape(center, (1, -1)), np.reshape(radius, (1, -1)))
+        return float(lo[0]), float(hi[0])
 
     def hold_intervals(self, centers: np.ndarray, radii: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:

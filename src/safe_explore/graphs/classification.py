@@ -105,6 +105,7 @@ from .structured_levels import (
     StructuredSweeper,
     TypePlanes,
     _extract_boxes_slots,
+    box_off_grid,
 )
 
 #: violation kinds, most undesirable first
@@ -399,11 +400,7 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
     scale = 1.0 / (lcap + 1.0)
     inv_a = 1.0 / n_a
     for b in range(n_b):
-        off = False
-        for k in range(d):
-            if i0[b, k] < 0 or i1[b, k] >= shape[k] or i1[b, k] < i0[b, k]:
-                off = True
-        if off:
+        if box_off_grid(i0, i1, shape, b):
             sigma[b] = 0.0
             for t in range(n_t):
                 emin[b, t] = 0

@@ -607,6 +607,16 @@ def _extract_pending(dn, hn, pending, r0, r1, lcap, nbit, cap, values, alive, wi
             pending[w, r] = 0
 
 
+@nb.njit(cache=True, inline="always")
+def box_off_grid(i0, i1, shape, b) -> bool:
+    """Whether the inclusive index box ``i0[b]..i1[b]`` leaves the grid ``shape`` (or is
+    empty) on some axis: the box kernels then read nothing of it."""
+    for k in range(i0.shape[1]):
+        if i0[b, k] < 0 or i1[b, k] >= shape[k] or i1[b, k] < i0[b, k]:
+            return True
+    return False
+
+
 @nb.njit(cache=True)
 def _extract_boxes(i0, i1, m, shape, dn, hn, pending, lcap, cap, values, alive, wit, coef):
     """:func:`_extract_pending` restricted to the vertices of the inclusive index boxes
@@ -619,11 +629,7 @@ def _extract_boxes(i0, i1, m, shape, dn, hn, pending, lcap, cap, values, alive, 
     cur = np.empty(max(d - m, 1), dtype=np.int64)
     n = 0
     for b in range(n_b):
-        off = False
-        for k in range(d):
-            if i0[b, k] < 0 or i1[b, k] >= shape[k] or i1[b, k] < i0[b, k]:
-                off = True
-        if off:
+        if box_off_grid(i0, i1, shape, b):
             continue
         q0, q1 = i0[b, m - 1], i1[b, m - 1]
         span = q1 - q0 + 1
