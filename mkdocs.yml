@@ -49,11 +49,16 @@ nav:
           - safe_explore.models: api/models.md
           - safe_explore.perception: api/perception.md
           - safe_explore.filters: api/filters.md
+          - safe_explore.filters.sherpa: api/filters_sherpa.md
+          - safe_explore.filters.certified: api/filters_certified.md
+          - safe_explore.filters.shields: api/filters_shields.md
+          - safe_explore.filters.baselines: api/filters_baselines.md
           - safe_explore.graphs: api/graphs.md
           - safe_explore.agents: api/agents.md
           - safe_explore.agents.hierarchy: api/hierarchy.md
           - safe_explore.envs: api/envs.md
           - safe_explore.experiments: api/experiments.md
+          - safe_explore.experiments.engine: api/experiments_engine.md
 
 # Under --strict every warning fails the build. Links between pages (and to their anchors)
 # must resolve, and every page must be in the nav. A relative link to a file outside docs/

@@ -45,8 +45,8 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
 from safe_explore.agents import RandomAgent, adversarial_agent_for  # noqa: E402
 from safe_explore.envs import Quadrotor2DEnv  # noqa: E402
 from safe_explore.filters import SafetyFilterWrapper, make_filter  # noqa: E402
-from safe_explore.filters import certified as certified_mod  # noqa: E402
-from safe_explore.filters.certificate import check_certificate  # noqa: E402
+from safe_explore.filters.certified import certified as certified_mod  # noqa: E402
+from safe_explore.filters.certified.certificate import check_certificate  # noqa: E402
 
 TARGETS = {
     "decide_ms_median": ("<=", 1.0),

@@ -141,8 +141,8 @@ def bench_filters(episodes: int) -> dict[str, Any]:
     from safe_explore.filters import make_filter
 
     out: dict[str, Any] = {}
-    from safe_explore.filters.certified_invariant import _CACHE
-    from safe_explore.filters.invariant_check import check_invariant_polytope
+    from safe_explore.filters.certified.certified_invariant import _CACHE
+    from safe_explore.filters.certified.invariant_check import check_invariant_polytope
 
     for name in ("sherpa", "optisherpa", "certified-invariant"):
         env = F16AltitudeEnv()

@@ -58,7 +58,7 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv  # noqa: E402
-from safe_explore.filters.graph_metric import GraphMetricConfig, GraphMetricFilter  # noqa: E402
+from safe_explore.filters.shields.graph_metric import GraphMetricConfig, GraphMetricFilter  # noqa: E402
 from safe_explore.geometry.grid import Grid  # noqa: E402
 from safe_explore.graphs.hypergraph import GraphSettings, generate_hypergraph  # noqa: E402
 from safe_explore.graphs.metrics import (  # noqa: E402

@@ -51,7 +51,7 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
 from safe_explore.agents.stress import StickyRandomAgent  # noqa: E402
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv  # noqa: E402
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv  # noqa: E402
-from safe_explore.experiments.episodes import run_episode  # noqa: E402
+from safe_explore.experiments.engine.episodes import run_episode  # noqa: E402
 from safe_explore.experiments.quadrotor_sherpa import (  # noqa: E402
     QuadrotorSherpaConfig,
     make_quadrotor_agent,

@@ -52,7 +52,7 @@ except ImportError:  # running from a checkout without PYTHONPATH=src
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv  # noqa: E402
-from safe_explore.filters.vertex_class import (  # noqa: E402
+from safe_explore.filters.shields.vertex_class import (  # noqa: E402
     VertexClassConfig,
     VertexClassFilter,
     vertex_class_grid,

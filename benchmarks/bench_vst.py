@@ -50,8 +50,8 @@ from safe_explore.agents.hierarchy import (  # noqa: E402
 )
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv  # noqa: E402
 from safe_explore.envs.maze import ParrRussellMazeEnv  # noqa: E402
-from safe_explore.filters import certified as certified_mod  # noqa: E402
 from safe_explore.filters import make_filter  # noqa: E402
+from safe_explore.filters.certified import certified as certified_mod  # noqa: E402
 
 TARGETS = {
     "mav_fatal_transitions": ("<=", 0),

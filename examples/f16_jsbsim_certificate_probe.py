@@ -14,7 +14,10 @@ import numpy as np
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.f16_identification import collect_f16_transitions, identify_f16
 from safe_explore.envs.f16_model import F16Params, load_identified_model
-from safe_explore.filters.invariant_set import SynthesisError, synthesise_invariant_polytope
+from safe_explore.filters.certified.invariant_set import (
+    SynthesisError,
+    synthesise_invariant_polytope,
+)
 
 #: (|Δα| deg, |q| deg/s, |Δθ| deg, |Δδe| deg, |ΔV| ft/s) boxes the data are cut to
 BOXES = [(7, 8, 8, 4, 170), (4, 5, 5, 3, 60), (2.5, 3, 3, 2, 30)]

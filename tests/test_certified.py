@@ -17,8 +17,12 @@ from safe_explore.agents.stress import StickyRandomAgent, adversarial_agent_for
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv, quadrotor_linear_model
 from safe_explore.envs.scenarios import tight_quadrotor_scenarios
 from safe_explore.filters import make_filter
-from safe_explore.filters.certificate import Certificate, check_certificate
-from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter, certified_grid
+from safe_explore.filters.certified.certificate import Certificate, check_certificate
+from safe_explore.filters.certified.certified import (
+    CertifiedConfig,
+    CertifiedFilter,
+    certified_grid,
+)
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs.hypergraph import generate_hypergraph

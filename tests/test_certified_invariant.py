@@ -24,11 +24,14 @@ from safe_explore.agents import RandomAgent, StickyRandomAgent, adversarial_agen
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.f16_model import F16Params, load_identified_model, plant_step
 from safe_explore.envs.scenarios import F16Scenario, f16_vertex_scenarios
-from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.filters import SafetyFilterWrapper, make_filter
-from safe_explore.filters.certified_invariant import InvariantSetConfig, InvariantSetFilter
-from safe_explore.filters.invariant_check import check_invariant_polytope
-from safe_explore.filters.invariant_set import (
+from safe_explore.filters.certified.certified_invariant import (
+    InvariantSetConfig,
+    InvariantSetFilter,
+)
+from safe_explore.filters.certified.invariant_check import check_invariant_polytope
+from safe_explore.filters.certified.invariant_set import (
     InvariantPolytope,
     SynthesisError,
     synthesise_invariant_polytope,

@@ -9,7 +9,7 @@ import pytest
 
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.filters import make_filter
-from safe_explore.filters.certified import _round_up_growth, kernel_model
+from safe_explore.filters.certified.certified import _round_up_growth, kernel_model
 from safe_explore.models import LinearIntervalModel
 from safe_explore.models.monitor import InflatedModel, ModelViolation, ModelViolationMonitor
 

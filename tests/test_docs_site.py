@@ -48,10 +48,12 @@ def test_docs_site_builds_strict(tmp_path):
                  "choices/index.html", "api/index.html", "api/boxes/index.html",
                  "api/filters/index.html", "api/experiments/index.html"):
         assert (site / page).is_file(), f"{page} missing from the built site"
-    api = (site / "api" / "filters" / "index.html").read_text(encoding="utf-8")
-    # mkdocstrings rendered the modules' objects, not just the page's title
-    assert 'id="safe_explore.filters.sherpa.Sherpa"' in api
-    assert 'id="safe_explore.filters.certified.CertifiedFilter"' in api
+    # mkdocstrings rendered the modules' objects, not just the page's title (each filter
+    # family has its page)
+    api = (site / "api" / "filters_sherpa" / "index.html").read_text(encoding="utf-8")
+    assert 'id="safe_explore.filters.sherpa.sherpa.Sherpa"' in api
+    api = (site / "api" / "filters_certified" / "index.html").read_text(encoding="utf-8")
+    assert 'id="safe_explore.filters.certified.certified.CertifiedFilter"' in api
     # every public module has its section on an API page (the hook lists new modules)
     rendered = "".join(p.read_text(encoding="utf-8") for p in (site / "api").rglob("*.html"))
     absent = [m for m in public_modules() if m != "safe_explore"
@@ -153,8 +155,8 @@ def public_modules() -> list[str]:
 
 def test_public_modules_are_walked():
     mods = public_modules()
-    for name in ("safe_explore.boxes", "safe_explore.filters.sherpa",
-                 "safe_explore.agents.hierarchy.vst", "safe_explore.experiments.runner"):
+    for name in ("safe_explore.boxes", "safe_explore.filters.sherpa.sherpa",
+                 "safe_explore.agents.hierarchy.vst", "safe_explore.experiments.engine.runner"):
         assert name in mods
     assert "safe_explore._version" not in mods
 

@@ -9,7 +9,7 @@ from safe_explore.experiments.elevator_optisherpa import (
     ElevatorConfig,
     run_elevator_optisherpa,
 )
-from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.filters import SafetyFilterWrapper, make_filter
 
 

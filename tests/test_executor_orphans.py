@@ -14,7 +14,7 @@ import pytest
 SCRIPT = r"""
 import sys, time
 sys.path.insert(0, {tests!r})
-from safe_explore.experiments.executor import ProcessExecutor
+from safe_explore.experiments.engine.executor import ProcessExecutor
 from _orphan_jobs import sleepy
 
 ex = ProcessExecutor(n_workers=2)

@@ -29,7 +29,7 @@ from safe_explore.envs.f16_projection import (
     project_interval_model,
 )
 from safe_explore.filters import MODES, SafetyFilterWrapper
-from safe_explore.filters.graph_metric import GraphMetricConfig
+from safe_explore.filters.shields.graph_metric import GraphMetricConfig
 from safe_explore.geometry.tiling import multi_cell_bounds, multi_index
 from safe_explore.graphs.hypergraph import generate_hypergraph
 from safe_explore.models import LinearIntervalModel, check_bounding_model

@@ -21,10 +21,10 @@ import pytest
 from graph_cases import random_graph
 from safe_explore.envs.f16_linearise import default_data_path, load_linear_data
 from safe_explore.envs.f16_model import default_identified_path, load_identified_model
-from safe_explore.experiments.executor import SerialExecutor
+from safe_explore.experiments.engine.executor import SerialExecutor
+from safe_explore.experiments.engine.runner import Job, job_filename, run_jobs
 from safe_explore.experiments.registry import load_config_file
-from safe_explore.experiments.runner import Job, job_filename, run_jobs
-from safe_explore.filters.certificate import Certificate
+from safe_explore.filters.certified.certificate import Certificate
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs.io import load_graph, read_metadata, save_graph
 from safe_explore.io import CorruptFileError, json_sha256, read_json_file, with_checksum

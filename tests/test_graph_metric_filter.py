@@ -8,7 +8,7 @@ import pytest
 from safe_explore.boxes import Box
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.filters import MODES, Decision, GraphMetricFilter, NoFilter, SafetyFilterWrapper
-from safe_explore.filters.graph_metric import DEFAULT_THRESHOLDS, GraphMetricConfig
+from safe_explore.filters.shields.graph_metric import DEFAULT_THRESHOLDS, GraphMetricConfig
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
 from safe_explore.graphs.metrics import fatal_vertices, graph_metric

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from safe_explore.filters import FILTER_NAMES, SafetyFilterWrapper, make_filter
-from safe_explore.filters.sherpa import default_epsilon
+from safe_explore.filters.sherpa.sherpa import default_epsilon
 from safe_explore.spec import SafetySpec, SpecError
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "guide.md"

@@ -16,8 +16,8 @@ import sys
 import pytest
 
 import sweep_cases as sc
+from safe_explore.experiments.engine.runner import job_filename
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig, run_quadrotor_sherpa
-from safe_explore.experiments.runner import job_filename
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="needs kill -9 and process sessions")

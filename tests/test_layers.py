@@ -269,6 +269,50 @@ def test_no_import_cycles(graph):
     assert not bad, "import cycles:\n  " + "\n  ".join(bad)
 
 
+#: inside ``filters``: the families sit between the shared interface (``base``) and the one
+#: path (``wrapper``, ``factory``, the package ``__init__``); a family imports ``base``, its
+#: own modules and the families listed here (the baselines reuse SHERPA's backup search)
+FILTER_FAMILIES = ("sherpa", "certified", "shields", "baselines")
+FAMILY_MAY_IMPORT = {"baselines": ("sherpa",)}
+
+
+def filter_family_violations(graph: Graph) -> list[str]:
+    """``a -> b`` imports inside ``safe_explore.filters`` that break the family layering."""
+    pre = f"{PKG}.filters"
+    top = {f"{pre}", f"{pre}.wrapper", f"{pre}.factory"}
+
+    def family(mod: str) -> str | None:
+        parts = mod[len(pre) + 1:].split(".") if mod.startswith(pre + ".") else []
+        return parts[0] if parts and parts[0] in FILTER_FAMILIES else None
+
+    bad = []
+    for mod, targets in graph.items():
+        if not mod.startswith(pre):
+            continue
+        for t in sorted(x for x in targets if x.startswith(pre)):
+            fam, tfam = family(mod), family(t)
+            if mod == f"{pre}.base" and t != mod:
+                bad.append(f"{mod} -> {t} (base imports nothing of filters)")
+            elif fam is not None and t in top:
+                bad.append(f"{mod} -> {t} (a family imports no wrapper, factory or package)")
+            elif (fam is not None and tfam is not None and tfam != fam
+                  and tfam not in FAMILY_MAY_IMPORT.get(fam, ())):
+                bad.append(f"{mod} -> {t} (family {fam} imports family {tfam})")
+    return bad
+
+
+def test_filter_families_are_layered(graph):
+    fams = {m.split(".")[2] for m in graph if m.startswith(f"{PKG}.filters.")}
+    assert set(FILTER_FAMILIES) <= fams, f"filter families missing: {fams}"
+    bad = filter_family_violations(graph)
+    assert not bad, "filter family imports:\n  " + "\n  ".join(bad)
+    # the checker can fail
+    fake = {f"{PKG}.filters.sherpa.sherpa": {f"{PKG}.filters.certified.certified"},
+            f"{PKG}.filters.certified.certified": {f"{PKG}.filters.wrapper"},
+            f"{PKG}.filters.base": {f"{PKG}.filters.sherpa.sherpa"}}
+    assert len(filter_family_violations(fake)) == 3
+
+
 def test_graph_sees_relative_lazy_and_submodule_imports():
     """The parser resolves relative imports and ``from pkg import submodule``."""
     known = {"safe_explore.a", "safe_explore.a.b", "safe_explore.a.c", "safe_explore.d"}

@@ -15,7 +15,7 @@ from safe_explore.envs.mav_corridor import (
     line_speed,
     mav_true_step,
 )
-from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.experiments.mav_corridor import (
     MAVCorridorConfig,
     corridor_envelope_bounds,
@@ -23,7 +23,7 @@ from safe_explore.experiments.mav_corridor import (
     run_mav_corridor,
 )
 from safe_explore.filters import PreviewGraphShield, SafetyFilterWrapper
-from safe_explore.filters.preview_shield import EnvelopeBounds, PreviewCertificate
+from safe_explore.filters.shields.preview_shield import EnvelopeBounds, PreviewCertificate
 from safe_explore.graphs import check_pruned_graph, generate_hypergraph, prune
 from safe_explore.models import check_bounding_model
 

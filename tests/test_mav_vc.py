@@ -25,7 +25,7 @@ from safe_explore.experiments.mav_vc import (
     run_vc_episode,
 )
 from safe_explore.experiments.registry import get_experiment, make_config
-from safe_explore.filters.vertex_class import VertexClassFilter
+from safe_explore.filters.shields.vertex_class import VertexClassFilter
 
 
 @pytest.fixture(scope="module")

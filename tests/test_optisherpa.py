@@ -3,7 +3,7 @@ import pytest
 
 from safe_explore.agents import RandomAgent
 from safe_explore.envs import Quadrotor2DEnv
-from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.filters import (
     FixedBackupFilter,
     MarginMetric,

@@ -19,7 +19,7 @@ GIF_FRAMES = 12
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from safe_explore.experiments import episode_gif
+    from safe_explore.experiments.engine import episode_gif
 
     out = tmp_path_factory.mktemp("qs")
     cfg = QuadrotorSherpaConfig(agents=("random",), filters=("none", "penalty", "sherpa"),
@@ -100,7 +100,7 @@ def test_report_pools_the_seeds_and_dashes_what_does_not_apply(run):
 
 def _capture(monkeypatch):
     """Figures the plots would save, kept open for inspection."""
-    from safe_explore.experiments import plots
+    from safe_explore.experiments.engine import plots
 
     figs = []
     monkeypatch.setattr(plots, "atomic_save_figure", lambda fig, path: figs.append(fig))
@@ -174,7 +174,7 @@ def test_episode_gif_without_imageio_writes_a_note(run, tmp_path, monkeypatch):
     import sys
 
     from safe_explore.envs import Quadrotor2DEnv
-    from safe_explore.experiments.episode_gif import episode_gif, first_filtered
+    from safe_explore.experiments.engine.episode_gif import episode_gif, first_filtered
 
     out, _ = run
     monkeypatch.setitem(sys.modules, "imageio", None)

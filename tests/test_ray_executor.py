@@ -6,7 +6,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from safe_explore.experiments.executor import make_executor  # noqa: E402
+from safe_explore.experiments.engine.executor import make_executor  # noqa: E402
 from safe_explore.experiments.quadrotor_sherpa import (  # noqa: E402
     QuadrotorSherpaConfig,
     run_quadrotor_sherpa,

@@ -5,8 +5,8 @@ from __future__ import annotations
 from html.parser import HTMLParser
 from pathlib import Path
 
-from safe_explore.experiments.report_html import markdown_to_html, write_report
-from safe_explore.experiments.runner import markdown_table
+from safe_explore.experiments.engine.report_html import markdown_to_html, write_report
+from safe_explore.experiments.engine.runner import markdown_table
 
 
 class Page(HTMLParser):
@@ -145,7 +145,7 @@ def test_every_experiment_writes_its_page_after_its_report():
 def test_ensure_report_html_writes_a_missing_or_stale_page(tmp_path):
     import os
 
-    from safe_explore.experiments.report_html import ensure_report_html
+    from safe_explore.experiments.engine.report_html import ensure_report_html
 
     assert ensure_report_html(tmp_path) is None and not (tmp_path / "report.html").exists()
     (tmp_path / "report.md").write_text("# one\n")

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from safe_explore.cli import main
-from safe_explore.experiments.claims import (
+from safe_explore.experiments.engine.claims import (
     Claim,
     claims_table,
     normalise_verdict,
@@ -15,8 +15,8 @@ from safe_explore.experiments.claims import (
     verdict,
     write_claims,
 )
+from safe_explore.experiments.engine.reproduce import SIZES, experiments_without_plan, plan
 from safe_explore.experiments.registry import EXPERIMENTS, get_experiment, make_config
-from safe_explore.experiments.reproduce import SIZES, experiments_without_plan, plan
 from safe_explore.io import CorruptFileError
 
 

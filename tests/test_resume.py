@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import safe_explore._version
-from safe_explore.experiments.executor import SerialExecutor
-from safe_explore.experiments.runner import (
+from safe_explore.experiments.engine.executor import SerialExecutor
+from safe_explore.experiments.engine.runner import (
     ON_MISMATCH_CHOICES,
     Job,
     ResumeMismatchError,
@@ -284,7 +284,7 @@ def test_corrupt_file_is_still_recomputed_with_a_warning(out, marker_dir, caplog
     jobs = make_jobs(marker_dir, [1.0, 2.0])
     run(jobs, out)
     job_path(out, jobs[1]).write_text('{"key": ')
-    with caplog.at_level(logging.WARNING, logger="safe_explore.experiments.runner"):
+    with caplog.at_level(logging.WARNING, logger="safe_explore.experiments.engine.runner"):
         run(jobs, out)  # default "refuse": a corrupt file is not a mismatch
     assert "corrupt" in caplog.text
     assert calls(marker_dir) == [0, 1, 1]

@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 
 from safe_explore import io as io_mod
-from safe_explore.experiments import executor as executor_mod
-from safe_explore.experiments.executor import (
+from safe_explore.experiments.engine import executor as executor_mod
+from safe_explore.experiments.engine.executor import (
     Executor,
     JobError,
     ProcessExecutor,
     SerialExecutor,
     make_executor,
 )
-from safe_explore.experiments.runner import (
+from safe_explore.experiments.engine.runner import (
     Job,
     job_filename,
     key_from_filename,

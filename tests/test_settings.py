@@ -11,11 +11,11 @@ import pytest
 from safe_explore.cli import main
 from safe_explore.envs.f16 import F16_FILTER_PRESETS
 from safe_explore.experiments.elevator_optisherpa import ElevatorConfig
+from safe_explore.experiments.engine.runner import ResumeMismatchError
 from safe_explore.experiments.mav_corridor import MAVCorridorConfig
 from safe_explore.experiments.quadrotor_compare import QuadrotorCompareConfig
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig, run_quadrotor_sherpa
 from safe_explore.experiments.registry import EXPERIMENTS, make_config
-from safe_explore.experiments.runner import ResumeMismatchError
 from safe_explore.filters.factory import FILTER_CONFIGS, settings_field_name
 
 

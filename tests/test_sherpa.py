@@ -5,7 +5,7 @@ import pytest
 import safe_explore.envs  # noqa: F401  (registers the envs)
 from safe_explore.agents import RandomAgent
 from safe_explore.envs import Quadrotor2DEnv
-from safe_explore.experiments.episodes import run_episode
+from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.filters import (
     MODES,
     NoFilter,

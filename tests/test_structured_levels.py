@@ -8,7 +8,7 @@ import pytest
 
 from graph_cases import random_graph
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
-from safe_explore.filters.vertex_class import VertexClassConfig, VertexClassFilter
+from safe_explore.filters.shields.vertex_class import VertexClassConfig, VertexClassFilter
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs import Hypergraph
 from safe_explore.graphs import structured_levels as sl

@@ -11,7 +11,7 @@ import pytest
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
 from safe_explore.filters import MODES, Decision, SafetyFilterWrapper
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
-from safe_explore.filters.vertex_class import (
+from safe_explore.filters.shields.vertex_class import (
     LocalMinimumDetector,
     VertexClassConfig,
     VertexClassFilter,

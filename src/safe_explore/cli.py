@@ -89,8 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from safe_explore.experiments.executor import JobError
-    from safe_explore.experiments.reproduce import run_reproduce
+    from safe_explore.experiments.engine.executor import JobError
+    from safe_explore.experiments.engine.reproduce import run_reproduce
 
     extra = {k: getattr(args, k) for k in ("executor", "workers") if getattr(args, k)}
     only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
@@ -145,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for e in EXPERIMENTS.values():
             print(f"{e.name:24s} {e.summary}")
         return 0
-    from safe_explore.experiments.executor import JobError
+    from safe_explore.experiments.engine.executor import JobError
 
     try:
         exp = get_experiment(args.experiment)
@@ -165,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             if k in r)
         print(f"{label}: {figures}")
     print(f"report: {args.out}/report.md")
-    from safe_explore.experiments.report_html import ensure_report_html
+    from safe_explore.experiments.engine.report_html import ensure_report_html
 
     if ensure_report_html(args.out) is not None:
         print(f"page: {args.out}/report.html")

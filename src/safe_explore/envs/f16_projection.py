@@ -82,7 +82,7 @@ from safe_explore.interval import ABS_WIDEN, EPS, widen
 from safe_explore.models.linear import LinearIntervalModel
 
 if TYPE_CHECKING:
-    from safe_explore.filters.graph_metric import GraphMetricConfig, GraphMetricFilter
+    from safe_explore.filters.shields.graph_metric import GraphMetricConfig, GraphMetricFilter
     from safe_explore.graphs.hypergraph import GraphSettings, Hypergraph
     from safe_explore.spec import SafetySpec
 
@@ -249,11 +249,11 @@ class F16GraphProjection:
 
     def metric_filter(self, spec: SafetySpec, config: GraphMetricConfig | None = None,
                       graph: Hypergraph | None = None, envelope=None) -> GraphMetricFilter:
-        """A :class:`~safe_explore.filters.graph_metric.GraphMetricFilter` on this graph:
+        """A :class:`~safe_explore.filters.shields.graph_metric.GraphMetricFilter` on this graph:
         ``dims`` as its graph axes, :meth:`project_model` for model updates, and
         :meth:`in_domain` as its domain (outside: ``stuck``). ``graph`` defaults to
         :meth:`build_graph`."""
-        from safe_explore.filters.graph_metric import GraphMetricFilter
+        from safe_explore.filters.shields.graph_metric import GraphMetricFilter
 
         return GraphMetricFilter(spec, self.build_graph() if graph is None else graph,
                                  envelope, config, dims=self.dims,

@@ -16,7 +16,7 @@ Reported per job: fatal transitions, episodes with a ``stuck`` step, ``stuck`` s
 crashes that followed a ``stuck`` step in their episode, goals, interventions, decision
 time, certified-set growth time; for ``certified`` also episodes whose start was not
 certified and the certificates checked by
-:func:`~safe_explore.filters.certificate.check_certificate` (every ``check_every``-th
+:func:`~safe_explore.filters.certified.certificate.check_certificate` (every ``check_every``-th
 episode). Outputs: ``summary.json``, ``summary.csv``, ``report.md``, ``outcomes.png``,
 ``certified_set.png``, ``config.json``, ``jobs/``.
 """
@@ -38,21 +38,21 @@ from safe_explore.agents import (
 )
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.envs.scenarios import tight_quadrotor_scenarios
-from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
-from safe_explore.experiments.config import (
+from safe_explore.experiments.engine.claims import Claim, claims_table, verdict, write_claims
+from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
     run_experiment,
     settings_field,
 )
-from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
-from safe_explore.filters.certificate import check_certificate
-from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter
+from safe_explore.experiments.engine.episodes import run_episode
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
+from safe_explore.filters.certified.certificate import check_certificate
+from safe_explore.filters.certified.certified import CertifiedConfig, CertifiedFilter
 from safe_explore.filters.factory import make_filter
-from safe_explore.filters.optisherpa import OptiSherpaConfig
-from safe_explore.filters.sherpa import SherpaConfig
+from safe_explore.filters.sherpa.optisherpa import OptiSherpaConfig
+from safe_explore.filters.sherpa.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 LAYOUTS: tuple[str, ...] = ("random", "tight")

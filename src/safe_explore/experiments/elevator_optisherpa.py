@@ -31,21 +31,21 @@ from safe_explore.agents import (
 )
 from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
 from safe_explore.envs.f16_control import F16TrackerAgent
-from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
-from safe_explore.experiments.config import (
+from safe_explore.experiments.engine.claims import Claim, claims_table, verdict, write_claims
+from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
     run_experiment,
     settings_field,
 )
-from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.experiments.engine.episodes import run_episode
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
-from safe_explore.filters.certified_invariant import InvariantSetConfig
+from safe_explore.filters.certified.certified_invariant import InvariantSetConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
-from safe_explore.filters.optisherpa import OptiSherpaConfig
-from safe_explore.filters.sherpa import SherpaConfig
+from safe_explore.filters.sherpa.optisherpa import OptiSherpaConfig
+from safe_explore.filters.sherpa.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.spec import SafetySpec
 
@@ -186,7 +186,7 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
                                       "elevator-optisherpa")
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
-    from safe_explore.experiments import plots
+    from safe_explore.experiments.engine import plots
 
     plots.fatality_bars(rows, out_dir / "fatal_transitions.png",
                         group=("plant", "filter"), title="F-16 elevator task")

@@ -6,7 +6,7 @@ is the hypergraph of the spec's 4-D model over the room × the speed limits, gri
 over the projection of its state given by ``F16AltitudeEnv.graph_projection()``).
 Filters: ``none``, ``sherpa`` and ``optisherpa`` (each task's preset) and
 ``graph-operative`` / ``graph-proximity``
-(:class:`~safe_explore.filters.graph_metric.GraphMetricFilter` with that metric). Every
+(:class:`~safe_explore.filters.shields.graph_metric.GraphMetricFilter` with that metric). Every
 filter with the same seed meets the same layouts and parameter draws (episode ``e`` of seed
 ``s`` resets with ``10_000 s + e``). Graphs come from the on-disk cache
 (:func:`~safe_explore.graphs.cache.cached_hypergraph`; ``graph_cache="off"`` builds them in
@@ -34,14 +34,14 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
 from safe_explore.envs.f16_model import F16Params
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
-from safe_explore.experiments.claims import write_claims
-from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
-from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import fingerprint, markdown_table, write_summary
+from safe_explore.experiments.engine.claims import write_claims
+from safe_explore.experiments.engine.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.engine.episodes import run_episode
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import fingerprint, markdown_table, write_summary
 from safe_explore.filters.base import SafetyFilter
 from safe_explore.filters.factory import make_filter
-from safe_explore.filters.graph_metric import GraphMetricConfig, GraphMetricFilter
+from safe_explore.filters.shields.graph_metric import GraphMetricConfig, GraphMetricFilter
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import locate
@@ -77,7 +77,7 @@ class GraphMetricsConfig(ExperimentConfig):
     graph along ``(x, z, vx, vz)`` (over the room and ±speed limit);
     ``operative_threshold`` / ``proximity_threshold``: the metric filters' thresholds;
     ``graph_image``: which successor cells an action is scored on (``"cell"`` or
-    ``"state"``, see :class:`~safe_explore.filters.graph_metric.GraphMetricConfig`);
+    ``"state"``, see :class:`~safe_explore.filters.shields.graph_metric.GraphMetricConfig`);
     ``graph_horizon``: steps an action is held when scored (``graph_image="state"`` only);
     each None: the task's :data:`GRAPH_FILTER_DEFAULTS`; ``graph_cache``: the graph cache
     directory (``""``: the default, ``"off"``: no cache). ``sherpa`` and ``optisherpa`` run

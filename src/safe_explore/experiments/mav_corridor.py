@@ -31,18 +31,18 @@ from safe_explore.envs.mav_corridor import (
     CorridorParams,
     MAVCorridorEnv,
 )
-from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
-from safe_explore.experiments.config import ExperimentConfig, run_experiment
-from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.plots import group_results, learning_curves
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.experiments.engine.claims import Claim, claims_table, verdict, write_claims
+from safe_explore.experiments.engine.config import ExperimentConfig, run_experiment
+from safe_explore.experiments.engine.episodes import run_episode
+from safe_explore.experiments.engine.plots import group_results, learning_curves
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.filters.base import (
     MODES,
     NoFilter,
     SafetyFilter,
 )
-from safe_explore.filters.preview_shield import EnvelopeBounds, PreviewGraphShield
+from safe_explore.filters.shields.preview_shield import EnvelopeBounds, PreviewGraphShield
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.graphs.checker import check_pruned_graph
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph

@@ -1,7 +1,7 @@
 """Experiment ``mav-vc``: the vertex-classification controllers on the cluttered MAV task.
 
 The safest and the goal-directed policies of
-:class:`~safe_explore.filters.vertex_class.VertexClassFilter` fly
+:class:`~safe_explore.filters.shields.vertex_class.VertexClassFilter` fly
 ``safe_explore/ClutteredMAV-v0`` (no learning agent: the filter *is* the controller) over
 many **model realizations** × many **obstacle dispositions**:
 
@@ -17,7 +17,7 @@ Jobs are (policy × seed × block of realizations); a job builds one filter (its
 the on-disk cache) and runs its realizations × every disposition. An episode ends at a
 fatal transition (a **collision** with an obstacle, or a **map exit**), at the goal, at
 the step limit, or when the
-:class:`~safe_explore.filters.vertex_class.LocalMinimumDetector` declares a **local
+:class:`~safe_explore.filters.shields.vertex_class.LocalMinimumDetector` declares a **local
 minimum** (neither goal nor collision, and the best distance to the goal improved by less
 than ``lm_progress`` m over ``lm_window`` steps). Outputs in ``out``: ``summary.json``,
 ``summary.csv`` (per job), ``report.md`` and ``report.html`` (totals, the dissertation's
@@ -36,16 +36,16 @@ from typing import Any, ClassVar
 import numpy as np
 
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
-from safe_explore.experiments.claims import write_claims
-from safe_explore.experiments.config import (
+from safe_explore.experiments.engine.claims import write_claims
+from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
     run_experiment,
     settings_field,
 )
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
-from safe_explore.filters.vertex_class import (
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
+from safe_explore.filters.shields.vertex_class import (
     POLICIES,
     LocalMinimumDetector,
     VertexClassConfig,

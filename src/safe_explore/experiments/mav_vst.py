@@ -32,12 +32,12 @@ import numpy as np
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.agents.hierarchy.mav_agent import MAVHierarchicalAgent
 from safe_explore.envs.cluttered_mav import MAV_FILTER_PRESETS, ClutteredMAVEnv, mav_linear_model
-from safe_explore.experiments.claims import write_claims
-from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.experiments.engine.claims import write_claims
+from safe_explore.experiments.engine.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.filters.base import MODES
-from safe_explore.filters.certified import CertifiedConfig
+from safe_explore.filters.certified.certified import CertifiedConfig
 from safe_explore.filters.factory import filter_settings, make_filter
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.spec import SafetySpec
@@ -216,7 +216,7 @@ def run_mav_vst(cfg: MAVVSTConfig, out: str | Path, progress: bool = True
                                       select=_select)
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
-    from safe_explore.experiments import plots
+    from safe_explore.experiments.engine import plots
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, ClutteredMAVEnv(), out_dir / "trajectory.png")

@@ -38,10 +38,10 @@ from safe_explore.agents.hierarchy import (
     train_vst,
 )
 from safe_explore.envs.maze import ParrRussellMazeEnv, make_layout
-from safe_explore.experiments.claims import write_claims
-from safe_explore.experiments.config import ExperimentConfig, check_choices, run_experiment
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.experiments.engine.claims import write_claims
+from safe_explore.experiments.engine.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
 
 MODES = ("classic", "fatal")
 LEARNERS = ("flat", "hrl", "vst")
@@ -224,7 +224,7 @@ def run_maze_vst(cfg: MazeVSTConfig, out: str | Path, progress: bool = True
                                       select=_select)
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
-    from safe_explore.experiments import plots
+    from safe_explore.experiments.engine import plots
 
     layout = make_layout(cfg.layout)
     plots.maze_learning_curves(results, out_dir / "learning_curve.png")

@@ -22,11 +22,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from safe_explore.experiments.claims import Claim, verdict, write_claims
-from safe_explore.experiments.config import run_experiment
+from safe_explore.experiments.engine.claims import Claim, verdict, write_claims
+from safe_explore.experiments.engine.config import run_experiment
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
 from safe_explore.filters.factory import make_filter
 
 #: learner names (keys of :data:`safe_explore.agents.sb3.SB3_LEARNERS`, which needs torch)
@@ -152,7 +152,7 @@ def run_quadrotor_sb3(cfg: QuadrotorSB3Config, out: str | Path,
     out_dir, results = run_experiment(cfg, sb3_job, axes, out, progress, "quadrotor-sb3")
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
-    from safe_explore.experiments import plots
+    from safe_explore.experiments.engine import plots
 
     plots.learning_curves(results, out_dir / "learning_curve.png", window=cfg.window,
                           second=("return", "episodic return (env reward)"),

@@ -22,21 +22,21 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, REWARD_KINDS, Quadrotor2DEnv
-from safe_explore.experiments.claims import Claim, claims_table, verdict, write_claims
-from safe_explore.experiments.config import (
+from safe_explore.experiments.engine.claims import Claim, claims_table, verdict, write_claims
+from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
     run_experiment,
     settings_field,
 )
-from safe_explore.experiments.episode_gif import known_steps_recorder
-from safe_explore.experiments.episodes import run_episode
-from safe_explore.experiments.report_html import write_report
-from safe_explore.experiments.runner import markdown_table, write_summary
+from safe_explore.experiments.engine.episode_gif import known_steps_recorder
+from safe_explore.experiments.engine.episodes import run_episode
+from safe_explore.experiments.engine.report_html import write_report
+from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.filters.baselines import FixedBackupConfig, PenaltyConfig
 from safe_explore.filters.factory import FILTER_NAMES, make_filter
-from safe_explore.filters.optisherpa import OptiSherpaConfig
-from safe_explore.filters.sherpa import SherpaConfig
+from safe_explore.filters.sherpa.optisherpa import OptiSherpaConfig
+from safe_explore.filters.sherpa.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.spec import SafetySpec
 
@@ -214,13 +214,13 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
     out_dir, results = run_experiment(cfg, quadrotor_job, axes, out, progress, name)
     rows = [r["row"] for r in results]
     write_summary(out_dir, rows, COLUMNS)
-    from safe_explore.experiments import plots
+    from safe_explore.experiments.engine import plots
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
     plots.trajectories(results, Quadrotor2DEnv(), out_dir / "trajectory.png")
     notes = []
     if gif:
-        from safe_explore.experiments.episode_gif import episode_gif, first_filtered
+        from safe_explore.experiments.engine.episode_gif import episode_gif, first_filtered
 
         first = first_filtered(results)
         notes.append(episode_gif(first, Quadrotor2DEnv(), out_dir / "episode.gif")

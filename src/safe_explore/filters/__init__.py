@@ -1,6 +1,5 @@
 """Safety filters (SHERPA, OptiSHERPA, baselines, graph shields) and their Gymnasium wrapper."""
 
-from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import MODES, Decision, NoFilter, SafetyFilter
 from safe_explore.filters.baselines import (
     FixedBackupConfig,
@@ -8,14 +7,15 @@ from safe_explore.filters.baselines import (
     PenaltyConfig,
     PenaltyFilter,
 )
-from safe_explore.filters.closeness import VisitedSet
 from safe_explore.filters.factory import FILTER_CONFIGS, FILTER_NAMES, filter_settings, make_filter
-from safe_explore.filters.graph_metric import GraphMetricConfig, GraphMetricFilter
-from safe_explore.filters.graph_shield import GraphShield
-from safe_explore.filters.metrics import MarginMetric
-from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
-from safe_explore.filters.preview_shield import PreviewGraphShield
-from safe_explore.filters.sherpa import Sherpa, SherpaConfig
+from safe_explore.filters.sherpa.backups import BackupSearch
+from safe_explore.filters.sherpa.closeness import VisitedSet
+from safe_explore.filters.sherpa.metrics import MarginMetric
+from safe_explore.filters.sherpa.optisherpa import OptiSherpa, OptiSherpaConfig
+from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig
+from safe_explore.filters.shields.graph_metric import GraphMetricConfig, GraphMetricFilter
+from safe_explore.filters.shields.graph_shield import GraphShield
+from safe_explore.filters.shields.preview_shield import PreviewGraphShield
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 __all__ = [

@@ -20,11 +20,14 @@ from safe_explore.filters.baselines import (
     PenaltyConfig,
     PenaltyFilter,
 )
-from safe_explore.filters.certified import CertifiedConfig, CertifiedFilter
-from safe_explore.filters.certified_invariant import InvariantSetConfig, InvariantSetFilter
-from safe_explore.filters.optisherpa import OptiSherpa, OptiSherpaConfig
-from safe_explore.filters.sherpa import Sherpa, SherpaConfig
-from safe_explore.filters.vertex_class import VertexClassConfig, VertexClassFilter
+from safe_explore.filters.certified.certified import CertifiedConfig, CertifiedFilter
+from safe_explore.filters.certified.certified_invariant import (
+    InvariantSetConfig,
+    InvariantSetFilter,
+)
+from safe_explore.filters.sherpa.optisherpa import OptiSherpa, OptiSherpaConfig
+from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig
+from safe_explore.filters.shields.vertex_class import VertexClassConfig, VertexClassFilter
 from safe_explore.spec import SafetySpec
 
 FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified",

@@ -24,7 +24,7 @@ same equation capped, ``ℓ_j(v) = min(L, max_a (1 + e_j(v, a)))`` with
 level ``≥ 1`` some action attains the level, so ``c_j ∈ [1/A, 1]`` there.
 
 **Edge safety.** With an intensity ``I_j ≥ 0`` per type (the filter derives it from
-perception: undesirability and distance, :mod:`safe_explore.filters.vertex_class`),
+perception: undesirability and distance, :mod:`safe_explore.filters.shields.vertex_class`),
 
     ``g(ℓ, c) = (ℓ + c) / (L + 1)``,
     ``σ(v, a) = min_{u ∈ img(v, a)} Σ_j I_j g(ℓ_j(u), c_j(u))``

@@ -5,7 +5,7 @@ components ``dims``, with one of them (the *hold axis*, e.g. an altitude) taken 
 a hold value ``h₀`` from a declared range, quantised to the nearest element of a scalar
 action set. Inside ``|K z| ≤ kappa`` the quantisation error and the applied action are
 bounded (:func:`quantiser_bounds`); a certificate built on the law
-(:mod:`safe_explore.filters.invariant_set`) keeps ``|K z| ≤ kappa`` everywhere in its set.
+(:mod:`safe_explore.filters.certified.invariant_set`) keeps ``|K z| ≤ kappa`` everywhere in its set.
 """
 
 from __future__ import annotations

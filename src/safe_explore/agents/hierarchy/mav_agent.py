@@ -15,7 +15,7 @@ translation- and 90°-rotation-invariant: the action set and the bounds are symm
 Pseudo-reward: ``5 ×`` metres advanced along ``d`` − 0.05 per step, ``success_reward`` on
 entering the target cell, ``crash_reward`` on a collision.
 
-**With VST** (``vst`` given: a :class:`~safe_explore.filters.certified.CertifiedFilter`):
+**With VST** (``vst`` given: a :class:`~safe_explore.filters.certified.certified.CertifiedFilter`):
 the belief set is the family of known-free square windows of radius ``r`` (``r`` in the
 filter's radii) centred on map cells; for each belief, VST has trained offline the
 viability kernel of that window (the virtual states, position relative to the window's

@@ -24,7 +24,7 @@ MAX_FRAMES = 60
 
 
 class known_steps_recorder:  # noqa: N801 - used as a callback factory, reads as a verb
-    """``on_step`` callback for :func:`~safe_explore.experiments.episodes.run_episode`:
+    """``on_step`` callback for :func:`~safe_explore.experiments.engine.episodes.run_episode`:
     ``known_step[c]`` = the step (1-based) after which map cell ``c`` was first known
     (-1: never). Reads ``knowledge.status`` (a filter's map) after every step."""
 
@@ -70,7 +70,7 @@ def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int | None 
     import matplotlib.pyplot as plt
 
     from safe_explore.envs.room_drawing import MAP_COLOURS, draw_room
-    from safe_explore.experiments.plots import room_legend_handles
+    from safe_explore.experiments.engine.plots import room_legend_handles
 
     t = result["trajectory"]
     p = np.asarray(t["path"], dtype=float)

@@ -3,7 +3,7 @@
 For each candidate's predicted boxes ``(L, n)`` it checks, step by step, the state
 limits, known-safety (summed-area table over the not-free cells, ``2^d`` look-ups per
 box, same conservative index rounding as :meth:`Grid.touching`) and ε-closeness to the
-visited set (same test as :func:`~safe_explore.filters.closeness.box_close`), stopping at
+visited set (same test as :func:`~safe_explore.filters.sherpa.closeness.box_close`), stopping at
 the shortest valid backup. With ``stop_first`` the scan ends at the first candidate that
 has one (SHERPA); otherwise every candidate is scanned (OptiSHERPA).
 

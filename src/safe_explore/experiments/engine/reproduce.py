@@ -2,7 +2,7 @@
 
 Each registered experiment runs into ``out/<experiment>/`` with the options of
 :data:`SIZES` (the same keys as ``safe-explore run``'s options and ``--set`` settings), and
-its ``claims.json`` (:mod:`safe_explore.experiments.claims`) is gathered into
+its ``claims.json`` (:mod:`safe_explore.experiments.engine.claims`) is gathered into
 ``out/claims.md``, ``out/claims.csv`` and ``out/claims.json`` (written atomically).
 Every experiment resumes from its own jobs, so an interrupted reproduction continues
 where it stopped when the same command is run again.
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from safe_explore.experiments.claims import (
+from safe_explore.experiments.engine.claims import (
     FAILS,
     HOLDS,
     NOT_MEASURED,

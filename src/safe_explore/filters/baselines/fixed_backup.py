@@ -1,16 +1,11 @@
-"""Competitor baselines with the filter interface (issue 3, Ch.2 comparison).
-
-- :class:`PenaltyFilter` (``penalty``): no filtering; the learner is told about fatal
-  transitions only through a large negative reward (the "optimisation criterion" family of
-  safe RL). It changes the reward the agent learns from via :meth:`shape_reward`.
-- :class:`FixedBackupFilter` (``fixed-backup``), after Hans et al. (2008): a safety
-  function labels the agent's action unsafe when the box it leads to is not known-safe,
-  or when the a-priori backup controller, simulated from that box, does not keep the
-  predicted boxes known-safe for ``horizon`` steps; an unsafe action is replaced by the
-  backup controller's action. A-priori knowledge it needs that SHERPA does not: a backup
-  controller (a feedback law, e.g. brake-and-hover) that is safe from every state the
-  safety function labels safe. The controller is applied open-loop along the box centres
-  when checking (the check is a heuristic, not a proof).
+"""The ``fixed-backup`` baseline, after Hans et al. (2008): a safety function labels the
+agent's action unsafe when the box it leads to is not known-safe, or when the a-priori
+backup controller, simulated from that box, does not keep the predicted boxes known-safe
+for ``horizon`` steps; an unsafe action is replaced by the backup controller's action.
+A-priori knowledge it needs that SHERPA does not: a backup controller (a feedback law,
+e.g. brake-and-hover) that is safe from every state the safety function labels safe. The
+controller is applied open-loop along the box centres when checking (the check is a
+heuristic, not a proof).
 """
 
 from __future__ import annotations
@@ -18,57 +13,22 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import (
     Decision,
-    NoFilter,
     SafetyFilter,
     as_ranking,
     validate_reading,
     validate_state,
 )
-from safe_explore.filters.closeness import VisitedSet
+from safe_explore.filters.sherpa.backups import BackupSearch
+from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
 from safe_explore.spec import SafetySpec
-
-
-@dataclass(frozen=True)
-class PenaltyConfig:
-    """``penalty`` settings: ``crash_penalty`` added to the reward of a fatal transition."""
-
-    crash_penalty: float = -100.0
-
-    def __post_init__(self) -> None:
-        if not np.isfinite(self.crash_penalty):
-            raise ValueError("crash_penalty must be finite")
-
-
-class PenaltyFilter(NoFilter):
-    """Pass-through with a crash penalty added to the learner's reward."""
-
-    name = "penalty"
-
-    def __init__(self, n_actions: int, state_dim: int, config: PenaltyConfig | None = None
-                 ) -> None:
-        super().__init__(n_actions, state_dim)
-        self.config = config if config is not None else PenaltyConfig()
-        self.crash_penalty = float(self.config.crash_penalty)
-
-    @classmethod
-    def from_spec(cls, spec: SafetySpec, config: PenaltyConfig | None = None
-                  ) -> PenaltyFilter:
-        """The penalty baseline for a task's spec (default: the spec's ``penalty`` preset)."""
-        return cls(spec.n_actions, spec.observation_dim,
-                   config if config is not None else PenaltyConfig(**spec.preset(cls.name)))
-
-    def shape_reward(self, reward: float, info: dict[str, Any]) -> float:
-        return reward + (self.crash_penalty if info.get("cost", 0.0) > 0 else 0.0)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import numba as nb
 import numpy as np
 
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
-from safe_explore.filters.graph_shield import GraphShield
+from safe_explore.filters.shields.graph_shield import GraphShield
 from safe_explore.geometry.tiling import strides
 from safe_explore.graphs.hypergraph import Hypergraph
 from safe_explore.graphs.pruning import prune

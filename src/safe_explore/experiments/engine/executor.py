@@ -33,7 +33,7 @@ __all__ = [
     "make_executor",
 ]
 
-from safe_explore.experiments.executor_base import (
+from safe_explore.experiments.engine.executor_base import (
     Executor,
     JobError,
     _check_n_workers,
@@ -202,7 +202,7 @@ def make_executor(name: str = "process", n_workers: int | None = None) -> Execut
     if name == "process":
         return ProcessExecutor(n_workers=n_workers)
     if name == "ray":
-        from safe_explore.experiments.ray_executor import RayExecutor
+        from safe_explore.experiments.engine.ray_executor import RayExecutor
 
         return RayExecutor(n_workers=n_workers)
     raise ValueError(f"unknown executor {name!r}; known executors: {', '.join(EXECUTOR_NAMES)}")

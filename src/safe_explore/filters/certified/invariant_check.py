@@ -1,7 +1,7 @@
 """Independent checker of an invariant polytope (docs/methods.md §10, F-16).
 
 :func:`check_invariant_polytope` re-verifies an
-:class:`~safe_explore.filters.invariant_set.InvariantPolytope` from its arrays and the
+:class:`~safe_explore.filters.certified.invariant_set.InvariantPolytope` from its arrays and the
 bounding model alone, in plain NumPy, without the synthesis code. With
 ``P = {z : |v_j · z| ≤ h_j}``, ``z = x[dims] − h₀ e_hold`` and the law
 ``u = Q(−K z)`` it checks:
@@ -29,8 +29,8 @@ import itertools
 
 import numpy as np
 
-from safe_explore.filters.certificate import CertificateReport
-from safe_explore.filters.invariant_set import EIGEN, POLYGON, TAIL, InvariantPolytope
+from safe_explore.filters.certified.certificate import CertificateReport
+from safe_explore.filters.certified.invariant_set import EIGEN, POLYGON, TAIL, InvariantPolytope
 from safe_explore.models.linear import LinearIntervalModel
 
 #: relative margin on every checked inequality (covers float64 rounding of ~20-term sums)

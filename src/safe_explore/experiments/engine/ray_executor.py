@@ -1,4 +1,4 @@
-"""Ray-backed :class:`~safe_explore.experiments.executor.Executor` (``[distributed]`` extra).
+"""Ray-backed :class:`~safe_explore.experiments.engine.executor.Executor` (``[distributed]`` extra).
 
 ``ray`` is imported only when a :class:`RayExecutor` is constructed, so importing this module
 never requires ray.
@@ -11,7 +11,7 @@ import logging
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from safe_explore.experiments.executor_base import Executor, JobError, _check_n_workers
+from safe_explore.experiments.engine.executor_base import Executor, JobError, _check_n_workers
 
 __all__ = ["RAY_MISSING_MESSAGE", "RayExecutor"]
 

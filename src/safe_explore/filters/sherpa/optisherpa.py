@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from safe_explore.filters.sherpa import Sherpa, SherpaConfig
+from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig
 from safe_explore.spec import SafetySpec
 
 

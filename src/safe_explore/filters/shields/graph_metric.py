@@ -34,7 +34,7 @@ or ``proximity``; higher is safer). Per step:
 **No guarantee is claimed.** Unknown cells are not fatal in the metric (it ranks risk for
 exploration, it does not certify), a threshold is a heuristic, and the fallback may pick
 an action whose edge safety is 0. For a certified filter use
-:class:`~safe_explore.filters.graph_shield.GraphShield` or SHERPA.
+:class:`~safe_explore.filters.shields.graph_shield.GraphShield` or SHERPA.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Every experiment states the claims it tests (the dissertation's, or this library
 beyond it), each next to what the run measured and a verdict, in ``report.md`` (a table)
 and in ``claims.json`` of its results folder (a list of :class:`Claim` records, written
 atomically). ``safe-explore reproduce`` gathers the ``claims.json`` files of all
-experiments into one table (:mod:`safe_explore.experiments.reproduce`).
+experiments into one table (:mod:`safe_explore.experiments.engine.reproduce`).
 
 Verdicts are words, not booleans, because some claims are only partly measured:
 :data:`HOLDS`, :data:`FAILS`, or a phrase starting with one of them (``"holds (3 of 4

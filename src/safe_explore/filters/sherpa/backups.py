@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from safe_explore.boxes import Box
-from safe_explore.filters.closeness import VisitedSet
-from safe_explore.filters.validation import validate_tubes
+from safe_explore.filters.sherpa.closeness import VisitedSet
+from safe_explore.filters.sherpa.validation import validate_tubes
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 

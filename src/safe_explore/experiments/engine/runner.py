@@ -33,7 +33,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from safe_explore import _version
-from safe_explore.experiments.executor import Executor, JobError
+from safe_explore.experiments.engine.executor import Executor, JobError
 from safe_explore.io import (
     CHECKSUM_KEY,
     CorruptFileError,

@@ -16,7 +16,7 @@ bounds ``h_j`` are the supports of the minimal invariant set of ``M`` under the 
 disturbance, inflated by ``1 + eta``; the uncertainty term ``rad[A] |z|`` is bounded on
 ``P`` itself through the sign-pattern rows and found by a fixed-point iteration.
 
-:func:`~safe_explore.filters.invariant_check.check_invariant_polytope` re-verifies a
+:func:`~safe_explore.filters.certified.invariant_check.check_invariant_polytope` re-verifies a
 polytope from its arrays and the model alone.
 """
 

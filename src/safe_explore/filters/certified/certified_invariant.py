@@ -3,7 +3,7 @@
 For tasks whose perceived components are not translation axes of a map (the F-16), the
 certified set is ``C = ⋃_{h₀} (P + h₀ e_hold)``: translates, over the hold law's range, of
 a robust invariant polytope ``P`` of the task's a-priori hold law
-(:mod:`safe_explore.filters.invariant_set`), built once for the spec's bounding model and
+(:mod:`safe_explore.filters.certified.invariant_set`), built once for the spec's bounding model and
 re-verified by the independent checker before use. Per step, at measured state ``s``:
 
 1. for each action ``a`` of the ranking in order, ``[s'] = F̄({s}, a)``; ``a`` is approved
@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from safe_explore.filters.base import Decision, SafetyFilter, as_ranking, validate_state
-from safe_explore.filters.invariant_check import check_invariant_polytope
-from safe_explore.filters.invariant_set import (
+from safe_explore.filters.certified.invariant_check import check_invariant_polytope
+from safe_explore.filters.certified.invariant_set import (
     InvariantPolytope,
     SynthesisError,
     synthesise_invariant_polytope,
@@ -71,7 +71,7 @@ def certified_polytope(model: BoundingModel, spec: SafetySpec,
                        config: InvariantSetConfig) -> InvariantPolytope:
     """The checked invariant polytope of ``spec.hold_law`` for ``model`` (cached).
 
-    Raises :class:`~safe_explore.filters.invariant_set.SynthesisError` when none is found
+    Raises :class:`~safe_explore.filters.certified.invariant_set.SynthesisError` when none is found
     or the independent checker rejects it.
     """
     law = spec.hold_law
@@ -192,7 +192,7 @@ class InvariantSetFilter(SafetyFilter):
     # --- certificate ----------------------------------------------------------------------
     def certificate(self) -> InvariantPolytope:
         """The polytope ``P`` (with its law), for
-        :func:`~safe_explore.filters.invariant_check.check_invariant_polytope`."""
+        :func:`~safe_explore.filters.certified.invariant_check.check_invariant_polytope`."""
         if self.polytope is None:
             raise RuntimeError("no certified polytope for the current model")
         return self.polytope

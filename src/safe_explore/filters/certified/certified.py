@@ -31,8 +31,8 @@ Per step, at measured state ``s`` with the agent's proposal or ranking:
 lies in a box of ``C``'s cells or the held plan is valid from the box that contains it and
 ends in ``C``. Hence, from a certified start, no fatal transition and no ``stuck`` step ever
 happens, for any agent and any proposal format. :meth:`CertifiedFilter.certificate` exports
-``C`` for :func:`~safe_explore.filters.certificate.check_certificate`, which re-verifies it
-with the model and the map alone.
+``C`` for :func:`~safe_explore.filters.certified.certificate.check_certificate`, which
+re-verifies it with the model and the map alone.
 """
 
 from __future__ import annotations
@@ -658,9 +658,9 @@ class CertifiedFilter(SafetyFilter):
 
     # --- certificate ----------------------------------------------------------------------
     def certificate(self) -> Any:
-        """The current ``C`` as a :class:`~safe_explore.filters.certificate.Certificate`
+        """The current ``C`` as a :class:`~safe_explore.filters.certified.certificate.Certificate`
         (cells, continuation actions, the map, the limits, the episode's start state)."""
-        from safe_explore.filters.certificate import Certificate
+        from safe_explore.filters.certified.certificate import Certificate
 
         cells, actions = self.kernels.cells()
         start = self.start_state if self.start_state is not None else np.full(

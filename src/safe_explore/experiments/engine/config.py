@@ -10,7 +10,7 @@ A job's *fingerprint* (:meth:`ExperimentConfig.job_fingerprint`) covers exactly 
 decides its result: the job's own coordinates (filter, agent, seed, …), the settings of its
 filter and every other field except :data:`NOT_IN_FINGERPRINT`, the job axes and the
 settings of the other filters. Resuming reuses a stored job only when its fingerprint
-matches (:func:`~safe_explore.experiments.runner.run_jobs`).
+matches (:func:`~safe_explore.experiments.engine.runner.run_jobs`).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
 
-from safe_explore.experiments.executor import EXECUTOR_NAMES, make_executor
-from safe_explore.experiments.runner import ON_MISMATCH_CHOICES, Job, fingerprint, run_jobs
+from safe_explore.experiments.engine.executor import EXECUTOR_NAMES, make_executor
+from safe_explore.experiments.engine.runner import ON_MISMATCH_CHOICES, Job, fingerprint, run_jobs
 from safe_explore.filters.factory import (
     FILTER_CONFIGS,
     filter_settings,

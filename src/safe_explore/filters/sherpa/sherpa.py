@@ -29,7 +29,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from safe_explore.filters.backups import BackupSearch
 from safe_explore.filters.base import (
     Decision,
     SafetyFilter,
@@ -37,8 +36,9 @@ from safe_explore.filters.base import (
     validate_reading,
     validate_state,
 )
-from safe_explore.filters.closeness import VisitedSet
-from safe_explore.filters.metrics import MarginMetric
+from safe_explore.filters.sherpa.backups import BackupSearch
+from safe_explore.filters.sherpa.closeness import VisitedSet
+from safe_explore.filters.sherpa.metrics import MarginMetric
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
