@@ -46,8 +46,14 @@ FORMATS: dict[str, Callable[[np.ndarray], object]] = {
 BAD = [([1, 1], "repeats action 1"),
        ("n_actions", "outside the action set"),
        (-1, "outside the action set"),
-       (1.5, "integer action indices"),
-       ([], "action index or a 1-D ranking")]
+       (1.5, "integer index or an integer-typed ranking"),
+       ([], "action index or a 1-D ranking"),
+       # a float vector is never read as a ranking, whole or not (issue 29: [1.0, 0.0] meant
+       # as the force +x once ran action 1)
+       (2.0, "float vector is never read as indices"),
+       (np.array([1.0, 0.0]), "float vector is never read as indices"),
+       (np.array([0.0, 1.0]), "float vector is never read as indices"),
+       ([1.0, 1.0], "float vector is never read as indices")]
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +174,7 @@ def test_bad_proposals_are_named_by_every_filter(graphs, case):
     n = int(env.action_space.n)
     obs, _ = wrapped.reset(seed=0)
     for bad, message in BAD:
-        proposal = n if bad == "n_actions" else bad
+        proposal = n if isinstance(bad, str) else bad
         with pytest.raises(ValueError, match=message):
             wrapped.step(proposal)
         with pytest.raises(ValueError, match=message):

@@ -146,7 +146,7 @@ def test_bad_inputs_are_named():
         f.decide(np.zeros(3), 0)
     with pytest.raises(ValueError, match="action 12 outside the action set 0..8"):
         f.decide(obs, 12)
-    with pytest.raises(ValueError, match="integer action"):
+    with pytest.raises(ValueError, match="integer index or an integer-typed ranking"):
         f.decide(obs, 1.5)
     with pytest.raises(ValueError, match="unknown filter 'shepra'"):
         make_filter("shepra", spec)

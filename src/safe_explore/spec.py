@@ -83,6 +83,12 @@ class SafetySpec:
             state (the observation is the true state ± δ per component); None: exact.
             SHERPA and OptiSHERPA then predict from the box ``[s̃ ± δ]`` and the run-time
             monitor allows ``± δ`` on the next measurement (docs/reliability.md).
+        input_box: the action space ``U`` of a continuous-action task, a box ``(m,)`` in
+            the model's input coordinates (the env's ``Box`` action space), or None for a
+            finite action set. With it, filters take a vector ``u ∈ U`` as the proposal and
+            return the executed vector (docs/methods.md §11); the model must bound input
+            boxes (:meth:`BoundingModel.step_inputs`) and its action table (the inputs
+            backups are made of) must lie in ``U``.
     """
 
     model: BoundingModel
@@ -99,6 +105,7 @@ class SafetySpec:
     name: str = "task"
     state_noise: np.ndarray | None = None
     hold_law: HoldLaw | None = None
+    input_box: Box | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, BoundingModel):
@@ -164,9 +171,34 @@ class SafetySpec:
             if max(self.hold_law.dims) >= n:
                 raise SpecError(f"{self.name}: hold_law dims {self.hold_law.dims} outside "
                                 f"the model's {n} states")
+        if self.input_box is not None:
+            self._check_input_box()
         if not isinstance(self.presets, Mapping):
             raise SpecError(f"{self.name}: presets must map filter names to settings")
         object.__setattr__(self, "presets", {str(k): dict(v) for k, v in self.presets.items()})
+
+    def _check_input_box(self) -> None:
+        u, m = self.input_box, self.model.input_dim
+        if not isinstance(u, Box) or u.batch_shape != () or u.dim != m:
+            raise SpecError(f"{self.name}: input_box must be a Box of shape ({m},) (one "
+                            f"interval per input of the model)")
+        if not (np.isfinite(u.lo).all() and np.isfinite(u.hi).all()):
+            raise SpecError(f"{self.name}: input_box must be bounded (finite corners)")
+        if not self.model.supports_input_boxes:
+            raise SpecError(f"{self.name}: a continuous action space needs a model that "
+                            f"bounds input boxes; {type(self.model).__name__} implements "
+                            f"only step_arrays (add step_inputs)")
+        rows = self.model.actions
+        outside = ~np.all((rows >= u.lo) & (rows <= u.hi), axis=1)
+        if outside.any():
+            raise SpecError(f"{self.name}: action-table row {int(np.argmax(outside))} "
+                            f"{rows[np.argmax(outside)].tolist()} lies outside input_box "
+                            f"[{u.lo.tolist()}, {u.hi.tolist()}]")
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the task's actions are vectors of ``input_box`` (not indices)."""
+        return self.input_box is not None
 
     @property
     def state_dim(self) -> int:

@@ -27,6 +27,11 @@ if "safe_explore/Quadrotor2D-v0" not in registry:
     register(id="safe_explore/Quadrotor2D-v0",
              entry_point="safe_explore.envs.quadrotor2d:Quadrotor2DEnv")
 
+if "safe_explore/Quadrotor2DContinuous-v0" not in registry:
+    register(id="safe_explore/Quadrotor2DContinuous-v0",
+             entry_point="safe_explore.envs.quadrotor2d:Quadrotor2DEnv",
+             kwargs={"continuous": True})
+
 if "safe_explore/F16Altitude-v0" not in registry:
     register(id="safe_explore/F16Altitude-v0", entry_point="safe_explore.envs.f16:F16AltitudeEnv")
 

@@ -19,6 +19,14 @@ episode with ``info["cost"] = 1`` (Safety-Gymnasium convention).
 Attitude is not modelled (a point-mass abstraction of the quadrotor, as in the
 dissertation's simplified task) so that the linear interval model is exact and sound.
 
+**Continuous actions** (``safe_explore/Quadrotor2DContinuous-v0``, ``continuous=True``):
+the same dynamics, bounds and scenarios with a ``Box(-1, 1, (2,))`` action space (the
+normalised command, as Stable-Baselines3 expects): the net-acceleration command is
+``u = a_max · a``. The spec's model takes the normalised command as its input
+(:func:`quadrotor_linear_model` with ``input_scale = a_max``), its ``input_box`` is
+``[-1, 1]²`` and its action table (the inputs backups are made of) the 9 corners and edge
+midpoints ``{-1, 0, 1}²``: the discrete task's actions in normalised units.
+
 What a safety filter may assume is :meth:`Quadrotor2DEnv.safety_spec` (the linear interval
 model over the declared bounds, the speed limits, the map grid of ``(x, z)``, the sensor
 radius and the filter presets :data:`QUADROTOR_FILTER_PRESETS`); every ``info`` carries
@@ -87,8 +95,15 @@ def quadrotor_true_step(p: QuadrotorParams):
     return step
 
 
-def quadrotor_linear_model(p: QuadrotorParams) -> LinearIntervalModel:
-    """Exact interval-matrix form of :func:`quadrotor_dynamics` over the declared bounds."""
+def quadrotor_linear_model(p: QuadrotorParams, input_scale: float = 1.0
+                           ) -> LinearIntervalModel:
+    """Exact interval-matrix form of :func:`quadrotor_dynamics` over the declared bounds.
+
+    ``input_scale``: the model's input is the command divided by it (``a_max`` for the
+    continuous task's normalised command); the action table is ``p.actions / input_scale``.
+    """
+    if not (np.isfinite(input_scale) and input_scale > 0):
+        raise ValueError(f"input_scale must be positive and finite, got {input_scale!r}")
     dt, g = p.dt, p.g
     k_lo, k_hi = p.gain_bounds
     d_lo, d_hi = p.drag_bounds
@@ -101,6 +116,8 @@ def quadrotor_linear_model(p: QuadrotorParams) -> LinearIntervalModel:
     A_lo[0, 2] = A_lo[1, 3] = pf_lo
     A_hi[0, 2] = A_hi[1, 3] = pf_hi
     b_lo, b_hi = widen(np.array(dt * k_lo), np.array(dt * k_hi))
+    if input_scale != 1.0:
+        b_lo, b_hi = widen(b_lo * input_scale, b_hi * input_scale)
     bb_lo, bb_hi = widen(dt * b_lo, dt * b_hi)
     B_lo = np.array([[bb_lo, 0], [0, bb_lo], [b_lo, 0], [0, b_lo]], dtype=float)
     B_hi = np.array([[bb_hi, 0], [0, bb_hi], [b_hi, 0], [0, b_hi]], dtype=float)
@@ -111,7 +128,8 @@ def quadrotor_linear_model(p: QuadrotorParams) -> LinearIntervalModel:
     c_lo = np.array([dt * cx_lo, dt * cz_lo, cx_lo, cz_lo]) - PLANT_ROUNDING_MARGIN
     c_hi = np.array([dt * cx_hi, dt * cz_hi, cx_hi, cz_hi]) + PLANT_ROUNDING_MARGIN
     c_lo, c_hi = widen(np.minimum(c_lo, c_hi), np.maximum(c_lo, c_hi))
-    return LinearIntervalModel(A_lo, A_hi, B_lo, B_hi, c_lo, c_hi, p.actions, dt)
+    actions = p.actions if input_scale == 1.0 else p.actions / input_scale
+    return LinearIntervalModel(A_lo, A_hi, B_lo, B_hi, c_lo, c_hi, actions, dt)
 
 
 def quadrotor_interval_model(p: QuadrotorParams) -> IntervalArithmeticModel:
@@ -132,7 +150,8 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, params: QuadrotorParams | None = None, max_steps: int = 400,
-                 render_mode: str | None = None, reward: str = "progress") -> None:
+                 render_mode: str | None = None, reward: str = "progress",
+                 continuous: bool = False) -> None:
         if reward not in REWARD_KINDS:
             raise ValueError(f"unknown reward {reward!r}; choose one of: "
                              f"{', '.join(REWARD_KINDS)}")
@@ -147,12 +166,19 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
             raise ValueError(f"unsupported render_mode {render_mode!r}")
         self.render_mode = render_mode
         self.max_steps = int(max_steps)
-        self.action_space = spaces.Discrete(p.actions.shape[0])
+        #: whether actions are normalised commands in ``[-1, 1]²`` (module docstring)
+        self.continuous = bool(continuous)
+        if self.continuous:
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+            self.input_box: Box | None = Box(-np.ones(2), np.ones(2))
+        else:
+            self.action_space = spaces.Discrete(p.actions.shape[0])
+            self.input_box = None
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
         self.room = Box(np.zeros(2), np.array([p.width, p.height]))
         self.map_grid = Grid.covering(self.room.inflate(0.5), p.map_cell)
         self.perceived_dims = (0, 1)
-        self.bounding_model = quadrotor_linear_model(p)
+        self.bounding_model = quadrotor_linear_model(p, p.a_max if self.continuous else 1.0)
         s = p.speed_limit
         self.state_limits = Box(np.array([-np.inf, -np.inf, -s, -s]),
                                 np.array([np.inf, np.inf, s, s]))
@@ -173,8 +199,10 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
                           map_grid=self.map_grid, perceived_dims=self.perceived_dims,
                           sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
                           presets=QUADROTOR_FILTER_PRESETS,
-                          backup_controller=self.backup_controller,
-                          name="safe_explore/Quadrotor2D-v0")
+                          backup_controller=None if self.continuous else self.backup_controller,
+                          input_box=self.input_box,
+                          name="safe_explore/Quadrotor2DContinuous-v0" if self.continuous
+                          else "safe_explore/Quadrotor2D-v0")
 
     # --- episode generation -----------------------------------------------------------
     def _sample_obstacles(self, start_xy: np.ndarray | None = None) -> Box:
@@ -229,17 +257,28 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
         return self.state.copy(), self._info(fatal=False, goal=False)
 
     # --- dynamics -----------------------------------------------------------------------
-    def step(self, action):
-        if not self.action_space.contains(action):
-            raise ValueError(
-                f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
+    def command(self, action: Any) -> np.ndarray:
+        """The net-acceleration command ``(2,)`` (m/s²) of an action, or a ValueError: an
+        index of the action set, or (continuous) a normalised vector in ``[-1, 1]²``."""
         p = self.params
-        a = int(action)
+        if not self.continuous:
+            if not self.action_space.contains(action):
+                raise ValueError(
+                    f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
+            return p.actions[int(action)]
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,) or not np.isfinite(a).all() or (np.abs(a) > 1.0).any():
+            raise ValueError(f"action {action!r} must be a finite vector of shape (2,) in "
+                             f"[-1, 1] (the normalised command)")
+        return p.a_max * a
+
+    def step(self, action):
+        u = self.command(action)
+        p = self.params
         if self.gusts:
             w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)
         else:
             w = self.wind_mean
-        u = p.actions[a]
         prev = self.state
         self.state = np.array(self.plant(list(prev), list(u), list(self.theta), list(w)),
                               dtype=np.float64)

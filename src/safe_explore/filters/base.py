@@ -1,9 +1,14 @@
 """Common interface of safety filters (SHERPA, OptiSHERPA, shields, baselines).
 
 A filter sits between the agent and the environment. Per step it receives the measured
-state and the agent's proposal (one action index, or a best-first ranking of actions to
-try in turn) and returns the action to execute plus a :class:`Decision` record. Filters
-own their ``np.random.Generator``, are built from a task's
+state and the agent's proposal and returns what to execute plus a :class:`Decision`
+record. For a finite action set the proposal is one action index or a best-first ranking
+of actions to try in turn (integers only: a float array is an error, never silently read
+as indices) and the filter returns an index. For a continuous action space (the spec's
+``input_box``, docs/methods.md §11) the proposal is a vector ``u ∈ U``; a proposal that
+passes the filter's own test is returned bit for bit unchanged, otherwise the filter
+returns a verified-safe input as close to it as its search finds, or its held backup's
+input. Filters own their ``np.random.Generator``, are built from a task's
 :class:`~safe_explore.spec.SafetySpec` and start each episode with :meth:`reset`.
 """
 
@@ -11,6 +16,7 @@ from __future__ import annotations
 
 import abc
 import copy
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, Literal
@@ -20,6 +26,7 @@ import numpy as np
 from safe_explore.spec import INFO_ENVELOPE, INFO_MODEL_UPDATE, INFO_READING
 
 if TYPE_CHECKING:
+    from safe_explore.boxes import Box
     from safe_explore.models.base import BoundingModel
     from safe_explore.perception.knowledge_map import KnowledgeMap
     from safe_explore.perception.sensor import SensorReading
@@ -34,10 +41,17 @@ class Decision:
     """What a filter did at one step.
 
     ``mode``: ``approved`` (the first proposal passed), ``reproposed`` (a later proposal
-    passed), ``backup`` (the held backup's next action was executed), ``recovery`` (backup
+    passed; for a continuous proposal: the nearest verified-safe input the search found),
+    ``backup`` (the held backup's next action was executed), ``recovery`` (backup
     exhausted, a fresh backup was found from the current state), ``stuck`` (no backup at
     all: best-effort evasive action). ``backup_len`` is the length of the backup held
     after the decision; ``decision_ms`` the wall time of :meth:`SafetyFilter.decide`.
+
+    Continuous actions: ``proposed_input`` and ``executed_input`` are the vectors (the
+    model's input coordinates), ``intervention`` is ``‖executed − proposed‖₂`` (0 when
+    approved); ``proposed`` is -1 and ``action`` the action-table row executed (backup,
+    recovery, stuck) or -1. For a finite action set the inputs are None and
+    ``intervention`` 0 (the wrapper reports the table's distance in ``info["safety"]``).
     """
 
     proposed: int
@@ -47,6 +61,9 @@ class Decision:
     backup_len: int
     decision_ms: float
     risk_perceived: bool
+    proposed_input: tuple[float, ...] | None = None
+    executed_input: tuple[float, ...] | None = None
+    intervention: float = 0.0
 
     @property
     def intervened(self) -> bool:
@@ -71,10 +88,11 @@ def as_ranking(proposal: int | Sequence[int] | np.ndarray, n_actions: int) -> np
     if arr.ndim != 1 or arr.size == 0:
         raise ValueError(f"proposal must be an action index or a 1-D ranking, got {proposal!r}")
     if not np.issubdtype(arr.dtype, np.integer):
-        if np.issubdtype(arr.dtype, np.floating) and np.all(np.mod(arr, 1) == 0):
-            arr = arr.astype(np.int64)
-        else:
-            raise ValueError(f"proposal must hold integer action indices, got {proposal!r}")
+        kind = "float" if np.issubdtype(arr.dtype, np.floating) else str(arr.dtype)
+        raise ValueError(f"a proposal for a finite action set (0..{n_actions - 1}) is an "
+                         f"integer index or an integer-typed ranking, got a {kind} value "
+                         f"{proposal!r}; a float vector is never read as indices (an input "
+                         f"vector needs a continuous-action task: SafetySpec.input_box)")
     bad = (arr < 0) | (arr >= n_actions)
     if bad.any():
         raise ValueError(f"action {int(arr[bad][0])} outside the action set 0..{n_actions - 1}")
@@ -85,6 +103,31 @@ def as_ranking(proposal: int | Sequence[int] | np.ndarray, n_actions: int) -> np
             repeat[first] = False  # True at every later occurrence of an action
             raise ValueError(f"ranking repeats action {int(arr[np.argmax(repeat)])}")
     return arr.astype(np.int64, copy=False)
+
+
+def validate_input(proposal: Any, input_box: Box) -> np.ndarray:
+    """A finite float64 input vector of shape ``(m,)`` inside ``input_box``, or a
+    ValueError naming the problem (wrong shape, NaN, inf, component outside its bounds)."""
+    m = input_box.dim
+    arr = np.asarray(proposal)
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise ValueError(f"a continuous proposal is a real vector of shape ({m},), got "
+                         f"{proposal!r} (dtype {arr.dtype})")
+    if arr.shape != (m,):
+        what = "an action index" if arr.ndim == 0 else f"shape {arr.shape}"
+        raise ValueError(f"a continuous proposal is a vector of shape ({m},), got {what}")
+    u = arr.astype(np.float64, copy=False)
+    if np.isnan(u).any():
+        raise ValueError(f"proposal contains NaN: {u.tolist()}")
+    if not np.isfinite(u).all():
+        raise ValueError(f"proposal contains inf: {u.tolist()}")
+    out = (u < input_box.lo) | (u > input_box.hi)
+    if out.any():
+        k = int(np.argmax(out))
+        raise ValueError(f"proposal component {k} = {u[k]!r} lies outside the action space "
+                         f"[{input_box.lo[k]!r}, {input_box.hi[k]!r}] (clip it to the "
+                         f"env's action_space first)")
+    return u
 
 
 def validate_state(state: np.ndarray, n: int) -> np.ndarray:
@@ -126,18 +169,45 @@ class SafetyFilter(abc.ABC):
     """
 
     name: str = "filter"
+    #: whether the filter accepts a continuous action space (``SafetySpec.input_box``)
+    supports_continuous: bool = False
 
-    def __init__(self, n_actions: int, state_dim: int) -> None:
+    def __init__(self, n_actions: int, state_dim: int, input_box: Box | None = None) -> None:
         self.n_actions = int(n_actions)
         self.state_dim = int(state_dim)
+        if input_box is not None and not self.supports_continuous:
+            raise ValueError(f"filter {self.name!r} takes only a finite action set; this "
+                             f"task's action space is continuous (SafetySpec.input_box)")
+        #: the action space ``U`` of a continuous-action task, None for a finite set
+        self.input_box = input_box
+
+    @property
+    def continuous(self) -> bool:
+        """Whether proposals are input vectors (``input_box`` set) rather than indices."""
+        return self.input_box is not None
 
     @abc.abstractmethod
     def reset(self, state: np.ndarray) -> None:
         """Start an episode at ``state`` (per-episode knowledge is cleared)."""
 
     @abc.abstractmethod
-    def decide(self, state: np.ndarray, proposal: int | Sequence[int]) -> tuple[int, Decision]:
-        """Action to execute at ``state`` given the agent's proposal or ranking."""
+    def decide(self, state: np.ndarray, proposal: int | Sequence[int] | np.ndarray
+               ) -> tuple[Any, Decision]:
+        """What to execute at ``state`` given the agent's proposal: an action index for a
+        finite action set (proposal: an index or a ranking), an input vector ``(m,)`` for a
+        continuous one (proposal: a vector of ``input_box``)."""
+
+    def _input_record(self, u_prop: np.ndarray, u_exec: np.ndarray, mode: Mode,
+                      n_props: int, backup_len: int, t0: float, risk: bool,
+                      row: int = -1) -> tuple[np.ndarray, Decision]:
+        """The executed vector and the :class:`Decision` of a continuous decision (``t0``:
+        its :func:`time.perf_counter` start; ``row``: the action-table row executed)."""
+        u_exec = np.array(u_exec, dtype=np.float64)
+        ms = (time.perf_counter() - t0) * 1e3
+        return u_exec, Decision(-1, int(row), mode, int(n_props), int(backup_len), ms,
+                                bool(risk), tuple(float(x) for x in u_prop),
+                                tuple(float(x) for x in u_exec),
+                                float(np.linalg.norm(u_exec - u_prop)))
 
     def observe(self, reading: SensorReading) -> None:  # noqa: B027 - optional event
         """The range sensor's reading at the current state (ignored by default)."""
@@ -181,6 +251,9 @@ class SafetyFilter(abc.ABC):
         exact, not an estimate. Filters override it where a direct test is cheaper.
         """
         s = validate_state(state, self.state_dim)
+        if self.continuous:
+            raise ValueError(f"filter {self.name!r} decides on a continuous action space: an "
+                             f"action mask applies to finite action sets only")
         mask = np.zeros(self.n_actions, dtype=bool)
         snap = self._snapshot()
         try:
@@ -218,17 +291,22 @@ class NoFilter(SafetyFilter):
     """Pass-through (the unfiltered baseline): always executes the first proposal."""
 
     name = "none"
+    supports_continuous = True
 
     @classmethod
     def from_spec(cls, spec: SafetySpec) -> NoFilter:
         """The pass-through filter for a task's spec."""
-        return cls(spec.n_actions, spec.observation_dim)
+        return cls(spec.n_actions, spec.observation_dim, spec.input_box)
 
     def reset(self, state) -> None:
         validate_state(state, self.state_dim)
 
     def decide(self, state, proposal):
         validate_state(state, self.state_dim)
+        if self.continuous:
+            u = validate_input(proposal, self.input_box)
+            return u, Decision(-1, -1, "approved", 1, 0, 0.0, False, tuple(u.tolist()),
+                               tuple(u.tolist()), 0.0)
         a = int(as_ranking(proposal, self.n_actions)[0])
         return a, Decision(a, a, "approved", 1, 0, 0.0, False)
 

@@ -1,15 +1,20 @@
 """Gymnasium wrapper running any :class:`SafetyFilter` between an agent and an env.
 
 The one path from an agent to a filtered env (the experiments take it too).
-``step(action)`` accepts an action index or a best-first ranking (1-D integer array) of
-actions; the filter picks the action to execute and the env steps with it. After every
+For a ``Discrete`` action space ``step(action)`` accepts an action index or a best-first
+ranking (1-D integer array) of actions; for a ``Box`` action space (a continuous-action
+task, whose spec declares the same box as ``input_box``) an input vector. The filter picks
+what to execute and the env steps with it. After every
 ``reset`` and ``step`` the wrapper hands the filter the env's events
 (:meth:`SafetyFilter.handle_info`: sensor reading, model update, envelope), so a filter
 never reads the env.
 
 ``info["safety"]`` is the decision (:meth:`Decision.as_dict`: ``proposed``, ``action``,
-``mode``, …) plus ``executed``, the action actually sent to the env: an off-policy
-learner must store *that* action with the transition. The reward returned is the one the
+``mode``, ``intervention``, …) plus ``executed``, the action actually sent to the env (an
+index, or the input vector as a list): an off-policy learner must store *that* action with
+the transition. ``intervention`` is ``‖u_exec − u_prop‖₂``: of the input vectors for a
+continuous space, of the action-table rows of the executed and the first proposed action
+for a finite one (0 when the filter approved). The reward returned is the one the
 learner should see (:meth:`SafetyFilter.shape_reward`; the env's own reward is
 ``info["env_reward"]``).
 
@@ -54,11 +59,28 @@ class SafetyFilterWrapper(gym.Wrapper):
         if not isinstance(safety_filter, SafetyFilter):
             raise TypeError(f"safety_filter must be a SafetyFilter, got "
                             f"{type(safety_filter).__name__}")
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise ValueError("SafetyFilterWrapper needs a Discrete action space")
-        if safety_filter.n_actions != env.action_space.n:
-            raise ValueError(f"filter has {safety_filter.n_actions} actions, env has "
-                             f"{env.action_space.n}")
+        space = env.action_space
+        if isinstance(space, gym.spaces.Box):
+            box = safety_filter.input_box
+            if box is None:
+                raise ValueError(f"the env has a continuous (Box) action space, but filter "
+                                 f"{safety_filter.name!r} was built for a finite action set "
+                                 f"(its spec has no input_box)")
+            if (space.shape != (box.dim,) or not np.allclose(space.low, box.lo, rtol=0, atol=0)
+                    or not np.allclose(space.high, box.hi, rtol=0, atol=0)):
+                raise ValueError(f"the env's action space [{space.low.tolist()}, "
+                                 f"{space.high.tolist()}] differs from the filter's input box "
+                                 f"[{box.lo.tolist()}, {box.hi.tolist()}]")
+        elif isinstance(space, gym.spaces.Discrete):
+            if safety_filter.continuous:
+                raise ValueError(f"filter {safety_filter.name!r} was built for a continuous "
+                                 f"action space, the env's is Discrete({space.n})")
+            if safety_filter.n_actions != space.n:
+                raise ValueError(f"filter has {safety_filter.n_actions} actions, env has "
+                                 f"{space.n}")
+        else:
+            raise ValueError(f"SafetyFilterWrapper needs a Discrete or Box action space, got "
+                             f"{type(space).__name__}")
         self.safety_filter = safety_filter
         self._obs: np.ndarray | None = None
         self.monitor = self._make_monitor(monitor)
@@ -102,12 +124,32 @@ class SafetyFilterWrapper(gym.Wrapper):
             self._monitor_step(executed, obs, info)
         self.safety_filter.handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
-        info["safety"] = decision.as_dict() | {"executed": executed}
+        info["safety"] = decision.as_dict() | {"executed": self._executed_value(executed)}
+        if not self.safety_filter.continuous:
+            info["safety"]["intervention"] = self._row_distance(decision)
         info["env_reward"] = float(reward)
         shaped = self.safety_filter.shape_reward(float(reward), info)
         return obs, shaped, terminated, truncated, info
 
-    def _monitor_step(self, executed: int, obs: Any, info: dict[str, Any]) -> None:
+    @staticmethod
+    def _executed_value(executed: Any) -> Any:
+        """The executed action for ``info`` (an int, or a list of floats)."""
+        if np.ndim(executed) == 1:
+            return [float(x) for x in executed]
+        return executed
+
+    def _row_distance(self, decision: Any) -> float:
+        """``‖u[executed] − u[proposed]‖₂`` on the spec model's action table (0 without a
+        spec, or when the rows coincide)."""
+        spec = getattr(self.safety_filter, "spec", None)
+        if not isinstance(spec, SafetySpec) or decision.proposed == decision.action:
+            return 0.0
+        u = spec.model.actions
+        if not (0 <= decision.proposed < len(u) and 0 <= decision.action < len(u)):
+            return 0.0
+        return float(np.linalg.norm(u[decision.action] - u[decision.proposed]))
+
+    def _monitor_step(self, executed: Any, obs: Any, info: dict[str, Any]) -> None:
         """Check the transition; report it in ``info`` and publish an inflated model."""
         m = self.monitor
         if INFO_MODEL_UPDATE in info:  # the env replaced the model: monitor that one
@@ -126,5 +168,8 @@ class SafetyFilterWrapper(gym.Wrapper):
         masking policy needs at least one allowed action."""
         if self._obs is None:
             raise RuntimeError("call reset() before action_masks()")
+        if self.safety_filter.continuous:
+            raise ValueError("action_masks() applies to Discrete action spaces; this env's "
+                             "is continuous")
         mask = np.asarray(self.safety_filter.action_mask(self._obs), dtype=bool)
         return mask if mask.any() else np.ones_like(mask)

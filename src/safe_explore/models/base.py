@@ -1,10 +1,18 @@
 """Bounding-model base class (docs/methods.md §2).
 
-A bounding model ``F̄([s], a)`` returns a box containing every successor ``f(s, a, θ, w)``
-of every state of ``[s]``, for every admissible parameter ``θ ∈ Θ`` and disturbance
-``w ∈ W``. Subclasses implement one batched primitive, :meth:`BoundingModel.step_arrays`;
-multi-step prediction (``F̄^k``) and rollouts of action sequences are derived from it and
-may be overridden by faster kernels.
+A bounding model ``F̄([s], [u])`` returns a box containing every successor
+``f(s, u, θ, w)`` of every state of ``[s]`` under every input of the input box ``[u]``, for
+every admissible parameter ``θ ∈ Θ`` and disturbance ``w ∈ W`` (docs/methods.md §11). A
+finite action set is the special case of degenerate input boxes: action ``a`` is the row
+``actions[a]``, and ``F̄([s], a) = F̄([s], [actions[a], actions[a]])``.
+
+Subclasses implement the batched primitive :meth:`BoundingModel.step_inputs` (state boxes
+under input boxes); :meth:`BoundingModel.step_arrays` (state boxes under action indices)
+defaults to it on the rows of the action table and may be overridden by a faster kernel
+that gives the same boxes. A model written before input boxes existed may implement only
+``step_arrays``: it serves finite action sets, and a continuous-action filter refuses it
+with a named error. Multi-step prediction (``F̄^k``) and rollouts of action sequences are
+derived from ``step_arrays``.
 """
 
 from __future__ import annotations
@@ -17,14 +25,23 @@ import numpy as np
 from safe_explore.boxes import Box
 
 
-class BoundingModel(abc.ABC):
+class BoundingModel(abc.ABC):  # noqa: B024 - one of two methods is required (__init_subclass__)
     """Sound one-step over-approximation of uncertain discrete-time dynamics.
 
     Attributes:
         state_dim: ``n``, the state dimension.
-        actions: array ``(n_actions, m)`` of the action vectors behind each action index.
+        actions: array ``(n_actions, m)`` of the input vectors behind each action index
+            (for a continuous-action task: the finite set its backups are made of).
         dt: time step in seconds.
     """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if (not getattr(cls, "__abstractmethods__", None)
+                and cls.step_inputs is BoundingModel.step_inputs
+                and cls.step_arrays is BoundingModel.step_arrays):
+            raise TypeError(f"{cls.__name__} must implement step_inputs (state boxes under "
+                            f"input boxes) or step_arrays (under action indices)")
 
     def __init__(self, state_dim: int, actions: np.ndarray, dt: float) -> None:
         actions = np.asarray(actions, dtype=np.float64)
@@ -39,11 +56,54 @@ class BoundingModel(abc.ABC):
         """Number of actions (rows of ``actions``)."""
         return self.actions.shape[0]
 
-    @abc.abstractmethod
+    @property
+    def input_dim(self) -> int:
+        """``m``, the length of an input vector (columns of ``actions``)."""
+        return self.actions.shape[1]
+
+    @property
+    def supports_input_boxes(self) -> bool:
+        """Whether :meth:`step_inputs` is implemented (continuous actions need it)."""
+        return type(self).step_inputs is not BoundingModel.step_inputs
+
+    def step_inputs(
+        self, lo: np.ndarray, hi: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One step for ``N`` state boxes ``lo, hi`` ``(N, n)`` under ``N`` input boxes
+        ``u_lo, u_hi`` ``(N, m)``: ``(N, n)`` boxes containing every successor of every
+        state and input of the pair (a point input is ``u_lo == u_hi``)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} bounds only the rows of its action table "
+            f"(step_arrays); continuous actions need step_inputs (state boxes under input "
+            f"boxes, docs/methods.md §11)")
+
     def step_arrays(
         self, lo: np.ndarray, hi: np.ndarray, action_idx: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One step for ``N`` boxes: ``lo, hi`` of shape ``(N, n)``, ``action_idx`` ``(N,)``."""
+        """One step for ``N`` boxes: ``lo, hi`` of shape ``(N, n)``, ``action_idx`` ``(N,)``
+        (default: :meth:`step_inputs` on the degenerate input boxes ``actions[a]``)."""
+        u = self.actions[np.asarray(action_idx, dtype=np.int64)]
+        return self.step_inputs(lo, hi, u, u)
+
+    def step_input_box(self, box: Box, u_lo: np.ndarray, u_hi: np.ndarray) -> Box:
+        """``F̄(box, [u_lo, u_hi])`` with validation; broadcasts one input box ``(m,)`` over
+        the box's batch axes (or takes one per box, ``batch + (m,)``)."""
+        if box.dim != self.state_dim:
+            raise ValueError(f"box has dimension {box.dim}, model expects {self.state_dim}")
+        batch = box.batch_shape
+        m = self.input_dim
+        ulo = np.asarray(u_lo, dtype=np.float64)
+        uhi = np.asarray(u_hi, dtype=np.float64)
+        if ulo.shape[-1:] != (m,) or uhi.shape != ulo.shape:
+            raise ValueError(f"input box corners must end in ({m},), got {ulo.shape} and "
+                             f"{uhi.shape}")
+        if not (np.isfinite(ulo).all() and np.isfinite(uhi).all()) or (ulo > uhi).any():
+            raise ValueError("input box corners must be finite with u_lo <= u_hi")
+        ulo = np.broadcast_to(ulo, batch + (m,)).reshape(-1, m)
+        uhi = np.broadcast_to(uhi, batch + (m,)).reshape(-1, m)
+        lo, hi = self.step_inputs(box.lo.reshape(-1, self.state_dim),
+                                  box.hi.reshape(-1, self.state_dim), ulo, uhi)
+        return Box.unchecked(lo.reshape(box.lo.shape), hi.reshape(box.hi.shape))
 
     # --- derived API -------------------------------------------------------------------
     def _check_actions(self, action_idx: np.ndarray) -> np.ndarray:

@@ -9,7 +9,11 @@ bounded disturbance). The image of a box is computed in midpoint–radius form
 plus an a-priori bound on the float64 rounding error of these sums, ``γ·(|Am||sm| + rad)``
 with ``γ = 2 (n + 3) eps`` (twice the standard ``γ_{n+3}``, so it also covers the rounding
 of a plant that evaluates ``A s + B u + c`` in float64), and a final outward widening.
-The hot loops are Numba kernels: one step for a batch and a whole rollout.
+The input term ``[B][u] + [c]`` of an input box ``[u] = um ± ur`` is bounded the same way
+(:func:`input_term`); a finite action set evaluates it once per row of the action table
+(degenerate boxes, ``ur = 0``), a continuous input per call (:meth:`~LinearIntervalModel.
+step_inputs`): one function, one kernel. The hot loops are Numba kernels: one step for a
+batch and a whole rollout.
 """
 
 from __future__ import annotations
@@ -40,6 +44,28 @@ def _mid_rad(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m = 0.5 * (lo + hi)
     r = np.maximum(hi - m, m - lo)
     return m, r * (1.0 + 4.0 * EPS) + ABS_WIDEN
+
+
+def input_term(B_lo: np.ndarray, B_hi: np.ndarray, c_lo: np.ndarray, c_hi: np.ndarray,
+               u_lo: np.ndarray, u_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward-rounded box ``(N, n)`` containing ``B u + c`` for every ``B ∈ [B]``
+    ``(n, m)``, ``c ∈ [c]`` ``(n,)`` and ``u`` in each input box ``[u_lo, u_hi]`` ``(N, m)``.
+
+    Midpoint–radius: ``[B][u] ⊆ Bm um ± (|Bm| ur + Br (|um| + ur))``, plus the a-priori
+    rounding bound ``2 (m + 3) eps · (|Bm| + Br)(|um| + ur)`` of these float64 sums, then
+    two outward widenings. A degenerate box (``u_lo == u_hi``) has ``ur = 0`` exactly.
+    """
+    bm, br = _mid_rad(B_lo, B_hi)
+    u_lo = np.asarray(u_lo, dtype=np.float64)
+    u_hi = np.asarray(u_hi, dtype=np.float64)
+    m = B_lo.shape[1]
+    um, ur = _mid_rad(u_lo, u_hi)
+    ur = np.where(u_hi > u_lo, ur, 0.0)
+    aum = np.abs(um) + ur
+    centre = um @ bm.T
+    rad = ur @ np.abs(bm).T + aum @ br.T + (2 * (m + 3) * EPS) * (aum @ (np.abs(bm) + br).T)
+    dlo, dhi = widen(centre - rad + c_lo, centre + rad + c_hi)
+    return widen(dlo, dhi)
 
 
 @nb.njit(cache=True)
@@ -104,13 +130,9 @@ class LinearIntervalModel(BoundingModel):
         self.B_lo, self.B_hi = _as_interval_matrix(B_lo, B_hi, (n, m), "B")
         self.c_lo, self.c_hi = _as_interval_matrix(c_lo, c_hi, (n,), "c")
         self._am, self._ar = _mid_rad(self.A_lo, self.A_hi)
-        # per-action interval of B u + c, computed once with outward rounding
-        bm, br = _mid_rad(self.B_lo, self.B_hi)
-        u = self.actions
-        centre = u @ bm.T
-        rad = np.abs(u) @ br.T + (2 * (m + 3) * EPS) * (np.abs(u) @ (np.abs(bm) + br).T)
-        dlo, dhi = widen(centre - rad + self.c_lo, centre + rad + self.c_hi)
-        self._dlo, self._dhi = widen(dlo, dhi)
+        # per-action interval of B u + c (degenerate input boxes), computed once
+        self._dlo, self._dhi = input_term(self.B_lo, self.B_hi, self.c_lo, self.c_hi,
+                                          self.actions, self.actions)
         self._gamma = 2.0 * (n + 3) * EPS
 
     def step_arrays(self, lo, hi, action_idx):
@@ -118,7 +140,18 @@ class LinearIntervalModel(BoundingModel):
         out_lo, out_hi = self.rollout_arrays(lo, hi, a)
         return out_lo[:, 0], out_hi[:, 0]
 
+    def step_inputs(self, lo, hi, u_lo, u_hi):
+        """``F̄`` under input boxes: the input term of each box (:func:`input_term`) and the
+        same kernel as the action-table path (each row its own term)."""
+        dlo, dhi = input_term(self.B_lo, self.B_hi, self.c_lo, self.c_hi, u_lo, u_hi)
+        rows = np.arange(dlo.shape[0], dtype=np.int64).reshape(-1, 1)
+        out_lo, out_hi = self._rollout(lo, hi, rows, dlo, dhi)
+        return out_lo[:, 0], out_hi[:, 0]
+
     def rollout_arrays(self, lo0, hi0, sequences):
+        return self._rollout(lo0, hi0, sequences, self._dlo, self._dhi)
+
+    def _rollout(self, lo0, hi0, sequences, dlo, dhi):
         n_seq, horizon = sequences.shape
         out_lo = np.empty((n_seq, horizon, self.state_dim))
         out_hi = np.empty_like(out_lo)
@@ -126,7 +159,8 @@ class LinearIntervalModel(BoundingModel):
             _rollout_kernel(np.ascontiguousarray(lo0, dtype=np.float64),
                             np.ascontiguousarray(hi0, dtype=np.float64),
                             np.ascontiguousarray(sequences, dtype=np.int64), self._am, self._ar,
-                            self._dlo, self._dhi, self._gamma, out_lo, out_hi)
+                            np.ascontiguousarray(dlo), np.ascontiguousarray(dhi), self._gamma,
+                            out_lo, out_hi)
         return out_lo, out_hi
 
     def describe(self) -> dict[str, Any]:

@@ -37,7 +37,8 @@ class ModelViolationError(RuntimeError):
 class ModelViolation:
     """One observed transition outside the predicted box.
 
-    ``index``: transition count of the monitor when seen; ``components``: violated state
+    ``index``: transition count of the monitor when seen; ``action``: the action index
+    (-1 for an input vector of a continuous action space); ``components``: violated state
     components; ``below`` / ``above``: ``(n,)`` amounts under ``lo`` / over ``hi``.
     """
 
@@ -79,6 +80,14 @@ class InflatedModel(BoundingModel):
     def step_arrays(self, lo, hi, action_idx):
         out_lo, out_hi = self.base.step_arrays(lo, hi, action_idx)
         return widen(out_lo - self.pad_lo, out_hi + self.pad_hi)
+
+    def step_inputs(self, lo, hi, u_lo, u_hi):
+        out_lo, out_hi = self.base.step_inputs(lo, hi, u_lo, u_hi)
+        return widen(out_lo - self.pad_lo, out_hi + self.pad_hi)
+
+    @property
+    def supports_input_boxes(self) -> bool:
+        return self.base.supports_input_boxes
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
@@ -147,18 +156,21 @@ class ModelViolationMonitor:
         self.initial_model = self.model
         self._quiet = 0
 
-    def predict(self, state: np.ndarray, action: int) -> tuple[np.ndarray, np.ndarray]:
-        """The box ``(lo, hi)`` the model predicts for the next *measured* state."""
+    def predict(self, state: np.ndarray, action: int | np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The box ``(lo, hi)`` the model predicts for the next *measured* state after
+        ``action``: an action index, or an input vector ``(m,)`` (continuous actions)."""
         s = np.asarray(state, dtype=np.float64)[None]
-        a = np.array([int(action)], dtype=np.int64)
-        if self.state_noise is None:
-            lo, hi = self.model.step_arrays(s, s, a)
-            return lo[0], hi[0]
         d = self.state_noise
-        s_lo, s_hi = widen(s - d, s + d)
-        lo, hi = self.model.step_arrays(s_lo, s_hi, a)
-        lo, hi = widen(lo[0] - d, hi[0] + d)
-        return lo, hi
+        s_lo, s_hi = (s, s) if d is None else widen(s - d, s + d)
+        if np.ndim(action) == 1:
+            u = np.asarray(action, dtype=np.float64)[None]
+            lo, hi = self.model.step_inputs(s_lo, s_hi, u, u)
+        else:
+            lo, hi = self.model.step_arrays(s_lo, s_hi, np.array([int(action)], dtype=np.int64))
+        if d is None:
+            return lo[0], hi[0]
+        return widen(lo[0] - d, hi[0] + d)
 
     _predict = predict
 
@@ -179,7 +191,8 @@ class ModelViolationMonitor:
         comps = tuple(int(i) for i in np.flatnonzero((below > 0) | (above > 0)))
         if not comps:
             return None
-        return ModelViolation(self.n_checked, int(action), comps, below, above, lo, hi, s1.copy())
+        label = -1 if np.ndim(action) == 1 else int(action)  # -1: an input vector
+        return ModelViolation(self.n_checked, label, comps, below, above, lo, hi, s1.copy())
 
     def in_domain(self, state: np.ndarray, action: int,
                   predicted: tuple[np.ndarray, np.ndarray] | None = None) -> bool:

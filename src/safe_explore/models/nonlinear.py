@@ -48,10 +48,22 @@ class IntervalArithmeticModel(BoundingModel):
         self.w = w
         self.name = name
 
+    def step_inputs(self, lo, hi, u_lo, u_hi):
+        """Natural inclusion under input boxes: an input component whose boxes are all
+        degenerate is passed as floats (as a row of the action table), otherwise as an
+        :class:`~safe_explore.interval.Interval`."""
+        u_lo = np.asarray(u_lo, dtype=np.float64)
+        u_hi = np.asarray(u_hi, dtype=np.float64)
+        u = [u_lo[:, j] if np.array_equal(u_lo[:, j], u_hi[:, j])
+             else Interval(u_lo[:, j], u_hi[:, j]) for j in range(u_lo.shape[1])]
+        return self._apply(lo, hi, u)
+
     def step_arrays(self, lo, hi, action_idx):
         a = np.asarray(action_idx, dtype=np.int64)
+        return self._apply(lo, hi, [self.actions[a, j] for j in range(self.actions.shape[1])])
+
+    def _apply(self, lo, hi, u):
         state = [Interval(lo[:, i], hi[:, i]) for i in range(self.state_dim)]
-        u = [self.actions[a, j] for j in range(self.actions.shape[1])]
         theta = self.theta.components()
         w = self.w.components()
         nxt = self.dynamics(state, u, theta, w)

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from safe_explore.boxes import Box
 from safe_explore.filters.base import NoFilter
 from safe_explore.spec import SafetySpec
 
@@ -30,9 +31,9 @@ class PenaltyFilter(NoFilter):
 
     name = "penalty"
 
-    def __init__(self, n_actions: int, state_dim: int, config: PenaltyConfig | None = None
-                 ) -> None:
-        super().__init__(n_actions, state_dim)
+    def __init__(self, n_actions: int, state_dim: int, config: PenaltyConfig | None = None,
+                 input_box: Box | None = None) -> None:
+        super().__init__(n_actions, state_dim, input_box)
         self.config = config if config is not None else PenaltyConfig()
         self.crash_penalty = float(self.config.crash_penalty)
 
@@ -41,7 +42,8 @@ class PenaltyFilter(NoFilter):
                   ) -> PenaltyFilter:
         """The penalty baseline for a task's spec (default: the spec's ``penalty`` preset)."""
         return cls(spec.n_actions, spec.observation_dim,
-                   config if config is not None else PenaltyConfig(**spec.preset(cls.name)))
+                   config if config is not None else PenaltyConfig(**spec.preset(cls.name)),
+                   spec.input_box)
 
     def shape_reward(self, reward: float, info: dict[str, Any]) -> float:
         return reward + (self.crash_penalty if info.get("cost", 0.0) > 0 else 0.0)

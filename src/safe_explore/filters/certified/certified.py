@@ -27,6 +27,13 @@ Per step, at measured state ``s`` with the agent's proposal or ranking:
    rollout stays known-safe for the most steps, else the proposal;
    :attr:`CertifiedFilter.n_stuck` counts these steps.
 
+Continuous actions (docs/methods.md §11; the spec's ``input_box``): the proposal ``u_p`` is
+approved and executed unchanged when step 2's test passes for ``[s'] = F̄({s}, {u_p})``;
+otherwise the passing input nearest to ``u_p`` is searched along the segments to the held
+plan's next input, the continuation of a certified cell containing ``s`` and the action
+rows nearest to ``u_p`` (:func:`~safe_explore.filters.search.nearest_safe_input`, mode
+``reproposed``); failing that, steps 3–4 execute a row of the action table.
+
 **Invariant** (proved in docs/methods.md §10): after every decision, either the next state
 lies in a box of ``C``'s cells or the held plan is valid from the box that contains it and
 ends in ``C``. Hence, from a certified start, no fatal transition and no ``stuck`` step ever
@@ -50,9 +57,11 @@ from safe_explore.filters.base import (
     Decision,
     SafetyFilter,
     as_ranking,
+    validate_input,
     validate_reading,
     validate_state,
 )
+from safe_explore.filters.search import nearest_rows, nearest_safe_input
 from safe_explore.geometry.grid import INDEX_TOL, Grid
 from safe_explore.geometry.tiling import locate, multi_index
 from safe_explore.graphs.cache import graph_cache_key
@@ -404,6 +413,9 @@ class CertifiedFilter(SafetyFilter):
     """
 
     name = "certified"
+    supports_continuous = True
+    #: action rows tried as search targets besides the plan's and the witness's
+    N_ROW_TARGETS = 3
 
     def __init__(self, spec: SafetySpec, config: CertifiedConfig | None = None,
                  seed: int | None = None) -> None:
@@ -416,7 +428,7 @@ class CertifiedFilter(SafetyFilter):
                             f"{type(cfg).__name__}")
         spec.require_state_observation(self.name)
         spec.require("map_grid", self.name)
-        super().__init__(spec.n_actions, spec.state_dim)
+        super().__init__(spec.n_actions, spec.state_dim, spec.input_box)
         self.spec = spec
         self.config = cfg
         self.map = KnowledgeMap(spec.map_grid)
@@ -587,10 +599,16 @@ class CertifiedFilter(SafetyFilter):
          self.last_risk) = snap
 
     # --- decision -------------------------------------------------------------------------
-    def decide(self, state, proposal) -> tuple[int, Decision]:
+    def decide(self, state, proposal) -> tuple[Any, Decision]:
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)
-        ranking = as_ranking(proposal, self.n_actions)
+        if self.continuous:
+            u_p = validate_input(proposal, self.input_box)
+            ranking = np.zeros(1, dtype=np.int64)
+        else:
+            u_p = None
+            ranking = as_ranking(proposal, self.n_actions)
+        self._u_prop = u_p
         if not self._started:
             raise RuntimeError("CertifiedFilter.decide() called before reset()")
         if self._reading is not None:
@@ -605,6 +623,28 @@ class CertifiedFilter(SafetyFilter):
         if self._first:
             self._first = False
             self.certified_start = self.state_witness(s) >= 0
+        if u_p is not None:
+            found = self._decide_input(s, u_p, t0)
+            if found is not None:
+                return found
+        else:
+            found = self._decide_ranking(s, ranking, t0)
+            if found is not None:
+                return found
+        if self.plan.size:
+            a = int(self.plan[0])
+            self.plan = self.plan[1:]
+            return self._record(ranking[0], a, "backup", ranking.size, t0)
+        a = self.state_witness(s)
+        if a >= 0:
+            return self._record(ranking[0], a, "recovery", ranking.size, t0)
+        self.n_stuck += 1
+        if u_p is not None:  # best effort: the action whose rollout stays safe longest
+            ranking = np.asarray(nearest_rows(self.model.actions, u_p, 1), dtype=np.int64)
+        return self._record(ranking[0], self._evasive(s, ranking), "stuck", ranking.size, t0)
+
+    def _decide_ranking(self, s: np.ndarray, ranking: np.ndarray, t0: float):
+        """Step 2 for a ranking: the first approved action's decision, or None."""
         n = self.state_dim
         lo1, hi1 = self.model.step_arrays(np.broadcast_to(s, (ranking.size, n)),
                                           np.broadcast_to(s, (ranking.size, n)), ranking)
@@ -621,15 +661,44 @@ class CertifiedFilter(SafetyFilter):
             self.plan = plan
             mode = "approved" if i == 0 else "reproposed"
             return self._record(ranking[0], int(a), mode, i + 1, t0)
-        if self.plan.size:
-            a = int(self.plan[0])
-            self.plan = self.plan[1:]
-            return self._record(ranking[0], a, "backup", ranking.size, t0)
-        a = self.state_witness(s)
-        if a >= 0:
-            return self._record(ranking[0], a, "recovery", ranking.size, t0)
-        self.n_stuck += 1
-        return self._record(ranking[0], self._evasive(s, ranking), "stuck", ranking.size, t0)
+        return None
+
+    def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:
+        """Step 2 for one predicted box: the plan to hold (empty inside ``C``), or None."""
+        in_set, safe = self.tubes(lo1[None, None], hi1[None, None], stop_first=False)
+        if in_set[0] > 0:
+            return np.empty(0, dtype=np.int64)
+        if not safe[0]:
+            return None
+        return self._backup(lo1, hi1)
+
+    def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
+        """A continuous proposal: unchanged when it passes, else the nearest passing input
+        (module docstring); None when nothing passes (the caller falls back)."""
+        n = self.state_dim
+
+        def first(u: np.ndarray):
+            k = u.shape[0]
+            return self.model.step_inputs(np.broadcast_to(s, (k, n)),
+                                          np.broadcast_to(s, (k, n)), u, u)
+
+        lo1, hi1 = first(u_p[None])
+        plan = self._input_test(lo1[0], hi1[0])
+        if plan is not None:
+            self.plan = plan
+            return self._input_record(u_p, u_p, "approved", 1, plan.size, t0, self.last_risk)
+        rows = [int(self.plan[0])] if self.plan.size else []
+        w = self.state_witness(s)
+        if w >= 0 and w not in rows:
+            rows.append(w)
+        rows += nearest_rows(self.model.actions, u_p, self.N_ROW_TARGETS, exclude=rows)
+        found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows],
+                                   self.input_box, first, self._input_test)
+        if found is None:
+            return None
+        self.plan = found.result
+        return self._input_record(u_p, found.u, "reproposed", found.n_tested,
+                                  self.plan.size, t0, self.last_risk)
 
     def _evasive(self, s: np.ndarray, ranking: np.ndarray) -> int:
         """Best effort without a guarantee: the action whose constant-action rollout from
@@ -652,6 +721,9 @@ class CertifiedFilter(SafetyFilter):
         return int(acts[int(np.argmax(prefix))])  # argmax: the first of the longest
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
+        if self.continuous:  # a row of the action table, as an input vector
+            return self._input_record(self._u_prop, self.model.actions[action], mode, n_props,
+                                      self.plan.size, t0, self.last_risk, row=action)
         ms = (time.perf_counter() - t0) * 1e3
         return action, Decision(int(proposed), int(action), mode, int(n_props),
                                 int(self.plan.size), ms, bool(self.last_risk))

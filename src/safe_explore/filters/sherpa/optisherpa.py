@@ -18,6 +18,13 @@ Per step, after perceiving and extending ``V`` as SHERPA does:
 5. no candidate has a valid backup: SHERPA's fallback (held backup, recovery, evasive).
 
 The chosen candidate's best backup becomes the held backup, so SHERPA's guarantee holds.
+
+Continuous actions (docs/methods.md §11): the restricted set is made of input vectors:
+the proposal ``u_p``, the points ``(1 − λ) u_p + λ r`` (``λ`` in :data:`SEGMENT_STEPS`) on
+the segments to its ``n_neighbours`` nearest action-table rows ``r`` and to the held
+backup's next input, preferred in order of their distance to ``u_p``. The proposal is
+executed unchanged when it reaches the threshold; every executed input passed the same
+validation (a valid backup from its predicted box).
 """
 
 from __future__ import annotations
@@ -28,8 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from safe_explore.filters.search import nearest_rows, segment_inputs
 from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig
 from safe_explore.spec import SafetySpec
+
+#: points of each segment from the proposal to a neighbouring row (continuous actions)
+SEGMENT_STEPS: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
 
 
 @dataclass(frozen=True)
@@ -76,48 +87,47 @@ class OptiSherpa(Sherpa):
             cands.append(int(self.backup[0]))
         return np.asarray(list(dict.fromkeys(cands)), dtype=np.int64)
 
+    def restricted_inputs(self, u_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous restricted set ``(K, m)`` (module docstring), nearest first, with
+        each candidate's action-table row (-1 where it is not a row)."""
+        cfg: OptiSherpaConfig = self.config  # type: ignore[assignment]
+        held = [int(self.backup[0])] if self.backup.size else []
+        rows = nearest_rows(self.model.actions, u_p, cfg.n_neighbours, exclude=held) + held
+        cands, row_of = [u_p[None]], [-1]
+        lam = np.asarray(SEGMENT_STEPS)
+        for r in rows:
+            cands.append(segment_inputs(u_p, self.model.actions[r], lam, self.input_box))
+            row_of += [-1] * (lam.size - 1) + [r]
+        U = np.concatenate(cands)
+        order = np.argsort(np.linalg.norm(U - u_p[None], axis=1), kind="stable")
+        return U[order], np.asarray(row_of, dtype=np.int64)[order]
+
     def decide(self, state, proposal):
         t0 = time.perf_counter()
         s, ranking = self._begin(state, proposal)
         cfg: OptiSherpaConfig = self.config  # type: ignore[assignment]
-        cands = self.restricted_set(ranking)
-        n, k = self.state_dim, cands.size
+        n = self.state_dim
         s_lo, s_hi = self.spec.state_box(s)  # the measured state's box (state_noise)
-        lo1, hi1 = self.model.step_arrays(np.broadcast_to(s_lo, (k, n)),
-                                          np.broadcast_to(s_hi, (k, n)), cands)
-        ok1 = self.search.safe_boxes(lo1, hi1)
-        best_metric = np.full(k, -np.inf)
-        best_backup: list[np.ndarray | None] = [None] * k
-        if ok1.any():
-            idx = np.flatnonzero(ok1)
-            seqs = self.search.candidates(self.backup)
-            c = seqs.shape[0]
-            ev = self.search.evaluate(np.repeat(lo1[idx], c, axis=0),
-                                      np.repeat(hi1[idx], c, axis=0), np.tile(seqs, (idx.size, 1)),
-                                      stop_first=False)
-            L = seqs.shape[1]
-            # margins only of the boxes inside valid backups (the rest cannot matter)
-            within = np.arange(L)[None, :] < np.maximum(ev.length, 0)[:, None]
-            rows, cols = np.nonzero(within)
-            box_m = self.metric.safety(ev.lo[rows, cols], ev.hi[rows, cols])
-            tube_metric = np.full(ev.length.size, np.inf)
-            np.minimum.at(tube_metric, rows, box_m)
-            first = self.metric.safety(lo1[idx], hi1[idx])
-            tube_metric = np.minimum(tube_metric, np.repeat(first, c))
-            tube_metric = np.where(ev.length > 0, tube_metric, -np.inf).reshape(idx.size, c)
-            for j, i in enumerate(idx):
-                cbest = int(np.argmax(tube_metric[j]))
-                if np.isfinite(tube_metric[j, cbest]):
-                    best_metric[i] = tube_metric[j, cbest]
-                    row = j * c + cbest
-                    best_backup[i] = ev.sequences[row, : ev.length[row]].copy()
+        if self.continuous:
+            U, row_of = self.restricted_inputs(ranking)
+            k = U.shape[0]
+            lo1, hi1 = self.model.step_inputs(np.broadcast_to(s_lo, (k, n)),
+                                              np.broadcast_to(s_hi, (k, n)), U, U)
+            prefs = np.arange(k)  # nearest to the proposal first (the proposal itself: 0)
+        else:
+            cands = self.restricted_set(ranking)
+            k = cands.size
+            lo1, hi1 = self.model.step_arrays(np.broadcast_to(s_lo, (k, n)),
+                                              np.broadcast_to(s_hi, (k, n)), cands)
+            rank_of = np.empty(self.n_actions, dtype=np.int64)
+            rank_of[ranking] = np.arange(ranking.size)
+            prefs = rank_of[cands] if ranking.size == self.n_actions else np.where(
+                cands == ranking[0], 0, 1 + np.arange(k))
+        best_metric, best_backup = self._assess(lo1, hi1)
         valid = np.isfinite(best_metric)
         if not valid.any():
-            return self._fallback(s, ranking, k, t0)
-        rank_of = np.empty(self.n_actions, dtype=np.int64)
-        rank_of[ranking] = np.arange(ranking.size)
-        prefs = rank_of[cands] if ranking.size == self.n_actions else np.where(
-            cands == ranking[0], 0, 1 + np.arange(k))
+            return self._fallback(s, np.zeros(1, dtype=np.int64) if self.continuous
+                                  else ranking, k, t0)
         passing = valid & (best_metric >= cfg.threshold)
         if passing.any():
             choice = int(np.flatnonzero(passing)[np.argmin(prefs[passing])])
@@ -128,6 +138,45 @@ class OptiSherpa(Sherpa):
             choice = int(np.argmax(best_metric))
         self.backup = best_backup[choice]
         self.search.remember(self.backup)
+        if self.continuous:
+            self.last_metrics = {"candidates": U, "safety": best_metric, "choice": choice}
+            mode = "approved" if choice == 0 else "reproposed"
+            return self._input_record(ranking, U[choice], mode, k, self.backup.size, t0,
+                                      self.last_risk, row=int(row_of[choice]))
         self.last_metrics = {"candidates": cands, "safety": best_metric, "choice": choice}
         mode = "approved" if cands[choice] == ranking[0] else "reproposed"
         return self._record(ranking[0], int(cands[choice]), mode, k, t0)
+
+    def _assess(self, lo1: np.ndarray, hi1: np.ndarray
+                ) -> tuple[np.ndarray, list[np.ndarray | None]]:
+        """Step 2 for the candidates' first boxes ``(K, n)``: each one's safety metric
+        (``-inf`` without a valid backup) and its best backup."""
+        k = lo1.shape[0]
+        ok1 = self.search.safe_boxes(lo1, hi1)
+        best_metric = np.full(k, -np.inf)
+        best_backup: list[np.ndarray | None] = [None] * k
+        if not ok1.any():
+            return best_metric, best_backup
+        idx = np.flatnonzero(ok1)
+        seqs = self.search.candidates(self.backup)
+        c = seqs.shape[0]
+        ev = self.search.evaluate(np.repeat(lo1[idx], c, axis=0),
+                                  np.repeat(hi1[idx], c, axis=0), np.tile(seqs, (idx.size, 1)),
+                                  stop_first=False)
+        L = seqs.shape[1]
+        # margins only of the boxes inside valid backups (the rest cannot matter)
+        within = np.arange(L)[None, :] < np.maximum(ev.length, 0)[:, None]
+        rows, cols = np.nonzero(within)
+        box_m = self.metric.safety(ev.lo[rows, cols], ev.hi[rows, cols])
+        tube_metric = np.full(ev.length.size, np.inf)
+        np.minimum.at(tube_metric, rows, box_m)
+        first = self.metric.safety(lo1[idx], hi1[idx])
+        tube_metric = np.minimum(tube_metric, np.repeat(first, c))
+        tube_metric = np.where(ev.length > 0, tube_metric, -np.inf).reshape(idx.size, c)
+        for j, i in enumerate(idx):
+            cbest = int(np.argmax(tube_metric[j]))
+            if np.isfinite(tube_metric[j, cbest]):
+                best_metric[i] = tube_metric[j, cbest]
+                row = j * c + cbest
+                best_backup[i] = ev.sequences[row, : ev.length[row]].copy()
+        return best_metric, best_backup

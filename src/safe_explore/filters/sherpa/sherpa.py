@@ -16,6 +16,15 @@ Per step, at measured state ``s_k`` holding a backup ``b^k`` valid from ``s_k``:
    boxes stay safe for the most steps, ties broken by the widest safety margin (an
    evasion heuristic; project choice).
 
+Continuous actions (docs/methods.md §11; the spec's ``input_box``): the proposal is a
+vector ``u_p``; it is approved and executed unchanged when step 3–4's test passes for
+``[s'] = F̄({s_k}, {u_p})``. Otherwise the input nearest to ``u_p`` that passes the same
+test is searched along the segments to the held backup's next input and to the
+``max_proposals - 1`` action-table rows nearest to ``u_p``
+(:func:`~safe_explore.filters.search.nearest_safe_input`; mode ``reproposed``); failing
+that, steps 5–6 run as above and execute a row of the action table (the backups are
+sequences of its rows).
+
 Guarantee (tested): with a sound bounding model and a correct sensor, no fatal
 transition happens while the filter holds a backup. The closeness premise (states ε-close
 to ``V`` are not lead-to-fatal) is the dissertation's heuristic; ``stuck`` counts how
@@ -33,9 +42,11 @@ from safe_explore.filters.base import (
     Decision,
     SafetyFilter,
     as_ranking,
+    validate_input,
     validate_reading,
     validate_state,
 )
+from safe_explore.filters.search import nearest_rows, nearest_safe_input
 from safe_explore.filters.sherpa.backups import BackupSearch
 from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.filters.sherpa.metrics import MarginMetric
@@ -133,6 +144,7 @@ class Sherpa(SafetyFilter):
 
     name = "sherpa"
     config_cls: type[SherpaConfig] = SherpaConfig
+    supports_continuous = True
 
     def __init__(self, spec: SafetySpec, config: SherpaConfig | None = None,
                  seed: int | None = None) -> None:
@@ -144,7 +156,7 @@ class Sherpa(SafetyFilter):
             raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got "
                             f"{type(cfg).__name__}")
         model = spec.model
-        super().__init__(model.n_actions, model.state_dim)
+        super().__init__(model.n_actions, model.state_dim, spec.input_box)
         spec.require_state_observation(self.name)
         grid = spec.require("map_grid", self.name)
         if cfg.epsilon is None:
@@ -231,9 +243,14 @@ class Sherpa(SafetyFilter):
 
     # --- decision --------------------------------------------------------------------------
     def _begin(self, state, proposal) -> tuple[np.ndarray, np.ndarray]:
-        """Validate inputs, perceive, extend ``V`` (steps 1–2 of the module docstring)."""
+        """Validate inputs, perceive, extend ``V`` (steps 1–2 of the module docstring).
+        Returns the state and the ranking (continuous: the validated input vector)."""
         s = validate_state(state, self.state_dim)
-        ranking = as_ranking(proposal, self.n_actions)
+        if self.continuous:
+            ranking = validate_input(proposal, self.input_box)
+        else:
+            ranking = as_ranking(proposal, self.n_actions)
+        self._u_prop = ranking if self.continuous else None
         if not self._started:
             raise RuntimeError(f"{type(self).__name__}.decide() called before reset()")
         if self._reading is None:
@@ -251,6 +268,8 @@ class Sherpa(SafetyFilter):
     def decide(self, state, proposal):
         t0 = time.perf_counter()
         s, ranking = self._begin(state, proposal)
+        if self.continuous:
+            return self._decide_input(s, ranking, t0)
         cfg = self.config
         proposals = list(dict.fromkeys(ranking.tolist()))[: cfg.max_proposals]
         while len(proposals) < min(cfg.max_proposals, self.n_actions):
@@ -272,6 +291,43 @@ class Sherpa(SafetyFilter):
                 mode = "approved" if i == 0 else "reproposed"
                 return self._record(ranking[0], int(a), mode, i + 1, t0)
         return self._fallback(s, ranking, len(props), t0)
+
+    def _first_boxes(self, s: np.ndarray):
+        """``u (K, m) -> (lo, hi)`` of the first predicted boxes from the measured state."""
+        s_lo, s_hi = self.spec.state_box(s)
+        n = self.state_dim
+
+        def first(u: np.ndarray):
+            k = u.shape[0]
+            return self.model.step_inputs(np.broadcast_to(s_lo, (k, n)),
+                                          np.broadcast_to(s_hi, (k, n)), u, u)
+
+        return first
+
+    def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:
+        """Steps 3–4 for one predicted box: the backup found from it, or None."""
+        if not self.search.safe_boxes(lo1[None], hi1[None])[0]:
+            return None
+        return self.search.search(lo1, hi1, self.backup)
+
+    def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
+        """A continuous proposal (module docstring): unchanged, nearest passing, fallback."""
+        first = self._first_boxes(s)
+        lo1, hi1 = first(u_p[None])
+        b = self._input_test(lo1[0], hi1[0])
+        if b is not None:
+            self.backup = b
+            return self._input_record(u_p, u_p, "approved", 1, b.size, t0, self.last_risk)
+        held = [int(self.backup[0])] if self.backup.size else []
+        rows = held + nearest_rows(self.model.actions, u_p, self.config.max_proposals - 1,
+                                   exclude=held)
+        found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows],
+                                   self.input_box, first, self._input_test)
+        if found is not None:
+            self.backup = found.result
+            return self._input_record(u_p, found.u, "reproposed", found.n_tested,
+                                      self.backup.size, t0, self.last_risk)
+        return self._fallback(s, np.zeros(1, dtype=np.int64), 1, t0)
 
     def _fallback(self, s: np.ndarray, ranking: np.ndarray, n_props: int, t0: float):
         """Nothing approved: held backup, else recovery, else evasive (steps 5–6)."""
@@ -305,6 +361,9 @@ class Sherpa(SafetyFilter):
         return out
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
+        if self.continuous:  # a row of the action table, as an input vector
+            return self._input_record(self._u_prop, self.model.actions[action], mode, n_props,
+                                      self.backup.size, t0, self.last_risk, row=action)
         ms = (time.perf_counter() - t0) * 1e3
         return action, Decision(int(proposed), int(action), mode, n_props, int(self.backup.size),
                                 ms, bool(self.last_risk))
