@@ -8,6 +8,12 @@ from __future__ import annotations
 from typing import Any
 
 from safe_explore.agents.base import Agent
+from safe_explore.agents.continuous import (
+    ContinuousAdversarialAgent,
+    ContinuousRandomAgent,
+    ContinuousStickyAgent,
+    continuous_adversarial_agent_for,
+)
 from safe_explore.agents.discretisation import TileCoder, UniformDiscretiser
 from safe_explore.agents.random_agent import RandomAgent
 from safe_explore.agents.stress import AdversarialAgent, StickyRandomAgent, adversarial_agent_for
@@ -17,6 +23,9 @@ __all__ = [
     "AGENT_NAMES",
     "AdversarialAgent",
     "Agent",
+    "ContinuousAdversarialAgent",
+    "ContinuousRandomAgent",
+    "ContinuousStickyAgent",
     "QLearningAgent",
     "RandomAgent",
     "SarsaAgent",
@@ -25,6 +34,7 @@ __all__ = [
     "TileCoder",
     "UniformDiscretiser",
     "adversarial_agent_for",
+    "continuous_adversarial_agent_for",
     "make_agent",
 ]
 

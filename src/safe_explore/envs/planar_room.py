@@ -55,13 +55,19 @@ class PlanarRoomMixin:
             pts = np.concatenate([pts, np.clip(pos, self.obstacles.lo, self.obstacles.hi)])
         return pts[int(np.argmin(np.linalg.norm(pts - pos, axis=1)))].copy()
 
-    def nominal_next_positions(self, state: np.ndarray) -> np.ndarray:
+    def nominal_next_positions(self, state: np.ndarray, inputs: np.ndarray | None = None
+                               ) -> np.ndarray:
         """Next position per action, shape ``(n_actions, 2)``, under the nominal parameters
-        (θ at the centre of Θ) and zero wind."""
+        (θ at the centre of Θ) and zero wind; with ``inputs`` ``(K, 2)`` (the env's action
+        vectors of a continuous task), per input instead."""
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.shape != (4,) or not np.isfinite(s).all():
             raise ValueError(f"state must be a finite (4,) array, got {s}")
-        u = self.params.actions
+        if inputs is None:
+            u = self.params.actions
+        else:
+            scale = self.params.a_max if getattr(self, "continuous", False) else 1.0
+            u = scale * np.asarray(inputs, dtype=np.float64).reshape(-1, 2)
         k, d = self.params.theta_box.center
         nxt = self.plant(list(s), [u[:, 0], u[:, 1]], [k, d], [0.0, 0.0])
         return np.stack(np.broadcast_arrays(nxt[0], nxt[1]), axis=-1)

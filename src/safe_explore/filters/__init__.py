@@ -7,7 +7,13 @@ from safe_explore.filters.baselines import (
     PenaltyConfig,
     PenaltyFilter,
 )
-from safe_explore.filters.factory import FILTER_CONFIGS, FILTER_NAMES, filter_settings, make_filter
+from safe_explore.filters.factory import (
+    CONTINUOUS_FILTER_NAMES,
+    FILTER_CONFIGS,
+    FILTER_NAMES,
+    filter_settings,
+    make_filter,
+)
 from safe_explore.filters.sherpa.backups import BackupSearch
 from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.filters.sherpa.metrics import MarginMetric
@@ -19,6 +25,7 @@ from safe_explore.filters.shields.preview_shield import PreviewGraphShield
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 __all__ = [
+    "CONTINUOUS_FILTER_NAMES",
     "FILTER_CONFIGS",
     "FixedBackupConfig",
     "PenaltyConfig",

@@ -124,9 +124,9 @@ def validate_input(proposal: Any, input_box: Box) -> np.ndarray:
     out = (u < input_box.lo) | (u > input_box.hi)
     if out.any():
         k = int(np.argmax(out))
-        raise ValueError(f"proposal component {k} = {u[k]!r} lies outside the action space "
-                         f"[{input_box.lo[k]!r}, {input_box.hi[k]!r}] (clip it to the "
-                         f"env's action_space first)")
+        raise ValueError(f"proposal component {k} = {float(u[k])!r} lies outside the action "
+                         f"space [{float(input_box.lo[k])!r}, {float(input_box.hi[k])!r}] "
+                         f"(clip it to the env's action_space first)")
     return u
 
 

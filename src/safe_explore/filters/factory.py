@@ -33,6 +33,16 @@ from safe_explore.spec import SafetySpec
 FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified",
                 "certified-invariant", "vertex-class")
 
+#: the filter class behind each name (``supports_continuous``: takes a ``Box`` action space)
+FILTER_CLASSES: dict[str, type[SafetyFilter]] = {
+    "none": NoFilter, "penalty": PenaltyFilter, "fixed-backup": FixedBackupFilter,
+    "sherpa": Sherpa, "optisherpa": OptiSherpa, "certified": CertifiedFilter,
+    "certified-invariant": InvariantSetFilter, "vertex-class": VertexClassFilter,
+}
+
+#: filters that take a continuous action space (``SafetySpec.input_box``)
+CONTINUOUS_FILTER_NAMES = tuple(n for n in FILTER_NAMES if FILTER_CLASSES[n].supports_continuous)
+
 #: settings dataclass of each named filter that has settings
 FILTER_CONFIGS: dict[str, type] = {
     "penalty": PenaltyConfig,
@@ -92,6 +102,10 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     if not isinstance(spec, SafetySpec):
         raise TypeError(f"make_filter needs a SafetySpec (env.unwrapped.safety_spec()), got "
                         f"{type(spec).__name__}")
+    if name in FILTER_CLASSES and spec.continuous and not FILTER_CLASSES[name].supports_continuous:
+        raise ValueError(f"filter {name!r} takes only a finite action set; the action space "
+                         f"of {spec.name!r} is continuous (SafetySpec.input_box). Filters for "
+                         f"continuous actions: {', '.join(CONTINUOUS_FILTER_NAMES)}")
     if name == "none":
         if settings:
             raise ValueError(f"filter 'none' takes no settings, got {settings!r}")
