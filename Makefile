@@ -49,6 +49,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_vertex_class.py --json results/bench_vertex_class.json
 	$(BIN)/python benchmarks/bench_vst.py --json results/bench_vst.json
 	$(BIN)/python benchmarks/bench_reliability.py --json results/bench_reliability.json
+	$(BIN)/python benchmarks/bench_continuous.py --json results/bench_continuous.json
 
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -389,3 +389,23 @@ def test_no_filter_passes_vectors_through():
     u = np.array([0.25, -1.0])
     ex, dec = f.decide(np.zeros(4), u)
     assert np.array_equal(ex, u) and dec.mode == "approved" and dec.intervention == 0.0
+
+
+def test_continuous_benchmark_quick_smoke(tmp_path):
+    """benchmarks/bench_continuous.py runs and writes its JSON; every filter 0 fatal (no
+    timing is asserted here: targets live in the benchmark)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_continuous.py"),
+                           "--quick", "--json", str(out)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    fatal = {r["metric"]: r["value"] for r in data["metrics"]
+             if r["metric"].endswith("fatal_episodes")}
+    assert fatal and all(v == 0 for v in fatal.values()), fatal

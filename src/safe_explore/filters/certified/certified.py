@@ -663,6 +663,12 @@ class CertifiedFilter(SafetyFilter):
             return self._record(ranking[0], int(a), mode, i + 1, t0)
         return None
 
+    def _screen(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray:
+        """Batched necessary condition of :meth:`_input_test`: boxes ``(K, n)`` inside ``C``
+        or known-safe inside the limits."""
+        in_set, safe = self.tubes(lo1[:, None], hi1[:, None], stop_first=False)
+        return (in_set > 0) | safe
+
     def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:
         """Step 2 for one predicted box: the plan to hold (empty inside ``C``), or None."""
         in_set, safe = self.tubes(lo1[None, None], hi1[None, None], stop_first=False)
@@ -693,7 +699,8 @@ class CertifiedFilter(SafetyFilter):
             rows.append(w)
         rows += nearest_rows(self.model.actions, u_p, self.N_ROW_TARGETS, exclude=rows)
         found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows],
-                                   self.input_box, first, self._input_test)
+                                   self.input_box, first, self._input_test,
+                                   screen=self._screen)
         if found is None:
             return None
         self.plan = found.result

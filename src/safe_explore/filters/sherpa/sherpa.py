@@ -322,7 +322,8 @@ class Sherpa(SafetyFilter):
         rows = held + nearest_rows(self.model.actions, u_p, self.config.max_proposals - 1,
                                    exclude=held)
         found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows],
-                                   self.input_box, first, self._input_test)
+                                   self.input_box, first, self._input_test,
+                                   screen=self.search.safe_boxes)
         if found is not None:
             self.backup = found.result
             return self._input_record(u_p, found.u, "reproposed", found.n_tested,

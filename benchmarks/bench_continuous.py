@@ -1,0 +1,136 @@
+"""Single-core benchmark of continuous-action decisions (docs/methods.md §11).
+
+On ``safe_explore/Quadrotor2DContinuous-v0`` through ``SafetyFilterWrapper``, with uniform
+random proposals in ``[-1, 1]²`` (episode 0 of each filter is the warm-up: Numba compiles),
+per filter: decision time median and p99, the share of approved proposals, the mean
+intervention magnitude ``‖u_exec − u_prop‖₂`` over all steps and over the steps where the
+filter intervened, fatal episodes, and the batched input-box throughput of the linear
+model (``step_inputs``, box-steps per second).
+
+Usage::
+
+    python benchmarks/bench_continuous.py [--json results/bench_continuous.json] [--quick]
+                                          [--check]
+
+Exit 0 even when a target is missed (``MISSED``), unless ``--check``.
+"""
+
+import sys
+from pathlib import Path
+
+_HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
+
+from _common import best_of, finish, make_row, pin_threads, print_table  # noqa: E402
+
+pin_threads()  # one core: must happen before numpy (and numba) are imported
+
+import argparse  # noqa: E402
+import datetime as _dt  # noqa: E402
+import time  # noqa: E402
+from collections import Counter  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+try:
+    import safe_explore  # noqa: F401
+except ImportError:  # running from a checkout without PYTHONPATH=src
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+import gymnasium as gym  # noqa: E402
+
+import safe_explore.envs  # noqa: E402,F401
+from safe_explore.envs.quadrotor2d import QuadrotorParams, quadrotor_linear_model  # noqa: E402
+from safe_explore.filters import SafetyFilterWrapper, make_filter  # noqa: E402
+
+ENV_ID = "safe_explore/Quadrotor2DContinuous-v0"
+FILTERS = ("sherpa", "optisherpa", "certified")
+N_EPISODES = 21
+MAX_STEPS = 200
+N_BOXES = 200_000
+REPEATS = 5
+
+TARGETS = {
+    "sherpa_decision_ms_median": ("<=", 0.3), "sherpa_decision_ms_p99": ("<=", 3.0),
+    "certified_decision_ms_median": ("<=", 0.3), "certified_decision_ms_p99": ("<=", 3.0),
+    "sherpa_fatal_episodes": ("<=", 0), "optisherpa_fatal_episodes": ("<=", 0),
+    "certified_fatal_episodes": ("<=", 0),
+}
+row = make_row(TARGETS)
+
+
+def bench_inputs(n: int, repeats: int) -> dict[str, Any]:
+    """Box-steps per second of the linear model under random input boxes."""
+    model = quadrotor_linear_model(QuadrotorParams(), 2.0)
+    rng = np.random.default_rng(0)
+    lo = rng.uniform(-1, 1, (n, 4))
+    hi = lo + 0.05
+    ulo = rng.uniform(-1, 0.9, (n, 2))
+    uhi = ulo + 0.1
+    model.step_inputs(lo[:10], hi[:10], ulo[:10], uhi[:10])  # warm-up
+    best = best_of(lambda: model.step_inputs(lo, hi, ulo, uhi), repeats)
+    return {"n_boxes": n, "best_s": best, "box_steps_per_s": n / best}
+
+
+def bench_filter(name: str, episodes: int) -> dict[str, Any]:
+    env = gym.make(ENV_ID, max_steps=MAX_STEPS)
+    filt = make_filter(name, env.unwrapped.safety_spec(), seed=0)
+    w = SafetyFilterWrapper(env, filt)
+    rng = np.random.default_rng(1)
+    times: list[float] = []
+    inter: list[float] = []
+    modes: Counter[str] = Counter()
+    fatal = 0
+    for ep in range(episodes):
+        obs, _ = w.reset(seed=ep)
+        done = False
+        while not done:
+            obs, _r, term, trunc, info = w.step(rng.uniform(-1.0, 1.0, 2))
+            fatal += int(bool(info["fatal"]))
+            if ep > 0:  # episode 0: warm-up
+                s = info["safety"]
+                times.append(s["decision_ms"])
+                inter.append(s["intervention"])
+                modes[s["mode"]] += 1
+            done = term or trunc
+    t, m = np.asarray(times), np.asarray(inter)
+    acted = m[m > 0]
+    return {"episodes": episodes, "measured_decisions": int(t.size),
+            "decision_ms_median": float(np.median(t)), "decision_ms_p99":
+            float(np.percentile(t, 99)), "decision_ms_max": float(t.max()),
+            "approved_share": modes["approved"] / max(1, t.size),
+            "intervention_mean": float(m.mean()),
+            "intervention_mean_when_acting": float(acted.mean()) if acted.size else 0.0,
+            "fatal_episodes": fatal, "modes": dict(modes)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
+    ap.add_argument("--quick", action="store_true", help="~10x smaller sizes (smoke test)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    args = ap.parse_args(argv)
+    div = 10 if args.quick else 1
+    started = _dt.datetime.now(_dt.UTC)
+    t_start = time.perf_counter()
+    inputs = bench_inputs(N_BOXES // div, REPEATS)
+    rows = [row("input_box_steps_per_s", inputs["box_steps_per_s"], "box-steps/s")]
+    details: dict[str, Any] = {"input_boxes": inputs}
+    for name in FILTERS:
+        r = bench_filter(name, max(2, N_EPISODES // div))
+        details[name] = r
+        rows += [row(f"{name}_decision_ms_median", r["decision_ms_median"], "ms"),
+                 row(f"{name}_decision_ms_p99", r["decision_ms_p99"], "ms"),
+                 row(f"{name}_approved_share", r["approved_share"], "of steps"),
+                 row(f"{name}_intervention_mean", r["intervention_mean"], "‖Δu‖ per step"),
+                 row(f"{name}_intervention_when_acting", r["intervention_mean_when_acting"],
+                     "‖Δu‖"),
+                 row(f"{name}_fatal_episodes", r["fatal_episodes"], "episodes")]
+    print_table(rows)
+    return finish("bench_continuous", rows, args, argv, started, (), details, t_start)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
