@@ -409,3 +409,16 @@ def test_continuous_benchmark_quick_smoke(tmp_path):
     fatal = {r["metric"]: r["value"] for r in data["metrics"]
              if r["metric"].endswith("fatal_episodes")}
     assert fatal and all(v == 0 for v in fatal.values()), fatal
+
+
+def test_the_guides_continuous_example_runs(capsys):
+    """docs/guide.md's block after ``<!-- tested: continuous actions -->`` runs as written,
+    with 0 crashes under the certified filter."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "guide.md").read_text()
+    m = re.search(r"<!-- tested: continuous actions -->\s*```python\n(.*?)```", text, re.S)
+    assert m, "docs/guide.md lost its tested continuous-actions block"
+    exec(compile(m.group(1), "docs/guide.md", "exec"), {"__name__": "guide"})  # noqa: S102
+    assert capsys.readouterr().out.split()[0] == "0"
