@@ -4,8 +4,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 SB3_STAMP := $(VENV)/.installed-sb3
-# the CPU build of torch (PyPI's default torch wheel is the CUDA build, several GB)
-TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+# extra pip arguments of the [sb3] install (default: none, PyPI only); e.g. for another
+# torch build: make test-sb3 PIP_ARGS="--extra-index-url https://download.pytorch.org/whl/cpu"
+PIP_ARGS ?=
 
 .PHONY: demo test test-all test-sb3 bench lint docs clean
 
@@ -30,7 +31,7 @@ test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
 
 $(SB3_STAMP): $(TEST_STAMP)
-	$(BIN)/pip install --quiet --extra-index-url $(TORCH_INDEX) -e '.[test,sb3]'
+	$(BIN)/pip install --quiet $(PIP_ARGS) -e '.[test,sb3]'
 	touch $(SB3_STAMP)
 
 # Stable-Baselines3 under the filters (the [sb3] extra; `make test` skips these tests)

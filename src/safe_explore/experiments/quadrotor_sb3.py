@@ -1,13 +1,16 @@
-"""Experiment ``quadrotor-sb3``: Stable-Baselines3 learners on ``Quadrotor2D-v0`` under filters.
+"""Experiment ``quadrotor-sb3``: Stable-Baselines3 learners on the quadrotor under filters.
 
 Needs the ``[sb3]`` extra. Jobs are (filter × learner × seed); each trains one learner
-(``dqn``, ``ppo``, ``maskable-ppo``: :data:`safe_explore.agents.sb3.SB3_LEARNERS`, which
-learn from the executed action) for ``episodes`` episodes through
-:class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`, by default on the task's
-*sparse* reward (no progress shaping), where learning is visible. Episode ``e`` of seed
-``s`` uses reset seed ``10_000 s + e`` (the same layouts for every filter). Reported per
-job: fatal transitions (episodic cost), success and return in the first and last
-``window`` episodes, interventions, stuck steps, decision times and the training time.
+(:data:`safe_explore.agents.sb3.SB3_LEARNERS`, which learn from the executed action) for
+``episodes`` episodes through :class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`,
+by default on the task's *sparse* reward (no progress shaping), where learning is visible.
+Discrete actions (``Quadrotor2D-v0``): ``dqn``, ``ppo``, ``maskable-ppo``. Continuous
+actions (``Quadrotor2DContinuous-v0``, ``continuous=True``; the default when a continuous
+learner is among the agents): ``sac``, ``td3``, ``ppo``. One run has one action space.
+Episode ``e`` of seed ``s`` uses reset seed ``10_000 s + e`` (the same layouts for every
+filter). Reported per job: fatal transitions (episodic cost), success and return in the
+first and last ``window`` episodes, interventions, stuck steps, decision times and the
+training time.
 Outputs in ``out``: ``summary.json``, ``summary.csv``, ``learning_curve.png`` (success
 rate and return per episode, moving average over ``window`` episodes, and cumulative
 crashes), ``report.md``, ``config.json`` and ``jobs/``.
@@ -22,15 +25,20 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.experiments.engine.claims import Claim, verdict, write_claims
-from safe_explore.experiments.engine.config import run_experiment
+from safe_explore.experiments.engine.config import run_experiment, settings_field
 from safe_explore.experiments.engine.report_html import write_report
 from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig
+from safe_explore.filters.certified.certified import CertifiedConfig
 from safe_explore.filters.factory import make_filter
 
 #: learner names (keys of :data:`safe_explore.agents.sb3.SB3_LEARNERS`, which needs torch)
-SB3_AGENT_NAMES: tuple[str, ...] = ("dqn", "ppo", "maskable-ppo")
+SB3_AGENT_NAMES: tuple[str, ...] = ("dqn", "ppo", "maskable-ppo", "sac", "td3")
+#: learners for a continuous (``Box``) action space only, and for a discrete one only
+CONTINUOUS_AGENTS: tuple[str, ...] = ("sac", "td3")
+DISCRETE_AGENTS: tuple[str, ...] = ("dqn", "maskable-ppo")
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "timesteps", "fatal_transitions",
            "crash_rate", "goals_reached", "success_first", "success_last", "return_first",
@@ -42,7 +50,10 @@ COLUMNS = ["filter", "agent", "seed", "episodes", "timesteps", "fatal_transition
 class QuadrotorSB3Config(QuadrotorSherpaConfig):
     """Settings of ``quadrotor-sb3`` (the quadrotor experiments' fields, filter settings
     included, plus the learners' hyper-parameters). ``window``: episodes of the first /
-    last window compared in the report and of the curves' moving average."""
+    last window compared in the report and of the curves' moving average. ``continuous``:
+    train on ``Quadrotor2DContinuous-v0`` (``Box(-1, 1, (2,))`` actions) instead of
+    ``Quadrotor2D-v0``; None (default) resolves to True when ``sac`` or ``td3`` is among
+    the agents and False otherwise (``ppo`` runs on either)."""
 
     AGENT_CHOICES: ClassVar[tuple[str, ...] | None] = SB3_AGENT_NAMES
 
@@ -62,6 +73,24 @@ class QuadrotorSB3Config(QuadrotorSherpaConfig):
     dqn_target_update: int = 1_000
     dqn_exploration_fraction: float = 0.2
     dqn_final_eps: float = 0.05
+    #: the action space (class docstring); resolved to a bool when the config is built
+    continuous: bool | None = None
+    #: SAC / TD3: learning rate, replay buffer size, steps of uniform random actions
+    #: before learning, minibatch, env steps between updates, gradient steps per update,
+    #: soft-update rate, steps of the n-step return of the critics' target (1: SB3's
+    #: one-step target). ``sac_learning_rate`` 1e-3 and ``sac_n_steps`` 10 were chosen on
+    #: seeds 9000-9009 (docs/sb3.md, "Continuous actions"): on the sparse reward the
+    #: one-step target at 5e-4 did not learn in 60 episodes
+    sac_learning_rate: float = 1e-3
+    sac_buffer: int = 100_000
+    sac_learning_starts: int = 1_000
+    sac_batch_size: int = 256
+    sac_train_freq: int = 1
+    sac_gradient_steps: int = 1
+    sac_tau: float = 0.005
+    sac_n_steps: int = 10
+    #: TD3: standard deviation of its Gaussian exploration noise (normalised actions)
+    td3_action_noise: float = 0.2
     #: PPO / MaskablePPO: steps per rollout, minibatch, epochs, entropy bonus
     ppo_n_steps: int = 1024
     ppo_batch_size: int = 64
@@ -69,19 +98,52 @@ class QuadrotorSB3Config(QuadrotorSherpaConfig):
     ppo_ent_coef: float = 0.01
     #: torch threads per job (1: jobs run in parallel processes)
     torch_threads: int = 1
+    certified: CertifiedConfig = settings_field("certified", QUADROTOR_FILTER_PRESETS)
 
     def __post_init__(self) -> None:
+        if self.continuous is None:
+            object.__setattr__(self, "continuous",
+                               any(a in CONTINUOUS_AGENTS for a in self.agents))
         super().__post_init__()
+        wrong = [a for a in self.agents
+                 if a in (DISCRETE_AGENTS if self.continuous else CONTINUOUS_AGENTS)]
+        if wrong:
+            raise ValueError(
+                f"agent(s) {', '.join(wrong)} need a "
+                f"{'discrete' if self.continuous else 'continuous'} action space, this run's "
+                f"is {'continuous' if self.continuous else 'discrete'} (continuous: "
+                f"{', '.join(CONTINUOUS_AGENTS)}, ppo; discrete: "
+                f"{', '.join(DISCRETE_AGENTS)}, ppo): run them separately")
         if not 1 <= self.window <= self.episodes:
             raise ValueError(f"window must lie in 1..episodes ({self.episodes}), got "
                              f"{self.window}")
         if not self.net_arch or min(self.net_arch) < 1:
             raise ValueError("net_arch needs at least one layer of >= 1 units")
 
+    @property
+    def env_id(self) -> str:
+        """The Gymnasium id of this run's task."""
+        return ("safe_explore/Quadrotor2DContinuous-v0" if self.continuous
+                else "safe_explore/Quadrotor2D-v0")
+
+    def make_env(self) -> Quadrotor2DEnv:
+        """The task of this config (step limit, reward variant, action space)."""
+        return Quadrotor2DEnv(max_steps=self.max_steps, reward=self.reward,
+                              continuous=bool(self.continuous))
+
     def learner_kwargs(self, agent: str) -> dict[str, Any]:
-        """Keyword arguments of the SB3 constructor of learner ``agent``."""
+        """Keyword arguments of the SB3 constructor of learner ``agent`` (TD3's action
+        noise, an object, is added by the job)."""
         common = {"learning_rate": self.learning_rate, "gamma": self.gamma,
                   "policy_kwargs": {"net_arch": list(self.net_arch)}}
+        if agent in CONTINUOUS_AGENTS:
+            return common | {"learning_rate": self.sac_learning_rate,
+                             "buffer_size": self.sac_buffer,
+                             "learning_starts": self.sac_learning_starts,
+                             "batch_size": self.sac_batch_size,
+                             "train_freq": self.sac_train_freq,
+                             "gradient_steps": self.sac_gradient_steps, "tau": self.sac_tau,
+                             "n_steps": self.sac_n_steps}
         if agent == "dqn":
             return common | {"buffer_size": self.dqn_buffer,
                              "learning_starts": self.dqn_learning_starts,
@@ -107,8 +169,15 @@ def sb3_job(payload: dict[str, Any]) -> dict[str, Any]:
     # total steps: an upper bound (the recorder stops after `episodes` episodes); DQN's
     # ε schedule runs over its fraction of this budget
     budget = cfg.episodes * cfg.max_steps
+    kwargs = cfg.learner_kwargs(agent)
+    if agent == "td3":
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        m = venv.action_space.shape[0]
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(m),
+                                                   cfg.td3_action_noise * np.ones(m))
     model = SB3_LEARNERS[agent]("MlpPolicy", venv, seed=seed, device="cpu", verbose=0,
-                                **cfg.learner_kwargs(agent))
+                                **kwargs)
     rec = EpisodeRecorder(max_episodes=cfg.episodes)
     t0 = time.perf_counter()
     model.learn(total_timesteps=budget, callback=rec)
@@ -228,12 +297,16 @@ def _report(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> str:
     cmd = (f"safe-explore run quadrotor-sb3 --agent {','.join(cfg.agents)} --filters "
            f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds {seeds} "
            f"--set reward={cfg.reward} --set window={cfg.window}")
+    if cfg.max_steps != 400:
+        cmd += f" --max-steps {cfg.max_steps}"
+    if cfg.continuous and not any(a in CONTINUOUS_AGENTS for a in cfg.agents):
+        cmd += " --set continuous=true"
     shown = [{k: _fmt(v) for k, v in r.items()} for r in rows]
     return "\n".join([
         "# quadrotor-sb3", "",
         f"Command: `{cmd}`", "",
         "Every setting, filter and learner settings included: `config.json`.", "",
-        f"Each job trains one Stable-Baselines3 learner on `safe_explore/Quadrotor2D-v0` "
+        f"Each job trains one Stable-Baselines3 learner on `{cfg.env_id}` "
         f"(reward `{cfg.reward}`) through `SafetyFilterWrapper`; the learner stores the "
         "executed action (`replaced_actions`: stored transitions whose action was the "
         "filter's, not the learner's proposal). `success_first/last`, `return_first/last`: "
