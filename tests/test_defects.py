@@ -30,7 +30,10 @@ def test_as_ranking_rejects_a_repeated_action():
     with pytest.raises(ValueError, match="ranking repeats action 0"):
         as_ranking(np.array([0, 1, 2, 0, 4]), 5)  # full length, one action missing
     with pytest.raises(ValueError, match="ranking repeats action 2"):
-        as_ranking([4.0, 2.0, 2.0], 5)  # integral floats are checked too
+        as_ranking(np.array([4, 2, 2], dtype=np.int32), 5)
+    # floats, whole or not, are never read as indices (issue 29)
+    with pytest.raises(ValueError, match="float vector is never read as indices"):
+        as_ranking([4.0, 2.0, 2.0], 5)
 
 
 def test_as_ranking_keeps_single_actions_and_partial_rankings():
