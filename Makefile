@@ -4,8 +4,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 SB3_STAMP := $(VENV)/.installed-sb3
-# extra pip arguments of the [sb3] install (default: none, PyPI only); e.g. for another
-# torch build: make test-sb3 PIP_ARGS="--extra-index-url https://download.pytorch.org/whl/cpu"
+# extra pip arguments of the [sb3] install (default: none: PyPI only, whose torch 2.13.0
+# is a CPU build here), e.g. make test-sb3 PIP_ARGS="--no-cache-dir"
 PIP_ARGS ?=
 
 .PHONY: demo test test-all test-sb3 bench lint docs clean

@@ -38,12 +38,16 @@ def test_docs_site_builds_strict(tmp_path):
             pytest.skip(f"{dist} is not installed (the [docs] or [test] extra)")
     site = tmp_path / "site"
     proc = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet",
+        [sys.executable, "-m", "mkdocs", "build", "--strict",
          "--config-file", str(ROOT / "mkdocs.yml"), "--site-dir", str(site)],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
         env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
     )
     assert proc.returncode == 0, f"mkdocs build --strict failed:\n{proc.stdout}\n{proc.stderr}"
+    # --strict aborts on most warnings, but not on every plugin's (griffe's docstring
+    # warnings were once hidden by --quiet): any WARNING line fails the test
+    warnings = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "WARNING" in ln]
+    assert not warnings, "mkdocs build warned:\n" + "\n".join(warnings)
     for page in ("index.html", "guide/index.html", "methods/index.html", "quadrotor/index.html",
                  "choices/index.html", "api/index.html", "api/boxes/index.html",
                  "api/filters/index.html", "api/experiments/index.html"):

@@ -49,6 +49,19 @@ class InputSearchResult:
     n_tested: int
 
 
+def first_boxes_of(model: Any, s_lo: np.ndarray, s_hi: np.ndarray) -> FirstBoxes:
+    """``u (K, m) -> (lo, hi)``: the boxes ``(K, n)`` that ``model`` predicts from the state
+    box ``[s_lo, s_hi]`` ``(n,)`` under each input ``u`` (a point input box)."""
+    n = s_lo.shape[0]
+
+    def first(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = u.shape[0]
+        return model.step_inputs(np.broadcast_to(s_lo, (k, n)), np.broadcast_to(s_hi, (k, n)),
+                                 u, u)
+
+    return first
+
+
 def segment_inputs(u_prop: np.ndarray, target: np.ndarray, lam: np.ndarray,
                    box: Box) -> np.ndarray:
     """``(K, m)`` inputs ``(1 − λ) u_p + λ t`` for ``λ`` ``(K,)``, clipped onto ``box``."""
@@ -122,5 +135,5 @@ def nearest_rows(actions: np.ndarray, u_prop: np.ndarray, k: int,
     """Indices of the ``k`` action-table rows nearest to ``u_prop`` (ties: lower index),
     skipping ``exclude``."""
     d = np.linalg.norm(actions - u_prop[None, :], axis=1)
-    order = [int(i) for i in np.argsort(d, kind="stable") if int(i) not in set(exclude)]
-    return order[:k]
+    skip = set(exclude)
+    return [int(i) for i in np.argsort(d, kind="stable") if int(i) not in skip][:k]

@@ -47,10 +47,11 @@ class HoldLaw:
         dims: state components the law reads, in order; the certificate covers them.
         hold_axis: position in ``dims`` of the translation axis (the held component).
         hold_range: ``(lo, hi)`` of admissible hold values ``h₀`` (state units).
-        safe_lo, safe_hi: ``(len(dims),)`` box of ``x[dims]`` known to hold no fatal state,
-            and from which one step of *any* action stays inside the bounding model's
-            domain of soundness (e.g. a servo travel less one step of the largest rate);
-            ``±inf`` where unconstrained; open bounds: the certificate keeps off them.
+        safe_lo: ``(len(dims),)`` lower corner of the box of ``x[dims]`` known to hold no
+            fatal state, and from which one step of *any* action stays inside the bounding
+            model's domain of soundness (e.g. a servo travel less one step of the largest
+            rate); ``-inf`` where unconstrained; open bounds: the certificate keeps off them.
+        safe_hi: the upper corner of that box (``+inf`` where unconstrained).
         kappa: bound on ``|K z|`` inside which the certificate counts on the quantiser's
             error bound (:func:`quantiser_bounds`).
     """

@@ -61,7 +61,7 @@ from safe_explore.filters.base import (
     validate_reading,
     validate_state,
 )
-from safe_explore.filters.search import nearest_rows, nearest_safe_input
+from safe_explore.filters.search import first_boxes_of, nearest_rows, nearest_safe_input
 from safe_explore.geometry.grid import INDEX_TOL, Grid
 from safe_explore.geometry.tiling import locate, multi_index
 from safe_explore.graphs.cache import graph_cache_key
@@ -681,13 +681,7 @@ class CertifiedFilter(SafetyFilter):
     def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
         """A continuous proposal: unchanged when it passes, else the nearest passing input
         (module docstring); None when nothing passes (the caller falls back)."""
-        n = self.state_dim
-
-        def first(u: np.ndarray):
-            k = u.shape[0]
-            return self.model.step_inputs(np.broadcast_to(s, (k, n)),
-                                          np.broadcast_to(s, (k, n)), u, u)
-
+        first = first_boxes_of(self.model, s, s)
         lo1, hi1 = first(u_p[None])
         plan = self._input_test(lo1[0], hi1[0])
         if plan is not None:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from safe_explore.filters.search import nearest_rows, segment_inputs
+from safe_explore.filters.search import first_boxes_of, nearest_rows, segment_inputs
 from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig
 from safe_explore.spec import SafetySpec
 
@@ -111,8 +111,7 @@ class OptiSherpa(Sherpa):
         if self.continuous:
             U, row_of = self.restricted_inputs(ranking)
             k = U.shape[0]
-            lo1, hi1 = self.model.step_inputs(np.broadcast_to(s_lo, (k, n)),
-                                              np.broadcast_to(s_hi, (k, n)), U, U)
+            lo1, hi1 = first_boxes_of(self.model, s_lo, s_hi)(U)
             prefs = np.arange(k)  # nearest to the proposal first (the proposal itself: 0)
         else:
             cands = self.restricted_set(ranking)

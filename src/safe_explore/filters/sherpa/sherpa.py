@@ -46,7 +46,7 @@ from safe_explore.filters.base import (
     validate_reading,
     validate_state,
 )
-from safe_explore.filters.search import nearest_rows, nearest_safe_input
+from safe_explore.filters.search import first_boxes_of, nearest_rows, nearest_safe_input
 from safe_explore.filters.sherpa.backups import BackupSearch
 from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.filters.sherpa.metrics import MarginMetric
@@ -292,18 +292,6 @@ class Sherpa(SafetyFilter):
                 return self._record(ranking[0], int(a), mode, i + 1, t0)
         return self._fallback(s, ranking, len(props), t0)
 
-    def _first_boxes(self, s: np.ndarray):
-        """``u (K, m) -> (lo, hi)`` of the first predicted boxes from the measured state."""
-        s_lo, s_hi = self.spec.state_box(s)
-        n = self.state_dim
-
-        def first(u: np.ndarray):
-            k = u.shape[0]
-            return self.model.step_inputs(np.broadcast_to(s_lo, (k, n)),
-                                          np.broadcast_to(s_hi, (k, n)), u, u)
-
-        return first
-
     def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:
         """Steps 3–4 for one predicted box: the backup found from it, or None."""
         if not self.search.safe_boxes(lo1[None], hi1[None])[0]:
@@ -312,7 +300,7 @@ class Sherpa(SafetyFilter):
 
     def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
         """A continuous proposal (module docstring): unchanged, nearest passing, fallback."""
-        first = self._first_boxes(s)
+        first = first_boxes_of(self.model, *self.spec.state_box(s))
         lo1, hi1 = first(u_p[None])
         b = self._input_test(lo1[0], hi1[0])
         if b is not None:
