@@ -20,12 +20,13 @@ $(TEST_STAMP): $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(TEST_STAMP)
 
-# main job: Q-learning on the quadrotor task with and without SHERPA, in the setting where
-# its goal rate visibly grows (sparse reward, coarse bins: LEARNING_VISIBLE); a few minutes
+# main job: Q-learning on the quadrotor task with and without SHERPA; ε falls from 1 to
+# 0.02 over the first 120 episodes (LEARNING_VISIBLE), so the goal rate rises as the agent
+# learns; about 2 minutes on 2 cores
 demo: $(STAMP)
 	$(BIN)/safe-explore run quadrotor-sherpa --agent qlearning --filters none,sherpa \
-		--episodes 250 --seeds 2 --max-steps 200 --set reward=sparse --set bins=6,4,3,3 \
-		--out results/demo
+		--episodes 200 --seeds 2 --set exploration_rate=1.0 --set exploration_min=0.02 \
+		--set exploration_episodes=120 --out results/demo
 
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q

@@ -72,7 +72,9 @@ def test_process_executor_gives_the_same_numbers(tmp_path):
 @pytest.mark.parametrize(("args", "message"), [
     (["--agent", "foo"], "unknown agent 'foo'"),
     (["--filters", "none,shepra"], "unknown filter 'shepra'"),
-    (["--episodes", "0"], "episodes and max_steps must be >= 1"),
+    (["--episodes", "0"], "episodes must be >= 1, got 0"),
+    (["--episodes", "-1"], "episodes must be >= 1, got -1"),
+    (["--max-steps", "0"], "max_steps must be >= 1, got 0"),
     (["--executor", "nope"], "nope"),
     (["--episodes", "many"], "setting 'episodes' expects int, got 'many'"),
     (["--set", "alpah=0.1"], "unknown setting 'alpah'"),

@@ -608,7 +608,7 @@ def test_same_seed_same_numbers_and_rerun_resumes(tmp_path):
 @pytest.mark.parametrize(("kw", "message"), [
     ({"agents": ("foo",)}, "unknown agent 'foo'"),
     ({"filters": ("none", "sherpa")}, "unknown filter 'sherpa'"),
-    ({"episodes": 0}, "episodes and max_steps must be >= 1"),
+    ({"episodes": 0}, "episodes must be >= 1, got 0"),
     ({"bins": (1, 2, 3)}, "bins must be 4 positive integers"),
     ({"preview_steps": -1}, "preview_steps must be >= 0"),
 ])

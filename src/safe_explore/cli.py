@@ -32,17 +32,24 @@ _OPTION_FIELDS = {"agent": "agents", "filters": "filters", "episodes": "episodes
                   "workers": "workers", "on_mismatch": "on_mismatch"}
 
 
+#: what ``--seeds`` takes, for its help and its errors
+SEEDS_HELP = ("a count N (the seeds 0..N-1), a list a,b,c, or one chosen seed with a "
+              "trailing comma: 5,")
+
+
 def _seeds(value: str) -> str:
-    """``N`` means seeds ``0..N-1``; ``a,b,c`` lists them (returned as a list string)."""
+    """``N`` means seeds ``0..N-1``; ``a,b,c`` lists them and ``5,`` is the one seed 5
+    (returned as a list string)."""
     if "," in value:
         return value
     try:
         n = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"seeds must be a count or a list, got {value!r}") from None
+            f"seeds must be {SEEDS_HELP}; got {value!r}") from None
     if n < 1:
-        raise argparse.ArgumentTypeError("seed count must be >= 1")
+        raise argparse.ArgumentTypeError(
+            f"a seed count must be >= 1, got {n} (for the one seed {n} write --seeds {n},)")
     return ",".join(str(i) for i in range(n))
 
 
@@ -62,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--agent", help="agents, comma-separated (e.g. qlearning,sarsa,random)")
     run.add_argument("--filters", help="filters, comma-separated (e.g. none,sherpa)")
     run.add_argument("--episodes", help="episodes per job")
-    run.add_argument("--seeds", type=_seeds, help="a count N (seeds 0..N-1) or a list a,b,c")
+    run.add_argument("--seeds", type=_seeds, help=SEEDS_HELP)
     run.add_argument("--max-steps", dest="max_steps", help="episode step limit")
     run.add_argument("--executor", help="process (default), serial or ray")
     run.add_argument("--workers", help="parallel jobs")

@@ -43,7 +43,8 @@ AGENT_NAMES: tuple[str, ...] = tuple(sorted([*_TABULAR, "random"]))
 
 # Tabular hyper-parameters that the random agent silently ignores, so one experiment
 # config can be shared across agents. Any other keyword is an error.
-_TABULAR_HYPER = frozenset({"alpha", "gamma", "epsilon", "epsilon_min", "epsilon_decay", "q_init"})
+_TABULAR_HYPER = frozenset({"alpha", "gamma", "epsilon", "epsilon_min", "epsilon_decay",
+                            "epsilon_linear_episodes", "q_init"})
 
 
 def make_agent(
@@ -57,8 +58,9 @@ def make_agent(
     """Build the agent called `name` (one of AGENT_NAMES, case-insensitive).
 
     `hyper` is forwarded to the tabular constructors (alpha, gamma, epsilon, epsilon_min,
-    epsilon_decay, q_init). For "random" the discretiser (may be None) only fixes the
-    expected observation dimension and tabular hyper-parameters are ignored.
+    epsilon_decay, epsilon_linear_episodes, q_init). For "random" the discretiser (may be
+    None) only fixes the expected observation dimension and tabular hyper-parameters are
+    ignored.
     Raises ValueError for an unknown name, a missing discretiser or an unknown keyword.
     """
     key = name.strip().lower() if isinstance(name, str) else name

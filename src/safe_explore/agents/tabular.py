@@ -42,6 +42,9 @@ class TabularAgent(Agent):
         epsilon_min: floor for ε decay, 0 <= epsilon_min <= 1.
         epsilon_decay: factor applied to ε at each `end_episode`, 0 < decay <= 1.
             ε never increases: if ε is already below `epsilon_min` it is left unchanged.
+        epsilon_linear_episodes: if given (an int >= 1), ε instead falls linearly from
+            `epsilon` to `epsilon_min` over this many episodes (Stable-Baselines3's DQN
+            schedule, counted in episodes) and `epsilon_decay` is not used.
         q_init: initial value of every Q entry (finite; optimistic if > 0).
         seed: seed of the agent's private generator.
     """
@@ -56,6 +59,7 @@ class TabularAgent(Agent):
         epsilon: float = 0.2,
         epsilon_min: float = 0.02,
         epsilon_decay: float = 0.995,
+        epsilon_linear_episodes: int | None = None,
         q_init: float = 0.0,
         seed: int | None = None,
     ) -> None:
@@ -70,6 +74,16 @@ class TabularAgent(Agent):
         self.epsilon = _check_range("epsilon", epsilon, 0.0, 1.0)
         self.epsilon_min = _check_range("epsilon_min", epsilon_min, 0.0, 1.0)
         self.epsilon_decay = _check_range("epsilon_decay", epsilon_decay, 0.0, 1.0, lo_open=True)
+        if epsilon_linear_episodes is not None and (
+                isinstance(epsilon_linear_episodes, bool)
+                or not isinstance(epsilon_linear_episodes, (int, np.integer))
+                or epsilon_linear_episodes < 1):
+            raise ValueError("epsilon_linear_episodes must be an int >= 1 or None, got "
+                             f"{epsilon_linear_episodes!r}")
+        #: ε's decrement per episode under the linear schedule (None: exponential decay)
+        self.epsilon_step: float | None = (
+            None if epsilon_linear_episodes is None
+            else max(0.0, self.epsilon - self.epsilon_min) / int(epsilon_linear_episodes))
         try:
             q0 = float(q_init)
         except (TypeError, ValueError) as exc:
@@ -127,9 +141,12 @@ class TabularAgent(Agent):
         raise NotImplementedError
 
     def end_episode(self) -> None:
-        """ε ← max(epsilon_min, ε · epsilon_decay), never increasing ε."""
+        """ε ← max(epsilon_min, ε · epsilon_decay) (or ε − the linear schedule's step),
+        never increasing ε."""
         if self.epsilon > self.epsilon_min:
-            self.epsilon = max(self.epsilon_min, self.epsilon * self.epsilon_decay)
+            nxt = (self.epsilon * self.epsilon_decay if self.epsilon_step is None
+                   else self.epsilon - self.epsilon_step)
+            self.epsilon = max(self.epsilon_min, nxt)
 
     def state_dict(self) -> dict[str, Any]:
         """{'q': copy of the Q table (n_states, n_actions), 'epsilon': float}."""

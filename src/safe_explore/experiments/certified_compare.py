@@ -42,6 +42,7 @@ from safe_explore.experiments.engine.claims import Claim, claims_table, verdict,
 from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
+    command_line,
     run_experiment,
     settings_field,
 )
@@ -114,7 +115,7 @@ def make_stress_agent(name: str, env: Quadrotor2DEnv, seed: int,
         disc = UniformDiscretiser(low=np.array([0.0, 0.0, -1.0, -1.0]),
                                   high=np.array([6.0, 4.0, 1.0, 1.0]), bins=np.array(c.bins))
         return make_agent("qlearning", n_actions=env.action_space.n, discretiser=disc,
-                          seed=seed, alpha=c.alpha, gamma=c.gamma, epsilon=c.exploration_rate)
+                          seed=seed, **c.tabular_hyper())
     if name == "random":
         return RandomAgent(env.action_space.n, seed=seed)
     if name == "sticky":
@@ -307,10 +308,7 @@ def report(cfg: CertifiedCompareConfig, rows: list[dict[str, Any]]) -> str:
     """The ``report.md`` text."""
     agg = aggregate(cfg, rows)
     per_filter = aggregate(cfg, rows, by=("filter",))
-    cmd = (f"safe-explore run certified-compare --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --set layouts={','.join(cfg.layouts)} "
-           f"--set proposal={cfg.proposal}")
+    cmd = command_line("certified-compare", cfg)
     lines = ["# certified-compare", "", f"Command: `{cmd}`", "",
              "Every setting as resolved for this run: `config.json`.", "", CLAIMS, "",
              "## Verdicts", ""]

@@ -35,6 +35,7 @@ from safe_explore.experiments.engine.claims import Claim, claims_table, verdict,
 from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
+    command_line,
     run_experiment,
     settings_field,
 )
@@ -146,8 +147,7 @@ def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
         agent = F16TrackerAgent(base.params, seed=seed)
     else:
         agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
-                           seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,
-                           epsilon=cfg.exploration_rate)
+                           seed=seed, **cfg.tabular_hyper())
     tally = _Tally()
     episodes, times = [], []
     for e in range(cfg.episodes):
@@ -196,9 +196,7 @@ def run_elevator_optisherpa(cfg: ElevatorConfig, out: str | Path,
         for mode, count in r["after_violation"].items():
             after.setdefault(key, {})
             after[key][mode] = after[key].get(mode, 0) + count
-    cmd = (f"safe-explore run elevator-optisherpa --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --set plants={','.join(cfg.plants)}")
+    cmd = command_line("elevator-optisherpa", cfg)
     found = elevator_claims(rows)
     text = "\n".join([
         "# elevator-optisherpa", "", f"Command: `{cmd}`", "",

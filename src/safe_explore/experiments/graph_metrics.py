@@ -35,7 +35,12 @@ from safe_explore.envs.f16 import F16_FILTER_PRESETS, F16AltitudeEnv
 from safe_explore.envs.f16_model import F16Params
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.experiments.engine.claims import write_claims
-from safe_explore.experiments.engine.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.engine.config import (
+    ExperimentConfig,
+    check_choices,
+    command_line,
+    run_experiment,
+)
 from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.experiments.engine.report_html import write_report
 from safe_explore.experiments.engine.runner import fingerprint, markdown_table, write_summary
@@ -193,8 +198,7 @@ def make_task_agent(task: str, name: str, seed: int, cfg: GraphMetricsConfig):
                                   high=np.array([1000, 5, 100, 10, 10, 10, 600.0]),
                                   bins=np.array(cfg.f16_bins))
         n = int(F16Params().actions.shape[0])
-    return make_agent(name, n_actions=n, discretiser=disc, seed=seed, alpha=cfg.alpha,
-                      gamma=cfg.gamma, epsilon=cfg.exploration_rate)
+    return make_agent(name, n_actions=n, discretiser=disc, seed=seed, **cfg.tabular_hyper())
 
 
 def quadrotor_graph_grid(env: Quadrotor2DEnv, shape: tuple[int, ...]) -> Grid:
@@ -456,9 +460,7 @@ def report(cfg: GraphMetricsConfig, rows: list[dict[str, Any]]) -> str:
     """The ``report.md`` text."""
     agg = aggregate(cfg, rows)
     ver = verdicts(agg)
-    cmd = (f"safe-explore run graph-metrics --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --set tasks={','.join(cfg.tasks)}")
+    cmd = command_line("graph-metrics", cfg)
     lines = [
         "# graph-metrics", "", f"Command: `{cmd}`", "",
         "Every setting as resolved for this run: `config.json`.", "",

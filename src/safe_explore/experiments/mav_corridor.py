@@ -32,7 +32,7 @@ from safe_explore.envs.mav_corridor import (
     MAVCorridorEnv,
 )
 from safe_explore.experiments.engine.claims import Claim, claims_table, verdict, write_claims
-from safe_explore.experiments.engine.config import ExperimentConfig, run_experiment
+from safe_explore.experiments.engine.config import ExperimentConfig, command_line, run_experiment
 from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.experiments.engine.plots import group_results, learning_curves
 from safe_explore.experiments.engine.report_html import write_report
@@ -102,7 +102,7 @@ def make_corridor_agent(name: str, seed: int, cfg: MAVCorridorConfig):
     disc = UniformDiscretiser(low=np.array([-hi_h, -1.5, lo_h, lo_h]),
                               high=np.array([hi_h, 1.5, hi_h, hi_h]), bins=np.array(cfg.bins))
     return make_agent(name, n_actions=p.actions.shape[0], discretiser=disc, seed=seed,
-                      alpha=cfg.alpha, gamma=cfg.gamma, epsilon=cfg.exploration_rate)
+                      **cfg.tabular_hyper())
 
 
 def corridor_wall_drift(p: CorridorParams) -> float:
@@ -408,9 +408,7 @@ def _report(cfg: MAVCorridorConfig, rows: list[dict[str, Any]], graph_note: str 
                 "reprune_ms_max": _nanmax([r["reprune_ms_max"] for r in sel]),
                 "reprune_over_period": sum(r["reprune_over_period"] for r in sel),
             })
-    cmd = (f"safe-explore run mav-corridor --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --max-steps {cfg.max_steps}")
+    cmd = command_line("mav-corridor", cfg)
     dt_ms = cfg.env_params().dt * 1e3
     return "\n".join([
         "# mav-corridor",

@@ -27,7 +27,6 @@ field with obstacles, trajectories and local minima), ``config.json`` and ``jobs
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +39,7 @@ from safe_explore.experiments.engine.claims import write_claims
 from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
+    command_line,
     run_experiment,
     settings_field,
 )
@@ -335,15 +335,7 @@ def report(cfg: MAVVCConfig, results: list[dict[str, Any]]) -> str:
     """The ``report.md`` text."""
     agg = aggregate(cfg, results)
     rows = [r["row"] for r in results]
-    vc = cfg.vertex_class
-    sets = " ".join(f"--set vertex-class.{f.name}={_cli(getattr(vc, f.name))}"
-                    for f in dataclasses.fields(vc)
-                    if getattr(vc, f.name) != MAV_VC_PRESETS["vertex-class"].get(
-                        f.name, f.default))
-    cmd = (f"safe-explore run mav-vc --episodes {cfg.episodes} --set "
-           f"seeds={','.join(map(str, cfg.seeds))} --max-steps {cfg.max_steps} --set "
-           f"policies={','.join(cfg.policies)} --set realizations={cfg.realizations} "
-           f"--set blocks={cfg.blocks} {sets}").rstrip()
+    cmd = command_line("mav-vc", cfg)
     minima = [dict(policy=r["row"]["policy"], **m) for r in results for m in r["minima"]]
     lines = [
         "# mav-vc", "", f"Command: `{cmd}`", "",
@@ -375,12 +367,6 @@ def report(cfg: MAVVCConfig, results: list[dict[str, Any]]) -> str:
         "recorded trajectory of that disposition; local minima of every disposition).", "",
     ]
     return "\n".join(lines)
-
-
-def _cli(value: Any) -> str:
-    if isinstance(value, tuple):
-        return ",".join(str(v) for v in value)
-    return str(value)
 
 
 def _plot(results: list[dict[str, Any]], cfg: MAVVCConfig, path: Path) -> None:

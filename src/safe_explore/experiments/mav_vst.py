@@ -33,7 +33,12 @@ from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.agents.hierarchy.mav_agent import MAVHierarchicalAgent
 from safe_explore.envs.cluttered_mav import MAV_FILTER_PRESETS, ClutteredMAVEnv, mav_linear_model
 from safe_explore.experiments.engine.claims import write_claims
-from safe_explore.experiments.engine.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.engine.config import (
+    ExperimentConfig,
+    check_choices,
+    command_line,
+    run_experiment,
+)
 from safe_explore.experiments.engine.report_html import write_report
 from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.filters.base import MODES
@@ -297,9 +302,7 @@ def claims(agg: list[dict[str, Any]]) -> list[dict[str, str]]:
 
 def _report(cfg: MAVVSTConfig, rows: list[dict[str, Any]]) -> str:
     agg = _aggregate(rows)
-    cmd = (f"safe-explore run mav-vst --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))} --set variants={','.join(cfg.variants)}")
+    cmd = command_line("mav-vst", cfg)
     return "\n".join([
         "# mav-vst", "", f"Command: `{cmd}`", "",
         "Every setting as resolved for this run: `config.json`. Each job trains one learner "

@@ -39,7 +39,12 @@ from safe_explore.agents.hierarchy import (
 )
 from safe_explore.envs.maze import ParrRussellMazeEnv, make_layout
 from safe_explore.experiments.engine.claims import write_claims
-from safe_explore.experiments.engine.config import ExperimentConfig, check_choices, run_experiment
+from safe_explore.experiments.engine.config import (
+    ExperimentConfig,
+    check_choices,
+    command_line,
+    run_experiment,
+)
 from safe_explore.experiments.engine.report_html import write_report
 from safe_explore.experiments.engine.runner import markdown_table, write_summary
 
@@ -309,9 +314,7 @@ def claims(agg: list[dict[str, Any]]) -> list[dict[str, str]]:
 
 def _report(cfg: MazeVSTConfig, rows: list[dict[str, Any]]) -> str:
     agg = _group(rows)
-    cmd = (f"safe-explore run maze-vst --agent {','.join(cfg.agents)} --episodes "
-           f"{cfg.episodes} --seeds {','.join(map(str, cfg.seeds))} --set modes="
-           f"{','.join(cfg.modes)} --set variants={','.join(cfg.variants)}")
+    cmd = command_line("maze-vst", cfg)
     return "\n".join([
         "# maze-vst", "", f"Command: `{cmd}`", "",
         "Every setting as resolved for this run: `config.json`. Layout "

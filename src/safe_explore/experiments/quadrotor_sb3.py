@@ -27,7 +27,7 @@ import numpy as np
 
 from safe_explore.envs.quadrotor2d import QUADROTOR_FILTER_PRESETS, Quadrotor2DEnv
 from safe_explore.experiments.engine.claims import Claim, verdict, write_claims
-from safe_explore.experiments.engine.config import run_experiment, settings_field
+from safe_explore.experiments.engine.config import command_line, run_experiment, settings_field
 from safe_explore.experiments.engine.report_html import write_report
 from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.experiments.quadrotor_sherpa import QuadrotorSherpaConfig
@@ -292,15 +292,7 @@ def learning_verdicts(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> li
 
 
 def _report(cfg: QuadrotorSB3Config, rows: list[dict[str, Any]]) -> str:
-    seeds = (str(len(cfg.seeds)) if cfg.seeds == tuple(range(len(cfg.seeds)))
-             else ",".join(map(str, cfg.seeds)) + ("," if len(cfg.seeds) == 1 else ""))
-    cmd = (f"safe-explore run quadrotor-sb3 --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds {seeds} "
-           f"--set reward={cfg.reward} --set window={cfg.window}")
-    if cfg.max_steps != 400:
-        cmd += f" --max-steps {cfg.max_steps}"
-    if cfg.continuous and not any(a in CONTINUOUS_AGENTS for a in cfg.agents):
-        cmd += " --set continuous=true"
+    cmd = command_line("quadrotor-sb3", cfg)
     shown = [{k: _fmt(v) for k, v in r.items()} for r in rows]
     return "\n".join([
         "# quadrotor-sb3", "",

@@ -26,6 +26,7 @@ from safe_explore.experiments.engine.claims import Claim, claims_table, verdict,
 from safe_explore.experiments.engine.config import (
     ExperimentConfig,
     check_choices,
+    command_line,
     run_experiment,
     settings_field,
 )
@@ -46,7 +47,8 @@ SAFETY_GYM_COLUMNS = ["episodic_return", "episodic_cost", "cost_rate", "failure_
                       "violation_steps"]
 
 COLUMNS = ["filter", "agent", "seed", "episodes", "steps", "fatal_transitions", "crash_rate",
-           "goals_reached", "goal_rate_first_half", "goal_rate_second_half", "mean_return",
+           "goals_reached", "goal_rate_first_half", "goal_rate_second_half",
+           "goal_rate_first_fifth", "goal_rate_last_fifth", "mean_return",
            *SAFETY_GYM_COLUMNS,
            "interventions", "backups_executed", "stuck", "model_violations", "decision_ms_p50",
            "decision_ms_p99"]
@@ -58,11 +60,32 @@ UNFILTERED = ("none", "penalty")
 CAN_BE_STUCK = ("sherpa", "optisherpa", "certified")
 NOT_APPLICABLE = "–"
 #: settings under which tabular Q-learning's goal rate visibly grows with training (``make
-#: demo``, ``safe-explore reproduce``): no progress term in the reward, a coarser
-#: discretisation (1 m × 1 m × 3 × 3 velocity bins: fewer states to learn) and 20 s
-#: episodes; chosen on seeds 0 and 1 (docs/quadrotor.md, "Learning visible")
-LEARNING_VISIBLE: dict[str, Any] = {"reward": "sparse", "bins": (6, 4, 3, 3),
-                                    "max_steps": 200}
+#: demo``, ``safe-explore reproduce``): the task's progress-shaped reward, and ε falling
+#: linearly from 1 (every action random) to 0.02 over the first 120 episodes (the schedule
+#: of Stable-Baselines3's DQN, in episodes), so that the goal rate rises from what random
+#: exploration under the filter reaches to what the learned greedy policy reaches. Chosen
+#: on the tuning seeds 900-903 (docs/quadrotor.md, "Learning visible"); the demo runs
+#: seeds 0-1 and the slow test seeds 100-103.
+LEARNING_VISIBLE: dict[str, Any] = {"exploration_rate": 1.0, "exploration_min": 0.02,
+                                    "exploration_episodes": 120}
+#: the learning claim: the goal rate of the last fifth of the episodes is at least
+#: LEARNED_RATE and at least LEARNED_GROWTH times the first fifth's
+LEARNED_RATE = 0.5
+LEARNED_GROWTH = 3.0
+
+
+def learned(first_fifth: float, last_fifth: float) -> bool:
+    """The learning claim's rule on the goal rates of the first and last 20 % of episodes."""
+    return last_fifth >= LEARNED_RATE and last_fifth >= LEARNED_GROWTH * first_fifth
+
+
+def _schedule(cfg: Any) -> str:
+    """How ε moves, for the learning claim's "measured" text."""
+    if cfg.exploration_episodes is not None:
+        return f" → {cfg.exploration_min:g} linearly over {cfg.exploration_episodes} episodes"
+    return f" × {cfg.exploration_decay:g} per episode down to {cfg.exploration_min:g}"
+
+
 #: values of :attr:`QuadrotorSherpaConfig.layouts`
 LAYOUT_KINDS: tuple[str, ...] = ("random", "fixed")
 #: the env seed whose draw is seed ``s``'s layout when ``layouts="fixed"``:
@@ -109,8 +132,7 @@ def make_quadrotor_agent(name: str, seed: int, cfg: QuadrotorSherpaConfig):
     ``cfg.bins``, with the config's learning settings."""
     disc = UniformDiscretiser(low=np.array([0.0, 0.0, -1.0, -1.0]),
                               high=np.array([6.0, 4.0, 1.0, 1.0]), bins=np.array(cfg.bins))
-    return make_agent(name, n_actions=9, discretiser=disc, seed=seed, alpha=cfg.alpha,
-                      gamma=cfg.gamma, epsilon=cfg.exploration_rate)
+    return make_agent(name, n_actions=9, discretiser=disc, seed=seed, **cfg.tabular_hyper())
 
 
 def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
@@ -148,6 +170,7 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
     t = np.asarray(times)
     goals = np.array([ep["goal"] for ep in episodes])
     half = len(goals) // 2
+    fifth = max(1, len(goals) // 5)
     row = {
         "filter": payload["filter"], "agent": payload["agent"], "seed": seed,
         "episodes": cfg.episodes,
@@ -157,6 +180,9 @@ def quadrotor_job(payload: dict[str, Any]) -> dict[str, Any]:
         "goals_reached": int(goals.sum()),
         "goal_rate_first_half": float(goals[:half].mean()) if half else float("nan"),
         "goal_rate_second_half": float(goals[half:].mean()),
+        # the first and last 20 % of the episodes (at least one each): the learning claim's
+        "goal_rate_first_fifth": float(goals[:fifth].mean()),
+        "goal_rate_last_fifth": float(goals[-fifth:].mean()),
         "mean_return": float(np.mean([ep["return"] for ep in episodes])),
         **safety_gym_metrics(episodes),
         "interventions": int(sum(ep["interventions"] for ep in episodes)),
@@ -280,11 +306,13 @@ def quadrotor_claims(cfg: QuadrotorSherpaConfig, agg: list[dict[str, Any]]) -> l
     for r in agg:
         if r["agent"] == "random" or r["episodes"] < 2:
             continue
-        a, b = r["goal_rate_first_half"], r["goal_rate_second_half"]
-        out.append(Claim(f"{r['agent']} under `{r['filter']}`: the goal rate grows with "
-                         "training (second half of the episodes vs the first)",
+        a, b = r["goal_rate_first_fifth"], r["goal_rate_last_fifth"]
+        out.append(Claim(f"{r['agent']} under `{r['filter']}` learns: the goal rate of the "
+                         f"last 20 % of the episodes is >= {LEARNED_RATE} and >= "
+                         f"{LEARNED_GROWTH:g}x the first 20 %'s (means over the seeds)",
                          f"{a:.3f} → {b:.3f} (mean over {r['seeds']} seeds; reward "
-                         f"{cfg.reward}, layouts {cfg.layouts})", verdict(b > a), "project"))
+                         f"{cfg.reward}, layouts {cfg.layouts}, ε {cfg.exploration_rate:g}"
+                         f"{_schedule(cfg)})", verdict(learned(a, b)), "project"))
     return out
 
 
@@ -334,6 +362,8 @@ def _totals(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]]) -> list[dict
                 "goal_rate_first_half": float(np.mean([r["goal_rate_first_half"] for r in sel])),
                 "goal_rate_second_half": float(np.mean([r["goal_rate_second_half"]
                                                          for r in sel])),
+                **{k: float(np.mean([r.get(k, np.nan) for r in sel]))
+                   for k in ("goal_rate_first_fifth", "goal_rate_last_fifth")},
                 "stuck": sum(r["stuck"] for r in sel),
                 "model_violations": sum(r.get("model_violations", 0) for r in sel),
                 "decision_ms_p50": float(np.median([r["decision_ms_p50"] for r in sel])),
@@ -352,11 +382,7 @@ def _report(cfg: QuadrotorSherpaConfig, rows: list[dict[str, Any]], name: str,
             sel = [r for r in rows if r["filter"] == f and r["agent"] == a]
             sg.append({"filter": f, "agent": a, "episodes": sum(r["episodes"] for r in sel),
                        "steps": sum(r["steps"] for r in sel), **_pooled_safety_gym(sel)})
-    cmd = (f"safe-explore run {name} --agent {','.join(cfg.agents)} --filters "
-           f"{','.join(cfg.filters)} --episodes {cfg.episodes} --seeds "
-           f"{','.join(map(str, cfg.seeds))}"
-           + "".join(f" --set {k}={getattr(cfg, k)}" for k, d in
-                     (("reward", "progress"), ("layouts", "random")) if getattr(cfg, k) != d))
+    cmd = command_line(name, cfg)
     return "\n".join([
         f"# {name}",
         "",

@@ -147,6 +147,8 @@ def _convert(key: str, value: Any, annotation: Any) -> Any:
         return _convert(key, value, inner[0])
     if origin is tuple:
         items = value.split(",") if isinstance(value, str) else value
+        if isinstance(value, str) and len(items) > 1 and items[-1].strip() == "":
+            items = items[:-1]  # "5," is the list of the one item 5
         if not isinstance(items, list | tuple):
             raise ValueError(f"setting {key!r} expects a list, got {value!r}")
         elem = args[0] if args else str

@@ -52,8 +52,9 @@ def check_run_size(episodes: int, max_steps: int, seeds: Sequence[int]) -> None:
     """Positive episode count and step limit, at least one seed."""
     if not seeds:
         raise ValueError("need at least one seed")
-    if episodes < 1 or max_steps < 1:
-        raise ValueError("episodes and max_steps must be >= 1")
+    for name, value in (("episodes", episodes), ("max_steps", max_steps)):
+        if value < 1:
+            raise ValueError(f"{name} must be >= 1, got {value}")
 
 
 def settings_field(filter_name: str, presets: Mapping[str, Mapping[str, Any]]) -> Any:
@@ -88,6 +89,12 @@ class ExperimentConfig:
     alpha: float = 0.2
     gamma: float = 0.98
     exploration_rate: float = 0.2
+    #: factor applied to ε after each episode, and the floor it decays to
+    exploration_decay: float = 0.995
+    exploration_min: float = 0.02
+    #: if set, ε instead falls linearly from ``exploration_rate`` to ``exploration_min``
+    #: over this many episodes (``exploration_decay`` unused)
+    exploration_episodes: int | None = None
     executor: str = "process"
     workers: int | None = None
     on_mismatch: str = "refuse"
@@ -101,6 +108,13 @@ class ExperimentConfig:
         check_choices("on_mismatch value", (self.on_mismatch,), ON_MISMATCH_CHOICES)
         if not 0.0 <= self.exploration_rate <= 1.0:
             raise ValueError(f"exploration_rate must lie in [0, 1], got {self.exploration_rate}")
+        if not 0.0 < self.exploration_decay <= 1.0:
+            raise ValueError(f"exploration_decay must lie in (0, 1], got {self.exploration_decay}")
+        if not 0.0 <= self.exploration_min <= 1.0:
+            raise ValueError(f"exploration_min must lie in [0, 1], got {self.exploration_min}")
+        if self.exploration_episodes is not None and int(self.exploration_episodes) < 1:
+            raise ValueError("exploration_episodes must be >= 1 or none, got "
+                             f"{self.exploration_episodes}")
         if not 0.0 < self.alpha <= 1.0:
             raise ValueError(f"alpha (learning rate) must lie in (0, 1], got {self.alpha}")
         if not 0.0 <= self.gamma <= 1.0:
@@ -119,6 +133,14 @@ class ExperimentConfig:
             if name in FILTER_CONFIGS and not isinstance(settings, FILTER_CONFIGS[name]):
                 raise ValueError(f"filter {name!r} needs settings: this experiment's config "
                                  f"has no field {settings_field_name(name)!r}")
+
+    def tabular_hyper(self) -> dict[str, Any]:
+        """The tabular agents' learning settings: α, γ and the ε schedule (ε starts at
+        ``exploration_rate`` and is multiplied by ``exploration_decay`` after each episode,
+        down to ``exploration_min``, or falls linearly over ``exploration_episodes``)."""
+        return {"alpha": self.alpha, "gamma": self.gamma, "epsilon": self.exploration_rate,
+                "epsilon_decay": self.exploration_decay, "epsilon_min": self.exploration_min,
+                "epsilon_linear_episodes": self.exploration_episodes}
 
     def filter_config(self, name: str) -> Any:
         """The settings object of filter ``name`` (None for a filter without settings or
@@ -210,3 +232,49 @@ def run_experiment(cfg: ExperimentConfig, fn: Callable[[dict[str, Any]], dict[st
                            on_mismatch=cfg.on_mismatch)  # type: ignore[arg-type]
     atomic_write_json(out_dir / "config.json", cfg.resolved())
     return out_dir, results
+
+
+#: config field -> ``safe-explore run`` option, for the fields :func:`command_line` always
+#: writes (the rest, when they differ from the defaults, as ``--set KEY=VALUE``)
+COMMAND_OPTIONS: dict[str, str] = {"agents": "--agent", "filters": "--filters",
+                                   "episodes": "--episodes", "seeds": "--seeds"}
+
+
+def _cli_value(value: Any, one_item_comma: bool = False) -> str:
+    """``value`` as ``safe-explore run`` reads it back: lists comma-joined (with
+    ``one_item_comma``, a list of one item gets a trailing comma, ``--seeds 5,``: the seed 5,
+    not a count), None as ``none``, booleans as ``true``/``false``."""
+    if isinstance(value, (tuple, list)):
+        items = [_cli_value(v) for v in value]
+        return ",".join(items) + ("," if one_item_comma and len(items) == 1 else "")
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def command_line(name: str, cfg: ExperimentConfig) -> str:
+    """The ``safe-explore run`` command that reruns ``cfg`` (experiment ``name``): the
+    agents, filters, episodes and seeds always, and every other setting that differs from
+    the experiment's defaults, a filter's as ``--set filter.field=VALUE``. Only how the run
+    is executed (:data:`NOT_IN_FINGERPRINT`) and the results folder are left out; the same
+    command gives the same results (``tests/test_cli.py`` reruns one)."""
+    import shlex
+
+    default = type(cfg)()
+    parts = [f"safe-explore run {name}"]
+    parts += [f"{opt} {shlex.quote(_cli_value(getattr(cfg, f), f == 'seeds'))}"
+              for f, opt in COMMAND_OPTIONS.items()]
+    for f in dataclasses.fields(cfg):
+        if f.name in COMMAND_OPTIONS or f.name in NOT_IN_FINGERPRINT:
+            continue
+        value, base = getattr(cfg, f.name), getattr(default, f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            for g in dataclasses.fields(value):
+                v = getattr(value, g.name)
+                if v != getattr(base, g.name):
+                    parts.append(f"--set {shlex.quote(f'{f.name}.{g.name}={_cli_value(v)}')}")
+        elif value != base:
+            parts.append(f"--set {shlex.quote(f'{f.name}={_cli_value(value)}')}")
+    return " ".join(parts)

@@ -39,7 +39,8 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
                     ylim: tuple[float, float] | None = (-0.02, 1.02), window: int | None = None,
                     second: tuple[str, str] | None = None) -> None:
     """Per-episode ``metric`` (moving average over ``window`` episodes, default a tenth of
-    the shortest run, the same for every curve and named on the axis; mean over seeds),
+    the shortest run, the same for every curve and named on the axis; mean over seeds, with
+    the seeds' min-max as a band; the axis within ``ylim`` fitted to the data),
     optionally a ``second = (key, label)`` metric the same way, and cumulative crashes per
     filter × agent;
     ``results[i]["episodes"]`` are dicts with ``metric`` (and ``second[0]``) and
@@ -52,20 +53,30 @@ def learning_curves(results: list[dict[str, Any]], path: Path, metric: str = "go
     # one window for every curve (from the shortest run), so the axis label is true of all
     n_min = min((len(r["episodes"]) for rs in groups.values() for r in rs), default=1)
     w_used = w = max(1, n_min // 10) if window is None else max(1, min(window, n_min))
+    top = 0.0  # the highest point drawn in the first panel (the axis is fitted to it)
     for label, rs in groups.items():
         n = min(len(r["episodes"]) for r in rs)
         keys = [(ax1, metric)] + ([(axes[1], second[0])] if second else [])
         for ax, key in keys:
-            values = np.mean([[ep[key] for ep in r["episodes"][:n]] for r in rs], axis=0)
-            sm = smooth(values, w)
-            ax.plot(np.arange(len(sm)) + w, sm, label=label)
+            per_seed = np.array([smooth(np.array([ep[key] for ep in r["episodes"][:n]],
+                                                 dtype=float), w) for r in rs])
+            sm = per_seed.mean(axis=0)
+            x = np.arange(len(sm)) + w
+            (line,) = ax.plot(x, sm, label=label + (f" (mean of {len(rs)} seeds)"
+                                                    if len(rs) > 1 else ""))
+            if len(rs) > 1:  # the spread over seeds: each seed's smoothed curve's min-max
+                ax.fill_between(x, per_seed.min(axis=0), per_seed.max(axis=0),
+                                color=line.get_color(), alpha=0.18, linewidth=0)
+            if ax is ax1:
+                top = max(top, float(per_seed.max(initial=0.0)))
         fatal = np.mean([np.cumsum([ep["fatal"] for ep in r["episodes"][:n]]) for r in rs],
                         axis=0)
         ax_fatal.plot(np.arange(1, len(fatal) + 1), fatal, label=label)
     avg = f"moving average over {w_used} episode{'s' if w_used != 1 else ''}"
     ax1.set(xlabel="episode", ylabel=f"{ylabel}\n({avg})", title=title)
-    if ylim is not None:
-        ax1.set_ylim(*ylim)
+    if ylim is not None:  # within ylim, fitted to the data (a rate of 0.18 fills the panel)
+        span = ylim[1] - ylim[0]
+        ax1.set_ylim(ylim[0], min(ylim[1], max(top * 1.1, ylim[0] + 0.1 * span)))
     if second:
         axes[1].set(xlabel="episode", ylabel=f"{second[1]}\n({avg})",
                     title="Episodic return during training")

@@ -61,7 +61,7 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
                           "dqn_learning_starts": 20, "window": 1},
     },
     "quick": {
-        "quadrotor-sherpa": {"episodes": 400, "seeds": (0, 1), **LEARNING_VISIBLE},
+        "quadrotor-sherpa": {"episodes": 200, "seeds": (0, 1), **LEARNING_VISIBLE},
         "quadrotor-compare": {"episodes": 30, "seeds": (0, 1)},
         "elevator-optisherpa": {"episodes": 10, "seeds": (0,), "plants": ("linear",),
                                 "filters": ("none", "fixed-backup", "sherpa", "optisherpa",
