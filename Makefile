@@ -8,7 +8,7 @@ SB3_STAMP := $(VENV)/.installed-sb3
 # is a CPU build here), e.g. make test-sb3 PIP_ARGS="--no-cache-dir"
 PIP_ARGS ?=
 
-.PHONY: demo test test-all test-sb3 bench lint docs clean
+.PHONY: demo test test-all test-sb3 bench lint docs docs-serve clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -59,6 +59,10 @@ lint: $(TEST_STAMP)
 # the documentation site (MkDocs Material + mkdocstrings) into site/; any warning fails it
 docs: $(TEST_STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+# the site at http://127.0.0.1:8000 (site/index.html also opens from disk)
+docs-serve: $(TEST_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs serve
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

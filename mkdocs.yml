@@ -1,5 +1,6 @@
 # The documentation site: `make docs` (mkdocs build --strict) writes it into site/.
 site_name: safe-explore
+use_directory_urls: false  # the built site works opened from disk (file://)
 site_description: Safe online robust exploration for RL control of UAVs
 docs_dir: docs
 site_dir: site

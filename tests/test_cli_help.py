@@ -34,3 +34,14 @@ def test_help_with_other_options_and_plain_run_help(capsys):
         main(["run", "--help"])
     assert exc.value.code == 0
     assert "one of:" in capsys.readouterr().out
+
+
+def test_top_level_help_is_plain_and_whole(capsys):
+    """``safe-explore --help`` starts with whole sentences, without reST markup."""
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    description = out.split("\n\n")[1]
+    assert "``" not in description and description.rstrip().endswith(".")
+    assert "safe-explore run EXPERIMENT" in " ".join(description.split())

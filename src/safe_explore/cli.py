@@ -26,6 +26,12 @@ from safe_explore.experiments.registry import (
     make_config,
 )
 
+#: what ``safe-explore --help`` says first (plain text: argparse prints it as written)
+DESCRIPTION = ("Safe exploration for reinforcement-learning control: run the experiments "
+               "(safe-explore run EXPERIMENT --out DIR), all of them at a stated size with "
+               "one claims table (safe-explore reproduce --out DIR), or list them "
+               "(safe-explore list).")
+
 #: CLI option -> config field (passed only when given)
 _OPTION_FIELDS = {"agent": "agents", "filters": "filters", "episodes": "episodes",
                   "seeds": "seeds", "max_steps": "max_steps", "executor": "executor",
@@ -55,7 +61,7 @@ def _seeds(value: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``safe-explore`` argument parser (commands ``list``, ``run`` and ``reproduce``)."""
-    parser = argparse.ArgumentParser(prog="safe-explore", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="safe-explore", description=DESCRIPTION)
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     parser.add_argument("--version", action="version",
                         version=f"%(prog)s {_version.__version__}",

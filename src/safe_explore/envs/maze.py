@@ -28,7 +28,7 @@ beyond is unseen). From these readings an agent maps the maze
 The published figure's exact layout is not available: :func:`default_layout` is a fixed
 layout of the same structure (6 × 6 rooms, about 4,000 free cells), and
 :func:`random_layout` draws seeded layouts of the same kind (project choice; see
-``docs/maze.md``).
+``docs/hierarchy.md``).
 """
 
 from __future__ import annotations
