@@ -29,34 +29,48 @@ OPTIONAL_MODULES = {
 
 # --- the strict site build ----------------------------------------------------------------
 
+def _skip_without_mkdocs() -> None:
+    for dist in ("mkdocs", "material", "mkdocstrings", "mkdocstrings_handlers"):
+        if importlib.util.find_spec(dist) is None:
+            pytest.skip(f"{dist} is not installed (the [docs] or [test] extra)")
+
+
+def build_site(config: Path, site: Path) -> tuple[int, str, list[str]]:
+    """``mkdocs build --strict`` of ``config`` into ``site``: its exit status, its output and
+    the output's WARNING lines (--strict aborts on most warnings, but not on every
+    plugin's: griffe's docstring warnings were once hidden by --quiet, so the tests fail on
+    any WARNING line)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict",
+         "--config-file", str(config), "--site-dir", str(site)],
+        cwd=config.parent, capture_output=True, text=True, timeout=600,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
+    out = proc.stdout + proc.stderr
+    return proc.returncode, out, [ln for ln in out.splitlines() if "WARNING" in ln]
+
+
 def test_docs_site_builds_strict(tmp_path):
     """``mkdocs build --strict`` succeeds (no warning: broken links or anchors, unknown nav
     pages, pages missing from the nav, docstrings mkdocstrings cannot parse) and writes the
     key pages and the API reference."""
-    for dist in ("mkdocs", "material", "mkdocstrings", "mkdocstrings_handlers"):
-        if importlib.util.find_spec(dist) is None:
-            pytest.skip(f"{dist} is not installed (the [docs] or [test] extra)")
+    _skip_without_mkdocs()
     site = tmp_path / "site"
-    proc = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict",
-         "--config-file", str(ROOT / "mkdocs.yml"), "--site-dir", str(site)],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
-    )
-    assert proc.returncode == 0, f"mkdocs build --strict failed:\n{proc.stdout}\n{proc.stderr}"
-    # --strict aborts on most warnings, but not on every plugin's (griffe's docstring
-    # warnings were once hidden by --quiet): any WARNING line fails the test
-    warnings = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "WARNING" in ln]
+    rc, out, warnings = build_site(ROOT / "mkdocs.yml", site)
+    assert rc == 0, f"mkdocs build --strict failed:\n{out}"
     assert not warnings, "mkdocs build warned:\n" + "\n".join(warnings)
-    for page in ("index.html", "guide/index.html", "methods/index.html", "quadrotor/index.html",
-                 "choices/index.html", "api/index.html", "api/boxes/index.html",
-                 "api/filters/index.html", "api/experiments/index.html"):
+    # use_directory_urls: false, so that the site works opened from disk (file://)
+    for page in ("index.html", "guide.html", "methods.html", "quadrotor.html",
+                 "choices.html", "api/index.html", "api/boxes.html",
+                 "api/filters.html", "api/experiments.html"):
         assert (site / page).is_file(), f"{page} missing from the built site"
+    index = (site / "index.html").read_text(encoding="utf-8")
+    assert 'href="guide.html"' in index, "the front page's links are not file links"
     # mkdocstrings rendered the modules' objects, not just the page's title (each filter
     # family has its page)
-    api = (site / "api" / "filters_sherpa" / "index.html").read_text(encoding="utf-8")
+    api = (site / "api" / "filters_sherpa.html").read_text(encoding="utf-8")
     assert 'id="safe_explore.filters.sherpa.sherpa.Sherpa"' in api
-    api = (site / "api" / "filters_certified" / "index.html").read_text(encoding="utf-8")
+    api = (site / "api" / "filters_certified.html").read_text(encoding="utf-8")
     assert 'id="safe_explore.filters.certified.certified.CertifiedFilter"' in api
     # every public module has its section on an API page (the hook lists new modules)
     rendered = "".join(p.read_text(encoding="utf-8") for p in (site / "api").rglob("*.html"))
@@ -64,6 +78,35 @@ def test_docs_site_builds_strict(tmp_path):
               and f'id="{m}"' not in rendered]
     assert not absent, f"public modules missing from the API reference: {absent}"
     assert not (site / "hooks").exists(), "the build hook was published as a page"
+
+
+def test_a_planted_bad_docstring_fails_the_docs_check(tmp_path):
+    """The check above can fail: the same build and warning check, on a site whose one page
+    renders a temporary module with a docstring naming a parameter the function lacks
+    (the kind of defect griffe reports and --strict does not abort on), reports it; the
+    same site with the docstring mended passes."""
+    _skip_without_mkdocs()
+    src = tmp_path / "src"
+    src.mkdir()
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "index.md").write_text("# Planted\n\n::: planted_bad_doc\n")
+    config = tmp_path / "mkdocs.yml"
+    config.write_text(
+        "site_name: planted\nuse_directory_urls: false\nplugins:\n  - mkdocstrings:\n"
+        "      default_handler: python\n      handlers:\n        python:\n"
+        f"          paths: [{src}]\n          options:\n            docstring_style: google\n"
+        "            docstring_options:\n              warn_unknown_params: true\n")
+    body = ('"""A module."""\n\n\ndef hold(lo: float, hi: float) -> None:\n    """Hold.\n\n    Args:\n'
+            '        {names}: the bounds.\n    """\n')
+    (src / "planted_bad_doc.py").write_text(body.format(names="safe_lo, safe_hi"))
+    rc, out, warnings = build_site(config, tmp_path / "site")
+    assert warnings or rc != 0, f"the planted bad docstring was not reported:\n{out}"
+    assert any("safe_lo, safe_hi" in w for w in warnings), warnings
+    (src / "planted_bad_doc.py").write_text(
+        body.format(names="lo").replace("        lo: the bounds.",
+                                        "        lo: the lower bound.\n        hi: the upper."))
+    rc, out, warnings = build_site(config, tmp_path / "site2")
+    assert rc == 0 and not warnings, out
 
 
 # --- every public name has a docstring ------------------------------------------------------
