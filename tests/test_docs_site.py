@@ -96,8 +96,8 @@ def test_a_planted_bad_docstring_fails_the_docs_check(tmp_path):
         "      default_handler: python\n      handlers:\n        python:\n"
         f"          paths: [{src}]\n          options:\n            docstring_style: google\n"
         "            docstring_options:\n              warn_unknown_params: true\n")
-    body = ('"""A module."""\n\n\ndef hold(lo: float, hi: float) -> None:\n    """Hold.\n\n    Args:\n'
-            '        {names}: the bounds.\n    """\n')
+    body = ('"""A module."""\n\n\ndef hold(lo: float, hi: float) -> None:\n'
+            '    """Hold.\n\n    Args:\n        {names}: the bounds.\n    """\n')
     (src / "planted_bad_doc.py").write_text(body.format(names="safe_lo, safe_hi"))
     rc, out, warnings = build_site(config, tmp_path / "site")
     assert warnings or rc != 0, f"the planted bad docstring was not reported:\n{out}"

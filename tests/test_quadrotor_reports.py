@@ -96,6 +96,14 @@ def test_report_pools_the_seeds_and_dashes_what_does_not_apply(run):
             if "interventions" in r:
                 assert (r["interventions"] == "–") == dashed
         assert any(r["filter"] == "sherpa" and float(r["decision_ms_p50"]) > 0 for r in table)
+    # summary.csv leaves those cells empty (not 0), as pandas and spreadsheets expect
+    import csv
+
+    with open(out / "summary.csv", newline="") as fh:
+        for r in csv.DictReader(fh):
+            dashed = r["filter"] in ("none", "penalty")
+            for col in ("stuck", "interventions", "decision_ms_p50"):
+                assert (r[col] == "") == dashed, (r["filter"], col, r[col])
 
 
 def _capture(monkeypatch):

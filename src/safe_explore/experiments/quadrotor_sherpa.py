@@ -239,7 +239,9 @@ def run_quadrotor_experiment(cfg: QuadrotorSherpaConfig, out: str | Path, progre
     axes = {"filter": cfg.filters, "agent": cfg.agents, "seed": cfg.seeds}
     out_dir, results = run_experiment(cfg, quadrotor_job, axes, out, progress, name)
     rows = [r["row"] for r in results]
-    write_summary(out_dir, rows, COLUMNS)
+    # summary.csv: an empty cell where the report shows "–" (pandas reads it as NaN)
+    write_summary(out_dir, rows, COLUMNS,
+                  csv_rows=[_not_applicable(r, marker="") for r in rows])
     from safe_explore.experiments.engine import plots
 
     plots.learning_curves(results, out_dir / "learning_curve.png")
@@ -316,9 +318,9 @@ def quadrotor_claims(cfg: QuadrotorSherpaConfig, agg: list[dict[str, Any]]) -> l
     return out
 
 
-def _not_applicable(row: dict[str, Any]) -> dict[str, Any]:
-    """``row`` for the report: "–" where a figure does not apply to its filter (or is
-    undefined: NaN)."""
+def _not_applicable(row: dict[str, Any], marker: str = NOT_APPLICABLE) -> dict[str, Any]:
+    """``row`` for the report: ``marker`` ("–") where a figure does not apply to its
+    filter (or is undefined: NaN)."""
     out = dict(row)
     keys = []
     if row["filter"] in UNFILTERED:
@@ -327,10 +329,10 @@ def _not_applicable(row: dict[str, Any]) -> dict[str, Any]:
         keys.append("stuck")
     for k in keys:
         if k in out:
-            out[k] = NOT_APPLICABLE
+            out[k] = marker
     for k, v in out.items():  # e.g. the first half's goal rate of a one-episode run
         if isinstance(v, float) and np.isnan(v):
-            out[k] = NOT_APPLICABLE
+            out[k] = marker
     return out
 
 

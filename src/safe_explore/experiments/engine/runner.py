@@ -400,12 +400,15 @@ def _store_result(
     return json.loads(text)["result"]
 
 
-def write_summary(out_dir: Path, rows: list[dict[str, Any]], columns: list[str]) -> None:
+def write_summary(out_dir: Path, rows: list[dict[str, Any]], columns: list[str],
+                  csv_rows: list[dict[str, Any]] | None = None) -> None:
     """Write ``out_dir/summary.json`` (all rows, all keys) and ``out_dir/summary.csv``
-    (``columns`` only, in that order), both atomically."""
+    (``columns`` only, in that order; from ``csv_rows`` when given, e.g. with an empty cell
+    where a figure does not apply), both atomically."""
     out = ensure_writable_dir(out_dir)
     atomic_write_json(out / "summary.json", list(rows))
-    atomic_write_csv(out / "summary.csv", list(rows), columns)
+    atomic_write_csv(out / "summary.csv", list(rows if csv_rows is None else csv_rows),
+                     columns)
 
 
 def _md_cell(value: Any, float_fmt: str) -> str:
