@@ -53,8 +53,10 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_reliability.py --json results/bench_reliability.json
 	$(BIN)/python benchmarks/bench_continuous.py --json results/bench_continuous.json
 
+# ruff, then mypy (settings in pyproject.toml: strict on the seam, default elsewhere)
 lint: $(TEST_STAMP)
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/mypy
 
 # the documentation site (MkDocs Material + mkdocstrings) into site/; any warning fails it
 docs: $(TEST_STAMP)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from safe_explore.boxes import Box
 from safe_explore.geometry.grid import Grid
@@ -222,7 +223,7 @@ class SafetySpec:
                             f"{self.name!r} has a {self.observation_dim}-D observation and a "
                             f"{self.state_dim}-D model state")
 
-    def require(self, piece: str, by: str) -> Any:
+    def _require(self, piece: str, by: str) -> Any:
         """The spec's ``piece``, or a :class:`SpecError` saying filter ``by`` needs it."""
         value = getattr(self, piece)
         if value is None or (isinstance(value, tuple) and not value):
@@ -230,13 +231,39 @@ class SafetySpec:
                             f"{self.name!r} does not provide")
         return value
 
+    def require_map_grid(self, by: str) -> Grid:
+        """:attr:`map_grid`, or a :class:`SpecError` saying filter ``by`` needs it."""
+        grid: Grid = self._require("map_grid", by)
+        return grid
+
+    def require_graph_grid(self, by: str) -> Grid:
+        """:attr:`graph_grid`, or a :class:`SpecError` saying filter ``by`` needs it."""
+        grid: Grid = self._require("graph_grid", by)
+        return grid
+
+    def require_perceived_dims(self, by: str) -> tuple[int, ...]:
+        """:attr:`perceived_dims` (non-empty), or a :class:`SpecError` naming ``by``."""
+        dims: tuple[int, ...] = self._require("perceived_dims", by)
+        return dims
+
+    def require_sensor_radius(self, by: str) -> np.ndarray:
+        """:attr:`sensor_radius`, or a :class:`SpecError` saying filter ``by`` needs it."""
+        radius: np.ndarray = self._require("sensor_radius", by)
+        return radius
+
+    def require_backup_controller(self, by: str) -> Callable[[np.ndarray], int]:
+        """:attr:`backup_controller`, or a :class:`SpecError` naming filter ``by``."""
+        law: Callable[[np.ndarray], int] = self._require("backup_controller", by)
+        return law
+
     def preset(self, filter_name: str) -> dict[str, Any]:
         """The task's settings for ``filter_name`` (empty when it has none)."""
         return dict(self.presets.get(filter_name, {}))
 
-    def with_state_noise(self, bound: Any) -> SafetySpec:
+    def with_state_noise(self, bound: ArrayLike | None) -> SafetySpec:
         """The same spec with a declared measurement-noise bound (None: exact states)."""
-        return replace(self, state_noise=bound)
+        return replace(self, state_noise=None if bound is None
+                       else np.asarray(bound, dtype=np.float64))
 
     def state_box(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(lo, hi)`` of the true states a measured ``state`` may stand for (``±

@@ -278,8 +278,9 @@ class SafetyFilter(abc.ABC):
         """Put back what :meth:`_snapshot` saved (a fresh copy, so it can be reused)."""
         attrs, rng_state = snap
         self.__dict__.update(copy.deepcopy(attrs, {id(v): v for v in self._shared_objects()}))
-        if rng_state is not None:
-            self.rng.bit_generator.state = rng_state
+        rng = getattr(self, "rng", None)
+        if rng_state is not None and isinstance(rng, np.random.Generator):
+            rng.bit_generator.state = rng_state
 
     def _shared_objects(self) -> list[Any]:
         """Objects a snapshot shares instead of copying (immutable during an episode)."""
@@ -296,14 +297,16 @@ class NoFilter(SafetyFilter):
     @classmethod
     def from_spec(cls, spec: SafetySpec) -> NoFilter:
         """The pass-through filter for a task's spec."""
-        return cls(spec.n_actions, spec.observation_dim, spec.input_box)
+        dim = spec.observation_dim if spec.observation_dim is not None else spec.model.state_dim
+        return cls(spec.n_actions, dim, spec.input_box)
 
-    def reset(self, state) -> None:
+    def reset(self, state: np.ndarray) -> None:
         validate_state(state, self.state_dim)
 
-    def decide(self, state, proposal):
+    def decide(self, state: np.ndarray, proposal: int | Sequence[int] | np.ndarray
+               ) -> tuple[int | np.ndarray, Decision]:
         validate_state(state, self.state_dim)
-        if self.continuous:
+        if self.input_box is not None:
             u = validate_input(proposal, self.input_box)
             return u, Decision(-1, -1, "approved", 1, 0, 0.0, False, tuple(u.tolist()),
                                tuple(u.tolist()), 0.0)

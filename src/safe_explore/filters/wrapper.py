@@ -107,14 +107,15 @@ class SafetyFilterWrapper(gym.Wrapper):
         return ModelViolationMonitor(spec.model, domain=spec.state_limits,
                                      state_noise=spec.state_noise)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self.safety_filter.reset(obs)
         self.safety_filter.handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
         return obs, info
 
-    def step(self, action: Any):
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         executed, decision = self.safety_filter.decide(self._obs, action)
@@ -152,6 +153,7 @@ class SafetyFilterWrapper(gym.Wrapper):
     def _monitor_step(self, executed: Any, obs: Any, info: dict[str, Any]) -> None:
         """Check the transition; report it in ``info`` and publish an inflated model."""
         m = self.monitor
+        assert m is not None and self._obs is not None  # step() checks both before calling
         if INFO_MODEL_UPDATE in info:  # the env replaced the model: monitor that one
             m.rebind(info[INFO_MODEL_UPDATE])
         before = m.model

@@ -54,12 +54,12 @@ class BoundingModel(abc.ABC):  # noqa: B024 - one of two methods is required (__
     @property
     def n_actions(self) -> int:
         """Number of actions (rows of ``actions``)."""
-        return self.actions.shape[0]
+        return int(self.actions.shape[0])
 
     @property
     def input_dim(self) -> int:
         """``m``, the length of an input vector (columns of ``actions``)."""
-        return self.actions.shape[1]
+        return int(self.actions.shape[1])
 
     @property
     def supports_input_boxes(self) -> bool:

@@ -58,9 +58,8 @@ class FixedBackupFilter(SafetyFilter):
         model = spec.model
         super().__init__(model.n_actions, model.state_dim)
         spec.require_state_observation(self.name)
-        grid = spec.require("map_grid", self.name)
-        self.controller: Callable[[np.ndarray], int] = spec.require("backup_controller",
-                                                                     self.name)
+        grid = spec.require_map_grid(self.name)
+        self.controller: Callable[[np.ndarray], int] = spec.require_backup_controller(self.name)
         self.config = config if config is not None else FixedBackupConfig(
             **spec.preset(self.name))
         self.horizon = int(self.config.horizon)

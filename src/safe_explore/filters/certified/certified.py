@@ -159,7 +159,7 @@ class CertifiedConfig:
 def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
     """The full-state grid of the certified set: the map's extent on the perceived
     components, ``other_bounds`` elsewhere (state-component order)."""
-    mg = spec.require("map_grid", "certified")
+    mg = spec.require_map_grid("certified")
     n = spec.state_dim
     pd = spec.perceived_dims
     others = [k for k in range(n) if k not in pd]
@@ -427,7 +427,7 @@ class CertifiedFilter(SafetyFilter):
             raise TypeError(f"CertifiedFilter needs a CertifiedConfig, got "
                             f"{type(cfg).__name__}")
         spec.require_state_observation(self.name)
-        spec.require("map_grid", self.name)
+        spec.require_map_grid(self.name)
         super().__init__(spec.n_actions, spec.state_dim, spec.input_box)
         self.spec = spec
         self.config = cfg

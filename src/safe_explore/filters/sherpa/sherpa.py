@@ -124,7 +124,7 @@ def default_epsilon(spec: SafetySpec) -> tuple[float, ...]:
     span = spec.state_limits.hi - spec.state_limits.lo
     finite = np.isfinite(span)
     eps[finite] = EPSILON_SPAN_SHARE * span[finite]
-    grid = spec.require("map_grid", "sherpa")
+    grid = spec.require_map_grid("sherpa")
     eps[list(spec.perceived_dims)] = EPSILON_CELLS * grid.cell_size
     return tuple(float(e) for e in eps)
 
@@ -158,7 +158,7 @@ class Sherpa(SafetyFilter):
         model = spec.model
         super().__init__(model.n_actions, model.state_dim, spec.input_box)
         spec.require_state_observation(self.name)
-        grid = spec.require("map_grid", self.name)
+        grid = spec.require_map_grid(self.name)
         if cfg.epsilon is None:
             cfg = replace(cfg, epsilon=default_epsilon(spec))
         if len(cfg.epsilon) != model.state_dim:

@@ -166,9 +166,9 @@ class GraphMetricFilter(SafetyFilter):
         cfg = config if config is not None else GraphMetricConfig(**spec.preset(self.name))
         if not isinstance(cfg, GraphMetricConfig):
             raise TypeError(f"{self.name} needs a GraphMetricConfig, got {type(cfg).__name__}")
-        map_grid = spec.require("map_grid", self.name)
-        perceived = spec.require("perceived_dims", self.name)
-        spec.require("sensor_radius", self.name)
+        map_grid = spec.require_map_grid(self.name)
+        perceived = spec.require_perceived_dims(self.name)
+        spec.require_sensor_radius(self.name)
         super().__init__(spec.n_actions, spec.observation_dim)
         if graph.n_actions != spec.n_actions:
             raise ValueError(f"{self.name}: graph has {graph.n_actions} actions, the spec of "

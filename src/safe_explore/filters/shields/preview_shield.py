@@ -473,7 +473,7 @@ class PreviewGraphShield(SafetyFilter):
                   preview_steps: int = 0,
                   bounds: EnvelopeBounds | None = None) -> PreviewGraphShield:
         """Shield over ``graph`` (built on ``spec.graph_grid``) for ``spec``'s observation."""
-        grid = spec.require("graph_grid", "graph-shield")
+        grid = spec.require_graph_grid("graph-shield")
         if graph.grid.shape != grid.shape:
             raise ValueError(f"graph is over a {graph.grid.shape} grid, the spec's graph_grid "
                              f"is {grid.shape}")

@@ -275,7 +275,7 @@ def _interval_mask(grid: Grid, axes: Sequence[int], lo: np.ndarray, hi: np.ndarr
 def vertex_class_map_bounds(spec: SafetySpec, cfg: VertexClassConfig) -> tuple[float, ...]:
     """The map bounds ``(lo_0, hi_0, ...)`` over the perceived axes: the config's, else the
     finite state limits of those axes, else the map grid's box."""
-    map_grid = spec.require("map_grid", VertexClassFilter.name)
+    map_grid = spec.require_map_grid(VertexClassFilter.name)
     perceived = spec.perceived_dims
     if cfg.map_bounds is not None:
         if len(cfg.map_bounds) != 2 * len(perceived):
@@ -354,9 +354,9 @@ class VertexClassFilter(SafetyFilter):
         cfg = config if config is not None else VertexClassConfig(**spec.preset(self.name))
         if not isinstance(cfg, VertexClassConfig):
             raise TypeError(f"{self.name} needs a VertexClassConfig, got {type(cfg).__name__}")
-        map_grid = spec.require("map_grid", self.name)
-        perceived = spec.require("perceived_dims", self.name)
-        spec.require("sensor_radius", self.name)
+        map_grid = spec.require_map_grid(self.name)
+        perceived = spec.require_perceived_dims(self.name)
+        spec.require_sensor_radius(self.name)
         spec.require_state_observation(self.name)
         super().__init__(spec.n_actions, spec.observation_dim)
         self.spec, self.config = spec, cfg
