@@ -192,7 +192,10 @@ def atomic_write_with(path: PathLike, write: Callable[[IO[bytes]], None]) -> Pat
 
 def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
     """Atomically write ``data`` to ``path``; return the path. The parent directory must exist."""
-    return atomic_write_with(path, lambda fh: fh.write(data))
+    def write(fh: IO[bytes]) -> None:
+        fh.write(data)
+
+    return atomic_write_with(path, write)
 
 
 def atomic_write_text(path: PathLike, text: str) -> Path:

@@ -111,7 +111,7 @@ def continuous_adversarial_agent_for(env: Any, grid: int = 9) -> ContinuousAdver
     inputs)`` (the planar-room tasks)."""
     base = getattr(env, "unwrapped", env)
     space = getattr(base, "action_space", None)
-    if not hasattr(space, "low") or not hasattr(base, "nearest_hazard"):
+    if space is None or not hasattr(space, "low") or not hasattr(base, "nearest_hazard"):
         raise ValueError(f"no continuous adversarial wiring for {type(base).__name__}: it "
                          f"needs a Box action space and nearest_hazard(state)")
     box = Box(np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64))

@@ -56,8 +56,7 @@ def longitudinal_modes(A4: np.ndarray) -> dict[str, tuple[float, float]]:
     Complex pairs are sorted by modulus: the larger is the short period. Real roots (an
     unstable CG) are reported as ``(λ, 0)`` pairs, largest modulus first.
     """
-    ev = np.linalg.eigvals(np.asarray(A4, dtype=float))
-    ev = sorted(ev, key=lambda z: -abs(z))
+    ev = sorted(np.linalg.eigvals(np.asarray(A4, dtype=float)), key=lambda z: -abs(z))
     up = [complex(z) for z in ev if z.imag >= 0]
     if len(up) == 2 and all(z.imag > 0 for z in up):
         return {"short_period": (up[0].real, up[0].imag), "phugoid": (up[1].real, up[1].imag)}
@@ -91,7 +90,7 @@ def linearise_jsbsim(speed_fps: float = 502.0, altitude_ft: float = 0.0,
     fdm = make_fdm(shift)
     trim = trim_fdm(fdm, speed_fps, altitude_ft, shift)
     lin = _linearise_fdm(fdm)
-    tr = trim.as_dict()
+    tr: dict[str, Any] = trim.as_dict()
     tr["xcg_target"] = xcg
     return {"trim": tr, "A": lin["A"].tolist(), "B": lin["B"].tolist(),
             "modes": longitudinal_modes(lin["A"][:4, :4]), "full": {

@@ -96,7 +96,8 @@ class FaultWrapper(gym.Wrapper):
     def safety_spec(self) -> SafetySpec:
         """The spec a filter for this faulty env should be built from."""
         inner = self.env
-        get = getattr(inner, "safety_spec", None) or inner.unwrapped.safety_spec
+        plant: Any = inner.unwrapped
+        get = getattr(inner, "safety_spec", None) or plant.safety_spec
         return get()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -169,15 +170,21 @@ class ParameterDrift(FaultWrapper):
         self._nominal: np.ndarray | None = None
 
     def on_reset(self) -> None:
-        self._nominal = np.array(self.env.unwrapped.theta, dtype=np.float64)
+        plant: Any = self.env.unwrapped
+        self._nominal = np.array(plant.theta, dtype=np.float64)
         self._apply()
 
     def _apply(self) -> None:
         if self.t < self.start:
             return
-        plant = self.env.unwrapped
-        plant.theta = (self.theta.copy() if self.theta is not None
-                       else self._nominal * self.scale)
+        plant: Any = self.env.unwrapped
+        if self.theta is not None:
+            plant.theta = self.theta.copy()
+        else:
+            if self._nominal is None:
+                raise RuntimeError(f"{type(self).__name__}: step before reset")
+            assert self.scale is not None  # __init__ takes exactly one of theta and scale
+            plant.theta = self._nominal * self.scale
 
     def apply_action(self, action: int):
         self._apply()
@@ -200,14 +207,18 @@ class GustBeyondW(FaultWrapper):
         self._mean: np.ndarray | None = None
 
     def on_reset(self) -> None:
-        self._mean = np.array(self.env.unwrapped.wind_mean, dtype=np.float64)
+        plant: Any = self.env.unwrapped
+        self._mean = np.array(plant.wind_mean, dtype=np.float64)
         self._left = 0
 
     def apply_action(self, action: int):
         if self._left == 0 and self.rng.random() < self.p:
             self._left = self.k
         active = self._left > 0
-        self.env.unwrapped.wind_mean = self._mean + (self.gust if active else 0.0)
+        if self._mean is None:
+            raise RuntimeError(f"{type(self).__name__}: step before reset")
+        plant: Any = self.env.unwrapped
+        plant.wind_mean = self._mean + (self.gust if active else 0.0)
         self._left = max(self._left - 1, 0)
         return action, {"active": active}
 

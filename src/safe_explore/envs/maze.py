@@ -96,7 +96,7 @@ class MazeLayout:
     @property
     def shape(self) -> tuple[int, int]:
         """Shape ``(rows, cols)`` of the cell grid."""
-        return self.blocked.shape  # type: ignore[return-value]
+        return self.blocked.shape
 
     @property
     def n_rooms(self) -> tuple[int, int]:

@@ -24,7 +24,7 @@ extra dependency.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
@@ -48,7 +48,10 @@ class SafetyGymnasiumAdapter(gym.Wrapper):
     never read as 0).
     """
 
-    def step(self, action: Any) -> tuple[Any, float, float, bool, bool, dict[str, Any]]:
+    # Safety-Gymnasium's 6-tuple is this adapter's purpose, so it cannot match Wrapper.step's
+    # 5-tuple return type.
+    def step(  # type: ignore[override]
+            self, action: Any) -> tuple[Any, SupportsFloat, float, bool, bool, dict[str, Any]]:
         out = self.env.step(action)
         if len(out) != 5:
             raise ValueError(f"{_name(self.env)}: step returned {len(out)} values, expected "

@@ -16,9 +16,12 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from safe_explore.io import CorruptFileError
+
+if TYPE_CHECKING:
+    from safe_explore.experiments.engine.config import ExperimentConfig
 
 
 @dataclass(frozen=True)
@@ -31,7 +34,7 @@ class Experiment:
     run: str
     summary: str
 
-    def config_cls(self) -> type:
+    def config_cls(self) -> type[ExperimentConfig]:
         """The experiment's config class (imports its module)."""
         return getattr(importlib.import_module(self.module), self.config)
 

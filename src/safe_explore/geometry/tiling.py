@@ -47,7 +47,7 @@ def _check_flat(grid: Grid, flat) -> np.ndarray:
     return f
 
 
-def flat_index(grid: Grid, multi_idx) -> np.ndarray:
+def flat_index(grid: Grid, multi_idx) -> np.ndarray | np.int64:
     """Flat C-order index ``(…,)`` int64 of multi-indices ``(…, d)`` (ValueError if outside)."""
     m = _check_multi(grid, multi_idx)
     return m @ strides(grid) if m.ndim > 1 else np.int64(m @ strides(grid))

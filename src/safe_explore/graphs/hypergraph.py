@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeGuard
 
 import numba as nb
 import numpy as np
@@ -252,7 +252,7 @@ def _accelerated(model: LinearIntervalModel, grid: Grid, lo, hi, out) -> None:
                   grid.origin, grid.cell_size, lo, hi, out)
 
 
-def _accelerated_applies(model: BoundingModel) -> bool:
+def _accelerated_applies(model: BoundingModel) -> TypeGuard[LinearIntervalModel]:
     return (isinstance(model, LinearIntervalModel)
             and type(model).step_arrays is LinearIntervalModel.step_arrays)
 

@@ -43,7 +43,7 @@ def array_sha256(name: str, arr: np.ndarray) -> str:
     a = np.ascontiguousarray(arr)
     h = hashlib.sha256()
     h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-    h.update(memoryview(a).cast("B"))
+    h.update(a.data.cast("B"))  # a.data is memoryview(a)
     return h.hexdigest()
 
 
@@ -87,7 +87,9 @@ def save_graph(path: str | os.PathLike, pruned: PrunedGraph | Hypergraph,
     }
     meta["sha256"] = hashlib.sha256(_canonical(meta)).hexdigest()
     text = np.array(json.dumps(meta, sort_keys=True))
-    return atomic_write_with(path, lambda fh: np.savez(fh, metadata=text, **arrays))
+    # mypy checks **arrays against savez's allow_pickle: bool too
+    return atomic_write_with(
+        path, lambda fh: np.savez(fh, metadata=text, **arrays))  # type: ignore[arg-type]
 
 
 @contextlib.contextmanager

@@ -49,6 +49,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -173,7 +174,7 @@ def _padded_sat(grid: Grid, bad: np.ndarray) -> np.ndarray:
 
 
 def _padded_strides(grid: Grid) -> np.ndarray:
-    return strides(Grid(np.zeros(grid.ndim), 1.0, tuple(n + 1 for n in grid.shape)))
+    return strides(Grid(np.zeros(grid.ndim), np.ones(grid.ndim), tuple(n + 1 for n in grid.shape)))
 
 
 def _forward_dilation(grid: Grid, bad: np.ndarray, width: np.ndarray) -> np.ndarray:
@@ -323,7 +324,7 @@ def _scan_next(mu, cmin, c):
     return False
 
 
-def _id_dtype(n: int) -> type:
+def _id_dtype(n: int) -> type[np.signedinteger[Any]]:
     return np.int32 if n < np.iinfo(np.int32).max else np.int64
 
 

@@ -32,7 +32,8 @@ class SensorReading:
     __slots__ = ("_fatal", "_i0", "_i1", "_position", "_sensor")
 
     def __init__(self, i0: np.ndarray, i1: np.ndarray, fatal: np.ndarray) -> None:
-        self._i0 = np.asarray(i0, dtype=np.int64)
+        # None only in a lazy reading from RangeSensor.read, until _resolve cuts its block
+        self._i0: np.ndarray | None = np.asarray(i0, dtype=np.int64)
         self._i1 = np.asarray(i1, dtype=np.int64)
         self._fatal = np.asarray(fatal, dtype=bool)
         self._sensor: RangeSensor | None = None
@@ -40,6 +41,7 @@ class SensorReading:
 
     def _resolve(self) -> None:
         if self._sensor is not None:
+            assert self._position is not None  # RangeSensor.read sets both together
             self._i0, self._i1, self._fatal = self._sensor._block(self._position)
             self._sensor = self._position = None
 
@@ -47,6 +49,7 @@ class SensorReading:
     def i0(self) -> np.ndarray:
         """First cell index of the observed block per axis, ``(d,)``."""
         self._resolve()
+        assert self._i0 is not None  # _resolve has cut the block
         return self._i0
 
     @property

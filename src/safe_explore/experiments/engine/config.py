@@ -200,11 +200,12 @@ def experiment_jobs(cfg: ExperimentConfig, axes: Mapping[str, Sequence[Any]],
     jobs = []
     seen: set[str] = set()
     for values in itertools.product(*(axes[n] for n in names)):
-        coords: dict[str, Any] | None = dict(zip(names, values, strict=True))
+        coords: dict[str, Any] = dict(zip(names, values, strict=True))
         if select is not None:
-            coords = select(coords)  # type: ignore[arg-type]
-            if coords is None:
+            picked = select(coords)
+            if picked is None:
                 continue
+            coords = picked
         key = ",".join(f"{n}={v}" for n, v in coords.items())
         if key in seen:
             continue

@@ -119,7 +119,7 @@ def markdown_to_html(text: str) -> str:
             out.append("<ul>\n" + "\n".join(f"<li>{_inline(t)}</li>" for t in items)
                        + "\n</ul>")
             continue
-        para = []
+        para: list[str] = []
         while (i < len(lines) and lines[i].strip() and not _HEADING.match(lines[i])
                and not lines[i].lstrip().startswith(("|", "```")) and not
                (para and _BULLET.match(lines[i]))):

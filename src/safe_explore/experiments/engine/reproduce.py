@@ -130,7 +130,7 @@ def plan(size: str = "quick", only: Sequence[str] | None = None,
         for name in only:
             get_experiment(name)  # ValueError naming the known experiments
         names = [n for n in names if n in set(only)]
-    out = []
+    out: list[tuple[str, dict[str, Any] | None, str]] = []
     for name in names:
         opts = {**_COMMON[size], **SIZES[size][name], **(extra or {})}
         note = ""

@@ -81,7 +81,9 @@ class Certificate:
             "model": np.frombuffer(dumps_json(self.model_description).encode(), dtype=np.uint8),
         }
         arrays[CHECKSUM_ARRAY] = np.frombuffer(_arrays_sha256(arrays).encode(), dtype=np.uint8)
-        return atomic_write_with(Path(path), lambda f: np.savez_compressed(f, **arrays))
+        # mypy checks **arrays against savez's allow_pickle: bool too
+        return atomic_write_with(Path(path),
+                                 lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Certificate:

@@ -29,6 +29,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numba as nb
 import numpy as np
@@ -175,7 +176,8 @@ class InvariantPolytope:
         arrays = self.arrays()
         arrays["sha256"] = np.asarray(_digest(arrays))
         p = Path(path)
-        atomic_write_with(p, lambda f: np.savez_compressed(f, **arrays))
+        # mypy checks **arrays against savez's allow_pickle: bool too
+        atomic_write_with(p, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
         return p
 
     @classmethod
@@ -195,7 +197,8 @@ class InvariantPolytope:
         if str(a["sha256"]) != _digest(a):
             raise CorruptFileError(p, "invariant polytope checksum mismatch")
         law = HoldLaw(a["gain"], tuple(int(x) for x in a["dims"]), int(a["hold_axis"]),
-                      tuple(float(x) for x in a["hold_range"]), a["safe_lo"], a["safe_hi"],
+                      cast(tuple[float, float], tuple(float(x) for x in a["hold_range"])),
+                      a["safe_lo"], a["safe_hi"],
                       float(a["kappa"]))
         return cls(a["rows"], a["bounds"], a["successor"].astype(np.int64), law)
 
