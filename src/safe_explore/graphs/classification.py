@@ -734,6 +734,7 @@ class VertexClassifier:
             if not t.static:
                 self.remove_type(t.name)
         for p in self._plane_free:
+            assert self._sweeper is not None  # free plane buffers exist only with a sweeper
             self._sweeper.clean(p)
 
     # --- internals ---------------------------------------------------------------------------
@@ -767,25 +768,33 @@ class VertexClassifier:
         shape)`` when given) into its arrays."""
         if s not in self._lazy:
             return
-        p = self._planes[s]
+        p = self._lazy_planes(s)
+        assert self._sweeper is not None  # pending states come from the sweeper's sweeps
         self._sweeper.materialize(p, self._values[s], self._alive[s], self._wit[s],
                                   self._coef[s], boxes)
         if not p.has_pending:
             self._lazy.discard(s)
 
+    def _lazy_planes(self, s: int) -> TypePlanes:
+        """The planes of slot ``s``, which has pending states (so it holds planes)."""
+        p = self._planes[s]
+        assert p is not None  # a slot in _lazy holds its planes until _release_planes
+        return p
+
     def _lazy_buffers(self) -> tuple[np.ndarray, np.ndarray]:
         """``(bufs, slots)`` of the slots with pending states whose planes are in the
         sweeper's stack (for :func:`_extract_boxes_slots`)."""
-        ss = [s for s in self._lazy if self._planes[s].stack is self._stack]
-        return (np.asarray([self._planes[s].index for s in ss], dtype=np.int64),
+        ss = [s for s in self._lazy if self._lazy_planes(s).stack is self._stack]
+        return (np.asarray([self._lazy_planes(s).index for s in ss], dtype=np.int64),
                 np.asarray(ss, dtype=np.int64))
 
     def _materialize_boxes(self, i0: np.ndarray, i1: np.ndarray) -> None:
         """Write the pending states of the cells of the index boxes ``i0[b]..i1[b]``."""
-        for s in [s for s in self._lazy if self._planes[s].stack is not self._stack]:
+        for s in [s for s in self._lazy if self._lazy_planes(s).stack is not self._stack]:
             self._materialize(s, (i0, i1, self._shape))
         bufs, slots = self._lazy_buffers()
         if bufs.size:
+            assert self._sweeper is not None  # pending states come from the sweeper's sweeps
             _extract_boxes_slots(i0, i1, self._sweeper.s.m, self._shape, *self._stack, bufs,
                                  slots, self.horizon, self.cap, self._values, self._alive,
                                  self._wit, self._coef)
@@ -810,6 +819,7 @@ class VertexClassifier:
             self._plane_lru.remove(s)
         else:
             if len(self._plane_lru) < self.PLANE_BUFFERS:
+                assert self._sweeper is not None  # planes are taken only with a sweeper
                 p = self._plane_free.pop() if self._plane_free else self._sweeper.new_planes()
             else:
                 # the least recently swept type whose arrays hold its state, else the
@@ -817,6 +827,7 @@ class VertexClassifier:
                 old = next((o for o in self._plane_lru if o not in self._lazy),
                            self._plane_lru[0])
                 p = self._planes[old]
+                assert p is not None  # a slot in _plane_lru holds its planes
                 self._materialize(old)
                 self._release_planes(old)
                 self._plane_free.pop()
@@ -862,8 +873,9 @@ class VertexClassifier:
             self._dirty[s] = 0
         self._member[s] = False
         self._count[s] = 0
-        if self._planes[s] is not None:
-            self._planes[s].clear()
+        p = self._planes[s]
+        if p is not None:
+            p.clear()
         self._lazy.discard(s)
         self._planes_ok[s] = True
 
@@ -909,6 +921,7 @@ class VertexClassifier:
         if planes:
             # the bitplane sweep over the new cells' window, on from the type's own planes
             # (the base's for a slot in the base state); only changed vertices are written
+            assert sw is not None  # planes is True only with a sweeper
             pl = self._take_planes(s)
             self._count[s] += new.size
             n = sw.sweep_type(pl, new, self._values[s], self._alive[s],
@@ -1044,6 +1057,7 @@ class VertexClassifier:
                 _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1)
                 self._materialize_boxes(i0, i1)
             else:
+                assert self._sweeper is not None  # pending states come from its sweeps
                 _image_materialize(lo, hi, dims, g.origin, g.cell_size, i0, i1,
                                    self._sweeper.s.m, self._shape, *self._stack, bufs,
                                    lslots, np.int64(self.horizon), self.cap, self._values,

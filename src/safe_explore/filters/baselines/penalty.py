@@ -41,7 +41,8 @@ class PenaltyFilter(NoFilter):
     def from_spec(cls, spec: SafetySpec, config: PenaltyConfig | None = None
                   ) -> PenaltyFilter:
         """The penalty baseline for a task's spec (default: the spec's ``penalty`` preset)."""
-        return cls(spec.n_actions, spec.observation_dim,
+        dim = spec.observation_dim if spec.observation_dim is not None else spec.model.state_dim
+        return cls(spec.n_actions, dim,
                    config if config is not None else PenaltyConfig(**spec.preset(cls.name)),
                    spec.input_box)
 

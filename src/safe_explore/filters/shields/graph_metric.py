@@ -42,7 +42,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -56,7 +56,13 @@ from safe_explore.filters.base import (
 from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import cell_bounds_1d, locate
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
-from safe_explore.graphs.metrics import METRIC_KINDS, GraphMetric, fatal_vertices, graph_metric
+from safe_explore.graphs.metrics import (
+    METRIC_KINDS,
+    GraphMetric,
+    MetricKind,
+    fatal_vertices,
+    graph_metric,
+)
 from safe_explore.graphs.pruning import as_envelope
 from safe_explore.io import to_jsonable
 from safe_explore.models.base import BoundingModel
@@ -169,7 +175,8 @@ class GraphMetricFilter(SafetyFilter):
         map_grid = spec.require_map_grid(self.name)
         perceived = spec.require_perceived_dims(self.name)
         spec.require_sensor_radius(self.name)
-        super().__init__(spec.n_actions, spec.observation_dim)
+        dim = spec.observation_dim if spec.observation_dim is not None else spec.model.state_dim
+        super().__init__(spec.n_actions, dim)
         if graph.n_actions != spec.n_actions:
             raise ValueError(f"{self.name}: graph has {graph.n_actions} actions, the spec of "
                              f"{spec.name!r} has {spec.n_actions}")
@@ -197,7 +204,9 @@ class GraphMetricFilter(SafetyFilter):
         self.envelope = as_envelope(graph.grid, np.ones(graph.grid.n_cells, dtype=bool)
                                     if envelope is None else envelope)
         self.map = KnowledgeMap(map_grid)
-        self.metric: GraphMetric = graph_metric(graph, self.envelope, cfg.metric)
+        # cfg.metric is one of METRIC_KINDS (GraphMetricConfig.__post_init__ checks it)
+        self.metric: GraphMetric = graph_metric(graph, self.envelope,
+                                                cast(MetricKind, cfg.metric))
         self._dims_arr = np.asarray(self.dims, dtype=np.int64)
         self._actions = np.arange(self.n_actions, dtype=np.int64)
         self._held = np.repeat(self._actions[:, None], cfg.horizon, axis=1)  # (A, horizon)
@@ -216,6 +225,7 @@ class GraphMetricFilter(SafetyFilter):
     def _resolve_dims(self, spec: SafetySpec, graph: Hypergraph,
                       dims: Sequence[int] | None) -> tuple[int, ...]:
         grid: Grid = graph.grid
+        n = spec.observation_dim if spec.observation_dim is not None else spec.model.state_dim
         if spec.graph_grid is not None:
             g = spec.graph_grid
             same = (g.shape == grid.shape and np.array_equal(g.origin, grid.origin)
@@ -228,13 +238,12 @@ class GraphMetricFilter(SafetyFilter):
                                  f"graph_dims {spec.graph_dims}")
             out = spec.graph_dims
         elif dims is None:
-            if grid.ndim > spec.observation_dim:
+            if grid.ndim > n:
                 raise ValueError(f"{self.name}: the graph's grid has {grid.ndim} axes, the "
                                  f"observation only {spec.observation_dim} components")
             out = tuple(range(grid.ndim))
         else:
             out = tuple(int(k) for k in dims)
-        n = spec.observation_dim
         if len(out) != grid.ndim:
             raise ValueError(f"{self.name}: dims {out} name {len(out)} components, the graph's "
                              f"grid has {grid.ndim} axes")
@@ -319,7 +328,8 @@ class GraphMetricFilter(SafetyFilter):
 
     def _rebuild(self) -> None:
         fatal = self.metric.fatal.copy()
-        self.metric = graph_metric(self.graph, self.envelope, self.config.metric)
+        self.metric = graph_metric(self.graph, self.envelope,
+                                   cast(MetricKind, self.config.metric))  # checked kind
         if fatal.any():
             self.metric.update(fatal)
 

@@ -13,7 +13,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, cast
 
 import numba as nb
 import numpy as np
@@ -456,8 +456,10 @@ class PreviewGraphShield(SafetyFilter):
         self.fallback = fallback
         self.name = "graph-shield" if fallback == "anchor" else "graph-shield-plain"
         self.preview_steps = int(preview_steps)
-        self.certificate = (PreviewCertificate(graph, self.preview_steps, bounds)
-                            if fallback == "anchor" else None)
+        self.certificate: PreviewCertificate | None = None
+        if fallback == "anchor":
+            assert bounds is not None  # fallback='anchor' without bounds was refused above
+            self.certificate = PreviewCertificate(graph, self.preview_steps, bounds)
         self.pruner: OnlinePruner | None = None
         self.current: GraphShield | None = None
         self.reprune_seconds: list[float] = []
@@ -477,8 +479,8 @@ class PreviewGraphShield(SafetyFilter):
         if graph.grid.shape != grid.shape:
             raise ValueError(f"graph is over a {graph.grid.shape} grid, the spec's graph_grid "
                              f"is {grid.shape}")
-        return cls(graph, spec.observation_dim, spec.graph_dims, fallback, preview_steps,
-                   bounds)
+        dim = spec.observation_dim if spec.observation_dim is not None else spec.model.state_dim
+        return cls(graph, dim, spec.graph_dims, fallback, preview_steps, bounds)
 
     def update_envelope(self, envelope: np.ndarray) -> None:
         """The envelope of the current step; the shield re-prunes against it at its next
@@ -513,6 +515,7 @@ class PreviewGraphShield(SafetyFilter):
 
     def _steer(self, cells: np.ndarray, cert: np.ndarray, ranking: np.ndarray) -> int:
         """Certified action with the best image in the current graph (class docstring)."""
+        assert self.pruner is not None  # decide() applied an envelope before steering
         g, p = self.graph, self.pruner.pruned
         shape = g.grid.shape
         big = np.iinfo(np.int64).max
@@ -520,8 +523,8 @@ class PreviewGraphShield(SafetyFilter):
         alive = p.alive_vertex.reshape(shape)
         rank = {int(a): i for i, a in enumerate(ranking)}
         best_key, best = None, -1
-        for a in np.flatnonzero(cert.any(axis=0)):
-            a = int(a)
+        for a_ in np.flatnonzero(cert.any(axis=0)):
+            a = int(a_)
             lev, frac = -1, -1.0
             for i, c in enumerate(cells):
                 if not cert[i, a]:
@@ -535,7 +538,8 @@ class PreviewGraphShield(SafetyFilter):
                 best_key, best = key, a
         return best
 
-    def decide(self, state: np.ndarray, proposal: int | Sequence[int]) -> tuple[int, Decision]:
+    def decide(self, state: np.ndarray, proposal: int | Sequence[int] | np.ndarray
+               ) -> tuple[int, Decision]:
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)
         ranking = as_ranking(proposal, self.n_actions)
@@ -545,6 +549,8 @@ class PreviewGraphShield(SafetyFilter):
                                "does, from info['envelope'])")
         if self._pending is not None:
             self._apply_envelope()
+        # not awaiting: an envelope has been applied, which sets pruner and current together
+        assert self.pruner is not None and self.current is not None
         if self.certificate is None:
             act, dec = self.current.decide(s, ranking)
             return act, replace(dec, decision_ms=(time.perf_counter() - t0) * 1e3)
@@ -553,7 +559,7 @@ class PreviewGraphShield(SafetyFilter):
             self.certify_seconds.append(time.perf_counter() - c0)
         cells = self.current.cells(s)
         cert = self.certificate.certified(cells)
-        allowed = cert.any(axis=0)
+        allowed = cast(np.ndarray, cert.any(axis=0))  # cert is 2-D: an array, not a bool
         horizon = self.certificate.horizon
         proposed = int(ranking[0])
         if not allowed.any():

@@ -358,7 +358,7 @@ class VertexClassFilter(SafetyFilter):
         perceived = spec.require_perceived_dims(self.name)
         spec.require_sensor_radius(self.name)
         spec.require_state_observation(self.name)
-        super().__init__(spec.n_actions, spec.observation_dim)
+        super().__init__(spec.n_actions, spec.state_dim)  # == observation_dim, just checked
         self.spec, self.config = spec, cfg
         n = spec.state_dim
         self.dims = tuple(range(n)) if spec.graph_grid is None else spec.graph_dims
@@ -404,6 +404,7 @@ class VertexClassFilter(SafetyFilter):
                      np.empty((g.ndim, 3), dtype=np.int64),
                      np.empty(1 << g.ndim, dtype=np.int64))
         m = spec.model
+        self._mid: tuple[np.ndarray, np.ndarray] | None
         if isinstance(m, LinearIntervalModel) and \
                 type(m).step_arrays is LinearIntervalModel.step_arrays:
             self._mid = (np.ascontiguousarray(m._am.T), 0.5 * (m._dlo + m._dhi))
