@@ -72,3 +72,19 @@ def test_box_validation_and_predicates():
     assert np.allclose(h.lo, [0.2, 0.2]) and np.allclose(h.hi, [2.0, 2.0])
     inflated = Box.from_point(np.zeros(2)).inflate(0.5)
     assert inflated.lo[0] < -0.5 and inflated.hi[0] > 0.5
+
+
+def test_widen_keeps_infinite_ends_and_overflows_outward_without_a_warning():
+    import warnings
+
+    from safe_explore.interval import widen
+
+    big = np.finfo(np.float64).max
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lo, hi = widen(np.array([-np.inf, np.inf, -big, 0.0]),
+                       np.array([-np.inf, np.inf, big, 1.0]))
+    assert not np.isnan(lo).any() and not np.isnan(hi).any()
+    assert lo[0] == -np.inf and hi[0] == -np.inf and lo[1] == np.inf and hi[1] == np.inf
+    assert lo[2] == -np.inf and hi[2] == np.inf  # past the largest float: outward to inf
+    assert lo[3] < 0.0 < 1.0 < hi[3]

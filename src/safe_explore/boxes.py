@@ -135,4 +135,6 @@ class Box:
         m = np.asarray(margin, dtype=np.float64)
         if (m < 0).any():
             raise ValueError("inflation margin must be non-negative")
-        return Box(*widen(self.lo - m, self.hi + m))
+        with np.errstate(invalid="ignore"):  # inf - inf: Box names the NaN it makes
+            lo, hi = self.lo - m, self.hi + m
+        return Box(*widen(lo, hi))

@@ -29,8 +29,17 @@ Scalar = float | int | np.ndarray
 
 
 def widen(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Round an interval outward: returns ``(lo', hi')`` with ``lo' < lo`` and ``hi' > hi``."""
-    return lo - (np.abs(lo) * REL_WIDEN + ABS_WIDEN), hi + (np.abs(hi) * REL_WIDEN + ABS_WIDEN)
+    """Round an interval outward: returns ``(lo', hi')`` with ``lo' < lo`` and ``hi' > hi``
+    (an end within a few ulps of the largest float goes to ∓inf: still outward, no warning;
+    an infinite end stays as it is, where ``inf - inf`` would make it NaN)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        lo2 = lo - (np.abs(lo) * REL_WIDEN + ABS_WIDEN)
+        hi2 = hi + (np.abs(hi) * REL_WIDEN + ABS_WIDEN)
+    if np.isinf(lo).any():
+        lo2 = np.where(np.isinf(lo), lo, lo2)
+    if np.isinf(hi).any():
+        hi2 = np.where(np.isinf(hi), hi, hi2)
+    return lo2, hi2
 
 
 @dataclass(frozen=True)

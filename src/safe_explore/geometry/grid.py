@@ -15,6 +15,14 @@ from safe_explore.boxes import Box
 
 #: tolerance (in cells) used to round index ranges conservatively
 INDEX_TOL = 1e-9
+#: cell indices are clipped to ±INDEX_LIMIT before the cast to int64 (a coordinate of
+#: 1e19 cells is as far outside every grid as one of 2^62, and the cast stays defined)
+INDEX_LIMIT = float(2**62)
+
+
+def _as_index(t: np.ndarray) -> np.ndarray:
+    """Whole-valued float cell coordinates ``t`` as int64, clipped to ±INDEX_LIMIT."""
+    return np.clip(t, -INDEX_LIMIT, INDEX_LIMIT).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -63,7 +71,7 @@ class Grid:
 
     def cell_of(self, points: np.ndarray) -> np.ndarray:
         """Multi-index ``(…, d)`` of the cell containing each point (not clipped)."""
-        return np.floor((np.asarray(points) - self.origin) / self.cell_size).astype(np.int64)
+        return _as_index(np.floor((np.asarray(points) - self.origin) / self.cell_size))
 
     def touching(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inclusive index ranges ``(i0, i1)`` of every cell a closed box touches.
@@ -72,16 +80,16 @@ class Grid:
         """
         t_lo = (np.asarray(lo) - self.origin) / self.cell_size
         t_hi = (np.asarray(hi) - self.origin) / self.cell_size
-        i0 = np.ceil(t_lo - 1.0 - INDEX_TOL).astype(np.int64)
-        i1 = np.floor(t_hi + INDEX_TOL).astype(np.int64)
+        i0 = _as_index(np.ceil(t_lo - 1.0 - INDEX_TOL))
+        i1 = _as_index(np.floor(t_hi + INDEX_TOL))
         return i0, i1
 
     def inside(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inclusive index ranges of the cells lying wholly inside a box (may be empty)."""
         t_lo = (np.asarray(lo) - self.origin) / self.cell_size
         t_hi = (np.asarray(hi) - self.origin) / self.cell_size
-        i0 = np.ceil(t_lo + INDEX_TOL).astype(np.int64)
-        i1 = np.floor(t_hi - INDEX_TOL).astype(np.int64) - 1
+        i0 = _as_index(np.ceil(t_lo + INDEX_TOL))
+        i1 = _as_index(np.floor(t_hi - INDEX_TOL)) - 1
         return i0, i1
 
     def boxes_mask(self, boxes: Box) -> np.ndarray:
