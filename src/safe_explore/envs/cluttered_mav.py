@@ -185,6 +185,7 @@ class ClutteredMAVEnv(PlanarRoomMixin, gym.Env):
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
         self.render_mode = render_mode
         self.max_steps = int(max_steps)
+        assert p.actions is not None  # ClutteredMAVParams.__post_init__ fills it in
         self.action_space = spaces.Discrete(p.actions.shape[0])
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
         self.field = p.field
@@ -291,6 +292,8 @@ class ClutteredMAVEnv(PlanarRoomMixin, gym.Env):
         return mav_dynamics(state, u, theta, w, self.params.dt)
 
     def _info(self, fatal: bool, goal: bool) -> dict:
+        if self.sensor is None:
+            raise RuntimeError("call reset() before step()")
         return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
                 "theta": self.theta.copy(), "t": self._t,
                 INFO_READING: self.sensor.read(self.state)}

@@ -343,7 +343,8 @@ class MAVCorridorEnv(gym.Env):
         self.render_mode = render_mode
         self.max_steps = int(max_steps)
         self.action_space = spaces.Discrete(p.actions.shape[0])
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
+        self.observation_space: spaces.Box = spaces.Box(-np.inf, np.inf, shape=(4,),
+                                                        dtype=np.float64)
         self.bounding_model = mav_linear_model(p)
         self.graph_grid = mav_graph_grid(p)
         self.state_dims: tuple[int, int] = (0, 1)

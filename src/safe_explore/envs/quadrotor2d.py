@@ -36,7 +36,7 @@ the range sensor's reading at the new state under ``"sensor_reading"``.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -206,14 +206,15 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
 
     # --- episode generation -----------------------------------------------------------
     def _sample_obstacles(self, start_xy: np.ndarray | None = None) -> Box:
-        p = self.params
+        p: QuadrotorParams = self.params
         rng = self.np_random
         n = int(rng.integers(p.n_obstacles[0], p.n_obstacles[1] + 1))
         start = np.array(p.start if start_xy is None else start_xy, dtype=np.float64)
         keep_out = [Box.from_center_radius(start, p.start_clearance),
                     Box.from_center_radius(np.array(p.goal_center),
                                            p.goal_half_size + p.goal_clearance)]
-        los, his = [], []
+        los: list[np.ndarray] = []
+        his: list[np.ndarray] = []
         for _ in range(200):
             if len(los) == n:
                 break
@@ -263,8 +264,8 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
         p = self.params
         if not self.continuous:
             if not self.action_space.contains(action):
-                raise ValueError(
-                    f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
+                n = cast(spaces.Discrete, self.action_space).n  # discrete unless continuous
+                raise ValueError(f"action {action!r} outside the action set 0..{n - 1}")
             return p.actions[int(action)]
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,) or not np.isfinite(a).all() or (np.abs(a) > 1.0).any():
@@ -300,6 +301,8 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
         return quadrotor_dynamics(state, u, theta, w, self.params.dt, self.params.g)
 
     def _info(self, fatal: bool, goal: bool) -> dict:
+        if self.sensor is None:
+            raise RuntimeError("call reset() before step()")
         return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
                 "theta": self.theta.copy(), "t": self._t,
                 INFO_READING: self.sensor.read(self.state)}

@@ -6,12 +6,17 @@ only when this module is.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, cast
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 #: colours of the knowledge-map statuses (unknown, free, fatal)
 MAP_COLOURS = np.array([[0.85, 0.85, 0.85], [1.0, 1.0, 1.0], [0.95, 0.55, 0.55]])
@@ -43,6 +48,7 @@ def render_room_rgb(env) -> np.ndarray:
     draw_room(ax, env, env.obstacles.lo, env.obstacles.hi)
     ax.plot(env.state[0], env.state[1], "o", color="tab:blue")
     fig.canvas.draw()
-    frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    canvas = cast("FigureCanvasAgg", fig.canvas)  # the Agg backend, chosen above
+    frame = np.asarray(canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
     return frame

@@ -42,7 +42,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 
@@ -167,7 +167,8 @@ def sample_planar_layout(params: PlanarParams, rng: np.random.Generator,
     keep_out = [Box.from_center_radius(start, p.start_clearance),
                 Box.from_center_radius(np.array(p.goal_center),
                                        p.goal_half_size + p.goal_clearance)]
-    los, his = [], []
+    los: list[np.ndarray] = []
+    his: list[np.ndarray] = []
     for _ in range(max_tries):
         if len(los) == n:
             break
@@ -271,7 +272,7 @@ class PlanarScenario:
             raise ValueError(f"name must be a str, got {type(self.name).__name__}")
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None) -> PlanarScenario:
+    def from_options(cls, options: Mapping[str, Any] | None) -> Self:
         """The scenario of ``reset`` options: ``{"scenario": <this class>}`` or the fields
         of :attr:`KEYS` directly. Unknown keys (or both forms at once) raise ValueError."""
         fields = _split_options(options, cls.KEYS, cls)
@@ -316,23 +317,23 @@ class PlanarScenario:
                 out.append(f"start velocity ({vx!r}, {vz!r}) exceeds the speed limit "
                            f"{p.speed_limit} per component")
         if self.obstacles is not None:
-            lo, hi = self.obstacles.lo, self.obstacles.hi
-            k = lo.shape[0]
+            obs_lo, obs_hi = self.obstacles.lo, self.obstacles.hi
+            k = obs_lo.shape[0]
             n_lo, n_hi = p.n_obstacles
             if not n_lo <= k <= n_hi:
                 out.append(f"obstacles: {k} obstacles, outside the declared "
                            f"n_obstacles [{n_lo}, {n_hi}]")
             keep = planar_keep_outs(p, start[:2])
             for i in range(k):
-                out += _obstacle_problems(p, lo[i], hi[i], keep, f"obstacles[{i}]", area,
-                                          self.AXES)
+                out += _obstacle_problems(p, obs_lo[i], obs_hi[i], keep, f"obstacles[{i}]",
+                                          area, self.AXES)
             inside = np.flatnonzero(self.obstacles.contains(start[:2]))
             if inside.size:
                 out.append(f"start position {start[:2].tolist()} lies in obstacles"
                            f"[{int(inside[0])}] (fatal)")
         return out
 
-    def validate(self, params: PlanarParams | None = None) -> PlanarScenario:
+    def validate(self, params: PlanarParams | None = None) -> Self:
         """``self`` if :meth:`problems` is empty, else ValueError listing them all."""
         probs = self.problems(params)
         if probs:
@@ -583,10 +584,10 @@ def _tight_layouts(p: PlanarParams) -> list[tuple[str, Box]]:
     t = min(p.start_clearance / abs(d[i]) for i in range(2) if d[i] != 0)
     exit_pt = s + t * d
     axis = int(np.argmax(np.abs(d)))
-    lo = np.empty(2)
-    lo[axis] = so_hi[axis] if d[axis] > 0 else so_lo[axis] - smin
-    lo[1 - axis] = exit_pt[1 - axis] - smin / 2
-    lay.add(lo, lo + smin)
+    path_lo = np.empty(2)
+    path_lo[axis] = so_hi[axis] if d[axis] > 0 else so_lo[axis] - smin
+    path_lo[1 - axis] = exit_pt[1 - axis] - smin / 2
+    lay.add(path_lo, path_lo + smin)
     if p.n_obstacles[0] == 1:
         keep("single-min-on-path", lay, 1)
     return out

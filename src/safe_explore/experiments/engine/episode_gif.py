@@ -10,12 +10,15 @@ writes nothing and returns a note saying so. The episode is a job result's
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from safe_explore.filters.base import MODES
 from safe_explore.io import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 __all__ = ["MAX_FRAMES", "episode_gif", "first_filtered", "known_steps_recorder"]
 
@@ -104,8 +107,9 @@ def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int | None 
     moving = [image, *ax.patches, path_line, start, now, backups, title]
     for a in moving:
         a.set_animated(True)
-    fig.canvas.draw()
-    background = fig.canvas.copy_from_bbox(fig.bbox)
+    canvas = cast("FigureCanvasAgg", fig.canvas)  # the Agg backend, chosen above
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
     for k in _frame_steps(n_steps, MAX_FRAMES if max_frames is None else max_frames):
         status = np.where((known_step >= 0) & (known_step <= k), final, 0)
         image.set_data(MAP_COLOURS[status].transpose(1, 0, 2))
@@ -114,10 +118,10 @@ def episode_gif(result: dict[str, Any], env, path: Path, max_frames: int | None 
         bk = np.isin(p[:k, 2], backup_modes)
         backups.set_data(p[:k][bk, 0], p[:k][bk, 1])
         title.set_text(caption(k, int(bk.sum())))
-        fig.canvas.restore_region(background)
+        canvas.restore_region(background)
         for a in moving:
             ax.draw_artist(a)
-        frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+        frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
     data = iio.imwrite("<bytes>", np.stack(frames), extension=".gif",
                        duration=int(1000 / fps), loop=0)
