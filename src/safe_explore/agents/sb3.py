@@ -77,7 +77,8 @@ def executed_actions(infos: Sequence[dict[str, Any]],
     if not vector:
         return np.array([int(a) for a in raw], dtype=np.int64)
     out = np.array(raw, dtype=np.float32).reshape(len(raw), -1)
-    if space is not None and out.shape[1:] != (int(np.prod(space.shape)),):
+    # vector actions with a space: it is a Box
+    if isinstance(space, gym.spaces.Box) and out.shape[1:] != (int(np.prod(space.shape)),):
         raise ValueError(f"executed actions of shape {out.shape[1:]} do not fit the action "
                          f"space {space}")
     return out
@@ -96,16 +97,16 @@ class ExecutedActionOffPolicy:
     n_replaced: int = 0
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
-        if isinstance(self.action_space, spaces.Box):  # type: ignore[attr-defined]
+        if isinstance(self.action_space, spaces.Box):
             # SB3 stores policy.scale_action(action) (in [-1, 1]): scale the executed one so
-            executed = self.policy.scale_action(  # type: ignore[attr-defined]
-                executed_actions(infos, self.action_space))  # type: ignore[attr-defined]
+            executed = self.policy.scale_action(
+                executed_actions(infos, self.action_space))
             executed = np.asarray(executed).reshape(np.shape(buffer_action))
             self.n_replaced = self.n_replaced + replaced_count(infos)
         else:
             executed = executed_actions(infos).reshape(np.shape(buffer_action))
             self.n_replaced = self.n_replaced + int(np.sum(executed != buffer_action))
-        super()._store_transition(replay_buffer, executed.astype(buffer_action.dtype),  # type: ignore[misc]
+        super()._store_transition(replay_buffer, executed.astype(buffer_action.dtype),
                                   new_obs, reward, dones, infos)
 
 
@@ -121,12 +122,12 @@ class ExecutedActionOnPolicy:
         # called by collect_rollouts once per step, after env.step and the callback and
         # before the transition is added to the buffer: record the executed actions
         if self._executed is not None:
-            box = isinstance(self.action_space, spaces.Box)  # type: ignore[attr-defined]
+            box = isinstance(self.action_space, spaces.Box)
             self._executed.append(executed_actions(
-                infos, self.action_space if box else None))  # type: ignore[attr-defined]
+                infos, self.action_space if box else None))
             if box and self._replaced is not None:
                 self._replaced.append(replaced_count(infos))
-        super()._update_info_buffer(infos, dones)  # type: ignore[misc]
+        super()._update_info_buffer(infos, dones)
 
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps, *args,
                          **kwargs):
@@ -135,7 +136,7 @@ class ExecutedActionOnPolicy:
         buffer has them, admit the executed action); returns SB3's result."""
         self._executed, self._replaced = [], []
         try:
-            ok = super().collect_rollouts(env, callback, rollout_buffer,  # type: ignore[misc]
+            ok = super().collect_rollouts(env, callback, rollout_buffer,
                                           n_rollout_steps, *args, **kwargs)
             recorded, replaced = self._executed, self._replaced
         finally:
@@ -143,7 +144,7 @@ class ExecutedActionOnPolicy:
         n = rollout_buffer.buffer_size if rollout_buffer.full else rollout_buffer.pos
         if n == 0:
             return ok
-        box = isinstance(self.action_space, spaces.Box)  # type: ignore[attr-defined]
+        box = isinstance(self.action_space, spaces.Box)
         executed = np.stack(recorded[:n])
         if box and getattr(self.policy, "squash_output", False):
             # the buffer holds the squashed action in [-1, 1], the env got it unscaled

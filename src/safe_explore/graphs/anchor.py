@@ -39,7 +39,7 @@ from safe_explore.geometry.tiling import cell_centers
 from safe_explore.interval import widen
 from safe_explore.models.linear import LinearIntervalModel
 
-from .hypergraph import GraphSettings, generate_hypergraph
+from .hypergraph import GraphSettings, Method, generate_hypergraph
 from .pruning import PrunedGraph, envelope_from_predicate, prune
 
 
@@ -93,7 +93,8 @@ def double_integrator_grid(n: int, v_max: float = 1.5) -> Grid:
 def double_integrator_pruned(n: int, u_max: float = 1.0, v_max: float = 1.5,
                              n_actions: int = 5, dt: float | None = None,
                              dt_scale: float = 1.5, disturbance: float = 0.0,
-                             method: str = "accelerated") -> tuple[PrunedGraph, dict[str, Any]]:
+                             method: Method = "accelerated"
+                             ) -> tuple[PrunedGraph, dict[str, Any]]:
     """Build and prune the anchor graph on an ``n × n`` grid; returns ``(pruned, timings)``."""
     grid = double_integrator_grid(n, v_max)
     if dt is None:

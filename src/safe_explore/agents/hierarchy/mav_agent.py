@@ -105,7 +105,7 @@ class MAVHierarchicalAgent:
         self.success_reward, self.crash_reward = float(success_reward), float(crash_reward)
         self.vst = vst
         self.map = KnowledgeMap(spec.map_grid)
-        self.counts = {"options": 0, **dict.fromkeys(MODES, 0)}
+        self.counts: dict[str, int] = {"options": 0, **dict.fromkeys(MODES, 0)}
         self.option: int | None = None
         #: the mode of VST's last decision (``"approved"`` without VST)
         self.last_mode = "approved"

@@ -68,7 +68,7 @@ def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
     if not isinstance(env, SafetyFilterWrapper):
         raise TypeError("run_episode needs a SafetyFilterWrapper (wrap the env with its filter)")
     obs, _ = env.reset(seed=seed, options=options)
-    modes = dict.fromkeys(MODES, 0)
+    modes: dict[str, int] = dict.fromkeys(MODES, 0)
     log = EpisodeLog(0, 0, 0.0, 0, 0, modes, [], [] if record_trajectory else None)
     pending = None  # (obs, executed action, shaped reward, next_obs)
     done = False

@@ -105,12 +105,13 @@ def _plane_axes(env) -> tuple[str, str]:
 def room_legend_handles(with_map: bool) -> list:
     """Legend entries of :func:`~safe_explore.envs.room_drawing.draw_room` and of the
     paths drawn over it (knowledge-map statuses only ``with_map``)."""
+    from matplotlib.artist import Artist
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     from safe_explore.envs.room_drawing import MAP_COLOURS
 
-    handles = []
+    handles: list[Artist] = []
     if with_map:
         handles += [Patch(facecolor=MAP_COLOURS[k], edgecolor="0.6", label=lab) for k, lab in
                     ((0, "unknown to the agent"), (1, "known free"), (2, "known fatal"))]
