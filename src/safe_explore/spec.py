@@ -25,7 +25,7 @@ filter (:meth:`SafetySpec.require`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -47,6 +47,40 @@ INFO_MODEL_VIOLATION = "model_violation"
 
 class SpecError(ValueError):
     """A safety specification is inconsistent, or lacks a piece a filter needs."""
+
+
+class ReadOnlyMapping(Mapping[str, Any]):
+    """A mapping that cannot be changed after construction (item assignment raises
+    ``TypeError``); pickles and deep-copies like a dict (``types.MappingProxyType`` does
+    not)."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data: Mapping[str, Any]) -> None:
+        self._data = dict(data)
+
+    def __getitem__(self, key: str) -> Any:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"ReadOnlyMapping({self._data!r})"
+
+    def __reduce__(self) -> tuple[type[ReadOnlyMapping], tuple[dict[str, Any]]]:
+        return (ReadOnlyMapping, (self._data,))
+
+
+def _read_only_box(box: Box) -> Box:
+    """A copy of ``box`` whose ``lo`` and ``hi`` arrays cannot be written (``ValueError``)."""
+    lo, hi = np.array(box.lo, dtype=np.float64), np.array(box.hi, dtype=np.float64)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return Box.unchecked(lo, hi)
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,6 +155,7 @@ class SafetySpec:
                 or self.state_limits.dim != n):
             raise SpecError(f"{self.name}: state_limits must be a Box of shape ({n},) (one "
                             f"interval per state component)")
+        object.__setattr__(self, "state_limits", _read_only_box(self.state_limits))
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise SpecError(f"{self.name}: dt must be a positive number of seconds, got "
                             f"{self.dt!r}")
@@ -176,7 +211,9 @@ class SafetySpec:
             self._check_input_box()
         if not isinstance(self.presets, Mapping):
             raise SpecError(f"{self.name}: presets must map filter names to settings")
-        object.__setattr__(self, "presets", {str(k): dict(v) for k, v in self.presets.items()})
+        # read-only: a write raises TypeError (preset() hands out a copy to modify)
+        object.__setattr__(self, "presets", ReadOnlyMapping(
+            {str(k): ReadOnlyMapping(dict(v)) for k, v in self.presets.items()}))
 
     def _check_input_box(self) -> None:
         u, m = self.input_box, self.model.input_dim

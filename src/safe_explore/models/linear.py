@@ -105,7 +105,10 @@ def _rollout_kernel(lo0, hi0, seqs, am, ar, dlo, dhi, gamma, out_lo, out_hi):
 
 
 class LinearIntervalModel(BoundingModel):
-    """``s' ∈ [A] s + [B] u(a) + [c]`` for a finite action set.
+    """``s' ∈ [A] s + [B] u(a) + [c]`` for a finite action set (or boxes of inputs).
+
+    Immutable: the bound arrays and the action table are read-only copies (a write raises
+    ``ValueError``); build a new model to change them.
 
     Args:
         A_lo: ``(n, n)`` lower bound of the state matrix.
@@ -134,6 +137,13 @@ class LinearIntervalModel(BoundingModel):
         self._dlo, self._dhi = input_term(self.B_lo, self.B_hi, self.c_lo, self.c_hi,
                                           self.actions, self.actions)
         self._gamma = 2.0 * (n + 3) * EPS
+        # immutable after construction: describe() (cache keys, certificates) and the
+        # precomputed kernel arrays cannot drift apart; a write raises ValueError
+        for name in ("A_lo", "A_hi", "B_lo", "B_hi", "c_lo", "c_hi", "actions", "_am", "_ar",
+                     "_dlo", "_dhi"):
+            arr = np.array(getattr(self, name), dtype=np.float64)  # a copy: never the caller's
+            arr.setflags(write=False)
+            setattr(self, name, arr)
 
     def step_arrays(self, lo, hi, action_idx):
         a = np.ascontiguousarray(action_idx, dtype=np.int64).reshape(-1, 1)
