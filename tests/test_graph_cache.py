@@ -95,3 +95,45 @@ def test_cache_directory_and_bad_inputs(tmp_path, monkeypatch):
         graph_cache_key(model, (3, 3))
     with pytest.raises(ValueError, match="state dimension 2, grid has 1"):
         cached_hypergraph(model, Grid(np.zeros(1), np.ones(1), (4,)), cache_dir=tmp_path)
+
+
+_KEY_SCRIPT = """
+import numpy as np
+from safe_explore.geometry.grid import Grid
+from safe_explore.graphs.anchor import double_integrator_model
+from safe_explore.graphs.cache import graph_cache_key
+grid = Grid(np.array([-1.0, -1.0]), np.array([0.25, 0.25]), (8, 8))
+print(graph_cache_key(double_integrator_model(0.1), grid))
+"""
+
+
+def _key_of_package(src: str) -> str:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _KEY_SCRIPT], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": src, "NUMBA_DISABLE_JIT": "1"},
+                          timeout=300, check=True)
+    return proc.stdout.strip().splitlines()[-1]
+
+
+def test_a_changed_interval_constant_is_another_key(tmp_path):
+    """A temporary copy of the package with the interval arithmetic's widening constant
+    changed (a module the model's own file only imports) gives another key; the unchanged
+    copy gives the same key as the installed source."""
+    import shutil
+    from pathlib import Path
+
+    import safe_explore
+
+    pkg = Path(safe_explore.__file__).parent
+    copy_root = tmp_path / "src"
+    shutil.copytree(pkg, copy_root / "safe_explore",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    same = _key_of_package(str(copy_root))
+    assert same == _key_of_package(str(pkg.parent))
+    interval = copy_root / "safe_explore" / "interval.py"
+    text = interval.read_text()
+    assert "REL_WIDEN = 4.0 * EPS" in text
+    interval.write_text(text.replace("REL_WIDEN = 4.0 * EPS", "REL_WIDEN = 8.0 * EPS"))
+    assert _key_of_package(str(copy_root)) != same

@@ -11,8 +11,10 @@ graph are harmless: the last complete file wins and every file is complete).
 * the model's :meth:`~safe_explore.models.base.BoundingModel.describe` (matrices, bounds,
   actions, ``dt``) and its class,
 * the SHA-256 of the source files that compute the matrices: the model's class module, its
-  ``dynamics`` function when it has one, and the graph generation and tiling modules
-  (a change of the code invalidates the cache, not only a change of the numbers),
+  ``dynamics`` function when it has one, and :data:`GRAPH_SOURCE_MODULES` (the interval
+  arithmetic and its widening constants, boxes, the bounding models, grid, tiling and
+  generation): a change of the code or of a constant invalidates the cache, not only a
+  change of the numbers,
 * the grid (origin, cell size and shape as exact ``float.hex`` strings),
 * the generation method and the package version.
 
@@ -51,7 +53,7 @@ logger = logging.getLogger(__name__)
 #: environment variable naming the cache directory
 CACHE_ENV = "SAFE_EXPLORE_CACHE_DIR"
 #: bump when the key's recipe changes
-KEY_VERSION = 1
+KEY_VERSION = 2
 _LABEL = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
@@ -81,18 +83,31 @@ def _file_sha256(path: str) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _code_hashes(model: BoundingModel) -> dict[str, str]:
-    """SHA-256 of the source that decides the matrices (missing sources are named as such)."""
-    from safe_explore.geometry import grid as grid_mod
-    from safe_explore.geometry import tiling
+#: the modules whose source decides a graph's matrices besides the model's own: the
+#: interval arithmetic and its constants (REL_WIDEN, ABS_WIDEN, INDEX_TOL), boxes, the
+#: bounding models, grids and tilings, and generation
+GRAPH_SOURCE_MODULES: tuple[str, ...] = (
+    "safe_explore.interval", "safe_explore.boxes", "safe_explore.models.base",
+    "safe_explore.models.linear", "safe_explore.models.nonlinear",
+    "safe_explore.models.monitor", "safe_explore.geometry.grid",
+    "safe_explore.geometry.tiling", "safe_explore.graphs.hypergraph")
 
-    from . import hypergraph
+
+def _code_hashes(model: BoundingModel) -> dict[str, str]:
+    """SHA-256 of the source that decides the matrices (missing sources are named as such):
+    the model's module and every module of :data:`GRAPH_SOURCE_MODULES`."""
+    import importlib
 
     out: dict[str, str] = {}
-    for name, obj in (("model_module", type(model)), ("generation", hypergraph),
-                      ("tiling", tiling), ("grid", grid_mod)):
+    objs: list[tuple[str, object]] = [("model_module", type(model))]
+    for name in GRAPH_SOURCE_MODULES:
         try:
-            out[name] = _file_sha256(str(inspect.getsourcefile(obj)))
+            objs.append((name, importlib.import_module(name)))
+        except ImportError:
+            out[name] = "unavailable"
+    for name, obj in objs:
+        try:
+            out[name] = _file_sha256(str(inspect.getsourcefile(obj)))  # type: ignore[arg-type]
         except (TypeError, OSError):
             out[name] = "unavailable"
     dyn = getattr(model, "dynamics", None)
