@@ -58,6 +58,7 @@ from safe_explore.perception import RangeSensor, fatal_cells_of
 from safe_explore.spec import INFO_MODEL_UPDATE, INFO_READING, SafetySpec
 
 if TYPE_CHECKING:
+    from safe_explore.envs.f16_control import F16TrackingController
     from safe_explore.envs.f16_projection import F16GraphProjection
 
 #: SHERPA-family settings for the F-16 state (Δh ft, Δα deg, ΔV ft/s, Δθ deg, q deg/s,
@@ -116,12 +117,12 @@ class F16AltitudeEnv(gym.Env):
         if bounding_model is not None and (bounding_model.state_dim != 7
                                            or bounding_model.n_actions != p.actions.shape[0]):
             raise ValueError("bounding_model must be 7-D over the params' action set")
-        self.action_space = spaces.Discrete(p.actions.shape[0])
+        self.action_space: spaces.Discrete = spaces.Discrete(p.actions.shape[0])
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(7,), dtype=np.float64)
         self.state_names, self.state_units = STATE_NAMES, STATE_UNITS
         self.perceived_dims = (H, ALPHA)
         self.sensor_radius = np.asarray(p.sensor_radius, dtype=np.float64)
-        self._level_off = None
+        self._level_off: F16TrackingController | None = None
         self._rates = p.actions[:, 0].copy()
         self._jsb: Any = None
         if plant == "linear":
@@ -229,7 +230,7 @@ class F16AltitudeEnv(gym.Env):
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.shape != (7,) or not np.isfinite(s).all():
             raise ValueError(f"state must be a finite (7,) array, got {s}")
-        n = self.action_space.n
+        n = int(self.action_space.n)
         theta = np.broadcast_to(self.params.theta_box.center, (n, 5))
         return plant_step(self.params, np.broadcast_to(s, (n, 7)), self._rates, theta,
                           np.zeros(n))

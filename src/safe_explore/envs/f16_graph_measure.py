@@ -12,6 +12,7 @@ import argparse
 import json
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from safe_explore.envs.f16_projection import F16GraphProjection, f16_graph_proje
 
 def measure_state_ranges(params: F16Params | None = None, n_random: int = 500,
                          n_lqr: int = 100, epsilons: Sequence[float] = (0.0, 0.1, 0.3, 0.5, 0.7),
-                         seed: int = 10**6, plant: str = "linear") -> dict[str, list]:
+                         seed: int = 10**6, plant: str = "linear") -> dict[str, Any]:
     """Ranges of the 7 observation components reached on ``plant``: ``n_random``
     episodes of a uniformly random agent and ``n_lqr`` episodes of the LQR tracker with
     ε-random actions per ε (episode ``k`` of a group resets with ``seed + k`` and draws
@@ -31,7 +32,8 @@ def measure_state_ranges(params: F16Params | None = None, n_random: int = 500,
     fatal states included) and the 0.1 % / 99.9 % quantiles of the pre-crash states."""
     env = F16AltitudeEnv(params, plant=plant)  # type: ignore[arg-type]
     ctrl = F16TrackingController(env.params)
-    states, fatal = [], []
+    states: list[np.ndarray] = []
+    fatal: list[np.ndarray] = []
     for eps, n in [(1.0, n_random)] + [(float(e), n_lqr) for e in epsilons]:
         for k in range(n):
             rng = np.random.default_rng(seed + k)

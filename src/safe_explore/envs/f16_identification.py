@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from safe_explore.envs.f16 import F16AltitudeEnv
+from safe_explore.envs.f16 import F16AltitudeEnv, Plant
 from safe_explore.envs.f16_control import F16TrackingController
 from safe_explore.envs.f16_model import (
     DE,
@@ -39,7 +39,7 @@ from safe_explore.models.identification import (
 from safe_explore.models.linear import LinearIntervalModel
 
 
-def collect_f16_transitions(params: Any = None, plant: str = "jsbsim", n_episodes: int = 40,
+def collect_f16_transitions(params: Any = None, plant: Plant = "jsbsim", n_episodes: int = 40,
                             seed: int = 0,
                             epsilons: Sequence[float] = (0.1, 0.3, 0.5, 0.7),
                             controller: Callable[[np.ndarray], int] | None = None

@@ -56,9 +56,9 @@ of ``Δθ`` and ``q`` and the servo travel, in :data:`DEFAULT_SHAPE` cells.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -84,6 +84,7 @@ from safe_explore.models.linear import LinearIntervalModel
 if TYPE_CHECKING:
     from safe_explore.filters.shields.graph_metric import GraphMetricConfig, GraphMetricFilter
     from safe_explore.graphs.hypergraph import GraphSettings, Hypergraph
+    from safe_explore.models.base import BoundingModel
     from safe_explore.spec import SafetySpec
 
 #: observation components kept as graph axes, in axis order: Δh, Δα, Δθ, q, Δδe
@@ -231,7 +232,7 @@ class F16GraphProjection:
         s = _as_states(state, self.state_dim, "F16GraphProjection.in_domain")
         x = s[..., list(self.dropped)]
         ok = ((self.dropped_box.lo <= x) & (x <= self.dropped_box.hi)).all(axis=-1)
-        return bool(ok) if s.ndim == 1 else ok
+        return bool(ok) if s.ndim == 1 else cast(np.ndarray, ok)  # (N,) for (N, 7) states
 
     def project_model(self, model: LinearIntervalModel) -> LinearIntervalModel:
         """Project another 7-D model (e.g. an inflated one) with the same dims and box."""
@@ -255,9 +256,13 @@ class F16GraphProjection:
         :meth:`build_graph`."""
         from safe_explore.filters.shields.graph_metric import GraphMetricFilter
 
+        # the filter hands project_model the F-16's models (the declared linear one and its
+        # inflations, all LinearIntervalModels) and domain one (7,) state (a bool back)
+        project = cast("Callable[[BoundingModel], BoundingModel]", self.project_model)
+        domain = cast("Callable[[np.ndarray], bool]", self.in_domain)
         return GraphMetricFilter(spec, self.build_graph() if graph is None else graph,
                                  envelope, config, dims=self.dims,
-                                 project_model=self.project_model, domain=self.in_domain)
+                                 project_model=project, domain=domain)
 
 
 def f16_graph_grid(params: F16Params, trim: dict | None = None,

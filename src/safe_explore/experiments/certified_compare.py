@@ -25,9 +25,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
+from gymnasium import spaces
 
 from safe_explore.agents import (
     RandomAgent,
@@ -106,6 +107,10 @@ class CertifiedCompareConfig(ExperimentConfig):
         return Quadrotor2DEnv().safety_spec()
 
 
+def _n_actions(env: Quadrotor2DEnv) -> int:
+    return int(cast(spaces.Discrete, env.action_space).n)  # these agents need a finite set
+
+
 def make_stress_agent(name: str, env: Quadrotor2DEnv, seed: int,
                       cfg: CertifiedCompareConfig | None = None):
     """The agent ``name`` of :data:`CC_AGENTS`, seeded (``qlearning`` learns over the
@@ -114,12 +119,12 @@ def make_stress_agent(name: str, env: Quadrotor2DEnv, seed: int,
         c = cfg or CertifiedCompareConfig()
         disc = UniformDiscretiser(low=np.array([0.0, 0.0, -1.0, -1.0]),
                                   high=np.array([6.0, 4.0, 1.0, 1.0]), bins=np.array(c.bins))
-        return make_agent("qlearning", n_actions=env.action_space.n, discretiser=disc,
+        return make_agent("qlearning", n_actions=_n_actions(env), discretiser=disc,
                           seed=seed, **c.tabular_hyper())
     if name == "random":
-        return RandomAgent(env.action_space.n, seed=seed)
+        return RandomAgent(_n_actions(env), seed=seed)
     if name == "sticky":
-        return StickyRandomAgent(env.action_space.n, seed=seed)
+        return StickyRandomAgent(_n_actions(env), seed=seed)
     if name == "adversarial":
         return adversarial_agent_for(env, seed=seed)
     raise ValueError(f"unknown agent {name!r}; choose one of: {', '.join(CC_AGENTS)}")
@@ -192,7 +197,7 @@ def certified_compare_job(payload: dict[str, Any]) -> dict[str, Any]:
         "grow_ms_p50": float(np.median(grow)) if grow.size else None,
         "grow_ms_p99": float(np.percentile(grow, 99)) if grow.size else None,
     }
-    slice_ = _certified_slice(filt) if cert else None
+    slice_ = _certified_slice(filt) if isinstance(filt, CertifiedFilter) else None  # cert
     return {"row": row, "episodes": episodes, "path": path, "slice": slice_}
 
 

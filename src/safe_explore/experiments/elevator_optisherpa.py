@@ -18,12 +18,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
+from gymnasium import spaces
 
 from safe_explore.agents import (
     AGENT_NAMES,
+    Agent,
     StickyRandomAgent,
     UniformDiscretiser,
     adversarial_agent_for,
@@ -139,14 +141,16 @@ def elevator_job(payload: dict[str, Any]) -> dict[str, Any]:
     disc = UniformDiscretiser(low=np.array([-1000, -5, -100, -10, -10, -10, -600.0]),
                               high=np.array([1000, 5, 100, 10, 10, 10, 600.0]),
                               bins=np.array(cfg.bins))
+    n_actions = int(cast(spaces.Discrete, env.action_space).n)  # the F-16's is Discrete
+    agent: Agent
     if payload["agent"] == "sticky":
-        agent = StickyRandomAgent(env.action_space.n, seed=seed, hold=(5, 20))
+        agent = StickyRandomAgent(n_actions, seed=seed, hold=(5, 20))
     elif payload["agent"] == "adversarial":
         agent = adversarial_agent_for(base, seed=seed)
     elif payload["agent"] == "tracker":
         agent = F16TrackerAgent(base.params, seed=seed)
     else:
-        agent = make_agent(payload["agent"], n_actions=env.action_space.n, discretiser=disc,
+        agent = make_agent(payload["agent"], n_actions=n_actions, discretiser=disc,
                            seed=seed, **cfg.tabular_hyper())
     tally = _Tally()
     episodes, times = [], []

@@ -139,10 +139,10 @@ def make_learner(cfg: MazeVSTConfig, agent: str, variant: str, seed: int,
     """The learner of a job and its VST figures (training time, size, belief count)."""
     extra: dict[str, Any] = {"vst_train_s": None, "vst_policy_bytes": None, "n_beliefs": None}
     if agent == "flat":
-        learner = FlatMazeAgent(env.layout.shape, seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,
-                                epsilon=cfg.exploration_rate)
-        extra["table_values"] = int(learner.q.size)
-        return learner, extra
+        flat = FlatMazeAgent(env.layout.shape, seed=seed, alpha=cfg.alpha, gamma=cfg.gamma,
+                             epsilon=cfg.exploration_rate)
+        extra["table_values"] = int(flat.q.size)
+        return flat, extra
     vst = None
     if agent == "vst":
         frac, model, fallback = parse_variant(variant)
@@ -199,7 +199,7 @@ def maze_job(payload: dict[str, Any]) -> dict[str, Any]:
                          "fallback": after.get("fallback_steps", 0)
                          - before.get("fallback_steps", 0),
                          "step_back": after.get("step_back", 0) - before.get("step_back", 0)})
-    steps = np.array([ep["steps"] for ep in episodes], dtype=float)
+    steps_all = np.array([ep["steps"] for ep in episodes], dtype=float)
     fatal = np.array([ep["fatal"] for ep in episodes])
     k = max(1, len(episodes) // 10)
     row = {
@@ -209,7 +209,8 @@ def maze_job(payload: dict[str, Any]) -> dict[str, Any]:
         "first_collision_episode": int(np.argmax(fatal)) if fatal.any() else None,
         "goals": int(sum(ep["goal"] for ep in episodes)),
         "success_rate": float(np.mean([ep["goal"] for ep in episodes])),
-        "steps_first_10pct": float(steps[:k].mean()), "steps_last_10pct": float(steps[-k:].mean()),
+        "steps_first_10pct": float(steps_all[:k].mean()),
+        "steps_last_10pct": float(steps_all[-k:].mean()),
         "fallback_steps": int(sum(ep["fallback"] for ep in episodes)),
         "step_back": int(sum(ep["step_back"] for ep in episodes)),
         **extra, "wall_s": time.perf_counter() - t0,

@@ -20,10 +20,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
 from safe_explore.boxes import Box
 from safe_explore.envs.faults import FAULTS, INFO_FAULT
@@ -102,14 +103,16 @@ def fault_run(make_env: Callable[[], gym.Env], fault: str, filter_name: str,
                          f"{', '.join(FAULTS)}")
     base = make_env()
     env_f = base if fault == "clean" else FAULTS[fault](base, seed=seed, **kwargs)
-    get_spec = getattr(env_f, "safety_spec", None) or base.unwrapped.safety_spec
+    plant: Any = base.unwrapped
+    get_spec = getattr(env_f, "safety_spec", None) or plant.safety_spec
     spec = get_spec()
     filt = make_filter(filter_name, spec, filter_settings, seed=seed)
     monitor = ModelViolationMonitor(spec.model, domain=spec.state_limits,
                                     state_noise=spec.state_noise, relax_after=relax_after)
     env = SafetyFilterWrapper(env_f, filt, monitor=monitor)
     rng = np.random.default_rng([seed, 7])
-    n_a = env.action_space.n
+    n_a = cast(spaces.Discrete, env.action_space).n  # the faults act on finite action sets
+    assert env.monitor is not None  # the monitor given above
     st = FaultStats(fault, filter_name)
     for e in range(episodes):
         obs, info = env.reset(seed=100_000 * seed + e)

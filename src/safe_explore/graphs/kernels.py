@@ -401,7 +401,8 @@ class TranslatedKernels:
         for i, r in enumerate(self._radii):
             self.frees[i] = _window_free(sat, shape, int(r)).reshape(-1)
 
-    def query_args(self) -> tuple:
+    def query_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                  np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arrays :func:`cells_certified` takes after ``i0, i1`` (for Numba callers)."""
         t = self.template
         return (self._gshape, t.pdims, t.odims, self._ostr, self.starts, self.offs, self.acts,

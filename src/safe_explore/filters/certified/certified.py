@@ -165,6 +165,7 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
     others = [k for k in range(n) if k not in pd]
     if config.other_bounds is not None:
         pairs = config.bound_pairs
+        assert pairs is not None  # bound_pairs is None only without other_bounds
         if len(pairs) != len(others):
             raise ValueError(f"certified: other_bounds has {len(pairs)} (lo, hi) pairs, "
                              f"the state of {spec.name!r} has {len(others)} non-perceived "
@@ -427,11 +428,11 @@ class CertifiedFilter(SafetyFilter):
             raise TypeError(f"CertifiedFilter needs a CertifiedConfig, got "
                             f"{type(cfg).__name__}")
         spec.require_state_observation(self.name)
-        spec.require_map_grid(self.name)
+        map_grid = spec.require_map_grid(self.name)
         super().__init__(spec.n_actions, spec.state_dim, spec.input_box)
         self.spec = spec
         self.config = cfg
-        self.map = KnowledgeMap(spec.map_grid)
+        self.map = KnowledgeMap(map_grid)
         self._pd = np.asarray(spec.perceived_dims, dtype=np.int64)
         self.grid = certified_grid(spec, cfg)
         #: the task's declared model (the base of :func:`kernel_model`'s ladder)
@@ -602,7 +603,7 @@ class CertifiedFilter(SafetyFilter):
     def decide(self, state, proposal) -> tuple[Any, Decision]:
         t0 = time.perf_counter()
         s = validate_state(state, self.state_dim)
-        if self.continuous:
+        if self.input_box is not None:  # self.continuous
             u_p = validate_input(proposal, self.input_box)
             ranking = np.zeros(1, dtype=np.int64)
         else:
@@ -650,6 +651,7 @@ class CertifiedFilter(SafetyFilter):
                                           np.broadcast_to(s, (ranking.size, n)), ranking)
         in_set, safe = self.tubes(lo1[:, None], hi1[:, None], stop_first=False)
         for i, a in enumerate(ranking):
+            plan: np.ndarray | None
             if in_set[i] > 0:
                 plan = np.empty(0, dtype=np.int64)
             elif safe[i]:
@@ -692,6 +694,7 @@ class CertifiedFilter(SafetyFilter):
         if w >= 0 and w not in rows:
             rows.append(w)
         rows += nearest_rows(self.model.actions, u_p, self.N_ROW_TARGETS, exclude=rows)
+        assert self.input_box is not None  # a continuous proposal: the filter is continuous
         found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows],
                                    self.input_box, first, self._input_test,
                                    screen=self._screen)
@@ -723,6 +726,7 @@ class CertifiedFilter(SafetyFilter):
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
         if self.continuous:  # a row of the action table, as an input vector
+            assert self._u_prop is not None  # decide keeps a continuous decision's proposal
             return self._input_record(self._u_prop, self.model.actions[action], mode, n_props,
                                       self.plan.size, t0, self.last_risk, row=action)
         ms = (time.perf_counter() - t0) * 1e3

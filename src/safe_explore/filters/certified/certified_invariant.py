@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -37,6 +37,7 @@ from safe_explore.filters.certified.invariant_set import (
     synthesise_invariant_polytope,
 )
 from safe_explore.models.base import BoundingModel
+from safe_explore.models.linear import LinearIntervalModel
 from safe_explore.spec import SafetySpec, SpecError
 
 
@@ -75,14 +76,18 @@ def certified_polytope(model: BoundingModel, spec: SafetySpec,
     or the independent checker rejects it.
     """
     law = spec.hold_law
+    if law is None:
+        raise SpecError(f"{spec.name}: an invariant polytope needs the spec's hold_law")
     key = (id(model), id(law), config.depth, config.eta)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is model and hit[1] is law:
         return hit[2]
     depth = config.depth
+    # synthesis refuses (TypeError) any model but a LinearIntervalModel
+    linear = cast(LinearIntervalModel, model)
     while True:
-        poly = synthesise_invariant_polytope(model, law, depth=depth, eta=config.eta)
-        report = check_invariant_polytope(poly, model)
+        poly = synthesise_invariant_polytope(linear, law, depth=depth, eta=config.eta)
+        report = check_invariant_polytope(poly, linear)
         if report.ok:
             break
         if depth >= MAX_DEPTH:
@@ -169,6 +174,7 @@ class InvariantSetFilter(SafetyFilter):
         inside = np.all((lo1 >= lim.lo) & (hi1 <= lim.hi), axis=1)
         c = 0.5 * (lo1 + hi1)[:, self._dims]
         r = np.maximum(hi1[:, self._dims] - c, c - lo1[:, self._dims])
+        assert self.polytope is not None  # a hold was found, so there is a polytope
         h_lo, h_hi = self.polytope.hold_intervals(c, r)
         ok = inside & (h_lo <= h_hi)
         if ok.any():

@@ -40,9 +40,9 @@ REL_MARGIN = 1e-12
 def _quantiser(values: np.ndarray, kappa: float) -> tuple[float, float]:
     # brute force on a fine grid plus the exact critical points (ends, midpoints)
     a = np.sort(np.unique(values))
-    pts = [-kappa, kappa] + [0.5 * (x + y) for x, y in zip(a[:-1], a[1:], strict=True)
-                             if abs(0.5 * (x + y)) <= kappa]
-    pts = np.concatenate([np.asarray(pts), np.linspace(-kappa, kappa, 2001)])
+    crit = [-kappa, kappa] + [0.5 * (x + y) for x, y in zip(a[:-1], a[1:], strict=True)
+                              if abs(0.5 * (x + y)) <= kappa]
+    pts = np.concatenate([np.asarray(crit), np.linspace(-kappa, kappa, 2001)])
     dist = np.abs(pts[:, None] - a[None, :])
     mind = dist.min(axis=1)
     near = dist <= mind[:, None] + 1e-12  # a tie may go either way: count both values

@@ -95,6 +95,7 @@ class OptiSherpa(Sherpa):
         rows = nearest_rows(self.model.actions, u_p, cfg.n_neighbours, exclude=held) + held
         cands, row_of = [u_p[None]], [-1]
         lam = np.asarray(SEGMENT_STEPS)
+        assert self.input_box is not None  # restricted sets are of continuous proposals
         for r in rows:
             cands.append(segment_inputs(u_p, self.model.actions[r], lam, self.input_box))
             row_of += [-1] * (lam.size - 1) + [r]
@@ -105,7 +106,7 @@ class OptiSherpa(Sherpa):
     def decide(self, state, proposal):
         t0 = time.perf_counter()
         s, ranking = self._begin(state, proposal)
-        cfg: OptiSherpaConfig = self.config  # type: ignore[assignment]
+        cfg: OptiSherpaConfig = self.config
         n = self.state_dim
         s_lo, s_hi = self.spec.state_box(s)  # the measured state's box (state_noise)
         if self.continuous:
@@ -167,7 +168,7 @@ class OptiSherpa(Sherpa):
         within = np.arange(L)[None, :] < np.maximum(ev.length, 0)[:, None]
         rows, cols = np.nonzero(within)
         box_m = self.metric.safety(ev.lo[rows, cols], ev.hi[rows, cols])
-        tube_metric = np.full(ev.length.size, np.inf)
+        tube_metric: np.ndarray = np.full(ev.length.size, np.inf)
         np.minimum.at(tube_metric, rows, box_m)
         first = self.metric.safety(lo1[idx], hi1[idx])
         tube_metric = np.minimum(tube_metric, np.repeat(first, c))

@@ -161,10 +161,14 @@ class Sherpa(SafetyFilter):
         grid = spec.require_map_grid(self.name)
         if cfg.epsilon is None:
             cfg = replace(cfg, epsilon=default_epsilon(spec))
+        assert cfg.epsilon is not None  # filled in just above
         if len(cfg.epsilon) != model.state_dim:
             raise ValueError(f"{self.name}: epsilon has {len(cfg.epsilon)} components, the "
                              f"state of {spec.name!r} has {model.state_dim}")
         scale = cfg.distance_scale if cfg.distance_scale is not None else spec.sensor_radius
+        if scale is None:
+            raise ValueError(f"{self.name}: no distance_scale, and the spec of {spec.name!r} "
+                             f"has no sensor_radius to take it from")
         if len(np.atleast_1d(scale)) not in (1, grid.ndim):
             raise ValueError(f"{self.name}: distance_scale has {len(scale)} components, the "
                              f"map has {grid.ndim} axes")
@@ -246,7 +250,7 @@ class Sherpa(SafetyFilter):
         """Validate inputs, perceive, extend ``V`` (steps 1–2 of the module docstring).
         Returns the state and the ranking (continuous: the validated input vector)."""
         s = validate_state(state, self.state_dim)
-        if self.continuous:
+        if self.input_box is not None:  # self.continuous
             ranking = validate_input(proposal, self.input_box)
         else:
             ranking = as_ranking(proposal, self.n_actions)
@@ -309,6 +313,7 @@ class Sherpa(SafetyFilter):
         held = [int(self.backup[0])] if self.backup.size else []
         rows = held + nearest_rows(self.model.actions, u_p, self.config.max_proposals - 1,
                                    exclude=held)
+        assert self.input_box is not None  # a continuous proposal: the filter is continuous
         found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows],
                                    self.input_box, first, self._input_test,
                                    screen=self.search.safe_boxes)
@@ -351,6 +356,7 @@ class Sherpa(SafetyFilter):
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
         if self.continuous:  # a row of the action table, as an input vector
+            assert self._u_prop is not None  # _begin keeps a continuous decision's proposal
             return self._input_record(self._u_prop, self.model.actions[action], mode, n_props,
                                       self.backup.size, t0, self.last_risk, row=action)
         ms = (time.perf_counter() - t0) * 1e3
