@@ -409,3 +409,28 @@ def test_free_positions_equal_the_maps_known_safe_query(env, filt):
     want &= ~filt.kernels.template.bad_position
     np.testing.assert_array_equal(filt.kernels.free_position, want)
     assert want.sum() > 100
+
+
+def test_kernel_memo_is_bounded_and_keeps_the_recently_used(monkeypatch):
+    """The process-wide kernel memo keeps at most KERNEL_MEMO_SIZE sets, dropping the least
+    recently used (a run through many re-bound models does not grow without bound)."""
+    from safe_explore.filters.certified import certified as mod
+    from safe_explore.graphs.anchor import double_integrator_model
+
+    monkeypatch.setattr(mod, "_KERNEL_MEMO", type(mod._KERNEL_MEMO)())
+    monkeypatch.setattr(mod, "KERNEL_MEMO_SIZE", 2)
+    grid = Grid(np.array([-1.0, -1.0]), np.array([0.25, 0.25]), (8, 8))
+    models = [double_integrator_model(dt) for dt in (0.1, 0.15, 0.2)]
+    first = mod.certified_kernels(models[0], grid, (0,), (1,))
+    mod.certified_kernels(models[1], grid, (0,), (1,))
+    mod.certified_kernels(models[0], grid, (0,), (1,))  # used again: now the most recent
+    mod.certified_kernels(models[2], grid, (0,), (1,))  # drops models[1]'s set
+    assert len(mod._KERNEL_MEMO) == 2
+    kept = [k[0] for k in mod._KERNEL_MEMO]
+    from safe_explore.graphs.cache import graph_cache_key
+    from safe_explore.graphs.hypergraph import GraphSettings
+
+    keys = [graph_cache_key(m, grid, GraphSettings()) for m in models]
+    assert kept == [keys[0], keys[2]]
+    again = mod.certified_kernels(models[0], grid, (0,), (1,))
+    assert again.template is first.template  # reused, not rebuilt

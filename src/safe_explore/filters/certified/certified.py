@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -369,8 +370,12 @@ def kernel_model(model: BoundingModel, declared: BoundingModel,
     return model
 
 
-#: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a process
-_KERNEL_MEMO: dict[tuple, tuple[TranslationTemplate, list[Kernel]]] = {}
+#: how many (model, grid) kernel sets a process keeps (least recently used dropped first):
+#: a run that re-binds through many inflated models does not grow without bound
+KERNEL_MEMO_SIZE = 8
+#: (graph key, perceived dims, radii) -> (template, kernels), shared by filters of a
+#: process, most recently used last
+_KERNEL_MEMO: OrderedDict[tuple, tuple[TranslationTemplate, list[Kernel]]] = OrderedDict()
 
 
 def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
@@ -378,7 +383,8 @@ def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence
     """A fresh :class:`TranslatedKernels` (no free space yet) for ``model`` over ``grid``.
 
     The graph, template and kernels depend on the model and grid only; they are built once
-    per process (seconds for 10^6 cells) and shared."""
+    per process (seconds for 10^6 cells) and shared; the process keeps the
+    :data:`KERNEL_MEMO_SIZE` most recently used sets."""
     settings = GraphSettings()
     key = (graph_cache_key(model, grid, settings), tuple(perceived_dims),
            tuple(sorted(set(radii))))
@@ -388,6 +394,9 @@ def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence
         del graph
         kern = TranslatedKernels(template, radii)
         _KERNEL_MEMO[key] = (template, kern.kernels)
+        while len(_KERNEL_MEMO) > KERNEL_MEMO_SIZE:
+            _KERNEL_MEMO.popitem(last=False)
+    _KERNEL_MEMO.move_to_end(key)
     template, kernels = _KERNEL_MEMO[key]
     return TranslatedKernels(template, radii, kernels)
 
