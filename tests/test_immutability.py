@@ -54,3 +54,42 @@ def test_spec_limits_and_presets_are_read_only():
     # still a plain value to pickle and copy (process executors, filter snapshots)
     assert pickle.loads(pickle.dumps(spec.presets)) == spec.presets
     assert copy.deepcopy(spec.presets) == spec.presets
+
+
+def test_every_model_kind_and_the_certificate_are_read_only(tmp_path):
+    import dataclasses
+
+    from safe_explore.boxes import Box
+    from safe_explore.models.monitor import InflatedModel
+    from safe_explore.models.nonlinear import IntervalArithmeticModel
+
+    base = _model()
+    inflated = InflatedModel(base, np.full(2, 0.1), np.full(2, 0.2))
+    for arr in (inflated.pad_lo, inflated.pad_hi, inflated.actions):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 1.0
+
+    def fn(s, u, theta, w):
+        return [s[0] + u[0] * theta[0] + w[0]]
+
+    theta = Box(np.array([0.9]), np.array([1.1]))
+    nl = IntervalArithmeticModel(fn, 1, np.array([[-1.0], [1.0]]), theta,
+                                 Box(np.zeros(1), np.zeros(1)), 0.1)
+    with pytest.raises(ValueError, match="read-only"):
+        nl.theta.hi[0] = 5.0
+    theta.hi[0] = 5.0  # the caller's box stays theirs
+    assert nl.theta.hi[0] == 1.1
+
+    env = gym.make("safe_explore/Quadrotor2D-v0").unwrapped
+    from safe_explore.filters import SafetyFilterWrapper, make_filter
+
+    filt = make_filter("certified", env.safety_spec())
+    wrapped = SafetyFilterWrapper(env, filt)
+    wrapped.reset(seed=3)
+    wrapped.step(0)
+    cert = filt.certificate()
+    for name in ("cells", "actions", "map_status", "start_state"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(cert, name)[...] = 0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cert.cells = np.zeros(1, dtype=np.int64)  # type: ignore[misc]

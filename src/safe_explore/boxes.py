@@ -126,6 +126,13 @@ class Box:
         d = list(dims)
         return Box.unchecked(self.lo[..., d], self.hi[..., d])
 
+    def read_only(self) -> Box:
+        """A copy whose ``lo`` and ``hi`` arrays cannot be written (``ValueError``)."""
+        lo, hi = np.array(self.lo, dtype=np.float64), np.array(self.hi, dtype=np.float64)
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        return Box.unchecked(lo, hi)
+
     def hull(self, other: Box) -> Box:
         """Smallest box containing both ``self`` and ``other`` (element-wise, broadcast)."""
         return Box.unchecked(np.minimum(self.lo, other.lo), np.maximum(self.hi, other.hi))

@@ -75,14 +75,6 @@ class ReadOnlyMapping(Mapping[str, Any]):
         return (ReadOnlyMapping, (self._data,))
 
 
-def _read_only_box(box: Box) -> Box:
-    """A copy of ``box`` whose ``lo`` and ``hi`` arrays cannot be written (``ValueError``)."""
-    lo, hi = np.array(box.lo, dtype=np.float64), np.array(box.hi, dtype=np.float64)
-    lo.setflags(write=False)
-    hi.setflags(write=False)
-    return Box.unchecked(lo, hi)
-
-
 @dataclass(frozen=True, eq=False)
 class SafetySpec:
     """What a task hands a safety filter (frozen; validated on construction; compared by
@@ -155,7 +147,7 @@ class SafetySpec:
                 or self.state_limits.dim != n):
             raise SpecError(f"{self.name}: state_limits must be a Box of shape ({n},) (one "
                             f"interval per state component)")
-        object.__setattr__(self, "state_limits", _read_only_box(self.state_limits))
+        object.__setattr__(self, "state_limits", self.state_limits.read_only())
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise SpecError(f"{self.name}: dt must be a positive number of seconds, got "
                             f"{self.dt!r}")

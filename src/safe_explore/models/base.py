@@ -25,6 +25,15 @@ import numpy as np
 from safe_explore.boxes import Box
 
 
+def read_only_array(x: np.ndarray) -> np.ndarray:
+    """A float64 copy of ``x`` that cannot be written (a write raises ``ValueError``): a
+    model's arrays after construction, so that what ``describe()`` reports is what it
+    computes with, and never the caller's array."""
+    arr = np.array(x, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
 class BoundingModel(abc.ABC):  # noqa: B024 - one of two methods is required (__init_subclass__)
     """Sound one-step over-approximation of uncertain discrete-time dynamics.
 
@@ -48,7 +57,7 @@ class BoundingModel(abc.ABC):  # noqa: B024 - one of two methods is required (__
         if actions.ndim != 2:
             raise ValueError(f"actions must have shape (n_actions, m), got {actions.shape}")
         self.state_dim = int(state_dim)
-        self.actions = actions
+        self.actions = read_only_array(actions)
         self.dt = float(dt)
 
     @property

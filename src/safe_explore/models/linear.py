@@ -24,7 +24,7 @@ import numba as nb
 import numpy as np
 
 from safe_explore.interval import ABS_WIDEN, EPS, REL_WIDEN, widen
-from safe_explore.models.base import BoundingModel
+from safe_explore.models.base import BoundingModel, read_only_array
 
 
 def _as_interval_matrix(lo, hi, shape, name):
@@ -139,11 +139,9 @@ class LinearIntervalModel(BoundingModel):
         self._gamma = 2.0 * (n + 3) * EPS
         # immutable after construction: describe() (cache keys, certificates) and the
         # precomputed kernel arrays cannot drift apart; a write raises ValueError
-        for name in ("A_lo", "A_hi", "B_lo", "B_hi", "c_lo", "c_hi", "actions", "_am", "_ar",
-                     "_dlo", "_dhi"):
-            arr = np.array(getattr(self, name), dtype=np.float64)  # a copy: never the caller's
-            arr.setflags(write=False)
-            setattr(self, name, arr)
+        for name in ("A_lo", "A_hi", "B_lo", "B_hi", "c_lo", "c_hi", "_am", "_ar", "_dlo",
+                     "_dhi"):
+            setattr(self, name, read_only_array(getattr(self, name)))
 
     def step_arrays(self, lo, hi, action_idx):
         a = np.ascontiguousarray(action_idx, dtype=np.int64).reshape(-1, 1)

@@ -23,7 +23,7 @@ import numpy as np
 
 from safe_explore.boxes import Box
 from safe_explore.interval import widen
-from safe_explore.models.base import BoundingModel
+from safe_explore.models.base import BoundingModel, read_only_array
 from safe_explore.models.linear import LinearIntervalModel
 
 logger = logging.getLogger(__name__)
@@ -75,7 +75,7 @@ class InflatedModel(BoundingModel):
         if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo >= 0).all()
                 and (hi >= 0).all()):
             raise ValueError("InflatedModel pads must be finite and non-negative")
-        self.base, self.pad_lo, self.pad_hi = base, lo, hi
+        self.base, self.pad_lo, self.pad_hi = base, read_only_array(lo), read_only_array(hi)
 
     def step_arrays(self, lo, hi, action_idx):
         out_lo, out_hi = self.base.step_arrays(lo, hi, action_idx)

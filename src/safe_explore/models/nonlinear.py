@@ -44,8 +44,8 @@ class IntervalArithmeticModel(BoundingModel):
         if theta.batch_shape or w.batch_shape:
             raise ValueError("theta and w must be unbatched boxes")
         self.dynamics = dynamics
-        self.theta = theta
-        self.w = w
+        self.theta = theta.read_only()
+        self.w = w.read_only()
         self.name = name
 
     def step_inputs(self, lo, hi, u_lo, u_hi):

@@ -45,7 +45,7 @@ TOUCH_TOL = 1e-9
 _FREE = 1  # KnowledgeMap status of a free cell
 
 
-@dataclass
+@dataclass(frozen=True)
 class Certificate:
     """The certified set of one episode (module docstring); arrays, no code."""
 
@@ -59,6 +59,14 @@ class Certificate:
     state_limits_hi: np.ndarray
     start_state: np.ndarray
     model_description: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # immutable evidence: read-only copies of the arrays (a write raises ValueError)
+        for name in ("cells", "actions", "map_status", "state_limits_lo", "state_limits_hi",
+                     "start_state"):
+            arr = np.array(getattr(self, name))
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
 
     @property
     def n_cells(self) -> int:
