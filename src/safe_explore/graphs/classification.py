@@ -436,43 +436,45 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
 
 
 @nb.njit(cache=True)
-def _touch(x, o, h, lower):
-    """:meth:`Grid.touching` of one bound (the same float expressions)."""
+def _touch(x, o, h, lower, tol):
+    """:meth:`Grid.touching` of one bound (the same float expressions; ``tol``:
+    :data:`~safe_explore.geometry.grid.INDEX_TOL`, passed in since Numba freezes a global
+    into the cached code, keyed on this file only)."""
     t = (x - o) / h
     if lower:
-        return np.int64(np.ceil(t - 1.0 - INDEX_TOL))
-    return np.int64(np.floor(t + INDEX_TOL))
+        return np.int64(np.ceil(t - 1.0 - tol))
+    return np.int64(np.floor(t + tol))
 
 
 @nb.njit(cache=True)
-def _touch_boxes(lo, hi, dims, origin, h, i0, i1):
+def _touch_boxes(lo, hi, dims, origin, h, i0, i1, tol):
     """The cells each image box ``lo[b]..hi[b]`` (model coordinates; graph axis ``k`` is
     model component ``dims[k]``) touches (:meth:`Grid.touching`): ``i0[b]..i1[b]``."""
     for b in range(lo.shape[0]):
         for k in range(dims.shape[0]):
-            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True)
-            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False)
+            i0[b, k] = _touch(lo[b, dims[k]], origin[k], h[k], True, tol)
+            i1[b, k] = _touch(hi[b, dims[k]], origin[k], h[k], False, tol)
 
 
 @nb.njit(cache=True)
 def _image_materialize(lo, hi, dims, origin, h, i0, i1, m, shape, dn_all, hn_all, pend_all,
-                       bufs, slots, lcap, cap, values, alive, wit, coef):
+                       bufs, slots, lcap, cap, values, alive, wit, coef, tol):
     """The pending states (lazy fast path) of the cells :func:`_image_scores` reads for
     the image boxes ``lo[b]..hi[b]``, written into the types' arrays (one call)."""
-    _touch_boxes(lo, hi, dims, origin, h, i0, i1)
+    _touch_boxes(lo, hi, dims, origin, h, i0, i1, tol)
     _extract_boxes_slots(i0, i1, m, shape, dn_all, hn_all, pend_all, bufs, slots, lcap, cap,
                          values, alive, wit, coef)
 
 
 @nb.njit(cache=True)
 def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, inten, lcap,
-                  n_a, ranks, n_ranks, i0, i1, sigma, emin, adm):
+                  n_a, ranks, n_ranks, i0, i1, sigma, emin, adm, tol):
     """State-image decision kernel: the cells each image box ``lo[a]..hi[a]`` touches
     (:func:`_touch_boxes`), their scores (:func:`_box_scores`) and the lexicographic
     one-step screen: per rank ``r = 0..n_ranks-1`` keep the admissible actions avoiding the
     most types of rank ``r`` (``ranks[t] < 0``: a type left out of the screen)."""
     n_b = lo.shape[0]
-    _touch_boxes(lo, hi, dims, origin, h, i0, i1)
+    _touch_boxes(lo, hi, dims, origin, h, i0, i1, tol)
     _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigma, emin)
     n_t = slots.shape[0]
     for b in range(n_b):
@@ -1054,18 +1056,18 @@ class VertexClassifier:
         if self._lazy:  # the cells the kernel reads: the same boxes
             bufs, lslots = self._lazy_buffers()
             if bufs.size < len(self._lazy):
-                _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1)
+                _touch_boxes(lo, hi, dims, g.origin, g.cell_size, i0, i1, INDEX_TOL)
                 self._materialize_boxes(i0, i1)
             else:
                 assert self._sweeper is not None  # pending states come from its sweeps
                 _image_materialize(lo, hi, dims, g.origin, g.cell_size, i0, i1,
                                    self._sweeper.s.m, self._shape, *self._stack, bufs,
                                    lslots, np.int64(self.horizon), self.cap, self._values,
-                                   self._alive, self._wit, self._coef)
+                                   self._alive, self._wit, self._coef, INDEX_TOL)
         _image_scores(lo, hi, dims, g.origin, g.cell_size, self._shape, self._strd,
                       self._values, self._coef, slots, inten, np.int64(self.horizon),
                       self.graph.n_actions, screen_ranks, len(VIOLATION_KINDS), i0, i1, sigma,
-                      emin, adm)
+                      emin, adm, INDEX_TOL)
         return sigma, emin, adm
 
     def edge_violations(self, vertices) -> np.ndarray:

@@ -166,8 +166,11 @@ def _standard(model: BoundingModel, grid: Grid, batch_size: int, lo, hi, out,
 
 # --- accelerated generation (LinearIntervalModel) -------------------------------------------
 @nb.njit(cache=True)
-def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out):
+def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out, rel, absw, tol):
     """Replay ``linear._rollout_kernel`` + ``Grid.touching`` on tabulated per-axis terms.
+
+    ``rel, absw, tol``: ``interval.REL_WIDEN``, ``interval.ABS_WIDEN``, ``grid.INDEX_TOL``,
+    passed in (Numba freezes a global into the cached code, keyed on this file only).
 
     ``tc, tr, tm``: ``(n, n, max_len)`` tables of ``am·sm``, ``|am|·sr + ar·(|sm| + sr)`` and
     ``|am|·|sm|`` for output ``i``, input axis ``j``, 1-D index; sums run over ``j`` in the
@@ -194,7 +197,7 @@ def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out):
         for i in range(d):
             c = pc[d, i]
             r = pr[d, i]
-            err = gamma * (pm[d, i] + r) + ABS_WIDEN
+            err = gamma * (pm[d, i] + r) + absw
             blo[i] = c - r - err
             bhi[i] = c + r + err
         for a in range(n_a):
@@ -202,10 +205,10 @@ def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out):
             for i in range(d):
                 x = blo[i] + dlo[a, i]
                 y = bhi[i] + dhi[a, i]
-                x = x - (abs(x) * REL_WIDEN + ABS_WIDEN)
-                y = y + (abs(y) * REL_WIDEN + ABS_WIDEN)
-                i0 = np.int64(np.ceil((x - origin[i]) / h[i] - 1.0 - INDEX_TOL))
-                i1 = np.int64(np.floor((y - origin[i]) / h[i] + INDEX_TOL))
+                x = x - (abs(x) * rel + absw)
+                y = y + (abs(y) * rel + absw)
+                i0 = np.int64(np.ceil((x - origin[i]) / h[i] - 1.0 - tol))
+                i1 = np.int64(np.floor((y - origin[i]) / h[i] + tol))
                 if i0 < 0:
                     o = True
                     i0 = 0
@@ -249,7 +252,7 @@ def _accelerated(model: LinearIntervalModel, grid: Grid, lo, hi, out) -> None:
             tm[i, j, :n] = aam * asm
     _accel_kernel(np.asarray(grid.shape, dtype=np.int64), tc, tr, tm, float(model._gamma),
                   np.ascontiguousarray(model._dlo), np.ascontiguousarray(model._dhi),
-                  grid.origin, grid.cell_size, lo, hi, out)
+                  grid.origin, grid.cell_size, lo, hi, out, REL_WIDEN, ABS_WIDEN, INDEX_TOL)
 
 
 def _accelerated_applies(model: BoundingModel) -> TypeGuard[LinearIntervalModel]:

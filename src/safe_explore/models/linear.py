@@ -69,10 +69,12 @@ def input_term(B_lo: np.ndarray, B_hi: np.ndarray, c_lo: np.ndarray, c_hi: np.nd
 
 
 @nb.njit(cache=True)
-def _rollout_kernel(lo0, hi0, seqs, am, ar, dlo, dhi, gamma, out_lo, out_hi):
+def _rollout_kernel(lo0, hi0, seqs, am, ar, dlo, dhi, gamma, rel, absw, out_lo, out_hi):
     """Boxes after each action of ``seqs`` ``(N, L)`` from ``lo0, hi0`` ``(N, n)``.
 
-    Written as one loop nest (a per-box helper function was ~3x slower in Numba).
+    ``rel, absw``: ``interval.REL_WIDEN`` and ``ABS_WIDEN``, passed in (Numba freezes a
+    global into the cached code, keyed on this file only). Written as one loop nest (a
+    per-box helper function was ~3x slower in Numba).
     """
     n_seq, horizon = seqs.shape
     n = am.shape[0]
@@ -97,11 +99,11 @@ def _rollout_kernel(lo0, hi0, seqs, am, ar, dlo, dhi, gamma, out_lo, out_hi):
                     c += am[i, k] * sm[k]
                     r += aam * sr[k] + ar[i, k] * (asm + sr[k])
                     mag += aam * asm
-                err = gamma * (mag + r) + ABS_WIDEN
+                err = gamma * (mag + r) + absw
                 lo = c - r - err + dlo[act, i]
                 hi = c + r + err + dhi[act, i]
-                out_lo[q, j, i] = lo - (abs(lo) * REL_WIDEN + ABS_WIDEN)
-                out_hi[q, j, i] = hi + (abs(hi) * REL_WIDEN + ABS_WIDEN)
+                out_lo[q, j, i] = lo - (abs(lo) * rel + absw)
+                out_hi[q, j, i] = hi + (abs(hi) * rel + absw)
 
 
 class LinearIntervalModel(BoundingModel):
@@ -168,6 +170,7 @@ class LinearIntervalModel(BoundingModel):
                             np.ascontiguousarray(hi0, dtype=np.float64),
                             np.ascontiguousarray(sequences, dtype=np.int64), self._am, self._ar,
                             np.ascontiguousarray(dlo), np.ascontiguousarray(dhi), self._gamma,
+                            REL_WIDEN, ABS_WIDEN,
                             out_lo, out_hi)
         return out_lo, out_hi
 

@@ -244,10 +244,11 @@ def _derived_cells(model: BoundingModel, mg: Grid, pd: tuple[int, ...],
 @nb.njit(cache=True)
 def _certified_tubes(lo, hi, lim_lo, lim_hi, pd, morigin, mcell, mshape, sat, sstr, gorigin,
                      gcell, gshape, pdims, odims, ostr, starts, offs, acts, frees, fshape, fstr,
-                     stop_first, out_len, out_safe):
+                     stop_first, out_len, out_safe, tol):
     """For tubes ``lo, hi`` ``(C, L, n)``: ``out_len[c]`` = the first step ``j + 1`` whose box
     lies in the certified set with every earlier box safe (0: none; -1: not scanned after a
-    valid candidate with ``stop_first``); ``out_safe[c]``: box 0 is safe (inside the limits
+    valid candidate with ``stop_first``; ``tol``: ``grid.INDEX_TOL``, passed in since Numba
+    freezes a global into the cached code); ``out_safe[c]``: box 0 is safe (inside the limits
     and known-safe in the map). A box in the certified set counts as safe."""
     n_c, horizon, n = lo.shape
     d = pd.shape[0]
@@ -264,8 +265,8 @@ def _certified_tubes(lo, hi, lim_lo, lim_hi, pd, morigin, mcell, mshape, sat, ss
         for j in range(horizon):
             # in the certified set? (implies safe: certified cells are known-free, in limits)
             for k in range(n):
-                g0[k] = math.ceil((lo[c, j, k] - gorigin[k]) / gcell[k] - 1.0 - INDEX_TOL)
-                g1[k] = math.floor((hi[c, j, k] - gorigin[k]) / gcell[k] + INDEX_TOL)
+                g0[k] = math.ceil((lo[c, j, k] - gorigin[k]) / gcell[k] - 1.0 - tol)
+                g1[k] = math.floor((hi[c, j, k] - gorigin[k]) / gcell[k] + tol)
             if cells_certified(g0, g1, gshape, pdims, odims, ostr, starts, offs, acts, frees,
                                fshape, fstr):
                 if j == 0:
@@ -278,8 +279,8 @@ def _certified_tubes(lo, hi, lim_lo, lim_hi, pd, morigin, mcell, mshape, sat, ss
                     ok = False
             if ok:
                 for k in range(d):
-                    a = math.ceil((lo[c, j, pd[k]] - morigin[k]) / mcell[k] - 1.0 - INDEX_TOL)
-                    b = math.floor((hi[c, j, pd[k]] - morigin[k]) / mcell[k] + INDEX_TOL)
+                    a = math.ceil((lo[c, j, pd[k]] - morigin[k]) / mcell[k] - 1.0 - tol)
+                    b = math.floor((hi[c, j, pd[k]] - morigin[k]) / mcell[k] + tol)
                     if a < 0 or b >= mshape[k]:
                         ok = False
                     i0[k] = a
@@ -574,7 +575,7 @@ class CertifiedFilter(SafetyFilter):
         mg, lim, g = self.map.grid, self.spec.state_limits, self.grid
         _certified_tubes(lo, hi, lim.lo, lim.hi, self._pd, mg.origin, mg.cell_size,
                          self._mshape, sat, sstr, g.origin, g.cell_size,
-                         *self.kernels.query_args(), stop_first, out_len, out_safe)
+                         *self.kernels.query_args(), stop_first, out_len, out_safe, INDEX_TOL)
         return out_len, out_safe
 
     def _backup(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray | None:

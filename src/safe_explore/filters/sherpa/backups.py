@@ -23,6 +23,7 @@ import numpy as np
 from safe_explore.boxes import Box
 from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.filters.sherpa.validation import validate_tubes
+from safe_explore.geometry.grid import INDEX_TOL
 from safe_explore.models.base import BoundingModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 
@@ -160,7 +161,7 @@ class BackupSearch:
         safe = np.empty(c, dtype=np.int64)
         validate_tubes(lo, hi, self.dims, *self._grid_args, sat, strides, self.limits.lo,
                        self.limits.hi, v.points, v.dims, v.eps_constrained, self.min_length,
-                       stop_first, length, safe)
+                       stop_first, length, safe, INDEX_TOL)
         return BackupEvaluation(sequences, lo, hi, length, safe)
 
     def search(self, lo0: np.ndarray, hi0: np.ndarray, held: np.ndarray,

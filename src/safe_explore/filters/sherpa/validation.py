@@ -20,14 +20,14 @@ import math
 import numba as nb
 import numpy as np
 
-from safe_explore.geometry.grid import INDEX_TOL
-
 
 @nb.njit(cache=True)
 def validate_tubes(lo, hi, dims, origin, cell, shape, sat, strides, lim_lo, lim_hi, pts, vdims,
-                   eps, min_len, stop_first, out_len, out_safe):
+                   eps, min_len, stop_first, out_len, out_safe, tol):
     """Fill ``out_len[c]`` (shortest valid backup length, 0 = none, -1 = not scanned) and
-    ``out_safe[c]`` (number of leading safe boxes) for tubes ``lo, hi`` ``(C, L, n)``."""
+    ``out_safe[c]`` (number of leading safe boxes) for tubes ``lo, hi`` ``(C, L, n)``.
+    ``tol``: :data:`~safe_explore.geometry.grid.INDEX_TOL`, passed in (Numba freezes a
+    global into the cached code, keyed on this file only)."""
     n_c, horizon, n = lo.shape
     d = dims.shape[0]
     n_v = vdims.shape[0]
@@ -52,8 +52,8 @@ def validate_tubes(lo, hi, dims, origin, cell, shape, sat, strides, lim_lo, lim_
                 break
             # --- known-safe: touched cells inside the grid and none not-free ---
             for k in range(d):
-                a = math.ceil((lo[c, j, dims[k]] - origin[k]) / cell[k] - 1.0 - INDEX_TOL)
-                b = math.floor((hi[c, j, dims[k]] - origin[k]) / cell[k] + INDEX_TOL)
+                a = math.ceil((lo[c, j, dims[k]] - origin[k]) / cell[k] - 1.0 - tol)
+                b = math.floor((hi[c, j, dims[k]] - origin[k]) / cell[k] + tol)
                 if a < 0 or b >= shape[k]:
                     ok = False
                 i0[k] = a
