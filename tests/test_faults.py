@@ -235,3 +235,48 @@ def test_200_episodes_per_fault_and_filter(fault, name, tmp_path):
     assert st.missed == 0 and st.false_alarms == 0, d
     if name == "sherpa" and fault in ("sensor-dropout", "state-noise"):
         assert st.fatal == 0, d
+
+
+def test_a_model_update_rebuild_is_counted_in_the_step_time():
+    """A rebuild after a model update happens while the wrapper hands the filter the step's
+    events: ``info["safety"]["event_ms"]`` counts it and ``filter_ms`` (decision + events)
+    is the filter's whole time in the step, so a multi-second stall is not hidden behind a
+    small ``decision_ms`` (issue 29, item 5)."""
+    import time
+
+    from safe_explore.filters.base import NoFilter
+
+    class SlowEvents(NoFilter):
+        def handle_info(self, info):
+            time.sleep(0.05)
+            super().handle_info(info)
+
+    base = Quadrotor2DEnv(max_steps=5)
+    env = SafetyFilterWrapper(base, SlowEvents.from_spec(base.safety_spec()), monitor=False)
+    env.reset(seed=0)
+    assert env.last_event_ms >= 50.0
+    _, _, _, _, info = env.step(0)
+    s = info["safety"]
+    assert s["event_ms"] >= 50.0 and s["decision_ms"] < s["event_ms"]
+    assert s["filter_ms"] == pytest.approx(s["decision_ms"] + s["event_ms"])
+
+    # the real case: the certified filter re-binds to the monitor's inflated model
+    fault = sorted(MODEL_FAULTS)[0]
+    env_f = FAULTS[fault](Quadrotor2DEnv(max_steps=200), seed=2, **QUADROTOR_FAULTS.get(fault, {}))
+    spec = env_f.safety_spec() if hasattr(env_f, "safety_spec") else env_f.unwrapped.safety_spec()
+    env = SafetyFilterWrapper(env_f, make_filter("certified", spec, seed=2))
+    rng = np.random.default_rng(0)
+    updates, quiet = [], []
+    for e in range(6):
+        env.reset(seed=e)
+        done = False
+        while not done:
+            _, _, term, trunc, info = env.step(rng.permutation(9))
+            done = term or trunc
+            s = info["safety"]
+            assert s["filter_ms"] == pytest.approx(s["decision_ms"] + s["event_ms"])
+            (updates if INFO_MODEL_UPDATE in info else quiet).append(s["event_ms"])
+        if updates:
+            break
+    assert updates, f"{fault} published no model update"
+    assert max(updates) > 10 * np.median(quiet)

@@ -14,7 +14,10 @@ never reads the env.
 index, or the input vector as a list): an off-policy learner must store *that* action with
 the transition. ``intervention`` is ``‖u_exec − u_prop‖₂``: of the input vectors for a
 continuous space, of the action-table rows of the executed and the first proposed action
-for a finite one (0 when the filter approved). The reward returned is the one the
+for a finite one (0 when the filter approved). Time: ``decision_ms`` is the filter's
+decision, ``event_ms`` its handling of the step's events after it (a model update's
+rebuild of backups, kernels or certificates happens there), ``filter_ms`` their sum, the
+filter's whole time in the step. The reward returned is the one the
 learner should see (:meth:`SafetyFilter.shape_reward`; the env's own reward is
 ``info["env_reward"]``).
 
@@ -36,6 +39,7 @@ the env does not run a monitor of its own (the F-16 with the JSBSim plant does).
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -83,6 +87,8 @@ class SafetyFilterWrapper(gym.Wrapper):
                              f"{type(space).__name__}")
         self.safety_filter = safety_filter
         self._obs: np.ndarray | None = None
+        #: ms the filter spent on the events of the last reset (a rebuild at reset)
+        self.last_event_ms = 0.0
         self.monitor = self._make_monitor(monitor)
 
     def _make_monitor(self, monitor: bool | ModelViolationMonitor | None
@@ -111,9 +117,16 @@ class SafetyFilterWrapper(gym.Wrapper):
               ) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self.safety_filter.reset(obs)
-        self.safety_filter.handle_info(info)
+        self.last_event_ms = self._handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
         return obs, info
+
+    def _handle_info(self, info: dict[str, Any]) -> float:
+        """Hand the filter the events in ``info``; the wall time it took (ms): a model
+        update's rebuild (backups, kernels, certificates) happens here."""
+        t0 = time.perf_counter()
+        self.safety_filter.handle_info(info)
+        return (time.perf_counter() - t0) * 1e3
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
@@ -123,9 +136,13 @@ class SafetyFilterWrapper(gym.Wrapper):
         info = dict(info)
         if self.monitor is not None:
             self._monitor_step(executed, obs, info)
-        self.safety_filter.handle_info(info)
+        event_ms = self._handle_info(info)
         self._obs = np.asarray(obs, dtype=np.float64)
         info["safety"] = decision.as_dict() | {"executed": self._executed_value(executed)}
+        # the filter's whole time in this step: its decision, and the events after it (a
+        # model update's rebuild is in event_ms, not in decision_ms)
+        info["safety"]["event_ms"] = event_ms
+        info["safety"]["filter_ms"] = decision.decision_ms + event_ms
         if not self.safety_filter.continuous:
             info["safety"]["intervention"] = self._row_distance(decision)
         info["env_reward"] = float(reward)

@@ -42,6 +42,8 @@ class EpisodeLog:
     interventions: int
     modes: dict[str, int]
     decision_ms: list[float] = field(default_factory=list)
+    #: per step, the filter's whole time: decision plus events (a model update's rebuild)
+    filter_ms: list[float] = field(default_factory=list)
     trajectory: list[list[float]] | None = None
     cost: float = 0.0
     violation_steps: int = 0
@@ -87,6 +89,7 @@ def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
         modes[dec["mode"]] += 1
         log.interventions += int(dec["intervened"])
         log.decision_ms.append(dec["decision_ms"])
+        log.filter_ms.append(dec.get("filter_ms", dec["decision_ms"]))
         if log.trajectory is not None:
             log.trajectory.append([float(obs[0]), float(obs[1]), MODES.index(dec["mode"])])
         cost = float(info.get("cost", 0.0))
