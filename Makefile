@@ -52,6 +52,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_vst.py --json results/bench_vst.json
 	$(BIN)/python benchmarks/bench_reliability.py --json results/bench_reliability.json
 	$(BIN)/python benchmarks/bench_continuous.py --json results/bench_continuous.json
+	$(BIN)/python benchmarks/bench_model_update.py --json results/bench_model_update.json
 
 # ruff, then mypy (settings in pyproject.toml: strict on the seam, default elsewhere)
 lint: $(TEST_STAMP)

@@ -280,3 +280,22 @@ def test_a_model_update_rebuild_is_counted_in_the_step_time():
             break
     assert updates, f"{fault} published no model update"
     assert max(updates) > 10 * np.median(quiet)
+
+
+def test_model_update_benchmark_runs_quick(tmp_path):
+    """benchmarks/bench_model_update.py --quick runs and writes its JSON with the update
+    steps' filter time."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "b.json"
+    subprocess.run([sys.executable, str(root / "benchmarks" / "bench_model_update.py"),
+                    "--quick", "--json", str(out)], check=True, timeout=600,
+                   capture_output=True)
+    rec = json.loads(out.read_text())
+    names = {r["metric"] for r in rec["metrics"]}
+    assert "delay_certified_update_step_filter_ms_max" in names
+    assert rec["details"]["delay/certified"]["steps"] > 0
