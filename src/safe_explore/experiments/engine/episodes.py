@@ -42,12 +42,12 @@ class EpisodeLog:
     interventions: int
     modes: dict[str, int]
     decision_ms: list[float] = field(default_factory=list)
-    #: per step, the filter's whole time: decision plus events (a model update's rebuild)
-    filter_ms: list[float] = field(default_factory=list)
     trajectory: list[list[float]] | None = None
     cost: float = 0.0
     violation_steps: int = 0
     model_violations: int = 0
+    #: per step, the filter's whole time: decision plus events (a model update's rebuild)
+    filter_ms: list[float] = field(default_factory=list)
 
 
 def run_episode(env: SafetyFilterWrapper, agent: Agent, seed: int,
