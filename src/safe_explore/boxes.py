@@ -15,6 +15,14 @@ import numpy as np
 from safe_explore.interval import Interval, widen
 
 
+def read_only_array(x: np.ndarray, dtype: type | None = np.float64) -> np.ndarray:
+    """A copy of ``x`` (as ``dtype``; None keeps its own) that cannot be written (a write
+    raises ``ValueError``): what a model, spec or certificate holds after construction,
+    never the caller's array."""
+    arr = np.array(x, dtype=dtype)
+    arr.setflags(write=False)
+    return arr
+
 @dataclass(frozen=True)
 class Box:
     """Closed boxes ``[lo, hi]``; arrays of shape ``(*batch, n)``, float64."""
@@ -128,10 +136,7 @@ class Box:
 
     def read_only(self) -> Box:
         """A copy whose ``lo`` and ``hi`` arrays cannot be written (``ValueError``)."""
-        lo, hi = np.array(self.lo, dtype=np.float64), np.array(self.hi, dtype=np.float64)
-        lo.setflags(write=False)
-        hi.setflags(write=False)
-        return Box.unchecked(lo, hi)
+        return Box.unchecked(read_only_array(self.lo), read_only_array(self.hi))
 
     def hull(self, other: Box) -> Box:
         """Smallest box containing both ``self`` and ``other`` (element-wise, broadcast)."""

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from safe_explore.boxes import Box
+from safe_explore.boxes import Box, read_only_array
 from safe_explore.geometry.grid import Grid
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.hold_law import HoldLaw
@@ -170,8 +170,7 @@ class SafetySpec:
             if not (np.isfinite(r).all() and (r > 0).all()):
                 raise SpecError(f"{self.name}: sensor_radius must be positive and finite, "
                                 f"got {self.sensor_radius!r}")
-            r.setflags(write=False)
-            object.__setattr__(self, "sensor_radius", r)
+            object.__setattr__(self, "sensor_radius", read_only_array(r))
         gdims = tuple(int(k) for k in self.graph_dims)
         object.__setattr__(self, "graph_dims", gdims)
         if self.graph_grid is not None:
@@ -190,8 +189,7 @@ class SafetySpec:
             if not (np.isfinite(d).all() and (d >= 0).all()):
                 raise SpecError(f"{self.name}: state_noise must be finite and non-negative, "
                                 f"got {self.state_noise!r}")
-            d.setflags(write=False)
-            object.__setattr__(self, "state_noise", d)
+            object.__setattr__(self, "state_noise", read_only_array(d))
         if self.hold_law is not None:
             if not isinstance(self.hold_law, HoldLaw):
                 raise SpecError(f"{self.name}: hold_law must be a HoldLaw, got "

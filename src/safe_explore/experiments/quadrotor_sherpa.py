@@ -79,13 +79,6 @@ def learned(first_fifth: float, last_fifth: float) -> bool:
     return last_fifth >= LEARNED_RATE and last_fifth >= LEARNED_GROWTH * first_fifth
 
 
-def _schedule(cfg: Any) -> str:
-    """How ε moves, for the learning claim's "measured" text."""
-    if cfg.exploration_episodes is not None:
-        return f" → {cfg.exploration_min:g} linearly over {cfg.exploration_episodes} episodes"
-    return f" × {cfg.exploration_decay:g} per episode down to {cfg.exploration_min:g}"
-
-
 #: values of :attr:`QuadrotorSherpaConfig.layouts`
 LAYOUT_KINDS: tuple[str, ...] = ("random", "fixed")
 #: the env seed whose draw is seed ``s``'s layout when ``layouts="fixed"``:
@@ -313,8 +306,8 @@ def quadrotor_claims(cfg: QuadrotorSherpaConfig, agg: list[dict[str, Any]]) -> l
                          f"last 20 % of the episodes is >= {LEARNED_RATE} and >= "
                          f"{LEARNED_GROWTH:g}x the first 20 %'s (means over the seeds)",
                          f"{a:.3f} → {b:.3f} (mean over {r['seeds']} seeds; reward "
-                         f"{cfg.reward}, layouts {cfg.layouts}, ε {cfg.exploration_rate:g}"
-                         f"{_schedule(cfg)})", verdict(learned(a, b)), "project"))
+                         f"{cfg.reward}, layouts {cfg.layouts}, {cfg.exploration_text()})",
+                         verdict(learned(a, b)), "project"))
     return out
 
 

@@ -39,6 +39,7 @@ import time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 from safe_explore import _version
 from safe_explore.geometry.grid import Grid
@@ -99,7 +100,7 @@ def _code_hashes(model: BoundingModel) -> dict[str, str]:
     import importlib
 
     out: dict[str, str] = {}
-    objs: list[tuple[str, object]] = [("model_module", type(model))]
+    objs: list[tuple[str, Any]] = [("model_module", type(model))]
     for name in GRAPH_SOURCE_MODULES:
         try:
             objs.append((name, importlib.import_module(name)))
@@ -107,7 +108,7 @@ def _code_hashes(model: BoundingModel) -> dict[str, str]:
             out[name] = "unavailable"
     for name, obj in objs:
         try:
-            out[name] = _file_sha256(str(inspect.getsourcefile(obj)))  # type: ignore[arg-type]
+            out[name] = _file_sha256(str(inspect.getsourcefile(obj)))
         except (TypeError, OSError):
             out[name] = "unavailable"
     dyn = getattr(model, "dynamics", None)

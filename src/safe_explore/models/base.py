@@ -22,16 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from safe_explore.boxes import Box
-
-
-def read_only_array(x: np.ndarray) -> np.ndarray:
-    """A float64 copy of ``x`` that cannot be written (a write raises ``ValueError``): a
-    model's arrays after construction, so that what ``describe()`` reports is what it
-    computes with, and never the caller's array."""
-    arr = np.array(x, dtype=np.float64)
-    arr.setflags(write=False)
-    return arr
+from safe_explore.boxes import Box, read_only_array
 
 
 class BoundingModel(abc.ABC):  # noqa: B024 - one of two methods is required (__init_subclass__)

@@ -23,8 +23,9 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from safe_explore.boxes import read_only_array
 from safe_explore.interval import ABS_WIDEN, EPS, REL_WIDEN, widen
-from safe_explore.models.base import BoundingModel, read_only_array
+from safe_explore.models.base import BoundingModel
 
 
 def _as_interval_matrix(lo, hi, shape, name):

@@ -21,9 +21,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from safe_explore.boxes import Box
+from safe_explore.boxes import Box, read_only_array
 from safe_explore.interval import widen
-from safe_explore.models.base import BoundingModel, read_only_array
+from safe_explore.models.base import BoundingModel
 from safe_explore.models.linear import LinearIntervalModel
 
 logger = logging.getLogger(__name__)

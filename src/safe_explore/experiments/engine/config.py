@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import shlex
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -142,6 +143,14 @@ class ExperimentConfig:
                 "epsilon_decay": self.exploration_decay, "epsilon_min": self.exploration_min,
                 "epsilon_linear_episodes": self.exploration_episodes}
 
+    def exploration_text(self) -> str:
+        """The ε schedule in words, for reports ("ε 1 → 0.02 linearly over 120 episodes")."""
+        if self.exploration_episodes is not None:
+            how = f"→ {self.exploration_min:g} linearly over {self.exploration_episodes} episodes"
+        else:
+            how = f"× {self.exploration_decay:g} per episode down to {self.exploration_min:g}"
+        return f"ε {self.exploration_rate:g} {how}"
+
     def filter_config(self, name: str) -> Any:
         """The settings object of filter ``name`` (None for a filter without settings or
         one of :attr:`TASK_PRESET_FILTERS`: ``make_filter`` then uses the task's preset)."""
@@ -260,9 +269,7 @@ def command_line(name: str, cfg: ExperimentConfig) -> str:
     agents, filters, episodes and seeds always, and every other setting that differs from
     the experiment's defaults, a filter's as ``--set filter.field=VALUE``. Only how the run
     is executed (:data:`NOT_IN_FINGERPRINT`) and the results folder are left out; the same
-    command gives the same results (``tests/test_cli.py`` reruns one)."""
-    import shlex
-
+    command gives the same results (``tests/test_report_command.py`` reruns one)."""
     default = type(cfg)()
     parts = [f"safe-explore run {name}"]
     parts += [f"{opt} {shlex.quote(_cli_value(getattr(cfg, f), f == 'seeds'))}"

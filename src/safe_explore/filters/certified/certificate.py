@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from safe_explore.boxes import read_only_array
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs.checker import _box_counts, _sat
 from safe_explore.graphs.io import array_sha256
@@ -64,9 +65,7 @@ class Certificate:
         # immutable evidence: read-only copies of the arrays (a write raises ValueError)
         for name in ("cells", "actions", "map_status", "state_limits_lo", "state_limits_hi",
                      "start_state"):
-            arr = np.array(getattr(self, name))
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
+            object.__setattr__(self, name, read_only_array(getattr(self, name), dtype=None))
 
     @property
     def n_cells(self) -> int:
