@@ -12,6 +12,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+import safe_explore.filters.certified.certified as certified_module
+from safe_explore import Box, LinearIntervalModel
 from safe_explore.agents.random_agent import RandomAgent
 from safe_explore.agents.stress import StickyRandomAgent, adversarial_agent_for
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv, quadrotor_linear_model
@@ -19,6 +21,7 @@ from safe_explore.envs.scenarios import tight_quadrotor_scenarios
 from safe_explore.filters import make_filter
 from safe_explore.filters.certified.certificate import Certificate, check_certificate
 from safe_explore.filters.certified.certified import (
+    MAX_EDGES,
     CertifiedConfig,
     CertifiedFilter,
     certified_grid,
@@ -28,7 +31,7 @@ from safe_explore.geometry.grid import Grid
 from safe_explore.graphs.hypergraph import generate_hypergraph
 from safe_explore.graphs.kernels import TranslatedKernels, TranslationTemplate, build_kernel
 from safe_explore.perception.knowledge_map import FREE
-from safe_explore.spec import SpecError
+from safe_explore.spec import SafetySpec, SpecError
 
 
 @pytest.fixture(scope="module")
@@ -434,3 +437,48 @@ def test_kernel_memo_is_bounded_and_keeps_the_recently_used(monkeypatch):
     assert kept == [keys[0], keys[2]]
     again = mod.certified_kernels(models[0], grid, (0,), (1,))
     assert again.template is first.template  # reused, not rebuilt
+
+
+def _point_mass_spec(cross: float) -> SafetySpec:
+    """A 2-D point mass with friction whose ``B`` carries spurious cross-terms of size
+    ``cross`` (as a model identified from data does), |v| <= 1 m/s."""
+    dt = 0.1
+    acts = np.array([[fx, fy] for fx in (-1, 0, 1) for fy in (-1, 0, 1)], float)
+    a_lo = np.array([[1, 0, 0.095, 0], [0, 1, 0, 0.095], [0, 0, 0.95, 0], [0, 0, 0, 0.95]])
+    a_hi = np.array([[1, 0, 0.098, 0], [0, 1, 0, 0.098], [0, 0, 0.98, 0], [0, 0, 0, 0.98]])
+    b = np.array([[0.01, 0], [0, 0.01], [0.1, 0], [0, 0.1]])
+    spur = cross * np.array([[0, 1], [1, 0], [0, 10], [10, 0]])
+    model = LinearIntervalModel(a_lo, a_hi, b - spur, b + 0.5 * spur, np.full(4, -0.01),
+                                np.full(4, 0.01), acts, dt)
+    grid = Grid.covering(Box(np.full(2, -0.2), np.full(2, 4.2)), 0.1)
+    return SafetySpec(model=model, state_limits=Box(np.array([-np.inf, -np.inf, -1.0, -1.0]),
+                                                    np.array([np.inf, np.inf, 1.0, 1.0])),
+                      dt=dt, map_grid=grid, perceived_dims=(0, 1),
+                      sensor_radius=np.array([1.0, 1.0]), name="point-mass")
+
+
+def test_spurious_cross_terms_do_not_shrink_the_default_cells(monkeypatch):
+    """Issue 29: an identified model's tiny cross-terms in ``B`` (here 3e-5) left the
+    derived velocity cells at ~1e-5 (a 10^13-cell grid); they are ignored now, and the
+    grid is the one of the clean model. Zeroing the negligibility rule brings the failure
+    back (the test can fail)."""
+    clean = certified_grid(_point_mass_spec(0.0), CertifiedConfig())
+    noisy = certified_grid(_point_mass_spec(3e-5), CertifiedConfig())
+    assert noisy.shape == clean.shape and noisy.shape[2:] == (40, 40)
+    np.testing.assert_allclose(noisy.cell_size, clean.cell_size)
+    monkeypatch.setattr(certified_module, "NEGLIGIBLE_REL", 0.0)
+    monkeypatch.setattr(certified_module, "NEGLIGIBLE_SPAN", 0.0)
+    with pytest.raises(ValueError, match=r"x\[\d\] has the most cells: set "
+                                         r"CertifiedConfig.other_cell"):
+        certified_grid(_point_mass_spec(3e-5), CertifiedConfig())
+
+
+def test_the_budget_error_names_the_dimension_and_a_setting_that_fits():
+    spec = _point_mass_spec(0.0)
+    with pytest.raises(ValueError) as err:
+        certified_grid(spec, CertifiedConfig(other_cell=0.01))
+    msg = str(err.value)
+    assert "x[2]: 200 cells of 0.01" in msg and "x[2] has the most cells" in msg
+    suggested = float(msg.split("CertifiedConfig(other_cell=")[-1].split(")")[0])
+    grid = certified_grid(spec, CertifiedConfig(other_cell=suggested))
+    assert np.prod(grid.shape) * spec.n_actions <= MAX_EDGES

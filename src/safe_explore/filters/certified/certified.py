@@ -82,6 +82,12 @@ from safe_explore.spec import SafetySpec, SpecError
 #: largest certified grid (cells × actions) built without complaint (~10^8 bytes of look-up
 #: matrices per 10^7 hyperedges)
 MAX_EDGES = 5e7
+#: an action's effect on a component counts for the derived cell size when it differs
+#: from another action's by more than this fraction of the largest such difference
+#: (identified models carry tiny spurious cross-terms in ``B``) …
+NEGLIGIBLE_REL = 1e-2
+#: … and by more than this fraction of the component's span (at most 1,000 cells an axis)
+NEGLIGIBLE_SPAN = 1e-3
 #: kernel window radii (cells) tried by default: small kernels certify slow states in
 #: narrow free space, large ones faster states in open space
 DEFAULT_RADII: tuple[int, ...] = (2, 3, 4, 6, 8, 12)
@@ -95,7 +101,9 @@ class CertifiedConfig:
     on the perceived components and ``other_cell`` elsewhere. ``other_cell``: cell size of
     the non-perceived components when ``cell`` is None; None: per component, half the
     least change one step of a different action makes to it (from the model at the grid's
-    centre; a coarser cell leaves no viable cell when the dynamics do not contract).
+    centre; a coarser cell leaves no viable cell when the dynamics do not contract),
+    ignoring differences below :data:`NEGLIGIBLE_REL` of the largest or
+    :data:`NEGLIGIBLE_SPAN` of the span (an identified model's spurious cross-terms).
     ``other_bounds``: ``(lo_1, hi_1, lo_2, hi_2, …)``, a flat list of one ``(lo, hi)`` pair
     per non-perceived component in state order (``--set certified.other_bounds=-1,1,-1,1``),
     the range the certified grid covers (states outside it are never certified); None: the
@@ -210,9 +218,7 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
             cell[k] = c
         n_cells *= shape[-1]
     if n_cells * spec.n_actions > MAX_EDGES:
-        raise ValueError(f"certified: the grid {tuple(shape)} has {n_cells:.3g} cells × "
-                         f"{spec.n_actions} actions, more than {MAX_EDGES:.0e} hyperedges; "
-                         f"give coarser cells or narrower other_bounds")
+        raise _budget_error(spec, config, shape, cell, n_cells)
     return Grid(origin, cell, tuple(shape))
 
 
@@ -235,10 +241,44 @@ def _derived_cells(model: BoundingModel, mg: Grid, pd: tuple[int, ...],
             cell[k] = np.nan
             continue
         diffs = np.abs(mid[:, None, k] - mid[None, :, k])
-        nz = diffs[diffs > 1e-12 * max(1.0, float(np.abs(mid[:, k]).max()))]
         span = ob[k][1] - ob[k][0]
+        floor = max(NEGLIGIBLE_REL * float(diffs.max()), NEGLIGIBLE_SPAN * span,
+                    1e-12 * max(1.0, float(np.abs(mid[:, k]).max())))
+        nz = diffs[diffs > floor]
         cell[k] = 0.5 * float(nz.min()) if nz.size else span / 20.0
     return cell
+
+
+def _budget_error(spec: SafetySpec, config: CertifiedConfig, shape: list[int],
+                  cell: np.ndarray, n_cells: float) -> ValueError:
+    """The named error of a grid past :data:`MAX_EDGES`: which component has the most
+    cells, which setting sizes it, and an ``other_cell`` that fits the budget."""
+    pd = spec.perceived_dims
+    others = [k for k in range(len(shape)) if k not in pd]
+    rows = ", ".join(f"x[{k}]: {shape[k]} cells of {cell[k]:.3g}" for k in range(len(shape)))
+    k_big = max(range(len(shape)), key=lambda k: shape[k])
+    free = MAX_EDGES / spec.n_actions
+    for k in pd:
+        free /= shape[k]
+    hint = ""
+    if others and free >= 1.0:
+        per_axis = free ** (1.0 / len(others))
+        widest = max(float(cell[k]) * shape[k] for k in others)
+        hint = (f"; CertifiedConfig(other_cell={widest / max(1.0, np.floor(per_axis)):.3g}) "
+                f"(--set certified.other_cell=…) fits the budget")
+    if k_big in pd:
+        setting = "the map grid's cell size (SafetySpec.map_grid) or CertifiedConfig.cell"
+    elif config.cell is not None:
+        setting = "CertifiedConfig.cell"
+    elif config.other_cell is not None:
+        setting = "CertifiedConfig.other_cell"
+    else:
+        setting = ("CertifiedConfig.other_cell (derived from the model: half the least "
+                   "change one step of a different action makes to it)")
+    return ValueError(
+        f"certified: the grid {tuple(shape)} has {n_cells:.3g} cells × {spec.n_actions} "
+        f"actions, more than {MAX_EDGES:.0e} hyperedges ({rows}); x[{k_big}] has the most "
+        f"cells: set {setting} coarser, or narrow CertifiedConfig.other_bounds{hint}")
 
 
 @nb.njit(cache=True)
