@@ -15,7 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safe_explore.filters import FILTER_NAMES, SafetyFilterWrapper, make_filter
+from safe_explore.filters import (
+    FILTER_NAMES,
+    SafetyFilterWrapper,
+    UnguaranteedFilterWarning,
+    make_filter,
+)
 from safe_explore.filters.sherpa.sherpa import default_epsilon
 from safe_explore.spec import SafetySpec, SpecError
 
@@ -122,7 +127,11 @@ def test_every_filter_builds_from_the_spec_alone(env_name):
             with pytest.raises(SpecError, match=rf"{spec.name}.*hold_law"):
                 make_filter(name, spec, seed=0)
             continue
-        f = make_filter(name, spec, seed=0)
+        if name == "vertex-class":  # no formal guarantee, never measured here: a warning
+            with pytest.warns(UnguaranteedFilterWarning, match=spec.name):
+                f = make_filter(name, spec, seed=0)
+        else:
+            f = make_filter(name, spec, seed=0)
         assert f.state_dim == spec.state_dim and f.n_actions == 3
 
 

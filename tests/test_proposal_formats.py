@@ -10,6 +10,7 @@ single-action agents live in ``tests/test_mav_corridor.py``.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -28,6 +29,7 @@ from safe_explore.filters import (
     PreviewGraphShield,
     SafetyFilter,
     SafetyFilterWrapper,
+    UnguaranteedFilterWarning,
     make_filter,
 )
 from safe_explore.geometry.grid import Grid
@@ -73,7 +75,9 @@ def quad_graph():
 def _quad_case(name: str):
     def build(graphs):
         env = Quadrotor2DEnv(max_steps=12)
-        return env, make_filter(name, env.safety_spec(), seed=0)
+        with warnings.catch_warnings():  # vertex-class is not measured on the quadrotor
+            warnings.simplefilter("ignore", UnguaranteedFilterWarning)
+            return env, make_filter(name, env.safety_spec(), seed=0)
     return build
 
 

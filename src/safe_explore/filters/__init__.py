@@ -7,6 +7,12 @@ from safe_explore.filters.baselines import (
     PenaltyConfig,
     PenaltyFilter,
 )
+from safe_explore.filters.catalogue import (
+    FILTER_CATALOGUE,
+    GUARANTEE_LEVELS,
+    FilterCard,
+    UnguaranteedFilterWarning,
+)
 from safe_explore.filters.factory import (
     CONTINUOUS_FILTER_NAMES,
     FILTER_CONFIGS,
@@ -25,6 +31,10 @@ from safe_explore.filters.shields.preview_shield import PreviewGraphShield
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
 __all__ = [
+    "FILTER_CATALOGUE",
+    "FilterCard",
+    "GUARANTEE_LEVELS",
+    "UnguaranteedFilterWarning",
     "CONTINUOUS_FILTER_NAMES",
     "FILTER_CONFIGS",
     "FixedBackupConfig",

@@ -10,6 +10,7 @@ sherpa.horizon=30`` reaches them and the resolved values are saved with the resu
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -20,6 +21,7 @@ from safe_explore.filters.baselines import (
     PenaltyConfig,
     PenaltyFilter,
 )
+from safe_explore.filters.catalogue import FILTER_CATALOGUE, UnguaranteedFilterWarning
 from safe_explore.filters.certified.certified import CertifiedConfig, CertifiedFilter
 from safe_explore.filters.certified.certified_invariant import (
     InvariantSetConfig,
@@ -98,6 +100,11 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     an a-priori hold law, ``spec.hold_law``: the F-16's linear plant); ``vertex-class``:
     :class:`VertexClassFilter` (dissertation Ch. 6; it generates its graph over the state,
     seconds for 10^6 vertices).
+
+    What each guarantees, and under which premise, is ``FILTER_CATALOGUE[name]``
+    (:class:`~safe_explore.filters.catalogue.FilterCard`). A filter with no formal
+    guarantee (``vertex-class``) built for a task it was never measured on raises an
+    :class:`~safe_explore.filters.catalogue.UnguaranteedFilterWarning`.
     """
     if not isinstance(spec, SafetySpec):
         raise TypeError(f"make_filter needs a SafetySpec (env.unwrapped.safety_spec()), got "
@@ -113,6 +120,9 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     if name not in FILTER_CONFIGS:
         raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(FILTER_NAMES)}")
     cfg_cls = FILTER_CONFIGS[name]
+    advice = FILTER_CATALOGUE[name].warning(spec.name)
+    if advice is not None:
+        warnings.warn(advice, UnguaranteedFilterWarning, stacklevel=2)
     if settings is None or isinstance(settings, Mapping):
         cfg = filter_settings(name, spec.presets, **dict(settings or {}))
     elif isinstance(settings, cfg_cls):
