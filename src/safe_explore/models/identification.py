@@ -10,17 +10,29 @@ holds whatever the LP's tolerance; every radius is finally multiplied by ``1 + m
 (the stated margin) and a rounding floor is added. ``method="chebyshev"`` is the
 point-matrix special case (minimax fit, ``[c_i]`` = residual hull). Known structure (zero
 entries, exactly known rows) can be imposed. SciPy is imported only when a fit runs.
+
+The entry point for users is :func:`identify_and_validate`: it fits, then checks the model
+on transitions the fit never saw (a held-out share, or episodes you give, best at the
+extremes of the parameters and the disturbance) and reports the escapes in its
+:class:`IdentificationResult` (and in the model file it writes); held-out escapes are an
+:class:`IdentificationWarning`, or an :class:`IdentificationError` with ``strict=True``.
+A fit contains its own data by construction, so only held-out data says whether it is
+enough (docs/own_system.md measures it on a 4-D point mass).
 """
 
 from __future__ import annotations
 
 import logging
+import warnings
 from collections.abc import Mapping
-from typing import Literal
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
 from safe_explore.interval import EPS, widen
+from safe_explore.io import atomic_write_json, read_json_file, with_checksum
 from safe_explore.models.linear import LinearIntervalModel
 
 logger = logging.getLogger(__name__)
@@ -198,3 +210,159 @@ def containment_excess(model: LinearIntervalModel, states: np.ndarray, action_id
     s1 = np.atleast_2d(np.asarray(next_states, dtype=np.float64))
     lo, hi = model.step_arrays(s, s, np.atleast_1d(np.asarray(action_idx, dtype=np.int64)))
     return np.maximum(np.maximum(lo - s1, s1 - hi), 0.0)
+
+
+class IdentificationWarning(UserWarning):
+    """Held-out transitions escape an identified model: it is not (yet) a sound model of
+    the plant. Fit on more transitions covering the declared ranges, or a larger margin."""
+
+
+class IdentificationError(ValueError):
+    """Raised by :func:`identify_and_validate` with ``strict=True`` on held-out escapes."""
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    """An identified model and its validation on transitions the fit did not use.
+
+    ``n_fit`` transitions were fitted; of ``n_validation`` held-out ones, ``n_escapes`` had
+    a successor outside the predicted box, by at most ``max_excess`` ``(n,)`` per state
+    component (state units; 0 where none escaped). ``validation``: ``"held-out share"``
+    (a random share of the given data) or ``"given"`` (the ``validation`` argument).
+    """
+
+    model: LinearIntervalModel
+    margin: tuple[float, ...]
+    abs_margin: tuple[float, ...]
+    n_fit: int
+    n_validation: int
+    n_escapes: int
+    max_excess: np.ndarray
+    validation: str
+
+    @property
+    def sound_on_validation(self) -> bool:
+        """Whether no held-out transition escaped (necessary, not sufficient, for a sound
+        model: run :func:`~safe_explore.models.check.check_bounding_model` too)."""
+        return self.n_escapes == 0
+
+    def summary(self) -> dict[str, Any]:
+        """The validation figures, JSON-ready."""
+        return {"n_fit": self.n_fit, "n_validation": self.n_validation,
+                "n_escapes": self.n_escapes,
+                "escape_rate": self.n_escapes / max(self.n_validation, 1),
+                "max_excess": self.max_excess.tolist(), "margin": list(self.margin),
+                "abs_margin": list(self.abs_margin), "validation": self.validation}
+
+    def record(self) -> dict[str, Any]:
+        """The model and its validation, JSON-ready (what :meth:`save` writes)."""
+        m = self.model
+        return {"kind": "identified LinearIntervalModel", "dt": m.dt,
+                "actions": m.actions.tolist(), "A_lo": m.A_lo.tolist(),
+                "A_hi": m.A_hi.tolist(), "B_lo": m.B_lo.tolist(), "B_hi": m.B_hi.tolist(),
+                "c_lo": m.c_lo.tolist(), "c_hi": m.c_hi.tolist(),
+                "validation": self.summary()}
+
+    def save(self, path: str | Path) -> Path:
+        """Write :meth:`record` (with a checksum) atomically to ``path``; returns it."""
+        return atomic_write_json(Path(path), with_checksum(self.record()))
+
+
+def read_identified_model(path: str | Path) -> tuple[LinearIntervalModel, dict[str, Any]]:
+    """The model in a file written by :meth:`IdentificationResult.save` and its validation
+    record (checksum verified)."""
+    rec = read_json_file(path, "identified model", checksum=True)
+    try:
+        model = LinearIntervalModel(rec["A_lo"], rec["A_hi"], rec["B_lo"], rec["B_hi"],
+                                    rec["c_lo"], rec["c_hi"], rec["actions"], rec["dt"])
+        return model, dict(rec["validation"])
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not an identified-model file ({exc})") from exc
+
+
+def identify_and_validate(
+    transitions: Transitions,
+    actions: np.ndarray,
+    margin: float | np.ndarray = 0.1,
+    *,
+    validation: Transitions | None = None,
+    holdout: float = 0.25,
+    seed: int = 0,
+    strict: bool = False,
+    path: str | Path | None = None,
+    **fit_options: Any,
+) -> IdentificationResult:
+    """Identify a model (:func:`identify_interval_model`) and validate it on held-out data.
+
+    Args:
+        transitions: ``(states (N, n), action indices (N,), next states (N, n))``.
+        actions: ``(n_actions, m)`` action vectors ``u(a)``.
+        margin: relative inflation of the radii (see :func:`identify_interval_model`).
+        validation: held-out transitions (same format), e.g. episodes at the extremes of
+            the parameters and the disturbance; then every ``transitions`` is fitted.
+            None: a random share ``holdout`` of ``transitions`` is held out instead.
+        holdout: share in ``(0, 1)`` held out when ``validation`` is None.
+        seed: seed of that random split.
+        strict: on held-out escapes raise :class:`IdentificationError` instead of warning.
+        path: where to write the model and its validation (:meth:`IdentificationResult.
+            save`), or None; with ``strict`` a refused model is not written.
+        **fit_options: ``dt``, ``method``, ``abs_margin``, ``regressors``, ``known``.
+
+    Returns:
+        :class:`IdentificationResult`. Held-out escapes warn
+        (:class:`IdentificationWarning`, naming the count and what to do). How much data
+        is enough depends on the plant and the margin: on the 4-D point mass of
+        docs/own_system.md (4,000 held-out transitions at the extremes of its friction and
+        disturbance, 3 data seeds) margin 0.1 left 661–2,273 escapes after 600 or 2,000
+        random transitions and 4–10 after 8,000; margin 0.25 left 0 after 8,000.
+    """
+    acts = np.asarray(actions, dtype=np.float64)
+    if acts.ndim != 2:
+        raise ValueError(f"actions must have shape (n_actions, m), got {acts.shape}")
+    s, a, s1 = _as_transitions(transitions, acts.shape[0])
+    if validation is None:
+        if not 0.0 < float(holdout) < 1.0:
+            raise ValueError(f"holdout must be in (0, 1), got {holdout!r}")
+        n_val = int(round(float(holdout) * len(s)))
+        if n_val < 1 or n_val >= len(s):
+            raise ValueError(f"{len(s)} transitions are too few to hold out a share of "
+                             f"{holdout}; give more, or validation=")
+        perm = np.random.default_rng(seed).permutation(len(s))
+        val_idx, fit_idx = perm[:n_val], perm[n_val:]
+        fit: Transitions = (s[fit_idx], a[fit_idx], s1[fit_idx])
+        val: Transitions = (s[val_idx], a[val_idx], s1[val_idx])
+        source = "held-out share"
+    else:
+        fit = (s, a, s1)
+        val = _as_transitions(validation, acts.shape[0])
+        if val[0].shape[1] != s.shape[1]:
+            raise ValueError(f"validation states have {val[0].shape[1]} components, "
+                             f"transitions {s.shape[1]}")
+        source = "given"
+    model = identify_interval_model(fit, acts, margin, **fit_options)
+    exc = containment_excess(model, *val)
+    n_esc = int((exc.max(axis=1) > 0).sum())
+    n = s.shape[1]
+    res = IdentificationResult(
+        model=model,
+        margin=tuple(float(x) for x in np.broadcast_to(np.asarray(margin, float), (n,))),
+        abs_margin=tuple(float(x) for x in np.broadcast_to(
+            np.asarray(fit_options.get("abs_margin", 0.0), float), (n,))),
+        n_fit=len(fit[0]), n_validation=len(val[0]), n_escapes=n_esc,
+        max_excess=exc.max(axis=0), validation=source)
+    if n_esc:
+        worst = int(np.argmax(res.max_excess))
+        msg = (f"{n_esc} of {res.n_validation} held-out transitions escape the model "
+               f"identified from {res.n_fit} transitions with margin {margin} (largest "
+               f"excess {res.max_excess[worst]:.3g} in state component {worst}): it is not a "
+               f"sound model of this plant yet. Fit on more transitions covering the whole "
+               f"declared range (the extremes of every parameter and of the disturbance), "
+               f"or raise margin / abs_margin, and validate again")
+        if strict:
+            raise IdentificationError(msg)
+        warnings.warn(IdentificationWarning(msg), stacklevel=2)
+    logger.info("identified from %d transitions; %d of %d held-out escape", res.n_fit, n_esc,
+                res.n_validation)
+    if path is not None:
+        res.save(path)
+    return res
