@@ -16,7 +16,8 @@ import numpy as np
 from safe_explore.boxes import Box
 from safe_explore.models.base import BoundingModel
 
-#: true plant: (states (N, n), action indices (N,), theta (N, p), w (N, q)) -> (N, n)
+#: true plant, batched: (states (N, n), action indices (N,), theta (N, p), w (N, q)) ->
+#: next states (N, n); the contract is in :func:`check_bounding_model`
 TrueStep = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -55,6 +56,30 @@ def check_bounding_model(
     which are corners when ``states_per_box`` allows. Every state gets its own ``θ``
     (held over the ``steps``) and a fresh ``w`` per step; every box its own random action
     sequence. Total samples ``n_boxes * states_per_box * steps``.
+
+    Args:
+        model: the bounding model under test (its action table indexes the actions).
+        true_step: the true plant, batched and vectorised, called once per step as
+            ``true_step(states, actions, theta, w) -> next_states`` with ``states``
+            ``(N, n)`` float64, ``actions`` ``(N,)`` int64 indices into
+            ``model.actions``, ``theta`` ``(N, p)`` (``p = theta.dim``) and ``w``
+            ``(N, q)`` (``q = w.dim``), one row per state, drawn uniformly from the boxes
+            below; it returns the ``(N, n)`` successors and must not modify its inputs.
+            ``N = n_boxes * states_per_box`` (10^5 by default). States lie within
+            ``max_width / 2`` of ``region`` at the first step and wherever the plant takes
+            them after it.
+        region: box ``(n,)`` of the box centres.
+        theta: box ``(p,)`` of the parameters (constant per state over the ``steps``).
+        w: box ``(q,)`` of the disturbance (drawn afresh every step).
+        n_boxes: number of random boxes.
+        states_per_box: states per box (corners first).
+        max_width: largest box width per component (scalar or ``(n,)``).
+        steps: length of every action sequence; the ``k``-step boxes are the model's
+            rollout, so ``steps > 1`` also tests the model on its own predicted boxes.
+        seed: seed of every draw.
+
+    Returns:
+        :class:`BoundingCheckReport`: samples, escapes, largest sup-norm excess.
     """
     rng = np.random.default_rng(seed)
     n = model.state_dim

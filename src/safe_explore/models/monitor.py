@@ -11,6 +11,22 @@ component), which is the same growth for a linear one. With a declared measureme
 ``state_noise`` (measured = true ± δ per component) the predicted box is the image of the
 measured state's box ``[s̃ ± δ]`` grown by δ (the next measurement's own error), so bounded
 noise is never a violation.
+
+:class:`~safe_explore.filters.wrapper.SafetyFilterWrapper` runs one by default (when the
+observation is the model's state and the env runs no monitor of its own): the spec's model,
+``domain=spec.state_limits``, ``state_noise=spec.state_noise``, ``on_violation="inflate"``;
+``wrapper.monitor.summary()`` gives the counts. Each violation is logged on the logger
+``safe_explore.models.monitor`` at WARNING (the first ``max_logged``, later at DEBUG), as
+``model violation #k at transition i (action a): components (j, …), max excess e``: the
+plant left the predicted box by ``e`` (state units) in components ``j``, so the declared
+model is not sound for this plant (bounds on parameters or disturbance too narrow, a
+missing rounding margin, undeclared measurement noise, an observation that is not the
+model's state). From then on the filter works with the inflated model (the wrapper hands
+it over in ``info["model_update"]``; the filter rebuilds, which ``info["safety"]
+["event_ms"]`` times): its guarantee rests on that model, which contains what was seen,
+not on the declared one. Mend the model and check it (``check_bounding_model``).
+Transitions from a state, or to a predicted box, outside the domain are not checked
+(``n_outside_domain``): the model claims nothing there.
 """
 
 from __future__ import annotations
