@@ -83,6 +83,7 @@ from safe_explore.geometry.tiling import strides
 from safe_explore.perception.knowledge_map import FATAL, FREE
 
 from .hypergraph import Hypergraph
+from .index_box import box_next, box_start
 from .metrics import _NO_ALIVE, _NO_WIT, _index_for, _zero_sources, metric_cap
 from .pruning import (
     MODE_DISTANCE,
@@ -265,24 +266,15 @@ def _box_all_ge(v, a, lo, hi, strd, values, need, capv, cur):
     """Every cell of the image of ``(v, a)`` has a capped level ``>= need`` (``need < L``;
     early exit)."""
     d = lo.shape[2]
-    f = 0
-    for k in range(d):
-        cur[k] = lo[v, a, k]
-        f += cur[k] * strd[k]
+    lv = lo[v, a]
+    hv = hi[v, a]
+    f = box_start(lv, strd, cur, d)
     while True:
         x = np.int64(values[f])
         if x < need and x != capv:
             return False
-        k = d - 1
-        while k >= 0:
-            if cur[k] < hi[v, a, k]:
-                cur[k] += 1
-                f += strd[k]
-                break
-            f -= (cur[k] - lo[v, a, k]) * strd[k]
-            cur[k] = lo[v, a, k]
-            k -= 1
-        if k < 0:
+        f = box_next(lv, hv, strd, cur, d, f)
+        if f < 0:
             return True
 
 
@@ -362,10 +354,9 @@ def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sig
                 for t in range(n_t):
                     emin[a, t] = 0
                 continue
-            f = 0
-            for k in range(d):
-                cur[k] = lo[v, a, k]
-                f += cur[k] * strd[k]
+            lv = lo[v, a]
+            hv = hi[v, a]
+            f = box_start(lv, strd, cur, d)
             while True:
                 s = 0.0
                 for t in range(n_t):
@@ -376,16 +367,8 @@ def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sig
                         emin[a, t] = lam
                 if s < sigma[a]:
                     sigma[a] = s
-                k = d - 1
-                while k >= 0:
-                    if cur[k] < hi[v, a, k]:
-                        cur[k] += 1
-                        f += strd[k]
-                        break
-                    f -= (cur[k] - lo[v, a, k]) * strd[k]
-                    cur[k] = lo[v, a, k]
-                    k -= 1
-                if k < 0:
+                f = box_next(lv, hv, strd, cur, d, f)
+                if f < 0:
                     break
 
 
@@ -408,10 +391,9 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
         sigma[b] = np.inf
         for t in range(n_t):
             emin[b, t] = lcap
-        f = 0
-        for k in range(d):
-            cur[k] = i0[b, k]
-            f += cur[k] * strd[k]
+        lv = i0[b]
+        hv = i1[b]
+        f = box_start(lv, strd, cur, d)
         while True:
             s = 0.0
             for t in range(n_t):
@@ -422,16 +404,8 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
                     emin[b, t] = lam
             if s < sigma[b]:
                 sigma[b] = s
-            k = d - 1
-            while k >= 0:
-                if cur[k] < i1[b, k]:
-                    cur[k] += 1
-                    f += strd[k]
-                    break
-                f -= (cur[k] - i0[b, k]) * strd[k]
-                cur[k] = i0[b, k]
-                k -= 1
-            if k < 0:
+            f = box_next(lv, hv, strd, cur, d, f)
+            if f < 0:
                 break
 
 

@@ -75,6 +75,7 @@ from safe_explore.geometry.tiling import cell_bounds_1d, strides
 from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap
 
 from .hypergraph import Hypergraph
+from .index_box import box_next, box_start
 from .pruning import (
     MODE_DISTANCE,
     MODE_RESWEEP,
@@ -235,22 +236,13 @@ def _edge_min(vertices, lo, hi, out, values, strd, res):
             if out[v, a]:
                 res[i, a] = 0
                 continue
-            f = 0
-            for k in range(d):
-                c[k] = lo[v, a, k]
-                f += c[k] * strd[k]
+            lv = lo[v, a]
+            hv = hi[v, a]
+            f = box_start(lv, strd, c, d)
             m = values[f]
             while m > 0:
-                k = d - 1
-                while k >= 0:
-                    if c[k] < hi[v, a, k]:
-                        c[k] += 1
-                        f += strd[k]
-                        break
-                    f -= (c[k] - lo[v, a, k]) * strd[k]
-                    c[k] = lo[v, a, k]
-                    k -= 1
-                if k < 0:
+                f = box_next(lv, hv, strd, c, d, f)
+                if f < 0:
                     break
                 x = values[f]
                 if x < m:
