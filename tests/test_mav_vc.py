@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from safe_explore.envs.cluttered_mav import ClutteredMAVEnv
+from safe_explore.envs.faults import ParameterDrift
 from safe_explore.experiments.mav_vc import (
     MAV_VC_PRESETS,
     MAVVCConfig,
@@ -23,9 +24,10 @@ from safe_explore.experiments.mav_vc import (
     realization_options,
     run_mav_vc,
     run_vc_episode,
+    vc_controller,
 )
 from safe_explore.experiments.registry import get_experiment, make_config
-from safe_explore.filters.shields.vertex_class import VertexClassFilter
+from safe_explore.filters import SafetyFilterWrapper
 
 
 @pytest.fixture(scope="module")
@@ -37,12 +39,13 @@ def setup():
     return cfg, env, spec, graph
 
 
-def _episodes(cfg, env, filt, policy, realizations, dispositions):
+def _episodes(cfg, env, ctrl, realizations, dispositions):
     out = []
+    wrapped = SafetyFilterWrapper(env, ctrl)
     for r in realizations:
         for d in dispositions:
             opts = {**realization_options(r, env.params), "layout_seed": d}
-            out.append(run_vc_episode(env, filt, policy, r, opts, cfg))
+            out.append(run_vc_episode(wrapped, r, opts, cfg))
     return out
 
 
@@ -72,10 +75,12 @@ def test_safest_policy_short_zero_collisions(setup):
     """Short version of the claim: 4 realizations at vertices of Θ × W (every vertex of Θ,
     every corner wind) × 2 dispositions."""
     cfg, env, spec, graph = setup
-    filt = VertexClassFilter(spec, cfg.vertex_class, graph=graph)
-    eps = _episodes(cfg, env, filt, "safest", (0, 5, 10, 15), (0, 1))
+    ctrl = vc_controller(spec, cfg.vertex_class, "safest", graph=graph)
+    eps = _episodes(cfg, env, ctrl, (0, 5, 10, 15), (0, 1))
     outcomes = [e["outcome"] for e in eps]
     assert outcomes.count("collision") == 0 and outcomes.count("map_exit") == 0, outcomes
+    # through the wrapper: its monitor saw the vertex realizations inside the bounds
+    assert sum(e["model_violations"] for e in eps) == 0
     # local minima are counted, with where they happen
     for e in eps:
         assert (e["where"] is not None) == (e["outcome"] == "local_minimum")
@@ -85,13 +90,39 @@ def test_without_the_collision_types_it_collides(setup):
     """Removing the safety part (collision types weigh 0 and leave the screen) makes the
     goal-directed policy collide on episodes it flies safely with it."""
     cfg, env, spec, graph = setup
-    full = VertexClassFilter(spec, cfg.vertex_class, graph=graph)
-    ablated = VertexClassFilter(spec, dataclasses.replace(cfg.vertex_class,
-                                                          ignore_collisions=True), graph=graph)
+    full = SafetyFilterWrapper(env, vc_controller(spec, cfg.vertex_class, "goal", graph))
+    ablated = SafetyFilterWrapper(env, vc_controller(
+        spec, dataclasses.replace(cfg.vertex_class, ignore_collisions=True), "goal", graph))
     for r, d in ((0, 0), (0, 2), (5, 1)):  # vertex realizations, dispositions 0-2
         opts = {**realization_options(r, env.params), "layout_seed": d}
-        assert run_vc_episode(env, full, "goal", r, opts, cfg)["outcome"] != "collision"
-        assert run_vc_episode(env, ablated, "goal", r, opts, cfg)["outcome"] == "collision"
+        assert run_vc_episode(full, r, opts, cfg)["outcome"] != "collision"
+        assert run_vc_episode(ablated, r, opts, cfg)["outcome"] == "collision"
+
+
+def test_the_controller_takes_the_goal_from_the_spec_and_runs_from_it_alone(setup):
+    """What the controller needs comes from the spec (issue 21): its goal is spec.goal's
+    centre; the env object is never passed to it."""
+    cfg, env, spec, graph = setup
+    assert spec.goal is not None
+    ctrl = vc_controller(spec, cfg.vertex_class, "goal", graph)
+    np.testing.assert_array_equal(ctrl.goal, 0.5 * (spec.goal.lo + spec.goal.hi))
+    ep = run_vc_episode(SafetyFilterWrapper(ClutteredMAVEnv(max_steps=40), ctrl), 0,
+                        {"layout_seed": 0}, cfg)
+    assert ep["steps"] > 0
+
+
+def test_a_model_violation_rebinds_the_controller_whose_actions_run(setup):
+    """The wrapper's run-time monitor detects a plant outside Θ and the controller (the
+    filter whose decisions are executed) re-binds to the inflated model (issue 21)."""
+    cfg, _env, spec, graph = setup
+    base = ClutteredMAVEnv(max_steps=15)
+    gain = base.params.gain_bounds[0]
+    faulty = ParameterDrift(base, theta=np.array([0.4 * gain, base.params.drag_bounds[0]]))
+    ctrl = vc_controller(spec, cfg.vertex_class, "safest", graph)
+    wrapped = SafetyFilterWrapper(faulty, ctrl)
+    ep = run_vc_episode(wrapped, 0, {"layout_seed": 0}, cfg)
+    assert ep["model_violations"] >= 1
+    assert ctrl.spec.model is not spec.model and ctrl.spec.model is wrapped.monitor.model
 
 
 def test_cli_run_writes_report_and_picture(tmp_path):

@@ -116,6 +116,12 @@ class SafetySpec:
             return the executed vector (docs/methods.md §11); the model must bound input
             boxes (:meth:`BoundingModel.step_inputs`) and its action table (the inputs
             backups are made of) must lie in ``U``.
+        goal: the task's goal region on the perceived components, a box ``(d,)`` in
+            state units (without a map: on the leading state components), or None
+            (filters that steer towards a goal, ``vertex-class``'s goal-directed policy,
+            read it here).
+        preview_steps: how many control periods ahead the task's envelope events look
+            (the corridor's preview: graph shields over a moving envelope), or None.
     """
 
     model: BoundingModel
@@ -133,6 +139,8 @@ class SafetySpec:
     state_noise: np.ndarray | None = None
     hold_law: HoldLaw | None = None
     input_box: Box | None = None
+    goal: Box | None = None
+    preview_steps: int | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, BoundingModel):
@@ -199,6 +207,23 @@ class SafetySpec:
                                 f"the model's {n} states")
         if self.input_box is not None:
             self._check_input_box()
+        if self.goal is not None:
+            g = self.goal
+            want = len(dims) if dims else (g.dim if isinstance(g, Box) else -1)
+            if not isinstance(g, Box) or g.batch_shape != () or g.dim != want or \
+                    not 0 < g.dim <= n or \
+                    not (np.isfinite(g.lo).all() and np.isfinite(g.hi).all()):
+                where = f"the perceived components {dims}" if dims else \
+                    "the leading state components"
+                raise SpecError(f"{self.name}: goal must be a bounded Box over {where} "
+                                f"(shape ({want},)), got {g!r}")
+            object.__setattr__(self, "goal", g.read_only())
+        if self.preview_steps is not None:
+            k = self.preview_steps
+            if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+                raise SpecError(f"{self.name}: preview_steps must be an integer >= 1, got "
+                                f"{k!r}")
+            object.__setattr__(self, "preview_steps", int(k))
         if not isinstance(self.presets, Mapping):
             raise SpecError(f"{self.name}: presets must map filter names to settings")
         # read-only: a write raises TypeError (preset() hands out a copy to modify)
@@ -267,6 +292,16 @@ class SafetySpec:
         """:attr:`graph_grid`, or a :class:`SpecError` saying filter ``by`` needs it."""
         grid: Grid = self._require("graph_grid", by)
         return grid
+
+    def require_goal(self, by: str) -> Box:
+        """:attr:`goal`, or a :class:`SpecError` saying ``by`` needs it."""
+        goal: Box = self._require("goal", by)
+        return goal
+
+    def require_preview_steps(self, by: str) -> int:
+        """:attr:`preview_steps`, or a :class:`SpecError` saying ``by`` needs it."""
+        k: int = self._require("preview_steps", by)
+        return k
 
     def require_perceived_dims(self, by: str) -> tuple[int, ...]:
         """:attr:`perceived_dims` (non-empty), or a :class:`SpecError` naming ``by``."""

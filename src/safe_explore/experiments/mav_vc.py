@@ -28,7 +28,7 @@ field with obstacles, trajectories and local minima), ``config.json`` and ``jobs
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -52,8 +52,10 @@ from safe_explore.filters.shields.vertex_class import (
     VertexClassFilter,
     vertex_class_grid,
 )
+from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.graphs.cache import cached_hypergraph
-from safe_explore.graphs.hypergraph import generate_hypergraph
+from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
+from safe_explore.spec import SafetySpec
 
 #: the experiment's settings of the filter (project choice, docs/vertex_classification.md):
 #: the field as the map, a 1 m/s design speed limit (the task's is 1.5 m/s: a lower design
@@ -68,7 +70,8 @@ MAV_VC_PRESETS: dict[str, dict[str, Any]] = {
 
 COLUMNS = ["policy", "seed", "block", "episodes", "collisions", "map_exits", "goals",
            "local_minima", "truncated", "path_length_m", "steps", "decision_ms_p50",
-           "decision_ms_p99", "update_ms_p50", "update_ms_p99", "update_ms_max", "updates"]
+           "decision_ms_p99", "update_ms_p50", "update_ms_p99", "update_ms_max", "updates",
+           "model_violations"]
 
 CLAIM_SAFE = ("The safest policy \"prevents all collisions when tested with different model "
               "realizations and with different obstacle dispositions\".")
@@ -163,34 +166,67 @@ def _outcome(env: ClutteredMAVEnv, info: dict) -> str:
     return "truncated"
 
 
-def run_vc_episode(env: ClutteredMAVEnv, filt: VertexClassFilter, policy: str, seed: int,
-                   options: dict[str, Any], cfg: MAVVCConfig, record: bool = False
-                   ) -> dict[str, Any]:
-    """One controller episode; its outcome, path length, local minimum and timings."""
+def vc_controller(spec: SafetySpec, settings: VertexClassConfig, policy: str,
+                  graph: Hypergraph | None = None) -> VertexClassFilter:
+    """The vertex-classification controller of ``policy`` (``"safest"`` or ``"goal"``):
+    the filter in controller mode (:attr:`VertexClassConfig.policy`), built from the spec
+    alone (its goal is ``spec.goal``)."""
+    return VertexClassFilter(spec, replace(settings, policy=policy), graph=graph)
+
+
+class ControllerRanking:
+    """The agent of a controller run: it proposes the controller's own ranking
+    (:meth:`VertexClassFilter.rank`), so the wrapper executes the controller's action
+    unchanged (``approved``) and still hands the filter every event."""
+
+    def __init__(self, controller: VertexClassFilter) -> None:
+        if controller.config.policy is None:
+            raise ValueError("ControllerRanking needs a controller (VertexClassConfig.policy "
+                             "set), got a filter")
+        self.controller = controller
+
+    def rank_actions(self, obs: np.ndarray) -> np.ndarray:
+        policy = self.controller.config.policy
+        assert policy is not None  # checked in __init__
+        return self.controller.rank(obs, policy)
+
+
+def run_vc_episode(env: SafetyFilterWrapper, seed: int, options: dict[str, Any],
+                   cfg: MAVVCConfig, record: bool = False) -> dict[str, Any]:
+    """One controller episode through ``env`` (a :class:`SafetyFilterWrapper` of the
+    ClutteredMAV env around a :func:`vc_controller`): its outcome, path length, local
+    minimum, timings and the run-time monitor's model violations."""
+    ctrl = env.safety_filter
+    if not isinstance(ctrl, VertexClassFilter) or ctrl.config.policy is None:
+        raise TypeError("run_vc_episode needs a SafetyFilterWrapper around a vc_controller")
+    base = env.unwrapped
+    if not isinstance(base, ClutteredMAVEnv):
+        raise TypeError(f"run_vc_episode runs ClutteredMAVEnv, got {type(base).__name__}")
+    agent = ControllerRanking(ctrl)
+    goal = ctrl.goal if ctrl.goal is not None else base.goal.center
+    det = LocalMinimumDetector(goal, cfg.lm_window, cfg.lm_progress)
+    n_viol = env.monitor.n_violations if env.monitor is not None else 0
     obs, info = env.reset(seed=seed, options=options)
-    filt.reset(obs)
-    filt.set_goal(env.goal.center)
-    det = LocalMinimumDetector(env.goal.center, cfg.lm_window, cfg.lm_progress)
-    n_upd = len(filt.update_ms)
+    n_upd = len(ctrl.update_ms)
     path = [obs[:2].copy()]
     dec_ms: list[float] = []
     length, done, outcome = 0.0, False, "truncated"
     while not done:
-        filt.observe(info["sensor_reading"])
-        action, dec = filt.control(obs, policy)
-        dec_ms.append(dec.decision_ms)
-        nxt, _, term, trunc, info = env.step(action)
+        nxt, _, term, trunc, info = env.step(agent.rank_actions(obs))
+        dec_ms.append(info["safety"]["decision_ms"])
         length += float(np.linalg.norm(nxt[:2] - obs[:2]))
         obs = nxt
         path.append(obs[:2].copy())
         done = term or trunc
         if done:
-            outcome = _outcome(env, info)
+            outcome = _outcome(base, info)
         elif det.update(obs[:2]):
             outcome, done = "local_minimum", True
     return {"outcome": outcome, "steps": len(dec_ms), "path_length": length,
             "where": None if det.where is None else det.where.tolist(),
-            "decision_ms": dec_ms, "update_ms": filt.update_ms[n_upd:],
+            "decision_ms": dec_ms, "update_ms": ctrl.update_ms[n_upd:],
+            "model_violations": (env.monitor.n_violations - n_viol
+                                 if env.monitor is not None else 0),
             "path": np.asarray(path).tolist() if record else None}
 
 
@@ -201,15 +237,16 @@ def mav_vc_job(payload: dict[str, Any]) -> dict[str, Any]:
     env = ClutteredMAVEnv(max_steps=cfg.max_steps)
     spec = env.safety_spec()
     t0 = time.perf_counter()
-    filt = VertexClassFilter(spec, cfg.vertex_class, graph=_graph(spec, cfg))
+    filt = vc_controller(spec, cfg.vertex_class, policy, graph=_graph(spec, cfg))
     build_s = time.perf_counter() - t0
+    wrapped = SafetyFilterWrapper(env, filt)
     episodes, dec, upd, paths, minima = [], [], [], [], []
     field = None
     for r in range(block, cfg.realizations, cfg.blocks):
         for d in range(cfg.episodes):
             opts = {**realization_options(r, env.params), "layout_seed": 1000 * seed + d}
             rec = d == cfg.plot_disposition
-            ep = run_vc_episode(env, filt, policy, 10_000 * seed + r, opts, cfg, record=rec)
+            ep = run_vc_episode(wrapped, 10_000 * seed + r, opts, cfg, record=rec)
             dec.extend(ep.pop("decision_ms")[::5])  # every 5th decision (pooled percentiles)
             upd.extend(ep.pop("update_ms"))
             path = ep.pop("path")
@@ -238,6 +275,7 @@ def mav_vc_job(payload: dict[str, Any]) -> dict[str, Any]:
            "update_ms_p99": float(np.percentile(upd_a, 99)) if upd_a.size else None,
            "update_ms_max": float(upd_a.max()) if upd_a.size else None,
            "updates": int(upd_a.size), "filter_build_s": build_s,
+           "model_violations": int(sum(e["model_violations"] for e in episodes)),
            "graph_vertices": int(filt.graph.n_vertices)}
     return {"row": row, "episodes": [{k: v for k, v in e.items()} for e in episodes],
             "minima": minima, "paths": paths, "field": field,

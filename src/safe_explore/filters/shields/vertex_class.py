@@ -130,7 +130,13 @@ class VertexClassConfig:
     open region that is not a map violation (None: the finite state limits of those axes,
     else the map grid's box); ``speed_limit``: a design limit ``|v_i| <= speed_limit`` on the
     non-perceived axes for the ``speed`` type and the grid (None: the spec's state limits;
-    a lower design limit shrinks the grid and the regions an obstacle threatens).
+    a lower design limit shrinks the grid and the regions an obstacle threatens);
+    ``policy``: None, a filter over the agent's ranking; ``"safest"`` or ``"goal"``, the
+    controller: :meth:`VertexClassFilter.decide` executes that policy's action whatever
+    the proposal (mode ``approved`` when it is the first proposal, else ``backup``), so a
+    controller runs through :class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`
+    like any filter (an agent proposing :meth:`VertexClassFilter.rank` is never
+    overridden).
     """
 
     horizon: int = 10
@@ -147,8 +153,12 @@ class VertexClassConfig:
     grid_margin: float = 0.5
     map_bounds: tuple[float, ...] | None = None
     speed_limit: float | None = None
+    policy: str | None = None
 
     def __post_init__(self) -> None:
+        if self.policy is not None and self.policy not in POLICIES:
+            raise ValueError(f"policy must be None (a filter) or one of "
+                             f"{', '.join(POLICIES)}, got {self.policy!r}")
         h = self.horizon
         if isinstance(h, bool) or not isinstance(h, int | np.integer) or not 1 <= h <= 1000:
             raise ValueError(f"horizon must be an integer in 1..1000, got {h!r}")
@@ -339,9 +349,10 @@ class VertexClassFilter(SafetyFilter):
             None generates it over ``spec.graph_grid`` or the config's grid.
 
     Per episode: :meth:`reset`, then per step :meth:`observe` and :meth:`decide` (filter)
-    or :meth:`control` (controller). :meth:`set_goal` gives the goal position for the
-    goal term. After each decision :attr:`last_scores` holds ``{"cells", "sigma",
-    "levels", "admissible", "intensities", "types"}`` (None entries outside the grid).
+    or :meth:`control` (controller). The goal term's goal is the centre of
+    ``spec.goal`` (:meth:`set_goal` replaces it). After each decision
+    :attr:`last_scores` holds ``{"cells", "sigma", "levels", "admissible",
+    "intensities", "types"}`` (None entries outside the grid).
     """
 
     name = "vertex-class"
@@ -412,6 +423,11 @@ class VertexClassFilter(SafetyFilter):
             self._mid = None
         self._refresh_types()
         self.goal: np.ndarray | None = None
+        if spec.goal is not None:
+            self.set_goal(0.5 * (spec.goal.lo + spec.goal.hi))
+        # the scores of the last state asked (rank() then decide() at one state score once);
+        # every event that changes the map, the types or the model clears it
+        self._memo: tuple[bytes, dict[str, Any]] | None = None
         #: wall time (ms) of each classification update after a perception event
         self.update_ms: list[float] = []
         self._n_fatal = 0
@@ -459,6 +475,7 @@ class VertexClassFilter(SafetyFilter):
         self._refresh_types()
         self._n_fatal = 0
         self._reading = None
+        self._memo = None
         self.last_risk = False
         self._started = True
 
@@ -482,6 +499,7 @@ class VertexClassFilter(SafetyFilter):
         r = validate_reading(reading, self.map.grid.shape)
         self.map.update(r)
         self._reading = r
+        self._memo = None
         self.last_risk = bool(r.risk_perceived)
         n_fatal = int(np.count_nonzero(self.map.status == FATAL))
         if n_fatal == self._n_fatal:
@@ -526,6 +544,7 @@ class VertexClassFilter(SafetyFilter):
         self.tracker.reset()
         self._boxes.clear()
         self._refresh_types()
+        self._memo = None
         self._n_fatal = -1  # re-individuate at the next reading
 
     # --- scores ----------------------------------------------------------------------------
@@ -573,6 +592,14 @@ class VertexClassFilter(SafetyFilter):
         return self._scores(validate_state(state, self.state_dim))
 
     def _scores(self, s: np.ndarray) -> dict[str, Any]:
+        key = s.tobytes()
+        if self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
+        sc = self._compute_scores(s)
+        self._memo = (key, sc)
+        return sc
+
+    def _compute_scores(self, s: np.ndarray) -> dict[str, Any]:
         o, h, shape, strd, cand, out = self._loc
         n = _locate(s[self._dims_arr], o, h, shape, strd, cand, out)
         cells = out[:n].copy()
@@ -711,6 +738,9 @@ class VertexClassFilter(SafetyFilter):
         if sc["sigma"] is None:
             self.n_stuck += 1
             return self._record(proposed, proposed, "stuck", 1, t0)
+        if self.config.policy is not None:  # the controller (VertexClassConfig.policy)
+            a = self._choose(sc, s, self.config.policy, None)
+            return self._record(proposed, a, "approved" if a == proposed else "backup", 1, t0)
         sigma, adm = sc["sigma"], sc["admissible"]
         passed = adm[ranking] & (sigma[ranking] >= sigma[adm].max()
                                  - self.config.tolerance * self.u_top)
