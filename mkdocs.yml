@@ -23,6 +23,7 @@ nav:
   - Home: index.md
   - Getting started:
       - User guide: guide.md
+      - Your own system: own_system.md
   - Tasks:
       - Quadrotor: quadrotor.md
       - F-16 altitude: f16.md
@@ -55,6 +56,7 @@ nav:
           - safe_explore.filters.shields: api/filters_shields.md
           - safe_explore.filters.baselines: api/filters_baselines.md
           - safe_explore.graphs: api/graphs.md
+          - safe_explore.graphs.classification: api/graphs_classification.md
           - safe_explore.agents: api/agents.md
           - safe_explore.agents.hierarchy: api/hierarchy.md
           - safe_explore.envs: api/envs.md
