@@ -89,3 +89,29 @@ def test_200_episodes_on_the_same_layouts(tmp_path):
     assert isinstance(by[("vst", "none", "full/sound")]["stuck"], int)
     assert by[("flat", "none", "-")]["collisions"] > 0
     assert by[("hrl", "none", "-")]["collisions"] > 0
+
+
+def test_a_model_violation_reaches_the_hierarchys_own_filter():
+    """The VST agent's certified filter decides what runs; the wrapper's run-time monitor
+    detects a plant outside Θ, and the update reaches that filter through the wrapper's
+    ``info`` (issue 21): it re-binds to a model containing the inflated one. The learner
+    is built from the spec and the task's parameters, not from the env."""
+    from safe_explore.envs.faults import ParameterDrift
+    from safe_explore.experiments.mav_vst import make_mav_learner, run_mav_episode
+    from safe_explore.filters import SafetyFilterWrapper, make_filter
+
+    base = ClutteredMAVEnv(max_steps=25)
+    spec = base.safety_spec()
+    learner = make_mav_learner(_small(), "vst", "full/sound", 0, spec, base.params)
+    declared = learner.vst.model
+    p = base.params
+    faulty = ParameterDrift(base, theta=np.array([0.4 * p.gain_bounds[0], p.drag_bounds[0]]))
+    env = SafetyFilterWrapper(faulty, make_filter("none", spec))
+    ep, _path, _times = run_mav_episode(env, learner, seed=3)
+    assert env.monitor.n_violations >= 1
+    assert learner.vst.model is not declared
+    lo, hi = env.monitor.model.step_arrays(np.zeros((1, 4)), np.zeros((1, 4)),
+                                           np.zeros(1, dtype=np.int64))
+    vlo, vhi = learner.vst.model.step_arrays(np.zeros((1, 4)), np.zeros((1, 4)),
+                                             np.zeros(1, dtype=np.int64))
+    assert np.all(vlo <= lo) and np.all(vhi >= hi)  # it contains the monitor's model

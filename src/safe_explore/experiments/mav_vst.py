@@ -31,7 +31,12 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.agents.hierarchy.mav_agent import MAVHierarchicalAgent
-from safe_explore.envs.cluttered_mav import MAV_FILTER_PRESETS, ClutteredMAVEnv, mav_linear_model
+from safe_explore.envs.cluttered_mav import (
+    MAV_FILTER_PRESETS,
+    ClutteredMAVEnv,
+    ClutteredMAVParams,
+    mav_linear_model,
+)
 from safe_explore.experiments.engine.claims import write_claims
 from safe_explore.experiments.engine.config import (
     ExperimentConfig,
@@ -103,22 +108,24 @@ def _select(coords: dict[str, Any]) -> dict[str, Any] | None:
     return coords
 
 
-def nominal_spec(env: ClutteredMAVEnv) -> SafetySpec:
-    """The task's spec with the nominal model: θ at the centre of Θ, no wind."""
-    p = env.params
+def nominal_spec(spec: SafetySpec, params: ClutteredMAVParams) -> SafetySpec:
+    """``spec`` with the nominal model of the task's parameters: θ at the centre of Θ, no
+    wind (the ablation's deliberately unsound model)."""
+    p = params
     k = 0.5 * (p.gain_bounds[0] + p.gain_bounds[1])
     d = 0.5 * (p.drag_bounds[0] + p.drag_bounds[1])
     nominal = replace(p, gain_bounds=(k, k), drag_bounds=(d, d), wind_mean_max=0.0,
                       gust_max=0.0)
-    return env.safety_spec().with_model(mav_linear_model(nominal))
+    return spec.with_model(mav_linear_model(nominal))
 
 
 def make_mav_learner(cfg: MAVVSTConfig, agent: str, variant: str, seed: int,
-                     env: ClutteredMAVEnv):
-    """The learner of a job (the flat agent is a tabular Q-learner)."""
-    spec = env.safety_spec()
+                     spec: SafetySpec, params: ClutteredMAVParams | None = None):
+    """The learner of a job (the flat agent is a tabular Q-learner), from the task's spec
+    and its parameters (the field's size, the nominal model of the ablation); the env
+    object is not needed."""
+    p = params if params is not None else ClutteredMAVParams()
     if agent == "flat":
-        p = env.params
         s = p.speed_limit
         disc = UniformDiscretiser(low=np.array([0.0, 0.0, -s, -s]),
                                   high=np.array([p.width, p.height, s, s]),
@@ -129,14 +136,59 @@ def make_mav_learner(cfg: MAVVSTConfig, agent: str, variant: str, seed: int,
     vst = None
     if agent == "vst":
         radii, model = parse_mav_variant(variant)
-        vspec = spec if model == "sound" else nominal_spec(env)
+        vspec = spec if model == "sound" else nominal_spec(spec, p)
         settings: CertifiedConfig = filter_settings("certified", MAV_FILTER_PRESETS,
                                                     radii=radii)
         vst = make_filter("certified", vspec, settings, seed=seed)
-    return MAVHierarchicalAgent(spec, (env.params.width, env.params.height), vst=vst,
+    return MAVHierarchicalAgent(spec, (p.width, p.height), vst=vst,
                                 seed=seed, alpha_high=cfg.alpha, gamma_high=cfg.gamma,
                                 epsilon_high=cfg.exploration_rate,
                                 epsilon_low=cfg.exploration_rate)
+
+
+def run_mav_episode(env: SafetyFilterWrapper, learner: Any, seed: int, record: bool = False
+                    ) -> tuple[dict[str, Any], list[list[float]], list[float]]:
+    """One training episode of ``learner`` through ``env`` (every step through the
+    wrapper; a hierarchy's own filter gets the wrapper's events in ``learn``): the
+    episode's counts, its path when ``record`` (x, y, mode index; -1 ends it) and the
+    wrapper filter's decision times (ms)."""
+    hierarchical = isinstance(learner, MAVHierarchicalAgent)
+    obs, info = env.reset(seed=seed)
+    if hierarchical:
+        learner.begin_episode(obs, info)
+    before = dict(getattr(learner, "counts", {}))
+    path: list[list[float]] = []
+    times: list[float] = []
+    steps, done, vetoed, ext_stuck = 0, False, 0, 0
+    while not done:
+        ranking = learner.rank(obs) if hierarchical else learner.rank_actions(obs)
+        nxt, _, terminated, truncated, info = env.step(ranking)
+        dec = info["safety"]
+        a = int(dec["executed"])
+        vetoed += int(a != int(ranking[0]))
+        ext_stuck += int(dec["mode"] == "stuck")
+        times.append(dec["decision_ms"])
+        mode = dec["mode"]
+        if mode == "approved" and hierarchical and learner.vst is not None:
+            mode = learner.last_mode
+        reward = info["env_reward"]
+        if hierarchical:
+            learner.learn(obs, a, reward, nxt, info, terminated, truncated)
+        else:
+            learner.update(obs, a, reward, nxt, terminated=terminated)
+        if record:
+            path.append([float(obs[0]), float(obs[1]), MODES.index(mode)])
+        obs, steps, done = nxt, steps + 1, terminated or truncated
+    after = getattr(learner, "counts", {})
+    ep = {"fatal": int(info["fatal"]), "goal": int(info["goal_reached"]), "steps": steps,
+          "vetoed": vetoed, **{m: after.get(m, 0) - before.get(m, 0)
+                               for m in ("stuck", "recovery", "backup")}}
+    ep["stuck"] += ext_stuck          # an external filter's stuck steps count too
+    ep["overridden"] = sum(after.get(m, 0) - before.get(m, 0)
+                           for m in ("reproposed", "backup", "recovery", "stuck"))
+    if record:
+        path.append([float(obs[0]), float(obs[1]), -1])
+    return ep, path, times
 
 
 def mav_job(payload: dict[str, Any]) -> dict[str, Any]:
@@ -146,48 +198,18 @@ def mav_job(payload: dict[str, Any]) -> dict[str, Any]:
     seed = int(payload["seed"])
     t0 = time.perf_counter()
     base = ClutteredMAVEnv(max_steps=cfg.max_steps)
-    learner = make_mav_learner(cfg, agent, variant, seed, base)
-    env = SafetyFilterWrapper(base, make_filter(fname, base.safety_spec(), None, seed=seed))
+    spec = base.safety_spec()
+    learner = make_mav_learner(cfg, agent, variant, seed, spec, base.params)
+    env = SafetyFilterWrapper(base, make_filter(fname, spec, None, seed=seed))
     hierarchical = isinstance(learner, MAVHierarchicalAgent)
     episodes, times = [], []
     traj = None
     for e in range(cfg.episodes):
         last = e == cfg.episodes - 1
-        obs, info = env.reset(seed=10_000 * seed + e)
-        if hierarchical:
-            learner.begin_episode(obs, info)
-        before = dict(getattr(learner, "counts", {}))
-        path: list[list[float]] = []
-        steps, done, vetoed, ext_stuck = 0, False, 0, 0
-        while not done:
-            ranking = learner.rank(obs) if hierarchical else learner.rank_actions(obs)
-            nxt, _, terminated, truncated, info = env.step(ranking)
-            dec = info["safety"]
-            a = int(dec["executed"])
-            vetoed += int(a != int(ranking[0]))
-            ext_stuck += int(dec["mode"] == "stuck")
-            times.append(dec["decision_ms"])
-            mode = dec["mode"]
-            if mode == "approved" and hierarchical and learner.vst is not None:
-                mode = learner.last_mode
-            reward = info["env_reward"]
-            if hierarchical:
-                learner.learn(obs, a, reward, nxt, info, terminated, truncated)
-            else:
-                learner.update(obs, a, reward, nxt, terminated=terminated)
-            if last:
-                path.append([float(obs[0]), float(obs[1]), MODES.index(mode)])
-            obs, steps, done = nxt, steps + 1, terminated or truncated
-        after = getattr(learner, "counts", {})
-        ep = {"fatal": int(info["fatal"]), "goal": int(info["goal_reached"]), "steps": steps,
-              "vetoed": vetoed, **{m: after.get(m, 0) - before.get(m, 0)
-                                   for m in ("stuck", "recovery", "backup")}}
-        ep["stuck"] += ext_stuck          # an external filter's stuck steps count too
-        ep["overridden"] = sum(after.get(m, 0) - before.get(m, 0)
-                               for m in ("reproposed", "backup", "recovery", "stuck"))
+        ep, path, ep_times = run_mav_episode(env, learner, 10_000 * seed + e, record=last)
+        times.extend(ep_times)
         episodes.append(ep)
         if last:
-            path.append([float(obs[0]), float(obs[1]), -1])
             known = learner.map.status.tolist() if hierarchical else None
             traj = {"path": path, "obstacles_lo": base.obstacles.lo.tolist(),
                     "obstacles_hi": base.obstacles.hi.tolist(), "known_map": known}

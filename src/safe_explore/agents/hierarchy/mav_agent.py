@@ -154,11 +154,14 @@ class MAVHierarchicalAgent:
         self.option = None
 
     def _observe(self, info: dict) -> None:
+        """The step's events: the reading updates the map; VST's filter gets every event
+        the wrapper put in ``info`` (reading, the run-time monitor's model update,
+        envelope), as the wrapper's own filter does."""
         reading = info.get(INFO_READING)
         if reading is not None:
             self.map.update(reading)
-            if self.vst is not None:
-                self.vst.observe(reading)
+        if self.vst is not None:
+            self.vst.handle_info(info)
 
     def rank(self, obs) -> np.ndarray:
         """World actions, best first; with VST the first is the one VST lets execute."""
@@ -187,7 +190,8 @@ class MAVHierarchicalAgent:
 
     def learn(self, obs, action: int, reward: float, next_obs, info: dict, terminated: bool,
               truncated: bool) -> None:
-        """Learn from the executed transition; hand the new reading to the map (and VST)."""
+        """Learn from the executed transition; hand the step's events (``info`` from
+        :class:`~safe_explore.filters.wrapper.SafetyFilterWrapper`) to the map and VST."""
         d = self.option
         if d is None:
             raise RuntimeError("learn() needs a preceding rank()")
