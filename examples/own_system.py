@@ -174,6 +174,20 @@ def identified_model(n=8000, margin=0.25, seed=None, **options):
                                  **options)
 
 
+def certified_start(model):
+    """Whether the certified filter (default settings) certifies START under ``model``
+    after the first reading: a wide model can leave it no certified set there."""
+    from safe_explore.filters import make_filter
+
+    env = PointMassEnv(model)
+    f = make_filter("certified", env.safety_spec())
+    obs, info = env.reset(seed=0)
+    f.reset(obs)
+    f.handle_info(info)
+    f.decide(obs, np.arange(len(ACTIONS)))
+    return f.certified_start
+
+
 # --- running filters ----------------------------------------------------------------------
 def run_filter(name, model=None, episodes=5, seed=0, max_steps=200, edges=True, wind=None):
     """Random rankings through ``make_filter(name, spec)`` (default settings) and the
@@ -210,7 +224,7 @@ def main(argv=None):
     import warnings
 
     from safe_explore.models import check_bounding_model
-    from safe_explore.models.identification import IdentificationWarning
+    from safe_explore.models.identification import IdentificationWarning, identify_and_validate
     from safe_explore.perception import check_sensor
 
     ap = argparse.ArgumentParser(description="The 'Your own system' example.")
@@ -236,6 +250,16 @@ def main(argv=None):
                 print(f"margin {margin}, {n} transitions (seed {k}): {res.n_escapes} of "
                       f"{res.n_validation} held-out escape; check_bounding_model: "
                       f"{rep.n_escapes} of {rep.n_samples}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IdentificationWarning)
+        data = collect_transitions(2000, seed=2000)
+        split = identify_and_validate(data, ACTIONS, 0.1, dt=DT)
+    print(f"margin 0.1, 2000 transitions, a random held-out share: {split.n_escapes} of "
+          f"{split.n_validation} escape")
+    for n, margin in ((2000, 0.5), (8000, 0.25)):
+        ok = certified_start(identified_model(n, margin).model)
+        print(f"certified filter, model of {n} transitions, margin {margin}: start "
+              f"certified {ok}")
     episodes = 6 if args.quick else 50
     model = identified_model().model
     for name, m in (("none", None), ("fixed-backup", None), ("sherpa", None),

@@ -7,6 +7,7 @@ identified model, default settings); stuck decisions are counted and reported.""
 
 from __future__ import annotations
 
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -20,6 +21,7 @@ from safe_explore.models.identification import IdentificationWarning
 from safe_explore.perception import check_sensor
 
 ROOT = Path(__file__).resolve().parents[1]
+CHAPTER = ROOT / "docs" / "own_system.md"
 sys.path.insert(0, str(ROOT / "examples"))
 try:
     import own_system as ex
@@ -33,12 +35,42 @@ THETA = Box(np.array([ex.MU[0]]), np.array([ex.MU[1]]))
 W = Box(np.full(2, -ex.WIND), np.full(2, ex.WIND))
 
 
+def _blocks(marker: str) -> list[str]:
+    return re.findall(rf"<!-- {marker} -->\s*```python\n(.*?)```", CHAPTER.read_text(),
+                      flags=re.S)
+
+
 @pytest.fixture(scope="module")
-def identified():
-    """The chapter's identified model: 8,000 transitions, margin 0.25 (no warning)."""
+def chapter():
+    """The chapter's tested blocks, run in order in the example's namespace (no warning);
+    the namespace afterwards (``res``: the identified model of 8,000 transitions)."""
+    blocks = _blocks("tested: own system")
+    assert len(blocks) >= 3, "docs/own_system.md lost its tested blocks"
+    ns = dict(vars(ex))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        return ex.identified_model(8000, 0.25)
+        for code in blocks:
+            exec(compile(code, str(CHAPTER), "exec"), ns)  # noqa: S102 - the chapter's code
+    return ns
+
+
+@pytest.fixture(scope="module")
+def identified(chapter):
+    """The chapter's identified model: 8,000 transitions, margin 0.25."""
+    return chapter["res"]
+
+
+def test_the_chapter_quotes_the_example_word_for_word():
+    source = (ROOT / "examples" / "own_system.py").read_text()
+    excerpts = _blocks("from the example")
+    assert len(excerpts) >= 5
+    stale = [code.splitlines()[0] for code in excerpts if code not in source]
+    assert not stale, f"docs/own_system.md quotes code the example no longer has: {stale}"
+
+
+def test_the_chapter_blocks_give_the_figures_it_quotes(chapter):
+    assert chapter["rep"].n_escapes == 0 and chapter["rep"].n_samples == 600_000
+    assert chapter["sc"].n_missed == 0 and chapter["sc"].n_fatal_points == 62_616
 
 
 def test_hand_model_is_sound_and_the_sensor_matches_the_geometry():
