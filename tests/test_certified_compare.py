@@ -97,3 +97,30 @@ def test_same_episodes_sherpa_crashes_only_after_stuck(tmp_path):
             print(r["layouts"], r["filter"], r["agent"], r["seed"], "fatal",
                   r["fatal_transitions"], "stuck", r["stuck"])
             assert r["fatal_after_stuck"] == r["fatal_transitions"], r
+
+
+def test_a_model_violation_rebinds_the_certified_filter_in_its_episodes():
+    """certified-compare's episodes run through the wrapper: a plant outside Θ (thrust
+    gain far below its bound) is detected by the run-time monitor and the certified filter,
+    whose decisions run, re-binds to a model containing the inflated one (issue 21). The
+    certificates are checked against the declared model of the spec. (At half the gain
+    nothing stays certifiable under the inflated model: issue 28.)"""
+    import numpy as np
+
+    from safe_explore.envs.faults import ParameterDrift
+    from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
+    from safe_explore.experiments.certified_compare import compare_episodes, make_stress_agent
+    from safe_explore.filters import SafetyFilterWrapper, make_filter
+
+    cfg = _small(episodes=2, max_steps=30, check_every=1)
+    env = Quadrotor2DEnv(max_steps=cfg.max_steps)
+    spec = env.safety_spec()
+    filt = make_filter("certified", spec, cfg.filter_config("certified"), seed=0)
+    theta = np.array(env.params.theta_box.lo) * np.array([0.95, 1.0])
+    wrapped = SafetyFilterWrapper(ParameterDrift(env, theta=theta), filt)
+    agent = make_stress_agent("random", env, 0, cfg)
+    episodes, _t, _p, checked, failed = compare_episodes(wrapped, agent, cfg, 0, [], spec)
+    assert wrapped.monitor.n_violations >= 1
+    assert filt.model is not spec.model and filt.spec.model is filt.model
+    assert checked == 2 and failed == 0
+    assert sum(ep["fatal"] for ep in episodes) == 0 and sum(ep["stuck"] for ep in episodes) == 0

@@ -56,6 +56,7 @@ from safe_explore.filters.factory import make_filter
 from safe_explore.filters.sherpa.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa.sherpa import SherpaConfig
 from safe_explore.filters.wrapper import SafetyFilterWrapper
+from safe_explore.spec import SafetySpec
 
 LAYOUTS: tuple[str, ...] = ("random", "tight")
 CC_AGENTS: tuple[str, ...] = ("random", "sticky", "adversarial", "qlearning")
@@ -130,16 +131,15 @@ def make_stress_agent(name: str, env: Quadrotor2DEnv, seed: int,
     raise ValueError(f"unknown agent {name!r}; choose one of: {', '.join(CC_AGENTS)}")
 
 
-def certified_compare_job(payload: dict[str, Any]) -> dict[str, Any]:
-    """One (layouts, filter, agent, seed) run; JSON-serialisable result."""
-    cfg: CertifiedCompareConfig = payload["config"]
-    layouts, fname, aname = payload["layouts"], payload["filter"], payload["agent"]
-    seed = int(payload["seed"])
-    env = Quadrotor2DEnv(max_steps=cfg.max_steps)
-    filt = make_filter(fname, env.safety_spec(), cfg.filter_config(fname), seed=seed)
-    wrapped = SafetyFilterWrapper(env, filt)
-    agent = make_stress_agent(aname, env, seed, cfg)
-    scenarios = tight_quadrotor_scenarios(env.params, seed=seed) if layouts == "tight" else []
+def compare_episodes(wrapped: SafetyFilterWrapper, agent: Any, cfg: CertifiedCompareConfig,
+                     seed: int, scenarios: list[Any], spec: SafetySpec
+                     ) -> tuple[list[dict[str, Any]], list[float], list[list[float]], int, int]:
+    """``cfg.episodes`` episodes of ``agent`` through ``wrapped`` (its filter gets every
+    event there, the run-time monitor's model updates included): per-episode counts, the
+    decision times (ms), the last episode's path, and how many certificates were checked
+    against the declared model (``spec.model``, the spec the filter was built from) and
+    how many failed."""
+    filt = wrapped.safety_filter
     episodes: list[dict[str, Any]] = []
     times: list[float] = []
     path: list[list[float]] = []
@@ -169,10 +169,26 @@ def certified_compare_job(payload: dict[str, Any]) -> dict[str, Any]:
         if isinstance(filt, CertifiedFilter):
             ep["certified_start"] = bool(filt.certified_start)
             if cfg.check_every and e % cfg.check_every == 0:
-                rep = check_certificate(filt.certificate(), env.bounding_model)
+                rep = check_certificate(filt.certificate(), spec.model)
                 checked += 1
                 failed += int(not rep.ok)
         episodes.append(ep)
+    return episodes, times, path, checked, failed
+
+
+def certified_compare_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """One (layouts, filter, agent, seed) run; JSON-serialisable result."""
+    cfg: CertifiedCompareConfig = payload["config"]
+    layouts, fname, aname = payload["layouts"], payload["filter"], payload["agent"]
+    seed = int(payload["seed"])
+    env = Quadrotor2DEnv(max_steps=cfg.max_steps)
+    spec = env.safety_spec()
+    filt = make_filter(fname, spec, cfg.filter_config(fname), seed=seed)
+    wrapped = SafetyFilterWrapper(env, filt)
+    agent = make_stress_agent(aname, env, seed, cfg)
+    scenarios = tight_quadrotor_scenarios(env.params, seed=seed) if layouts == "tight" else []
+    episodes, times, path, checked, failed = compare_episodes(wrapped, agent, cfg, seed,
+                                                              scenarios, spec)
     t = np.asarray(times)
     grow = np.asarray(getattr(filt, "grow_ms", []), dtype=float)
     n_steps = sum(ep["steps"] for ep in episodes)
