@@ -25,6 +25,7 @@ filter (:meth:`SafetySpec.require`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -76,6 +77,41 @@ class ReadOnlyMapping(Mapping[str, Any]):
 
 
 @dataclass(frozen=True, eq=False)
+class EnvelopeBounds:
+    """What a task declares about the envelopes that lie beyond its preview.
+
+    Args:
+        core: bool ``(V,)`` over the graph's cells: cells inside the constraint set at
+            *every* step (for the corridor: the rows inside the narrowest corridor the
+            generator can produce).
+        drift: per graph axis, how far (state units) the boundary of the constraint set
+            can move inward in one step: a box inside the constraint set at step ``i``,
+            shrunk by ``t·drift`` on every axis, is inside it at step ``i + t``. ``0``
+            for an axis the constraint does not depend on; ``None``: unbounded (nothing
+            beyond the preview but ``core`` is then known).
+    """
+
+    core: np.ndarray
+    drift: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        core = np.asarray(self.core)
+        if core.dtype != np.bool_ or core.ndim != 1:
+            raise ValueError(f"core must be a 1-D bool mask over the graph's cells, got "
+                             f"{core.dtype} {core.shape}")
+        object.__setattr__(self, "core", read_only_array(core, dtype=None))
+        if self.drift is not None:
+            drift = tuple(float(x) for x in self.drift)
+            if any(not (math.isfinite(x) and x >= 0) for x in drift):
+                raise ValueError(f"drift must hold finite values >= 0, got {drift}")
+            if not any(x > 0 for x in drift):
+                raise ValueError("drift must be positive along at least one axis (None: "
+                                 "unbounded)")
+            object.__setattr__(self, "drift", drift)
+
+
+
+@dataclass(frozen=True, eq=False)
 class SafetySpec:
     """What a task hands a safety filter (frozen; validated on construction; compared by
     identity, since it holds arrays and a model).
@@ -122,6 +158,8 @@ class SafetySpec:
             read it here).
         preview_steps: how many control periods ahead the task's envelope events look
             (the corridor's preview: graph shields over a moving envelope), or None.
+        envelope_bounds: what the task declares about the envelopes beyond the preview
+            (:class:`EnvelopeBounds` over ``graph_grid``'s cells), or None.
     """
 
     model: BoundingModel
@@ -141,6 +179,7 @@ class SafetySpec:
     input_box: Box | None = None
     goal: Box | None = None
     preview_steps: int | None = None
+    envelope_bounds: EnvelopeBounds | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, BoundingModel):
@@ -218,6 +257,14 @@ class SafetySpec:
                 raise SpecError(f"{self.name}: goal must be a bounded Box over {where} "
                                 f"(shape ({want},)), got {g!r}")
             object.__setattr__(self, "goal", g.read_only())
+        if self.envelope_bounds is not None:
+            eb = self.envelope_bounds
+            if not isinstance(eb, EnvelopeBounds):
+                raise SpecError(f"{self.name}: envelope_bounds must be an EnvelopeBounds, got "
+                                f"{type(eb).__name__}")
+            if self.graph_grid is None or eb.core.size != self.graph_grid.n_cells:
+                raise SpecError(f"{self.name}: envelope_bounds.core must have one entry per "
+                                f"cell of graph_grid")
         if self.preview_steps is not None:
             k = self.preview_steps
             if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:

@@ -9,10 +9,9 @@ docstring for the argument).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Literal, cast
 
 import numba as nb
@@ -24,7 +23,7 @@ from safe_explore.geometry.tiling import strides
 from safe_explore.graphs.hypergraph import Hypergraph
 from safe_explore.graphs.pruning import prune
 from safe_explore.graphs.repruning import OnlinePruner
-from safe_explore.spec import SafetySpec
+from safe_explore.spec import EnvelopeBounds, SafetySpec
 
 Fallback = Literal["anchor", "none"]
 
@@ -34,40 +33,6 @@ EROSION_CACHE = 256
 #: absolute slack (state units) added to a drift before it is turned into whole cells, so
 #: that an erosion never rests on a float tie between ``t·drift`` and a multiple of the cell
 DRIFT_SLACK = 1e-9
-
-
-@dataclass(frozen=True, eq=False)
-class EnvelopeBounds:
-    """What a task declares about the envelopes that lie beyond its preview.
-
-    Args:
-        core: bool ``(V,)`` over the graph's cells: cells inside the constraint set at
-            *every* step (for the corridor: the rows inside the narrowest corridor the
-            generator can produce).
-        drift: per graph axis, how far (state units) the boundary of the constraint set
-            can move inward in one step: a box inside the constraint set at step ``i``,
-            shrunk by ``t·drift`` on every axis, is inside it at step ``i + t``. ``0``
-            for an axis the constraint does not depend on; ``None``: unbounded (nothing
-            beyond the preview but ``core`` is then known).
-    """
-
-    core: np.ndarray
-    drift: tuple[float, ...] | None = None
-
-    def __post_init__(self) -> None:
-        core = np.asarray(self.core)
-        if core.dtype != np.bool_ or core.ndim != 1:
-            raise ValueError(f"core must be a 1-D bool mask over the graph's cells, got "
-                             f"{core.dtype} {core.shape}")
-        object.__setattr__(self, "core", core)
-        if self.drift is not None:
-            drift = tuple(float(x) for x in self.drift)
-            if any(not (math.isfinite(x) and x >= 0) for x in drift):
-                raise ValueError(f"drift must hold finite values >= 0, got {drift}")
-            if not any(x > 0 for x in drift):
-                raise ValueError("drift must be positive along at least one axis (None: "
-                                 "unbounded)")
-            object.__setattr__(self, "drift", drift)
 
 
 @nb.njit(cache=True)
@@ -472,14 +437,20 @@ class PreviewGraphShield(SafetyFilter):
 
     @classmethod
     def from_spec(cls, spec: SafetySpec, graph: Hypergraph, fallback: Fallback = "anchor",
-                  preview_steps: int = 0,
+                  preview_steps: int | None = None,
                   bounds: EnvelopeBounds | None = None) -> PreviewGraphShield:
-        """Shield over ``graph`` (built on ``spec.graph_grid``) for ``spec``'s observation."""
+        """Shield over ``graph`` (built on ``spec.graph_grid``) for ``spec``'s observation.
+        ``preview_steps`` and ``bounds``: None takes the spec's ``preview_steps`` (0 when
+        it has none) and, with the ``"anchor"`` fallback, its ``envelope_bounds``."""
         grid = spec.require_graph_grid("graph-shield")
         if graph.grid.shape != grid.shape:
             raise ValueError(f"graph is over a {graph.grid.shape} grid, the spec's graph_grid "
                              f"is {grid.shape}")
         dim = spec.observation_dim if spec.observation_dim is not None else spec.model.state_dim
+        if preview_steps is None:
+            preview_steps = spec.preview_steps or 0
+        if bounds is None and fallback == "anchor":
+            bounds = spec.envelope_bounds
         return cls(graph, dim, spec.graph_dims, fallback, preview_steps, bounds)
 
     def update_envelope(self, envelope: np.ndarray) -> None:
