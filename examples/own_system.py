@@ -262,6 +262,10 @@ def main(argv=None):
               f"certified {ok}")
     episodes = 6 if args.quick else 50
     model = identified_model().model
+    zero = np.array([[0, 1], [1, 0], [0, 1], [1, 0]], dtype=bool)  # where the plant's B is 0
+    spurious = max(np.abs(model.B_lo[zero]).max(), np.abs(model.B_hi[zero]).max())
+    print(f"identified model (8000, 0.25): largest |[B]| entry where the plant has 0: "
+          f"{spurious:.2g}")
     for name, m in (("none", None), ("fixed-backup", None), ("sherpa", None),
                     ("optisherpa", None), ("certified", None), ("sherpa", model),
                     ("certified", model)):
