@@ -186,6 +186,7 @@ class ControllerRanking:
         self.controller = controller
 
     def rank_actions(self, obs: np.ndarray) -> np.ndarray:
+        """Every action by the controller's preference at ``obs`` (its action first)."""
         policy = self.controller.config.policy
         assert policy is not None  # checked in __init__
         return self.controller.rank(obs, policy)

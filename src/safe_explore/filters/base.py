@@ -19,22 +19,24 @@ import copy
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import numpy as np
 
-from safe_explore.spec import INFO_ENVELOPE, INFO_MODEL_UPDATE, INFO_READING
+from safe_explore.spec import INFO_ENVELOPE, INFO_MODEL_UPDATE, INFO_READING, SafetySpec
 
 if TYPE_CHECKING:
     from safe_explore.boxes import Box
     from safe_explore.models.base import BoundingModel
     from safe_explore.perception.knowledge_map import KnowledgeMap
     from safe_explore.perception.sensor import SensorReading
-    from safe_explore.spec import SafetySpec
 
 Mode = Literal["approved", "reproposed", "backup", "recovery", "stuck"]
 MODES: tuple[Mode, ...] = ("approved", "reproposed", "backup", "recovery", "stuck")
 
+
+#: a filter's settings dataclass (SafetyFilter.settings_from)
+_C = TypeVar("_C")
 
 @dataclass(frozen=True)
 class Decision:
@@ -171,6 +173,21 @@ class SafetyFilter(abc.ABC):
     name: str = "filter"
     #: whether the filter accepts a continuous action space (``SafetySpec.input_box``)
     supports_continuous: bool = False
+
+    @classmethod
+    def settings_from(cls, spec: SafetySpec, config: Any, config_cls: type[_C]) -> _C:
+        """The preamble every filter constructor shares: ``spec`` must be a
+        :class:`~safe_explore.spec.SafetySpec` (``TypeError`` otherwise) and the settings
+        are ``config``, or, when None, ``config_cls`` from the task's preset
+        (``spec.preset(cls.name)``), of type ``config_cls`` (``TypeError`` otherwise)."""
+        if not isinstance(spec, SafetySpec):
+            raise TypeError(f"{cls.__name__} is built from a SafetySpec, got "
+                            f"{type(spec).__name__}")
+        cfg = config if config is not None else config_cls(**spec.preset(cls.name))
+        if not isinstance(cfg, config_cls):
+            raise TypeError(f"{cls.__name__} needs a {config_cls.__name__}, got "
+                            f"{type(cfg).__name__}")
+        return cfg
 
     def __init__(self, n_actions: int, state_dim: int, input_box: Box | None = None) -> None:
         self.n_actions = int(n_actions)

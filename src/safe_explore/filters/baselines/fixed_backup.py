@@ -52,16 +52,13 @@ class FixedBackupFilter(SafetyFilter):
     name = "fixed-backup"
 
     def __init__(self, spec: SafetySpec, config: FixedBackupConfig | None = None) -> None:
-        if not isinstance(spec, SafetySpec):
-            raise TypeError(f"FixedBackupFilter is built from a SafetySpec, got "
-                            f"{type(spec).__name__}")
+        cfg = self.settings_from(spec, config, FixedBackupConfig)
         model = spec.model
         super().__init__(model.n_actions, model.state_dim)
         spec.require_state_observation(self.name)
         grid = spec.require_map_grid(self.name)
         self.controller: Callable[[np.ndarray], int] = spec.require_backup_controller(self.name)
-        self.config = config if config is not None else FixedBackupConfig(
-            **spec.preset(self.name))
+        self.config = cfg
         self.horizon = int(self.config.horizon)
         self.model = model
         self.map = KnowledgeMap(grid)

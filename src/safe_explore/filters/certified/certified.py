@@ -470,13 +470,7 @@ class CertifiedFilter(SafetyFilter):
 
     def __init__(self, spec: SafetySpec, config: CertifiedConfig | None = None,
                  seed: int | None = None) -> None:
-        if not isinstance(spec, SafetySpec):
-            raise TypeError(f"CertifiedFilter is built from a SafetySpec, got "
-                            f"{type(spec).__name__}")
-        cfg = config if config is not None else CertifiedConfig(**spec.preset(self.name))
-        if not isinstance(cfg, CertifiedConfig):
-            raise TypeError(f"CertifiedFilter needs a CertifiedConfig, got "
-                            f"{type(cfg).__name__}")
+        cfg = self.settings_from(spec, config, CertifiedConfig)
         spec.require_state_observation(self.name)
         map_grid = spec.require_map_grid(self.name)
         super().__init__(spec.n_actions, spec.state_dim, spec.input_box)

@@ -148,13 +148,7 @@ class Sherpa(SafetyFilter):
 
     def __init__(self, spec: SafetySpec, config: SherpaConfig | None = None,
                  seed: int | None = None) -> None:
-        if not isinstance(spec, SafetySpec):
-            raise TypeError(f"{type(self).__name__} is built from a SafetySpec, got "
-                            f"{type(spec).__name__}")
-        cfg = config if config is not None else self.config_cls(**spec.preset(self.name))
-        if not isinstance(cfg, self.config_cls):
-            raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got "
-                            f"{type(cfg).__name__}")
+        cfg = self.settings_from(spec, config, self.config_cls)
         model = spec.model
         super().__init__(model.n_actions, model.state_dim, spec.input_box)
         spec.require_state_observation(self.name)

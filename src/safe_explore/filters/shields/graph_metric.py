@@ -163,15 +163,10 @@ class GraphMetricFilter(SafetyFilter):
                  dims: Sequence[int] | None = None,
                  project_model: Callable[[BoundingModel], BoundingModel] | None = None,
                  domain: Callable[[np.ndarray], bool] | None = None) -> None:
-        if not isinstance(spec, SafetySpec):
-            raise TypeError(f"{type(self).__name__} is built from a SafetySpec, got "
-                            f"{type(spec).__name__}")
+        cfg = self.settings_from(spec, config, GraphMetricConfig)
         if not isinstance(graph, Hypergraph):
             raise TypeError(f"{self.name}: graph must be a Hypergraph, got "
                             f"{type(graph).__name__}")
-        cfg = config if config is not None else GraphMetricConfig(**spec.preset(self.name))
-        if not isinstance(cfg, GraphMetricConfig):
-            raise TypeError(f"{self.name} needs a GraphMetricConfig, got {type(cfg).__name__}")
         map_grid = spec.require_map_grid(self.name)
         perceived = spec.require_perceived_dims(self.name)
         spec.require_sensor_radius(self.name)

@@ -359,12 +359,7 @@ class VertexClassFilter(SafetyFilter):
 
     def __init__(self, spec: SafetySpec, config: VertexClassConfig | None = None,
                  graph: Hypergraph | None = None) -> None:
-        if not isinstance(spec, SafetySpec):
-            raise TypeError(f"{type(self).__name__} is built from a SafetySpec, got "
-                            f"{type(spec).__name__}")
-        cfg = config if config is not None else VertexClassConfig(**spec.preset(self.name))
-        if not isinstance(cfg, VertexClassConfig):
-            raise TypeError(f"{self.name} needs a VertexClassConfig, got {type(cfg).__name__}")
+        cfg = self.settings_from(spec, config, VertexClassConfig)
         map_grid = spec.require_map_grid(self.name)
         perceived = spec.require_perceived_dims(self.name)
         spec.require_sensor_radius(self.name)
