@@ -23,31 +23,30 @@ from safe_explore.envs.scenarios import (
     tight_quadrotor_scenarios,
 )
 
-if "safe_explore/Quadrotor2D-v0" not in registry:
-    register(id="safe_explore/Quadrotor2D-v0",
-             entry_point="safe_explore.envs.quadrotor2d:Quadrotor2DEnv")
+#: ``(id, entry point, kwargs)`` of every registered env; a ``…Continuous-v0`` id is its
+#: task with ``continuous=True`` (a ``Box(-1, 1)`` normalised action space)
+ENV_REGISTRATIONS: tuple[tuple[str, str, dict], ...] = (
+    ("safe_explore/Quadrotor2D-v0", "safe_explore.envs.quadrotor2d:Quadrotor2DEnv", {}),
+    ("safe_explore/Quadrotor2DContinuous-v0", "safe_explore.envs.quadrotor2d:Quadrotor2DEnv",
+     {"continuous": True}),
+    ("safe_explore/F16Altitude-v0", "safe_explore.envs.f16:F16AltitudeEnv", {}),
+    ("safe_explore/F16AltitudeContinuous-v0", "safe_explore.envs.f16:F16AltitudeEnv",
+     {"continuous": True}),
+    ("safe_explore/ClutteredMAV-v0", "safe_explore.envs.cluttered_mav:ClutteredMAVEnv", {}),
+    ("safe_explore/ClutteredMAVContinuous-v0",
+     "safe_explore.envs.cluttered_mav:ClutteredMAVEnv", {"continuous": True}),
+    ("safe_explore/MAVCorridor-v0", "safe_explore.envs.mav_corridor:MAVCorridorEnv", {}),
+    ("safe_explore/MAVCorridorContinuous-v0", "safe_explore.envs.mav_corridor:MAVCorridorEnv",
+     {"continuous": True}),
+    ("safe_explore/ParrRussellMaze-v0", "safe_explore.envs.maze:ParrRussellMazeEnv", {}),
+)
 
-if "safe_explore/Quadrotor2DContinuous-v0" not in registry:
-    register(id="safe_explore/Quadrotor2DContinuous-v0",
-             entry_point="safe_explore.envs.quadrotor2d:Quadrotor2DEnv",
-             kwargs={"continuous": True})
+for _id, _entry, _kwargs in ENV_REGISTRATIONS:
+    if _id not in registry:
+        register(id=_id, entry_point=_entry, kwargs=dict(_kwargs))
+del _id, _entry, _kwargs
 
-if "safe_explore/F16Altitude-v0" not in registry:
-    register(id="safe_explore/F16Altitude-v0", entry_point="safe_explore.envs.f16:F16AltitudeEnv")
-
-if "safe_explore/ClutteredMAV-v0" not in registry:
-    register(id="safe_explore/ClutteredMAV-v0",
-             entry_point="safe_explore.envs.cluttered_mav:ClutteredMAVEnv")
-
-if "safe_explore/MAVCorridor-v0" not in registry:
-    register(id="safe_explore/MAVCorridor-v0",
-             entry_point="safe_explore.envs.mav_corridor:MAVCorridorEnv")
-
-if "safe_explore/ParrRussellMaze-v0" not in registry:
-    register(id="safe_explore/ParrRussellMaze-v0",
-             entry_point="safe_explore.envs.maze:ParrRussellMazeEnv")
-
-__all__ = ["ClutteredMAVEnv", "ClutteredMAVParams", "ClutteredMAVScenario",
+__all__ = ["ENV_REGISTRATIONS", "ClutteredMAVEnv", "ClutteredMAVParams", "ClutteredMAVScenario",
            "CorridorParams", "F16AltitudeEnv", "F16Scenario", "FromSafetyGymnasium",
            "MAVCorridorEnv", "MazeLayout", "ParrRussellMazeEnv", "Quadrotor2DEnv",
            "QuadrotorParams", "QuadrotorScenario", "SafetyGymnasiumAdapter",

@@ -40,30 +40,28 @@ See docs/cluttered_mav.md for the declared bounds, the reward and the choices ma
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from safe_explore.boxes import Box
 from safe_explore.envs.cluttered_mav_params import ClutteredMAVParams
-from safe_explore.envs.planar_room import PlanarRoomMixin
-from safe_explore.envs.quadrotor2d import quadrotor_dynamics, quadrotor_linear_model
-from safe_explore.envs.quadrotor_params import QuadrotorParams
+from safe_explore.envs.planar_base import PlanarRoomEnv
+from safe_explore.envs.quadrotor2d import (
+    quadrotor_dynamics,
+    quadrotor_linear_model,
+    quadrotor_true_step,
+)
 from safe_explore.envs.scenarios import ClutteredMAVScenario, sample_planar_layout
-from safe_explore.geometry import Grid
 from safe_explore.models import LinearIntervalModel
 from safe_explore.models.check import TrueStep
-from safe_explore.perception import RangeSensor, fatal_cells_of
-from safe_explore.spec import INFO_READING, SafetySpec
 
-__all__ = ["MAV_ENV_ID", "MAV_FILTER_PRESETS", "ClutteredMAVEnv", "ClutteredMAVParams",
-           "cell_anchor", "mav_dynamics", "mav_linear_model", "mav_true_step", "project",
-           "sample_layout", "unproject"]
+__all__ = ["MAV_CONTINUOUS_ENV_ID", "MAV_ENV_ID", "MAV_FILTER_PRESETS", "ClutteredMAVEnv",
+           "ClutteredMAVParams", "cell_anchor", "mav_dynamics", "mav_linear_model",
+           "mav_true_step", "project", "sample_layout", "unproject"]
 
 MAV_ENV_ID = "safe_explore/ClutteredMAV-v0"
+MAV_CONTINUOUS_ENV_ID = "safe_explore/ClutteredMAVContinuous-v0"
 
 #: filter settings for the task: closeness radii 0.3 m (3 map cells) and 0.5 m/s (SHERPA,
 #: OptiSHERPA; with 0.3 m/s the wind's growth of the velocity boxes over a 6-step backup,
@@ -84,53 +82,42 @@ def mav_dynamics(state, u, theta, w, dt: float):
     return quadrotor_dynamics(state, u, theta, w, dt, 0.0)
 
 
-def _as_quadrotor(p: ClutteredMAVParams) -> QuadrotorParams:
-    """The quadrotor params with the MAV's dynamics (``g = 0``), for the model builder."""
-    return QuadrotorParams(dt=p.dt, g=0.0, a_max=p.a_max, gain_bounds=p.gain_bounds,
-                           drag_bounds=p.drag_bounds, wind_mean_max=p.wind_mean_max,
-                           gust_max=p.gust_max, actions=np.array(p.actions))
-
-
-def mav_linear_model(p: ClutteredMAVParams) -> LinearIntervalModel:
+def mav_linear_model(p: ClutteredMAVParams, input_scale: float = 1.0) -> LinearIntervalModel:
     """Exact interval-matrix form of :func:`mav_dynamics` over the declared bounds Θ × W
-    (float64, rounded outward; affine term widened by ``PLANT_ROUNDING_MARGIN``)."""
-    return quadrotor_linear_model(_as_quadrotor(p))
+    (float64, rounded outward; affine term widened by ``PLANT_ROUNDING_MARGIN``): the
+    quadrotor's construction with ``g = 0``. ``input_scale``: as in
+    :func:`~safe_explore.envs.quadrotor2d.quadrotor_linear_model` (``a_max`` for the
+    continuous task's normalised command)."""
+    return quadrotor_linear_model(p, input_scale)
 
 
 def mav_true_step(p: ClutteredMAVParams) -> TrueStep:
     """Batched plant ``(states (N, 4), action_idx (N,), theta (N, 2), w (N, 2)) -> (N, 4)``
     (for :func:`~safe_explore.models.check_bounding_model`)."""
+    return quadrotor_true_step(p)
 
-    def step(s, a, theta, w):
-        u = p.actions[a]
-        nxt = mav_dynamics([s[:, 0], s[:, 1], s[:, 2], s[:, 3]], [u[:, 0], u[:, 1]],
-                           [theta[:, 0], theta[:, 1]], [w[:, 0], w[:, 1]], p.dt)
-        return np.stack(nxt, axis=-1)
 
-    return step
+def _to_frame(what: str, state: Any, anchor: Any, sign: float) -> np.ndarray:
+    """``state + sign · (anchor, 0, 0)`` broadcast, shapes checked (``what`` names the
+    state argument in the message)."""
+    s = np.array(state, dtype=np.float64)
+    q = np.asarray(anchor, dtype=np.float64)
+    if s.shape[-1:] != (4,) or q.shape[-1:] != (2,):
+        raise ValueError(f"{what} must have shape (..., 4) and anchor (..., 2), got "
+                         f"{s.shape} and {q.shape}")
+    s, q = np.broadcast_arrays(s, np.concatenate([q, np.zeros_like(q)], axis=-1))
+    return s - q if sign < 0 else s + q
 
 
 def project(state: np.ndarray, anchor: np.ndarray | Sequence[float]) -> np.ndarray:
     """State(s) ``(..., 4)`` in the frame of ``anchor`` ``(..., 2)`` (broadcast): position
     minus the anchor, velocity unchanged. Inverse: :func:`unproject`."""
-    s = np.array(state, dtype=np.float64)
-    q = np.asarray(anchor, dtype=np.float64)
-    if s.shape[-1:] != (4,) or q.shape[-1:] != (2,):
-        raise ValueError(f"state must have shape (..., 4) and anchor (..., 2), got "
-                         f"{s.shape} and {q.shape}")
-    s, q = np.broadcast_arrays(s, np.concatenate([q, np.zeros_like(q)], axis=-1))
-    return s - q
+    return _to_frame("state", state, anchor, -1.0)
 
 
 def unproject(relative: np.ndarray, anchor: np.ndarray | Sequence[float]) -> np.ndarray:
     """Inverse of :func:`project`: ``(..., 4)`` relative states back to the field frame."""
-    r = np.array(relative, dtype=np.float64)
-    q = np.asarray(anchor, dtype=np.float64)
-    if r.shape[-1:] != (4,) or q.shape[-1:] != (2,):
-        raise ValueError(f"relative must have shape (..., 4) and anchor (..., 2), got "
-                         f"{r.shape} and {q.shape}")
-    r, q = np.broadcast_arrays(r, np.concatenate([q, np.zeros_like(q)], axis=-1))
-    return r + q
+    return _to_frame("relative", relative, anchor, 1.0)
 
 
 def cell_anchor(position: np.ndarray | Sequence[float], cell: float | Sequence[float],
@@ -161,147 +148,59 @@ def sample_layout(params: ClutteredMAVParams, rng: np.random.Generator,
     return box
 
 
-class ClutteredMAVEnv(PlanarRoomMixin, gym.Env):
-    """``safe_explore/ClutteredMAV-v0``: reach the goal box through random obstacles.
+class ClutteredMAVEnv(PlanarRoomEnv):
+    """``safe_explore/ClutteredMAV-v0``: reach the goal box through random obstacles
+    (``continuous=True``: ``safe_explore/ClutteredMAVContinuous-v0``). Spaces, spec,
+    reset and step: :class:`~safe_explore.envs.planar_base.PlanarRoomEnv`.
 
     Args:
         params: declared constants and bounds (default ``ClutteredMAVParams()``).
         max_steps: truncation (steps of ``dt``).
         render_mode: None or ``"rgb_array"``.
+        continuous: ``Box(-1, 1, (2,))`` actions, the normalised acceleration command
+            ``u = a_max · a`` (the discrete action set's hull).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    ENV_ID = MAV_ENV_ID
+    CONTINUOUS_ENV_ID = MAV_CONTINUOUS_ENV_ID
+    PRESETS = MAV_FILTER_PRESETS
+    SCENARIO = ClutteredMAVScenario
+
+    params: ClutteredMAVParams
 
     #: helpers of the anchor frame (see the module docstring)
     project = staticmethod(project)
     unproject = staticmethod(unproject)
 
     def __init__(self, params: ClutteredMAVParams | None = None, max_steps: int = 600,
-                 render_mode: str | None = None) -> None:
-        self.params = p = params or ClutteredMAVParams()
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unsupported render_mode {render_mode!r}")
-        if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
-            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
-        self.render_mode = render_mode
-        self.max_steps = int(max_steps)
-        assert p.actions is not None  # ClutteredMAVParams.__post_init__ fills it in
-        self.action_space = spaces.Discrete(p.actions.shape[0])
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
-        self.field = p.field
-        self.map_grid = Grid.covering(self.field.inflate(0.5), p.map_cell)
-        self.perceived_dims = (0, 1)
-        self.bounding_model = mav_linear_model(p)
-        s = p.speed_limit
-        self.state_limits = Box(np.array([-np.inf, -np.inf, -s, -s]),
-                                np.array([np.inf, np.inf, s, s]))
-        self.goal = Box.from_center_radius(np.array(p.goal_center, dtype=np.float64),
-                                           p.goal_half_size)
-        self.obstacles = Box(np.empty((0, 2)), np.empty((0, 2)))
-        self.sensor: RangeSensor | None = None
-        self.state = np.array([*p.start, 0.0, 0.0])
-        self.theta = p.theta_box.center
-        self.wind_mean = np.zeros(2)
-        self.gusts = True
-        self.scenario = ClutteredMAVScenario()
-        self._t = 0
+                 render_mode: str | None = None, continuous: bool = False) -> None:
+        super().__init__(params or ClutteredMAVParams(), max_steps, render_mode, continuous)
+        #: the field's closure (the base's ``area``)
+        self.field = self.area
 
-    # --- what a filter may assume ----------------------------------------------------------
-    def safety_spec(self) -> SafetySpec:
-        """The linear interval model over Θ × W, the speed limits, the map grid of
-        ``(x, y)``, the sensor radius, :data:`MAV_FILTER_PRESETS` and the brake law."""
-        p = self.params
-        return SafetySpec(model=self.bounding_model, state_limits=self.state_limits, dt=p.dt,
-                          map_grid=self.map_grid, perceived_dims=self.perceived_dims,
-                          sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
-                          presets=MAV_FILTER_PRESETS,
-                          backup_controller=self.backup_controller, name=MAV_ENV_ID)
+    def build_model(self, input_scale: float) -> LinearIntervalModel:
+        """:func:`mav_linear_model` of the task's params."""
+        return mav_linear_model(self.params, input_scale)
 
     def projected_model(self) -> LinearIntervalModel:
         """Bounding model of the dynamics in the frame of any fixed anchor (state
         ``project(s, q)``): the same linear model as :attr:`bounding_model`, since the
         dynamics are translation-invariant (a fresh instance)."""
-        return mav_linear_model(self.params)
+        return self.build_model(self.params.a_max if self.continuous else 1.0)
 
-    # --- episodes ----------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """New episode. ``options``: ``{"scenario": ClutteredMAVScenario(...)}`` or its
-        fields ``obstacles``, ``start``, ``theta``, ``wind``, ``layout_seed`` directly
-        (checked against the declared bounds; ValueError naming the field otherwise).
-        Fields not fixed are drawn as in an unforced episode of the same seed (the draws
-        of fixed fields are made and discarded); sampled obstacles keep clear of the
-        scenario's start. :attr:`scenario` is what the episode uses, replayable
-        (``layout_seed`` resolved into ``obstacles``; ``wind`` None when sampled)."""
-        scn = ClutteredMAVScenario.from_options(options).validate(self.params)
-        super().reset(seed=seed)
+    def sample_layout(self, scn, rng, start_xy):
+        """:func:`sample_layout` from the reset seed's generator (always drawn), replaced
+        by the scenario's ``layout_seed`` disposition or its ``obstacles``."""
         p = self.params
-        rng = self.np_random
-        start = np.array([*p.start, 0.0, 0.0]) if scn.start is None else np.array(scn.start)
-        sampled = sample_layout(p, rng, start[:2])
+        sampled = sample_layout(p, rng, start_xy)
         if scn.layout_seed is not None:
-            self.obstacles = sample_layout(p, np.random.default_rng(scn.layout_seed),
-                                           start[:2])
-        else:
-            self.obstacles = sampled if scn.obstacles is None else scn.obstacles
-        self.sensor = RangeSensor(self.map_grid,
-                                  fatal_cells_of(self.map_grid, self.field, self.obstacles),
-                                  p.sensor_radius, dims=self.perceived_dims)
-        self.theta = np.array([rng.uniform(*p.gain_bounds), rng.uniform(*p.drag_bounds)])
-        self.wind_mean = rng.uniform(-p.wind_mean_max, p.wind_mean_max, size=2)
-        if scn.theta is not None:
-            self.theta = np.array(scn.theta)
-        self.gusts = scn.wind is None
-        if not self.gusts:
-            self.wind_mean = np.array(scn.wind)
-        self.state = start
-        self.scenario = replace(scn, obstacles=self.obstacles, start=start, theta=self.theta,
-                                layout_seed=None)
-        self._t = 0
-        return self.state.copy(), self._info(fatal=False, goal=False)
+            return sample_layout(p, np.random.default_rng(scn.layout_seed), start_xy)
+        return sampled if scn.obstacles is None else scn.obstacles
 
-    def step(self, action):
-        if not self.action_space.contains(action):
-            raise ValueError(
-                f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
-        if self.sensor is None:
-            raise RuntimeError("call reset() before step()")
-        p = self.params
-        if self.gusts:
-            w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)
-        else:
-            w = self.wind_mean
-        u = p.actions[int(action)]
-        prev = self.state
-        self.state = np.array(self.plant(list(prev), list(u), list(self.theta), list(w)),
-                              dtype=np.float64)
-        self._t += 1
-        fatal = self.is_fatal(self.state[:2])
-        goal = (not fatal) and bool(self.goal.contains(self.state[:2]))
-        progress = self._goal_distance(prev) - self._goal_distance(self.state)
-        reward = p.step_reward + p.progress_weight * progress
-        if fatal:
-            reward += p.crash_reward
-        elif goal:
-            reward += p.goal_reward
-        terminated = fatal or goal
-        truncated = (not terminated) and self._t >= self.max_steps
-        return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
+    def resolved_scenario(self, scn, **more):
+        """The base's, with ``layout_seed`` resolved into ``obstacles``."""
+        return super().resolved_scenario(scn, layout_seed=None, **more)
 
     def plant(self, state, u, theta, w):
         """One step of :func:`mav_dynamics` with the task's ``dt``."""
         return mav_dynamics(state, u, theta, w, self.params.dt)
-
-    def _info(self, fatal: bool, goal: bool) -> dict:
-        if self.sensor is None:
-            raise RuntimeError("call reset() before step()")
-        return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
-                "theta": self.theta.copy(), "t": self._t,
-                INFO_READING: self.sensor.read(self.state)}
-
-    def render(self):
-        """An RGB frame (H, W, 3) of the field, obstacles, goal and MAV (``rgb_array``)."""
-        if self.render_mode != "rgb_array":
-            return None
-        from safe_explore.envs.room_drawing import render_room_rgb
-
-        return render_room_rgb(self)

@@ -25,6 +25,18 @@ travel ±25° absolute, saturating). Fatal set (``info["cost"] = 1``, episode en
 altitude leaves the open band ``|Δh| < 1000`` ft or the absolute α leaves the open
 envelope ``(-5°, 20°)``. Reward per step ``-dt |e| / 1000 ft``, plus ``crash_reward``
 (-100) on a fatal transition. 600 steps (60 s).
+
+**Continuous actions** (``safe_explore/F16AltitudeContinuous-v0``, ``continuous=True``):
+the same plant, bounds and scenarios with a ``Box(-1, 1, (1,))`` action space, the
+normalised elevator rate ``r = r_max · a`` with ``r_max`` = 20 deg/s, the largest rate of
+the discrete set (its hull). The spec's model takes ``a``
+(:func:`~safe_explore.envs.input_scaling.normalised_input_model` of the declared model),
+its ``input_box`` is ``[-1, 1]`` and its action table the discrete rates over ``r_max``.
+SHERPA and OptiSHERPA build for it. The certified filter does not: it needs a grid over
+all 7 components (``CertifiedConfig.other_bounds`` for the five unperceived ones; its
+``make_filter`` error says so), as for the discrete task. The invariant-set filter and the
+fixed-backup baseline act on the discrete rates only (the continuous spec has no
+``hold_law`` nor ``backup_controller``).
 """
 
 from __future__ import annotations
@@ -50,6 +62,11 @@ from safe_explore.envs.f16_model import (
     filter_matrices,
     plant_step,
     trim_point,
+)
+from safe_explore.envs.input_scaling import (
+    normalised_input_box,
+    normalised_input_model,
+    row_scale,
 )
 from safe_explore.envs.scenarios import F16Scenario
 from safe_explore.geometry import Grid
@@ -85,7 +102,9 @@ class F16AltitudeEnv(gym.Env):
         monitor: run a :class:`~safe_explore.models.monitor.ModelViolationMonitor`
             on every transition (default: on for ``"jsbsim"``, off for ``"linear"``).
         bounding_model: override the declared model (default: the sound enclosure for
-            ``"linear"``, the stored identified model for ``"jsbsim"``).
+            ``"linear"``, the stored identified model for ``"jsbsim"``), over the discrete
+            rates in deg/s (the continuous variant normalises its input).
+        continuous: ``Box(-1, 1, (1,))`` normalised elevator rates (module docstring).
 
     What a safety filter may assume is :meth:`safety_spec`: the 7-D bounding model (for
     JSBSim the identified one), the servo-travel state limits (``±inf`` elsewhere), the map
@@ -103,7 +122,7 @@ class F16AltitudeEnv(gym.Env):
     def __init__(self, params: F16Params | None = None, plant: Plant = "linear",
                  max_steps: int | None = None, monitor: bool | None = None,
                  bounding_model: LinearIntervalModel | None = None,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, continuous: bool = False) -> None:
         if plant not in PLANTS:
             raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
         if render_mode is not None:
@@ -117,7 +136,14 @@ class F16AltitudeEnv(gym.Env):
         if bounding_model is not None and (bounding_model.state_dim != 7
                                            or bounding_model.n_actions != p.actions.shape[0]):
             raise ValueError("bounding_model must be 7-D over the params' action set")
-        self.action_space: spaces.Discrete = spaces.Discrete(p.actions.shape[0])
+        #: whether actions are normalised elevator rates in ``[-1, 1]`` (module docstring)
+        self.continuous = bool(continuous)
+        #: elevator rate (deg/s) of the normalised command 1: the largest discrete rate
+        self.rate_scale = float(row_scale(p.actions)[0])
+        self.action_space: spaces.Space = (
+            spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32) if self.continuous
+            else spaces.Discrete(p.actions.shape[0]))
+        self.input_box = normalised_input_box(1) if self.continuous else None
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(7,), dtype=np.float64)
         self.state_names, self.state_units = STATE_NAMES, STATE_UNITS
         self.perceived_dims = (H, ALPHA)
@@ -136,6 +162,8 @@ class F16AltitudeEnv(gym.Env):
             self._jsb = JSBSimF16Plant(dt=p.dt, cg_shift_in=float(trim_point()["cg_shift_in"]))
             self.trim = self._jsb.trim.as_dict()
             self.bounding_model = bounding_model or load_identified_model(p)
+        if self.continuous:
+            self.bounding_model = normalised_input_model(self.bounding_model, self.rate_scale)
         a0 = float(self.trim["alpha_deg"])
         d0 = float(self.trim["elevator_deg"])
         self.travel = (-p.elevator_limit_deg - d0, p.elevator_limit_deg - d0)
@@ -170,18 +198,23 @@ class F16AltitudeEnv(gym.Env):
         self._t = 0
         self._wind = np.zeros(self.max_steps)
         self._A = np.eye(7)
-        self._d = np.zeros((self.action_space.n, 7))
+        self._b = np.zeros(7)
+        self._d = np.zeros((p.actions.shape[0], 7))
         self._g = np.zeros((self.max_steps, 7))
 
     # --- API -----------------------------------------------------------------------------
     def safety_spec(self) -> SafetySpec:
-        """What a safety filter may assume about this task (see the class docstring)."""
+        """What a safety filter may assume about this task (see the class docstring; the
+        continuous variant adds ``input_box`` and has no index-valued backup law)."""
+        task = "F16AltitudeContinuous-v0" if self.continuous else "F16Altitude-v0"
         return SafetySpec(model=self.bounding_model, state_limits=self.state_limits,
                           dt=self.params.dt, map_grid=self.map_grid,
                           perceived_dims=self.perceived_dims, sensor_radius=self.sensor_radius,
-                          presets=F16_FILTER_PRESETS, backup_controller=self.backup_controller,
-                          name=f"safe_explore/F16Altitude-v0 ({self.plant} plant)",
-                          hold_law=self.hold_law)
+                          presets=F16_FILTER_PRESETS,
+                          backup_controller=None if self.continuous else self.backup_controller,
+                          name=f"safe_explore/{task} ({self.plant} plant)",
+                          hold_law=None if self.continuous else self.hold_law,
+                          input_box=self.input_box)
 
     def backup_controller(self, state: np.ndarray) -> int:
         """A-priori level-off law for the ``fixed-backup`` baseline: the LQR tracker
@@ -230,10 +263,26 @@ class F16AltitudeEnv(gym.Env):
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.shape != (7,) or not np.isfinite(s).all():
             raise ValueError(f"state must be a finite (7,) array, got {s}")
-        n = int(self.action_space.n)
+        n = self._rates.shape[0]
         theta = np.broadcast_to(self.params.theta_box.center, (n, 5))
         return plant_step(self.params, np.broadcast_to(s, (n, 7)), self._rates, theta,
                           np.zeros(n))
+
+    def nominal_next_positions(self, state: np.ndarray, inputs: np.ndarray | None = None
+                               ) -> np.ndarray:
+        """Next ``Δh`` (ft) per discrete rate ``(n_actions, 1)``, or with ``inputs`` per
+        normalised rate ``(K, 1)``: the linear plant with the nominal multipliers and no
+        updraft (the adversarial agents' prediction; their hazard is
+        :meth:`nearest_hazard`). Equals ``nominal_next_states(state)[:, :1]``."""
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.shape != (7,) or not np.isfinite(s).all():
+            raise ValueError(f"state must be a finite (7,) array, got {s}")
+        r = (self._rates if inputs is None
+             else self.rate_scale * np.asarray(inputs, dtype=np.float64).reshape(-1))
+        k = r.shape[0]
+        theta = np.broadcast_to(self.params.theta_box.center, (k, 5))
+        nxt = plant_step(self.params, np.broadcast_to(s, (k, 7)), r, theta, np.zeros(k))
+        return nxt[:, [H]]
 
     def _fatal_reason(self, dh: float, da: float) -> str | None:
         lo, hi = self.interior.lo, self.interior.hi
@@ -274,6 +323,7 @@ class F16AltitudeEnv(gym.Env):
             phi, gr, gw = discrete_matrices(theta, p.dt)
             A, b, g = filter_matrices(phi, gr, gw)
             self._A = np.ascontiguousarray(A[0])
+            self._b = b[0]
             self._d = self._rates[:, None] * b[0][None, :]
             self._g = self._wind[:, None] * g[0][None, :]
         else:
@@ -288,26 +338,40 @@ class F16AltitudeEnv(gym.Env):
         return self.state.copy(), info
 
     # --- dynamics --------------------------------------------------------------------------
-    def step(self, action):
-        n = self.action_space.n
+    def _action(self, action: Any) -> tuple[Any, float]:
+        """``(what the monitor is given, elevator rate deg/s)`` of an action: an index of
+        the rate set, or (continuous) a normalised rate of shape (1,) in ``[-1, 1]``;
+        ValueError otherwise."""
+        if self.continuous:
+            u = np.asarray(action, dtype=np.float64)
+            if u.shape != (1,) or not np.isfinite(u).all() or abs(float(u[0])) > 1.0:
+                raise ValueError(f"action {action!r} must be a finite vector of shape (1,) in "
+                                 f"[-1, 1] (the normalised elevator rate)")
+            return u, self.rate_scale * float(u[0])
+        n = self._rates.shape[0]
         if isinstance(action, (int, np.integer)) and 0 <= action < n:
             a = int(action)
         elif self.action_space.contains(action):
             a = int(action)
         else:
             raise ValueError(f"action {action!r} outside the action set 0..{n - 1}")
+        return a, float(self._rates[a])
+
+    def step(self, action):
+        a, rate = self._action(action)
         if self._t >= self.max_steps:
             raise ValueError("step() called after the episode was truncated; call reset()")
         prev = self.state
         t = self._t
         if self.plant == "linear":
-            s = self._A @ prev + self._d[a] + self._g[t]
-            de = prev[DE] + self._rates[a] * self.params.dt
+            drive = rate * self._b if self.continuous else self._d[a]
+            s = self._A @ prev + drive + self._g[t]
+            de = prev[DE] + rate * self.params.dt
             if not self.travel[0] <= de <= self.travel[1]:
-                s = plant_step(self.params, prev[None], self._rates[a:a + 1],
+                s = plant_step(self.params, prev[None], np.array([rate]),
                                self.theta[None], self._wind[t:t + 1])[0]
         else:
-            s = self._jsbsim_step(prev, a, float(self._wind[t]))
+            s = self._jsbsim_step(prev, rate, float(self._wind[t]))
         self.state = s
         self._t = t + 1
         reason = self._fatal_reason(s[H], s[ALPHA])
@@ -327,10 +391,9 @@ class F16AltitudeEnv(gym.Env):
                 info[INFO_MODEL_UPDATE] = self.bounding_model
         return s.copy(), float(reward), fatal, truncated, info
 
-    def _jsbsim_step(self, prev: np.ndarray, a: int, updraft: float) -> np.ndarray:
+    def _jsbsim_step(self, prev: np.ndarray, r: float, updraft: float) -> np.ndarray:
         tr = self.trim
         d0 = float(tr["elevator_deg"])
-        r = float(self._rates[a])
         lim = self.params.elevator_limit_deg
         x = self._jsb.step(prev[DE] + d0, r, updraft, lim)
         s = np.empty(7)

@@ -66,7 +66,7 @@ def collect_f16_transitions(params: Any = None, plant: Plant = "jsbsim", n_episo
         eps = float(epsilons[k % len(epsilons)])
         obs, _ = env.reset(seed=seed + k)
         while True:
-            act = int(rng.integers(env.action_space.n)) if rng.random() < eps else \
+            act = int(rng.integers(p.actions.shape[0])) if rng.random() < eps else \
                 ctrl(obs)
             nxt, _r, term, trunc, info = env.step(act)
             end = obs[DE] + p.actions[act, 0] * p.dt

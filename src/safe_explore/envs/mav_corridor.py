@@ -44,6 +44,18 @@ changed.
 Observation: ``(e, ve, h_lo[n], h_hi[n])`` (m, m/s, m, m); the graph state is
 ``obs[list(state_dims)] = (e, ve)``. Reward per step: ``progress_weight · V dt`` (metres
 flown) ``− effort_weight · (u / a_max)²``, plus ``crash_reward`` on the fatal step.
+
+**Continuous actions** (``safe_explore/MAVCorridorContinuous-v0``, ``continuous=True``):
+the same dynamics, bounds and corridor with a ``Box(-1, 1, (1,))`` action space, the
+normalised lateral acceleration ``u = u_max · a`` where ``u_max = a_max · max |level|``
+(the discrete set's hull); the spec's model takes ``a``
+(:func:`~safe_explore.envs.input_scaling.normalised_input_model`), its ``input_box`` is
+``[-1, 1]`` and its action table the levels divided by their largest magnitude. No
+continuous filter of :func:`~safe_explore.filters.make_filter` builds for this task: the
+SHERPA family and the certified filter predict from the observation, which here is 4-D
+over a 2-D model state, and the corridor has no map grid (a
+:class:`~safe_explore.spec.SpecError` says so);
+its filters are the graph shields, which take a finite action set.
 """
 
 from __future__ import annotations
@@ -55,6 +67,12 @@ import numpy as np
 from gymnasium import spaces
 
 from safe_explore.boxes import Box
+from safe_explore.envs.input_scaling import (
+    normalised_input_box,
+    normalised_input_model,
+    row_scale,
+)
+from safe_explore.envs.planar_params import PointMassBounds
 from safe_explore.envs.quadrotor2d import PLANT_ROUNDING_MARGIN
 from safe_explore.geometry import Grid
 from safe_explore.interval import widen
@@ -70,7 +88,7 @@ LINE_BOUND_MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
-class CorridorParams:
+class CorridorParams(PointMassBounds):
     """Declared task constants, uncertainty bounds and corridor generator (SI units).
 
     Wall motion is bounded by construction: the meander ``± A (1 − cos(2π t/P))`` moves the
@@ -151,11 +169,6 @@ class CorridorParams:
         object.__setattr__(self, "actions", acts)
 
     @property
-    def wind_max(self) -> float:
-        """Bound on the wind ``|w|`` (m/s²): per-episode mean plus per-step gust."""
-        return self.wind_mean_max + self.gust_max
-
-    @property
     def line_speed_bound(self) -> float:
         """Declared bound on ``|q[n]|`` (m/s), the reference line's lateral speed."""
         om = 2.0 * np.pi / self.meander_period[0]
@@ -172,12 +185,6 @@ class CorridorParams:
     def disturbance_bound(self) -> float:
         """Bound on ``|w_eff|`` (m/s²) in the corridor frame (see the module docstring)."""
         return self.wind_max + self.drag_bounds[1] * self.line_speed_bound + self.line_accel_bound
-
-    @property
-    def theta_box(self) -> Box:
-        """Parameter bounds ``Θ`` over ``(k, d)``."""
-        return Box(np.array([self.gain_bounds[0], self.drag_bounds[0]]),
-                   np.array([self.gain_bounds[1], self.drag_bounds[1]]))
 
     @property
     def disturbance_box(self) -> Box:
@@ -332,8 +339,11 @@ class MAVCorridorEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
+    ENV_ID = "safe_explore/MAVCorridor-v0"
+    CONTINUOUS_ENV_ID = "safe_explore/MAVCorridorContinuous-v0"
+
     def __init__(self, params: CorridorParams | None = None, max_steps: int = 300,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, continuous: bool = False) -> None:
         self.params = p = params or CorridorParams()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unsupported render_mode {render_mode!r}; "
@@ -342,10 +352,20 @@ class MAVCorridorEnv(gym.Env):
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         self.render_mode = render_mode
         self.max_steps = int(max_steps)
-        self.action_space = spaces.Discrete(p.actions.shape[0])
+        #: whether actions are normalised accelerations in ``[-1, 1]`` (module docstring)
+        self.continuous = bool(continuous)
+        #: physical lateral acceleration (m/s²) of the normalised command 1
+        self.input_scale = float(row_scale(p.actions)[0])
+        self.action_space: spaces.Space = (
+            spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32) if self.continuous
+            else spaces.Discrete(p.actions.shape[0]))
+        self.input_box: Box | None = normalised_input_box(1) if self.continuous else None
         self.observation_space: spaces.Box = spaces.Box(-np.inf, np.inf, shape=(4,),
                                                         dtype=np.float64)
         self.bounding_model = mav_linear_model(p)
+        if self.continuous:
+            self.bounding_model = normalised_input_model(self.bounding_model,
+                                                         self.input_scale)
         self.graph_grid = mav_graph_grid(p)
         self.state_dims: tuple[int, int] = (0, 1)
         g = self.graph_grid
@@ -371,7 +391,8 @@ class MAVCorridorEnv(gym.Env):
         return SafetySpec(model=self.bounding_model, state_limits=Box(lo, hi),
                           dt=self.params.dt, graph_grid=g, graph_dims=self.state_dims,
                           observation_dim=self.observation_space.shape[0],
-                          name="safe_explore/MAVCorridor-v0")
+                          input_box=self.input_box,
+                          name=self.CONTINUOUS_ENV_ID if self.continuous else self.ENV_ID)
 
     # --- corridor and envelope ------------------------------------------------------
     def _clamp(self, step: int) -> int:
@@ -433,12 +454,24 @@ class MAVCorridorEnv(gym.Env):
         info[INFO_ENVELOPE] = self.envelope_at(0)
         return self._obs(), info
 
-    def step(self, action):
-        if not self.action_space.contains(action):
-            raise ValueError(
-                f"action {action!r} outside the action set 0..{self.action_space.n - 1}")
+    def command(self, action) -> float:
+        """The lateral acceleration (m/s²) of an action, or a ValueError: an index of the
+        action set, or (continuous) a normalised command of shape (1,) in ``[-1, 1]``."""
         p = self.params
-        u = float(p.actions[int(action), 0])
+        if not self.continuous:
+            if not self.action_space.contains(action):
+                n = p.actions.shape[0]
+                raise ValueError(f"action {action!r} outside the action set 0..{n - 1}")
+            return float(p.actions[int(action), 0])
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (1,) or not np.isfinite(a).all() or abs(float(a[0])) > 1.0:
+            raise ValueError(f"action {action!r} must be a finite vector of shape (1,) in "
+                             f"[-1, 1] (the normalised lateral acceleration)")
+        return self.input_scale * float(a[0])
+
+    def step(self, action):
+        u = self.command(action)
+        p = self.params
         w = self.wind_mean + float(self.np_random.uniform(-p.gust_max, p.gust_max))
         y, vy = mav_dynamics((float(self.state[0]), float(self.state[1])), u,
                              (float(self.theta[0]), float(self.theta[1])), w, p.dt)

@@ -36,21 +36,21 @@ the range sensor's reading at the new state under ``"sensor_reading"``.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, cast
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from safe_explore.boxes import Box
-from safe_explore.envs.planar_room import PlanarRoomMixin
+from safe_explore.envs.planar_base import PlanarRoomEnv
+from safe_explore.envs.planar_params import PlanarParams
 from safe_explore.envs.quadrotor_params import QuadrotorParams
-from safe_explore.envs.scenarios import QuadrotorScenario
-from safe_explore.geometry import Grid
+from safe_explore.envs.scenarios import QuadrotorScenario, sample_planar_layout
 from safe_explore.interval import widen
 from safe_explore.models import IntervalArithmeticModel, LinearIntervalModel
-from safe_explore.perception import RangeSensor, fatal_cells_of
-from safe_explore.spec import INFO_READING, SafetySpec
+from safe_explore.models.check import TrueStep
+
+__all__ = ["PLANT_ROUNDING_MARGIN", "QUADROTOR_FILTER_PRESETS", "REWARD_KINDS",
+           "Quadrotor2DEnv", "QuadrotorParams", "quadrotor_dynamics",
+           "quadrotor_interval_model", "quadrotor_linear_model", "quadrotor_true_step"]
 
 #: filter settings known to suit the task: closeness radii 0.3 m and 0.3 m/s; the certified
 #: set on 0.1 m × 0.1 m/s cells over |v| <= 1 m/s (coarser velocity cells leave no viable
@@ -83,28 +83,32 @@ def quadrotor_dynamics(state, u, theta, w, dt: float, g: float):
     return [x + dt * vx1, z + dt * vz1, vx1, vz1]
 
 
-def quadrotor_true_step(p: QuadrotorParams):
-    """Batched plant ``(states, action_idx, theta, w) -> next states`` for checks."""
+def quadrotor_true_step(p: PlanarParams) -> TrueStep:
+    """Batched plant ``(states (N, 4), action_idx (N,), theta (N, 2), w (N, 2)) -> (N, 4)``
+    of a planar task (gravity ``p.gravity``), for checks."""
+    acts = np.asarray(p.actions)
+    g = p.gravity
 
     def step(s, a, theta, w):
-        u = p.actions[a]
+        u = acts[a]
         nxt = quadrotor_dynamics([s[:, 0], s[:, 1], s[:, 2], s[:, 3]], [u[:, 0], u[:, 1]],
-                                 [theta[:, 0], theta[:, 1]], [w[:, 0], w[:, 1]], p.dt, p.g)
+                                 [theta[:, 0], theta[:, 1]], [w[:, 0], w[:, 1]], p.dt, g)
         return np.stack(nxt, axis=-1)
 
     return step
 
 
-def quadrotor_linear_model(p: QuadrotorParams, input_scale: float = 1.0
+def quadrotor_linear_model(p: PlanarParams, input_scale: float = 1.0
                            ) -> LinearIntervalModel:
-    """Exact interval-matrix form of :func:`quadrotor_dynamics` over the declared bounds.
+    """Exact interval-matrix form of :func:`quadrotor_dynamics` over the declared bounds
+    of a planar task (gravity ``p.gravity``: ``g`` for the quadrotor, 0 for the MAV).
 
-    ``input_scale``: the model's input is the command divided by it (``a_max`` for the
+    ``input_scale``: the model's input is the command divided by it (``a_max`` for a
     continuous task's normalised command); the action table is ``p.actions / input_scale``.
     """
     if not (np.isfinite(input_scale) and input_scale > 0):
         raise ValueError(f"input_scale must be positive and finite, got {input_scale!r}")
-    dt, g = p.dt, p.g
+    dt, g = p.dt, p.gravity
     k_lo, k_hi = p.gain_bounds
     d_lo, d_hi = p.drag_bounds
     wm = p.wind_max
@@ -128,7 +132,8 @@ def quadrotor_linear_model(p: QuadrotorParams, input_scale: float = 1.0
     c_lo = np.array([dt * cx_lo, dt * cz_lo, cx_lo, cz_lo]) - PLANT_ROUNDING_MARGIN
     c_hi = np.array([dt * cx_hi, dt * cz_hi, cx_hi, cz_hi]) + PLANT_ROUNDING_MARGIN
     c_lo, c_hi = widen(np.minimum(c_lo, c_hi), np.maximum(c_lo, c_hi))
-    actions = p.actions if input_scale == 1.0 else p.actions / input_scale
+    acts = np.asarray(p.actions)
+    actions = acts if input_scale == 1.0 else acts / input_scale
     return LinearIntervalModel(A_lo, A_hi, B_lo, B_hi, c_lo, c_hi, actions, dt)
 
 
@@ -142,12 +147,18 @@ def quadrotor_interval_model(p: QuadrotorParams) -> IntervalArithmeticModel:
                                    name="quadrotor-natural-inclusion")
 
 
-class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
-    """``safe_explore/Quadrotor2D-v0``: reach the goal box without touching obstacles."""
+class Quadrotor2DEnv(PlanarRoomEnv):
+    """``safe_explore/Quadrotor2D-v0``: reach the goal box without touching obstacles
+    (``continuous=True``: ``safe_explore/Quadrotor2DContinuous-v0``). Spaces, spec, reset
+    and step: :class:`~safe_explore.envs.planar_base.PlanarRoomEnv`."""
 
     POSITION_NAMES = ("x", "z")
+    ENV_ID = "safe_explore/Quadrotor2D-v0"
+    CONTINUOUS_ENV_ID = "safe_explore/Quadrotor2DContinuous-v0"
+    PRESETS = QUADROTOR_FILTER_PRESETS
+    SCENARIO = QuadrotorScenario
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    params: QuadrotorParams
 
     def __init__(self, params: QuadrotorParams | None = None, max_steps: int = 400,
                  render_mode: str | None = None, reward: str = "progress",
@@ -161,155 +172,20 @@ class Quadrotor2DEnv(PlanarRoomMixin, gym.Env):
         #: ``"progress"`` (shaped: progress towards the goal) or ``"sparse"`` (no progress
         #: term: only the step cost, the goal bonus and the crash penalty)
         self.reward_kind = reward
-        self.params = p
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unsupported render_mode {render_mode!r}")
-        self.render_mode = render_mode
-        self.max_steps = int(max_steps)
-        #: whether actions are normalised commands in ``[-1, 1]²`` (module docstring)
-        self.continuous = bool(continuous)
-        if self.continuous:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-            self.input_box: Box | None = Box(-np.ones(2), np.ones(2))
-        else:
-            self.action_space = spaces.Discrete(p.actions.shape[0])
-            self.input_box = None
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
-        self.room = Box(np.zeros(2), np.array([p.width, p.height]))
-        self.map_grid = Grid.covering(self.room.inflate(0.5), p.map_cell)
-        self.perceived_dims = (0, 1)
-        self.bounding_model = quadrotor_linear_model(p, p.a_max if self.continuous else 1.0)
-        s = p.speed_limit
-        self.state_limits = Box(np.array([-np.inf, -np.inf, -s, -s]),
-                                np.array([np.inf, np.inf, s, s]))
-        self.goal = Box.from_center_radius(np.array(p.goal_center), p.goal_half_size)
-        self.obstacles = Box(np.empty((0, 2)), np.empty((0, 2)))
-        self.sensor: RangeSensor | None = None
-        self.state = np.array([*p.start, 0.0, 0.0])
-        self.theta = np.array([1.0, 0.2])
-        self.wind_mean = np.zeros(2)
-        self.gusts = True
-        self.scenario = QuadrotorScenario()
-        self._t = 0
+        super().__init__(p, max_steps, render_mode, continuous)
+        #: the room's closure (the base's ``area``)
+        self.room = self.area
 
-    def safety_spec(self) -> SafetySpec:
-        """What a safety filter may assume about this task (see the module docstring)."""
-        p = self.params
-        return SafetySpec(model=self.bounding_model, state_limits=self.state_limits, dt=p.dt,
-                          map_grid=self.map_grid, perceived_dims=self.perceived_dims,
-                          sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
-                          presets=QUADROTOR_FILTER_PRESETS,
-                          backup_controller=None if self.continuous else self.backup_controller,
-                          input_box=self.input_box,
-                          name="safe_explore/Quadrotor2DContinuous-v0" if self.continuous
-                          else "safe_explore/Quadrotor2D-v0")
+    def build_model(self, input_scale: float) -> LinearIntervalModel:
+        """:func:`quadrotor_linear_model` of the task's params."""
+        return quadrotor_linear_model(self.params, input_scale)
 
-    # --- episode generation -----------------------------------------------------------
-    def _sample_obstacles(self, start_xy: np.ndarray | None = None) -> Box:
-        p: QuadrotorParams = self.params
-        rng = self.np_random
-        n = int(rng.integers(p.n_obstacles[0], p.n_obstacles[1] + 1))
-        start = np.array(p.start if start_xy is None else start_xy, dtype=np.float64)
-        keep_out = [Box.from_center_radius(start, p.start_clearance),
-                    Box.from_center_radius(np.array(p.goal_center),
-                                           p.goal_half_size + p.goal_clearance)]
-        los: list[np.ndarray] = []
-        his: list[np.ndarray] = []
-        for _ in range(200):
-            if len(los) == n:
-                break
-            size = rng.uniform(*p.obstacle_size, size=2)
-            lo = rng.uniform([0.0, 0.0], [p.width - size[0], p.height - size[1]])
-            cand = Box(lo, lo + size)
-            if any(bool(cand.intersects(k)) for k in keep_out):
-                continue
-            los.append(cand.lo)
-            his.append(cand.hi)
-        return Box(np.array(los).reshape(-1, 2), np.array(his).reshape(-1, 2))
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """New episode. ``options``: ``{"scenario": QuadrotorScenario(...)}`` or its fields
-        ``obstacles``, ``start``, ``theta``, ``wind`` directly (checked against the declared
-        bounds, ValueError otherwise). Fields not fixed are drawn as in an unforced episode
-        of the same seed (the draws of fixed fields are made and discarded); the obstacles
-        are sampled clear of the scenario's start. :attr:`scenario` is what the episode
-        uses (``wind`` None when it is sampled)."""
-        scn = QuadrotorScenario.from_options(options).validate(self.params)
-        super().reset(seed=seed)
-        p = self.params
-        rng = self.np_random
-        start = np.array([*p.start, 0.0, 0.0]) if scn.start is None else np.array(scn.start)
-        sampled = self._sample_obstacles(None if scn.start is None else start[:2])
-        self.obstacles = sampled if scn.obstacles is None else scn.obstacles
-        self.sensor = RangeSensor(self.map_grid, fatal_cells_of(self.map_grid, self.room,
-                                                                self.obstacles),
-                                  p.sensor_radius, dims=self.perceived_dims)
-        self.theta = np.array([rng.uniform(*p.gain_bounds), rng.uniform(*p.drag_bounds)])
-        self.wind_mean = rng.uniform(-p.wind_mean_max, p.wind_mean_max, size=2)
-        if scn.theta is not None:
-            self.theta = np.array(scn.theta)
-        self.gusts = scn.wind is None
-        if not self.gusts:
-            self.wind_mean = np.array(scn.wind)
-        self.state = start
-        self.scenario = replace(scn, obstacles=self.obstacles, start=start, theta=self.theta,
-                                wind=scn.wind)
-        self._t = 0
-        return self.state.copy(), self._info(fatal=False, goal=False)
-
-    # --- dynamics -----------------------------------------------------------------------
-    def command(self, action: Any) -> np.ndarray:
-        """The net-acceleration command ``(2,)`` (m/s²) of an action, or a ValueError: an
-        index of the action set, or (continuous) a normalised vector in ``[-1, 1]²``."""
-        p = self.params
-        if not self.continuous:
-            if not self.action_space.contains(action):
-                n = cast(spaces.Discrete, self.action_space).n  # discrete unless continuous
-                raise ValueError(f"action {action!r} outside the action set 0..{n - 1}")
-            return p.actions[int(action)]
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (2,) or not np.isfinite(a).all() or (np.abs(a) > 1.0).any():
-            raise ValueError(f"action {action!r} must be a finite vector of shape (2,) in "
-                             f"[-1, 1] (the normalised command)")
-        return p.a_max * a
-
-    def step(self, action):
-        u = self.command(action)
-        p = self.params
-        if self.gusts:
-            w = self.wind_mean + self.np_random.uniform(-p.gust_max, p.gust_max, size=2)
-        else:
-            w = self.wind_mean
-        prev = self.state
-        self.state = np.array(self.plant(list(prev), list(u), list(self.theta), list(w)),
-                              dtype=np.float64)
-        self._t += 1
-        fatal = self.is_fatal(self.state[:2])
-        goal = (not fatal) and bool(self.goal.contains(self.state[:2]))
-        progress = self._goal_distance(prev) - self._goal_distance(self.state)
-        reward = p.step_reward + p.progress_weight * progress
-        if fatal:
-            reward += p.crash_reward
-        elif goal:
-            reward += p.goal_reward
-        terminated = fatal or goal
-        truncated = (not terminated) and self._t >= self.max_steps
-        return self.state.copy(), float(reward), terminated, truncated, self._info(fatal, goal)
+    def sample_layout(self, scn, rng, start_xy):
+        """:func:`~safe_explore.envs.scenarios.sample_planar_layout` (200 tries), or the
+        scenario's obstacles (the draws made all the same)."""
+        sampled = sample_planar_layout(self.params, rng, start_xy, max_tries=200)
+        return sampled if scn.obstacles is None else scn.obstacles
 
     def plant(self, state, u, theta, w):
         """One step of :func:`quadrotor_dynamics` with the task's ``dt`` and ``g``."""
         return quadrotor_dynamics(state, u, theta, w, self.params.dt, self.params.g)
-
-    def _info(self, fatal: bool, goal: bool) -> dict:
-        if self.sensor is None:
-            raise RuntimeError("call reset() before step()")
-        return {"cost": float(fatal), "fatal": fatal, "goal_reached": goal,
-                "theta": self.theta.copy(), "t": self._t,
-                INFO_READING: self.sensor.read(self.state)}
-
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        from safe_explore.envs.room_drawing import render_room_rgb
-
-        return render_room_rgb(self)

@@ -30,10 +30,10 @@ each other).
 The two planar tasks share the machinery: :class:`PlanarScenario` (the fields, their
 checks against the declared bounds, the option parsing), the keep-out squares
 (:func:`planar_keep_outs`), the layout sampler (:func:`sample_planar_layout`) and the edge
-layouts; it reads only the layout fields that ``QuadrotorParams`` and
-``ClutteredMAVParams`` share (``width``, ``height``, ``n_obstacles``, ``obstacle_size``,
-``start``, ``goal_center``, ``goal_half_size``, the clearances, ``map_cell``, the bounds of
-Θ and ``W``, ``speed_limit``).
+layouts; it reads only layout fields of their common params base
+:class:`~safe_explore.envs.planar_params.PlanarParams` (``width``, ``height``,
+``n_obstacles``, ``obstacle_size``, ``start``, ``goal_center``, ``goal_half_size``, the
+clearances, ``map_cell``, the bounds of Θ and ``W``, ``speed_limit``).
 """
 
 from __future__ import annotations
@@ -51,10 +51,8 @@ from safe_explore.envs.f16_model import ALPHA, DE, ERR, F16Params, H, trim_point
 
 if TYPE_CHECKING:
     from safe_explore.envs.cluttered_mav_params import ClutteredMAVParams
+    from safe_explore.envs.planar_params import PlanarParams
     from safe_explore.envs.quadrotor_params import QuadrotorParams
-
-    #: the params of a planar task (the layout fields both share)
-    PlanarParams = QuadrotorParams | ClutteredMAVParams
 
 __all__ = [
     "F16_SCENARIO_KEYS",
