@@ -7,10 +7,12 @@ from gymnasium.utils.env_checker import check_env
 
 import safe_explore.envs  # noqa: F401  (registers the envs)
 from safe_explore.agents import make_agent
+from safe_explore.agents.random_agent import RandomAgent
 from safe_explore.boxes import Box
 from safe_explore.envs.mav_corridor import (
     CorridorParams,
     MAVCorridorEnv,
+    corridor_wall_drift,
     generate_corridor,
     line_speed,
     mav_true_step,
@@ -18,8 +20,8 @@ from safe_explore.envs.mav_corridor import (
 from safe_explore.experiments.engine.episodes import run_episode
 from safe_explore.experiments.mav_corridor import (
     MAVCorridorConfig,
-    corridor_envelope_bounds,
-    corridor_wall_drift,
+    corridor_graph,
+    make_corridor_filter,
     run_mav_corridor,
 )
 from safe_explore.filters import PreviewGraphShield, SafetyFilterWrapper
@@ -40,7 +42,7 @@ def graph():
 def make_shield(env, graph, fallback="anchor"):
     """The experiment's shield for ``env``: from its spec, with its preview window and (for
     the anchored shield) the corridor's declared envelope bounds."""
-    bounds = corridor_envelope_bounds(env) if fallback == "anchor" else None
+    bounds = env.safety_spec().envelope_bounds if fallback == "anchor" else None
     return PreviewGraphShield.from_spec(env.safety_spec(), graph, fallback,
                                         preview_steps=env.params.preview_steps, bounds=bounds)
 
@@ -195,7 +197,7 @@ def test_online_pruning_along_a_corridor_matches_scratch_and_passes_the_checker(
     env = MAVCorridorEnv()
     env.reset(seed=5)
     shield = PreviewGraphShield(graph, 4, preview_steps=env.params.preview_steps,
-                                bounds=corridor_envelope_bounds(env))
+                                bounds=env.safety_spec().envelope_bounds)
     obs, info = env.reset(seed=5)
     shield.reset(obs)
     shield.handle_info(info)  # the reset's envelope: the first, from-scratch pruning
@@ -240,7 +242,7 @@ def test_shield_rejects_bad_setup(graph):
     with pytest.raises(ValueError, match="fallback='anchor' needs bounds"):
         PreviewGraphShield(graph, 4)
     env = MAVCorridorEnv()
-    bounds = corridor_envelope_bounds(env)
+    bounds = env.safety_spec().envelope_bounds
     with pytest.raises(ValueError, match="bounds.core has 3 cells"):
         PreviewGraphShield(graph, 4, bounds=EnvelopeBounds(np.ones(3, dtype=bool)))
     with pytest.raises(ValueError, match="bounds.drift has 1 entries"):
@@ -318,7 +320,7 @@ def test_declared_envelope_bounds_hold_on_100_corridors():
     p = CorridorParams()
     env = MAVCorridorEnv()
     drift = corridor_wall_drift(p)
-    core = corridor_envelope_bounds(env).core.reshape(env.graph_grid.shape)[:, 0]
+    core = env.safety_spec().envelope_bounds.core.reshape(env.graph_grid.shape)[:, 0]
     g = env.graph_grid
     rows = np.arange(g.shape[0])
     e_lo, e_hi = g.origin[0] + rows * g.cell_size[0], g.origin[0] + (rows + 1) * g.cell_size[0]
@@ -376,7 +378,7 @@ def _reference_sets(cert, graph, history, bounds, k):
 def test_certificate_matches_the_layered_recursion_and_lies_inside_the_walls(graph, preview):
     env = MAVCorridorEnv()
     env.reset(seed=7)
-    bounds = corridor_envelope_bounds(env)
+    bounds = env.safety_spec().envelope_bounds
     cert = PreviewCertificate(graph, preview, bounds)
     g = env.graph_grid
     rows = np.arange(g.shape[0])
@@ -400,7 +402,7 @@ def test_certificate_is_recursively_feasible_for_any_envelope_sequence(graph):
     """``S_{k+1}(i) ⊇ S_k(i)``: structural (one more envelope only adds terms to every
     bound), so it holds even for envelopes that break the task's assumptions."""
     env = MAVCorridorEnv()
-    bounds = corridor_envelope_bounds(env)
+    bounds = env.safety_spec().envelope_bounds
     cert = PreviewCertificate(graph, 8, bounds)
     rng = np.random.default_rng(3)
     g = env.graph_grid
@@ -650,3 +652,23 @@ def test_graph_shield_200_episodes_moving_walls_zero_fatal(tmp_path):
     assert sum(r["stuck"] for r in shield) == 0
     assert all(r["envelope_changes"] > 1000 for r in shield)  # the walls moved
     assert sum(r["fatal_transitions"] for r in none) >= 100
+
+
+def test_the_corridor_filters_build_from_the_spec_alone_and_run():
+    """What the preview shield needs (preview length, envelope bounds, the model its graph
+    is built from) comes from the spec (issue 21): the filters are built from
+    ``env.safety_spec()`` alone and run an episode through the wrapper."""
+    env = MAVCorridorEnv(CorridorParams(preview_steps=8), max_steps=30)
+    spec = env.safety_spec()
+    assert spec.preview_steps == 8 and spec.envelope_bounds is not None
+    graph = corridor_graph(spec)
+    for name in ("none", "graph-shield", "graph-shield-plain"):
+        filt = make_corridor_filter(name, spec, graph if name != "none" else None)
+        if name == "graph-shield":
+            assert filt.preview_steps == 8
+            np.testing.assert_array_equal(filt.certificate.core, spec.envelope_bounds.core)
+        log = run_episode(SafetyFilterWrapper(env, filt), RandomAgent(spec.n_actions, seed=1),
+                          seed=4)
+        assert log.steps > 0
+        if name == "graph-shield":
+            assert log.fatal == 0 and log.modes["stuck"] == 0

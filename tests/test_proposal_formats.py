@@ -19,7 +19,6 @@ import pytest
 from safe_explore.envs.f16 import F16AltitudeEnv
 from safe_explore.envs.mav_corridor import MAVCorridorEnv
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
-from safe_explore.experiments.mav_corridor import corridor_envelope_bounds
 from safe_explore.filters import (
     FILTER_NAMES,
     MODES,
@@ -96,7 +95,7 @@ def _graph_shield_case(graphs):
 def _preview_case(fallback: str):
     def build(graphs):
         env = MAVCorridorEnv(max_steps=60)
-        bounds = corridor_envelope_bounds(env) if fallback == "anchor" else None
+        bounds = env.safety_spec().envelope_bounds if fallback == "anchor" else None
         return env, PreviewGraphShield.from_spec(env.safety_spec(), graphs["corridor"],
                                                  fallback, env.params.preview_steps, bounds)
     return build

@@ -77,7 +77,7 @@ from safe_explore.envs.quadrotor2d import PLANT_ROUNDING_MARGIN
 from safe_explore.geometry import Grid
 from safe_explore.interval import widen
 from safe_explore.models import LinearIntervalModel
-from safe_explore.spec import INFO_ENVELOPE, SafetySpec
+from safe_explore.spec import INFO_ENVELOPE, EnvelopeBounds, SafetySpec
 
 #: margin (m) by which a cell must lie inside the corridor to count in the envelope; it
 #: covers the float64 rounding of the cell bounds ``origin + i·h`` and of ``e = y − c``
@@ -384,7 +384,9 @@ class MAVCorridorEnv(gym.Env):
         self._envelope_rows = (0, -1)
 
     def safety_spec(self) -> SafetySpec:
-        """What a (graph) safety filter may assume about this task."""
+        """What a (graph) safety filter may assume about this task: the model over the
+        graph grid, the preview length and the envelope bounds beyond it
+        (:func:`corridor_envelope_bounds`)."""
         g = self.graph_grid
         lo = g.origin
         hi = g.origin + np.asarray(g.shape) * g.cell_size
@@ -392,6 +394,8 @@ class MAVCorridorEnv(gym.Env):
                           dt=self.params.dt, graph_grid=g, graph_dims=self.state_dims,
                           observation_dim=self.observation_space.shape[0],
                           input_box=self.input_box,
+                          preview_steps=self.params.preview_steps or None,
+                          envelope_bounds=corridor_envelope_bounds(self.params, g),
                           name=self.CONTINUOUS_ENV_ID if self.continuous else self.ENV_ID)
 
     # --- corridor and envelope ------------------------------------------------------
@@ -524,3 +528,29 @@ class MAVCorridorEnv(gym.Env):
         ax.set(xlabel="distance along the corridor (m)", ylabel="y (m)")
         canvas.draw()
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def corridor_wall_drift(p: CorridorParams) -> float:
+    """Declared bound (m per step) on how far a wall moves relative to the line in one
+    step: a narrowing ramps no faster than ``narrowing_speed`` and the wobble no faster than
+    ``2π wobble_amplitude / wobble_period[0]`` (bulges of one wall never overlap), padded by
+    the relative margin of the other declared bounds."""
+    speed = p.narrowing_speed + 2.0 * np.pi * p.wobble_amplitude / p.wobble_period[0]
+    return speed * p.dt * (1 + LINE_BOUND_MARGIN)
+
+
+def corridor_envelope_bounds(p: CorridorParams, g: Grid) -> EnvelopeBounds:
+    """What the corridor declares beyond its preview (``SafetySpec.envelope_bounds``).
+
+    ``core``: the rows of the graph grid ``g`` inside the narrowest corridor the generator
+    can produce, ``|e| < narrow_half_width[0] − wobble_amplitude`` (by
+    :data:`ENVELOPE_MARGIN`, as ``envelope_at``), any ``ve``; ``drift``:
+    (:func:`corridor_wall_drift`, 0) over ``(e, ve)`` (the walls do not depend on ``ve``).
+    """
+    h = p.narrow_half_width[0] - p.wobble_amplitude
+    rows = np.arange(g.shape[0], dtype=np.float64)
+    lo = g.origin[0] + rows * g.cell_size[0]
+    hi = g.origin[0] + (rows + 1.0) * g.cell_size[0]
+    inside = (lo > -h + ENVELOPE_MARGIN) & (hi < h - ENVELOPE_MARGIN)
+    core = np.repeat(inside, int(np.prod(g.shape[1:])))
+    return EnvelopeBounds(core=core, drift=(corridor_wall_drift(p), 0.0))

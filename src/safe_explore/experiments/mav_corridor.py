@@ -26,8 +26,6 @@ import numpy as np
 
 from safe_explore.agents import UniformDiscretiser, make_agent
 from safe_explore.envs.mav_corridor import (
-    ENVELOPE_MARGIN,
-    LINE_BOUND_MARGIN,
     CorridorParams,
     MAVCorridorEnv,
 )
@@ -42,7 +40,7 @@ from safe_explore.filters.base import (
     NoFilter,
     SafetyFilter,
 )
-from safe_explore.filters.shields.preview_shield import EnvelopeBounds, PreviewGraphShield
+from safe_explore.filters.shields.preview_shield import PreviewGraphShield
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.graphs.checker import check_pruned_graph
 from safe_explore.graphs.hypergraph import Hypergraph, generate_hypergraph
@@ -50,6 +48,7 @@ from safe_explore.graphs.io import save_graph
 from safe_explore.graphs.pruning import prune
 from safe_explore.graphs.repruning import OnlinePruner
 from safe_explore.io import atomic_save_figure
+from safe_explore.spec import SafetySpec
 
 MAV_FILTER_NAMES: tuple[str, ...] = ("none", "graph-shield", "graph-shield-plain")
 
@@ -69,7 +68,8 @@ class MAVCorridorConfig(ExperimentConfig):
     """Settings of the ``mav-corridor`` experiment.
 
     ``filters``: ``"none"``, ``"graph-shield"`` (:class:`PreviewGraphShield` with its
-    preview certificate, :func:`corridor_envelope_bounds`) or ``"graph-shield-plain"``
+    preview certificate and the spec's envelope bounds,
+    :func:`~safe_explore.envs.mav_corridor.corridor_envelope_bounds`) or ``"graph-shield-plain"``
     (re-pruning only, for comparison);
     ``bins``: the agent's discretisation of ``(e, ve, h_lo, h_hi)``;
     ``preview_steps``: the env's preview window ``H`` (steps).
@@ -105,48 +105,23 @@ def make_corridor_agent(name: str, seed: int, cfg: MAVCorridorConfig):
                       **cfg.tabular_hyper())
 
 
-def corridor_wall_drift(p: CorridorParams) -> float:
-    """Declared bound (m per step) on how far a wall moves relative to the line in one
-    step: a narrowing ramps no faster than ``narrowing_speed`` and the wobble no faster than
-    ``2π wobble_amplitude / wobble_period[0]`` (bulges of one wall never overlap), padded by
-    the relative margin of the other declared bounds."""
-    speed = p.narrowing_speed + 2.0 * np.pi * p.wobble_amplitude / p.wobble_period[0]
-    return speed * p.dt * (1 + LINE_BOUND_MARGIN)
-
-
-def corridor_envelope_bounds(env: MAVCorridorEnv) -> EnvelopeBounds:
-    """What the corridor declares beyond its preview, for :class:`PreviewGraphShield`.
-
-    ``core``: the rows of ``env.graph_grid`` inside the narrowest corridor the generator
-    can produce, ``|e| < narrow_half_width[0] − wobble_amplitude`` (by
-    :data:`ENVELOPE_MARGIN`, as ``envelope_at``), any ``ve``; ``drift``:
-    (:func:`corridor_wall_drift`, 0) over ``(e, ve)`` (the walls do not depend on ``ve``).
-    """
-    p, g = env.params, env.graph_grid
-    h = p.narrow_half_width[0] - p.wobble_amplitude
-    rows = np.arange(g.shape[0], dtype=np.float64)
-    lo = g.origin[0] + rows * g.cell_size[0]
-    hi = g.origin[0] + (rows + 1.0) * g.cell_size[0]
-    inside = (lo > -h + ENVELOPE_MARGIN) & (hi < h - ENVELOPE_MARGIN)
-    core = np.repeat(inside, int(np.prod(g.shape[1:])))
-    return EnvelopeBounds(core=core, drift=(corridor_wall_drift(p), 0.0))
-
-
-def make_corridor_filter(name: str, env: MAVCorridorEnv,
+def make_corridor_filter(name: str, spec: SafetySpec,
                          graph: Hypergraph | None) -> SafetyFilter:
-    """``"none"``, ``"graph-shield"`` or ``"graph-shield-plain"`` for ``env``."""
-    spec = env.safety_spec()
+    """``"none"``, ``"graph-shield"`` or ``"graph-shield-plain"`` from the task's spec alone
+    (its preview length and envelope bounds; ``graph`` over ``spec.graph_grid``)."""
     if name == "none":
         return NoFilter.from_spec(spec)
     if name in ("graph-shield", "graph-shield-plain"):
         if graph is None:
             raise ValueError(f"filter {name!r} needs the hypergraph")
-        anchored = name == "graph-shield"
         return PreviewGraphShield.from_spec(
-            spec, graph, "anchor" if anchored else "none",
-            preview_steps=env.params.preview_steps,
-            bounds=corridor_envelope_bounds(env) if anchored else None)
+            spec, graph, "anchor" if name == "graph-shield" else "none")
     raise ValueError(f"unknown filter {name!r}; choose one of: {', '.join(MAV_FILTER_NAMES)}")
+
+
+def corridor_graph(spec: SafetySpec) -> Hypergraph:
+    """The hypergraph of the spec's model over its graph grid."""
+    return generate_hypergraph(spec.model, spec.require_graph_grid("graph-shield"))
 
 
 def _percentile_ms(seconds: list[float], q: float) -> float:
@@ -158,14 +133,15 @@ def mav_corridor_job(payload: dict[str, Any]) -> dict[str, Any]:
     cfg: MAVCorridorConfig = payload["config"]
     seed = int(payload["seed"])
     env = MAVCorridorEnv(cfg.env_params(), max_steps=cfg.max_steps)
+    spec = env.safety_spec()
     graph = None
     graph_seconds = 0.0
     if payload["filter"] != "none":
         t0 = time.perf_counter()
-        graph = generate_hypergraph(env.bounding_model, env.graph_grid)
+        graph = corridor_graph(spec)
         graph_seconds = time.perf_counter() - t0
     agent = make_corridor_agent(payload["agent"], seed, cfg)
-    filt = make_corridor_filter(payload["filter"], env, graph)
+    filt = make_corridor_filter(payload["filter"], spec, graph)
     filtered = SafetyFilterWrapper(env, filt)
     episodes = []
     times: list[float] = []
@@ -311,7 +287,7 @@ def _save_initial_graph(cfg: MAVCorridorConfig, path: Path) -> str:
     """
     env = MAVCorridorEnv(cfg.env_params(), max_steps=cfg.max_steps)
     env.reset(seed=0)
-    graph = generate_hypergraph(env.bounding_model, env.graph_grid)
+    graph = corridor_graph(env.safety_spec())
     save_graph(path, prune(graph, env.envelope_at(0)))
     rep = check_pruned_graph(path)
     verdict = "passes" if rep.ok else f"FAILS ({'; '.join(rep.problems)})"

@@ -410,9 +410,9 @@ class PreviewGraphShield(SafetyFilter):
                              f"components")
         if fallback == "anchor" and bounds is None:
             raise ValueError("fallback='anchor' needs bounds: the task's EnvelopeBounds "
-                             "(core and drift of the envelope beyond the preview; for the "
-                             "corridor, safe_explore.experiments.mav_corridor."
-                             "corridor_envelope_bounds(env)); fallback='none' needs none")
+                             "(core and drift of the envelope beyond the preview, "
+                             "SafetySpec.envelope_bounds; the corridor's spec declares "
+                             "them); fallback='none' needs none")
         if bounds is not None and not isinstance(bounds, EnvelopeBounds):
             raise ValueError(f"bounds must be EnvelopeBounds, got {type(bounds).__name__}")
         super().__init__(graph.n_actions, state_dim)
