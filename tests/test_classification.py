@@ -231,3 +231,24 @@ def test_tracker_monotone_beliefs_never_shrink():
         ch = tr.update(s)
         assert bool(tr.beliefs[0][3, 3]) is expect
         assert (ch.grown if mono else ch.rebuilt) == [0]
+
+
+def test_the_subpackage_keeps_the_public_names_and_small_classes():
+    """``graphs.classification`` is a package by concept (issue 21 item 7): the names the
+    one module had import from the package, and no class of it is over ~250 lines."""
+    import ast
+    from pathlib import Path
+
+    import safe_explore.graphs.classification as pkg
+
+    for name in ("VertexClassifier", "classify", "ViolationType", "ObstacleTracker",
+                 "ObstacleChange", "label_components", "belief_cells", "levels_reference",
+                 "coefficients_reference", "edge_scores_reference", "check_kind",
+                 "VIOLATION_KINDS", "UNDESIRABILITY", "OUTSIDE", "DEFAULT_HORIZON"):
+        assert name in pkg.__all__ and hasattr(pkg, name), name
+    sizes = {}
+    for path in Path(pkg.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ClassDef):
+                sizes[f"{path.stem}.{node.name}"] = node.end_lineno - node.lineno + 1
+    assert sizes and max(sizes.values()) <= 260, sizes

@@ -29,7 +29,16 @@ from safe_explore.graphs import (
     save_graph,
 )
 from safe_explore.graphs.hypergraph import index_dtype
-from safe_explore.graphs.pruning import build_reverse_index
+from safe_explore.graphs.pruning import (
+    MODE_SWEEP,
+    SWEEP,
+    LevelScratch,
+    LevelSettings,
+    _init_sweep,
+    alive_dtype,
+    build_reverse_index,
+    run_levels,
+)
 from safe_explore.models import LinearIntervalModel
 
 
@@ -205,6 +214,35 @@ def test_prune_matches_naive_sweeps_on_random_graphs():
         np.testing.assert_array_equal(p.alive_edge, edge)
         np.testing.assert_array_equal(p.level, level)
         assert check_pruned_graph(p).ok
+
+
+def test_level_settings_validate_and_truncate_the_engine():
+    """A :class:`LevelSettings` names a known mode and a truncation ``kmax >= 0`` (else a
+    ValueError); the sweep truncated at ``kmax`` agrees with the full one below ``kmax``
+    and leaves upper bounds elsewhere."""
+    for bad in ({"mode": 3}, {"mode": -1}, {"mode": MODE_SWEEP, "kmax": -1},
+                {"mode": MODE_SWEEP, "kmax": 2.5}, {"mode": MODE_SWEEP, "kmax": True}):
+        with pytest.raises(ValueError):
+            LevelSettings(**bad)
+    assert SWEEP == LevelSettings(MODE_SWEEP) and SWEEP.kmax is None
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        g = random_graph(rng)
+        env = rng.random(g.n_vertices) < 0.85
+        full = prune(g, env).level.astype(np.int64)
+        full[full == -1] = g.n_vertices + 1
+        index = build_reverse_index(g)
+        for kmax in (0, 1, 2, 4):
+            sc = LevelScratch(g, index)
+            value = np.empty(g.n_vertices, dtype=np.int32)
+            dt, nw = alive_dtype(g.n_actions)
+            alive = np.empty((g.n_vertices, nw), dtype=dt)
+            n = _init_sweep(g.lo, g.out, env, value, alive, g.n_vertices + 1, sc.queue)
+            run_levels(LevelSettings(MODE_SWEEP, kmax=kmax), index, sc, g, n, value, alive,
+                       np.zeros(0, np.uint8))
+            low = full < kmax
+            np.testing.assert_array_equal(value[low], full[low])
+            assert (value[~low] >= full[~low]).all()  # upper bounds from kmax on
 
 
 def test_prune_with_many_actions_and_a_reused_index():

@@ -77,9 +77,9 @@ from safe_explore.perception.knowledge_map import FATAL, KnowledgeMap
 from .hypergraph import Hypergraph
 from .index_box import box_next, box_start
 from .pruning import (
-    MODE_DISTANCE,
-    MODE_RESWEEP,
-    MODE_SWEEP,
+    DISTANCE,
+    RESWEEP,
+    SWEEP,
     LevelScratch,
     ReverseIndex,
     _init_sweep,
@@ -356,13 +356,13 @@ _NO_WIT = np.zeros(0, dtype=np.uint8)
 def _sweep(graph: Hypergraph, env: np.ndarray, index: ReverseIndex, scratch: LevelScratch,
            value: np.ndarray, alive: np.ndarray, wit: np.ndarray) -> None:
     n = _init_sweep(graph.lo, graph.out, env, value, alive, metric_cap(graph), scratch.queue)
-    run_levels(MODE_SWEEP, index, scratch, graph, n, value, alive, wit)
+    run_levels(SWEEP, index, scratch, graph, n, value, alive, wit)
 
 
 def _distances(graph: Hypergraph, bad: np.ndarray, index: ReverseIndex,
                scratch: LevelScratch, value: np.ndarray) -> None:
     n = _init_distance(graph.out, bad, value, scratch.queue, metric_cap(graph))
-    run_levels(MODE_DISTANCE, index, scratch, graph, n, value, _NO_ALIVE, _NO_WIT)
+    run_levels(DISTANCE, index, scratch, graph, n, value, _NO_ALIVE, _NO_WIT)
 
 
 def operative_from_scratch(graph: Hypergraph, envelope, fatal=None,
@@ -591,7 +591,7 @@ class OperativeMetric(GraphMetric):
         n = _zero_sources(new, self._values, self._alive, s.queue)
         if n == 0:
             return 0
-        return n + run_levels(MODE_RESWEEP, self.index, s, self.graph, n, self._values,
+        return n + run_levels(RESWEEP, self.index, s, self.graph, n, self._values,
                               self._alive, self._wit)
 
     def _reset(self) -> None:
@@ -616,7 +616,7 @@ class ProximityMetric(GraphMetric):
         n = _zero_sources(new, self._values, _NO_ALIVE, s.queue)
         if n == 0:
             return 0
-        return n + run_levels(MODE_DISTANCE, self.index, s, self.graph, n, self._values,
+        return n + run_levels(DISTANCE, self.index, s, self.graph, n, self._values,
                               _NO_ALIVE, _NO_WIT)
 
     def _reset(self) -> None:

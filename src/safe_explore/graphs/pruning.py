@@ -714,15 +714,296 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
 
 
 @nb.njit(cache=True, inline="always")
-def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-            src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
+def _decode_layout(lay, d):
+    """The packed entry layout of :attr:`ReverseIndex.layout` as shifts and masks:
+    ``(packed, action shift, action mask, offset shift, offset mask, offset min, extent
+    shifts (d,), extent masks (d,))``."""
+    esh = np.empty(d, dtype=np.uint64)
+    emk = np.empty(d, dtype=np.uint64)
+    for k in range(d):
+        esh[k] = np.uint64(lay[0, k])
+        emk[k] = np.uint64(lay[1, k])
+    return (lay[5, 2] != 0, np.uint64(lay[5, 0]), np.uint64(lay[5, 1]), np.uint64(lay[2, 0]),
+            np.uint64(lay[3, 0]), lay[4, 0], esh, emk)
+
+
+@nb.njit(cache=True, inline="always")
+def _next_key(queue, head, tail, value, heap, lo32):
+    """``(found, k)``: the least value still to process, the queue's head or the heap's
+    top (stale heap entries, whose vertex got a lower value since, are dropped first)."""
+    while len(heap) > 0 and value[heap[0] & lo32] != (heap[0] >> 32):
+        heapq.heappop(heap)
+    if head < tail:
+        return True, np.int64(value[queue[head]])
+    if len(heap) > 0:
+        return True, heap[0] >> 32
+    return False, np.int64(0)
+
+
+@nb.njit(cache=True, inline="always")
+def _take_level(queue, head, tail, value, heap, k, lo32):
+    """``(end, tail)``: level ``k`` is ``queue[head:end]``; when the queue holds no other
+    level, the heap's entries of key ``k`` are appended to it first."""
+    end = head
+    while end < tail and value[queue[end]] == k:
+        end += 1
+    if end == tail:  # (with a heap, the queue holds level k only)
+        while len(heap) > 0 and (heap[0] >> 32) == k:
+            e = heapq.heappop(heap)
+            u = e & lo32
+            if value[u] == k:
+                queue[tail] = u
+                tail += 1
+        end = tail
+    return end, tail
+
+
+@nb.njit(cache=True, inline="always")
+def _mark_frontier(queue, head, end, nbit, wpr, fb, fw):
+    """Set the bits of ``queue[head:end]`` in the frontier bitset ``fb``; ``fw`` gets the
+    words that became non-zero; returns their number."""
+    nf = 0
+    for i in range(head, end):
+        u = queue[i]
+        r = u // nbit
+        p = u - r * nbit
+        wi = r * wpr + (p >> 6)
+        old = fb[wi]
+        if old == 0:
+            fw[nf] = wi
+            nf += 1
+        fb[wi] = old | (np.uint64(1) << np.uint64(p & 63))
+    return nf
+
+
+@nb.njit(cache=True, inline="always")
+def _mark_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, o, rm):
+    """The corner bitset ``cb``: the frontier dilated backwards by the widths (the corner
+    buckets whose images may hold a frontier cell); ``cw`` gets its non-zero words;
+    returns their number."""
+    nr = geom[0]
+    wbit = geom[2]
+    wpr = geom[3]
+    nc = 0
+    for i in range(nf):
+        wi = fw[i]
+        x = fb[wi]
+        r = wi // wpr
+        j = wi - r * wpr
+        low = x
+        high = np.uint64(0)
+        for s in range(1, wbit):
+            low |= x >> np.uint64(s)
+            high |= x << np.uint64(64 - s)
+        if j == 0:
+            high = np.uint64(0)
+        for q in range(nr):
+            rm[q] = (r // rstr[q]) % rshape[q]
+            o[q] = 0
+        rr = r
+        while True:
+            t = rr * wpr + j
+            old = cb[t]
+            if old == 0:
+                cw[nc] = t
+                nc += 1
+            cb[t] = old | low
+            if high != 0:
+                old = cb[t - 1]
+                if old == 0:
+                    cw[nc] = t - 1
+                    nc += 1
+                cb[t - 1] = old | high
+            q = nr - 1
+            while q >= 0:
+                if o[q] + 1 < rwid[q] and o[q] < rm[q]:
+                    o[q] += 1
+                    rr -= rstr[q]
+                    break
+                rr += o[q] * rstr[q]
+                o[q] = 0
+                q -= 1
+            if q < 0:
+                break
+    return nc
+
+
+@nb.njit(cache=True, inline="always")
+def _entry_verdict(mode, cap, nxt, v, w, value, alive, wit, flag, ash, amk):
+    """What index entry ``w`` (edge ``(v, a)``) is at level ``nxt - 1``: ``(skip, gone,
+    surv, a, ja, bit)``: ``skip``, not to act now but kept; ``gone``, useless for the rest
+    of the run (to the bucket's end); else to act if its image meets the frontier
+    (``surv``: a survivor's alive edge in a re-sweep); ``a`` the action, ``alive[v, ja] &
+    bit`` its alive bit (modes 1 and 2)."""
+    a = np.int64(0)
+    ja = np.int64(0)
+    bit = np.uint64(0)
+    if mode == 0:
+        return False, value[v] <= nxt, False, a, ja, bit
+    a = np.int64((w >> ash) & amk)
+    bpw = alive.itemsize * 8
+    if mode == 1:
+        ja = a // bpw
+        bit = np.uint64(1) << np.uint64(a - ja * bpw)
+        return False, not (np.uint64(alive[v, ja]) & bit), False, a, ja, bit
+    x = np.int64(value[v])
+    if x == cap:  # a survivor (or one that fell at this level)
+        ja = a // bpw
+        bit = np.uint64(1) << np.uint64(a - ja * bpw)
+        if not (np.uint64(alive[v, ja]) & bit):
+            return True, False, False, a, ja, bit
+        return False, False, True, a, ja, bit
+    if x <= nxt:
+        return False, True, False, a, ja, bit
+    if a != wit[v] or flag[v] != 0:
+        return True, False, False, a, ja, bit
+    return False, False, False, a, ja, bit
+
+
+@nb.njit(cache=True, inline="always")
+def _apply_hit(mode, surv, v, a, ja, bit, nxt, queue, tail, value, alive, wit, pend, flag,
+               n_pend):
+    """Edge ``(v, a)``'s image meets the frontier: the mode's rule (:func:`_levels`).
+    Returns ``(gone, tail, n_pend)``."""
+    if mode == 0:
+        value[v] = nxt
+        queue[tail] = v
+        return True, tail + 1, n_pend
+    if mode == 1:
+        alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
+        if not _is_alive(alive, v):
+            value[v] = nxt
+            if wit.shape[0] > 0:
+                wit[v] = a
+            queue[tail] = v
+            tail += 1
+        return True, tail, n_pend
+    if surv:
+        alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
+        if not _is_alive(alive, v):
+            flag[v] = 1
+            pend[n_pend] = v
+            n_pend += 1
+    else:  # a pruned vertex above the next level, its witness hit
+        flag[v] = 2
+        pend[n_pend] = v
+        n_pend += 1
+    return False, tail, n_pend
+
+
+@nb.njit(cache=True, inline="always")
+def _scan_bucket(mode, cap, nxt, c, r, p, queue, tail, value, alive, wit, ix, sc, dec, ext,
+                 o, n_pend):
+    """Scan corner bucket ``c`` (row ``r``, bit ``p``) once at level ``nxt - 1``: each live
+    entry's verdict (:func:`_entry_verdict`), then for a hit the mode's rule
+    (:func:`_apply_hit`); an entry that can no longer act in this run is swapped behind the
+    bucket's ``dead`` count. Returns ``(tail, n_pend)``."""
+    strd, offsets, words, src, _, geom, _, rstr, _ = ix
+    fb, _, _, _, pend, flag, dead = sc
+    packed, ash, amk, dsh, dmk, dmn, esh, emk = dec
+    d = strd.shape[0]
+    nr = geom[0]
+    wpr = geom[3]
+    e = offsets[c]
+    stop_e = offsets[c + 1] - dead[c]
+    while e < stop_e:
+        w = np.uint64(words[e])
+        if packed:
+            v = c + dmn + np.int64((w >> dsh) & dmk)
+        else:
+            v = np.int64(src[e])
+        skip, gone, surv, a, ja, bit = _entry_verdict(mode, cap, nxt, v, w, value, alive, wit,
+                                                      flag, ash, amk)
+        if skip:
+            e += 1
+            continue
+        if not gone:
+            for q in range(nr):
+                ext[q] = np.int64((w >> esh[q]) & emk[q])
+            eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
+            if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
+                e += 1
+                continue
+            gone, tail, n_pend = _apply_hit(mode, surv, v, a, ja, bit, nxt, queue, tail,
+                                            value, alive, wit, pend, flag, n_pend)
+        if gone:
+            stop_e -= 1
+            words[e] = words[stop_e]
+            words[stop_e] = w
+            if not packed:
+                x = src[e]
+                src[e] = src[stop_e]
+                src[stop_e] = x
+        else:
+            e += 1
+    dead[c] = offsets[c + 1] - stop_e
+    return tail, n_pend
+
+
+@nb.njit(cache=True, inline="always")
+def _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit, ix, sc, dec, ext, o):
+    """Scan each bucket marked in the corner bitset once (clearing it); returns ``(tail,
+    n_pend)``: the queue's new end and the vertices pending re-evaluation."""
+    nbit, wpr = ix[5][1], ix[5][3]  # cells and words per row
+    cb, cw = sc[1], sc[3]
+    n_pend = 0
+    for i in range(nc):
+        t = cw[i]
+        bits = cb[t]
+        cb[t] = 0
+        r = t // wpr  # row, and word j in it
+        j = t % wpr
+        while bits != 0:
+            lowbit = bits & (~bits + np.uint64(1))
+            bits ^= lowbit
+            p = j * 64 + _CTZ[(lowbit * np.uint64(_DEBRUIJN)) >> np.uint64(58)]
+            tail, n_pend = _scan_bucket(mode, cap, nxt, r * nbit + p, r, p, queue, tail,
+                                        value, alive, wit, ix, sc, dec, ext, o, n_pend)
+    return tail, n_pend
+
+
+@nb.njit(cache=True, inline="always")
+def _reevaluate(n_pend, nxt, cap, queue, tail, value, wit, gr, strd, pend, flag, heap, cur):
+    """Re-sweeps: the pending vertices' exact values ``max_a (1 + least image value)``
+    (:func:`_eval_level`) with a new witness; a decreased value goes to the queue (at
+    ``nxt``) or to the heap. Returns the queue's new end."""
+    lo, hi, out = gr
+    for i in range(n_pend):
+        v = pend[i]
+        fell = flag[v] == 1
+        flag[v] = 0
+        old = np.int64(value[v])
+        val, arg = _eval_level(v, lo, hi, out, value, strd, nxt, np.int64(1) << 40 if fell
+                               else old, cur)
+        if arg >= 0:
+            wit[v] = arg
+        if val >= old and not fell:
+            continue
+        if val == cap:  # (a tentative value of a fallen survivor: keep cap for survivors)
+            val = cap + 1
+        value[v] = val
+        if val == nxt:
+            queue[tail] = v
+            tail += 1
+        else:
+            heapq.heappush(heap, (val << 32) | v)
+    return tail
+
+
+@nb.njit(cache=True, inline="always")
+def _levels(mode, cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc):
     """Level-synchronous worklist over the reverse index (one kernel for three uses).
+
+    ``gr = (lo, hi, out)``: the graph's matrices; ``ix``: the :class:`ReverseIndex` arrays
+    ``(strd, offsets, words, src, layout, geom, rshape, rstr, rwid)``; ``sc``: the
+    :class:`LevelScratch` arrays ``(fb, cb, fw, cw, pend, flag, dead)``.
 
     ``queue[:n_seeds]``: seed vertices, values already set, sorted by value. Level ``k``
     takes every queued vertex of value ``k`` (and, in re-sweeps, the heap entries of key
-    ``k``), marks them in the frontier bitset, scans each corner bucket that may hold an
-    image containing one of them once, and for each edge ``(v, a)`` whose image meets the
-    frontier:
+    ``k``; :func:`_take_level`), marks them in the frontier bitset
+    (:func:`_mark_frontier`), scans each corner bucket that may hold an image containing
+    one of them once (:func:`_mark_corners`, :func:`_scan_corners`), and for each edge
+    ``(v, a)`` whose image meets the frontier:
 
     * ``MODE_DISTANCE``: ``value[v] > k + 1`` becomes ``k + 1`` (BFS distance);
     * ``MODE_SWEEP`` (pruning sweep from an upper bound whose survivors have every in-grid
@@ -732,10 +1013,11 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
     * ``MODE_RESWEEP`` (decremental: the state a sweep or re-sweep left, cells just set to
       0; survivors are exactly the vertices of value ``cap``): as the sweep, but a fallen
       survivor, and a pruned vertex above ``k + 1`` whose witness edge meets the level (no
-      other edge can lower its max), are re-evaluated exactly after the scan,
-      ``max_a (1 + least image value)`` with a new witness; a value that decreased goes to
-      the next level or to a heap by value (a fallen survivor's tentative value is never
-      ``cap``: ``cap + 1`` stands in; it is an upper bound like any tentative value).
+      other edge can lower its max), are re-evaluated exactly after the scan
+      (:func:`_reevaluate`), ``max_a (1 + least image value)`` with a new witness; a value
+      that decreased goes to the next level or to a heap by value (a fallen survivor's
+      tentative value is never ``cap``: ``cap + 1`` stands in; it is an upper bound like
+      any tentative value).
 
     An entry that can no longer act in this run (distance: its source is at most ``k + 1``;
     sweep: its edge is dead; re-sweep: its source is pruned at most ``k + 1``) is swapped to
@@ -750,263 +1032,98 @@ def _levels(mode, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, off
 
     Returns the number of vertices queued beyond the seeds (each changed its value once).
     """
+    strd, _, _, _, lay, geom, rshape, rstr, rwid = ix
+    fb, cb, fw, cw, pend, flag, _ = sc
     d = strd.shape[0]
     nr = geom[0]
-    nbit = geom[1]
-    wbit = geom[2]
-    wpr = geom[3]
-    packed = lay[5, 2] != 0
-    ash = np.uint64(lay[5, 0])
-    amk = np.uint64(lay[5, 1])
-    dsh = np.uint64(lay[2, 0])
-    dmk = np.uint64(lay[3, 0])
-    dmn = lay[4, 0]
-    esh = np.empty(d, dtype=np.uint64)
-    emk = np.empty(d, dtype=np.uint64)
-    for k in range(d):
-        esh[k] = np.uint64(lay[0, k])
-        emk[k] = np.uint64(lay[1, k])
+    dec = _decode_layout(lay, d)
     ext = np.zeros(max(nr, 1), dtype=np.int64)
     o = np.zeros(max(nr, 1), dtype=np.int64)
     rm = np.zeros(max(nr, 1), dtype=np.int64)
     cur = np.zeros(d, dtype=np.int64)
-    bpw = alive.itemsize * 8
-    has_wit = wit.shape[0] > 0
     lo32 = np.int64(0xFFFFFFFF)
     heap = [np.int64(0)]
     heap.pop()
     head = 0
     tail = n_seeds
     while True:
-        while len(heap) > 0 and value[heap[0] & lo32] != (heap[0] >> 32):
-            heapq.heappop(heap)  # stale: the vertex got a lower value since
-        if head < tail:
-            k = np.int64(value[queue[head]])
-        elif len(heap) > 0:
-            k = heap[0] >> 32
-        else:
+        found, k = _next_key(queue, head, tail, value, heap, lo32)
+        if not found or k >= kmax:
             break
-        if k >= kmax:
-            break
-        end = head
-        while end < tail and value[queue[end]] == k:
-            end += 1
-        if end == tail:  # (with a heap, the queue holds level k only)
-            while len(heap) > 0 and (heap[0] >> 32) == k:
-                e = heapq.heappop(heap)
-                u = e & lo32
-                if value[u] == k:
-                    queue[tail] = u
-                    tail += 1
-            end = tail
-        # frontier bitset
-        nf = 0
-        for i in range(head, end):
-            u = queue[i]
-            r = u // nbit
-            p = u - r * nbit
-            wi = r * wpr + (p >> 6)
-            old = fb[wi]
-            if old == 0:
-                fw[nf] = wi
-                nf += 1
-            fb[wi] = old | (np.uint64(1) << np.uint64(p & 63))
-        # corner buckets: backward dilation by the widths
-        nc = 0
-        for i in range(nf):
-            wi = fw[i]
-            x = fb[wi]
-            r = wi // wpr
-            j = wi - r * wpr
-            low = x
-            high = np.uint64(0)
-            for s in range(1, wbit):
-                low |= x >> np.uint64(s)
-                high |= x << np.uint64(64 - s)
-            if j == 0:
-                high = np.uint64(0)
-            for q in range(nr):
-                rm[q] = (r // rstr[q]) % rshape[q]
-                o[q] = 0
-            rr = r
-            while True:
-                t = rr * wpr + j
-                old = cb[t]
-                if old == 0:
-                    cw[nc] = t
-                    nc += 1
-                cb[t] = old | low
-                if high != 0:
-                    old = cb[t - 1]
-                    if old == 0:
-                        cw[nc] = t - 1
-                        nc += 1
-                    cb[t - 1] = old | high
-                q = nr - 1
-                while q >= 0:
-                    if o[q] + 1 < rwid[q] and o[q] < rm[q]:
-                        o[q] += 1
-                        rr -= rstr[q]
-                        break
-                    rr += o[q] * rstr[q]
-                    o[q] = 0
-                    q -= 1
-                if q < 0:
-                    break
-        # scan each marked bucket once
-        n_pend = 0
+        end, tail = _take_level(queue, head, tail, value, heap, k, lo32)
+        nf = _mark_frontier(queue, head, end, geom[1], geom[3], fb, fw)
+        nc = _mark_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, o, rm)
         nxt = k + 1
-        for i in range(nc):
-            t = cw[i]
-            bits = cb[t]
-            cb[t] = 0
-            r = t // wpr
-            j = t - r * wpr
-            while bits != 0:
-                lowbit = bits & (~bits + np.uint64(1))
-                bits ^= lowbit
-                p = j * 64 + _CTZ[(lowbit * np.uint64(_DEBRUIJN)) >> np.uint64(58)]
-                c = r * nbit + p
-                e = offsets[c]
-                stop_e = offsets[c + 1] - dead[c]
-                while e < stop_e:
-                    w = np.uint64(words[e])
-                    if packed:
-                        v = c + dmn + np.int64((w >> dsh) & dmk)
-                    else:
-                        v = np.int64(src[e])
-                    gone = False  # useless for the rest of this run: to the bucket's end
-                    surv = False
-                    if mode == 0:
-                        gone = value[v] <= nxt
-                    else:
-                        a = np.int64((w >> ash) & amk)
-                        if mode == 1:
-                            ja = a // bpw
-                            bit = np.uint64(1) << np.uint64(a - ja * bpw)
-                            gone = not (np.uint64(alive[v, ja]) & bit)
-                        else:
-                            x = np.int64(value[v])
-                            if x == cap:  # a survivor (or one that fell at this level)
-                                ja = a // bpw
-                                bit = np.uint64(1) << np.uint64(a - ja * bpw)
-                                if not (np.uint64(alive[v, ja]) & bit):
-                                    e += 1
-                                    continue
-                                surv = True
-                            elif x <= nxt:
-                                gone = True
-                            elif a != wit[v] or flag[v] != 0:
-                                e += 1
-                                continue
-                    if not gone:
-                        for q in range(nr):
-                            ext[q] = np.int64((w >> esh[q]) & emk[q])
-                        eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
-                        if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
-                            e += 1
-                            continue
-                        if mode == 0:
-                            value[v] = nxt
-                            queue[tail] = v
-                            tail += 1
-                            gone = True
-                        elif mode == 1:
-                            alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
-                            gone = True
-                            if not _is_alive(alive, v):
-                                value[v] = nxt
-                                if has_wit:
-                                    wit[v] = a
-                                queue[tail] = v
-                                tail += 1
-                        elif surv:
-                            alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
-                            if not _is_alive(alive, v):
-                                flag[v] = 1
-                                pend[n_pend] = v
-                                n_pend += 1
-                        else:  # a pruned vertex above the next level, its witness hit
-                            flag[v] = 2
-                            pend[n_pend] = v
-                            n_pend += 1
-                    if gone:
-                        stop_e -= 1
-                        words[e] = words[stop_e]
-                        words[stop_e] = w
-                        if not packed:
-                            x = src[e]
-                            src[e] = src[stop_e]
-                            src[stop_e] = x
-                    else:
-                        e += 1
-                dead[c] = offsets[c + 1] - stop_e
+        tail, n_pend = _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit, ix,
+                                     sc, dec, ext, o)
         for i in range(nf):
             fb[fw[i]] = 0
         head = end
-        for i in range(n_pend):
-            v = pend[i]
-            fell = flag[v] == 1
-            flag[v] = 0
-            old = np.int64(value[v])
-            val, arg = _eval_level(v, lo, hi, out, value, strd, nxt, np.int64(1) << 40 if fell
-                                   else old, cur)
-            if arg >= 0:
-                wit[v] = arg
-            if val >= old and not fell:
-                continue
-            if val == cap:  # (a tentative value of a fallen survivor: keep cap for survivors)
-                val = cap + 1
-            value[v] = val
-            if val == nxt:
-                queue[tail] = v
-                tail += 1
-            else:
-                heapq.heappush(heap, (val << 32) | v)
+        tail = _reevaluate(n_pend, nxt, cap, queue, tail, value, wit, gr, strd, pend, flag,
+                           heap, cur)
     return tail - n_seeds
 
 
 @nb.njit(cache=True)
-def _levels_distance(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-                     src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
-    return _levels(0, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
-                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead,
-                   kmax)
+def _levels_distance(cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc):
+    return _levels(0, cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc)
 
 
 @nb.njit(cache=True)
-def _levels_sweep(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-                  src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
-    return _levels(1, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
-                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead,
-                   kmax)
+def _levels_sweep(cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc):
+    return _levels(1, cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc)
 
 
 @nb.njit(cache=True)
-def _levels_resweep(cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets, words,
-                    src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead, kmax):
-    return _levels(2, cap, queue, n_seeds, value, alive, wit, lo, hi, out, strd, offsets,
-                   words, src, lay, geom, rshape, rstr, rwid, fb, cb, fw, cw, pend, flag, dead,
-                   kmax)
+def _levels_resweep(cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc):
+    return _levels(2, cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc)
 
 
 _KERNELS = {MODE_DISTANCE: _levels_distance, MODE_SWEEP: _levels_sweep,
             MODE_RESWEEP: _levels_resweep}
 
 
-def run_levels(mode: int, index: ReverseIndex, scratch: LevelScratch, graph: Hypergraph,
-               n_seeds: int, value: np.ndarray, alive: np.ndarray, wit: np.ndarray,
-               kmax: int | None = None) -> int:
-    """:func:`_levels` (one kernel per mode) on ``scratch.queue[:n_seeds]`` (seeds sorted
-    by value; in ``MODE_RESWEEP`` all of value 0); returns the vertices changed beyond them.
-    ``kmax``: truncate before level ``kmax`` (None: run to the fixed point)."""
+@dataclass(frozen=True)
+class LevelSettings:
+    """What one run of the level engine (:func:`run_levels`) does: ``mode``
+    (:data:`MODE_DISTANCE`, :data:`MODE_SWEEP` or :data:`MODE_RESWEEP`) and ``kmax``, the
+    truncation: no level ``k >= kmax`` is processed (None: run to the fixed point)."""
+
+    mode: int
+    kmax: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in _KERNELS:
+            raise ValueError(f"level engine mode must be one of {sorted(_KERNELS)} "
+                             f"(MODE_DISTANCE, MODE_SWEEP, MODE_RESWEEP), got {self.mode!r}")
+        if self.kmax is not None and (isinstance(self.kmax, bool) or not isinstance(
+                self.kmax, int | np.integer) or self.kmax < 0):
+            raise ValueError(f"kmax must be None or an integer >= 0, got {self.kmax!r}")
+
+
+#: the three runs to the fixed point
+DISTANCE = LevelSettings(MODE_DISTANCE)
+SWEEP = LevelSettings(MODE_SWEEP)
+RESWEEP = LevelSettings(MODE_RESWEEP)
+
+
+def run_levels(settings: LevelSettings, index: ReverseIndex, scratch: LevelScratch,
+               graph: Hypergraph, n_seeds: int, value: np.ndarray, alive: np.ndarray,
+               wit: np.ndarray) -> int:
+    """:func:`_levels` (one kernel per mode) as ``settings`` says, on
+    ``scratch.queue[:n_seeds]`` (seeds sorted by value; in ``MODE_RESWEEP`` all of value
+    0); ``value (V,)``, ``alive (V, words)`` and ``wit (V,)`` (or ``(0,)``) are updated in
+    place. Returns the vertices changed beyond the seeds. The one place where the graph,
+    index and scratch are unpacked into the kernel's arrays."""
     scratch.dead.fill(0)
-    return int(_KERNELS[mode](graph.n_vertices + 1, scratch.queue, n_seeds, value, alive, wit,
-                              graph.lo, graph.hi, graph.out, index.strd, index.offsets,
-                              index.words, index.src, index.layout, index.geom, index.rshape,
-                              index.rstr, index.rwid, scratch.fb, scratch.cb, scratch.fw,
-                              scratch.cw, scratch.pend, scratch.flag, scratch.dead,
-                              np.int64(1) << 62 if kmax is None else np.int64(kmax)))
+    kmax = np.int64(1) << 62 if settings.kmax is None else np.int64(settings.kmax)
+    gr = (graph.lo, graph.hi, graph.out)
+    ix = (index.strd, index.offsets, index.words, index.src, index.layout, index.geom,
+          index.rshape, index.rstr, index.rwid)
+    sc = (scratch.fb, scratch.cb, scratch.fw, scratch.cw, scratch.pend, scratch.flag,
+          scratch.dead)
+    return int(_KERNELS[settings.mode](graph.n_vertices + 1, kmax, scratch.queue, n_seeds,
+                                       value, alive, wit, gr, ix, sc))
 
 
 @nb.njit(cache=True)
@@ -1038,7 +1155,7 @@ def prune(graph: Hypergraph, envelope, index: ReverseIndex | None = None) -> Pru
     alive = np.empty((v, nw), dtype=dt)
     scratch = LevelScratch(graph, index)
     n = _init_sweep(graph.lo, graph.out, env, level, alive, v + 1, scratch.queue)
-    run_levels(MODE_SWEEP, index, scratch, graph, n, level, alive, np.zeros(0, np.uint8))
+    run_levels(SWEEP, index, scratch, graph, n, level, alive, np.zeros(0, np.uint8))
     del scratch
     alive_edge = np.empty((v, graph.n_actions), dtype=bool)
     _unpack_alive(alive, alive_edge)

@@ -34,7 +34,7 @@ arguments and lexicographic in ``(ℓ, c)``: since ``c ≥ 1/A`` wherever ``ℓ 
 ``c = 0`` at ``ℓ = 0``, ``g(ℓ, c) < g(ℓ', c')`` whenever ``ℓ < ℓ'``; ``g ∈ [0, 1]``.
 
 **Truncation at the horizon.** Only ``ℓ_j = min(level_j, L)`` is used, so every sweep of
-the level engine stops before level ``L`` (``run_levels(..., kmax=L)``): stored values are
+the level engine stops before level ``L`` (``LevelSettings(mode, kmax=L)``): stored values are
 exact below ``L`` and upper bounds from ``L`` on (:meth:`VertexClassifier.levels` says
 so), and the work of an update is confined to the vertices within ``L`` levels of the new
 cells instead of every vertex that loses its survivor status.

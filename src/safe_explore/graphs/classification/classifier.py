@@ -16,7 +16,8 @@ from .queries import TypeQueries
 
 class VertexClassifier(TypeQueries):
     """Levels and coefficients of every vertex for every violation type, kept up to date as
-    types are added, grown, merged or removed (module docstring).
+    types are added, grown, merged or removed (the package docstring of
+    :mod:`~safe_explore.graphs.classification`).
 
     Args:
         graph: the hypergraph.

@@ -15,6 +15,7 @@ from ..index_box import box_next, box_start
 from ..pruning import (
     MODE_SWEEP,
     LevelScratch,
+    LevelSettings,
     ReverseIndex,
     _box_count,
     _forward_dilation,
@@ -177,5 +178,6 @@ def _sweep_base(graph: Hypergraph, index: ReverseIndex, scratch: LevelScratch, h
     engine's sweep truncated at ``horizon``, then its coefficients; arrays ``(V, ...)``."""
     n = _init_sweep(graph.lo, graph.out, np.ones(graph.n_vertices, dtype=bool), values,
                     alive, cap, scratch.queue)
-    run_levels(MODE_SWEEP, index, scratch, graph, n, values, alive, wit, kmax=horizon)
+    run_levels(LevelSettings(MODE_SWEEP, kmax=horizon), index, scratch, graph, n, values,
+               alive, wit)
     _full_coefficients(graph, index.width, horizon, cap, strides(graph.grid), values, coef)

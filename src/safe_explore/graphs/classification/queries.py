@@ -50,6 +50,29 @@ def edge_scores_reference(graph: Hypergraph, cells: Sequence[int], levels: Seque
 
 
 # --- kernels ---------------------------------------------------------------------------------
+@nb.njit(cache=True, inline="always")
+def _score_box(lv, hv, strd, cur, values, coef, slots, inten, lcap, capv, inv_a, scale, sigma,
+               emin, r):
+    """Fold the cells of the inclusive index box ``lv..hv`` into ``sigma[r]`` (the least
+    score ``Σ_t I_t g(ℓ_t, c_t)``) and ``emin[r, t]`` (the least capped level per type)."""
+    n_t = slots.shape[0]
+    d = lv.shape[0]
+    f = box_start(lv, strd, cur, d)
+    while True:
+        s = 0.0
+        for t in range(n_t):
+            j = slots[t]
+            lam = _capped(values[j, f], lcap, capv)
+            s += inten[t] * (lam + coef[j, f] * inv_a) * scale
+            if lam < emin[r, t]:
+                emin[r, t] = lam
+        if s < sigma[r]:
+            sigma[r] = s
+        f = box_next(lv, hv, strd, cur, d, f)
+        if f < 0:
+            return
+
+
 @nb.njit(cache=True)
 def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sigma, emin):
     """``σ`` per action and the least capped level per action and type over the images of
@@ -73,22 +96,8 @@ def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sig
                 for t in range(n_t):
                     emin[a, t] = 0
                 continue
-            lv = lo[v, a]
-            hv = hi[v, a]
-            f = box_start(lv, strd, cur, d)
-            while True:
-                s = 0.0
-                for t in range(n_t):
-                    j = slots[t]
-                    lam = _capped(values[j, f], lcap, capv)
-                    s += inten[t] * (lam + coef[j, f] * inv_a) * scale
-                    if lam < emin[a, t]:
-                        emin[a, t] = lam
-                if s < sigma[a]:
-                    sigma[a] = s
-                f = box_next(lv, hv, strd, cur, d, f)
-                if f < 0:
-                    break
+            _score_box(lo[v, a], hi[v, a], strd, cur, values, coef, slots, inten, lcap, capv,
+                       inv_a, scale, sigma, emin, a)
 
 
 @nb.njit(cache=True)
@@ -110,22 +119,8 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
         sigma[b] = np.inf
         for t in range(n_t):
             emin[b, t] = lcap
-        lv = i0[b]
-        hv = i1[b]
-        f = box_start(lv, strd, cur, d)
-        while True:
-            s = 0.0
-            for t in range(n_t):
-                j = slots[t]
-                lam = _capped(values[j, f], lcap, capv)
-                s += inten[t] * (lam + coef[j, f] * inv_a) * scale
-                if lam < emin[b, t]:
-                    emin[b, t] = lam
-            if s < sigma[b]:
-                sigma[b] = s
-            f = box_next(lv, hv, strd, cur, d, f)
-            if f < 0:
-                break
+        _score_box(i0[b], i1[b], strd, cur, values, coef, slots, inten, lcap, capv, inv_a,
+                   scale, sigma, emin, b)
 
 
 @nb.njit(cache=True)

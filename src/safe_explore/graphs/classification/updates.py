@@ -11,7 +11,7 @@ import numba as nb
 import numpy as np
 
 from ..metrics import _NO_ALIVE, _NO_WIT, _zero_sources
-from ..pruning import MODE_DISTANCE, MODE_RESWEEP, run_levels
+from ..pruning import DISTANCE, MODE_RESWEEP, LevelSettings, run_levels
 from .kinds import ViolationType, _as_cells
 from .levels import _coef_some, _full_coefficients
 from .planes import TypeSlots
@@ -134,8 +134,8 @@ class TypeUpdates(TypeSlots):
         values, alive, wit = self._values[s], self._alive[s], self._wit[s]
         n = _zero_sources(new, values, alive, sc.queue)
         if n:
-            n += run_levels(MODE_RESWEEP, self.index, sc, g, n, values, alive, wit,
-                            kmax=self.horizon)
+            n += run_levels(LevelSettings(MODE_RESWEEP, kmax=self.horizon), self.index, sc,
+                            g, n, values, alive, wit)
         changed = sc.queue[:n]
         if n:  # written: the changed vertices and their predecessors (alive, witness)
             self._mark_dirty(s, *self._pred_range(int(changed.min()), int(changed.max())))
@@ -151,7 +151,7 @@ class TypeUpdates(TypeSlots):
             k = low.size
             self._mark[low] = 0
             sc.queue[:k] = low
-            m = k + run_levels(MODE_DISTANCE, self.index, sc, g, k, self._mark, _NO_ALIVE,
+            m = k + run_levels(DISTANCE, self.index, sc, g, k, self._mark, _NO_ALIVE,
                                _NO_WIT)
             touched = sc.queue
             _coef_some(touched, m, g.lo, g.hi, g.out, self._strd, values, self.horizon,
