@@ -51,6 +51,12 @@ def edge_scores_reference(graph: Hypergraph, cells: Sequence[int], levels: Seque
 
 # --- kernels ---------------------------------------------------------------------------------
 @nb.njit(cache=True, inline="always")
+def _score_constants(values, lcap, n_a):
+    """``(V + 1, 1 / (L + 1), 1 / A)``: the raw survivor level and the scales of ``g``."""
+    return np.int64(values.shape[1] + 1), 1.0 / (lcap + 1.0), 1.0 / n_a
+
+
+@nb.njit(cache=True, inline="always")
 def _score_box(lv, hv, strd, cur, values, coef, slots, inten, lcap, capv, inv_a, scale, sigma,
                emin, r):
     """Fold the cells of the inclusive index box ``lv..hv`` into ``sigma[r]`` (the least
@@ -78,12 +84,9 @@ def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sig
     """``σ`` per action and the least capped level per action and type over the images of
     the edges of ``cells`` (min over the cells too); ``values``/``coef``: ``(slots, V)``."""
     n_a = out.shape[1]
-    d = lo.shape[2]
     n_t = slots.shape[0]
-    cur = np.empty(d, dtype=np.int64)
-    capv = np.int64(values.shape[1] + 1)
-    scale = 1.0 / (lcap + 1.0)
-    inv_a = 1.0 / n_a
+    cur = np.empty(lo.shape[2], dtype=np.int64)
+    capv, scale, inv_a = _score_constants(values, lcap, n_a)
     for a in range(n_a):
         sigma[a] = np.inf
         for t in range(n_t):
@@ -107,9 +110,7 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
     n_b, d = i0.shape
     n_t = slots.shape[0]
     cur = np.empty(d, dtype=np.int64)
-    capv = np.int64(values.shape[1] + 1)
-    scale = 1.0 / (lcap + 1.0)
-    inv_a = 1.0 / n_a
+    capv, scale, inv_a = _score_constants(values, lcap, n_a)
     for b in range(n_b):
         if box_off_grid(i0, i1, shape, b):
             sigma[b] = 0.0
@@ -154,6 +155,16 @@ def _image_materialize(lo, hi, dims, origin, h, i0, i1, m, shape, dn_all, hn_all
                          values, alive, wit, coef)
 
 
+@nb.njit(cache=True, inline="always")
+def _avoided(emin, b, ranks, r):
+    """How many types screened at rank ``r`` box ``b`` avoids in one step (``emin >= 1``)."""
+    c = 0
+    for t in range(emin.shape[1]):  # the types (emin: (B, J))
+        if ranks[t] == r and emin[b, t] >= 1:
+            c += 1
+    return c
+
+
 @nb.njit(cache=True)
 def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, inten, lcap,
                   n_a, ranks, n_ranks, i0, i1, sigma, emin, adm, tol):
@@ -164,27 +175,16 @@ def _image_scores(lo, hi, dims, origin, h, shape, strd, values, coef, slots, int
     n_b = lo.shape[0]
     _touch_boxes(lo, hi, dims, origin, h, i0, i1, tol)
     _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigma, emin)
-    n_t = slots.shape[0]
     for b in range(n_b):
         adm[b] = True
     for r in range(n_ranks):
         best = -1
         for b in range(n_b):
             if adm[b]:
-                c = 0
-                for t in range(n_t):
-                    if ranks[t] == r and emin[b, t] >= 1:
-                        c += 1
-                if c > best:
-                    best = c
+                best = max(best, _avoided(emin, b, ranks, r))
         for b in range(n_b):
-            if adm[b]:
-                c = 0
-                for t in range(n_t):
-                    if ranks[t] == r and emin[b, t] >= 1:
-                        c += 1
-                if c < best:
-                    adm[b] = False
+            if adm[b] and _avoided(emin, b, ranks, r) < best:
+                adm[b] = False
 
 
 class TypeQueries(TypeUpdates):
