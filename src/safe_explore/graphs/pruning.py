@@ -829,123 +829,20 @@ def _mark_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, o, rm):
 
 
 @nb.njit(cache=True, inline="always")
-def _entry_verdict(mode, cap, nxt, v, w, value, alive, wit, flag, ash, amk):
-    """What index entry ``w`` (edge ``(v, a)``) is at level ``nxt - 1``: ``(skip, gone,
-    surv, a, ja, bit)``: ``skip``, not to act now but kept; ``gone``, useless for the rest
-    of the run (to the bucket's end); else to act if its image meets the frontier
-    (``surv``: a survivor's alive edge in a re-sweep); ``a`` the action, ``alive[v, ja] &
-    bit`` its alive bit (modes 1 and 2)."""
-    a = np.int64(0)
-    ja = np.int64(0)
-    bit = np.uint64(0)
-    if mode == 0:
-        return False, value[v] <= nxt, False, a, ja, bit
-    a = np.int64((w >> ash) & amk)
-    bpw = alive.itemsize * 8
-    if mode == 1:
-        ja = a // bpw
-        bit = np.uint64(1) << np.uint64(a - ja * bpw)
-        return False, not (np.uint64(alive[v, ja]) & bit), False, a, ja, bit
-    x = np.int64(value[v])
-    if x == cap:  # a survivor (or one that fell at this level)
-        ja = a // bpw
-        bit = np.uint64(1) << np.uint64(a - ja * bpw)
-        if not (np.uint64(alive[v, ja]) & bit):
-            return True, False, False, a, ja, bit
-        return False, False, True, a, ja, bit
-    if x <= nxt:
-        return False, True, False, a, ja, bit
-    if a != wit[v] or flag[v] != 0:
-        return True, False, False, a, ja, bit
-    return False, False, False, a, ja, bit
-
-
-@nb.njit(cache=True, inline="always")
-def _apply_hit(mode, surv, v, a, ja, bit, nxt, queue, tail, value, alive, wit, pend, flag,
-               n_pend):
-    """Edge ``(v, a)``'s image meets the frontier: the mode's rule (:func:`_levels`).
-    Returns ``(gone, tail, n_pend)``."""
-    if mode == 0:
-        value[v] = nxt
-        queue[tail] = v
-        return True, tail + 1, n_pend
-    if mode == 1:
-        alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
-        if not _is_alive(alive, v):
-            value[v] = nxt
-            if wit.shape[0] > 0:
-                wit[v] = a
-            queue[tail] = v
-            tail += 1
-        return True, tail, n_pend
-    if surv:
-        alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
-        if not _is_alive(alive, v):
-            flag[v] = 1
-            pend[n_pend] = v
-            n_pend += 1
-    else:  # a pruned vertex above the next level, its witness hit
-        flag[v] = 2
-        pend[n_pend] = v
-        n_pend += 1
-    return False, tail, n_pend
-
-
-@nb.njit(cache=True, inline="always")
-def _scan_bucket(mode, cap, nxt, c, r, p, queue, tail, value, alive, wit, ix, sc, dec, ext,
-                 o, n_pend):
-    """Scan corner bucket ``c`` (row ``r``, bit ``p``) once at level ``nxt - 1``: each live
-    entry's verdict (:func:`_entry_verdict`), then for a hit the mode's rule
-    (:func:`_apply_hit`); an entry that can no longer act in this run is swapped behind the
-    bucket's ``dead`` count. Returns ``(tail, n_pend)``."""
-    strd, offsets, words, src, _, geom, _, rstr, _ = ix
-    fb, _, _, _, pend, flag, dead = sc
-    packed, ash, amk, dsh, dmk, dmn, esh, emk = dec
-    d = strd.shape[0]
+def _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit, offsets, words, src,
+                  geom, rstr, fb, cb, cw, pend, flag, dead, dec, esh, emk, ext, o):
+    """Scan each corner bucket marked in ``cb`` once (clearing it) at level ``nxt - 1``, by
+    the per-mode rules of :func:`_levels`; an entry that can no longer act in this run is
+    swapped behind its bucket's ``dead`` count (arrays as in :func:`_levels`, ``dec`` the
+    scalars of :func:`_decode_layout`). Returns ``(tail, n_pend)``: the queue's new end and
+    the vertices pending re-evaluation. (One loop: a call per bucket or entry with these
+    arrays costs their reference counts, ~1.6x the engine's time.)"""
+    packed, ash, amk, dsh, dmk, dmn = dec
+    d = esh.shape[0]
     nr = geom[0]
+    nbit = geom[1]
     wpr = geom[3]
-    e = offsets[c]
-    stop_e = offsets[c + 1] - dead[c]
-    while e < stop_e:
-        w = np.uint64(words[e])
-        if packed:
-            v = c + dmn + np.int64((w >> dsh) & dmk)
-        else:
-            v = np.int64(src[e])
-        skip, gone, surv, a, ja, bit = _entry_verdict(mode, cap, nxt, v, w, value, alive, wit,
-                                                      flag, ash, amk)
-        if skip:
-            e += 1
-            continue
-        if not gone:
-            for q in range(nr):
-                ext[q] = np.int64((w >> esh[q]) & emk[q])
-            eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
-            if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
-                e += 1
-                continue
-            gone, tail, n_pend = _apply_hit(mode, surv, v, a, ja, bit, nxt, queue, tail,
-                                            value, alive, wit, pend, flag, n_pend)
-        if gone:
-            stop_e -= 1
-            words[e] = words[stop_e]
-            words[stop_e] = w
-            if not packed:
-                x = src[e]
-                src[e] = src[stop_e]
-                src[stop_e] = x
-        else:
-            e += 1
-    dead[c] = offsets[c + 1] - stop_e
-    return tail, n_pend
-
-
-@nb.njit(cache=True, inline="always")
-def _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit, ix, sc, dec, ext, o):
-    """Scan each bucket marked in the corner bitset once (clearing it); returns ``(tail,
-    n_pend)``: the queue's new end and the vertices pending re-evaluation."""
-    nbit, wpr = ix[5][1], ix[5][3]  # cells and words per row
-    cb, cw = sc[1], sc[3]
+    bpw = alive.itemsize * 8
     n_pend = 0
     for i in range(nc):
         t = cw[i]
@@ -957,8 +854,81 @@ def _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit, ix, sc, de
             lowbit = bits & (~bits + np.uint64(1))
             bits ^= lowbit
             p = j * 64 + _CTZ[(lowbit * np.uint64(_DEBRUIJN)) >> np.uint64(58)]
-            tail, n_pend = _scan_bucket(mode, cap, nxt, r * nbit + p, r, p, queue, tail,
-                                        value, alive, wit, ix, sc, dec, ext, o, n_pend)
+            c = r * nbit + p
+            e = offsets[c]
+            stop_e = offsets[c + 1] - dead[c]
+            while e < stop_e:
+                w = np.uint64(words[e])
+                if packed:
+                    v = c + dmn + np.int64((w >> dsh) & dmk)
+                else:
+                    v = np.int64(src[e])
+                gone = False  # useless for the rest of this run: to the bucket's end
+                surv = False
+                if mode == 0:
+                    gone = value[v] <= nxt
+                else:
+                    a = np.int64((w >> ash) & amk)
+                    if mode == 1:
+                        ja = a // bpw
+                        bit = np.uint64(1) << np.uint64(a - ja * bpw)
+                        gone = not (np.uint64(alive[v, ja]) & bit)
+                    else:
+                        x = np.int64(value[v])
+                        if x == cap:  # a survivor (or one that fell at this level)
+                            ja = a // bpw
+                            bit = np.uint64(1) << np.uint64(a - ja * bpw)
+                            if not (np.uint64(alive[v, ja]) & bit):
+                                e += 1
+                                continue
+                            surv = True
+                        elif x <= nxt:
+                            gone = True
+                        elif a != wit[v] or flag[v] != 0:
+                            e += 1
+                            continue
+                if not gone:
+                    for q in range(nr):
+                        ext[q] = np.int64((w >> esh[q]) & emk[q])
+                    eb = np.int64((w >> esh[d - 1]) & emk[d - 1]) if nr < d else 0
+                    if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
+                        e += 1
+                        continue
+                    if mode == 0:
+                        value[v] = nxt
+                        queue[tail] = v
+                        tail += 1
+                        gone = True
+                    elif mode == 1:
+                        alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
+                        gone = True
+                        if not _is_alive(alive, v):
+                            value[v] = nxt
+                            if wit.shape[0] > 0:
+                                wit[v] = a
+                            queue[tail] = v
+                            tail += 1
+                    elif surv:
+                        alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
+                        if not _is_alive(alive, v):
+                            flag[v] = 1
+                            pend[n_pend] = v
+                            n_pend += 1
+                    else:  # a pruned vertex above the next level, its witness hit
+                        flag[v] = 2
+                        pend[n_pend] = v
+                        n_pend += 1
+                if gone:
+                    stop_e -= 1
+                    words[e] = words[stop_e]
+                    words[stop_e] = w
+                    if not packed:
+                        x = src[e]
+                        src[e] = src[stop_e]
+                        src[stop_e] = x
+                else:
+                    e += 1
+            dead[c] = offsets[c + 1] - stop_e
     return tail, n_pend
 
 
@@ -1032,11 +1002,12 @@ def _levels(mode, cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc):
 
     Returns the number of vertices queued beyond the seeds (each changed its value once).
     """
-    strd, _, _, _, lay, geom, rshape, rstr, rwid = ix
-    fb, cb, fw, cw, pend, flag, _ = sc
+    strd, offsets, words, src, lay, geom, rshape, rstr, rwid = ix
+    fb, cb, fw, cw, pend, flag, dead = sc
     d = strd.shape[0]
     nr = geom[0]
-    dec = _decode_layout(lay, d)
+    packed, ash, amk, dsh, dmk, dmn, esh, emk = _decode_layout(lay, d)
+    dec = (packed, ash, amk, dsh, dmk, dmn)
     ext = np.zeros(max(nr, 1), dtype=np.int64)
     o = np.zeros(max(nr, 1), dtype=np.int64)
     rm = np.zeros(max(nr, 1), dtype=np.int64)
@@ -1054,8 +1025,9 @@ def _levels(mode, cap, kmax, queue, n_seeds, value, alive, wit, gr, ix, sc):
         nf = _mark_frontier(queue, head, end, geom[1], geom[3], fb, fw)
         nc = _mark_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, o, rm)
         nxt = k + 1
-        tail, n_pend = _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit, ix,
-                                     sc, dec, ext, o)
+        tail, n_pend = _scan_corners(mode, cap, nxt, nc, queue, tail, value, alive, wit,
+                                     offsets, words, src, geom, rstr, fb, cb, cw, pend, flag,
+                                     dead, dec, esh, emk, ext, o)
         for i in range(nf):
             fb[fw[i]] = 0
         head = end
