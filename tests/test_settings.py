@@ -54,6 +54,8 @@ def test_set_reaches_every_filter_setting(cls, name):
         raw = _sample_value(getattr(default, f.name))
         if f.name == "min_backup":
             raw = "3"
+        if f.name == "policy":  # vertex-class: None (filter) or a controller's policy
+            raw = "goal"
         cfg = make_config(cls, {f"{name}.{f.name}": raw})
         got = getattr(getattr(cfg, field), f.name)
         assert got != getattr(default, f.name), f"{cls.__name__}: {name}.{f.name} not set"

@@ -90,8 +90,8 @@ class MAVVCConfig(ExperimentConfig):
     minimum criterion; ``plot_disposition``: the disposition drawn in
     ``safety_field.png``; ``graph_cache``: the graph cache directory (``""``: the default,
     ``"off"``: build the graph in every job); ``vertex_class``: the filter's settings
-    (default :data:`MAV_VC_PRESETS`). ``agents`` and ``filters`` are fixed (the controller
-    is the filter).
+    (default :data:`MAV_VC_PRESETS`; its ``policy`` is each job's entry of ``policies``).
+    ``agents`` and ``filters`` are fixed (the controller is the filter).
     """
 
     FILTER_NAMES: ClassVar[tuple[str, ...]] = ("vertex-class",)
