@@ -236,12 +236,10 @@ def _edge_min(vertices, lo, hi, out, values, strd, res):
             if out[v, a]:
                 res[i, a] = 0
                 continue
-            lv = lo[v, a]
-            hv = hi[v, a]
-            f = box_start(lv, strd, c, d)
+            f = box_start(lo, v, a, strd, c, d)
             m = values[f]
             while m > 0:
-                f = box_next(lv, hv, strd, c, d, f)
+                f = box_next(lo, hi, v, a, strd, c, d, f)
                 if f < 0:
                     break
                 x = values[f]

@@ -59,7 +59,6 @@ from safe_explore.geometry.grid import Grid
 from safe_explore.geometry.tiling import cell_bounds_1d, cell_centers, strides
 
 from .hypergraph import Hypergraph
-from .index_box import box_next, box_start
 
 #: level of a vertex that survives pruning (docs/methods.md §6 records levels of pruned vertices)
 LEVEL_ALIVE = -1
@@ -689,11 +688,14 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
         if out[v, a]:
             m = np.int64(0)
         else:
-            lv = lo[v, a]
-            hv = hi[v, a]
-            base = box_start(lv, strd, cur, d - 1)  # rows: every axis but the last
-            l1 = np.int64(lv[d - 1])
-            h1 = np.int64(hv[d - 1]) + 1
+            # the rows (every axis but the last) written out, not with index_box: its
+            # inlined odometer here cost the re-sweep 1.5x (bench_metrics operative update)
+            base = 0
+            for k in range(d - 1):
+                cur[k] = lo[v, a, k]
+                base += cur[k] * strd[k]
+            l1 = np.int64(lo[v, a, d - 1])
+            h1 = np.int64(hi[v, a, d - 1]) + 1
             m = np.int64(value[base + l1])
             while True:
                 for f in range(base + l1, base + h1):
@@ -702,8 +704,16 @@ def _eval_level(v, lo, hi, out, value, strd, best, stop, cur):
                         m = x
                 if not (m + 1 > best or (m + 1 == best and arg < 0)):
                     break
-                base = box_next(lv, hv, strd, cur, d - 1, base)
-                if base < 0:
+                k = d - 2
+                while k >= 0:
+                    if cur[k] < hi[v, a, k]:
+                        cur[k] += 1
+                        base += strd[k]
+                        break
+                    base -= (cur[k] - lo[v, a, k]) * strd[k]
+                    cur[k] = lo[v, a, k]
+                    k -= 1
+                if k < 0:
                     break
         if m + 1 > best or (m + 1 == best and arg < 0):  # the whole box was read
             best = m + 1

@@ -91,14 +91,12 @@ def _box_all_ge(v, a, lo, hi, strd, values, need, capv, cur):
     """Every cell of the image of ``(v, a)`` has a capped level ``>= need`` (``need < L``;
     early exit)."""
     d = lo.shape[2]
-    lv = lo[v, a]
-    hv = hi[v, a]
-    f = box_start(lv, strd, cur, d)
+    f = box_start(lo, v, a, strd, cur, d)
     while True:
         x = np.int64(values[f])
         if x < need and x != capv:
             return False
-        f = box_next(lv, hv, strd, cur, d, f)
+        f = box_next(lo, hi, v, a, strd, cur, d, f)
         if f < 0:
             return True
 

@@ -57,13 +57,14 @@ def _score_constants(values, lcap, n_a):
 
 
 @nb.njit(cache=True, inline="always")
-def _score_box(lv, hv, strd, cur, values, coef, slots, inten, lcap, capv, inv_a, scale, sigma,
-               emin, r):
-    """Fold the cells of the inclusive index box ``lv..hv`` into ``sigma[r]`` (the least
-    score ``Σ_t I_t g(ℓ_t, c_t)``) and ``emin[r, t]`` (the least capped level per type)."""
+def _score_box(lo, hi, v, a, strd, cur, values, coef, slots, inten, lcap, capv, inv_a, scale,
+               sigma, emin, r):
+    """Fold the cells of the inclusive index box ``lo[v, a]..hi[v, a]`` into ``sigma[r]``
+    (the least score ``Σ_t I_t g(ℓ_t, c_t)``) and ``emin[r, t]`` (the least capped level per
+    type)."""
     n_t = slots.shape[0]
-    d = lv.shape[0]
-    f = box_start(lv, strd, cur, d)
+    d = lo.shape[2]
+    f = box_start(lo, v, a, strd, cur, d)
     while True:
         s = 0.0
         for t in range(n_t):
@@ -74,7 +75,7 @@ def _score_box(lv, hv, strd, cur, values, coef, slots, inten, lcap, capv, inv_a,
                 emin[r, t] = lam
         if s < sigma[r]:
             sigma[r] = s
-        f = box_next(lv, hv, strd, cur, d, f)
+        f = box_next(lo, hi, v, a, strd, cur, d, f)
         if f < 0:
             return
 
@@ -99,8 +100,8 @@ def _edge_scores(cells, lo, hi, out, strd, values, coef, slots, inten, lcap, sig
                 for t in range(n_t):
                     emin[a, t] = 0
                 continue
-            _score_box(lo[v, a], hi[v, a], strd, cur, values, coef, slots, inten, lcap, capv,
-                       inv_a, scale, sigma, emin, a)
+            _score_box(lo, hi, v, a, strd, cur, values, coef, slots, inten, lcap, capv, inv_a,
+                       scale, sigma, emin, a)
 
 
 @nb.njit(cache=True)
@@ -111,6 +112,8 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
     n_t = slots.shape[0]
     cur = np.empty(d, dtype=np.int64)
     capv, scale, inv_a = _score_constants(values, lcap, n_a)
+    b0 = i0.reshape(n_b, 1, d)  # box b is b0[b, 0]..b1[b, 0]
+    b1 = i1.reshape(n_b, 1, d)
     for b in range(n_b):
         if box_off_grid(i0, i1, shape, b):
             sigma[b] = 0.0
@@ -120,7 +123,7 @@ def _box_scores(i0, i1, shape, strd, values, coef, slots, inten, lcap, n_a, sigm
         sigma[b] = np.inf
         for t in range(n_t):
             emin[b, t] = lcap
-        _score_box(i0[b], i1[b], strd, cur, values, coef, slots, inten, lcap, capv, inv_a,
+        _score_box(b0, b1, b, 0, strd, cur, values, coef, slots, inten, lcap, capv, inv_a,
                    scale, sigma, emin, b)
 
 
