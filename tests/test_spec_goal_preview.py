@@ -23,8 +23,6 @@ def test_the_goal_is_declared_validated_and_read_only():
         dataclasses.replace(spec, goal=Box(np.zeros(3), np.ones(3)))
     with pytest.raises(SpecError, match="goal must be a bounded Box"):
         dataclasses.replace(spec, goal=Box(np.zeros(2), np.array([1.0, np.inf])))
-    with pytest.raises(SpecError, match="needs SafetySpec.goal"):
-        dataclasses.replace(spec, goal=None).require_goal("vertex-class")
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True, "4"])

@@ -340,16 +340,6 @@ class SafetySpec:
         grid: Grid = self._require("graph_grid", by)
         return grid
 
-    def require_goal(self, by: str) -> Box:
-        """:attr:`goal`, or a :class:`SpecError` saying ``by`` needs it."""
-        goal: Box = self._require("goal", by)
-        return goal
-
-    def require_preview_steps(self, by: str) -> int:
-        """:attr:`preview_steps`, or a :class:`SpecError` saying ``by`` needs it."""
-        k: int = self._require("preview_steps", by)
-        return k
-
     def require_perceived_dims(self, by: str) -> tuple[int, ...]:
         """:attr:`perceived_dims` (non-empty), or a :class:`SpecError` naming ``by``."""
         dims: tuple[int, ...] = self._require("perceived_dims", by)

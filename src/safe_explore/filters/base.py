@@ -38,6 +38,7 @@ MODES: tuple[Mode, ...] = ("approved", "reproposed", "backup", "recovery", "stuc
 #: a filter's settings dataclass (SafetyFilter.settings_from)
 _C = TypeVar("_C")
 
+
 @dataclass(frozen=True)
 class Decision:
     """What a filter did at one step.
