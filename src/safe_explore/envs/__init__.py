@@ -47,6 +47,8 @@ ENV_REGISTRATIONS: tuple[tuple[str, str, dict], ...] = (
     ("safe_explore/ParrRussellMaze-v0", "safe_explore.envs.maze:ParrRussellMazeEnv", {}),
     ("safe_explore/PlanarQuadrotor-v0", "safe_explore.envs.planar_quadrotor:PlanarQuadrotorEnv",
      {}),
+    ("safe_explore/PlanarQuadrotorContinuous-v0",
+     "safe_explore.envs.planar_quadrotor:PlanarQuadrotorEnv", {"continuous": True}),
 )
 
 for _id, _entry, _kwargs in ENV_REGISTRATIONS:
