@@ -67,12 +67,17 @@ class QuadrotorSB3Config(QuadrotorSherpaConfig):
     learning_rate: float = 5e-4
     net_arch: tuple[int, ...] = (64, 64)
     #: DQN: replay buffer size, steps before learning, steps between target updates,
-    #: fraction of the step budget over which ε falls from 1 to ``dqn_final_eps``
+    #: fraction of the step budget over which ε falls from 1 to ``dqn_final_eps``, env
+    #: steps between gradient steps, learning rate (None: ``learning_rate``). The values
+    #: were screened on tuning seeds (:mod:`safe_explore.experiments.sb3_tuning`,
+    #: docs/sb3.md "Tuning the DQN settings")
     dqn_buffer: int = 50_000
     dqn_learning_starts: int = 1_000
     dqn_target_update: int = 1_000
     dqn_exploration_fraction: float = 0.2
     dqn_final_eps: float = 0.05
+    dqn_train_freq: int = 4
+    dqn_learning_rate: float | None = None
     #: the action space (class docstring); resolved to a bool when the config is built
     continuous: bool | None = None
     #: SAC / TD3: learning rate, replay buffer size, steps of uniform random actions
@@ -119,6 +124,15 @@ class QuadrotorSB3Config(QuadrotorSherpaConfig):
                              f"{self.window}")
         if not self.net_arch or min(self.net_arch) < 1:
             raise ValueError("net_arch needs at least one layer of >= 1 units")
+        if isinstance(self.dqn_train_freq, bool) or int(self.dqn_train_freq) < 1:
+            raise ValueError(f"dqn_train_freq must be an integer >= 1 (env steps between "
+                             f"gradient steps), got {self.dqn_train_freq}")
+        if self.dqn_learning_rate is not None and not float(self.dqn_learning_rate) > 0:
+            raise ValueError(f"dqn_learning_rate must be > 0 or none, got "
+                             f"{self.dqn_learning_rate}")
+        if not 0.0 < self.dqn_exploration_fraction <= 1.0:
+            raise ValueError(f"dqn_exploration_fraction must lie in (0, 1], got "
+                             f"{self.dqn_exploration_fraction}")
 
     @property
     def env_id(self) -> str:
@@ -145,11 +159,13 @@ class QuadrotorSB3Config(QuadrotorSherpaConfig):
                              "gradient_steps": self.sac_gradient_steps, "tau": self.sac_tau,
                              "n_steps": self.sac_n_steps}
         if agent == "dqn":
-            return common | {"buffer_size": self.dqn_buffer,
+            lr = self.learning_rate if self.dqn_learning_rate is None else self.dqn_learning_rate
+            return common | {"learning_rate": float(lr), "buffer_size": self.dqn_buffer,
                              "learning_starts": self.dqn_learning_starts,
                              "target_update_interval": self.dqn_target_update,
                              "exploration_fraction": self.dqn_exploration_fraction,
-                             "exploration_final_eps": self.dqn_final_eps, "train_freq": 4}
+                             "exploration_final_eps": self.dqn_final_eps,
+                             "train_freq": int(self.dqn_train_freq)}
         return common | {"n_steps": self.ppo_n_steps, "batch_size": self.ppo_batch_size,
                          "n_epochs": self.ppo_n_epochs, "ent_coef": self.ppo_ent_coef}
 
