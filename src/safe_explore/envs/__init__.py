@@ -49,6 +49,9 @@ ENV_REGISTRATIONS: tuple[tuple[str, str, dict], ...] = (
      {}),
     ("safe_explore/PlanarQuadrotorContinuous-v0",
      "safe_explore.envs.planar_quadrotor:PlanarQuadrotorEnv", {"continuous": True}),
+    ("safe_explore/RotorpyRoom-v0", "safe_explore.envs.rotorpy_room:RotorpyRoomEnv", {}),
+    ("safe_explore/RotorpyRoomContinuous-v0", "safe_explore.envs.rotorpy_room:RotorpyRoomEnv",
+     {"continuous": True}),
 )
 
 for _id, _entry, _kwargs in ENV_REGISTRATIONS:
