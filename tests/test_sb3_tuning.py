@@ -1,6 +1,6 @@
 """The DQN tuning screen of ``quadrotor-sb3`` (issue 27 item 4).
 
-The rule never chooses a candidate that crashed or got stuck (with a mutant showing the
+The rule never chooses a candidate that crashed or was often stuck (with a mutant showing the
 test fails without that condition), ties go to the default, the screen runs on tuning
 seeds only (measuring on test seeds only), the candidates are valid configs that change
 what they name, and a tiny screen (``[sb3]`` extra; skipped without it) pools its jobs'
@@ -26,13 +26,14 @@ from safe_explore.experiments.sb3_tuning import (
 )
 
 
-def _r(name, goals_last, fatal=0, stuck=0):
-    return {"candidate": name, "goals_last": goals_last, "fatal": fatal, "stuck": stuck}
+def _r(name, goals_last, fatal=0, stuck=0, steps=20_000):
+    return {"candidate": name, "goals_last": goals_last, "fatal": fatal, "stuck": stuck,
+            "stuck_rate": stuck / steps}
 
 
 def test_rule_skips_a_crashing_or_stuck_candidate():
-    rows = [_r("default", 10), _r("fast", 30, fatal=1), _r("stuck", 25, stuck=3),
-            _r("safe", 12)]
+    rows = [_r("default", 10), _r("fast", 30, fatal=1), _r("stuck", 25, stuck=21),
+            _r("safe", 12, stuck=20)]  # 20 of 20,000 steps: the bound, 21: above it
     assert choose_dqn(rows) == "safe"
     with pytest.raises(ValueError, match="0 fatal"):
         choose_dqn([_r("default", 5, fatal=2)])
@@ -42,7 +43,7 @@ def test_rule_without_its_safety_condition_picks_the_crashing_candidate(monkeypa
     """Mutant: with :func:`qualifies` always true, the crashing candidate wins, so the
     previous test's assertion fails without the safety condition."""
     rows = [_r("default", 10), _r("fast", 30, fatal=1), _r("safe", 12)]
-    monkeypatch.setattr(sb3_tuning, "qualifies", lambda row: True)
+    monkeypatch.setattr(sb3_tuning, "qualifies", lambda row, max_stuck_rate=None: True)
     assert choose_dqn(rows) == "fast"
 
 
@@ -99,6 +100,7 @@ def test_tiny_screen_pools_its_jobs_and_repeats(tmp_path):
         assert all(p["filter"] == "sherpa" and p["agent"] == "dqn" for p in per)
         assert all(p["episodes"] == 4 for p in per)
         assert r["fatal"] == 0 and r["stuck"] == 0  # SHERPA: no crash, never stuck
+        assert r["timesteps"] == sum(p["timesteps"] for p in per)
         assert r["goals_last"] == round(sum(p["success_last"] for p in per) * 2)
         assert r["success_last"] == r["goals_last"] / 4
     assert choose_dqn(rows) in cands

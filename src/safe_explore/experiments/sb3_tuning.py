@@ -34,8 +34,8 @@ from safe_explore.experiments.engine.runner import Job, run_jobs
 from safe_explore.experiments.quadrotor_sb3 import QuadrotorSB3Config, sb3_job
 from safe_explore.io import atomic_write_json
 
-__all__ = ["DEFAULT_CANDIDATE", "DQN_CANDIDATES", "TUNING_DQN_SEEDS", "candidate_config",
-           "choose_dqn", "main", "qualifies", "screen_dqn"]
+__all__ = ["DEFAULT_CANDIDATE", "DQN_CANDIDATES", "MAX_STUCK_RATE", "TUNING_DQN_SEEDS",
+           "candidate_config", "choose_dqn", "main", "qualifies", "screen_dqn"]
 
 #: the name of the candidate that keeps the config defaults (ties go to it)
 DEFAULT_CANDIDATE = "default"
@@ -50,6 +50,9 @@ DQN_CANDIDATES: dict[str, dict[str, Any]] = {
 }
 #: tuning job seeds of the screen (inside TUNING_SEEDS; no test seed, no report seed)
 TUNING_DQN_SEEDS: tuple[int, ...] = (9000, 9001, 9002)
+#: the largest share of a candidate's steps that may be ``stuck`` (the F-16 screen's bound,
+#: :data:`safe_explore.experiments.f16_tuning.MAX_STUCK_RATE`)
+MAX_STUCK_RATE = 1e-3
 #: the screen's run: 60 episodes, window 20 (the slow test's and the docs' run)
 SCREEN_EPISODES = 60
 SCREEN_WINDOW = 20
@@ -86,9 +89,10 @@ def screen_dqn(candidates: Mapping[str, Mapping[str, Any]] | None = None,
                **fields: Any) -> list[dict[str, Any]]:
     """One row per candidate: its jobs' rows (``per_seed``) and, pooled over ``seeds``
     (``window`` episodes each), the goals of the first and last window
-    (``goals_first``, ``goals_last``), their rates, fatal transitions, stuck steps, goals
-    and the training time (s). Seeds must be tuning seeds (``measure``: test seeds).
-    ``workers``: processes (1: in this process). Resumes from ``out/jobs/``."""
+    (``goals_first``, ``goals_last``), their rates, fatal transitions, stuck steps, steps
+    and their ratio ``stuck_rate``, goals and the training time (s). Seeds must be
+    tuning seeds (``measure``: test seeds). ``workers``: processes (1: in this process).
+    Resumes from ``out/jobs/``."""
     _check_seeds(seeds, measure)
     cands = DQN_CANDIDATES if candidates is None else candidates
     if not cands:
@@ -112,33 +116,38 @@ def screen_dqn(candidates: Mapping[str, Mapping[str, Any]] | None = None,
         n = window * len(per)
         g_first = sum(round(r["success_first"] * window) for r in per)
         g_last = sum(round(r["success_last"] * window) for r in per)
+        stuck = sum(r["stuck"] or 0 for r in per)
+        steps = sum(r["timesteps"] for r in per)
         rows.append({"candidate": name, "changes": dict(changes),
                      "seeds": [int(r["seed"]) for r in per], "window": window,
                      "goals_first": g_first, "goals_last": g_last,
                      "success_first": g_first / n, "success_last": g_last / n,
                      "fatal": sum(r["fatal_transitions"] for r in per),
-                     "stuck": sum(r["stuck"] or 0 for r in per),
+                     "stuck": stuck, "timesteps": steps,
+                     "stuck_rate": stuck / max(steps, 1),
                      "goals": sum(r["goals_reached"] for r in per),
                      "train_s": round(sum(r["train_s"] for r in per), 1),
                      "per_seed": per})
     return rows
 
 
-def qualifies(row: Mapping[str, Any]) -> bool:
-    """The safety condition of :func:`choose_dqn`: 0 fatal transitions and 0 stuck steps
-    (SHERPA held a backup at every step) over the candidate's jobs."""
-    return row["fatal"] == 0 and row["stuck"] == 0
+def qualifies(row: Mapping[str, Any], max_stuck_rate: float | None = None) -> bool:
+    """The safety condition of :func:`choose_dqn`: 0 fatal transitions and at most
+    ``max_stuck_rate`` (None: :data:`MAX_STUCK_RATE`) of the candidate's steps ``stuck``
+    (SHERPA held no backup there, so its guarantee lapsed)."""
+    cap = MAX_STUCK_RATE if max_stuck_rate is None else max_stuck_rate
+    return row["fatal"] == 0 and row["stuck_rate"] <= cap
 
 
 def choose_dqn(rows: Sequence[dict[str, Any]]) -> str:
-    """The rule: among candidates that :func:`qualifies` (0 fatal transitions, 0 stuck
-    steps), the most goals in the last window pooled over the seeds; ties (equal counts)
-    go to :data:`DEFAULT_CANDIDATE`, then to the candidates' order. ValueError when none
-    qualifies."""
+    """The rule: among candidates that :func:`qualifies` (0 fatal transitions, a stuck
+    rate ≤ :data:`MAX_STUCK_RATE`), the most goals in the last window pooled over the
+    seeds; ties (equal counts) go to :data:`DEFAULT_CANDIDATE`, then to the candidates'
+    order. ValueError when none qualifies."""
     ok = [r for r in rows if qualifies(r)]
     if not ok:
-        raise ValueError("no DQN candidate trained with 0 fatal transitions and 0 stuck "
-                         "steps")
+        raise ValueError(f"no DQN candidate trained with 0 fatal transitions and a stuck "
+                         f"rate <= {MAX_STUCK_RATE}")
     best = max(r["goals_last"] for r in ok)
     top = [r for r in ok if r["goals_last"] == best]
     for r in top:
