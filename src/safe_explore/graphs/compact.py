@@ -284,81 +284,126 @@ def _nonzeros(minv):
 
 
 @nb.njit(cache=True)
+def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1):
+    """The ranges of one row of cells (every index but the last fixed, the last ``t = 0 ..
+    n - 1``): ``r0, r1 (d, A, n)`` int32, :func:`_axis_range`'s ``(i0, i1)`` clipped to
+    ``-1 .. shape[i]`` (which keeps the in-grid test and every in-grid range).
+
+    ``pcd, prd, pmd (d,)``: the kernel's partial sums over the first ``d - 1`` axes; the
+    last axis's terms are added per cell, then the box and the ranges are the kernel's float
+    operations in its order, bit for bit (no fast-math), in loops over ``t`` that the
+    compiler vectorises; ``blo, bhi (n,)`` scratch."""
+    tc, tr, tm, gamma = P[0], P[1], P[2], P[3]
+    dlo, dhi, origin, h = P[4], P[5], P[6], P[7]
+    shape = P[8]
+    rel, absw, tol = P[9], P[10], P[11]
+    d = shape.shape[0]
+    n_a = dlo.shape[0]
+    n = r0.shape[2]
+    last = d - 1
+    for i in range(d):
+        top = np.float64(shape[i])
+        for t in range(n):
+            c = pcd[i] + tc[i, last, t]
+            r = prd[i] + tr[i, last, t]
+            err = gamma * ((pmd[i] + tm[i, last, t]) + r) + absw
+            blo[t] = c - r - err
+            bhi[t] = c + r + err
+        oi = origin[i]
+        hi = h[i]
+        for a in range(n_a):
+            dl = dlo[a, i]
+            dh = dhi[a, i]
+            for t in range(n):
+                x = blo[t] + dl
+                y = bhi[t] + dh
+                x = x - (abs(x) * rel + absw)
+                y = y + (abs(y) * rel + absw)
+                f0 = np.ceil((x - oi) / hi - 1.0 - tol)
+                f1 = np.floor((y - oi) / hi + tol)
+                r0[i, a, t] = np.int32(min(max(f0, -1.0), top))
+                r1[i, a, t] = np.int32(min(max(f1, -1.0), top))
+
+
+@nb.njit(cache=True)
 def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, offsets, words, inmask, stats):
-    """Both passes of the :class:`CompactIndex` counting sort, over every edge in C order.
+    """Both passes of the :class:`CompactIndex` counting sort, over every edge in C order
+    (cell, then action), one row of cells at a time (:func:`_row_ranges`).
 
     ``phase 0``: ``offsets[c + 1]`` = in-grid edges with image corner ``c`` (then summed),
     ``inmask`` = in-grid actions, ``stats`` rows: largest extent - 1, least and largest
     residual per axis. ``phase 1``: the words ``a · rcode + Σ_q (r_q - rmin_q) · rad_q``
     placed by corner (``offsets`` used as cursors and shifted back)."""
-    tc, tr, tm, gamma = P[0], P[1], P[2], P[3]
+    tc, tr, tm = P[0], P[1], P[2]
     shape = P[8]
-    absw = P[10]
     d = shape.shape[0]
     n_a = P[4].shape[0]
-    n_cells = inmask.shape[0]
+    n = shape[d - 1]
+    n_rows = inmask.shape[0] // n
     bpw = inmask.itemsize * 8
-    pc = np.zeros((d + 1, d))
-    pr = np.zeros((d + 1, d))
-    pm = np.zeros((d + 1, d))
+    pc = np.zeros((d, d))
+    pr = np.zeros((d, d))
+    pm = np.zeros((d, d))
     idx = np.zeros(d, dtype=np.int64)
     cmu = np.zeros(d, dtype=np.int64)
-    ext = np.zeros(d, dtype=np.int64)
-    blo = np.empty(d)
-    bhi = np.empty(d)
+    r0 = np.empty((d, n_a, n), dtype=np.int32)
+    r1 = np.empty((d, n_a, n), dtype=np.int32)
+    blo = np.empty(n)
+    bhi = np.empty(n)
     nzj, nnz = _nonzeros(minv)
     if phase == 0:
         offsets[:] = 0
     first = 0
-    for v in range(n_cells):
-        for j in range(first, d):
+    for row in range(n_rows):
+        for j in range(first, d - 1):
             ij = idx[j]
             for i in range(d):
                 pc[j + 1, i] = pc[j, i] + tc[i, j, ij]
                 pr[j + 1, i] = pr[j, i] + tr[i, j, ij]
                 pm[j + 1, i] = pm[j, i] + tm[i, j, ij]
-        for i in range(d):
-            c = pc[d, i]
-            r = pr[d, i]
-            err = gamma * (pm[d, i] + r) + absw
-            blo[i] = c - r - err
-            bhi[i] = c + r + err
-        if phase == 0:
-            for j in range(inmask.shape[1]):
-                inmask[v, j] = 0
-        for a in range(n_a):
-            o = False
-            c = np.int64(0)
-            for i in range(d):
-                i0, i1 = _axis_range(blo, bhi, a, i, P)
-                if i0 < 0 or i1 > shape[i] - 1:
-                    o = True
-                    break
-                cmu[i] = i0
-                ext[i] = i1 - i0
-                c += i0 * strd[i]
-            if o:
-                continue
+        _row_ranges(P, pc[d - 1], pr[d - 1], pm[d - 1], blo, bhi, r0, r1)
+        v0 = row * n
+        for t in range(n):
+            v = v0 + t
+            idx[d - 1] = t
             if phase == 0:
-                ja = a // bpw
-                inmask[v, ja] = inmask[v, ja] | (np.uint64(1) << np.uint64(a - ja * bpw))
-                offsets[c + 1] += 1
-                for q in range(d):
-                    if ext[q] > stats[0, q]:
-                        stats[0, q] = ext[q]
-                    rq = idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
-                    if rq < stats[1, q]:
-                        stats[1, q] = rq
-                    if rq > stats[2, q]:
-                        stats[2, q] = rq
-            else:
-                w = np.int64(a) * rcode
-                for q in range(d):
-                    w += (idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz) - rmin[q]) * rad[q]
-                p = offsets[c]
-                words[p] = w
-                offsets[c] = p + 1
-        k = d - 1
+                for j in range(inmask.shape[1]):
+                    inmask[v, j] = 0
+            for a in range(n_a):
+                o = False
+                c = np.int64(0)
+                for i in range(d):
+                    i0 = np.int64(r0[i, a, t])
+                    if i0 < 0 or r1[i, a, t] > shape[i] - 1:
+                        o = True
+                        break
+                    cmu[i] = i0
+                    c += i0 * strd[i]
+                if o:
+                    continue
+                if phase == 0:
+                    ja = a // bpw
+                    inmask[v, ja] = inmask[v, ja] | (np.uint64(1) << np.uint64(a - ja * bpw))
+                    offsets[c + 1] += 1
+                    for q in range(d):
+                        eq = np.int64(r1[q, a, t]) - cmu[q]
+                        if eq > stats[0, q]:
+                            stats[0, q] = eq
+                        rq = idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
+                        if rq < stats[1, q]:
+                            stats[1, q] = rq
+                        if rq > stats[2, q]:
+                            stats[2, q] = rq
+                else:
+                    w = np.int64(a) * rcode
+                    for q in range(d):
+                        w += (idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
+                              - rmin[q]) * rad[q]
+                    p = offsets[c]
+                    words[p] = w
+                    offsets[c] = p + 1
+        idx[d - 1] = 0
+        k = d - 2
         while k >= 0:
             idx[k] += 1
             if idx[k] < shape[k]:
