@@ -739,7 +739,8 @@ class CertifiedFilter(SafetyFilter):
                 continue
             ok = fut.exception() is None
             if ok:
-                template, kernels, ms = fut.result()
+                template, kernels, ms, warm = fut.result()
+                r.n_warm += int(warm)
                 memoise_kernels(key, template, kernels)
                 r.build_ms.append(ms)
                 if any(k.offsets.shape[0] > 0 for k in kernels):

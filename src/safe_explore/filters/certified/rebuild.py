@@ -46,16 +46,29 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import IO, Any
 
+import numba as nb
 import numpy as np
 
-from safe_explore.geometry.grid import Grid
-from safe_explore.graphs.hypergraph import GraphSettings, generate_hypergraph
+from safe_explore.geometry.grid import INDEX_TOL, Grid
+from safe_explore.geometry.tiling import multi_cell_bounds, multi_index, strides
+from safe_explore.graphs.hypergraph import (
+    GraphSettings,
+    Hypergraph,
+    _accelerated_applies,
+    _ranges,
+    accel_tables,
+    generate_hypergraph,
+    index_dtype,
+)
 from safe_explore.graphs.kernels import (
     Kernel,
     TranslatedKernels,
     TranslationTemplate,
-    build_kernel,
+    _bad_positions,
+    _c_strides,
 )
+from safe_explore.graphs.pruning import prune
+from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.inflated import InflatedModel
 from safe_explore.models.linear import LinearIntervalModel
@@ -155,14 +168,459 @@ def sign_control_grid(model: BoundingModel, grid: Grid, perceived_dims: Sequence
     return Grid(grid.origin.copy(), cell, tuple(shape))
 
 
+@nb.njit(cache=True)
+def _fused_template(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, rel, absw, tol, pdims,
+                    odims, ostr, out, tlo, thi, tin, probe, probe_lo, probe_hi, probe_out):
+    """The translation template of a linear interval model's graph without the graph:
+    replays ``hypergraph._accel_kernel`` (the same arithmetic, in the same order, hence the
+    same index ranges) and folds each edge into ``tlo, thi, tin`` as
+    ``kernels._template_pass`` does; ``out[v, a]`` is the graph's out flag. The edges of
+    the (ascending) flat cells ``probe`` are also written to ``probe_lo, probe_hi,
+    probe_out`` (for the sample check against the model)."""
+    d = shape.shape[0]
+    n_a = dlo.shape[0]
+    n_cells = out.shape[0]
+    npd = pdims.shape[0]
+    nod = odims.shape[0]
+    pc = np.zeros((d + 1, d))
+    pr = np.zeros((d + 1, d))
+    pm = np.zeros((d + 1, d))
+    idx = np.zeros(d, dtype=np.int64)
+    top = shape - 1
+    blo = np.empty(d)
+    bhi = np.empty(d)
+    e0 = np.empty(d, dtype=np.int64)
+    e1 = np.empty(d, dtype=np.int64)
+    first = 0
+    pi = 0
+    n_probe = probe.shape[0]
+    for v in range(n_cells):
+        for j in range(first, d):
+            ij = idx[j]
+            for i in range(d):
+                pc[j + 1, i] = pc[j, i] + tc[i, j, ij]
+                pr[j + 1, i] = pr[j, i] + tr[i, j, ij]
+                pm[j + 1, i] = pm[j, i] + tm[i, j, ij]
+        for i in range(d):
+            c = pc[d, i]
+            r = pr[d, i]
+            err = gamma * (pm[d, i] + r) + absw
+            blo[i] = c - r - err
+            bhi[i] = c + r + err
+        oc = 0
+        for j in range(nod):
+            oc += idx[odims[j]] * ostr[j]
+        probed = pi < n_probe and probe[pi] == v
+        for a in range(n_a):
+            o = False
+            for i in range(d):
+                x = blo[i] + dlo[a, i]
+                y = bhi[i] + dhi[a, i]
+                x = x - (abs(x) * rel + absw)
+                y = y + (abs(y) * rel + absw)
+                i0 = np.int64(np.ceil((x - origin[i]) / h[i] - 1.0 - tol))
+                i1 = np.int64(np.floor((y - origin[i]) / h[i] + tol))
+                if i0 < 0:
+                    o = True
+                    i0 = 0
+                elif i0 > top[i]:
+                    i0 = top[i]
+                if i1 > top[i]:
+                    o = True
+                    i1 = top[i]
+                elif i1 < 0:
+                    i1 = 0
+                e0[i] = i0
+                e1[i] = i1
+            out[v, a] = o
+            if probed:
+                for i in range(d):
+                    probe_lo[pi, a, i] = e0[i]
+                    probe_hi[pi, a, i] = e1[i]
+                probe_out[pi, a] = o
+            if o:
+                continue
+            tin[oc, a] = True
+            for j in range(npd):
+                k = pdims[j]
+                rl = e0[k] - idx[k]
+                rh = e1[k] - idx[k]
+                if rl < tlo[oc, a, j]:
+                    tlo[oc, a, j] = rl
+                if rh > thi[oc, a, j]:
+                    thi[oc, a, j] = rh
+            for j in range(nod):
+                k = odims[j]
+                if e0[k] < tlo[oc, a, npd + j]:
+                    tlo[oc, a, npd + j] = e0[k]
+                if e1[k] > thi[oc, a, npd + j]:
+                    thi[oc, a, npd + j] = e1[k]
+        if probed:
+            pi += 1
+        k = d - 1
+        while k >= 0:
+            idx[k] += 1
+            if idx[k] < shape[k]:
+                break
+            idx[k] = 0
+            k -= 1
+        first = max(k, 0)
+
+
+def _axis_tables(model: LinearIntervalModel, grid: Grid, tc: np.ndarray, tr: np.ndarray,
+                 tm: np.ndarray, i: int, support: list[int]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Output axis ``i``'s clipped index range and out flag, ``(n_S, A)`` each over the C-order
+    cells of its support axes ``support`` (ascending): :func:`_fused_template`'s arithmetic
+    for that axis, summed over the support only (the other axes' terms are exact zeros, so
+    the partial sums are the same numbers)."""
+    shape = [int(grid.shape[j]) for j in support]
+    idx = np.indices(shape).reshape(len(shape), -1) if support else np.zeros((0, 1), np.int64)
+    n_s = idx.shape[1]
+    c = np.zeros(n_s)
+    r = np.zeros(n_s)
+    m = np.zeros(n_s)
+    for t, j in enumerate(support):
+        c = c + tc[i, j, idx[t]]
+        r = r + tr[i, j, idx[t]]
+        m = m + tm[i, j, idx[t]]
+    err = float(model._gamma) * (m + r) + ABS_WIDEN
+    blo, bhi = c - r - err, c + r + err
+    x = blo[:, None] + model._dlo[None, :, i]
+    y = bhi[:, None] + model._dhi[None, :, i]
+    x = x - (np.abs(x) * REL_WIDEN + ABS_WIDEN)
+    y = y + (np.abs(y) * REL_WIDEN + ABS_WIDEN)
+    o, h = grid.origin[i], grid.cell_size[i]
+    i0 = np.ceil((x - o) / h - 1.0 - INDEX_TOL).astype(np.int64)
+    i1 = np.floor((y - o) / h + INDEX_TOL).astype(np.int64)
+    top = int(grid.shape[i]) - 1
+    out = (i0 < 0) | (i1 > top)
+    return np.clip(i0, 0, top), np.clip(i1, 0, top), out
+
+
+def _separable_template(model: LinearIntervalModel, grid: Grid, pd: np.ndarray, od: np.ndarray,
+                        tc: np.ndarray, tr: np.ndarray, tm: np.ndarray) -> Any:
+    """The template's arrays ``(tlo, thi, tin, bad, (supports, axis tables))`` from
+    per-axis tables, when the model is **separable** over the grid: each translation axis
+    ``k``'s next value depends on ``k`` and the other axes only, each other axis's on the
+    other axes only (``[A]``'s sparsity; a zero entry's radius floor checked to vanish in
+    the sums). Then an edge is in the grid iff each axis's range is, and the positions
+    where it is form a product set, so the union over positions splits per axis (exact:
+    the same index ranges as the full pass). None when the model is not separable."""
+    d = grid.ndim
+    pset, oset = set(pd.tolist()), set(od.tolist())
+    # axis i's next value uses axis j where [A_ij]'s midpoint is non-zero; a zero entry's
+    # terms are exact zeros, but for the radius floor (``linear._mid_rad``), whose terms
+    # must vanish below the rounding of the first used term's (then the sums are equal)
+    supp = [sorted(j for j in range(d) if model._am[i, j] != 0) for i in range(d)]
+    for i in range(d):
+        if not supp[i]:
+            return None
+        n0 = int(grid.shape[supp[i][0]])
+        first = float(tr[i, supp[i][0], :n0].min())
+        tiny = sum(float(tr[i, j, :int(grid.shape[j])].max()) for j in range(d)
+                   if j not in supp[i])
+        if not tiny <= first * 2.0 ** -60:
+            return None
+    for k in range(d):
+        allowed = oset | {k} if k in pset else oset
+        if not set(supp[k]) <= allowed:
+            return None
+    n_a = model.n_actions
+    oshape = tuple(int(grid.shape[k]) for k in od)
+    n_o = int(np.prod(oshape)) if oshape else 1
+    ocell = np.indices(oshape).reshape(len(oshape), -1) if oshape else np.zeros((0, 1), np.int64)
+    opos = {int(k): t for t, k in enumerate(od)}
+
+    def o_flat(support: list[int]) -> np.ndarray:
+        """Per flat other-cell, the flat index into a table over ``support``'s other axes."""
+        sub = [j for j in support if j in oset]
+        f = np.zeros(n_o, dtype=np.int64)
+        for j in sub:
+            f = f * int(grid.shape[j]) + ocell[opos[j]]
+        return f
+
+    tlo = np.zeros((n_o, n_a, d), dtype=np.int64)
+    thi = np.zeros((n_o, n_a, d), dtype=np.int64)
+    ok = np.ones((n_o, n_a), dtype=bool)
+    tables: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for t, k in enumerate(od):
+        i0, i1, out = _axis_tables(model, grid, tc, tr, tm, int(k), supp[k])
+        tables[int(k)] = (i0, i1, out)
+        f = o_flat(supp[k])
+        tlo[:, :, len(pd) + t], thi[:, :, len(pd) + t] = i0[f], i1[f]
+        ok &= ~out[f]
+    bad_axis = []
+    for t, k in enumerate(pd):
+        k = int(k)
+        i0, i1, out = _axis_tables(model, grid, tc, tr, tm, k, supp[k])
+        tables[k] = (i0, i1, out)
+        n_k = int(grid.shape[k])
+        sub = [j for j in supp[k] if j in oset]
+        n_sub = int(np.prod([int(grid.shape[j]) for j in sub])) if sub else 1
+        if k in supp[k]:  # rows (own index p_k, other sub-cell in ascending axis order)
+            sshape = [int(grid.shape[j]) for j in supp[k]] + [n_a]
+            at = supp[k].index(k)
+            i0, i1, out = (np.moveaxis(a.reshape(sshape), at, 0).reshape(n_k, n_sub, n_a)
+                           for a in (i0, i1, out))
+        else:  # the next position does not depend on the position ([A_kk] = 0)
+            i0, i1, out = (np.broadcast_to(a.reshape(1, n_sub, n_a), (n_k, n_sub, n_a))
+                           for a in (i0, i1, out))
+        p = np.arange(n_k)[:, None, None]
+        big = np.iinfo(np.int64).max // 4
+        rl = np.where(out, big, i0 - p).min(axis=0)  # (n_sub, A)
+        rh = np.where(out, -big, i1 - p).max(axis=0)
+        anyok = (~out).any(axis=0)
+        f = o_flat(supp[k])
+        tlo[:, :, t], thi[:, :, t] = rl[f], rh[f]
+        ok &= anyok[f]
+        bad_axis.append((out, f))
+    tin = ok
+    tlo[~tin] = 0
+    thi[~tin] = 0
+    pshape = tuple(int(grid.shape[k]) for k in pd)
+    bad = np.zeros(pshape, dtype=bool)
+    for t, (out, f) in enumerate(bad_axis):
+        # p_k is bad for axis t when a usable (o, a) leaves the grid along it at p_k
+        badk = (out[:, f, :] & tin[None]).any(axis=(1, 2))
+        sl = [None] * len(pd)
+        sl[t] = slice(None)
+        bad |= badk[tuple(sl)]
+    return tlo, thi, tin, bad.reshape(-1), (supp, tables)
+
+
+def _probe_matches(model: BoundingModel, grid: Grid, probe: np.ndarray, supp: list[list[int]],
+                   tables: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> bool:
+    """The per-axis tables give, at the sample cells ``probe``, exactly the clipped ranges
+    and out flags the model's own ``step_arrays`` gives (the accelerated generation's
+    sample check)."""
+    n_a, d = model.n_actions, grid.ndim
+    idx = multi_index(grid, probe)
+    clo, chi = multi_cell_bounds(grid, idx)
+    olo, ohi = model.step_arrays(np.repeat(clo, n_a, axis=0), np.repeat(chi, n_a, axis=0),
+                                 np.tile(np.arange(n_a, dtype=np.int64), probe.size))
+    r0, r1, o = _ranges(grid, olo, ohi, np.dtype(np.int64))
+    r0, r1, o = (x.reshape(probe.size, n_a, *x.shape[1:]) for x in (r0, r1, o))
+    out_any = np.zeros((probe.size, n_a), dtype=bool)
+    for k in range(d):
+        f = np.zeros(probe.size, dtype=np.int64)
+        for j in supp[k]:
+            f = f * int(grid.shape[j]) + idx[:, j]
+        i0, i1, out = tables[k]
+        if not (np.array_equal(i0[f], r0[:, :, k]) and np.array_equal(i1[f], r1[:, :, k])):
+            return False
+        out_any |= out[f]
+    return bool(np.array_equal(out_any, o))
+
+
+def translation_template(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
+                         settings: GraphSettings | None = None) -> TranslationTemplate:
+    """``TranslationTemplate.from_graph(generate_hypergraph(model, grid, settings),
+    perceived_dims)``, equal array for array, without the graph where the accelerated
+    generation applies (a linear interval model): one fused pass over the cells
+    (:func:`_fused_template`), no ``(V, A, d)`` look-up matrices. Like the accelerated
+    generation it re-evaluates ``settings.verify_cells`` sample cells with the model and
+    takes the graph path on any disagreement. Other models: the graph path."""
+    settings = settings or GraphSettings()
+    if (settings.method != "accelerated" or not _accelerated_applies(model)
+            or model.state_dim != grid.ndim):
+        return TranslationTemplate.from_graph(generate_hypergraph(model, grid, settings),
+                                              perceived_dims)
+    d = grid.ndim
+    pd = np.asarray(sorted(int(k) for k in perceived_dims), dtype=np.int64)
+    if pd.size == 0 or len(set(pd.tolist())) != pd.size or pd.min() < 0 or pd.max() >= d:
+        raise ValueError(f"translation axes {tuple(perceived_dims)} must be distinct axes of "
+                         f"the {d}-D grid")
+    od = np.asarray([k for k in range(d) if k not in set(pd.tolist())], dtype=np.int64)
+    shape = grid.shape
+    oshape = tuple(int(shape[k]) for k in od)
+    pshape = tuple(int(shape[k]) for k in pd)
+    n_o = int(np.prod(oshape)) if oshape else 1
+    n_a, v = model.n_actions, grid.n_cells
+    big = np.iinfo(np.int64).max // 4
+    tlo = np.full((n_o, n_a, d), big, dtype=np.int64)
+    thi = np.full((n_o, n_a, d), -big, dtype=np.int64)
+    tin = np.zeros((n_o, n_a), dtype=bool)
+    out = np.empty((v, n_a), dtype=bool)
+    ostr = _c_strides(oshape) if oshape else np.zeros(0, dtype=np.int64)
+    n_probe = min(int(settings.verify_cells), v)
+    probe = (np.unique(np.linspace(0, v - 1, n_probe).round().astype(np.int64))
+             if n_probe else np.zeros(0, dtype=np.int64))
+    plo = np.empty((probe.size, n_a, d), dtype=np.int64)
+    phi = np.empty_like(plo)
+    pout = np.empty((probe.size, n_a), dtype=bool)
+    tc, tr, tm = accel_tables(model, grid)
+    sep = _separable_template(model, grid, pd, od, tc, tr, tm)
+    if sep is not None:
+        tlo, thi, tin, bad, (supp, tables) = sep
+        if probe.size and not _probe_matches(model, grid, probe, supp, tables):
+            return TranslationTemplate.from_graph(generate_hypergraph(model, grid, settings),
+                                                  perceived_dims)
+        desc = dict(model.describe())
+        desc["generation"] = "accelerated"
+        return TranslationTemplate(grid, pd, od, tlo, thi, tin, bad, desc)
+    _fused_template(np.asarray(shape, dtype=np.int64), tc, tr, tm, float(model._gamma),
+                    np.ascontiguousarray(model._dlo), np.ascontiguousarray(model._dhi),
+                    grid.origin, grid.cell_size, REL_WIDEN, ABS_WIDEN, INDEX_TOL, pd, od, ostr,
+                    out, tlo, thi, tin, probe, plo, phi, pout)
+    if probe.size:  # the accelerated generation's own sample check, on the same cells
+        clo, chi = multi_cell_bounds(grid, multi_index(grid, probe))
+        olo, ohi = model.step_arrays(np.repeat(clo, n_a, axis=0), np.repeat(chi, n_a, axis=0),
+                                     np.tile(np.arange(n_a, dtype=np.int64), probe.size))
+        r0, r1, o = _ranges(grid, olo, ohi, np.dtype(np.int64))
+        if not (np.array_equal(r0.reshape(plo.shape), plo)
+                and np.array_equal(r1.reshape(phi.shape), phi)
+                and np.array_equal(o.reshape(pout.shape), pout)):
+            return TranslationTemplate.from_graph(generate_hypergraph(model, grid, settings),
+                                                  perceived_dims)
+    bad = np.zeros(int(np.prod(pshape)), dtype=bool)
+    _bad_positions(out, strides(grid), ostr, pd, od, _c_strides(pshape), tin, bad)
+    del out
+    tlo[~tin] = 0
+    thi[~tin] = 0
+    desc = dict(model.describe())
+    desc["generation"] = "accelerated"
+    return TranslationTemplate(grid, pd, od, tlo, thi, tin, bad, desc)
+
+
+@nb.njit(cache=True)
+def _window_edges(tlo, thi, usable, npd, w, upper, lo, hi, out):
+    """The hyperedges of :func:`~safe_explore.graphs.kernels.build_kernel`'s window graph,
+    written straight into ``lo, hi`` (its index dtype) and ``out``: vertex ``q · n_o + o``
+    (``q`` the flat window cell, C order), action ``a``: offsets ``q + [tlo, thi]`` along
+    the translation axes, the absolute ``[tlo, thi]`` along the others, clipped to the
+    window; out when ``(o, a)`` is unusable or the image leaves the window."""
+    n_o, n_a, d = tlo.shape
+    n_q = w ** npd
+    q = np.empty(npd, dtype=np.int64)
+    for qf in range(n_q):
+        rem = qf
+        for j in range(npd - 1, -1, -1):
+            q[j] = rem % w
+            rem //= w
+        for o in range(n_o):
+            v = qf * n_o + o
+            for a in range(n_a):
+                ov = not usable[o, a]
+                for j in range(d):
+                    if j < npd:
+                        lj = q[j] + tlo[o, a, j]
+                        hj = q[j] + thi[o, a, j]
+                        if lj < 0 or hj > w - 1:
+                            ov = True
+                    else:
+                        lj = tlo[o, a, j]
+                        hj = thi[o, a, j]
+                    lo[v, a, j] = min(max(lj, 0), upper[j])
+                    hi[v, a, j] = min(max(hj, 0), upper[j])
+                out[v, a] = ov
+
+
+def window_kernel(template: TranslationTemplate, radius: int,
+                  start: np.ndarray | None = None) -> Kernel:
+    """:func:`~safe_explore.graphs.kernels.build_kernel` with the window graph filled in
+    one Numba pass (no ``(n_q, n_o, A, d)`` int64 temporaries; the same graph, hence the
+    same kernel, array for array) and an optional **warm start**: the greatest fixed point
+    is iterated from ``start`` (bool, one per window vertex, or the kernel's ``alive``
+    shape) instead of from every vertex. The result is the greatest subset of ``start``
+    closed under the template — always an invariant set; it equals the cold kernel when
+    ``start`` contains it, e.g. the kernel of a model the template's model contains, on the
+    same grid and radius (:func:`warm_start_for` checks this)."""
+    r = int(radius)
+    if r < 0:
+        raise ValueError(f"kernel radius must be >= 0, got {radius!r}")
+    npd = template.pdims.size
+    oshape = template.oshape
+    n_o, n_a = template.usable.shape
+    w = 2 * r + 1
+    wshape = (w,) * npd + oshape
+    grid = Grid(np.zeros(len(wshape)), np.ones(len(wshape)), wshape)
+    n_q = w ** npd
+    d = npd + len(oshape)
+    dt = index_dtype(grid)
+    lo = np.empty((n_q * n_o, n_a, d), dtype=dt)
+    hi = np.empty_like(lo)
+    out = np.empty((n_q * n_o, n_a), dtype=bool)
+    _window_edges(template.lo, template.hi, template.usable, npd, w,
+                  np.asarray(wshape, dtype=np.int64) - 1, lo, hi, out)
+    graph = Hypergraph(grid, n_a, lo, hi, out, 1.0, {"kind": "translation-kernel", "radius": r})
+    if start is None:
+        env = np.ones(graph.n_vertices, dtype=bool)
+    else:
+        env = np.asarray(start)
+        if env.dtype != np.bool_ or env.size != graph.n_vertices:
+            raise ValueError(f"a warm start must be a boolean mask of the {graph.n_vertices} "
+                             f"window vertices {wshape}, got {env.dtype} {env.shape}")
+        env = env.reshape(-1)
+    pruned = prune(graph, env)
+    del graph, lo, hi, out
+    alive = pruned.alive_vertex.reshape(wshape)
+    first = np.where(pruned.alive_vertex, np.argmax(pruned.alive_edge, axis=1), -1)
+    action = first.astype(np.int16).reshape(wshape)
+    q = np.indices((w,) * npd).reshape(npd, -1).T
+    av = pruned.alive_vertex.reshape(n_q, n_o)
+    counts = av.sum(axis=0)
+    start_csr = np.zeros(n_o + 1, dtype=np.int64)
+    np.cumsum(counts, out=start_csr[1:])
+    qq, oo = np.nonzero(av)
+    order = np.argsort(oo, kind="stable")
+    qq, oo = qq[order], oo[order]
+    offsets = (q[qq] - r).astype(np.int64)
+    offset_action = first.reshape(n_q, n_o)[qq, oo].astype(np.int64)
+    return Kernel(r, alive, action, start_csr, offsets, offset_action)
+
+
 def build_kernel_set(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
-                     radii: Sequence[int]) -> tuple[TranslationTemplate, list[Kernel]]:
-    """The translation template of ``model``'s hypergraph over ``grid`` and its kernels for
-    ``radii`` (ascending, distinct): what a :class:`TranslatedKernels` is made of."""
-    graph = generate_hypergraph(model, grid, GraphSettings())
-    template = TranslationTemplate.from_graph(graph, perceived_dims)
-    del graph
-    return template, [build_kernel(template, r) for r in sorted({int(r) for r in radii})]
+                     radii: Sequence[int], warm: Sequence[Kernel] | None = None
+                     ) -> tuple[TranslationTemplate, list[Kernel]]:
+    """The translation template of ``model``'s hypergraph over ``grid``
+    (:func:`translation_template`) and its kernels for ``radii`` (ascending, distinct;
+    :func:`window_kernel`): what a :class:`TranslatedKernels` is made of, equal array for
+    array to the graph path (``generate_hypergraph``, ``TranslationTemplate.from_graph``,
+    ``build_kernel``). ``warm``: kernels to start each radius's fixed point from (one per
+    radius, the same radii; :func:`warm_start_for` picks them so that the result is the
+    cold one); None: cold."""
+    template = translation_template(model, grid, perceived_dims)
+    rs = sorted({int(r) for r in radii})
+    if warm is not None and [k.radius for k in warm] != rs:
+        raise ValueError(f"warm-start kernels have radii {[k.radius for k in warm]}, the "
+                         f"build needs {rs}")
+    return template, [window_kernel(template, r, None if warm is None else warm[i].alive)
+                      for i, r in enumerate(rs)]
+
+
+def same_grid(a: Grid, b: Grid) -> bool:
+    """Whether two grids are the same cells (equal origin, cell sizes and shape)."""
+    return (tuple(a.shape) == tuple(b.shape) and np.array_equal(a.origin, b.origin)
+            and np.array_equal(a.cell_size, b.cell_size))
+
+
+@dataclass
+class BuiltSet:
+    """A kernel set built for ``model`` over ``grid`` (a warm-start candidate)."""
+
+    model: BoundingModel
+    grid: Grid
+    perceived_dims: tuple[int, ...]
+    radii: tuple[int, ...]
+    kernels: list[Kernel]
+
+
+def warm_start_for(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
+                   radii: Sequence[int], history: Sequence[BuiltSet]) -> BuiltSet | None:
+    """The most recent set of ``history`` a warm start of ``model``'s kernels may begin
+    from with a result equal to the cold build: the same grid, translation axes and radii,
+    and a model that ``model`` contains (:func:`model_contains`; then every image of
+    ``model`` contains the old model's, so ``model``'s kernel lies inside the old kernel
+    and the fixed point iterated from the old kernel is ``model``'s greatest one). None
+    when no set qualifies (build cold)."""
+    pd = tuple(sorted(int(k) for k in perceived_dims))
+    rs = tuple(sorted({int(r) for r in radii}))
+    for b in reversed(history):
+        if (b.perceived_dims == pd and b.radii == rs and same_grid(b.grid, grid)
+                and model_contains(model, b.model)):
+            return b
+    return None
 
 
 def empty_kernels(grid: Grid, perceived_dims: Sequence[int], radii: Sequence[int],
@@ -210,9 +668,16 @@ def _receive(stream: IO[bytes]) -> Any:
     return pickle.loads(data)
 
 
+#: kernel sets the worker keeps as warm-start candidates (most recent last)
+WARM_HISTORY = 4
+
+
 def _serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
     """The worker's loop: ``(job, model, grid, perceived_dims, radii)`` in, ``(job, ok,
-    (template, kernels, wall_ms) or an error message)`` out, until stdin closes."""
+    (template, kernels, wall_ms, warm) or an error message)`` out, until stdin closes.
+    It keeps its last :data:`WARM_HISTORY` builds and warm-starts a build from one whose
+    model the request's contains (:func:`warm_start_for`; ``warm``: whether it did)."""
+    history: list[BuiltSet] = []
     while True:
         try:
             job, model, grid, pdims, radii = _receive(stdin)
@@ -220,8 +685,14 @@ def _serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
             return
         t0 = time.perf_counter()
         try:
-            template, kernels = build_kernel_set(model, grid, pdims, radii)
-            _send(stdout, (job, True, (template, kernels, (time.perf_counter() - t0) * 1e3)))
+            start = warm_start_for(model, grid, pdims, radii, history)
+            template, kernels = build_kernel_set(model, grid, pdims, radii,
+                                                 None if start is None else start.kernels)
+            history = [*history[-(WARM_HISTORY - 1):],
+                       BuiltSet(model, grid, tuple(sorted(int(k) for k in pdims)),
+                                tuple(sorted({int(r) for r in radii})), kernels)]
+            _send(stdout, (job, True, (template, kernels, (time.perf_counter() - t0) * 1e3,
+                                       start is not None)))
         except Exception as exc:  # reported to the filter, which builds inline instead
             _send(stdout, (job, False, f"{type(exc).__name__}: {exc}"))
 
@@ -377,7 +848,9 @@ class RebindState:
     grid)``; ``built``: the arrived builds with cells, ``(key, bound, grid)``, most recent
     last; ``counts``: updates per source; ``on_path_ms``: the decision-path time of
     each update (the re-bind in :meth:`update_model`, or the bind of an arrived build);
-    ``build_ms``: the wall time of each background build (in the worker)."""
+    ``build_ms``: the wall time of each background build (in the worker); ``n_warm``:
+    how many of them the worker warm-started from an earlier build
+    (:func:`warm_start_for`)."""
 
     grid0: Grid
     bound: BoundingModel
@@ -389,6 +862,7 @@ class RebindState:
     counts: Counter = field(default_factory=Counter)
     on_path_ms: list[float] = field(default_factory=list)
     build_ms: list[float] = field(default_factory=list)
+    n_warm: int = 0
 
     def record(self, source: str, t0: float) -> None:
         """Count an update (or an arrival) obtained by ``source``, timed from ``t0``."""
