@@ -536,6 +536,50 @@ def _same_bounds(a: BoundingModel, b: BoundingModel) -> bool:
     return all(hasattr(b, k) and np.array_equal(getattr(a, k), getattr(b, k)) for k in keys)
 
 
+def lattice_hull(a: BoundingModel, b: BoundingModel,
+                 declared: BoundingModel) -> BoundingModel | None:
+    """The smallest model containing both ``a`` and ``b`` when both are updated
+    :class:`~safe_explore.models.linear.LinearIntervalModel` s of ``declared``'s form (its
+    ``[A]``, actions, ``dt``; neither the declared model itself): entrywise the outer ends
+    of their ``[B]`` and ``[c]`` (on :func:`kernel_model`'s lattice when both are); ``a``
+    itself when it contains ``b``. None otherwise."""
+    from safe_explore.models.linear import LinearIntervalModel
+
+    if a is declared or b is declared or not all(
+            isinstance(m, LinearIntervalModel) for m in (a, b, declared)):
+        return None
+    assert isinstance(a, LinearIntervalModel) and isinstance(b, LinearIntervalModel)
+    assert isinstance(declared, LinearIntervalModel)
+    for m in (a, b):
+        if (m.dt != declared.dt or m.B_lo.shape != declared.B_lo.shape
+                or not all(np.array_equal(getattr(m, k), getattr(declared, k))
+                           for k in ("A_lo", "A_hi", "actions"))):
+            return None
+    if model_contains(a, b):
+        return a
+    return LinearIntervalModel(declared.A_lo, declared.A_hi, np.minimum(a.B_lo, b.B_lo),
+                               np.maximum(a.B_hi, b.B_hi), np.minimum(a.c_lo, b.c_lo),
+                               np.maximum(a.c_hi, b.c_hi), declared.actions, declared.dt)
+
+
+def sign_controlled_grid(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int]
+                         ) -> bool:
+    """Whether ``model`` passes :func:`~safe_explore.filters.certified.rebuild.sign_control_grid`'s
+    sign test on every non-perceived axis of ``grid`` that holds 0 inside (a kernel can
+    have cells there)."""
+    from safe_explore.filters.certified.rebuild import _sign_controlled
+
+    pd = {int(k) for k in perceived_dims}
+    lo, hi = grid.bounds.lo, grid.bounds.hi
+    centre = 0.5 * (lo + hi)
+    others = [k for k in range(grid.ndim) if k not in pd]
+    for k in others:
+        if lo[k] <= 0.0 <= hi[k]:
+            centre[k] = 0.0
+    return all(_sign_controlled(model, centre, k, float(grid.cell_size[k]))
+               for k in others if lo[k] < 0.0 < hi[k])
+
+
 class CertifiedFilter(SafetyFilter):
     """Certified filter (module docstring) built from a task's spec.
 
@@ -581,6 +625,8 @@ class CertifiedFilter(SafetyFilter):
         self.certified_start = False
         self.start_state: np.ndarray | None = None
         self.last_risk = False
+        if self.background_rebuild:  # the worker's start-up is not part of the first wait
+            BUILDER.start()
 
     def _bind(self, model: BoundingModel) -> None:
         """Build ``C``'s kernels for ``model`` and check the grid against the limits."""
@@ -656,6 +702,13 @@ class CertifiedFilter(SafetyFilter):
     #: path (:mod:`~safe_explore.filters.certified.rebuild`). The decisions then depend on
     #: when a build arrives (wall time): False builds inline, reproducibly
     background_rebuild = True
+    #: request the kernels for the smallest lattice model containing both the update and
+    #: the model of the kernels in use (or awaited) when that passes the sign test
+    #: (:func:`lattice_hull`): the requests grow monotonically, so later re-fits are
+    #: contained (``kept``, no build) and the worker warm-starts each build from the
+    #: previous one; a hull whose kernels come back empty turns this off for the filter's
+    #: life and the update's own lattice point is requested
+    hull_updates = True
 
     def update_model(self, model: BoundingModel) -> None:
         """Use ``model`` from now on (issue 28; :mod:`~safe_explore.filters.certified.rebuild`).
@@ -688,6 +741,15 @@ class CertifiedFilter(SafetyFilter):
         bound = kernel_model(model, self.declared_model)
         grid = sign_control_grid(bound, r.grid0, self.spec.perceived_dims, self.n_actions,
                                  MAX_EDGES)
+        hulled = False
+        if self.hull_updates and not r.hull_failed:  # slack: contain the models before
+            head = r.pending[2] if r.pending is not None else r.bound
+            h = lattice_hull(head, bound, self.declared_model)
+            if h is not None:
+                hg = sign_control_grid(h, r.grid0, self.spec.perceived_dims,
+                                       self.n_actions, MAX_EDGES)
+                if sign_controlled_grid(h, hg, self.spec.perceived_dims):
+                    bound, grid, hulled = h, hg, True
         if (r.pending is not None and model_contains(r.pending[2], model)
                 and bound is not self.declared_model):
             return  # the build awaited contains it: keep waiting for that one
@@ -700,6 +762,8 @@ class CertifiedFilter(SafetyFilter):
             self._rebind_to(bound, grid)
         r.pending = (*jobs[-1], bound, grid) if jobs else None
         r.jobs += [(key, fut, bound, grid) for key, fut in jobs]
+        if hulled:
+            r.hulled.update(key for key, _ in jobs)
         r.record("pending" if jobs else "cached-or-built", t0)
 
     def _rebind_state(self) -> RebindState:
@@ -752,6 +816,9 @@ class CertifiedFilter(SafetyFilter):
                 r.pending = None
                 self._rebind_to(bound, grid)  # from the memo (inline if the build failed)
                 r.record("background" if ok else "built", t0)
+                if key in r.hulled and not self._holds_cells():
+                    r.hull_failed = True  # the hull left no cell: the update's own point
+                    self.update_model(r.latest)
 
     def binding(self) -> dict[str, Any]:
         """What ``C``'s kernels stand on (JSON-ready; the wrapper's ``info["model"]

@@ -704,8 +704,9 @@ class KernelBuilder:
     slot, and a later request replaces it (the replaced future is cancelled), so a run of
     updates never queues stale builds. The worker (``python -m
     safe_explore.filters.certified.rebuild``, niceness :attr:`NICENESS`: 0, since at +10 on
-    a loaded machine it starved) starts at the first submission (about a second to import)
-    and ends with the process (or :meth:`close`). A failed build sets the future's
+    a loaded machine it starved) starts at the first submission or :meth:`start` (about a
+    second to import, then a tiny warm-up build that loads the compiled code) and ends
+    with the process (or :meth:`close`). A failed build sets the future's
     exception."""
 
     NICENESS = 0
@@ -731,6 +732,13 @@ class KernelBuilder:
         threading.Thread(target=self._read, args=(self._proc,), daemon=True,
                          name="certified-kernel-builder").start()
         return self._proc
+
+    def start(self) -> None:
+        """Start the worker now (if it is not running), so that its import and the
+        loading of its compiled code (seconds) are not part of the first build's wait:
+        the certified filter calls it at construction in background mode."""
+        with self._lock:
+            self._start()
 
     def _send_locked(self, proc: subprocess.Popen[bytes], job: int, fut: Future,
                      request: tuple) -> None:
@@ -850,7 +858,9 @@ class RebindState:
     each update (the re-bind in :meth:`update_model`, or the bind of an arrived build);
     ``build_ms``: the wall time of each background build (in the worker); ``n_warm``:
     how many of them the worker warm-started from an earlier build
-    (:func:`warm_start_for`)."""
+    (:func:`warm_start_for`); ``hulled``: the memo keys of builds requested for a hull
+    (``CertifiedFilter.hull_updates``); ``hull_failed``: a hull's kernels came back empty
+    (no more hulls)."""
 
     grid0: Grid
     bound: BoundingModel
@@ -863,6 +873,8 @@ class RebindState:
     on_path_ms: list[float] = field(default_factory=list)
     build_ms: list[float] = field(default_factory=list)
     n_warm: int = 0
+    hulled: set = field(default_factory=set)
+    hull_failed: bool = False
 
     def record(self, source: str, t0: float) -> None:
         """Count an update (or an arrival) obtained by ``source``, timed from ``t0``."""
@@ -886,9 +898,23 @@ BUILDER = KernelBuilder()
 atexit.register(BUILDER.close)
 
 
+def _warm_up() -> None:
+    """A tiny build (a 1-D double integrator on 6 × 6 cells), so that the worker has
+    loaded the compiled code of the build before the first request arrives."""
+    m = LinearIntervalModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[1.0, 0.1],
+                                                                           [0.0, 1.0]]),
+                            np.array([[0.0], [0.1]]), np.array([[0.0], [0.1]]),
+                            np.zeros(2), np.zeros(2), np.array([[-1.0], [0.0], [1.0]]), 0.1)
+    build_kernel_set(m, Grid(np.array([0.0, -0.3]), np.array([0.1, 0.1]), (6, 6)), (0,), (1,))
+
+
 if __name__ == "__main__":  # the worker process
     if len(sys.argv) > 1:
         os.nice(int(sys.argv[1]))
     _out = os.fdopen(os.dup(1), "wb")  # the pipe, private: a stray print goes to stderr
     os.dup2(2, 1)
+    try:
+        _warm_up()
+    except Exception:  # noqa: BLE001  (a failed warm-up only costs the first build time)
+        pass
     _serve(sys.stdin.buffer, _out)
