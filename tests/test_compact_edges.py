@@ -1,6 +1,8 @@
 """The compact graph path (graphs/compact.py): implicit edges, the residual reverse index and
 its sweep give exactly what the look-up matrices and ``prune`` give."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -100,7 +102,38 @@ def test_compact_prune_equals_prune_on_random_systems():
         rep = check_pruned_graph(cp.to_pruned())
         assert rep.ok, (seed, rep)
         assert_same(prune_compact(cg, env, index=index), p)  # an index is reusable
+        # the extents stored in the words are the ones the model gives: recomputing them
+        # at scan time (xcode = 0) prunes the same
+        assert index.xcode > 0
+        assert_same(prune_compact(cg, env, index=replace(index, xcode=0)), p)
     assert "uint16" in words
+
+
+@pytest.mark.parametrize("system", ["quadrotor", "random"])
+def test_compact_index_buckets_every_in_grid_edge_by_its_lowest_corner(system):
+    """The row-wise build against the look-up matrices: bucket sizes = in-grid edges per
+    lowest image corner, in-grid masks = not ``out``, stored extents = ``hi - lo``."""
+    if system == "quadrotor":
+        model, grid = quadrotor_linear_model(QuadrotorParams(dt=0.3)), quad_grid()
+    else:
+        model = random_system(np.random.default_rng(5), 3)
+        grid = Grid(np.array([-1.3, -0.9, -1.05]), np.array([0.31, 0.23, 0.27]), (9, 8, 7))
+    g = generate_hypergraph(model, grid)
+    index = build_compact_index(compact_hypergraph(model, grid))
+    inside = ~g.out
+    corner = np.ravel_multi_index(tuple(g.lo[inside].astype(np.int64).T), grid.shape)
+    assert np.array_equal(np.diff(index.offsets.astype(np.int64)),
+                          np.bincount(corner, minlength=grid.n_cells))
+    bits = (inside * (1 << np.arange(g.n_actions))).sum(axis=1)
+    assert np.array_equal(index.inmask[:, 0], bits)
+    ext = (g.hi[inside].astype(np.int64) - g.lo[inside]).astype(np.int64)
+    assert index.xcode > 0
+    w = index.words.astype(np.int64)
+    stored = np.stack([(w // index.xrad[q]) % ((index.xcode // index.xrad[q]) if q == 0
+                                               else index.xrad[q - 1] // index.xrad[q])
+                       + index.xmin[q] for q in range(grid.ndim)], axis=1)
+    order = np.argsort(corner, kind="stable")  # bucket order; within a bucket (cell, action)
+    assert np.array_equal(stored, ext[order])
 
 
 def test_compact_prune_quadrotor_graph_and_levels_beyond_uint8():
@@ -143,6 +176,10 @@ def test_mutants_of_the_compact_sweep_fail_the_checker():
     # frontier test removed: over-pruned, the fixed-point check fails
     over = prune_compact(cg, env, _mutant=1).to_pruned(g)
     assert not check_pruned_graph(over).ok
+    # stored extents dropped (every image its lowest corner): edges into dead cells survive
+    small = prune_compact(cg, env, _mutant=3).to_pruned(g)
+    assert not check_pruned_graph(small).ok
+    assert small.n_alive > prune(g, env).n_alive
 
 
 def test_compact_bad_input_is_named():

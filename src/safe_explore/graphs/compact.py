@@ -326,14 +326,17 @@ def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1):
 
 
 @nb.njit(cache=True)
-def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, offsets, words, inmask, stats):
+def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets, words,
+              inmask, stats):
     """Both passes of the :class:`CompactIndex` counting sort, over every edge in C order
     (cell, then action), one row of cells at a time (:func:`_row_ranges`).
 
     ``phase 0``: ``offsets[c + 1]`` = in-grid edges with image corner ``c`` (then summed),
     ``inmask`` = in-grid actions, ``stats`` rows: largest extent - 1, least and largest
-    residual per axis. ``phase 1``: the words ``a · rcode + Σ_q (r_q - rmin_q) · rad_q``
-    placed by corner (``offsets`` used as cursors and shifted back)."""
+    residual, least extent - 1 per axis. ``phase 1``: the words ``a · rcode + Σ_q (r_q -
+    rmin_q) · rad_q + Σ_q (e_q - xmin_q) · xrad_q`` (``e_q``: extent - 1; ``xrad`` zeros
+    when the extents are not stored) placed by corner (``offsets`` used as cursors and
+    shifted back)."""
     tc, tr, tm = P[0], P[1], P[2]
     shape = P[8]
     d = shape.shape[0]
@@ -389,6 +392,8 @@ def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, offsets, words, inm
                         eq = np.int64(r1[q, a, t]) - cmu[q]
                         if eq > stats[0, q]:
                             stats[0, q] = eq
+                        if eq < stats[3, q]:
+                            stats[3, q] = eq
                         rq = idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
                         if rq < stats[1, q]:
                             stats[1, q] = rq
@@ -397,8 +402,9 @@ def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, offsets, words, inm
                 else:
                     w = np.int64(a) * rcode
                     for q in range(d):
-                        w += (idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
-                              - rmin[q]) * rad[q]
+                        w += ((idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
+                               - rmin[q]) * rad[q]
+                              + (np.int64(r1[q, a, t]) - cmu[q] - xmin[q]) * xrad[q])
                     p = offsets[c]
                     words[p] = w
                     offsets[c] = p + 1
@@ -437,9 +443,12 @@ class CompactIndex:
     source's residual from the predicted source, ``uint16`` when the codes fit),
     ``inmask (V, words)`` (in-grid actions), the predictor ``minv (d, d)``,
     ``bpred (A, d)`` (:func:`_predict`),
-    the residual layout ``rmin, rad (d,)``, ``rcode`` (codes per action) and the frontier
+    the residual layout ``rmin, rad (d,)``, ``rcode`` (codes per action), the frontier
     geometry (as :class:`~.pruning.ReverseIndex`: ``width``, ``geom``, ``rshape``, ``rstr``,
-    ``rwid``, ``strd``). Depends on the graph only: build it once per graph."""
+    ``rwid``, ``strd``) and the extents' layout ``xmin, xrad (d,)``, ``xcode`` (the image's
+    extent - 1 per axis as the word's lowest digits, ``(w // xrad_q) % size_q + xmin_q``;
+    ``xcode = 0``: not stored, recomputed from the model at scan time). Depends on the graph
+    only: build it once per graph."""
 
     offsets: np.ndarray
     words: np.ndarray
@@ -456,6 +465,9 @@ class CompactIndex:
     rwid: np.ndarray
     strd: np.ndarray
     max_bucket: int
+    xmin: np.ndarray
+    xrad: np.ndarray
+    xcode: int
 
     @property
     def nbytes(self) -> int:
@@ -502,6 +514,39 @@ def _word_dtype(codes: int) -> type[np.unsignedinteger[Any]]:
     raise ValueError("hyperedge codes too large for the compact index")  # pragma: no cover
 
 
+def _radix(size: np.ndarray, low: int, bits: bool) -> tuple[np.ndarray, int]:
+    """Place values (``(d,)``, axis ``d - 1`` lowest) of digits of ``size`` values each,
+    starting at ``low``, and the code count above them: mixed radix, or bit fields of
+    ``bit_length(size - 1)`` bits (``low`` a power of two) when ``bits``."""
+    d = size.shape[0]
+    rad = np.zeros(d, dtype=np.int64)
+    top = int(low)
+    for k in range(d - 1, -1, -1):
+        rad[k] = top
+        top = top << int(size[k] - 1).bit_length() if bits else top * int(size[k])
+    return rad, top
+
+
+def _word_layout(rsize: np.ndarray, xsize: np.ndarray, n_actions: int
+                 ) -> tuple[np.ndarray, np.ndarray, int, int, type[np.unsignedinteger[Any]]]:
+    """``(rad, xrad, rcode, xcode, dtype)`` of the index words: the action above the
+    residual digits (``rsize`` values per axis) above the extent digits (``xsize``), in the
+    smallest word the residuals and the action need; the extents are stored only when they
+    fit that same word (``xrad`` zeros, ``xcode = 0`` otherwise: memory never grows for
+    them), and bit fields (shift/mask decoding) are used when they fit it too."""
+    _, rc = _radix(rsize, 1, False)
+    wdt = _word_dtype(rc * n_actions)
+    for with_x in (True, False):
+        for bits in (True, False):
+            xrad, xc = _radix(xsize, 1, bits) if with_x else (np.zeros_like(rsize), 1)
+            rad, rcode = _radix(rsize, xc, bits)
+            codes = (rcode << int(n_actions - 1).bit_length() if bits
+                     else rcode * n_actions)
+            if _word_dtype(codes) == wdt:
+                return rad, xrad, rcode, xc if with_x else 0, wdt
+    raise AssertionError("the mixed radix without extents fits by construction")  # pragma: no cover
+
+
 def build_compact_index(graph: CompactHypergraph) -> CompactIndex:
     """The :class:`CompactIndex` of ``graph`` (two passes recomputing every edge)."""
     if not isinstance(graph, CompactHypergraph):
@@ -516,29 +561,20 @@ def build_compact_index(graph: CompactHypergraph) -> CompactIndex:
     adt, nw = alive_dtype(graph.n_actions)
     inmask = np.empty((graph.n_vertices, nw), dtype=adt)
     big = np.int64(1) << 62
-    stats = np.zeros((3, d), dtype=np.int64)
-    stats[1], stats[2] = big, -big
+    stats = np.zeros((4, d), dtype=np.int64)
+    stats[1], stats[2], stats[3] = big, -big, big
     empty = np.zeros(d, dtype=np.int64)
-    _cx_build(0, P, strd, minv, bpred, empty, empty, 0, offsets, np.zeros(0, np.uint16),
-              inmask, stats)
+    _cx_build(0, P, strd, minv, bpred, empty, empty, 0, empty, empty, offsets,
+              np.zeros(0, np.uint16), inmask, stats)
     n = int(offsets[-1])
     if n == 0:
         stats[1:] = 0
-    rmin = stats[1].copy()
-    size = stats[2] - stats[1] + 1
-    rad = np.ones(d, dtype=np.int64)
-    for k in range(d - 2, -1, -1):
-        rad[k] = rad[k + 1] * size[k + 1]
-    rcode = int(np.prod(size))
-    wdt = _word_dtype(rcode * graph.n_actions)
-    # bit fields (decoded with shifts) when they fit the same word as the mixed radix
-    bits = [int(x - 1).bit_length() for x in size]
-    if _word_dtype(1 << (sum(bits) + int(graph.n_actions - 1).bit_length())) == wdt:
-        for k in range(d - 2, -1, -1):
-            rad[k] = rad[k + 1] << bits[k + 1]
-        rcode = int(rad[0] << bits[0])
+    rmin, xmin = stats[1].copy(), stats[3].copy()
+    rad, xrad, rcode, xcode, wdt = _word_layout(stats[2] - stats[1] + 1,
+                                                stats[0] - stats[3] + 1, graph.n_actions)
     words = np.empty(n, dtype=wdt)
-    _cx_build(1, P, strd, minv, bpred, rmin, rad, rcode, offsets, words, inmask, stats)
+    _cx_build(1, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets, words, inmask,
+              stats)
     width = stats[0] + 1
     if width[-1] <= 64:
         nr, nbit, wbit = d - 1, int(shape[-1]), int(width[-1])
@@ -548,7 +584,8 @@ def build_compact_index(graph: CompactHypergraph) -> CompactIndex:
     geom = np.array([nr, nbit, wbit, wpr, (graph.n_vertices // nbit) * wpr], dtype=np.int64)
     return CompactIndex(offsets, words, inmask, minv, bpred, rmin, rad, rcode, width, geom,
                         shape[:nr].copy(), (strd[:nr] // nbit).astype(np.int64),
-                        width[:nr].copy(), strd, int(_max_bucket(offsets)))
+                        width[:nr].copy(), strd, int(_max_bucket(offsets)), xmin, xrad,
+                        xcode)
 
 
 # --- the sweep ------------------------------------------------------------------------------
@@ -590,9 +627,11 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     :class:`CompactIndex`: each entry's source is decoded from its residual and its image
     recomputed from the model. ``mutant`` (for the tests only; 0 in use): 1 skips the
     frontier test (every alive edge of a scanned bucket dies), 2 never kills an edge (the
-    safety check removed). Returns the vertices queued beyond
+    safety check removed), 3 takes every image as its lowest corner cell (the extents
+    dropped). Returns the vertices queued beyond
     the seeds, or -1 when a level reached ``cap`` (the value type is too small)."""
-    strd, offsets, words, minv, bpred, rmin, rad, rcode, geom, rshape, rstr, rwid = ix
+    (strd, offsets, words, minv, bpred, rmin, rad, rcode, geom, rshape, rstr, rwid, xmin,
+     xrad, xcode) = ix
     fb, cb, fw, cw, dead = sc
     shape = P[8]
     d = shape.shape[0]
@@ -616,6 +655,13 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     for q in range(d):
         if (rad[q] & (rad[q] - 1)) != 0 or (rsz[q] & (rsz[q] - 1)) != 0:
             pow2 = False
+    # the extents stored as the lowest digits (xcode > 0): decoded, not recomputed
+    xsz = np.ones(d, dtype=np.int64)
+    xsh = np.zeros(d, dtype=np.int64)
+    if xcode > 0:
+        for q in range(d):
+            xsz[q] = (xcode // xrad[q]) if q == 0 else xrad[q - 1] // xrad[q]
+    xmk = xsz - 1
     nzj, nnz = _nonzeros(minv)
     if pow2:
         while (np.int64(1) << ash) < rcode:
@@ -623,6 +669,9 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
         for q in range(d):
             while (np.int64(1) << sh[q]) < rad[q]:
                 sh[q] += 1
+            if xcode > 0:
+                while (np.int64(1) << xsh[q]) < xrad[q]:
+                    xsh[q] += 1
     blo = np.empty(d)
     bhi = np.empty(d)
     head = 0
@@ -673,14 +722,28 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                             e += 1
                             continue
                         if mutant != 1:
-                            _cell_box(vmu, P, blo, bhi)
-                            for q in range(nr):
-                                i0, i1 = _axis_range(blo, bhi, a, q, P)
-                                ext[q] = i1 - i0
                             eb = np.int64(0)
-                            if nr < d:
-                                i0, i1 = _axis_range(blo, bhi, a, d - 1, P)
-                                eb = i1 - i0
+                            if xcode > 0 and pow2:
+                                for q in range(nr):
+                                    ext[q] = ((w >> xsh[q]) & xmk[q]) + xmin[q]
+                                if nr < d:
+                                    eb = ((w >> xsh[d - 1]) & xmk[d - 1]) + xmin[d - 1]
+                            elif xcode > 0:
+                                for q in range(nr):
+                                    ext[q] = (w // xrad[q]) % xsz[q] + xmin[q]
+                                if nr < d:
+                                    eb = (w // xrad[d - 1]) % xsz[d - 1] + xmin[d - 1]
+                            else:
+                                _cell_box(vmu, P, blo, bhi)
+                                for q in range(nr):
+                                    i0, i1 = _axis_range(blo, bhi, a, q, P)
+                                    ext[q] = i1 - i0
+                                if nr < d:
+                                    i0, i1 = _axis_range(blo, bhi, a, d - 1, P)
+                                    eb = i1 - i0
+                            if mutant == 3:
+                                ext[:] = 0
+                                eb = 0
                             if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
                                 e += 1
                                 continue
@@ -831,7 +894,8 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
     dead = np.zeros(v, dtype=np.uint8 if big < 256 else np.uint16 if big < 65536 else np.uint32)
     alive = np.empty_like(index.inmask)
     ix = (index.strd, index.offsets, index.words, index.minv, index.bpred, index.rmin,
-          index.rad, np.int64(index.rcode), index.geom, index.rshape, index.rstr, index.rwid)
+          index.rad, np.int64(index.rcode), index.geom, index.rshape, index.rstr, index.rwid,
+          index.xmin, index.xrad, np.int64(index.xcode))
     P = graph.params()
     for dt in dtypes:
         cap = int(np.iinfo(dt).max)
