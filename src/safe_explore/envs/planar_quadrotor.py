@@ -65,9 +65,9 @@ from safe_explore.models.planar_quadrotor_model import PlanarQuadrotorModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
 from safe_explore.spec import INFO_READING, SafetySpec
 
-__all__ = ["PLANAR_QUADROTOR_FILTER_PRESETS", "PlanarQuadrotorEnv", "PlanarQuadrotorParams",
-           "PlanarQuadrotorScenario", "planar_quadrotor_model", "planar_quadrotor_physics",
-           "planar_quadrotor_vertex_scenarios"]
+__all__ = ["FULL_TABLE_PRESETS", "PLANAR_QUADROTOR_FILTER_PRESETS", "PlanarQuadrotorEnv",
+           "PlanarQuadrotorParams", "PlanarQuadrotorScenario", "planar_quadrotor_model",
+           "planar_quadrotor_physics", "planar_quadrotor_vertex_scenarios"]
 
 #: filter settings known to suit the figure-8 (``SafetySpec.presets``): OptiSHERPA with 3
 #: neighbours and 32 backup candidates per search (default 6 and 64), chosen on tuning
@@ -85,6 +85,15 @@ PLANAR_QUADROTOR_FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "optisherpa": {"n_neighbours": 3, "n_candidates": 32, "epsilon": FIGURE8_EPSILON,
                    "seed_controller": True},
 }
+#: the figure-8 presets with the full backup table (``backup_table="full"``): those of
+#: :data:`PLANAR_QUADROTOR_FILTER_PRESETS` and backups of at least ``FULL_MIN_BACKUP``
+#: periods (0.4 s; default 6), so that a held backup must keep its boxes safe long enough
+#: to brake; chosen under random continuous proposals at the 16 vertices on tuning seeds
+#: 9000-9003 (docs/planar_quadrotor.md, "Continuous backups with the full table").
+FULL_MIN_BACKUP = 20
+FULL_TABLE_PRESETS: dict[str, dict[str, Any]] = {
+    name: {**settings, "min_backup": FULL_MIN_BACKUP}
+    for name, settings in PLANAR_QUADROTOR_FILTER_PRESETS.items()}
 
 
 def _rhs(s: np.ndarray, acc: np.ndarray, alpha: np.ndarray, fx: np.ndarray,
@@ -117,12 +126,13 @@ def planar_quadrotor_physics(states: np.ndarray, thrust: np.ndarray, mass: np.nd
     return s
 
 
-def planar_quadrotor_model(p: PlanarQuadrotorParams, substeps: int | None = None
-                           ) -> PlanarQuadrotorModel:
+def planar_quadrotor_model(p: PlanarQuadrotorParams, substeps: int | None = None,
+                           actions: np.ndarray | None = None) -> PlanarQuadrotorModel:
     """The validated enclosure over the declared bounds of ``p`` (input: the normalised
-    thrust pair; action table ``p.actions``) of the RK4 plant with ``substeps`` sub-steps
-    (default ``p.substeps``; 0: of the exact flow)."""
-    return PlanarQuadrotorModel(p.actions, p.dt, p.substeps if substeps is None else substeps,
+    thrust pair; action table ``actions``, default ``p.actions``) of the RK4 plant with
+    ``substeps`` sub-steps (default ``p.substeps``; 0: of the exact flow)."""
+    rows = p.actions if actions is None else actions
+    return PlanarQuadrotorModel(rows, p.dt, p.substeps if substeps is None else substeps,
                                 p.mass_bounds, p.inertia_bounds, p.arm, p.g, p.t_max,
                                 (p.wind_max, p.wind_max))
 
@@ -136,6 +146,13 @@ class PlanarQuadrotorEnv(gym.Env):
         max_steps: truncation in control periods (default: 6 s figure-8, 15 s room).
         continuous: normalised thrusts ``Box(-1, 1, (2,))`` (default) or an index into the
             action table.
+        backup_table: the rows the spec's model, its backups and the brake-and-level law
+            use (continuous only; the discrete env's rows are its action set):
+            ``"table"`` (default) the 9-row action table, ``"full"``
+            (:attr:`PlanarQuadrotorParams.full_actions`, ``safe_explore/
+            PlanarQuadrotorContinuous-v0``) those 9 and 12 more whose collective spans
+            ``0 .. 2 T_hover`` of the thrust box, with the figure-8 presets of
+            :data:`FULL_TABLE_PRESETS`.
         render_mode: None only (no renderer).
     """
 
@@ -144,9 +161,12 @@ class PlanarQuadrotorEnv(gym.Env):
 
     def __init__(self, task: Task = "figure8", params: PlanarQuadrotorParams | None = None,
                  max_steps: int | None = None, continuous: bool = True,
-                 render_mode: str | None = None) -> None:
+                 backup_table: str = "table", render_mode: str | None = None) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; choose one of: {', '.join(TASKS)}")
+        if backup_table != "table" and not continuous:
+            raise ValueError(f"backup_table={backup_table!r} needs continuous=True (the "
+                             "discrete env's backups are rows of its action set)")
         if render_mode is not None:
             raise ValueError(f"unsupported render_mode {render_mode!r} (this env has no "
                              "renderer)")
@@ -162,6 +182,8 @@ class PlanarQuadrotorEnv(gym.Env):
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
         self.max_steps = int(steps)
         self.continuous = bool(continuous)
+        backup_rows = p.backup_actions(backup_table)  # ValueError naming the choices
+        self.backup_table = backup_table
         self.action_space: spaces.Space[Any]
         if self.continuous:
             self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -184,9 +206,9 @@ class PlanarQuadrotorEnv(gym.Env):
                                 np.array(lims[1], dtype=np.float64))
         self.map_grid = Grid.covering(self.area.inflate(0.5), p.map_cell)
         self.perceived_dims = (0, 2)
-        self.bounding_model = planar_quadrotor_model(p)
-        #: the brake-and-level law on the action table (``SafetySpec.backup_controller``)
-        self.backup_controller = PlanarQuadrotorBrake(p)
+        self.bounding_model = planar_quadrotor_model(p, actions=backup_rows)
+        #: the brake-and-level law on the backup rows (``SafetySpec.backup_controller``)
+        self.backup_controller = PlanarQuadrotorBrake(p, actions=backup_rows)
         self.obstacles = Box(np.empty((0, 2)), np.empty((0, 2)))
         self.sensor: RangeSensor | None = None
         self.state = self._room_start()
@@ -208,8 +230,15 @@ class PlanarQuadrotorEnv(gym.Env):
                           sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
                           input_box=self.input_box, goal=self.goal, name=name,
                           backup_controller=self.backup_controller,
-                          presets=PLANAR_QUADROTOR_FILTER_PRESETS if self.task == "figure8"
-                          else {})
+                          presets=self._presets())
+
+    def _presets(self) -> dict[str, dict[str, Any]]:
+        """The figure-8's filter presets (the full backup table's when it is in use)."""
+        if self.task != "figure8":
+            return {}
+        if self.backup_table == "full":
+            return FULL_TABLE_PRESETS
+        return PLANAR_QUADROTOR_FILTER_PRESETS
 
     # --- episodes ----------------------------------------------------------------------------
     def _room_start(self) -> np.ndarray:

@@ -43,6 +43,13 @@ def _brake_row(s, m, g, sums, alphas, sum_step, alpha_step, kv, kvz, kth, kom, t
     """Row index of the quantised law at state ``s`` (6,) (module docstring)."""
     th_d, t_sum = brake_targets(s, m, g, kv, kvz, th_max)
     a_d = -kth * (s[4] - th_d) - kom * s[5]
+    return _nearest_row(t_sum, a_d, sums, alphas, sum_step, alpha_step)
+
+
+@nb.njit(cache=True)
+def _nearest_row(t_sum, a_d, sums, alphas, sum_step, alpha_step):
+    """The row nearest to the collective ``t_sum`` (N) and angular acceleration ``a_d``
+    (rad/s²), each error in units of the table's step on that axis."""
     best, best_c = 0, np.inf
     for r in range(sums.shape[0]):
         e1 = (sums[r] - t_sum) / sum_step
@@ -84,24 +91,38 @@ class PlanarQuadrotorBrake:
         params: the task's :class:`PlanarQuadrotorParams` (its action table, nominal
             midpoints of the declared mass and inertia, gravity, arm, ``t_max``, ``dt``).
         gains: ``(k_v, k_vz, k_θ, k_ω, θ_max)`` (default :data:`BRAKE_GAINS`).
+        actions: the rows ``(A, 2)`` (normalised) the law picks from: default
+            ``params.actions`` (the 9-row table); the continuous env's ``"full"`` backup
+            table (:attr:`PlanarQuadrotorParams.full_actions`) gives it the collective
+            range ``0 .. 2 T_hover``.
     """
 
     def __init__(self, params: PlanarQuadrotorParams,
-                 gains: tuple[float, float, float, float, float] = BRAKE_GAINS) -> None:
+                 gains: tuple[float, float, float, float, float] = BRAKE_GAINS,
+                 actions: np.ndarray | None = None) -> None:
         g = tuple(float(v) for v in gains)
         if len(g) != 5 or not all(np.isfinite(v) and v > 0 for v in g):
             raise ValueError(f"gains must be 5 positive numbers (k_v, k_vz, k_theta, "
                              f"k_omega, theta_max), got {gains!r}")
         p = params
+        rows = p.actions if actions is None else np.asarray(actions, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != 2 or not rows.shape[0] or \
+                not np.isfinite(rows).all() or (np.abs(rows) > 1.0).any():
+            raise ValueError(f"actions must be (A, 2) finite normalised thrust pairs in "
+                             f"[-1, 1], got shape {rows.shape}")
         self.params = p
         self.gains = g
+        #: the rows the law picks from (normalised thrust pairs)
+        self.actions = rows
         self.mass = 0.5 * (p.mass_bounds[0] + p.mass_bounds[1])
         inertia = 0.5 * (p.inertia_bounds[0] + p.inertia_bounds[1])
-        thrust = p.thrust(p.actions)  # (A, 2) N
+        thrust = p.thrust(rows)  # (A, 2) N
         #: per row: collective T1 + T2 (N) and nominal angular acceleration (rad/s²)
         self.sums = np.ascontiguousarray(thrust.sum(axis=1))
         self.alphas = np.ascontiguousarray(p.arm * (thrust[:, 1] - thrust[:, 0])
                                            / (math.sqrt(2.0) * inertia))
+        #: nominal angular acceleration (rad/s²) per unit of ``a2 − a1`` (normalised)
+        self._alpha_per_input = p.arm * p.t_max / (2.0 * math.sqrt(2.0) * inertia)
         self._args = (self.mass, p.g, self.sums, self.alphas, _axis_step(self.sums),
                       _axis_step(self.alphas), *g)
 
@@ -111,11 +132,25 @@ class PlanarQuadrotorBrake:
         return int(self.sums.size)
 
     def __call__(self, state: np.ndarray) -> int:
-        """The row (an index of ``params.actions``) at ``state`` ``(x, ẋ, z, ż, θ, θ̇)``."""
+        """The row (an index of :attr:`actions`) at ``state`` ``(x, ẋ, z, ż, θ, θ̇)``."""
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.shape != (6,) or not np.isfinite(s).all():
             raise ValueError(f"state must be a finite (6,) array (x, ẋ, z, ż, θ, θ̇), got {s}")
         return int(_brake_row(s, *self._args))
+
+    def input(self, state: np.ndarray) -> np.ndarray:
+        """The unquantised law at ``state`` (6,): the normalised thrust pair ``(2,)`` whose
+        collective and nominal angular acceleration are the law's targets, clipped onto
+        ``[-1, 1]²`` (backup-CBF's ``π_b`` with this law's nominal ``m, I_yy``)."""
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.shape != (6,) or not np.isfinite(s).all():
+            raise ValueError(f"state must be a finite (6,) array (x, ẋ, z, ż, θ, θ̇), got {s}")
+        kv, kvz, kth, kom, th_max = self.gains
+        th_d, t_sum = brake_targets(s, self.mass, self.params.g, kv, kvz, th_max)
+        a_d = -kth * (s[4] - th_d) - kom * s[5]
+        sigma = t_sum / self.params.t_max - 1.0
+        d = a_d / self._alpha_per_input
+        return np.clip(np.array([sigma - 0.5 * d, sigma + 0.5 * d]), -1.0, 1.0)
 
     def rollout_rows(self, states: np.ndarray, horizon: int) -> np.ndarray:
         """Rows ``(K, horizon)`` the law produces along its nominal closed loop from each

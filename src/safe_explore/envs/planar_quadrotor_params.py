@@ -58,7 +58,10 @@ class PlanarQuadrotorParams:
     Normalised input ``a ∈ [-1, 1]²``: ``T = t_max (1 + a)/2``. The action table (the
     finite set backups are made of) is the 9 pairs ``T_i = k T_hover ∓ d`` for ``k`` in
     ``sum_factors`` and ``d ∈ {-diff_thrust, 0, diff_thrust}`` (nominal hover thrust
-    ``T_hover = m g / 2``), in normalised units.
+    ``T_hover = m g / 2``), in normalised units. The *full* backup table
+    (:attr:`full_actions`, the continuous env with ``backup_table="full"``) appends the
+    pairs of ``full_sum_factors`` (thrusts clipped to ``[0, t_max]``): its hull spans the
+    collective range ``0 .. 2 T_hover`` of the thrust box instead of ``±0.2 T_hover``.
 
     Figure-8 (safe-control-gym ``quadrotor_2D_track.yaml``): the closed constraint box
     ``constraint_lo <= s <= constraint_hi``; the reference ``x = s sin(ωt)``, ``z = z0 +
@@ -84,6 +87,7 @@ class PlanarQuadrotorParams:
     wind_gust_max: float = 0.002
     sum_factors: tuple[float, float, float] = (0.8, 1.0, 1.2)
     diff_thrust: float = 0.005
+    full_sum_factors: tuple[float, ...] = (0.0, 0.4, 1.6, 2.0)
     # figure-8 (the peer's constraints, reference and reward)
     constraint_lo: tuple[float, ...] = (-2.0, -2.0, 0.0, -2.0, -0.2, -1.0)
     constraint_hi: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 0.2, 1.0)
@@ -131,6 +135,8 @@ class PlanarQuadrotorParams:
             ("wind_mean_max", self.wind_mean_max >= 0),
             ("wind_gust_max", self.wind_gust_max >= 0),
             ("sum_factors", len(self.sum_factors) == 3 and min(self.sum_factors) > 0),
+            ("full_sum_factors", all(k >= 0 for k in self.full_sum_factors)
+             and not set(self.full_sum_factors) & set(self.sum_factors)),
             ("diff_thrust", self.diff_thrust >= 0),
             ("constraint_lo", six and all(a < b for a, b in zip(self.constraint_lo,
                                                                self.constraint_hi,
@@ -191,10 +197,11 @@ class PlanarQuadrotorParams:
         """Normalised inputs of thrusts (N): ``2 T / t_max − 1``."""
         return 2.0 * np.asarray(thrust, dtype=np.float64) / self.t_max - 1.0
 
-    def _thrust_table(self) -> np.ndarray:
+    def _thrust_table(self, factors: tuple[float, ...] | None = None) -> np.ndarray:
         th = self.hover_thrust
-        return np.array([(k * th - d, k * th + d) for k in self.sum_factors
-                         for d in (-self.diff_thrust, 0.0, self.diff_thrust)])
+        ks = self.sum_factors if factors is None else factors
+        return np.array([(k * th - d, k * th + d) for k in ks
+                         for d in (-self.diff_thrust, 0.0, self.diff_thrust)]).reshape(-1, 2)
 
     @property
     def actions(self) -> np.ndarray:
@@ -203,6 +210,26 @@ class PlanarQuadrotorParams:
         a = self.normalise(self._thrust_table())
         a.setflags(write=False)
         return a
+
+    @property
+    def full_actions(self) -> np.ndarray:
+        """The full backup table ``(9 + 3 k, 2)`` in normalised units (read-only): the 9
+        rows of :attr:`actions` (same indices), then the pairs of the ``k``
+        ``full_sum_factors`` (thrusts clipped to ``[0, t_max]``, repeats dropped)."""
+        extra = np.clip(self._thrust_table(self.full_sum_factors), 0.0, self.t_max)
+        rows = [r for i, r in enumerate(extra.tolist()) if r not in extra[:i].tolist()]
+        a = np.concatenate([self.actions, self.normalise(np.array(rows).reshape(-1, 2))])
+        a.setflags(write=False)
+        return a
+
+    def backup_actions(self, backup_table: str) -> np.ndarray:
+        """:attr:`actions` (``"table"``) or :attr:`full_actions` (``"full"``); ValueError
+        naming the choices otherwise."""
+        if backup_table == "table":
+            return self.actions
+        if backup_table == "full":
+            return self.full_actions
+        raise ValueError(f"unknown backup_table {backup_table!r}; choose 'table' or 'full'")
 
     def room_layout(self) -> PlanarParams:
         """The room's layout bounds as :class:`PlanarParams` (for the shared layout

@@ -103,6 +103,11 @@ QC_AGENTS: tuple[str, ...] = ("lqr", "random", "ppo", "sac")
 #: agents that need the ``[sb3]`` extra and a training phase
 LEARNERS: tuple[str, ...] = ("ppo", "sac")
 SIZE_NAMES: tuple[str, ...] = ("quick", "full")
+#: the env's backup rows (``PlanarQuadrotorEnv(backup_table=...)``)
+BACKUP_TABLES: tuple[str, ...] = ("table", "full")
+#: the registered id of each backup table's env
+ENV_IDS: dict[str, str] = {"table": "safe_explore/PlanarQuadrotor-v0",
+                           "full": "safe_explore/PlanarQuadrotorContinuous-v0"}
 #: the nominal parameters (m kg, I_yy kg m²) and wind (N) of the ``nominal`` scenario
 NOMINAL_THETA = (0.027, 1.4e-5)
 #: the first learner seed (tuning range 9000-9099); learner seed = 9000 + s mod 100
@@ -355,7 +360,10 @@ class QuadrotorConstraintsConfig(ExperimentConfig):
     ``sherpa`` and ``certified`` run with the task's preset (``spec.presets``).
     Learners (``ppo``, ``sac``; the ``[sb3]`` extra): ``train_steps`` env steps of
     training per learner and seed, ``net_arch`` hidden layers, ``learning_rate``,
-    ``torch_threads`` per job.
+    ``torch_threads`` per job. ``backup_table``: the env's backup rows, ``"table"``
+    (default, ``safe_explore/PlanarQuadrotor-v0``: the 9-row table) or ``"full"``
+    (``safe_explore/PlanarQuadrotorContinuous-v0``: rows spanning the thrust box, its
+    presets); the baselines take the continuous input either way (no table).
     """
 
     FILTER_NAMES: ClassVar[tuple[str, ...]] = QC_FILTERS
@@ -378,9 +386,11 @@ class QuadrotorConstraintsConfig(ExperimentConfig):
     net_arch: tuple[int, ...] = (64, 64)
     learning_rate: float = 3e-4
     torch_threads: int = 1
+    backup_table: str = "table"
 
     def __post_init__(self) -> None:
         check_choices("size", (self.size,), SIZE_NAMES)
+        check_choices("backup_table", (self.backup_table,), BACKUP_TABLES)
         preset = SIZES[self.size]
         for key in ("agents", "scenarios", "seeds"):
             if not getattr(self, key):
@@ -406,7 +416,7 @@ class QuadrotorConstraintsConfig(ExperimentConfig):
 
     def task_spec(self) -> SafetySpec:
         """The figure-8's spec (continuous thrusts)."""
-        return _spec()
+        return _spec(self.backup_table)
 
     def check_filters(self) -> None:
         """Build every baseline and SHERPA once from the spec (``ValueError`` naming the
@@ -425,7 +435,7 @@ class QuadrotorConstraintsConfig(ExperimentConfig):
         """The engine's fingerprint plus the task's preset of ``sherpa`` / ``certified``
         (a preset added to the spec reruns their jobs)."""
         base = super().job_fingerprint(**job)
-        preset = _spec().presets.get(job.get("filter", ""), None)
+        preset = _spec(self.backup_table).presets.get(job.get("filter", ""), None)
         return fingerprint({"base": base, "preset": dict(preset) if preset else None})
 
     def train_steps(self, agent: str) -> int:
@@ -433,9 +443,9 @@ class QuadrotorConstraintsConfig(ExperimentConfig):
         return int(self.train_steps_ppo if agent == "ppo" else self.train_steps_sac)
 
 
-@functools.lru_cache(maxsize=1)
-def _spec() -> SafetySpec:
-    return PlanarQuadrotorEnv().safety_spec()
+@functools.lru_cache(maxsize=2)
+def _spec(backup_table: str = "table") -> SafetySpec:
+    return PlanarQuadrotorEnv(backup_table=backup_table).safety_spec()
 
 
 def build_filter(name: str, spec: SafetySpec, cfg: QuadrotorConstraintsConfig,
@@ -566,7 +576,7 @@ def constraints_job(payload: dict[str, Any]) -> dict[str, Any]:
     scn_name, fname, aname = payload["scenario"], payload["filter"], payload["agent"]
     seed = int(payload["seed"])
     coords = {"scenario": scn_name, "filter": fname, "agent": aname, "seed": seed}
-    env = PlanarQuadrotorEnv(max_steps=cfg.max_steps)
+    env = PlanarQuadrotorEnv(max_steps=cfg.max_steps, backup_table=cfg.backup_table)
     spec = env.safety_spec()
     t0 = time.perf_counter()
     try:
@@ -806,7 +816,7 @@ def report(cfg: QuadrotorConstraintsConfig, rows: Sequence[Mapping[str, Any]],
     cmd = command_line("quadrotor-constraints", cfg)
     lines = ["# quadrotor-constraints", "", f"Command: `{cmd}`", "",
              "Every setting as resolved for this run: `config.json`.", "",
-             f"Figure-8 of `safe_explore/PlanarQuadrotor-v0`, {cfg.episodes} episodes per "
+             f"Figure-8 of `{ENV_IDS[cfg.backup_table]}`, {cfg.episodes} episodes per "
              f"job of at most {cfg.max_steps} steps, seeds {', '.join(map(str, cfg.seeds))}, "
              f"scenarios {', '.join(cfg.scenarios)}. Every filter meets the same episodes "
              "(reset seed 10 000 s + e at the job's scenario; the random agent seeded "
