@@ -284,10 +284,12 @@ def _nonzeros(minv):
 
 
 @nb.njit(cache=True)
-def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1):
+def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1, minv, bpred, nzj, nnz, pred):
     """The ranges of one row of cells (every index but the last fixed, the last ``t = 0 ..
     n - 1``): ``r0, r1 (d, A, n)`` int32, :func:`_axis_range`'s ``(i0, i1)`` clipped to
-    ``-1 .. shape[i]`` (which keeps the in-grid test and every in-grid range).
+    ``-1 .. shape[i]`` (which keeps the in-grid test and every in-grid range), and
+    ``pred (d, A, n)`` int64, :func:`_predict` of the corner ``r0[:, a, t]`` (the same
+    float operations in the same order; meaningful for in-grid edges only).
 
     ``pcd, prd, pmd (d,)``: the kernel's partial sums over the first ``d - 1`` axes; the
     last axis's terms are added per cell, then the box and the ranges are the kernel's float
@@ -323,13 +325,27 @@ def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1):
                 f1 = np.floor((y - oi) / hi + tol)
                 r0[i, a, t] = np.int32(min(max(f0, -1.0), top))
                 r1[i, a, t] = np.int32(min(max(f1, -1.0), top))
+    acc = blo
+    for q in range(d):
+        for a in range(n_a):
+            for t in range(n):
+                acc[t] = bpred[a, q]
+            for m in range(nnz[q]):
+                j = nzj[q, m]
+                coef = minv[q, j]
+                for t in range(n):
+                    acc[t] += coef * np.float64(r0[j, a, t])
+            for t in range(n):
+                pred[q, a, t] = np.int64(np.floor(acc[t] + 0.5))
 
 
 @nb.njit(cache=True)
 def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets, words,
               inmask, stats):
     """Both passes of the :class:`CompactIndex` counting sort, over every edge in C order
-    (cell, then action), one row of cells at a time (:func:`_row_ranges`).
+    (cell, then action), one row of cells at a time (:func:`_row_ranges`; the per-edge
+    in-grid test, corner, statistics and word in loops over the row that the compiler
+    vectorises, then the bucket updates in C order).
 
     ``phase 0``: ``offsets[c + 1]`` = in-grid edges with image corner ``c`` (then summed),
     ``inmask`` = in-grid actions, ``stats`` rows: largest extent - 1, least and largest
@@ -343,16 +359,22 @@ def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets
     n_a = P[4].shape[0]
     n = shape[d - 1]
     n_rows = inmask.shape[0] // n
+    nw = inmask.shape[1]
     bpw = inmask.itemsize * 8
+    big = np.int64(1) << 62
     pc = np.zeros((d, d))
     pr = np.zeros((d, d))
     pm = np.zeros((d, d))
     idx = np.zeros(d, dtype=np.int64)
-    cmu = np.zeros(d, dtype=np.int64)
     r0 = np.empty((d, n_a, n), dtype=np.int32)
     r1 = np.empty((d, n_a, n), dtype=np.int32)
+    pred = np.empty((d, n_a, n), dtype=np.int64)
     blo = np.empty(n)
     bhi = np.empty(n)
+    ok = np.empty((n_a, n), dtype=np.int64)  # 1: in grid
+    cc = np.empty((n_a, n), dtype=np.int64)  # corner
+    ww = np.empty((n_a, n), dtype=np.int64)  # word
+    tt = np.arange(n)
     nzj, nnz = _nonzeros(minv)
     if phase == 0:
         offsets[:] = 0
@@ -364,51 +386,80 @@ def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets
                 pc[j + 1, i] = pc[j, i] + tc[i, j, ij]
                 pr[j + 1, i] = pr[j, i] + tr[i, j, ij]
                 pm[j + 1, i] = pm[j, i] + tm[i, j, ij]
-        _row_ranges(P, pc[d - 1], pr[d - 1], pm[d - 1], blo, bhi, r0, r1)
-        v0 = row * n
-        for t in range(n):
-            v = v0 + t
-            idx[d - 1] = t
+        _row_ranges(P, pc[d - 1], pr[d - 1], pm[d - 1], blo, bhi, r0, r1, minv, bpred, nzj,
+                    nnz, pred)
+        for a in range(n_a):
+            oka = ok[a]
+            cca = cc[a]
+            for t in range(n):
+                oka[t] = 1
+                cca[t] = 0
+            for i in range(d):
+                top = shape[i] - 1
+                si = strd[i]
+                r0i = r0[i, a]
+                r1i = r1[i, a]
+                for t in range(n):
+                    x0 = np.int64(r0i[t])
+                    oka[t] &= np.int64((x0 >= 0) & (np.int64(r1i[t]) <= top))
+                    cca[t] += x0 * si
             if phase == 0:
-                for j in range(inmask.shape[1]):
-                    inmask[v, j] = 0
-            for a in range(n_a):
-                o = False
-                c = np.int64(0)
-                for i in range(d):
-                    i0 = np.int64(r0[i, a, t])
-                    if i0 < 0 or r1[i, a, t] > shape[i] - 1:
-                        o = True
-                        break
-                    cmu[i] = i0
-                    c += i0 * strd[i]
-                if o:
-                    continue
-                if phase == 0:
-                    ja = a // bpw
-                    inmask[v, ja] = inmask[v, ja] | (np.uint64(1) << np.uint64(a - ja * bpw))
-                    offsets[c + 1] += 1
-                    for q in range(d):
-                        eq = np.int64(r1[q, a, t]) - cmu[q]
-                        if eq > stats[0, q]:
-                            stats[0, q] = eq
-                        if eq < stats[3, q]:
-                            stats[3, q] = eq
-                        rq = idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
-                        if rq < stats[1, q]:
-                            stats[1, q] = rq
-                        if rq > stats[2, q]:
-                            stats[2, q] = rq
-                else:
-                    w = np.int64(a) * rcode
-                    for q in range(d):
-                        w += ((idx[q] - _predict(cmu, a, q, minv, bpred, nzj, nnz)
-                               - rmin[q]) * rad[q]
-                              + (np.int64(r1[q, a, t]) - cmu[q] - xmin[q]) * xrad[q])
-                    p = offsets[c]
-                    words[p] = w
-                    offsets[c] = p + 1
-        idx[d - 1] = 0
+                for q in range(d):
+                    r0q = r0[q, a]
+                    r1q = r1[q, a]
+                    pq = pred[q, a]
+                    iq = idx[q]
+                    emax = stats[0, q]
+                    emin = stats[3, q]
+                    rlo = stats[1, q]
+                    rhi = stats[2, q]
+                    for t in range(n):
+                        e = np.int64(r1q[t]) - np.int64(r0q[t])
+                        rq = (tt[t] if q == d - 1 else iq) - pq[t]
+                        m = oka[t] != 0
+                        emax = max(emax, e if m else -big)
+                        emin = min(emin, e if m else big)
+                        rlo = min(rlo, rq if m else big)
+                        rhi = max(rhi, rq if m else -big)
+                    stats[0, q] = emax
+                    stats[3, q] = emin
+                    stats[1, q] = rlo
+                    stats[2, q] = rhi
+            else:
+                wa = ww[a]
+                for t in range(n):
+                    wa[t] = np.int64(a) * rcode
+                for q in range(d):
+                    r0q = r0[q, a]
+                    r1q = r1[q, a]
+                    pq = pred[q, a]
+                    iq = idx[q]
+                    rq0 = rmin[q]
+                    rdq = rad[q]
+                    xq0 = xmin[q]
+                    xdq = xrad[q]
+                    for t in range(n):
+                        rq = (tt[t] if q == d - 1 else iq) - pq[t]
+                        e = np.int64(r1q[t]) - np.int64(r0q[t])
+                        wa[t] += (rq - rq0) * rdq + (e - xq0) * xdq
+        v0 = row * n
+        if phase == 0:
+            for t in range(n):
+                for j in range(nw):
+                    inmask[v0 + t, j] = 0
+                for a in range(n_a):
+                    if ok[a, t]:
+                        ja = a // bpw
+                        inmask[v0 + t, ja] |= np.uint64(1) << np.uint64(a - ja * bpw)
+                        offsets[cc[a, t] + 1] += 1
+        else:
+            for t in range(n):
+                for a in range(n_a):
+                    if ok[a, t]:
+                        c = cc[a, t]
+                        p = offsets[c]
+                        words[p] = ww[a, t]
+                        offsets[c] = p + 1
         k = d - 2
         while k >= 0:
             idx[k] += 1
