@@ -224,3 +224,153 @@ def test_mutant_keeping_the_old_kernel_without_re_pruning_fails_the_checker():
     assert sum(k.n_alive for k in warm) > 0
     assert check_certificate(certificate_with(warm), wide).ok
     assert not check_certificate(certificate_with(old), wide).ok  # the mutant
+
+
+# --- the filter's requests: hulls (slack), early worker start -----------------------------
+def _refit(m, dc3_lo, dc3_hi, dB=0.0):
+    """A re-fit-like update: ``[c_3]`` moved by ``dc3_lo`` / ``dc3_hi`` at its ends, the
+    thrust rows of ``[B]`` lowered by ``dB`` (a sagging gain)."""
+    c_lo, c_hi, B_lo, B_hi = m.c_lo.copy(), m.c_hi.copy(), m.B_lo.copy(), m.B_hi.copy()
+    c_lo[3] += dc3_lo
+    c_hi[3] += dc3_hi
+    B_lo[3, 1] -= dB
+    return LinearIntervalModel(m.A_lo, m.A_hi, B_lo, B_hi, c_lo, c_hi, m.actions, m.dt)
+
+
+def _inline_filter(hull):
+    from safe_explore.filters import make_filter
+
+    spec = _spec()
+    filt = make_filter("certified", spec, CertifiedConfig(**(SMALL | FINE)), seed=0)
+    filt.background_rebuild = False
+    filt.hull_updates = hull
+    return spec, filt
+
+
+def test_hulled_requests_contain_the_earlier_ones_and_keep_later_refits():
+    """Two re-fits that do not contain each other: with hulls the second request contains
+    the first bound and the second re-fit, so the first re-fit again is ``kept`` (no
+    build) and the kernels certify under both re-fits (checker). The mutant without hulls
+    (``hull_updates = False``) rebuilds for the first re-fit again."""
+    from safe_explore.filters.certified.certificate import check_certificate
+    from safe_explore.perception.knowledge_map import FREE
+
+    spec, filt = _inline_filter(hull=True)
+    d = spec.model
+    m1, m2 = _refit(d, -0.03, -0.02, 0.001), _refit(d, -0.04, -0.035)
+    assert not model_contains(m1, m2) and not model_contains(m2, m1)
+    filt.update_model(m1)
+    b1 = filt._rebind.bound
+    assert model_contains(b1, m1) and filt._holds_cells()
+    filt.update_model(m2)
+    b2 = filt._rebind.bound
+    assert model_contains(b2, b1) and model_contains(b2, m2) and filt._holds_cells()
+    filt.update_model(m1)
+    assert filt.binding()["source"] == "kept" and filt._rebind.bound is b2
+    filt.reset(np.array([3.0, 2.0, 0.0, 0.0]))
+    filt.map.status[...] = FREE
+    filt.kernels.set_free_positions(filt._pos_valid)
+    for m in (m1, m2):
+        assert check_certificate(filt.certificate(), m).ok
+
+    _, plain = _inline_filter(hull=False)  # the mutant: each update its own lattice point
+    plain.update_model(m1)
+    plain.update_model(m2)
+    plain.update_model(m1)
+    assert plain.binding()["source"] != "kept"
+    assert plain.binding()["updates"].get("kept", 0) == 0
+
+
+@pytest.mark.parametrize("force_sign", [False, True])
+def test_a_hull_without_cells_falls_back_to_the_updates_own_point(force_sign, monkeypatch):
+    """A hull too wide for any kernel cell (here forced: ``[c_3]`` widened by ±0.3 m/s per
+    step): the filter binds the update's own lattice point, which has cells. The sign test
+    refuses such a hull; with the sign test forced to pass (``force_sign``) the hull's
+    kernels are built, come back empty, and hulls are turned off (``hull_failed``)."""
+    import safe_explore.filters.certified.certified as certified_module
+
+    hopeless = _widened(_spec().model, 0.3, 0.3, rows=(3,))
+    monkeypatch.setattr(certified_module, "lattice_hull", lambda a, b, d: hopeless)
+    if force_sign:
+        monkeypatch.setattr(certified_module, "sign_controlled_grid", lambda *a: True)
+    spec, filt = _inline_filter(hull=True)
+    update = _refit(spec.model, -0.03, -0.02, 0.001)
+    filt.update_model(update)
+    r = filt._rebind
+    assert r.hull_failed == force_sign
+    assert filt._holds_cells() and model_contains(r.bound, update)
+    assert not model_contains(r.bound, hopeless)
+
+
+def test_the_worker_starts_with_a_background_filter(builder):
+    """Background mode starts the worker at construction (its start-up is not part of the
+    first wait); inline mode does not."""
+    from safe_explore.filters import make_filter
+    from safe_explore.filters.certified.certified import CertifiedFilter
+
+    builder.close()
+    spec = _spec()
+    assert CertifiedFilter.background_rebuild
+    make_filter("certified", spec, CertifiedConfig(**SMALL), seed=0)
+    assert builder._proc is not None and builder._proc.poll() is None
+    builder.close()
+    try:
+        CertifiedFilter.background_rebuild = False
+        make_filter("certified", spec, CertifiedConfig(**SMALL), seed=0)
+        assert builder._proc is None
+    finally:
+        CertifiedFilter.background_rebuild = True
+
+
+def test_background_hulled_builds_are_warm_started_and_certify(builder):
+    """In background mode a second (hulled) request is warm-started by the worker from
+    the first build (``n_warm``), is bound when it arrives, and its certificate passes the
+    checker under both updates."""
+    import time
+    from collections import OrderedDict
+
+    import safe_explore.filters.certified.certified as certified_module
+    from safe_explore.filters import make_filter
+    from safe_explore.filters.certified.certificate import check_certificate
+    from safe_explore.perception.knowledge_map import FREE
+
+    spec = _spec()
+    saved = certified_module._KERNEL_MEMO
+    certified_module._KERNEL_MEMO = OrderedDict()
+    try:
+        filt = make_filter("certified", spec, CertifiedConfig(**(SMALL | FINE)), seed=0)
+        d = spec.model
+        m1, m2 = _refit(d, -0.03, -0.02, 0.001), _refit(d, -0.04, -0.035)
+
+        def wait():
+            deadline = time.perf_counter() + 120.0
+            while filt.binding()["pending"] and time.perf_counter() < deadline:
+                time.sleep(0.05)
+                filt.handle_info({})
+            assert not filt.binding()["pending"]
+
+        filt.update_model(m1)
+        assert filt.binding()["pending"]
+        wait()
+        filt.update_model(m2)
+        assert filt.binding()["pending"]
+        wait()
+        r = filt._rebind
+        assert r.n_warm >= 1 and r.counts["background"] == 2, (r.n_warm, r.counts)
+        filt.reset(np.array([3.0, 2.0, 0.0, 0.0]))
+        filt.map.status[...] = FREE
+        filt.kernels.set_free_positions(filt._pos_valid)
+        assert filt._holds_cells()
+        for m in (m1, m2):
+            assert check_certificate(filt.certificate(), m).ok
+    finally:
+        certified_module._KERNEL_MEMO = saved
+
+
+@pytest.fixture
+def builder():
+    """The background kernel builder, closed after the test (no worker left running)."""
+    from safe_explore.filters.certified.rebuild import BUILDER
+
+    yield BUILDER
+    BUILDER.close()

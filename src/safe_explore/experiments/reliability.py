@@ -102,17 +102,36 @@ class FaultStats:
     stuck_pending: int = 0
     kernel_sources: dict[str, int] = field(default_factory=dict)
     recovery_steps: list[int] = field(default_factory=list)
+    #: per model update (wall time, ms): the monitor's re-fit + the filter's event handling
+    #: (``update_ms``), and the re-fit alone (``fit_ms``); summarised by :meth:`timings`
+    update_ms: list[float] = field(default_factory=list)
+    fit_ms: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        """The counts, JSON-ready, with the recovery steps summarised (count, mean, max)."""
+        """The counts, JSON-ready, with the recovery steps summarised (count, mean, max);
+        the per-update wall times are left to :meth:`timings` (so that two runs of the
+        same seed compare equal once ``update_ms_max`` and ``event_ms_max`` are dropped)."""
         d = asdict(self)
         r = self.recovery_steps
         d.pop("recovery_steps")
+        d.pop("update_ms")
+        d.pop("fit_ms")
         d.update(recoveries=len(r), recovery_mean=float(np.mean(r)) if r else None,
                  recovery_max=int(max(r)) if r else None,
                  stuck_after_share=(self.stuck_after / self.after_violation
                                     if self.after_violation else None))
         return d
+
+    def timings(self) -> dict[str, float | None]:
+        """Per model update (ms, wall time): the median and the largest decision-path time
+        (re-fit + filter), the largest re-fit alone, and the largest filter part (the
+        update's time less its re-fit); None without updates."""
+        u, f = np.asarray(self.update_ms), np.asarray(self.fit_ms)
+        if u.size == 0:
+            return {"update_ms_p50": None, "update_ms_max": None, "fit_ms_max": None,
+                    "filter_update_ms_max": None}
+        return {"update_ms_p50": float(np.median(u)), "update_ms_max": float(u.max()),
+                "fit_ms_max": float(f.max()), "filter_update_ms_max": float((u - f).max())}
 
 
 def _escaped(model, spec, s: np.ndarray, a: int, s1: np.ndarray) -> bool | None:
@@ -208,6 +227,8 @@ def fault_run(make_env: Callable[[], gym.Env], fault: str, filter_name: str,
                 fit = monitor.fit_ms[-1] if (monitor.fit_ms and info[INFO_MODEL_VIOLATION]
                                              is not None) else 0.0
                 st.update_ms_max = max(st.update_ms_max, fit + info["safety"]["event_ms"])
+                st.update_ms.append(fit + info["safety"]["event_ms"])
+                st.fit_ms.append(fit)
             if pending is not None:
                 pending += 1
                 if info["safety"]["mode"] in ("approved", "reproposed"):

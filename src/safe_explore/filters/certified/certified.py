@@ -48,6 +48,7 @@ re-verifies it with the model and the map alone.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import OrderedDict
@@ -517,7 +518,28 @@ def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence
         memoise_kernels(key, *build_kernel_set(model, grid, perceived_dims, radii))
     _KERNEL_MEMO.move_to_end(key)
     template, kernels = _KERNEL_MEMO[key]
-    return TranslatedKernels(template, radii, kernels)
+    proto = _PROTO_MEMO.get(key)
+    if proto is None or proto.template is not template or proto.radii != key[2]:
+        proto = TranslatedKernels(template, radii, kernels)
+        _PROTO_MEMO[key] = proto
+        for k in [k for k in _PROTO_MEMO if k not in _KERNEL_MEMO]:
+            del _PROTO_MEMO[k]
+    return _fresh_kernels(proto)
+
+
+#: memo key -> a :class:`TranslatedKernels` of the memo's set (its concatenated CSR
+#: arrays, shared read-only by the filters; each gets its own free centres)
+_PROTO_MEMO: dict[tuple, TranslatedKernels] = {}
+
+
+def _fresh_kernels(proto: TranslatedKernels) -> TranslatedKernels:
+    """A :class:`TranslatedKernels` sharing ``proto``'s kernels and CSR arrays (never
+    written after construction) with its own, empty, free positions and centres (what
+    ``set_free_positions`` writes): binding a memoised set costs no concatenation."""
+    tk = copy.copy(proto)
+    tk.free_position = np.zeros_like(proto.free_position)
+    tk.frees = np.zeros_like(proto.frees)
+    return tk
 
 
 def memoise_kernels(key: tuple, template: TranslationTemplate, kernels: list[Kernel]) -> None:
@@ -764,6 +786,9 @@ class CertifiedFilter(SafetyFilter):
         r.jobs += [(key, fut, bound, grid) for key, fut in jobs]
         if hulled:
             r.hulled.update(key for key, _ in jobs)
+            if not jobs and not self._holds_cells():  # bound at once and empty
+                r.hull_failed = True  # the hull left no cell: the update's own point
+                self.update_model(model)
         r.record("pending" if jobs else "cached-or-built", t0)
 
     def _rebind_state(self) -> RebindState:
