@@ -268,3 +268,24 @@ def test_full_size(tmp_path):
     assert sum(r["fatal_episodes"] for r in vertex_none_random) > 0
     claims = qc.constraint_claims(cfg, rows)
     assert claims and all(c.verdict for c in claims)
+
+
+def test_continuous_variant_with_the_full_backup_table(tmp_path):
+    """``backup_table="full"`` runs the jobs on ``PlanarQuadrotorContinuous-v0``'s spec
+    (21 backup rows, its SHERPA preset); the baselines take its continuous inputs as they
+    are (no table: an executed input off every row), and a bad choice is named."""
+    cfg = small_config(scenarios=(VERTEX,), filters=("cbf-qp", "sherpa"),
+                       agents=("random",), episodes=1, max_steps=20, backup_table="full")
+    spec = cfg.task_spec()
+    assert spec.n_actions == 21 and spec.presets["sherpa"]["min_backup"] == 20
+    rows = qc.run_quadrotor_constraints(cfg, tmp_path, progress=False)
+    assert all(r["status"] == "ran" and r["steps"] == 20 for r in rows)
+    assert "PlanarQuadrotorContinuous-v0" in (tmp_path / "report.md").read_text()
+    filt = qc.build_filter("cbf-qp", spec, cfg, 0)
+    s = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    filt.reset(s)
+    u, dec = filt.decide(s, np.array([0.3, -0.2]))
+    assert dec.mode == "reproposed"
+    assert np.min(np.linalg.norm(spec.model.actions - u, axis=1)) > 1e-3
+    with pytest.raises(ValueError, match="unknown backup_table 'wide'"):
+        small_config(backup_table="wide")
