@@ -19,6 +19,7 @@ Usage::
 
     python benchmarks/bench_reliability.py [--json results/bench_reliability.json]
         [--quick] [--episodes N] [--check]
+    python benchmarks/bench_reliability.py --kernel-builds   # one certified rebuild, timed
 
 The script exits 0 even when a target is missed (``MISSED``), unless ``--check`` is given.
 """
@@ -115,6 +116,68 @@ def combos(max_steps: int) -> list[dict[str, Any]]:
     return out
 
 
+def kernel_build_times(repeats: int = 3) -> dict[str, Any]:
+    """Wall time (ms, median of ``repeats``) of one certified kernel build after a model
+    update (issue 28): the quadrotor's gain fault (thrust gain 10 % below Θ, its exact
+    interval model) rounded to the re-binding lattice (``kernel_model``) on its
+    sign-control grid, built (a) by the graph path (``generate_hypergraph``,
+    ``TranslationTemplate.from_graph``, ``build_kernel``), (b) by ``build_kernel_set``
+    cold, (c) warm-started from the exact model's kernels (which the lattice model
+    contains; same grid). Checks that (a), (b) and (c) give the same arrays."""
+    import dataclasses
+
+    from safe_explore.envs.quadrotor2d import quadrotor_linear_model
+    from safe_explore.filters.certified.certified import MAX_EDGES, kernel_model
+    from safe_explore.filters.certified.rebuild import (
+        build_kernel_set,
+        model_contains,
+        sign_control_grid,
+        translation_template,
+    )
+    from safe_explore.graphs.hypergraph import GraphSettings, generate_hypergraph
+    from safe_explore.graphs.kernels import TranslationTemplate, build_kernel
+
+    env = Quadrotor2DEnv(max_steps=400)
+    spec = env.safety_spec()
+    filt = make_filter("certified", spec, seed=0)
+    k = 0.9 * env.params.gain_bounds[0]
+    exact = quadrotor_linear_model(dataclasses.replace(env.params,
+                                                       gain_bounds=(k - 1e-4, k + 1e-4)))
+    lattice = kernel_model(exact, spec.model)
+    assert model_contains(lattice, exact)
+    grid = sign_control_grid(lattice, filt.grid, spec.perceived_dims, spec.n_actions,
+                             MAX_EDGES)
+    pd, radii = spec.perceived_dims, sorted(set(filt.config.radii))
+
+    def graph_path():
+        t = TranslationTemplate.from_graph(generate_hypergraph(lattice, grid, GraphSettings()),
+                                           pd)
+        return t, [build_kernel(t, r) for r in radii]
+
+    _, start = build_kernel_set(exact, grid, pd, radii)
+    fields = ("alive", "action", "offsets_start", "offsets", "offset_action")
+    out: dict[str, Any] = {"grid": [int(n) for n in grid.shape], "radii": radii}
+    results = {}
+    for name, fn in (("graph_path", graph_path),
+                     ("cold", lambda: build_kernel_set(lattice, grid, pd, radii)),
+                     ("warm", lambda: build_kernel_set(lattice, grid, pd, radii, start)),
+                     ("template_only", lambda: (translation_template(lattice, grid, pd), []))):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            results[name] = fn()
+            times.append((time.perf_counter() - t0) * 1e3)
+        out[f"{name}_ms"] = float(np.median(times))
+    ref = results["graph_path"][1]
+    out["kernel_cells"] = [int(x.n_alive) for x in ref]
+    out["identical"] = all(np.array_equal(getattr(a, f), getattr(b, f))
+                           for name in ("cold", "warm") for a, b in zip(results[name][1], ref,
+                                                                       strict=True)
+                           for f in fields)
+    out["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="write the results here")
@@ -124,7 +187,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-every", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--check", action="store_true", help="exit 1 on a missed target")
+    ap.add_argument("--kernel-builds", action="store_true",
+                    help="only time one certified kernel build after a model update (graph "
+                         "path, cold, warm-started; issue 28) and print it as JSON")
     args = ap.parse_args(argv)
+    if args.kernel_builds:
+        import json
+
+        print(json.dumps(kernel_build_times()))
+        return 0
     n_eps = 300 if args.quick else args.episodes
     if n_eps < 1 or args.max_steps < 1:
         ap.error("--episodes and --max-steps must be >= 1")

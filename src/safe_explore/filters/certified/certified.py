@@ -828,9 +828,10 @@ class CertifiedFilter(SafetyFilter):
                 continue
             ok = fut.exception() is None
             if ok:
-                template, kernels, ms, warm = fut.result()
+                template, kernels, ms, warm, proto = fut.result()
                 r.n_warm += int(warm)
                 memoise_kernels(key, template, kernels)
+                _PROTO_MEMO[key] = proto  # the worker built its concatenated arrays
                 r.build_ms.append(ms)
                 if any(k.offsets.shape[0] > 0 for k in kernels):
                     r.built = [*r.built[-(KERNEL_MEMO_SIZE - 1):], (key, bound, grid)]

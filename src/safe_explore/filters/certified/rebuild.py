@@ -370,7 +370,7 @@ def _separable_template(model: LinearIntervalModel, grid: Grid, pd: np.ndarray, 
         big = np.iinfo(np.int64).max // 4
         rl = np.where(out, big, i0 - p).min(axis=0)  # (n_sub, A)
         rh = np.where(out, -big, i1 - p).max(axis=0)
-        anyok = (~out).any(axis=0)
+        anyok = np.asarray((~out).any(axis=0))
         f = o_flat(supp[k])
         tlo[:, :, t], thi[:, :, t] = rl[f], rh[f]
         ok &= anyok[f]
@@ -382,8 +382,8 @@ def _separable_template(model: LinearIntervalModel, grid: Grid, pd: np.ndarray, 
     bad = np.zeros(pshape, dtype=bool)
     for t, (out, f) in enumerate(bad_axis):
         # p_k is bad for axis t when a usable (o, a) leaves the grid along it at p_k
-        badk = (out[:, f, :] & tin[None]).any(axis=(1, 2))
-        sl = [None] * len(pd)
+        badk = np.asarray((out[:, f, :] & tin[None]).any(axis=(1, 2)))
+        sl: list[slice | None] = [None] * len(pd)
         sl[t] = slice(None)
         bad |= badk[tuple(sl)]
     return tlo, thi, tin, bad.reshape(-1), (supp, tables)
@@ -639,8 +639,9 @@ def empty_kernels(grid: Grid, perceived_dims: Sequence[int], radii: Sequence[int
                                    np.zeros(int(np.prod(pshape)), bool), dict(description))
     kernels = []
     for r in sorted({int(r) for r in radii}):
-        shape = (2 * r + 1,) * pd.size + oshape
-        kernels.append(Kernel(r, np.zeros(shape, bool), np.full(shape, -1, np.int16),
+        shape = (2 * r + 1,) * pd.size + oshape  # read-only views: nothing allocated
+        kernels.append(Kernel(r, np.broadcast_to(np.zeros(1, bool), shape),
+                              np.broadcast_to(np.full(1, -1, np.int16), shape),
                               np.zeros(n_o + 1, np.int64), np.zeros((0, pd.size), np.int64),
                               np.zeros(0, np.int64)))
     return TranslatedKernels(template, radii, kernels)
@@ -674,7 +675,9 @@ WARM_HISTORY = 4
 
 def _serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
     """The worker's loop: ``(job, model, grid, perceived_dims, radii)`` in, ``(job, ok,
-    (template, kernels, wall_ms, warm) or an error message)`` out, until stdin closes.
+    (template, kernels, wall_ms, warm, translated) or an error message)`` out, until stdin
+    closes (``translated``: the :class:`TranslatedKernels` of the set, whose concatenated
+    arrays are then not built on the filter's decision path).
     It keeps its last :data:`WARM_HISTORY` builds and warm-starts a build from one whose
     model the request's contains (:func:`warm_start_for`; ``warm``: whether it did)."""
     history: list[BuiltSet] = []
@@ -691,8 +694,9 @@ def _serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
             history = [*history[-(WARM_HISTORY - 1):],
                        BuiltSet(model, grid, tuple(sorted(int(k) for k in pdims)),
                                 tuple(sorted({int(r) for r in radii})), kernels)]
-            _send(stdout, (job, True, (template, kernels, (time.perf_counter() - t0) * 1e3,
-                                       start is not None)))
+            ms = (time.perf_counter() - t0) * 1e3
+            proto = TranslatedKernels(template, radii, kernels)  # its CSR arrays, built here
+            _send(stdout, (job, True, (template, kernels, ms, start is not None, proto)))
         except Exception as exc:  # reported to the filter, which builds inline instead
             _send(stdout, (job, False, f"{type(exc).__name__}: {exc}"))
 
