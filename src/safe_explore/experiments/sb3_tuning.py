@@ -41,7 +41,9 @@ __all__ = ["DEFAULT_CANDIDATE", "DQN_CANDIDATES", "MAX_STUCK_RATE", "TUNING_DQN_
 DEFAULT_CANDIDATE = "default"
 #: candidate DQN settings: config fields changed from the defaults before issue 27 item 4
 #: (learning rate 5e-4, ε over 20 % of the step budget, target update every 1,000 steps,
-#: a gradient step every 4 env steps), one field at a time
+#: a gradient step every 4 env steps), one field at a time. The screen on
+#: :data:`TUNING_DQN_SEEDS` kept the default (23 pooled last-window goals of 60, against
+#: 18, 17 and 11; docs/sb3.md, "Tuning the DQN settings")
 DQN_CANDIDATES: dict[str, dict[str, Any]] = {
     DEFAULT_CANDIDATE: {},
     "lr-1e-3": {"dqn_learning_rate": 1e-3},
