@@ -273,3 +273,38 @@ def test_unfiltered_adversary_crashes():
     out = fly("none", ("adversarial",) * 2, (7, 8), [_at_centre(_VERTICES[i]) for i in (0, 15)],
               max_steps=150)
     assert out["fatal"] == 2 and out["stuck"] == 0, out
+
+
+def test_sherpa_with_the_full_table_fatal_only_when_stuck():
+    """SHERPA (the full table's preset) under random, sticky and adversarial continuous
+    proposals at three vertices, 60 steps from hover at the centre: no fatal step while
+    it holds a backup (``fatal_guarded`` 0: the unfiltered adversary above has them); its
+    stuck steps (the closeness premise failed: no guarantee) are counted, and any fatal
+    episode has some."""
+    out = fly("sherpa", ("random", "sticky", "adversarial"), (100, 101, 102),
+              [_at_centre(_VERTICES[i]) for i in (0, 6, 15)], max_steps=60)
+    print(f"sherpa, full table, 3 vertex episodes: {out}")
+    assert out["fatal_guarded"] == 0, out
+    assert out["fatal"] == 0 or out["stuck"] > 0, out
+    assert out["steps"] >= 60 and out["interventions"] > 0, out
+
+
+@pytest.mark.slow
+def test_full_table_has_fewer_fatal_episodes_than_the_9_row_table():
+    """SHERPA at the 16 vertices, seeds 100-101 (32 episodes of 300 steps per agent), the
+    9-row table (``PlanarQuadrotor-v0``) against the full one (``...Continuous-v0``), the
+    same episodes: fatal steps only in ``stuck`` for both, fewer fatal episodes with the
+    full table under the random and the adversarial agent (measured 2026-12-24: random
+    31 -> 9, adversarial 28 -> 1 of 32; docs/planar_quadrotor.md)."""
+    for kind in ("random", "adversarial"):
+        kinds, seeds, scns = [], [], []
+        for scn in _VERTICES:
+            for seed in (100, 101):
+                kinds.append(kind)
+                seeds.append(seed)
+                scns.append(scn)
+        full = fly("sherpa", kinds, seeds, scns, 300)
+        table = fly("sherpa", kinds, seeds, scns, 300, "safe_explore/PlanarQuadrotor-v0")
+        print(kind, "full", full, "table", table)
+        assert full["fatal_guarded"] == 0 and table["fatal_guarded"] == 0, (full, table)
+        assert full["fatal"] < table["fatal"], (kind, full, table)
