@@ -111,8 +111,9 @@ def test_compact_prune_equals_prune_on_random_systems():
 
 @pytest.mark.parametrize("system", ["quadrotor", "random"])
 def test_compact_index_buckets_every_in_grid_edge_by_its_lowest_corner(system):
-    """The row-wise build against the look-up matrices: bucket sizes = in-grid edges per
-    lowest image corner, in-grid masks = not ``out``, stored extents = ``hi - lo``."""
+    """The row-wise build against the look-up matrices: every in-grid edge ``(v, a)`` is
+    one word in the bucket of its lowest image corner, its source decoded from the residual
+    and its stored extents ``hi - lo``; in-grid masks = not ``out``."""
     if system == "quadrotor":
         model, grid = quadrotor_linear_model(QuadrotorParams(dt=0.3)), quad_grid()
     else:
@@ -127,13 +128,33 @@ def test_compact_index_buckets_every_in_grid_edge_by_its_lowest_corner(system):
     bits = (inside * (1 << np.arange(g.n_actions))).sum(axis=1)
     assert np.array_equal(index.inmask[:, 0], bits)
     ext = (g.hi[inside].astype(np.int64) - g.lo[inside]).astype(np.int64)
+    src, act = np.nonzero(inside)
     assert index.xcode > 0
+    d = grid.ndim
     w = index.words.astype(np.int64)
-    stored = np.stack([(w // index.xrad[q]) % ((index.xcode // index.xrad[q]) if q == 0
-                                               else index.xrad[q - 1] // index.xrad[q])
-                       + index.xmin[q] for q in range(grid.ndim)], axis=1)
-    order = np.argsort(corner, kind="stable")  # bucket order; within a bucket (cell, action)
-    assert np.array_equal(stored, ext[order])
+
+    def digit(w, place, code, q):
+        return (w // place[q]) % ((code // place[q]) if q == 0 else place[q - 1] // place[q])
+
+    stored = np.stack([digit(w, index.xrad, index.xcode, q) + index.xmin[q]
+                       for q in range(d)], axis=1)
+    # the source from its residual, with the sweep's predictor (same float operations)
+    bucket = np.repeat(np.arange(grid.n_cells), np.diff(index.offsets.astype(np.int64)))
+    cmu = np.stack(np.unravel_index(bucket, grid.shape), axis=1)
+    a = w // index.rcode
+    vmu = np.empty_like(cmu)
+    for q in range(d):
+        t = index.bpred[a, q].copy()
+        for j in range(d):
+            if index.minv[q, j] != 0.0:
+                t = t + index.minv[q, j] * cmu[:, j].astype(float)
+        vmu[:, q] = np.floor(t + 0.5).astype(np.int64) + digit(w, index.rad, index.rcode, q) \
+            + index.rmin[q]
+    v = np.ravel_multi_index(tuple(vmu.T), grid.shape)
+    # the same (corner, source, action, extents) tuples, whatever the order inside a bucket
+    mine = np.column_stack([bucket, v, a, stored])
+    theirs = np.column_stack([corner, src, act, ext])
+    assert np.array_equal(mine[np.lexsort(mine.T[::-1])], theirs[np.lexsort(theirs.T[::-1])])
 
 
 def test_compact_prune_quadrotor_graph_and_levels_beyond_uint8():
