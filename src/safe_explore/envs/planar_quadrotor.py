@@ -38,6 +38,12 @@ as ``state_limits``, the map grid over ``(x, z)``, the sensor radius, the brake-
 ``backup_controller`` on the action table
 (:class:`~safe_explore.envs.planar_quadrotor_backup.PlanarQuadrotorBrake`) and, continuous,
 ``input_box = [-1, 1]²``. Every ``info`` carries the sensor's reading at the new state.
+
+``backup_table="full"`` (continuous only; registered as
+``safe_explore/PlanarQuadrotorContinuous-v0``): the spec's model, its backups and the brake
+law use :attr:`PlanarQuadrotorParams.full_actions` (the 9 rows plus 12 whose collective
+spans ``0 .. 2 T_hover``) and the figure-8 presets :data:`FULL_TABLE_PRESETS`; the
+dynamics, spaces, scenarios and bounds are the same.
 """
 
 from __future__ import annotations
