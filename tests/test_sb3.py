@@ -250,15 +250,21 @@ def test_quadrotor_sb3_experiment_small_run(tmp_path):
 
 
 #: the DQN learning test's seeds: its settings (the config defaults, 60 episodes, window
-#: 20) were looked at on the report's seed 0 (docs/sb3.md), never on these (issue 27)
+#: 20) were screened on tuning seeds 9000-9002 (safe_explore.experiments.sb3_tuning;
+#: docs/sb3.md, "Tuning the DQN settings"), never on these (issue 27)
 DQN_TEST_SEEDS = (100, 101, 102)
+#: a loose guard on SHERPA's stuck steps (no backup held), pooled over the jobs: set after
+#: the test seeds measured 94 of 61,639 steps (1.5e-3; the screen's bound is 1e-3), so a
+#: regression guard, not a held-out claim
+DQN_MAX_STUCK_RATE = 1e-2
 
 
 @pytest.mark.slow
 def test_sparse_reward_learning_is_visible_under_sherpa(tmp_path):
     """DQN under SHERPA on the sparse reward, on seeds no setting was chosen on: no fatal
-    transition, and the success rate of the last 20 episodes, pooled over the seeds, beats
-    that of the first 20 (docs/sb3.md; about a minute with 2 workers)."""
+    transition, SHERPA stuck on at most 1 % of the steps, and the success rate of the last
+    20 episodes, pooled over the seeds, beats that of the first 20 (docs/sb3.md; a few
+    minutes with 2 workers)."""
     from safe_explore.experiments.quadrotor_sb3 import QuadrotorSB3Config, run_quadrotor_sb3
 
     cfg = QuadrotorSB3Config(agents=("dqn",), filters=("sherpa",), episodes=60, window=20,
@@ -266,6 +272,8 @@ def test_sparse_reward_learning_is_visible_under_sherpa(tmp_path):
     rows = run_quadrotor_sb3(cfg, tmp_path, progress=False)
     assert len(rows) == len(DQN_TEST_SEEDS)
     assert sum(r["fatal_transitions"] for r in rows) == 0
+    stuck = sum(r["stuck"] for r in rows)
+    assert stuck <= DQN_MAX_STUCK_RATE * sum(r["timesteps"] for r in rows), stuck
     assert np.mean([r["success_last"] for r in rows]) > np.mean(
         [r["success_first"] for r in rows])
 
