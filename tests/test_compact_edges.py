@@ -144,12 +144,12 @@ def test_compact_index_buckets_every_in_grid_edge_by_its_lowest_corner(system):
     a = w // index.rcode
     vmu = np.empty_like(cmu)
     for q in range(d):
-        t = index.bpred[a, q].copy()
+        t = np.zeros(w.size)
         for j in range(d):
             if index.minv[q, j] != 0.0:
                 t = t + index.minv[q, j] * cmu[:, j].astype(float)
-        vmu[:, q] = np.floor(t + 0.5).astype(np.int64) + digit(w, index.rad, index.rcode, q) \
-            + index.rmin[q]
+        vmu[:, q] = (np.floor(t + index.bpred[a, q] + 0.5).astype(np.int64)
+                     + digit(w, index.rad, index.rcode, q) + index.rmin[q])
     v = np.ravel_multi_index(tuple(vmu.T), grid.shape)
     # the same (corner, source, action, extents) tuples, whatever the order inside a bucket
     mine = np.column_stack([bucket, v, a, stored])

@@ -258,15 +258,17 @@ def _cx_rows(P, strd, cells, lo, hi, out):
 
 
 @nb.njit(cache=True, inline="always")
-def _predict(cmu, a, q, minv, bpred, nzj, nnz):
-    """Predicted source index along axis ``q`` of an edge of action ``a`` whose image has
-    the lowest corner ``cmu``: ``floor(bpred[a, q] + Σ_j minv[q, j] cmu[j] + 1/2)``, the
-    sum over the non-zero ``minv[q, j]`` only (``j = nzj[q, :nnz[q]]``, :func:`_nonzeros`)."""
-    t = bpred[a, q]
+def _predict_base(cmu, q, minv, nzj, nnz):
+    """``Σ_j minv[q, j] cmu[j]`` from 0, over the non-zero ``minv[q, j]`` in order
+    (``j = nzj[q, :nnz[q]]``, :func:`_nonzeros`): the part of the predicted source index
+    along axis ``q`` shared by every action of the corner ``cmu``; the prediction of
+    action ``a`` is ``floor(base + bpred[a, q] + 1/2)`` (the build's :func:`_row_ranges`
+    and the sweep evaluate exactly this, in this order)."""
+    t = 0.0
     for m in range(nnz[q]):
         j = nzj[q, m]
         t += minv[q, j] * np.float64(cmu[j])
-    return np.int64(np.floor(t + 0.5))
+    return t
 
 
 @nb.njit(cache=True, inline="always")
@@ -288,8 +290,9 @@ def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1, minv, bpred, nzj, nnz, pred)
     """The ranges of one row of cells (every index but the last fixed, the last ``t = 0 ..
     n - 1``): ``r0, r1 (d, A, n)`` int32, :func:`_axis_range`'s ``(i0, i1)`` clipped to
     ``-1 .. shape[i]`` (which keeps the in-grid test and every in-grid range), and
-    ``pred (d, A, n)`` int64, :func:`_predict` of the corner ``r0[:, a, t]`` (the same
-    float operations in the same order; meaningful for in-grid edges only).
+    ``pred (d, A, n)`` int64, the predicted source (:func:`_predict_base`) of the corner
+    ``r0[:, a, t]`` (the same float operations in the same order; meaningful for in-grid
+    edges only).
 
     ``pcd, prd, pmd (d,)``: the kernel's partial sums over the first ``d - 1`` axes; the
     last axis's terms are added per cell, then the box and the ranges are the kernel's float
@@ -329,14 +332,15 @@ def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1, minv, bpred, nzj, nnz, pred)
     for q in range(d):
         for a in range(n_a):
             for t in range(n):
-                acc[t] = bpred[a, q]
+                acc[t] = 0.0
             for m in range(nnz[q]):
                 j = nzj[q, m]
                 coef = minv[q, j]
                 for t in range(n):
                     acc[t] += coef * np.float64(r0[j, a, t])
+            bq = bpred[a, q]
             for t in range(n):
-                pred[q, a, t] = np.int64(np.floor(acc[t] + 0.5))
+                pred[q, a, t] = np.int64(np.floor(acc[t] + bq + 0.5))
 
 
 @nb.njit(cache=True)
@@ -493,7 +497,7 @@ class CompactIndex:
     its image (module docstring): ``offsets (V + 1,)``, ``words (n,)`` (action and the
     source's residual from the predicted source, ``uint16`` when the codes fit),
     ``inmask (V, words)`` (in-grid actions), the predictor ``minv (d, d)``,
-    ``bpred (A, d)`` (:func:`_predict`),
+    ``bpred (A, d)`` (:func:`_predict_base`),
     the residual layout ``rmin, rad (d,)``, ``rcode`` (codes per action), the frontier
     geometry (as :class:`~.pruning.ReverseIndex`: ``width``, ``geom``, ``rshape``, ``rstr``,
     ``rwid``, ``strd``) and the extents' layout ``xmin, xrad (d,)``, ``xcode`` (the image's
@@ -695,6 +699,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     rm = np.zeros(max(nr, 1), dtype=np.int64)
     cmu = np.zeros(d, dtype=np.int64)
     vmu = np.zeros(d, dtype=np.int64)
+    base = np.zeros(d)
     rsz = np.zeros(d, dtype=np.int64)
     for q in range(d):
         rsz[q] = (rcode // rad[q]) if q == 0 else rad[q - 1] // rad[q]
@@ -741,13 +746,20 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
             cb[t] = 0
             r = t // wpr
             j = t % wpr
+            # the corner's indices but the last are the bitset row's: once per word
+            for q in range(d - 1):
+                cmu[q] = ((r * nbit) // strd[q]) % shape[q]
             while bits != 0:
                 lowbit = bits & (~bits + np.uint64(1))
                 bits ^= lowbit
                 p = j * 64 + _CTZ[(lowbit * np.uint64(_DEBRUIJN)) >> np.uint64(58)]
                 c = r * nbit + p
+                if nbit > 1:
+                    cmu[d - 1] = p
+                else:
+                    cmu[d - 1] = c % shape[d - 1]
                 for q in range(d):
-                    cmu[q] = (c // strd[q]) % shape[q]
+                    base[q] = _predict_base(cmu, q, minv, nzj, nnz)
                 e = offsets[c]
                 stop_e = offsets[c + 1] - dead[c]
                 while e < stop_e:
@@ -756,14 +768,14 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                     if pow2:
                         a = w >> ash
                         for q in range(d):
-                            vmu[q] = (_predict(cmu, a, q, minv, bpred, nzj, nnz)
+                            vmu[q] = (np.int64(np.floor(base[q] + bpred[a, q] + 0.5))
                                       + ((w >> sh[q]) & mk[q]) + rmin[q])
                             v += vmu[q] * strd[q]
                     else:
                         a = w // rcode
                         rem = w - a * rcode
                         for q in range(d):
-                            vmu[q] = (_predict(cmu, a, q, minv, bpred, nzj, nnz)
+                            vmu[q] = (np.int64(np.floor(base[q] + bpred[a, q] + 0.5))
                                       + (rem // rad[q]) % rsz[q] + rmin[q])
                             v += vmu[q] * strd[q]
                     ja = a // bpw
