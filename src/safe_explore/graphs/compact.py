@@ -21,8 +21,12 @@ random systems) with, per vertex (``A`` actions, ``E`` in-grid edges per vertex)
   ``v - prediction`` per axis is stored, in bit fields (mixed radix when only that fits
   the word); for the quadrotor graph the
   residuals span 2–4 cells per axis, so the word is ``uint16`` (2 B per edge; ``uint32`` /
-  ``uint64`` when the codes do not fit). The edge's extents are recomputed at scan time.
-  ``inmask``: the in-grid actions per vertex (a bitmask, :func:`.pruning.alive_dtype`);
+  ``uint64`` when the codes do not fit). The image's extents (1–2 values per axis) go in
+  the word's spare low bits when they fit the same word (then the sweep decodes them;
+  otherwise it recomputes them from the model). ``inmask``: the in-grid actions per vertex
+  (a bitmask, :func:`.pruning.alive_dtype`). The build makes two passes (count, place),
+  one row of cells (the last axis) at a time: the row's ranges, predictions, words in
+  loops the compiler vectorises, then the bucket updates in C order;
 * the sweep state: levels in the smallest unsigned type (``uint8``: levels up to 254,
   the type's maximum standing for "alive"; a run that reaches it is repeated with
   ``uint16``, then ``int32``), the alive-action bitmask, the level queue (4 B) and the
