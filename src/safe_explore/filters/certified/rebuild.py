@@ -21,8 +21,13 @@ in the wider model's image, which lies in ``C``). This module holds the pieces:
   zero thrust, and 0.04 m/s cells certify it). The rule refines the axes that fail the
   test, to the coarsest even number of cells that passes it within the edge budget.
 * :func:`empty_kernels`: a certified set with no cell (while a build is pending).
-* :func:`build_kernel_set`: graph, translation template and kernels of a model on a grid
-  (what the process-wide kernel memo of the certified filter stores).
+* :func:`build_kernel_set`: translation template and kernels of a model on a grid (what
+  the process-wide kernel memo of the certified filter stores), without the graph where
+  the model allows (:func:`translation_template`: per-axis tables for a separable linear
+  model, else one fused pass; :func:`window_kernel`: the window graph filled in one pass),
+  equal array for array to the graph path, optionally **warm-started**
+  (:func:`warm_start_for`: from the kernels of a model the new one contains, on the same
+  grid, which gives the cold kernels).
 * :class:`KernelBuilder`: builds kernel sets in a separate worker process, so that a
   cold build (seconds for 10^6 cells) runs off the decision path; the filter
   polls it once per step.
@@ -73,9 +78,10 @@ from safe_explore.models.base import BoundingModel
 from safe_explore.models.inflated import InflatedModel
 from safe_explore.models.linear import LinearIntervalModel
 
-__all__ = ["BUILDER", "REFINE_FACTORS", "KernelBuilder", "RebindState", "background_jobs",
-           "build_kernel_set", "building_in_background", "empty_kernels", "model_contains",
-           "sign_control_grid"]
+__all__ = ["BUILDER", "REFINE_FACTORS", "WARM_HISTORY", "BuiltSet", "KernelBuilder",
+           "RebindState", "background_jobs", "build_kernel_set", "building_in_background",
+           "empty_kernels", "model_contains", "same_grid", "sign_control_grid",
+           "translation_template", "warm_start_for", "window_kernel"]
 
 #: multiples of the configured cell count tried, in order, on an axis that fails the sign
 #: test of :func:`sign_control_grid` (each rounded up to an even count, so 0 stays a cell
