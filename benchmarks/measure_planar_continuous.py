@@ -5,7 +5,8 @@ under continuous stress proposals at the 16 vertices of the declared bounds
 Usage: ``python benchmarks/measure_planar_continuous.py FILTER AGENT SEEDS [STEPS]
 [TABLE] [SETTINGS]``: ``FILTER`` a ``make_filter`` name (``none`` unfiltered), ``AGENT``
 ``random``, ``sticky`` or ``adversarial`` (:mod:`safe_explore.agents.continuous`; the
-adversary aims 10 periods ahead on a 5x5 input lattice), ``SEEDS`` e.g. ``100-103`` or
+adversary aims 10 periods ahead on a 5x5 input lattice) or ``lqr`` (``quadrotor-constraints``'
+LQR tracker of the figure-8 reference), ``SEEDS`` e.g. ``100-103`` or
 ``9000``, ``STEPS`` per episode (default 300), ``TABLE`` the env's ``backup_table``
 (default ``full``: ``safe_explore/PlanarQuadrotorContinuous-v0``), ``SETTINGS`` a Python
 dict literal of preset overrides (e.g. ``"{'min_backup': 12}"``). One episode per vertex
@@ -30,6 +31,7 @@ from safe_explore.envs.planar_quadrotor import (
     PlanarQuadrotorEnv,
     planar_quadrotor_vertex_scenarios,
 )
+from safe_explore.experiments.quadrotor_constraints import LqrTracker
 from safe_explore.filters.factory import make_filter
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 
@@ -45,7 +47,9 @@ def agent_for(kind: str, env: PlanarQuadrotorEnv, seed: int):
         return ContinuousAdversarialAgent(env.input_box, env.nearest_hazard,
                                           lambda s, u: env.nominal_next_positions(s, u, 10),
                                           grid=5)
-    raise ValueError(f"unknown agent {kind!r}; choose random, sticky or adversarial")
+    if kind == "lqr":
+        return LqrTracker(env.safety_spec())
+    raise ValueError(f"unknown agent {kind!r}; choose random, sticky, adversarial or lqr")
 
 
 def seeds_of(text: str) -> list[int]:
@@ -68,10 +72,11 @@ def measure(filt: str, kind: str, seeds: list[int], steps: int = 300, table: str
             wrapped = SafetyFilterWrapper(env, make_filter(filt, spec, settings, seed=seed)
                                           if filt != "none" else make_filter("none", spec))
             agent = agent_for(kind, env, seed)
-            obs, _ = wrapped.reset(seed=10_000 * seed, options={"scenario": scn})
+            obs, info = wrapped.reset(seed=10_000 * seed, options={"scenario": scn})
             done, fatal, first = False, False, True
             while not done:
-                obs, _, term, trunc, info = wrapped.step(agent.act(obs))
+                u = agent.act(obs, info) if kind == "lqr" else agent.act(obs)
+                obs, _, term, trunc, info = wrapped.step(u)
                 dec = info["safety"]
                 if not first:
                     ms.append(float(dec["decision_ms"]))

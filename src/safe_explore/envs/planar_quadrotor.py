@@ -95,7 +95,9 @@ PLANAR_QUADROTOR_FILTER_PRESETS: dict[str, dict[str, Any]] = {
 #: :data:`PLANAR_QUADROTOR_FILTER_PRESETS` and backups of at least ``FULL_MIN_BACKUP``
 #: periods (0.4 s; default 6), so that a held backup must keep its boxes safe long enough
 #: to brake; chosen under random continuous proposals at the 16 vertices on tuning seeds
-#: 9000-9003 (docs/planar_quadrotor.md, "Continuous backups with the full table").
+#: 9000-9003 (16 fatal of 64 episodes; 6: 62, 12: 47), also the best for the LQR tracker
+#: on seed 9000 (4 of 16; 6: 10, 12: 15; the 9-row table has none there):
+#: docs/planar_quadrotor.md, "Continuous backups with the full table".
 FULL_MIN_BACKUP = 20
 FULL_TABLE_PRESETS: dict[str, dict[str, Any]] = {
     name: {**settings, "min_backup": FULL_MIN_BACKUP}
