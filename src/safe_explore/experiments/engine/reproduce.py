@@ -90,6 +90,12 @@ TUNED_ON: tuple[TuningRecord, ...] = (
                  ("elevator-optisherpa",), (0, 9002, 9003),
                  "docs/certified.md, 'The hold gain' "
                  "(safe_explore.experiments.f16_tuning); issue 27"),
+    TuningRecord("quadrotor-sb3 DQN settings (learning rate, dqn_exploration_fraction, "
+                 "dqn_target_update, dqn_train_freq; screened on 9000-9002 among candidates "
+                 "that include the defaults seed 0's report run was looked at with)",
+                 ("quadrotor-sb3",), (0, 9000, 9001, 9002),
+                 "docs/sb3.md, 'Tuning the DQN settings' "
+                 "(safe_explore.experiments.sb3_tuning); issue 27"),
 )
 
 _COMMON: dict[str, dict[str, Any]] = {"smoke": {"seeds": (100,)}, "quick": {"seeds": (100, 101)},
