@@ -227,6 +227,7 @@ def test_sherpa_many_episodes():
     print(rows)
     assert total["episodes"] >= 200
     assert total["fatal"] == 0, rows
+    assert total["stuck"] == 0, rows
 
 
 def test_gif_example_writes_an_animated_gif(tmp_path):
