@@ -69,7 +69,7 @@ MODEL_FILE = "rotorpy_crazyflie_piecewise.json"
 
 #: SHERPA / OptiSHERPA settings: closeness radii (m, m/s, m/s²) of 0.6 m (a 0.5 s step at
 #: the setpoint limit plus the growth of a hover backup's box), 0.3 / 0.2 m/s, 5 m/s², and
-#: backups of at least 3 steps (1.5 s); chosen on tuning seeds 9000-9001 (docs/rotorpy.md:
+#: backups of at least 3 steps (1.5 s); compared on tuning seeds 9000-9001 (docs/rotorpy.md:
 #: with 0.3 m every proposal was refused)
 ROTORPY_FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "sherpa": {"epsilon": (0.6, 0.6, 0.6, 0.3, 0.3, 0.2, 5.0, 5.0, 5.0), "min_backup": 3},
