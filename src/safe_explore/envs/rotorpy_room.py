@@ -4,14 +4,16 @@ The plant is rotorpy's ``Multirotor`` with its Crazyflie parameters
 (``rotorpy.vehicles.crazyflie_params.quad_params``: rotor drag ``k_d``, induced inflow
 ``k_z``, first-order motor lag ``tau_m`` = 0.072 s; ``aero=True``) under its
 ``SE3Control`` as the inner loop at ``inner_dt`` (100 Hz). The agent commands a 3-D
-velocity setpoint held for one control period ``dt`` (0.1 s): at every inner step the
+velocity setpoint held for one control period ``dt`` (0.5 s): at every inner step the
 controller gets the flat output ``x`` = the current position, ``x_dot`` = the setpoint,
 zero higher derivatives and yaw, so it acts as a velocity loop (no position memory: the
 closed loop is translation-invariant). rotorpy is imported lazily, only when an env is
 built, so the core installs and imports without it (``pip install 'safe-explore[rotorpy]'``).
 
-Observation ``s = (x, y, z, vx, vy, vz)`` (m, m/s), the model's state; attitude, body
-rates and rotor speeds are hidden (the identified model's margins absorb them).
+Observation ``s = (x, y, z, vx, vy, vz, ax, ay, az)`` (m, m/s, m/s²), the model's state:
+position, velocity and the thrust acceleration (world frame, 0 in hover; it carries the
+tilt, without which a model of the loop is uninformative, docs/rotorpy.md); body rates
+and rotor speeds are hidden (the identified model's margins absorb them).
 Actions: the discrete env takes an index into the 27 setpoints ``{-1, 0, 1}³ ·
 v_cmd`` (:attr:`RotorpyRoomParams.actions`, normalised rows), ``continuous=True``
 (``safe_explore/RotorpyRoomContinuous-v0``) a ``Box(-1, 1, (3,))`` normalised setpoint
@@ -29,7 +31,7 @@ obstacles, as the planar tasks' sensor does (no occlusion).
 
 The safety spec's model is the piecewise identified model of the closed loop stored in
 ``safe_explore/data/rotorpy_crazyflie_piecewise.json`` (:func:`identify_rotorpy_model`
-regenerates it from tuning seeds 9000–9099).
+regenerates it: fitted on tuning seeds 9000–9059, validated on 9060–9079).
 """
 
 from __future__ import annotations
