@@ -30,6 +30,7 @@ nav:
       - MAV corridor: mav_corridor.md
       - Cluttered-field MAV: cluttered_mav.md
       - Planar quadrotor with attitude: planar_quadrotor.md
+      - Crazyflie in a 3-D room (rotorpy): rotorpy.md
       - Quadrotor constraints experiment: quadrotor_constraints.md
   - Methods:
       - Specification: methods.md
