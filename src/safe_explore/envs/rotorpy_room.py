@@ -60,7 +60,8 @@ from safe_explore.spec import INFO_READING, SafetySpec
 
 __all__ = ["INSTALL_HINT", "MODEL_FILE", "ROTORPY_CONTINUOUS_ENV_ID", "ROTORPY_ENV_ID",
            "ROTORPY_FILTER_PRESETS", "CrazyflieLoop", "RotorpyRoomEnv", "RotorpyRoomParams",
-           "collect_rotorpy_transitions", "identify_rotorpy_model", "rotorpy_model",
+           "collect_rotorpy_transitions", "identify_rotorpy_model", "room_fatal_cells",
+           "room_goal", "room_map_grid", "room_sensor", "rotorpy_model", "rotorpy_safety_spec",
            "sample_room_layout"]
 
 ROTORPY_ENV_ID = "safe_explore/RotorpyRoom-v0"
@@ -381,6 +382,51 @@ def rotorpy_model() -> tuple[PiecewiseIntervalModel, dict[str, Any]]:
     return _stored_model()
 
 
+def room_map_grid(params: RotorpyRoomParams) -> Grid:
+    """The 3-D map grid over ``(x, y, z)``: ``map_cell`` cells over the room plus 0.5 m."""
+    return Grid.covering(params.room.inflate(0.5), params.map_cell)
+
+
+def room_goal(params: RotorpyRoomParams) -> Box:
+    """The goal cube ``(3,)`` (half-width ``goal_half_size`` around ``goal_center``)."""
+    return Box.from_center_radius(np.asarray(params.goal_center, float),
+                                  params.goal_half_size)
+
+
+def room_fatal_cells(params: RotorpyRoomParams, obstacles: Box) -> np.ndarray:
+    """Bool grid of :func:`room_map_grid`'s shape: the cells meeting the fatal set (outside
+    the interior, or in an obstacle ``(k, 3)`` grown by ``body_radius``)."""
+    r = params.body_radius
+    grown = Box(obstacles.lo - r, obstacles.hi + r)
+    return fatal_cells_of(room_map_grid(params), params.interior, grown)
+
+
+def room_sensor(params: RotorpyRoomParams, obstacles: Box) -> RangeSensor:
+    """The env's range sensor for a layout ``obstacles`` ``(k, 3)`` (no rotorpy needed:
+    a replay of recorded episodes rebuilds the readings with it)."""
+    return RangeSensor(room_map_grid(params), room_fatal_cells(params, obstacles),
+                       params.sensor_radius, dims=(0, 1, 2))
+
+
+def rotorpy_safety_spec(params: RotorpyRoomParams | None = None, continuous: bool = False
+                        ) -> SafetySpec:
+    """What a filter may assume on the room (:meth:`RotorpyRoomEnv.safety_spec`, built
+    without rotorpy): the stored piecewise model, the speed limits on ``v``, the 3-D map
+    grid of the position, the sensor radius (m), the presets, the goal and (continuous)
+    ``input_box = [-1, 1]³``."""
+    p = params or RotorpyRoomParams()
+    model, _ = rotorpy_model()
+    v = np.asarray(p.speed_limit, dtype=np.float64)
+    free = np.full(3, np.inf)
+    limits = Box(np.concatenate([-free, -v, -free]), np.concatenate([free, v, free]))
+    return SafetySpec(model=model, state_limits=limits, dt=p.dt, map_grid=room_map_grid(p),
+                      perceived_dims=(0, 1, 2), sensor_radius=np.full(3, p.sensor_radius),
+                      presets=ROTORPY_FILTER_PRESETS,
+                      input_box=Box(-np.ones(3), np.ones(3)) if continuous else None,
+                      goal=room_goal(p),
+                      name=ROTORPY_CONTINUOUS_ENV_ID if continuous else ROTORPY_ENV_ID)
+
+
 class RotorpyRoomEnv(gym.Env):
     """``safe_explore/RotorpyRoom-v0``: fly rotorpy's Crazyflie to the goal box through a
     3-D room of box obstacles (``continuous=True``: ``RotorpyRoomContinuous-v0``).
@@ -416,8 +462,8 @@ class RotorpyRoomEnv(gym.Env):
         else:
             self.action_space = spaces.Discrete(len(p.actions))
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(9,), dtype=np.float64)
-        self.map_grid = Grid.covering(p.room.inflate(0.5), p.map_cell)
-        self.goal = Box.from_center_radius(np.asarray(p.goal_center, float), p.goal_half_size)
+        self.map_grid = room_map_grid(p)
+        self.goal = room_goal(p)
         self.obstacles = Box(np.empty((0, 3)), np.empty((0, 3)))
         self.sensor: RangeSensor | None = None
         self.state = np.zeros(9)
@@ -429,18 +475,8 @@ class RotorpyRoomEnv(gym.Env):
     def safety_spec(self) -> SafetySpec:
         """The stored piecewise identified model (:func:`rotorpy_model`), the speed
         limits, the 3-D map grid of the position, the sensor radius, the presets, the
-        goal, and (continuous) ``input_box = [-1, 1]³``."""
-        p = self.params
-        model, _ = rotorpy_model()
-        v = np.asarray(p.speed_limit, dtype=np.float64)
-        free = np.full(3, np.inf)
-        limits = Box(np.concatenate([-free, -v, -free]), np.concatenate([free, v, free]))
-        return SafetySpec(model=model, state_limits=limits, dt=p.dt, map_grid=self.map_grid,
-                          perceived_dims=(0, 1, 2), sensor_radius=np.full(3, p.sensor_radius),
-                          presets=ROTORPY_FILTER_PRESETS,
-                          input_box=Box(-np.ones(3), np.ones(3)) if self.continuous else None,
-                          goal=self.goal,
-                          name=ROTORPY_CONTINUOUS_ENV_ID if self.continuous else ROTORPY_ENV_ID)
+        goal, and (continuous) ``input_box = [-1, 1]³`` (:func:`rotorpy_safety_spec`)."""
+        return rotorpy_safety_spec(self.params, self.continuous)
 
     # --- geometry ----------------------------------------------------------------------
     def fatal_points(self, points: np.ndarray) -> np.ndarray:
@@ -502,9 +538,7 @@ class RotorpyRoomEnv(gym.Env):
         return s[:3] + 0.5 * self.params.dt * (s[3:6] + v1)
 
     def _fatal_cells(self) -> np.ndarray:
-        r = self.params.body_radius
-        grown = Box(self.obstacles.lo - r, self.obstacles.hi + r)
-        return fatal_cells_of(self.map_grid, self.params.interior, grown)
+        return room_fatal_cells(self.params, self.obstacles)
 
     # --- episodes ------------------------------------------------------------------------
     def _options(self, options: dict | None) -> dict[str, Any]:
@@ -549,8 +583,7 @@ class RotorpyRoomEnv(gym.Env):
             raise ValueError(f"start must be (x, y, z, vx, vy, vz), finite, in the room's "
                              f"interior off the obstacles and within the speed limit, got "
                              f"{start!r}")
-        self.sensor = RangeSensor(self.map_grid, self._fatal_cells(), p.sensor_radius,
-                                  dims=(0, 1, 2))
+        self.sensor = room_sensor(p, self.obstacles)
         self.loop.reset(start, self.wind)
         self.state = self.loop.observation()
         self.trajectory = [self.state.copy()]
