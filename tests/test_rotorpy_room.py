@@ -246,3 +246,48 @@ def test_gif_example_writes_an_animated_gif(tmp_path):
     assert res["steps"] == 4 and res["frames"] == 5 and not res["fatal"]
     with Image.open(out) as im:
         assert im.n_frames == 5
+
+
+# --- recorded episodes: decisions bit for bit (no rotorpy needed) ---------------------------
+def _recorded():
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent / "data" / "rotorpy_sherpa_episodes.json"
+    return json.loads(path.read_text())["records"]
+
+
+def test_replayed_sherpa_decisions_are_bit_identical_to_the_recorded_ones():
+    """6 SHERPA episodes (discrete and continuous; random, sticky, adversarial; seeds
+    100-103, 20 steps, one monitor violation) recorded under rotorpy before the compiled
+    piecewise rollout: replayed, every executed action (floats exactly) and mode repeats.
+    Mutant: a shorter minimum backup (another filter) changes some decisions, so the
+    comparison can fail."""
+    from safe_explore.experiments.rotorpy_room import replay_rotorpy_episodes
+
+    recs = _recorded()
+    assert len(recs) == 6 and {r["continuous"] for r in recs} == {False, True}
+    assert sum(len(r["proposals"]) for r in recs) == 120
+    rep = replay_rotorpy_episodes("sherpa", recs)
+    assert rep["identical"], [(a == r["executed"], m == r["modes"]) for a, m, r in
+                              zip(rep["executed"], rep["modes"], recs, strict=True)]
+    assert "stuck" not in {m for ms in rep["modes"] for m in ms}
+    assert len(rep["decision_ms"]) == len(rep["decision_cpu_ms"]) == 120
+    mutant = replay_rotorpy_episodes("sherpa", recs[:2], settings={"min_backup": 1})
+    assert not mutant["identical"]
+
+
+def test_replay_env_rejects_bad_records():
+    from safe_explore.experiments.rotorpy_room import RotorpyReplayEnv
+
+    rec = dict(_recorded()[0])
+    with pytest.raises(ValueError, match="missing"):
+        RotorpyReplayEnv({k: v for k, v in rec.items() if k != "observations"})
+    with pytest.raises(ValueError, match=r"\(T \+ 1, 9\)"):
+        RotorpyReplayEnv(rec | {"observations": rec["observations"][:1]})
+    env = RotorpyReplayEnv(rec)
+    env.reset()
+    for _ in range(len(rec["proposals"])):
+        env.step(0)
+    with pytest.raises(RuntimeError, match="ended"):
+        env.step(0)

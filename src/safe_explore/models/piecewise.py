@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from safe_explore.boxes import Box, read_only_array
@@ -51,7 +52,12 @@ from safe_explore.models.identification import (
     fit_interval_linear,
     split_for_validation,
 )
-from safe_explore.models.linear import LinearIntervalModel
+from safe_explore.models.linear import (
+    LinearIntervalModel,
+    box_mid_rad,
+    box_step,
+    input_term,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -68,6 +74,143 @@ def _check_domain(domain: Box, n: int) -> Box:
     if (domain.hi <= domain.lo).any():
         raise ValueError("domain must have lo < hi in every component")
     return domain
+
+
+@nb.njit(cache=True)
+def _piecewise_rollout_kernel(lo0, hi0, seqs, dims, edges, n_edges, known, am, ar, dlo, dhi,
+                              gamma, rel, absw, unk_lo, unk_hi, out_lo, out_hi):
+    """Boxes after each action of ``seqs`` ``(N, L)`` from ``lo0, hi0`` ``(N, n)`` under a
+    piecewise model whose cells are all :class:`LinearIntervalModel`: per step, the cells
+    met (:meth:`PiecewiseIntervalModel._pairs`, in C order), each one's
+    :func:`~safe_explore.models.linear.box_step` of the box clipped to it, their hull (the
+    unknown box for an unknown cell or a box leaving the domain). The same operations in
+    the same order as :meth:`PiecewiseIntervalModel.step_arrays` per step, so the same
+    bits (tested on recorded episodes). ``edges`` ``(d, E)`` padded, ``n_edges`` ``(d,)``;
+    per cell ``am, ar`` ``(K, n, n)``, ``dlo, dhi`` ``(K, n_actions, n)`` (zeros for unknown
+    cells)."""
+    n_seq, horizon = seqs.shape
+    n = lo0.shape[1]
+    d = dims.shape[0]
+    first = np.empty(d, dtype=np.int64)
+    count = np.empty(d, dtype=np.int64)
+    clo = np.empty((1, n))
+    chi = np.empty((1, n))
+    sm = np.empty(n)
+    sr = np.empty(n)
+    tlo = np.empty((1, 1, n))
+    thi = np.empty((1, 1, n))
+    hlo = np.empty(n)
+    hhi = np.empty(n)
+    for q in range(n_seq):
+        for j in range(horizon):
+            outside = False
+            per = 1
+            for t in range(d):
+                dim = dims[t]
+                e = edges[t]
+                ne = n_edges[t]
+                nc = ne - 1
+                lj = lo0[q, dim] if j == 0 else out_lo[q, j - 1, dim]
+                hj = hi0[q, dim] if j == 0 else out_hi[q, j - 1, dim]
+                if not (lj >= e[0] and hj <= e[ne - 1]):
+                    outside = True
+                # searchsorted(e[1:], lj, "left") and searchsorted(e[:-1], hj, "right") - 1
+                a = 0
+                while a < nc and e[a + 1] < lj:
+                    a += 1
+                b = 0
+                while b < nc and e[b] <= hj:
+                    b += 1
+                b -= 1
+                a = min(max(a, 0), nc - 1)
+                b = min(max(b, 0), nc - 1)
+                first[t] = a
+                count[t] = max(b - a + 1, 1)
+                per *= count[t]
+            if outside:
+                per = 1
+            for p in range(per):
+                rem = p
+                flat = 0
+                mult = 1
+                unknown = outside
+                for k in range(n):
+                    clo[0, k] = lo0[q, k] if j == 0 else out_lo[q, j - 1, k]
+                    chi[0, k] = hi0[q, k] if j == 0 else out_hi[q, j - 1, k]
+                if not outside:
+                    for t in range(d - 1, -1, -1):
+                        c = count[t]
+                        idx = first[t] + rem % c
+                        rem = rem // c
+                        flat += idx * mult
+                        mult *= n_edges[t] - 1
+                        dim = dims[t]
+                        el = edges[t, idx]
+                        eh = edges[t, idx + 1]
+                        clo[0, dim] = clo[0, dim] if clo[0, dim] >= el else el
+                        chi[0, dim] = chi[0, dim] if chi[0, dim] <= eh else eh
+                    unknown = not known[flat]
+                if unknown:
+                    for k in range(n):
+                        tlo[0, 0, k] = unk_lo[k]
+                        thi[0, 0, k] = unk_hi[k]
+                else:
+                    box_mid_rad(clo, chi, 0, tlo, thi, 0, 0, sm, sr)
+                    box_step(sm, sr, am[flat], ar[flat], dlo[flat], dhi[flat], seqs[q, j],
+                             gamma, rel, absw, tlo, thi, 0, 0)
+                for k in range(n):
+                    if p == 0 or tlo[0, 0, k] < hlo[k]:
+                        hlo[k] = tlo[0, 0, k]
+                    if p == 0 or thi[0, 0, k] > hhi[k]:
+                        hhi[k] = thi[0, 0, k]
+            for k in range(n):
+                out_lo[q, j, k] = hlo[k]
+                out_hi[q, j, k] = hhi[k]
+
+
+@nb.njit(cache=True)
+def _cells_met_kernel(lo, hi, dims, edges, n_edges, shape_strides, met):
+    """``met[q, k]`` = whether box ``q`` meets closed cell ``k`` (as
+    :meth:`PiecewiseIntervalModel._pairs` counts them; nothing for a box leaving the
+    domain along a partition component)."""
+    n_box = lo.shape[0]
+    d = dims.shape[0]
+    first = np.empty(d, dtype=np.int64)
+    count = np.empty(d, dtype=np.int64)
+    for q in range(n_box):
+        outside = False
+        per = 1
+        for t in range(d):
+            dim = dims[t]
+            e = edges[t]
+            ne = n_edges[t]
+            nc = ne - 1
+            lj = lo[q, dim]
+            hj = hi[q, dim]
+            if not (lj >= e[0] and hj <= e[ne - 1]):
+                outside = True
+            a = 0
+            while a < nc and e[a + 1] < lj:
+                a += 1
+            b = 0
+            while b < nc and e[b] <= hj:
+                b += 1
+            b -= 1
+            a = min(max(a, 0), nc - 1)
+            b = min(max(b, 0), nc - 1)
+            first[t] = a
+            count[t] = max(b - a + 1, 1)
+            per *= count[t]
+        if outside:
+            continue
+        for p in range(per):
+            rem = p
+            flat = 0
+            for t in range(d - 1, -1, -1):
+                c = count[t]
+                flat += (first[t] + rem % c) * shape_strides[t]
+                rem = rem // c
+            met[q, flat] = True
 
 
 class PiecewiseIntervalModel(BoundingModel):
@@ -134,6 +277,33 @@ class PiecewiseIntervalModel(BoundingModel):
         ulo, uhi = widen(self.domain.lo - self.unknown_pad * width,
                          self.domain.hi + self.unknown_pad * width)
         self.unknown_lo, self.unknown_hi = read_only_array(ulo), read_only_array(uhi)
+        self._kernel_args = self._stack_cells()
+        self._strides = np.array([int(np.prod(self.shape[t + 1:])) for t in
+                                  range(len(self.shape))], dtype=np.int64)
+
+    def _stack_cells(self) -> tuple[np.ndarray, ...] | None:
+        """The compiled rollout's arrays (:func:`_piecewise_rollout_kernel`), or None when
+        a known cell is not exactly a :class:`LinearIntervalModel` (then the per-cell
+        ``step_arrays`` path runs)."""
+        known = [c for c in self.cells if c is not None]
+        if not known or any(type(c) is not LinearIntervalModel for c in known):
+            return None
+        ref = known[0].kernel_arrays()
+        if any(c.kernel_arrays()[4:] != ref[4:] for c in known):
+            return None  # one rounding factor and widening for all cells
+        n, n_act, K = self.state_dim, self.n_actions, self.n_cells
+        am, ar = np.zeros((K, n, n)), np.zeros((K, n, n))
+        dlo, dhi = np.zeros((K, n_act, n)), np.zeros((K, n_act, n))
+        for k, c in enumerate(self.cells):
+            if c is not None:
+                am[k], ar[k], dlo[k], dhi[k] = c.kernel_arrays()[:4]
+        E = max(e.size for e in self.edges)
+        edges = np.zeros((len(self.dims), E))
+        for t, e in enumerate(self.edges):
+            edges[t, :e.size] = e
+        n_edges = np.array([e.size for e in self.edges], dtype=np.int64)
+        return (np.asarray(self.dims, dtype=np.int64), edges, n_edges,
+                np.ascontiguousarray(self.known), am, ar, dlo, dhi)
 
     # --- cells ----------------------------------------------------------------------------
     @property
@@ -286,14 +456,88 @@ class PiecewiseIntervalModel(BoundingModel):
         return np.minimum.reduceat(p_lo, starts, axis=0), np.maximum.reduceat(p_hi, starts,
                                                                                axis=0)
 
+    def _compiled(self) -> bool:
+        """Whether the compiled path runs: every known cell exactly a
+        :class:`LinearIntervalModel`, and ``_pairs`` / ``_image`` those of this class (a
+        subclass or a test that replaces them gets the per-cell path it changed)."""
+        cls = type(self)
+        return (self._kernel_args is not None and cls._pairs is _BASE_PAIRS
+                and cls._image is _BASE_IMAGE)
+
     def step_arrays(self, lo, hi, action_idx):
         a = np.asarray(action_idx, dtype=np.int64).reshape(-1)
+        if self._compiled():
+            out_lo, out_hi = self.rollout_arrays(lo, hi, a.reshape(-1, 1))
+            return out_lo[:, 0], out_hi[:, 0]
         return self._image(lo, hi, lambda m, sl, sh, b: m.step_arrays(sl, sh, a[b]))
 
+    def rollout_arrays(self, lo0, hi0, sequences):
+        """Boxes ``(N, L, n)`` after each action of ``sequences`` ``(N, L)``: with every
+        known cell a :class:`LinearIntervalModel`, one compiled pass
+        (:func:`_piecewise_rollout_kernel`, bit for bit the per-step :meth:`step_arrays`
+        of the cells); otherwise step by step."""
+        if not self._compiled():
+            return super().rollout_arrays(lo0, hi0, sequences)
+        seqs = np.ascontiguousarray(sequences, dtype=np.int64)
+        lo = np.ascontiguousarray(lo0, dtype=np.float64).reshape(-1, self.state_dim)
+        hi = np.ascontiguousarray(hi0, dtype=np.float64).reshape(-1, self.state_dim)
+        n_seq, horizon = seqs.shape
+        if lo.shape[0] != n_seq or hi.shape[0] != n_seq:
+            raise ValueError(f"need one start box per sequence: {n_seq} sequences, start "
+                             f"boxes {lo.shape[0]} / {hi.shape[0]}")
+        if seqs.size and (seqs.min() < 0 or seqs.max() >= self.n_actions):
+            raise ValueError(f"action indices must lie in 0..{self.n_actions - 1}")
+        out_lo = np.empty((n_seq, horizon, self.state_dim))
+        out_hi = np.empty_like(out_lo)
+        if n_seq and horizon:
+            dims, edges, n_edges, known, am, ar, dlo, dhi = self._kernel_args
+            gamma, rel, absw = next(c for c in self.cells if c is not None
+                                    ).kernel_arrays()[4:]
+            _piecewise_rollout_kernel(lo, hi, seqs, dims, edges, n_edges, known, am, ar, dlo,
+                                      dhi, gamma, rel, absw, self.unknown_lo, self.unknown_hi,
+                                      out_lo, out_hi)
+        return out_lo, out_hi
+
+    #: most ``cells × boxes × n`` input-term entries the compiled :meth:`step_inputs` holds
+    #: (larger batches take the per-cell path)
+    KERNEL_INPUT_ENTRIES = 4_000_000
+
     def step_inputs(self, lo, hi, u_lo, u_hi):
+        """``F̄`` under input boxes ``(N, m)``. With every known cell a
+        :class:`LinearIntervalModel`: each known cell's input term
+        (:func:`~safe_explore.models.linear.input_term`) on the boxes that meet it, in box
+        order (the rows the per-cell path hands that cell), then the compiled step of
+        :meth:`rollout_arrays` (each box its own input row): the same bits as the per-cell
+        path."""
         ulo = np.asarray(u_lo, dtype=np.float64).reshape(-1, self.input_dim)
         uhi = np.asarray(u_hi, dtype=np.float64).reshape(-1, self.input_dim)
-        return self._image(lo, hi, lambda m, sl, sh, b: m.step_inputs(sl, sh, ulo[b], uhi[b]))
+        args = self._kernel_args
+        lo2 = np.ascontiguousarray(lo, dtype=np.float64).reshape(-1, self.state_dim)
+        hi2 = np.ascontiguousarray(hi, dtype=np.float64).reshape(-1, self.state_dim)
+        N = lo2.shape[0]
+        if args is None or not self._compiled() or N == 0 or self.n_cells * N * self.state_dim > \
+                self.KERNEL_INPUT_ENTRIES or ulo.shape[0] != N or uhi.shape[0] != N \
+                or hi2.shape[0] != N:
+            return self._image(lo, hi,
+                               lambda m, sl, sh, b: m.step_inputs(sl, sh, ulo[b], uhi[b]))
+        dims, edges, n_edges, known, am, ar, _dlo, _dhi = args
+        met = np.zeros((N, self.n_cells), dtype=bool)
+        _cells_met_kernel(lo2, hi2, dims, edges, n_edges, self._strides, met)
+        dlo = np.zeros((self.n_cells, N, self.state_dim))
+        dhi = np.zeros_like(dlo)
+        for k in np.flatnonzero(met.any(axis=0) & self.known):
+            c = self.cells[int(k)]
+            assert c is not None
+            rows = np.flatnonzero(met[:, k])
+            dlo[k, rows], dhi[k, rows] = input_term(c.B_lo, c.B_hi, c.c_lo, c.c_hi,
+                                                    ulo[rows], uhi[rows])
+        gamma, rel, absw = next(c for c in self.cells if c is not None).kernel_arrays()[4:]
+        out_lo = np.empty((N, 1, self.state_dim))
+        out_hi = np.empty_like(out_lo)
+        _piecewise_rollout_kernel(lo2, hi2, np.arange(N, dtype=np.int64).reshape(-1, 1),
+                                  dims, edges, n_edges, known, am, ar, dlo, dhi, gamma, rel,
+                                  absw, self.unknown_lo, self.unknown_hi, out_lo, out_hi)
+        return out_lo[:, 0], out_hi[:, 0]
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
@@ -303,6 +547,10 @@ class PiecewiseIntervalModel(BoundingModel):
                  cells=[None if c is None else c.describe() for c in self.cells],
                  actions=self.actions.tolist())
         return d
+
+
+_BASE_PAIRS = PiecewiseIntervalModel._pairs
+_BASE_IMAGE = PiecewiseIntervalModel._image
 
 
 # --- identification ---------------------------------------------------------------------------
