@@ -74,6 +74,7 @@ from .pruning import (
     as_envelope,
     unpack_alive,
 )
+from .touching import clip_range, touching_range
 
 
 # --- the graph ------------------------------------------------------------------------------
@@ -219,13 +220,8 @@ def _axis_range(blo, bhi, a, i, P):
     """Unclipped inclusive range ``(i0, i1)`` along axis ``i`` of action ``a``'s image."""
     dlo, dhi, origin, h = P[4], P[5], P[6], P[7]
     rel, absw, tol = P[9], P[10], P[11]
-    x = blo[i] + dlo[a, i]
-    y = bhi[i] + dhi[a, i]
-    x = x - (abs(x) * rel + absw)
-    y = y + (abs(y) * rel + absw)
-    i0 = np.int64(np.ceil((x - origin[i]) / h[i] - 1.0 - tol))
-    i1 = np.int64(np.floor((y - origin[i]) / h[i] + tol))
-    return i0, i1
+    return touching_range(blo[i] + dlo[a, i], bhi[i] + dhi[a, i], origin[i], h[i], rel,
+                          absw, tol)
 
 
 @nb.njit(cache=True)
@@ -245,17 +241,8 @@ def _cx_rows(P, strd, cells, lo, hi, out):
             o = False
             for i in range(d):
                 i0, i1 = _axis_range(blo, bhi, a, i, P)
-                top = shape[i] - 1
-                if i0 < 0:
-                    o = True
-                    i0 = 0
-                elif i0 > top:
-                    i0 = top
-                if i1 > top:
-                    o = True
-                    i1 = top
-                elif i1 < 0:
-                    i1 = 0
+                i0, i1, oi = clip_range(i0, i1, shape[i] - 1)
+                o = o or oi
                 lo[n, a, i] = i0
                 hi[n, a, i] = i1
             out[n, a] = o

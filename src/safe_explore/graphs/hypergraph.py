@@ -40,6 +40,8 @@ from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.linear import LinearIntervalModel
 
+from .touching import clip_range, touching_range
+
 logger = logging.getLogger(__name__)
 
 Method = Literal["standard", "accelerated"]
@@ -212,22 +214,10 @@ def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out, re
         for a in range(n_a):
             o = False
             for i in range(d):
-                x = blo[i] + dlo[a, i]
-                y = bhi[i] + dhi[a, i]
-                x = x - (abs(x) * rel + absw)
-                y = y + (abs(y) * rel + absw)
-                i0 = np.int64(np.ceil((x - origin[i]) / h[i] - 1.0 - tol))
-                i1 = np.int64(np.floor((y - origin[i]) / h[i] + tol))
-                if i0 < 0:
-                    o = True
-                    i0 = 0
-                elif i0 > top[i]:
-                    i0 = top[i]
-                if i1 > top[i]:
-                    o = True
-                    i1 = top[i]
-                elif i1 < 0:
-                    i1 = 0
+                i0, i1 = touching_range(blo[i] + dlo[a, i], bhi[i] + dhi[a, i], origin[i],
+                                        h[i], rel, absw, tol)
+                i0, i1, oi = clip_range(i0, i1, top[i])
+                o = o or oi
                 lo[v, a, i] = i0
                 hi[v, a, i] = i1
             out[v, a] = o
