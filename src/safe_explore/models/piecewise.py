@@ -87,7 +87,9 @@ def _piecewise_rollout_kernel(lo0, hi0, seqs, dims, edges, n_edges, known, am, a
     the same order as :meth:`PiecewiseIntervalModel.step_arrays` per step, so the same
     bits (tested on recorded episodes). ``edges`` ``(d, E)`` padded, ``n_edges`` ``(d,)``;
     per cell ``am, ar`` ``(K, n, n)``, ``dlo, dhi`` ``(K, n_actions, n)`` (zeros for unknown
-    cells)."""
+    cells). It inlines ``box_mid_rad`` / ``box_step`` of ``models/linear.py``: after editing
+    those, clear the Numba cache (``__pycache__``), as linear.py says (a stale cache fails
+    ``tests/test_piecewise_compiled.py``)."""
     n_seq, horizon = seqs.shape
     n = lo0.shape[1]
     d = dims.shape[0]
