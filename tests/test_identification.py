@@ -101,3 +101,30 @@ def test_held_out_share_is_not_fitted():
         identify_and_validate(data, ACTIONS, holdout=1.0)
     with pytest.raises(ValueError, match="too few"):
         identify_and_validate(_data(2, 0), ACTIONS, holdout=0.25)
+
+
+def test_lp_radii_a_hair_below_zero_are_clipped_and_the_model_still_contains_its_data(
+        monkeypatch):
+    """HiGHS meets ``β_r ≥ 0`` only to its tolerance: on near-exact data (10⁵ transitions)
+    it returned radii of about -1e-12 and ``LinearIntervalModel`` refused ``[A]`` with a
+    lower bound above its upper one. A solver that returns such radii must give a model."""
+    from safe_explore.models import identification as ident
+    from safe_explore.models.identification import identify_interval_model
+
+    real = ident._lp
+
+    def negative_radii(cost, A_ub, b_ub, bounds):
+        x = real(cost, A_ub, b_ub, bounds)
+        q = (len(x) - 2) // 2
+        x = x.copy()
+        x[q:2 * q] = -1e-12
+        x[2 * q + 1] = -1e-12
+        return x
+
+    monkeypatch.setattr(ident, "_lp", negative_radii)
+    s, a, s1 = _data(400, 3, gain=0.9, w=0.0)
+    bm, br, _cm, cr = ident.interval_fit(np.c_[s, ACTIONS[a]], s1[:, 1])
+    assert (br >= 0).all() and cr >= 0
+    model = identify_interval_model((s, a, s1), ACTIONS, margin=0.0, dt=0.1)
+    assert (model.A_lo <= model.A_hi).all() and (model.B_lo <= model.B_hi).all()
+    assert containment_excess(model, s, a, s1).max() <= 0.0

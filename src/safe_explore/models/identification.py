@@ -140,8 +140,12 @@ def interval_fit(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     cost = np.concatenate([np.zeros(q), aP.mean(axis=0), [0.0, 1.0]])
     bounds = [(None, None)] * q + [(0, None)] * q + [(None, None), (0, None)]
     x = _lp(cost, A_ub, np.concatenate([-yn, yn]), bounds)
-    return x[:q] / scale * ys, x[q:2 * q] / scale * ys, float(x[2 * q] * ys), \
-        float(x[2 * q + 1] * ys)
+    # HiGHS meets ``β_r, c_r ≥ 0`` only to its tolerance (radii of about -1e-12 on
+    # near-exact data): clip, so the radii are radii; containment is re-established by the
+    # caller from the residuals, not taken from the LP
+    br = np.maximum(x[q:2 * q], 0.0)
+    return x[:q] / scale * ys, br / scale * ys, float(x[2 * q] * ys), \
+        float(max(x[2 * q + 1], 0.0) * ys)
 
 
 def identify_interval_model(
