@@ -56,6 +56,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bench_planar_quadrotor.py --json results/bench_planar_quadrotor.json
 	$(BIN)/python benchmarks/bench_competitors.py --json results/bench_competitors.json
 	$(BIN)/python benchmarks/bench_blocked.py --json results/bench_blocked.json
+	$(BIN)/python benchmarks/bench_rotorpy.py --json results/bench_rotorpy.json
 
 # ruff, then mypy (settings in pyproject.toml: strict on the seam, default elsewhere)
 lint: $(TEST_STAMP)
