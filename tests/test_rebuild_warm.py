@@ -374,3 +374,29 @@ def builder():
 
     yield BUILDER
     BUILDER.close()
+
+
+def test_a_request_sent_after_close_fails_its_future_instead_of_raising():
+    """At interpreter exit :meth:`KernelBuilder.close` closes the worker's stdin while the
+    reader thread may still hand on a waiting request (it raised ``ValueError: write to
+    closed file`` in that thread): the send fails the request's future, and close cancels a
+    waiting one."""
+    import io
+    from concurrent.futures import Future
+
+    from safe_explore.filters.certified.rebuild import KernelBuilder
+
+    class _Proc:
+        stdin = io.BytesIO()
+
+    proc = _Proc()
+    proc.stdin.close()
+    builder = KernelBuilder()
+    fut: Future = Future()
+    builder._send_locked(proc, 0, fut, ("model", "grid", (0,), (1,)))  # type: ignore[arg-type]
+    assert isinstance(fut.exception(timeout=0), RuntimeError)
+    assert not builder._busy and not builder._jobs
+    waiting: Future = Future()
+    builder._waiting = (1, waiting, ("model", "grid", (0,), (1,)))
+    builder.close()
+    assert waiting.cancelled() and builder._waiting is None

@@ -741,16 +741,19 @@ class KernelBuilder:
 
     def _send_locked(self, proc: subprocess.Popen[bytes], job: int, fut: Future,
                      request: tuple) -> None:
-        """Send a request (the lock held); a broken pipe fails its future."""
+        """Send a request (the lock held); a broken pipe, or a pipe already closed by
+        :meth:`close` (at interpreter exit the reader thread may still hand on a waiting
+        request: ``ValueError: write to closed file``), fails its future."""
         assert proc.stdin is not None
         self._jobs[job] = fut
         self._busy = True
         try:
             _send(proc.stdin, (job, *request))
-        except OSError as exc:
+        except (OSError, ValueError) as exc:
             self._jobs.pop(job, None)
             self._busy = False
-            fut.set_exception(RuntimeError(f"the kernel builder is gone: {exc}"))
+            if not fut.done():
+                fut.set_exception(RuntimeError(f"the kernel builder is gone: {exc}"))
 
     def _read(self, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None
@@ -801,13 +804,20 @@ class KernelBuilder:
         return fut
 
     def close(self) -> None:
-        """End the worker (its open jobs fail)."""
-        proc, self._proc = self._proc, None
+        """End the worker (its open jobs fail; a waiting request is cancelled)."""
+        with self._lock:  # the reader thread sends a waiting request under this lock
+            proc, self._proc = self._proc, None
+            waiting, self._waiting = self._waiting, None
+            if proc is not None and proc.stdin is not None:
+                try:
+                    proc.stdin.close()
+                except OSError:
+                    pass
+        if waiting is not None:
+            waiting[1].cancel()
         if proc is None:
             return
         try:
-            if proc.stdin is not None:
-                proc.stdin.close()
             proc.wait(timeout=1)  # a build in progress is not waited for
         except (OSError, subprocess.TimeoutExpired):
             proc.kill()
