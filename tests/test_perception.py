@@ -89,3 +89,26 @@ def test_reading_is_cut_on_first_access_from_its_own_episode_and_compares_by_val
     assert deferred != env.sensor.read(np.array([3.0, 2.0, 0.0, 0.0]))
     explicit = type(eager)(eager.i0, eager.i1, eager.fatal)
     assert explicit == eager and explicit.risk_perceived == eager.risk_perceived
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 7), (50, 40), (1, 1, 1), (4, 5, 6),
+                                   (20, 20, 14), (7,), (3, 4, 5, 2)])
+def test_summed_area_table_equals_the_cumulative_sums(shape):
+    """The compiled 2-D / 3-D passes give NumPy's padded cumulative sums exactly (all-free,
+    mixed and all-unknown maps); a mutant that counts FATAL only (UNKNOWN as free) differs."""
+    from safe_explore.perception.knowledge_map import summed_area_table
+
+    def reference(status, not_free=lambda s: s != FREE):
+        s = not_free(status).astype(np.int32)
+        for ax in range(s.ndim):
+            s = np.cumsum(s, axis=ax, dtype=np.int32)
+        return np.pad(s, [(1, 0)] * s.ndim)
+
+    rng = np.random.default_rng(len(shape) * 100 + sum(shape))
+    for p_free in (1.0, 0.3, 0.0):
+        status = np.where(rng.random(shape) < p_free, FREE,
+                          rng.choice([0, FATAL], size=shape)).astype(np.int8)
+        got = summed_area_table(status)
+        assert got.dtype == np.int32 and np.array_equal(got, reference(status))
+        if p_free == 0.3:
+            assert not np.array_equal(got, reference(status, lambda s: s == FATAL))

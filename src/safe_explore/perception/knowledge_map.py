@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import itertools
 
+import numba as nb
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
@@ -65,12 +66,10 @@ class KnowledgeMap:
 
     @property
     def summed_area(self) -> np.ndarray:
-        """``S[i+1, …] = #not-free cells in [0..i, …]`` (shape ``grid.shape + 1``), cached."""
+        """``S[i+1, …] = #not-free cells in [0..i, …]`` (shape ``grid.shape + 1``, ``int32``),
+        cached; rebuilt after every change of the map (one compiled pass in 2-D and 3-D)."""
         if self._sat is None:
-            s = (self.status != FREE).astype(np.int32)
-            for ax in range(s.ndim):
-                s = np.cumsum(s, axis=ax, dtype=np.int32)
-            self._sat = np.pad(s, [(1, 0)] * s.ndim)
+            self._sat = summed_area_table(self.status)
         return self._sat
 
     def flat_summed_area(self) -> tuple[np.ndarray, np.ndarray]:
@@ -97,3 +96,46 @@ class KnowledgeMap:
         i0c = np.clip(i0, 0, shape - 1)
         i1c = np.clip(i1, 0, shape - 1)
         return in_grid & (self.count_not_free(i0c, i1c) == 0)
+
+
+def summed_area_table(status: np.ndarray) -> np.ndarray:
+    """Padded summed-area table ``(shape + 1)``, ``int32``, of ``status != FREE``: the
+    cumulative sums along every axis, exact integers (a 2-D or 3-D map in one compiled
+    pass by inclusion–exclusion, other dimensions by NumPy's cumulative sums)."""
+    if status.ndim == 3:
+        return _sat3(np.ascontiguousarray(status))
+    if status.ndim == 2:
+        return _sat2(np.ascontiguousarray(status))
+    s = (status != FREE).astype(np.int32)
+    for ax in range(s.ndim):
+        s = np.cumsum(s, axis=ax, dtype=np.int32)
+    return np.pad(s, [(1, 0)] * s.ndim)
+
+
+@nb.njit(cache=True)
+def _sat2(status):
+    n0, n1 = status.shape
+    out = np.zeros((n0 + 1, n1 + 1), dtype=np.int32)
+    for i in range(n0):
+        row = np.int32(0)
+        for j in range(n1):
+            if status[i, j] != FREE:
+                row += 1
+            out[i + 1, j + 1] = out[i, j + 1] + row
+    return out
+
+
+@nb.njit(cache=True)
+def _sat3(status):
+    n0, n1, n2 = status.shape
+    out = np.zeros((n0 + 1, n1 + 1, n2 + 1), dtype=np.int32)
+    for i in range(n0):
+        for j in range(n1):
+            row = np.int32(0)
+            for k in range(n2):
+                if status[i, j, k] != FREE:
+                    row += 1
+                # the plane sum of (i, 0..j, 0..k), then the slab below adds (0..i-1)
+                out[i + 1, j + 1, k + 1] = (row + out[i + 1, j, k + 1]
+                                            + out[i, j + 1, k + 1] - out[i, j, k + 1])
+    return out
