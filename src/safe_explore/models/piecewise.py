@@ -76,6 +76,27 @@ def _check_domain(domain: Box, n: int) -> Box:
     return domain
 
 
+@nb.njit(cache=True, inline="always")
+def _cells_along(e, ne, lj, hj):
+    """``(first, count, outside)`` of the cells ``e[a]..e[a+1]`` along one partitioned
+    dimension that the interval ``[lj, hj]`` meets (``e``: its ``ne`` edges, padded);
+    ``outside`` when the interval leaves ``[e[0], e[ne-1]]``. The look-ups are
+    ``searchsorted(e[1:], lj, "left")`` and ``searchsorted(e[:-1], hj, "right") - 1``,
+    clipped to the cells."""
+    nc = ne - 1
+    outside = not (lj >= e[0] and hj <= e[ne - 1])
+    a = 0
+    while a < nc and e[a + 1] < lj:
+        a += 1
+    b = 0
+    while b < nc and e[b] <= hj:
+        b += 1
+    b -= 1
+    a = min(max(a, 0), nc - 1)
+    b = min(max(b, 0), nc - 1)
+    return a, max(b - a + 1, 1), outside
+
+
 @nb.njit(cache=True)
 def _piecewise_rollout_kernel(lo0, hi0, seqs, dims, edges, n_edges, known, am, ar, dlo, dhi,
                               gamma, rel, absw, unk_lo, unk_hi, out_lo, out_hi):
@@ -109,25 +130,10 @@ def _piecewise_rollout_kernel(lo0, hi0, seqs, dims, edges, n_edges, known, am, a
             per = 1
             for t in range(d):
                 dim = dims[t]
-                e = edges[t]
-                ne = n_edges[t]
-                nc = ne - 1
                 lj = lo0[q, dim] if j == 0 else out_lo[q, j - 1, dim]
                 hj = hi0[q, dim] if j == 0 else out_hi[q, j - 1, dim]
-                if not (lj >= e[0] and hj <= e[ne - 1]):
-                    outside = True
-                # searchsorted(e[1:], lj, "left") and searchsorted(e[:-1], hj, "right") - 1
-                a = 0
-                while a < nc and e[a + 1] < lj:
-                    a += 1
-                b = 0
-                while b < nc and e[b] <= hj:
-                    b += 1
-                b -= 1
-                a = min(max(a, 0), nc - 1)
-                b = min(max(b, 0), nc - 1)
-                first[t] = a
-                count[t] = max(b - a + 1, 1)
+                first[t], count[t], out_t = _cells_along(edges[t], n_edges[t], lj, hj)
+                outside = outside or out_t
                 per *= count[t]
             if outside:
                 per = 1
@@ -184,24 +190,9 @@ def _cells_met_kernel(lo, hi, dims, edges, n_edges, shape_strides, met):
         per = 1
         for t in range(d):
             dim = dims[t]
-            e = edges[t]
-            ne = n_edges[t]
-            nc = ne - 1
-            lj = lo[q, dim]
-            hj = hi[q, dim]
-            if not (lj >= e[0] and hj <= e[ne - 1]):
-                outside = True
-            a = 0
-            while a < nc and e[a + 1] < lj:
-                a += 1
-            b = 0
-            while b < nc and e[b] <= hj:
-                b += 1
-            b -= 1
-            a = min(max(a, 0), nc - 1)
-            b = min(max(b, 0), nc - 1)
-            first[t] = a
-            count[t] = max(b - a + 1, 1)
+            first[t], count[t], out_t = _cells_along(edges[t], n_edges[t], lo[q, dim],
+                                                     hi[q, dim])
+            outside = outside or out_t
             per *= count[t]
         if outside:
             continue
