@@ -176,6 +176,43 @@ def _standard(model: BoundingModel, grid: Grid, batch_size: int, lo, hi, out,
 
 
 # --- accelerated generation (LinearIntervalModel) -------------------------------------------
+@nb.njit(cache=True, inline="always")
+def accel_cell_box(first, idx, tc, tr, tm, gamma, absw, pc, pr, pm, blo, bhi):
+    """The image box ``blo, bhi`` ``(d,)`` (before the action's input term) of the cell at
+    multi-index ``idx``, from the per-axis terms of :func:`accel_tables`: the partial sums
+    ``pc, pr, pm`` ``(d + 1, d)`` are brought up to date from axis ``first`` on (the axes
+    before it kept their indices since the previous cell), then the model's rounding bound
+    is added. Shared by :func:`_accel_kernel` and the certified filter's graph-free template
+    (the same float operations, in the same order, hence the same boxes)."""
+    d = idx.shape[0]
+    for j in range(first, d):
+        ij = idx[j]
+        for i in range(d):
+            pc[j + 1, i] = pc[j, i] + tc[i, j, ij]
+            pr[j + 1, i] = pr[j, i] + tr[i, j, ij]
+            pm[j + 1, i] = pm[j, i] + tm[i, j, ij]
+    for i in range(d):
+        c = pc[d, i]
+        r = pr[d, i]
+        err = gamma * (pm[d, i] + r) + absw
+        blo[i] = c - r - err
+        bhi[i] = c + r + err
+
+
+@nb.njit(cache=True, inline="always")
+def odometer_next(idx, shape):
+    """Advance the C-order multi-index ``idx`` over ``shape`` (last axis fastest); returns
+    the first axis whose index changed (``0`` after wrapping round)."""
+    k = idx.shape[0] - 1
+    while k >= 0:
+        idx[k] += 1
+        if idx[k] < shape[k]:
+            break
+        idx[k] = 0
+        k -= 1
+    return max(k, 0)
+
+
 @nb.njit(cache=True)
 def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out, rel, absw, tol):
     """Replay ``linear._rollout_kernel`` + ``Grid.touching`` on tabulated per-axis terms.
@@ -199,18 +236,7 @@ def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out, re
     bhi = np.empty(d)
     first = 0  # first axis whose partial sums must be recomputed
     for v in range(n_cells):
-        for j in range(first, d):
-            ij = idx[j]
-            for i in range(d):
-                pc[j + 1, i] = pc[j, i] + tc[i, j, ij]
-                pr[j + 1, i] = pr[j, i] + tr[i, j, ij]
-                pm[j + 1, i] = pm[j, i] + tm[i, j, ij]
-        for i in range(d):
-            c = pc[d, i]
-            r = pr[d, i]
-            err = gamma * (pm[d, i] + r) + absw
-            blo[i] = c - r - err
-            bhi[i] = c + r + err
+        accel_cell_box(first, idx, tc, tr, tm, gamma, absw, pc, pr, pm, blo, bhi)
         for a in range(n_a):
             o = False
             for i in range(d):
@@ -221,15 +247,7 @@ def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out, re
                 lo[v, a, i] = i0
                 hi[v, a, i] = i1
             out[v, a] = o
-        # advance the C-order odometer
-        k = d - 1
-        while k >= 0:
-            idx[k] += 1
-            if idx[k] < shape[k]:
-                break
-            idx[k] = 0
-            k -= 1
-        first = max(k, 0)
+        first = odometer_next(idx, shape)
 
 
 def accel_tables(model: LinearIntervalModel, grid: Grid

@@ -61,9 +61,11 @@ from safe_explore.graphs.hypergraph import (
     Hypergraph,
     _accelerated_applies,
     _ranges,
+    accel_cell_box,
     accel_tables,
     generate_hypergraph,
     index_dtype,
+    odometer_next,
 )
 from safe_explore.graphs.kernels import (
     Kernel,
@@ -202,18 +204,7 @@ def _fused_template(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, rel, absw, to
     pi = 0
     n_probe = probe.shape[0]
     for v in range(n_cells):
-        for j in range(first, d):
-            ij = idx[j]
-            for i in range(d):
-                pc[j + 1, i] = pc[j, i] + tc[i, j, ij]
-                pr[j + 1, i] = pr[j, i] + tr[i, j, ij]
-                pm[j + 1, i] = pm[j, i] + tm[i, j, ij]
-        for i in range(d):
-            c = pc[d, i]
-            r = pr[d, i]
-            err = gamma * (pm[d, i] + r) + absw
-            blo[i] = c - r - err
-            bhi[i] = c + r + err
+        accel_cell_box(first, idx, tc, tr, tm, gamma, absw, pc, pr, pm, blo, bhi)
         oc = 0
         for j in range(nod):
             oc += idx[odims[j]] * ostr[j]
@@ -252,14 +243,7 @@ def _fused_template(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, rel, absw, to
                     thi[oc, a, npd + j] = e1[k]
         if probed:
             pi += 1
-        k = d - 1
-        while k >= 0:
-            idx[k] += 1
-            if idx[k] < shape[k]:
-                break
-            idx[k] = 0
-            k -= 1
-        first = max(k, 0)
+        first = odometer_next(idx, shape)
 
 
 def _axis_tables(model: LinearIntervalModel, grid: Grid, tc: np.ndarray, tr: np.ndarray,
