@@ -88,6 +88,11 @@ EXPERIMENTS: dict[str, Experiment] = {
                    "none / CBF-QP / backup-CBF / MPSC / SHERPA / certified on the planar "
                    "quadrotor's constrained figure-8 (LQR, random, PPO and SAC agents; "
                    "nominal parameters and the vertices of the declared bounds)"),
+        Experiment("rotorpy-room", "safe_explore.experiments.rotorpy_room",
+                   "RotorpyRoomSACConfig", "run_rotorpy_sac",
+                   "Stable-Baselines3 SAC learning in the rotorpy Crazyflie room "
+                   "(RotorpyRoomContinuous-v0) under SHERPA and unfiltered, learning from "
+                   "the executed setpoint (needs the [rotorpy] and [sb3] extras)"),
     ]
 }
 
