@@ -26,12 +26,12 @@ from typing import Any, Literal
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
-from safe_explore.geometry.tiling import multi_cell_bounds
 from safe_explore.io import CorruptFileError, atomic_write_text, atomic_write_with, to_jsonable
 from safe_explore.models.base import BoundingModel
 
+from .block_generate import generate_block_arrays
 from .block_solve import Block, block_layout, halo_box
-from .hypergraph import Hypergraph, _ranges, index_dtype
+from .hypergraph import Hypergraph, index_dtype
 from .io import array_sha256, metadata_sha256
 
 FORMAT = "safe_explore.graphs.blocks"
@@ -105,39 +105,23 @@ def generate_block_store(directory: str | os.PathLike, model: BoundingModel, gri
     """Generate the hypergraph of ``model`` over ``grid`` block by block straight to disk
     (only one block's look-up matrices in memory): the standard method of
     :func:`~safe_explore.graphs.hypergraph.generate_hypergraph` (``model.step_arrays`` on
-    each cell box, ``batch_size`` hyperedges per batch), so the chunks equal the rows of
-    ``generate_hypergraph(model, grid)`` bit for bit (the accelerated method is
+    each cell box, ``batch_size`` hyperedges per batch,
+    :func:`~safe_explore.graphs.block_generate.generate_block_arrays`), so the chunks equal
+    the rows of ``generate_hypergraph(model, grid)`` bit for bit (the accelerated method is
     bit-identical to the standard one)."""
     if model.state_dim != grid.ndim:
         raise ValueError(f"model has state dimension {model.state_dim}, grid has "
                          f"{grid.ndim} dimensions")
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    n_a, d, dtype = model.n_actions, grid.ndim, index_dtype(grid)
-    per = max(1, int(batch_size) // n_a)
 
     def arrays(b: Block):
-        multi = np.stack(np.unravel_index(np.arange(b.n_cells), b.shape), axis=-1)
-        multi += np.asarray(b.start, dtype=np.int64)
-        lo = np.empty((b.n_cells, n_a, d), dtype=dtype)
-        hi = np.empty_like(lo)
-        out = np.empty((b.n_cells, n_a), dtype=bool)
-        acts = np.tile(np.arange(n_a, dtype=np.int64), per)
-        for s in range(0, b.n_cells, per):
-            m = multi[s:s + per]
-            clo, chi = multi_cell_bounds(grid, m)
-            olo, ohi = model.step_arrays(np.repeat(clo, n_a, axis=0),
-                                         np.repeat(chi, n_a, axis=0), acts[:m.shape[0] * n_a])
-            r0, r1, o = _ranges(grid, olo, ohi, dtype)
-            lo[s:s + m.shape[0]] = r0.reshape(-1, n_a, d)
-            hi[s:s + m.shape[0]] = r1.reshape(-1, n_a, d)
-            out[s:s + m.shape[0]] = o.reshape(-1, n_a)
-        return lo, hi, out
+        return generate_block_arrays(model, grid, b, batch_size)
 
     desc = dict(model.describe())
     desc["generation"] = "standard"
-    return _write(directory, grid, n_a, model.dt, desc, np.array(model.actions), blocks,
-                  arrays)
+    return _write(directory, grid, model.n_actions, model.dt, desc, np.array(model.actions),
+                  blocks, arrays)
 
 
 class BlockStore:

@@ -39,15 +39,22 @@ disk (memory-mapped chunk files, one block read at a time).
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 import logging
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
+from safe_explore.io import atomic_write_text, atomic_write_with
 
+from .block_generate import GeneratedBlocks, block_envelope
 from .block_solve import TOP, Block, BlockSource, _halo_values, block_layout, halo_box, solve_block
 from .hypergraph import Hypergraph
 from .pruning import (
@@ -61,7 +68,8 @@ from .pruning import (
 logger = logging.getLogger(__name__)
 
 
-__all__ = ["TOP", "Block", "BlockedResult", "BlockSource", "GraphBlocks", "block_layout",
+__all__ = ["TOP", "Block", "BlockedResult", "BlockSource", "GeneratedBlocks", "GraphBlocks",
+           "block_layout",
            "halo_box", "prune_blocked", "prune_blocks", "solve_block"]
 
 
@@ -73,6 +81,7 @@ class GraphBlocks:
         if not isinstance(graph, Hypergraph):
             raise ValueError(f"GraphBlocks needs a Hypergraph, got {type(graph).__name__}")
         self.graph = graph
+        self.grid = graph.grid
         self.shape = tuple(graph.grid.shape)
         self.n_actions = graph.n_actions
         self.blocks = block_layout(self.shape, blocks)
@@ -162,73 +171,212 @@ def _apply(state_nd, alive_nd, block: Block, bval, balive) -> np.ndarray:
     return changed
 
 
-Solver = Callable[[BlockSource, np.ndarray, np.ndarray, list[int]],
-                  list[tuple[np.ndarray, np.ndarray]]]
+def _initial_state(source: BlockSource, envelope: Any) -> np.ndarray:
+    """int32 ``(V,)``: :data:`TOP` in ``E``, ``0`` outside (no copy of the envelope kept).
+
+    ``envelope``: bool ``(V,)`` or grid-shaped, or a pointwise predicate on cell centres
+    (``fn(centres (n, d)) -> bool (n,)``), evaluated block by block (needs ``source.grid``)."""
+    shape = tuple(source.shape)
+    n = int(np.prod(shape))
+    if callable(envelope) and not isinstance(envelope, np.ndarray):
+        grid = getattr(source, "grid", None)
+        if not isinstance(grid, Grid):
+            raise ValueError("an envelope predicate needs a source with a grid "
+                             f"({type(source).__name__} has none): pass a bool mask")
+        state = np.empty(n, dtype=np.int32)
+        state_nd = state.reshape(shape)
+        for b in source.blocks:
+            inside = block_envelope(grid, b, envelope).reshape(b.shape)
+            state_nd[b.slices] = np.where(inside, np.int32(TOP), np.int32(0))
+        return state
+    e = np.asarray(envelope)
+    if e.dtype != np.bool_:
+        raise ValueError(f"envelope must be a boolean mask or a predicate, got dtype {e.dtype}")
+    if e.shape == shape:
+        e = e.reshape(-1)
+    if e.shape != (n,):
+        raise ValueError(f"envelope must have shape ({n},) or {shape}, got {e.shape}")
+    return np.where(e, np.int32(TOP), np.int32(0))
+
+
+def _block_env(state_nd: np.ndarray, b: Block) -> np.ndarray:
+    """The envelope on block ``b`` (its C order): a cell is outside ``E`` iff its state is 0
+    (in ``E`` it is :data:`TOP` or a level ``>= 1``), so the state carries the envelope."""
+    return np.ascontiguousarray(state_nd[b.slices] != 0).reshape(-1)
+
+
+# --- checkpoints --------------------------------------------------------------------------
+CHECKPOINT_FORMAT = "safe_explore.graphs.blocked_checkpoint"
+
+
+def _source_key(source: BlockSource, env_digest: str) -> dict[str, Any]:
+    fp = getattr(source, "fingerprint", None)
+    return {"format": CHECKPOINT_FORMAT, "version": 1, "shape": list(source.shape),
+            "n_actions": int(source.n_actions),
+            "blocks": [[list(b.start), list(b.stop)] for b in source.blocks],
+            "source": fp() if callable(fp) else type(source).__name__,
+            "envelope_sha256": env_digest}
+
+
+def _env_digest(state: np.ndarray) -> str:
+    return hashlib.sha256(np.packbits(state != 0).data).hexdigest()
+
+
+def _save_checkpoint(path: Path, key: dict[str, Any], state: np.ndarray, alive: np.ndarray,
+                     rounds: int, solves: int, dirty: set[int],
+                     halos: list[tuple[tuple[int, ...], tuple[int, ...]]]) -> None:
+    """The state after a finished round: arrays first (new names), then the progress file
+    naming them (atomic rename), then the old arrays are removed."""
+    path.mkdir(parents=True, exist_ok=True)
+    names = {"state": f"state.r{rounds}.npy", "alive": f"alive.r{rounds}.npy"}
+    for k, arr in (("state", state), ("alive", alive)):
+        atomic_write_with(path / names[k], functools.partial(_save_npy, arr))
+    prog = dict(key, rounds=rounds, solves=solves, dirty=sorted(dirty),
+                halos=[[list(h0), list(h1)] for h0, h1 in halos], files=names)
+    atomic_write_text(path / "progress.json", json.dumps(prog, sort_keys=True))
+    for f in path.glob("*.r*.npy"):
+        if f.name not in names.values():
+            f.unlink(missing_ok=True)
+
+
+def _save_npy(arr: np.ndarray, fh: Any) -> None:
+    np.save(fh, arr, allow_pickle=False)
+
+
+def _load_checkpoint(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    pfile = path / "progress.json"
+    if not pfile.is_file():
+        return None
+    prog = json.loads(pfile.read_text())
+    for k, v in key.items():
+        if prog.get(k) != v:
+            raise ValueError(f"checkpoint {path} is for another run ({k} differs): remove it "
+                             "or pass another directory")
+    prog["state"] = np.load(path / prog["files"]["state"], allow_pickle=False)
+    prog["alive"] = np.load(path / prog["files"]["alive"], allow_pickle=False)
+    return prog
+
+
+def _window(runner: Any, window: int | None) -> int:
+    if window is None:
+        return max(1, 2 * runner.n_cpus)
+    if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
+        raise ValueError(f"window must be None or an integer >= 1, got {window!r}")
+    return int(window)
 
 
 def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
-                 max_rounds: int | None = None) -> BlockedResult:
-    """Prune the graph of ``source`` against ``envelope`` (bool ``(V,)`` or grid-shaped) in
-    blocks, to the fixed point of :func:`~safe_explore.graphs.pruning.prune` (same levels,
-    alive vertices and edges; module docstring).
+                 max_rounds: int | None = None, window: int | None = None,
+                 checkpoint: str | os.PathLike | None = None,
+                 runner: Any = None) -> BlockedResult:
+    """Prune the graph of ``source`` against ``envelope`` in blocks, to the fixed point of
+    :func:`~safe_explore.graphs.pruning.prune` (same levels, alive vertices and edges;
+    module docstring).
 
+    ``envelope``: bool ``(V,)`` or grid-shaped, or a pointwise predicate on cell centres
+    (evaluated block by block, for a source with a ``grid``: no ``V``-sized mask is made).
     ``ray=False``: one process, blocks solved one after another with the newest state;
-    ``ray=True``: each round's dirty blocks are solved at once as Ray tasks
-    (:mod:`~safe_explore.graphs.blocked_ray`; needs the ``[distributed]`` extra).
+    ``ray=True``: a round's dirty blocks are solved as Ray tasks
+    (:mod:`~safe_explore.graphs.blocked_ray`; needs the ``[distributed]`` extra), at most
+    ``window`` in flight (None: twice the cluster's CPUs), each sent the newest state; a
+    block changed by a result while in flight is solved again in the next round.
     ``max_rounds``: RuntimeError when the exchange has not settled after that many rounds
-    (None: no limit; it always settles, each round lowering some value)."""
+    (None: no limit; it always settles, each round lowering some value). ``checkpoint``: a
+    directory where the state after each finished round is written (atomically) and from
+    which a run of the same source and envelope resumes. ``runner``: another executor with
+    the Ray runner's interface (``n_cpus``, ``submit(i, state_nd)``, ``wait(refs)``,
+    ``get(ref)``; optional ``prepare(window)``, ``close()``), run like ``ray=True``.
+
+    Driver memory: the state (int32, 4 B per vertex; it also carries the envelope: 0 iff
+    outside ``E``) and the alive bitmask (1–8 B per vertex, 2 B for 9 actions), plus
+    ``window`` halo boxes of int32 in flight."""
     shape = tuple(source.shape)
-    grid = Grid(np.zeros(len(shape)), np.ones(len(shape)), shape)
-    env = as_envelope(grid, envelope)
     if max_rounds is not None and (isinstance(max_rounds, bool) or int(max_rounds) < 1):
         raise ValueError(f"max_rounds must be None or an integer >= 1, got {max_rounds!r}")
-    state = np.where(env, np.int32(TOP), np.int32(0)).astype(np.int32)
+    state = _initial_state(source, envelope)
     wdt, nw = alive_dtype(source.n_actions)
     alive = np.zeros((state.size, nw), dtype=wdt)
-    state_nd = state.reshape(shape)
-    alive_nd = alive.reshape(shape + (nw,))
-    env_nd = env.reshape(shape)
-    readers = _readers(source)
     dirty = set(range(len(source.blocks)))
     rounds = solves = 0
-    runner = None
+    ck = None if checkpoint is None else Path(checkpoint)
+    key: dict[str, Any] = {}
+    if ck is not None:
+        key = _source_key(source, _env_digest(state))
+        prog = _load_checkpoint(ck, key)
+        if prog is not None:
+            state[...] = prog["state"]
+            alive[...] = prog["alive"]
+            rounds, solves, dirty = prog["rounds"], prog["solves"], set(prog["dirty"])
+            if hasattr(source, "set_halo"):
+                for i, (h0, h1) in enumerate(prog["halos"]):
+                    source.set_halo(i, h0, h1)
+            logger.info("blocked pruning: resumed after round %d from %s", rounds, ck)
+    state_nd = state.reshape(shape)
+    alive_nd = alive.reshape(shape + (nw,))
+    owned = False
     if ray:
+        if runner is not None:
+            raise ValueError("pass ray=True or a runner, not both")
         from .blocked_ray import RayBlockRunner
 
-        runner = RayBlockRunner(source, env_nd)
+        runner, owned = RayBlockRunner(source), True
     try:
+        if runner is not None and hasattr(runner, "prepare"):
+            runner.prepare(_window(runner, window))  # halo boxes of generated blocks
+        readers = _readers(source)
         while dirty:
             if max_rounds is not None and rounds >= max_rounds:
                 raise RuntimeError(f"blocked pruning did not settle in {max_rounds} rounds "
                                    f"({len(dirty)} blocks still to solve)")
             rounds += 1
             todo = sorted(dirty)
-            dirty = set()
-            if runner is not None:  # Jacobi: the whole round on the same state
-                results = runner.solve(state_nd, todo)
-                changes = [(i, _apply(state_nd, alive_nd, source.blocks[i], *r))
-                           for i, r in zip(todo, results, strict=True)]
-                solves += len(todo)
-                for i, ch in changes:
-                    dirty |= _exchange(source, readers, i, ch)
-                continue
-            for i in todo:  # Gauss-Seidel: each solve sees the newest state
-                dirty.discard(i)  # (marked by a solve earlier in this round: seen now)
-                b = source.blocks[i]
-                h0, h1 = source.halo(i)
-                lo, hi, out = source.arrays(i)
-                r = solve_block(lo, hi, out, np.ascontiguousarray(env_nd[b.slices]).reshape(-1),
-                                b.start, b.stop, h0, _halo_values(state_nd, h0, h1))
-                del lo, hi, out
-                solves += 1
-                dirty |= _exchange(source, readers, i, _apply(state_nd, alive_nd, b, *r))
+            if runner is not None:
+                solves += _ray_round(runner, source, readers, todo, dirty, state_nd, alive_nd,
+                                     _window(runner, window))
+            else:
+                for i in todo:  # Gauss-Seidel: each solve sees the newest state
+                    dirty.discard(i)  # (marked by a solve earlier in this round: seen now)
+                    b = source.blocks[i]
+                    h0, h1 = source.halo(i)
+                    lo, hi, out = source.arrays(i)
+                    r = solve_block(lo, hi, out, _block_env(state_nd, b), b.start, b.stop, h0,
+                                    _halo_values(state_nd, h0, h1))
+                    del lo, hi, out
+                    solves += 1
+                    dirty |= _exchange(source, readers, i, _apply(state_nd, alive_nd, b, *r))
+            if ck is not None:
+                _save_checkpoint(ck, key, state, alive, rounds, solves, dirty,
+                                 [source.halo(b.index) for b in source.blocks])
     finally:
-        if runner is not None:
+        if owned:
             runner.close()
     state[state == TOP] = LEVEL_ALIVE
     logger.info("blocked pruning: %d blocks, %d rounds, %d solves", len(source.blocks),
                 rounds, solves)
     return BlockedResult(state, alive, rounds, solves)
+
+
+def _ray_round(runner: Any, source: BlockSource, readers: list[list[int]], todo: list[int],
+               dirty: set[int], state_nd: np.ndarray, alive_nd: np.ndarray,
+               window: int) -> int:
+    """One round on Ray: the blocks of ``todo`` sent with the newest state, at most
+    ``window`` in flight; ``dirty`` is left holding the blocks to solve next round (those
+    changed after their task was sent). Returns the solves made."""
+    pending: dict[Any, int] = {}
+    queue = list(reversed(todo))
+    done_n = 0
+    while queue or pending:
+        while queue and len(pending) < window:
+            i = queue.pop()
+            dirty.discard(i)  # its task sees every change applied so far
+            pending[runner.submit(i, state_nd)] = i
+        for ref in runner.wait(list(pending)):
+            i = pending.pop(ref)
+            bval, balive = runner.get(ref)
+            done_n += 1
+            dirty |= _exchange(source, readers, i,
+                               _apply(state_nd, alive_nd, source.blocks[i], bval, balive))
+    return done_n
 
 
 def prune_blocked(graph: Hypergraph, envelope: Any, blocks: Sequence[int], *,
