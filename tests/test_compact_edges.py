@@ -248,3 +248,79 @@ def test_chunked_envelope_predicate_is_the_same_mask():
         envelope_from_predicate(grid, fn, chunk=0)
     with pytest.raises(ValueError, match=r"shape \(17,\)"):
         envelope_from_predicate(grid, lambda c: np.ones(3, bool), chunk=17)
+
+
+def decoupled_6d(dt: float = 0.3) -> LinearIntervalModel:
+    """Three decoupled double integrators (the benchmark's 6-D case, 7 actions)."""
+    a_lo, a_hi = np.eye(6), np.eye(6)
+    for k in range(3):
+        a_lo[k, 3 + k], a_hi[k, 3 + k] = dt * (1 - 0.1 * dt), dt
+        a_lo[3 + k, 3 + k], a_hi[3 + k, 3 + k] = 1 - 0.1 * dt, 1.0
+    b = np.zeros((6, 3))
+    for k in range(3):
+        b[k, k], b[3 + k, k] = 0.5 * dt * dt, dt
+    w = 0.05 * np.array([0.5 * dt * dt] * 3 + [dt] * 3)
+    return LinearIntervalModel(a_lo, a_hi, b, b, -w, w,
+                               np.vstack([np.zeros(3), np.eye(3), -np.eye(3)]), dt)
+
+
+def block_system(seed: int, coupling: float = 0.0) -> LinearIntervalModel:
+    """A random 4-D system of two 2-D blocks (axes 0, 2 and 1, 3), coupled by
+    ``coupling`` in ``A[2, 1]``."""
+    rng = np.random.default_rng(seed)
+    m = np.zeros((4, 4))
+    for ax in ((0, 2), (1, 3)):
+        blk = rng.normal(size=(2, 2))
+        m[np.ix_(ax, ax)] = blk * rng.uniform(0.5, 1.0) / max(abs(np.linalg.eigvals(blk)))
+    m[2, 1] = coupling
+    r = 0.02 * np.abs(m)
+    b = rng.normal(size=(4, 2))
+    acts = rng.uniform(-1, 1, size=(int(rng.integers(2, 6)), 2))
+    return LinearIntervalModel(m - r, m + r, b - 0.01, b + 0.01, -0.02 * np.ones(4),
+                               0.01 * np.ones(4), acts, 0.1)
+
+
+def assert_same_index(a, b) -> None:
+    for name in a.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), name
+        else:
+            assert x == y, name
+
+
+@pytest.mark.parametrize("system", ["6d", "quadrotor", "blocks"])
+def test_block_build_is_the_row_build_byte_for_byte(system):
+    """A block-separable model's index from the per-block tables equals the row build's
+    (offsets, words, masks and layout), and prunes as ``prune``."""
+    if system == "6d":
+        model = decoupled_6d()
+        grid = Grid(np.array([0.0, 0.0, 0.0, -2.0, -2.0, -2.0]),
+                    np.array([1.0, 0.75, 1.2, 0.5, 0.8, 0.6]), (6, 8, 5, 8, 5, 7))
+    elif system == "quadrotor":
+        model, grid = quadrotor_linear_model(QuadrotorParams(dt=0.3)), room_grid(13)
+    else:
+        model = block_system(11)
+        grid = Grid(np.array([-1.1, -0.9, -1.3, -1.0]), np.array([0.17, 0.15, 0.2, 0.16]),
+                    (13, 12, 13, 12))
+    cg = compact_hypergraph(model, grid)
+    blocks = build_compact_index(cg, _path="blocks")
+    rows = build_compact_index(cg, _path="rows")
+    assert_same_index(blocks, rows)
+    assert_same_index(build_compact_index(cg), rows)
+    env = np.random.default_rng(7).random(grid.n_cells) < 0.9
+    assert_same(prune_compact(cg, env, index=blocks), prune(generate_hypergraph(model, grid), env))
+
+
+def test_coupled_axes_are_not_taken_for_separable():
+    """A coupling that changes the sums (1e-9, or a dense system) keeps the row build."""
+    grid = Grid(np.array([-1.1, -0.9, -1.3, -1.0]), np.array([0.17, 0.15, 0.2, 0.16]),
+                (13, 12, 13, 12))
+    build_compact_index(compact_hypergraph(block_system(11), grid), _path="blocks")
+    for model in (block_system(11, coupling=1e-9), random_system(np.random.default_rng(3), 4)):
+        cg = compact_hypergraph(model, grid)
+        with pytest.raises(ValueError, match="not block-separable"):
+            build_compact_index(cg, _path="blocks")
+        assert_same_index(build_compact_index(cg), build_compact_index(cg, _path="rows"))
+    with pytest.raises(ValueError, match="_path"):
+        build_compact_index(cg, _path="fast")

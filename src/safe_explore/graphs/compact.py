@@ -593,11 +593,241 @@ def _word_layout(rsize: np.ndarray, xsize: np.ndarray, n_actions: int
     raise AssertionError("the mixed radix without extents fits by construction")  # pragma: no cover
 
 
-def build_compact_index(graph: CompactHypergraph) -> CompactIndex:
-    """The :class:`CompactIndex` of ``graph`` (two passes recomputing every edge)."""
+# --- the index of a block-separable model (the build's fast path) ----------------------------
+def _negligible_columns(graph: CompactHypergraph) -> np.ndarray:
+    """bool ``(d, d)``: the terms of input axis ``j`` leave output ``i``'s box sums
+    (:func:`_cell_box`: ``c, r, m``, summed over ``j`` in order from ``+0``) unchanged,
+    bit for bit, whatever the cell's index along ``j``.
+
+    The mid-point and magnitude terms (``tc, tm``) must be exactly zero (``±0`` added to a
+    running sum that starts at ``+0`` never changes it). The radius terms ``tr`` are never
+    zero (``ar`` carries ``ABS_WIDEN``), so a tiny column (``< 2^-900``) counts only when
+    it is provably absorbed: every term is non-negative, the first non-tiny term ``T``
+    (least value ``T_min > 0``) exceeds four times the tiny terms before it by far more than
+    their sum (``fl(S + T) = T``), and each tiny term after it is below a quarter of
+    ``ulp(T_min)`` (``fl(S + t) = S`` for every running sum ``S ≥ T_min``)."""
+    d = graph.ndim
+    shape = graph.grid.shape
+    tc, tr, tm = graph.tables
+    out = np.zeros((d, d), dtype=bool)
+    for i in range(d):
+        zero = np.array([bool((tc[i, j, :shape[j]] == 0.0).all()
+                              and (tm[i, j, :shape[j]] == 0.0).all()) for j in range(d)])
+        rmax = np.array([tr[i, j, :shape[j]].max() for j in range(d)])
+        rlow = np.array([tr[i, j, :shape[j]].min() for j in range(d)])
+        tiny = zero & (rlow >= 0.0) & (rmax < 2.0 ** -900)
+        if tiny.all() or not tiny.any():
+            continue
+        j1 = int(np.flatnonzero(~tiny)[0])
+        if not (np.isfinite(rlow).all() and (rlow[~tiny] >= 0.0).all() and rlow[j1] > 0.0):
+            continue
+        quarter = float(np.spacing(rlow[j1])) / 4.0
+        before = float(rmax[:j1].sum()) * 2.0
+        after = rmax[j1:][tiny[j1:]]
+        if before < quarter and (after < quarter).all():
+            out[i] = tiny
+    return out
+
+
+def _axis_blocks(graph: CompactHypergraph, minv: np.ndarray) -> list[np.ndarray] | None:
+    """The axes in groups (connected components, each sorted) such that every per-axis
+    part of an edge's index entry — the axis's range, in-grid test, corner term, extent and
+    residual — depends on the cell's indices along its own group only; None when there is
+    a single group or the groups' tables would not be small (``Σ_K Π_{j∈K} n_j > V / 8``).
+
+    Axis ``i``'s image box depends on axis ``j`` unless the ``(i, j)`` terms cannot change
+    its float sums (:func:`_negligible_columns`). Axis ``q``'s residual depends on the
+    ranges of the axes ``j`` with ``minv[q, j] != 0``."""
+    d = graph.ndim
+    shape = graph.grid.shape
+    dep = ~_negligible_columns(graph)
+    link = np.eye(d, dtype=bool) | dep
+    for q in range(d):
+        for j in np.flatnonzero(minv[q] != 0.0):
+            link[q, j] = True
+            link[q] |= dep[j]
+    link |= link.T
+    reach = link.copy()  # transitive closure (d <= a few dozen)
+    for k in range(d):
+        reach |= reach[:, k:k + 1] & reach[k:k + 1, :]
+    blocks, seen = [], np.zeros(d, dtype=bool)
+    for q in range(d):
+        if not seen[q]:
+            members = np.flatnonzero(reach[q])
+            seen[members] = True
+            blocks.append(members.astype(np.int64))
+    size = sum(int(np.prod([shape[j] for j in b])) for b in blocks)
+    if len(blocks) < 2 or size * 8 > graph.n_vertices:
+        return None
+    return blocks
+
+
+@nb.njit(cache=True)
+def _block_tables(P, strd, minv, bpred, nzj, nnz, axes, bst, bsize, toff, cT, rT, eT):
+    """For every block ``K`` (``axes[k, :nax]`` its axes, ``bst`` their strides inside the
+    block, ``bsize[k]`` its index combinations from ``toff[k]`` on) and action ``a``, at
+    each combination ``s`` of the block's indices (the other axes at 0, which the block's
+    quantities do not depend on): ``cT[a, s]`` the block's part of the image's lowest
+    corner ``Σ r0_q strd_q`` (``-2^50`` when an axis of the block leaves the grid),
+    ``rT[q, a, s]`` the residual ``μ_q - pred_q`` and ``eT[q, a, s]`` the extent
+    ``r1_q - r0_q`` of the block's axes ``q``. The float operations are
+    :func:`_row_ranges`' (the box, the touching ranges clipped to ``-1 .. shape``, the
+    prediction in :func:`_predict_base`'s order), so the values are the row build's."""
+    dlo, dhi, origin, h = P[4], P[5], P[6], P[7]
+    shape = P[8]
+    rel, absw, tol = P[9], P[10], P[11]
+    d = shape.shape[0]
+    n_a = dlo.shape[0]
+    sent = -(np.int64(1) << 50)
+    mu = np.zeros(d, dtype=np.int64)
+    blo = np.empty(d)
+    bhi = np.empty(d)
+    r0 = np.empty(d, dtype=np.int64)
+    r1 = np.empty(d, dtype=np.int64)
+    for k in range(axes.shape[0]):
+        for s in range(bsize[k]):
+            for j in range(d):
+                mu[j] = 0
+            for m in range(axes.shape[1]):
+                j = axes[k, m]
+                if j < 0:
+                    break
+                mu[j] = (s // bst[k, m]) % shape[j]
+            _cell_box(mu, P, blo, bhi)
+            g = toff[k] + s
+            for a in range(n_a):
+                for i in range(d):
+                    x = blo[i] + dlo[a, i]
+                    y = bhi[i] + dhi[a, i]
+                    x = x - (abs(x) * rel + absw)
+                    y = y + (abs(y) * rel + absw)
+                    f0 = np.ceil((x - origin[i]) / h[i] - 1.0 - tol)
+                    f1 = np.floor((y - origin[i]) / h[i] + tol)
+                    top = np.float64(shape[i])
+                    r0[i] = np.int64(np.int32(min(max(f0, -1.0), top)))
+                    r1[i] = np.int64(np.int32(min(max(f1, -1.0), top)))
+                c = np.int64(0)
+                for m in range(axes.shape[1]):
+                    q = axes[k, m]
+                    if q < 0:
+                        break
+                    if r0[q] < 0 or r1[q] > shape[q] - 1:
+                        c = sent
+                    if c != sent:
+                        c += r0[q] * strd[q]
+                    acc = 0.0
+                    for mm in range(nnz[q]):
+                        j = nzj[q, mm]
+                        acc += minv[q, j] * np.float64(r0[j])
+                    rT[q, a, g] = mu[q] - np.int64(np.floor(acc + bpred[a, q] + 0.5))
+                    eT[q, a, g] = r1[q] - r0[q]
+                cT[a, g] = c
+
+
+def _block_stats(blocks, toff, bsize, cT, rT, eT) -> np.ndarray:
+    """The row build's ``stats`` (largest extent, least and largest residual, least extent
+    per axis over the in-grid edges) from the block tables: the in-grid edges of action
+    ``a`` are the product over the blocks of the combinations where the block stays in the
+    grid, so each axis's extremes are those over its own block's in-grid combinations of
+    the actions in grid in every block."""
+    d = rT.shape[0]
+    big = np.int64(1) << 62
+    stats = np.zeros((4, d), dtype=np.int64)
+    stats[1], stats[2], stats[3] = big, -big, big
+    for a in range(cT.shape[0]):
+        oks = [cT[a, toff[k]:toff[k] + bsize[k]] >= 0 for k in range(len(blocks))]
+        if not all(o.any() for o in oks):
+            continue
+        for k, b in enumerate(blocks):
+            sl = slice(int(toff[k]), int(toff[k] + bsize[k]))
+            for q in b:
+                r = rT[q, a, sl][oks[k]]
+                e = eT[q, a, sl][oks[k]]
+                stats[0, q] = max(stats[0, q], e.max())
+                stats[3, q] = min(stats[3, q], e.min())
+                stats[1, q] = min(stats[1, q], r.min())
+                stats[2, q] = max(stats[2, q], r.max())
+    return stats
+
+
+@nb.njit(cache=True)
+def _cx_build_blocks(phase, shape, bst_full, toff, cT, wT, offsets, words, inmask, rcode):
+    """Both passes of the counting sort (:func:`_cx_build`'s, the same order: cell, then
+    action) for a block-separable model: edge ``(v, a)``'s corner is ``Σ_K cT[a, s_K]``
+    (negative: out of the grid) and its word ``a · rcode + Σ_K wT[a, s_K]``, ``s_K`` the
+    cell's combination in block ``K`` (``toff[K] + Σ_{j∈K} μ_j bst_full[K, j]``)."""
+    d = shape.shape[0]
+    nb_ = toff.shape[0]
+    n_a = cT.shape[0]
+    n = shape[d - 1]
+    n_rows = inmask.shape[0] // n
+    nw = inmask.shape[1]
+    bpw = inmask.itemsize * 8
+    idx = np.zeros(d, dtype=np.int64)
+    base = np.zeros(nb_, dtype=np.int64)
+    step = np.zeros(nb_, dtype=np.int64)
+    for k in range(nb_):
+        step[k] = bst_full[k, d - 1]
+    if phase == 0:
+        offsets[:] = 0
+    for row in range(n_rows):
+        for k in range(nb_):
+            s = toff[k]
+            for j in range(d - 1):
+                s += idx[j] * bst_full[k, j]
+            base[k] = s
+        v0 = row * n
+        for t in range(n):
+            v = v0 + t
+            if phase == 0:
+                for j in range(nw):
+                    inmask[v, j] = 0
+            for a in range(n_a):
+                c = np.int64(0)
+                for k in range(nb_):
+                    c += cT[a, base[k] + t * step[k]]
+                if c < 0:
+                    continue
+                if phase == 0:
+                    ja = a // bpw
+                    inmask[v, ja] |= np.uint64(1) << np.uint64(a - ja * bpw)
+                    offsets[c + 1] += 1
+                else:
+                    w = np.int64(a) * rcode
+                    for k in range(nb_):
+                        w += wT[a, base[k] + t * step[k]]
+                    p = offsets[c]
+                    words[p] = w
+                    offsets[c] = p + 1
+        k = d - 2
+        while k >= 0:
+            idx[k] += 1
+            if idx[k] < shape[k]:
+                break
+            idx[k] = 0
+            k -= 1
+    if phase == 0:
+        for i in range(1, offsets.shape[0]):
+            offsets[i] += offsets[i - 1]
+    else:
+        for i in range(offsets.shape[0] - 1, 0, -1):
+            offsets[i] = offsets[i - 1]
+        offsets[0] = 0
+
+
+def build_compact_index(graph: CompactHypergraph, _path: str = "auto") -> CompactIndex:
+    """The :class:`CompactIndex` of ``graph`` (two passes recomputing every edge).
+
+    When the model is block-separable (:func:`_axis_blocks`: e.g. decoupled axes) each
+    block's part of every index entry is tabulated once over the block's own cells and the
+    passes only add table entries; otherwise each row of cells is recomputed from the
+    model (:func:`_cx_build`). Both give the same index, byte for byte. ``_path``: tests
+    only (``"rows"`` forces the row build, ``"blocks"`` requires the tables)."""
     if not isinstance(graph, CompactHypergraph):
         raise ValueError(f"build_compact_index needs a CompactHypergraph, got "
                          f"{type(graph).__name__}")
+    if _path not in ("auto", "rows", "blocks"):
+        raise ValueError(f"_path must be 'auto', 'rows' or 'blocks', got {_path!r}")
     grid, d = graph.grid, graph.ndim
     shape = np.asarray(grid.shape, dtype=np.int64)
     strd = strides(grid)
@@ -607,11 +837,40 @@ def build_compact_index(graph: CompactHypergraph) -> CompactIndex:
     adt, nw = alive_dtype(graph.n_actions)
     inmask = np.empty((graph.n_vertices, nw), dtype=adt)
     big = np.int64(1) << 62
-    stats = np.zeros((4, d), dtype=np.int64)
-    stats[1], stats[2], stats[3] = big, -big, big
-    empty = np.zeros(d, dtype=np.int64)
-    _cx_build(0, P, strd, minv, bpred, empty, empty, 0, empty, empty, offsets,
-              np.zeros(0, np.uint16), inmask, stats)
+    blocks = None if _path == "rows" else _axis_blocks(graph, minv)
+    if blocks is None and _path == "blocks":
+        raise ValueError("the model is not block-separable on this grid")
+    if blocks is not None:
+        n_b, n_a = len(blocks), graph.n_actions
+        width_b = max(len(b) for b in blocks)
+        axes = np.full((n_b, width_b), -1, dtype=np.int64)
+        bst = np.zeros((n_b, width_b), dtype=np.int64)
+        bst_full = np.zeros((n_b, d), dtype=np.int64)
+        bsize = np.zeros(n_b, dtype=np.int64)
+        for k, b in enumerate(blocks):
+            axes[k, :len(b)] = b
+            sz = 1
+            for m in range(len(b) - 1, -1, -1):
+                bst[k, m] = sz
+                bst_full[k, b[m]] = sz
+                sz *= int(shape[b[m]])
+            bsize[k] = sz
+        toff = np.concatenate([[0], np.cumsum(bsize)[:-1]]).astype(np.int64)
+        tot = int(bsize.sum())
+        cT = np.empty((n_a, tot), dtype=np.int64)
+        rT = np.zeros((d, n_a, tot), dtype=np.int64)
+        eT = np.zeros((d, n_a, tot), dtype=np.int64)
+        nzj, nnz = _nonzeros(minv)
+        _block_tables(P, strd, minv, bpred, nzj, nnz, axes, bst, bsize, toff, cT, rT, eT)
+        stats = _block_stats(blocks, toff, bsize, cT, rT, eT)
+        _cx_build_blocks(0, shape, bst_full, toff, cT, cT, offsets, np.zeros(0, np.uint16),
+                         inmask, 0)
+    else:
+        stats = np.zeros((4, d), dtype=np.int64)
+        stats[1], stats[2], stats[3] = big, -big, big
+        empty = np.zeros(d, dtype=np.int64)
+        _cx_build(0, P, strd, minv, bpred, empty, empty, 0, empty, empty, offsets,
+                  np.zeros(0, np.uint16), inmask, stats)
     n = int(offsets[-1])
     if n == 0:
         stats[1:] = 0
@@ -619,8 +878,18 @@ def build_compact_index(graph: CompactHypergraph) -> CompactIndex:
     rad, xrad, rcode, xcode, wdt = _word_layout(stats[2] - stats[1] + 1,
                                                 stats[0] - stats[3] + 1, graph.n_actions)
     words = np.empty(n, dtype=wdt)
-    _cx_build(1, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets, words, inmask,
-              stats)
+    if blocks is not None:
+        wT = np.zeros_like(cT)
+        for k, b in enumerate(blocks):
+            sl = slice(int(toff[k]), int(toff[k] + bsize[k]))
+            for q in b:
+                wT[:, sl] += ((rT[q, :, sl] - rmin[q]) * rad[q]
+                              + (eT[q, :, sl] - xmin[q]) * xrad[q])
+        _cx_build_blocks(1, shape, bst_full, toff, cT, wT, offsets, words, inmask,
+                         np.int64(rcode))
+    else:
+        _cx_build(1, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets, words,
+                  inmask, stats)
     width = stats[0] + 1
     if width[-1] <= 64:
         nr, nbit, wbit = d - 1, int(shape[-1]), int(width[-1])
