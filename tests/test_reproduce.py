@@ -153,4 +153,4 @@ def test_reproduce_every_experiment_smoke(tmp_path):
     assert main(["reproduce", "--out", str(out), "--size", "smoke", "--no-progress"]) == 0
     data = json.loads((out / "claims.json").read_text())
     ran = {r["experiment"] for r in data["runs"] if r["status"] == "ran"}
-    assert ran >= set(EXPERIMENTS) - {"quadrotor-sb3", "elevator-optisherpa"}
+    assert ran >= set(EXPERIMENTS) - {"quadrotor-sb3", "elevator-optisherpa", "rotorpy-room"}

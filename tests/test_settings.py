@@ -52,8 +52,8 @@ def test_set_reaches_every_filter_setting(cls, name):
         if f.name in ("epsilon",) and getattr(default, f.name) is None:
             continue
         raw = _sample_value(getattr(default, f.name))
-        if f.name == "min_backup":
-            raw = "3"
+        if f.name == "min_backup":  # a small backup length other than the preset's
+            raw = "3" if getattr(default, f.name) != 3 else "4"
         if f.name == "policy":  # vertex-class: None (filter) or a controller's policy
             raw = "goal"
         cfg = make_config(cls, {f"{name}.{f.name}": raw})

@@ -125,6 +125,8 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
         "quadrotor-constraints": {"episodes": 1, "max_steps": 60, "agents": ("lqr", "random"),
                                   "scenarios": ("nominal", "m-lo_I-lo_+W_+W"),
                                   "filters": ("none", "cbf-qp", "certified")},
+        "rotorpy-room": {"episodes": 1, "max_steps": 15, "sac_learning_starts": 10,
+                         "window": 1},
     },
     "quick": {
         "quadrotor-sherpa": {"episodes": 200, **LEARNING_VISIBLE},
@@ -140,6 +142,7 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
         "mav-vc": {"seeds": (100,), "episodes": 5, "realizations": 16, "blocks": 4},
         "quadrotor-sb3": {"seeds": (100,), "episodes": 60, "agents": ("dqn",), "window": 20},
         "quadrotor-constraints": {"size": "quick"},
+        "rotorpy-room": {"seeds": (100,), "episodes": 20},
     },
     "full": {
         "quadrotor-sherpa": {"episodes": 400, **LEARNING_VISIBLE},
@@ -154,12 +157,14 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
                    "policies": ("safest",)},
         "quadrotor-sb3": {"episodes": 60, "agents": ("dqn", "ppo"), "window": 20},
         "quadrotor-constraints": {"size": "full", "episodes": 1},
+        "rotorpy-room": {"episodes": 20},
     },
 }
 
 #: what an experiment (or one of its settings) needs beyond the core install:
 #: experiment -> (module to find, extra, setting to reduce or None to skip the experiment)
 _OPTIONAL = {"quadrotor-sb3": ("stable_baselines3", "sb3", None),
+             "rotorpy-room": ("rotorpy", "rotorpy", None),
              "elevator-optisherpa": ("jsbsim", "jsbsim", ("plants", "jsbsim"))}
 
 
