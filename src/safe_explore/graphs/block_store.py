@@ -116,7 +116,7 @@ def generate_block_store(directory: str | os.PathLike, model: BoundingModel, gri
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
 
     def arrays(b: Block):
-        return generate_block_arrays(model, grid, b, batch_size)
+        return generate_block_arrays(model, grid, b, batch_size, "standard")
 
     desc = dict(model.describe())
     desc["generation"] = "standard"

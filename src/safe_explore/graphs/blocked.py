@@ -27,14 +27,22 @@ the states decrease, so the integers settle; when no block changes, every vertex
 ``x = T(x)``, so ``x`` is the fixed point. The alive edges are those of each block's last
 solve, made with the final halo: an edge lives iff its source survives and its image holds
 no cell of finite value, exactly as in the global sweep. Any order of the solves (one after
-another with the newest state, or all dirty blocks of a round at once as Ray tasks) gives
-the same result; only the number of solves differs.
+another with the newest state, or a round's dirty blocks as Ray tasks, each sent the state
+of the moment it is sent, results applied as they come back) gives the same result; only
+the number of solves differs. With tasks in flight the argument needs two rules the
+driver keeps: a block is never in flight twice (so its values are written in the order of
+its halo snapshots, each lower than the last), and a block whose halo changes while its
+task is out is solved again in the next round (so the last solve saw the final halo).
 
 Memory: a solve holds one halo box's local graph (look-up matrices, reverse index, engine
-scratch: about the in-memory engine's bytes per vertex over the halo box), plus the state
-(4 B per vertex) and the alive bitmask (1–8 B per vertex) of the whole grid; with a
+scratch: about the in-memory engine's bytes per vertex over the halo box). The driver holds
+the state (int32, 4 B per vertex) and the alive bitmask (1–8 B per vertex, 2 B for 9
+actions) of the whole grid, nothing else per vertex: the envelope is carried by the state
+(``0`` iff outside ``E``; given as a predicate it is evaluated block by block). With a
 :class:`~safe_explore.graphs.block_store.BlockStore` source the look-up matrices stay on
-disk (memory-mapped chunk files, one block read at a time).
+disk (memory-mapped chunk files, one block read at a time); with a
+:class:`~safe_explore.graphs.block_generate.GeneratedBlocks` source they are generated in
+the solve and never stored (10^9 vertices of the 4-D quadrotor: 6 GB on the driver).
 """
 
 from __future__ import annotations
