@@ -219,7 +219,8 @@ def test_env_check_env_and_spec():
     env = PlanarQuadrotorSetpointEnv()
     check_env(env, skip_render_check=True)
     spec = env.safety_spec()
-    assert spec.dt == pytest.approx(0.1) and spec.model is env.bounding_model
+    assert spec.dt == pytest.approx(0.1) and spec.model is env.tube_model
+    assert env.tube_model.held is env.bounding_model
     assert env.max_steps == 60 and spec.input_box is not None
     assert len(planar_quadrotor_vertex_scenarios(P)) == 16
 

@@ -13,7 +13,8 @@ the declared ``(m, I_yy, F)`` box and its vertex scenarios are those of
 ends early (``terminated``) at the first control period whose state is fatal; ``info``
 reports the agent step's worst constraint violation over its control periods.
 
-:meth:`PlanarQuadrotorSetpointEnv.safety_spec`: the sound closed-loop model
+:meth:`PlanarQuadrotorSetpointEnv.safety_spec`: the tube abstraction
+(:class:`~safe_explore.models.held_input.HeldTubeModel`) of the sound closed-loop model
 :class:`~safe_explore.models.planar_quadrotor_setpoint.SetpointClosedLoopModel` over one
 agent period (its input is the normalised setpoint, its action table
 :data:`SETPOINT_TABLE`), the task's constraint box, the map grid, ``dt`` the agent period,
@@ -38,6 +39,7 @@ from safe_explore.envs.planar_quadrotor import (
     planar_quadrotor_physics,
 )
 from safe_explore.envs.planar_quadrotor_params import Task
+from safe_explore.models.held_input import HeldTubeModel
 from safe_explore.models.planar_quadrotor_setpoint import SetpointClosedLoopModel, SetpointLaw
 from safe_explore.spec import SafetySpec
 
@@ -140,16 +142,23 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         self.input_box = Box(-np.ones(2), np.ones(2))
         self.bounding_model = SetpointClosedLoopModel(  # type: ignore[assignment]
             planar_quadrotor_model(p), self.law, self.periods, SETPOINT_TABLE, n_sub=n_sub)
+        #: the spec's model: the closed loop's tube abstraction (positions: the hull of
+        #: the control periods' boxes; another component blown up where some period's box
+        #: leaves the task's limits), sound for the agent period's end state
+        self.tube_model = HeldTubeModel(self.bounding_model, self.perceived_dims,
+                                        self.state_limits.lo, self.state_limits.hi)
         self.backup_controller = SetpointBrake(self.law, SETPOINT_TABLE)  # type: ignore[assignment]
         self.metadata = {"render_modes": [], "render_fps": round(1.0 / agent_dt)}
 
     def safety_spec(self) -> SafetySpec:
-        """The closed-loop model over one agent period, the task's constraint box, the
-        map grid and sensor radius, the setpoint brake, the room's goal, ``input_box =
-        [-1, 1]²``, ``dt`` the agent period; no presets."""
+        """The closed loop's tube abstraction over one agent period (:attr:`tube_model`:
+        a filter that keeps its boxes in known-safe cells keeps every control period's
+        state there), the task's constraint box, the map grid and sensor radius, the
+        setpoint brake, the room's goal, ``input_box = [-1, 1]²``, ``dt`` the agent
+        period; no presets."""
         p = self.params
         name = self.ENV_ID if self.task == "figure8" else f"{self.ENV_ID}[room]"
-        return SafetySpec(model=self.bounding_model, state_limits=self.state_limits,
+        return SafetySpec(model=self.tube_model, state_limits=self.state_limits,
                           dt=self.periods * p.dt, map_grid=self.map_grid,
                           perceived_dims=self.perceived_dims,
                           sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),

@@ -56,6 +56,7 @@ import numpy as np
 
 from safe_explore.interval import Interval, widen
 from safe_explore.models.base import BoundingModel
+from safe_explore.models.held_input import HeldInputModel
 from safe_explore.models.planar_quadrotor_model import (
     PLANT_ROUNDING_MARGIN,
     PlanarQuadrotorModel,
@@ -262,10 +263,16 @@ def _attitude_kernel(lo, hi, ulo, uhi, p_lo, p_hi, c_lo, c_hi, margin, lc):
     return zlo, zhi, tlo, thi, sat
 
 
-class SetpointClosedLoopModel(BoundingModel):
+class SetpointClosedLoopModel(HeldInputModel):
     """Sound box model of the planar quadrotor under :class:`SetpointLaw` over one agent
     period of ``periods`` control periods (module docstring). Input: the normalised
     setpoint ``u ∈ [-1, 1]²``; ``dt = periods · inner.dt``.
+
+    A :class:`~safe_explore.models.held_input.HeldInputModel` whose ``base`` is the
+    one-control-period closed loop (``periods=1``: the model itself) and whose
+    :meth:`tube_inputs` composes the attitude exactly instead of stepping ``base``, so
+    :class:`~safe_explore.models.held_input.HeldTubeModel` makes its kernel abstraction
+    (every intermediate box in the limits).
 
     Args:
         inner: the one-control-period model of the thrust-driven plant (its declared
@@ -298,7 +305,12 @@ class SetpointClosedLoopModel(BoundingModel):
                              f"shape {acts.shape}")
         if abs(law.t_max - inner.t_max) > 0 or abs(law.arm - inner.arm) > 0:
             raise ValueError("law and inner model disagree on t_max or the arm length")
-        super().__init__(6, acts, int(periods) * inner.dt)
+        if int(periods) == 1:
+            BoundingModel.__init__(self, 6, acts, inner.dt)
+            self.base, self.periods = self, 1
+        else:
+            super().__init__(SetpointClosedLoopModel(inner, law, 1, acts, n_sub, attitude),
+                             int(periods), acts)
         self.inner, self.law = inner, law
         self.periods, self.n_sub, self.attitude = int(periods), int(n_sub), attitude
         i_lo, i_hi = inner.inertia_bounds
@@ -366,8 +378,9 @@ class SetpointClosedLoopModel(BoundingModel):
 
     def describe(self) -> dict[str, Any]:
         """JSON-serialisable description: the law, the inner model, periods, pieces."""
-        d = super().describe()
+        d = BoundingModel.describe(self)
         d.update(name="planar-quadrotor-setpoint", law=self.law.describe(),
                  inner=self.inner.describe(), periods=self.periods, n_sub=self.n_sub,
-                 attitude=self.attitude, a_bounds=list(self.a_bounds))
+                 attitude=self.attitude, a_bounds=list(self.a_bounds),
+                 actions=self.actions.tolist())
         return d
