@@ -140,12 +140,14 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         self.max_steps = int(steps)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.input_box = Box(-np.ones(2), np.ones(2))
-        self.bounding_model = SetpointClosedLoopModel(  # type: ignore[assignment]
-            planar_quadrotor_model(p), self.law, self.periods, SETPOINT_TABLE, n_sub=n_sub)
+        closed = SetpointClosedLoopModel(planar_quadrotor_model(p), self.law, self.periods,
+                                         SETPOINT_TABLE, n_sub=n_sub)
+        #: the sound closed-loop model over one agent period
+        self.bounding_model = closed  # type: ignore[assignment]
         #: the spec's model: the closed loop's tube abstraction (positions: the hull of
         #: the control periods' boxes; another component blown up where some period's box
         #: leaves the task's limits), sound for the agent period's end state
-        self.tube_model = HeldTubeModel(self.bounding_model, self.perceived_dims,
+        self.tube_model = HeldTubeModel(closed, self.perceived_dims,
                                         self.state_limits.lo, self.state_limits.hi)
         self.backup_controller = SetpointBrake(self.law, SETPOINT_TABLE)  # type: ignore[assignment]
         self.metadata = {"render_modes": [], "render_fps": round(1.0 / agent_dt)}
