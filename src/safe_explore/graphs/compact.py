@@ -68,7 +68,6 @@ from .pruning import (
     PrunedGraph,
     _box_hit,
     _id_dtype,
-    _mark_corners,
     _mark_frontier,
     alive_dtype,
     as_envelope,
@@ -936,6 +935,61 @@ def _cx_init(inmask, envelope, value, alive, cap, seeds):
     return n
 
 
+@nb.njit(cache=True, inline="always")
+def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, cb2, cw2):
+    """The corner bitset of :func:`.pruning._mark_corners` (the frontier ``fb`` dilated
+    backwards by the widths, ``cw[:nc]`` its non-zero words; returns ``nc``), one axis at
+    a time: the last axis's bits, then each row axis in turn from one buffer into the other
+    (``cb2, cw2``, left zero), so that a dense frontier costs ``Σ_q width_q`` updates per
+    word instead of ``Π_q width_q``. The box is the product of the axes' ranges (each
+    clipped at index 0), so the set is the same."""
+    nr = geom[0]
+    wbit = geom[2]
+    wpr = geom[3]
+    src, sw = (cb, cw) if nr % 2 == 0 else (cb2, cw2)
+    dst, dw = (cb2, cw2) if nr % 2 == 0 else (cb, cw)
+    n = 0
+    for i in range(nf):
+        wi = fw[i]
+        x = fb[wi]
+        j = wi % wpr
+        low = x
+        high = np.uint64(0)
+        for s in range(1, wbit):
+            low |= x >> np.uint64(s)
+            high |= x << np.uint64(64 - s)
+        old = src[wi]
+        if old == 0:
+            sw[n] = wi
+            n += 1
+        src[wi] = old | low
+        if j != 0 and high != 0:
+            old = src[wi - 1]
+            if old == 0:
+                sw[n] = wi - 1
+                n += 1
+            src[wi - 1] = old | high
+    for q in range(nr - 1, -1, -1):
+        step = rstr[q] * wpr
+        m = 0
+        for i in range(n):
+            t = sw[i]
+            x = src[t]
+            src[t] = 0
+            reach = min(rwid[q] - 1, ((t // wpr) // rstr[q]) % rshape[q])
+            u = t
+            for _ in range(reach + 1):
+                old = dst[u]
+                if old == 0:
+                    dw[m] = u
+                    m += 1
+                dst[u] = old | x
+                u -= step
+        n = m
+        src, sw, dst, dw = dst, dw, src, sw
+    return n
+
+
 @nb.njit(cache=True)
 def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     """The level engine's sweep (:func:`.pruning._levels`, ``MODE_SWEEP``) on a
@@ -947,7 +1001,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     the seeds, or -1 when a level reached ``cap`` (the value type is too small)."""
     (strd, offsets, words, minv, bpred, rmin, rad, rcode, geom, rshape, rstr, rwid, xmin,
      xrad, xcode) = ix
-    fb, cb, fw, cw, dead = sc
+    fb, cb, fw, cw, dead, cb2, cw2 = sc
     shape = P[8]
     d = shape.shape[0]
     nr = geom[0]
@@ -956,7 +1010,6 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     bpw = alive.itemsize * 8
     ext = np.zeros(max(nr, 1), dtype=np.int64)
     o = np.zeros(max(nr, 1), dtype=np.int64)
-    rm = np.zeros(max(nr, 1), dtype=np.int64)
     cmu = np.zeros(d, dtype=np.int64)
     vmu = np.zeros(d, dtype=np.int64)
     base = np.zeros(d)
@@ -998,7 +1051,8 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
         while end < tail and np.int64(value[queue[end]]) == k:
             end += 1
         nf = _mark_frontier(queue, head, end, nbit, wpr, fb, fw)
-        nc = _mark_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, o, rm)
+        nc = _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, cb2, cw2)
+        cw[:nc].sort()  # the buckets in memory order (the same kills in any order)
         nxt = k + 1
         for i in range(nc):
             t = cw[i]
@@ -1212,6 +1266,8 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
     cb = np.zeros(n_words, dtype=np.uint64)
     fw = np.empty(n_words, dtype=wid)
     cw = np.empty(n_words, dtype=wid)
+    cb2 = np.zeros(n_words, dtype=np.uint64)
+    cw2 = np.empty(n_words, dtype=wid)
     queue = np.empty(v, dtype=_id_dtype(v))
     big = index.max_bucket
     dead = np.zeros(v, dtype=np.uint8 if big < 256 else np.uint16 if big < 65536 else np.uint32)
@@ -1225,7 +1281,7 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
         value = np.empty(v, dtype=dt)
         n = _cx_init(index.inmask, env, value, alive, cap, queue)
         dead.fill(0)
-        if _cx_sweep(cap, queue, n, value, alive, P, ix, (fb, cb, fw, cw, dead),
+        if _cx_sweep(cap, queue, n, value, alive, P, ix, (fb, cb, fw, cw, dead, cb2, cw2),
                      int(_mutant)) >= 0:
             return CompactPrunedGraph(graph, env, value, alive)
         del value
