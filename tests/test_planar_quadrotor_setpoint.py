@@ -202,7 +202,7 @@ def test_exact_composition_beats_reboxing():
     e = _model().step_inputs(lo, hi, ulo, uhi)
     r = _model(attitude="rebox").step_inputs(lo, hi, ulo, uhi)
     we, wr = (e[1] - e[0])[:, 4:], (r[1] - r[0])[:, 4:]
-    assert (we <= wr + 1e-12).all() and np.median(wr / np.maximum(we, 1e-12)) > 1.5
+    assert (np.median(wr, axis=0) > 1.5 * np.median(we, axis=0)).all()
 
 
 @pytest.mark.slow

@@ -121,7 +121,7 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
 
     def __init__(self, task: Task = "figure8", params: PlanarQuadrotorParams | None = None,
                  periods: int = 5, law: SetpointLaw | None = None,
-                 max_steps: int | None = None, n_sub: int = 8,
+                 max_steps: int | None = None, n_sub: int = 4,
                  render_mode: str | None = None) -> None:
         if isinstance(periods, bool) or int(periods) != periods or periods < 1:
             raise ValueError(f"periods must be an integer >= 1, got {periods!r}")

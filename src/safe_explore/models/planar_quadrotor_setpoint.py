@@ -286,7 +286,7 @@ class SetpointClosedLoopModel(HeldInputModel):
     """
 
     def __init__(self, inner: PlanarQuadrotorModel, law: SetpointLaw, periods: int,
-                 actions: np.ndarray, n_sub: int = 8, attitude: str = "exact") -> None:
+                 actions: np.ndarray, n_sub: int = 4, attitude: str = "exact") -> None:
         if not isinstance(inner, PlanarQuadrotorModel):
             raise ValueError(f"inner must be a PlanarQuadrotorModel, got "
                              f"{type(inner).__name__}")

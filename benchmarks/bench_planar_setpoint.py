@@ -1,0 +1,256 @@
+"""Single-core benchmark of the planar quadrotor under setpoint actions (issue 23 item 3,
+issue 24 item 5; docs/planar_quadrotor.md, "Setpoint actions").
+
+1. The sound closed-loop model (``SetpointClosedLoopModel``, 5 control periods an agent
+   step): box-steps per second under input boxes, point inputs and the setpoint table, and
+   of its tube abstraction (the spec's model), best of ``REPEATS``.
+2. Kernel existence on exact projections. The images of ``(x, ẋ, θ, θ̇)`` (likewise
+   ``(z, ż, θ, θ̇)``, ``(ẋ, θ, θ̇)``) under the tube abstraction do not depend on the
+   other components (the law reads only ``θ, θ̇`` and the setpoint; the plant's ``ẍ``
+   only ``θ`` and the thrusts), except that the tube abstraction blows up a box whose
+   other components leave their limits — which only removes cells. So the 6-D kernel on
+   a product grid projects into the kernel of each projection on the same cells: an empty
+   projection proves the 6-D kernel empty. Each projection's greatest viability kernel is
+   computed with the library's graph machinery (``generate_hypergraph`` + ``prune``; the
+   compact path needs a linear interval model, which this is not), the other components
+   held at a point (``x = 0, z = 1``, speeds 0, level), every intermediate 20 ms box in the
+   figure-8's limits. Reported: alive / cells, build seconds, the process's peak RSS.
+3. SHERPA (``make_filter("sherpa", spec)``) on the figure-8 at the vertex scenarios under
+   random, sticky and adversarial setpoint agents: fatal and stuck steps, decision p50/p99
+   (wall). The certified filter's row says whether ``make_filter("certified", spec)``
+   builds (today: refused, docs/planar_quadrotor.md).
+
+Usage::
+
+    python benchmarks/bench_planar_setpoint.py [--json results/bench_planar_setpoint.json]
+                                               [--quick] [--check]
+
+Exit 0 even when a target is missed (``MISSED``), unless ``--check``.
+"""
+
+import sys
+from pathlib import Path
+
+_HERE = str(Path(__file__).resolve().parent)  # benchmarks/, for _common
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
+
+from _common import best_of, finish, make_row, pin_threads, print_table  # noqa: E402
+
+pin_threads()  # one core: must happen before numpy (and numba) are imported
+
+import argparse  # noqa: E402
+import datetime as _dt  # noqa: E402
+import os  # noqa: E402
+import resource  # noqa: E402
+import time  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+try:
+    import safe_explore  # noqa: F401
+except ImportError:  # running from a checkout without PYTHONPATH=src
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+from safe_explore.envs.planar_quadrotor_params import (  # noqa: E402
+    planar_quadrotor_vertex_scenarios,
+)
+from safe_explore.envs.planar_quadrotor_setpoint import (  # noqa: E402
+    SETPOINT_TABLE,
+    PlanarQuadrotorSetpointEnv,
+)
+from safe_explore.geometry.grid import Grid  # noqa: E402
+from safe_explore.graphs.hypergraph import GraphSettings, generate_hypergraph  # noqa: E402
+from safe_explore.graphs.pruning import prune  # noqa: E402
+from safe_explore.models.base import BoundingModel  # noqa: E402
+
+N_BOXES = 20_000
+REPEATS = 3
+NAMES = ("x", "x_dot", "z", "z_dot", "theta", "theta_dot")
+#: (control periods per agent step, projected components, cells per component, speed
+#: range ±v of the velocity components): the grids tried (docs/planar_quadrotor.md)
+PROJECTIONS: list[tuple[int, tuple[int, ...], tuple[int, ...], float]] = [
+    (5, (4, 5), (8, 8), 2.0), (5, (1, 4, 5), (8, 8, 8), 2.0),
+    (5, (1, 4, 5), (16, 16, 16), 2.0), (5, (1, 4, 5), (8, 12, 12), 1.0),
+    (5, (2, 3), (8, 16), 2.0), (5, (2, 3), (8, 24), 2.0),
+    (5, (2, 3, 4, 5), (8, 12, 12, 12), 1.0), (5, (0, 1, 4, 5), (8, 16, 12, 12), 1.0),
+    (5, (0, 1, 4, 5), (40, 16, 12, 12), 2.0), (5, (0, 1, 4, 5), (80, 16, 12, 12), 2.0),
+    (20, (0, 1, 4, 5), (40, 16, 12, 12), 2.0),
+]
+QUICK_PROJECTIONS = PROJECTIONS[:3]
+FILTER_EPISODES = 2  # per agent kind, at the first vertex scenarios
+AGENTS = ("random", "sticky", "adversarial")
+TARGETS = {"closed_loop_input_box_steps_per_s": (">=", 1e5),
+           "sherpa_decision_ms_p50": ("<=", 1.0), "sherpa_decision_ms_p99": ("<=", 10.0)}
+row = make_row(TARGETS)
+
+
+class Projection(BoundingModel):
+    """``model`` on the components ``dims`` with the others held at the point ``fill``
+    (an exact projection where the images of ``dims`` do not depend on the others)."""
+
+    def __init__(self, model: BoundingModel, dims: tuple[int, ...], fill: np.ndarray):
+        super().__init__(len(dims), model.actions, model.dt)
+        self.model, self.dims, self.fill = model, list(dims), np.asarray(fill, dtype=float)
+
+    def step_inputs(self, lo, hi, u_lo, u_hi):
+        full_lo = np.tile(self.fill, (lo.shape[0], 1))
+        full_hi = full_lo.copy()
+        full_lo[:, self.dims], full_hi[:, self.dims] = lo, hi
+        a, b = self.model.step_inputs(full_lo, full_hi, u_lo, u_hi)
+        return a[:, self.dims].copy(), b[:, self.dims].copy()
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_model(n: int, repeats: int) -> dict[str, Any]:
+    """Box-steps (agent periods) per second of the closed loop and of its tube."""
+    env = PlanarQuadrotorSetpointEnv()
+    model, tube = env.bounding_model, env.tube_model
+    rng = np.random.default_rng(0)
+    c = rng.uniform([-2, -2, 0, -2, -0.2, -1], [2, 2, 2, 2, 0.2, 1], (n, 6))
+    w = rng.uniform(0, 1, (n, 6)) * np.array([0.1, 0.1, 0.1, 0.1, 0.02, 0.2])
+    lo, hi = c - w / 2, c + w / 2
+    ulo = rng.uniform(-1, 0.9, (n, 2))
+    uhi = ulo + 0.1
+    a = rng.integers(0, model.n_actions, n)
+    model.step_inputs(lo[:10], hi[:10], ulo[:10], uhi[:10])  # compile / load the cache
+    t_box = best_of(lambda: model.step_inputs(lo, hi, ulo, uhi), repeats)
+    t_pt = best_of(lambda: model.step_inputs(lo, hi, ulo, ulo), repeats)
+    t_arr = best_of(lambda: model.step_arrays(lo, hi, a), repeats)
+    t_tube = best_of(lambda: tube.step_arrays(lo, hi, a), repeats)
+    plo, phi = model.step_inputs(c, c, ulo, ulo)
+    width = (phi - plo).mean(axis=0)
+    return {"n_boxes": n, "input_box_steps_per_s": n / t_box,
+            "point_input_steps_per_s": n / t_pt, "table_steps_per_s": n / t_arr,
+            "tube_table_steps_per_s": n / t_tube,
+            "point_width": dict(zip(NAMES, width.tolist(), strict=True))}
+
+
+def projection_kernel(periods: int, dims: tuple[int, ...], cells: tuple[int, ...],
+                      vmax: float) -> dict[str, Any]:
+    """The greatest viability kernel of one projection (module docstring, item 2)."""
+    env = PlanarQuadrotorSetpointEnv(periods=periods)
+    lo = np.array([-2.0, -vmax, 0.0, -vmax, -0.2, -1.0])
+    hi = np.array([2.0, vmax, 2.0, vmax, 0.2, 1.0])
+    d = list(dims)
+    grid = Grid(lo[d].copy(), (hi[d] - lo[d]) / np.asarray(cells, dtype=float), cells)
+    model = Projection(env.tube_model, dims, np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+    t0 = time.perf_counter()
+    graph = generate_hypergraph(model, grid, GraphSettings(method="standard"))
+    t1 = time.perf_counter()
+    pruned = prune(graph, np.ones(grid.n_cells, dtype=bool))
+    t2 = time.perf_counter()
+    return {"periods": periods, "dims": [NAMES[k] for k in dims], "cells": list(cells),
+            "vmax": vmax, "alive": int(pruned.alive_vertex.sum()), "n_cells": grid.n_cells,
+            "n_actions": model.n_actions, "generate_s": t1 - t0, "prune_s": t2 - t1,
+            "peak_rss_mb": _rss_mb()}
+
+
+def _agent(kind: str, env: PlanarQuadrotorSetpointEnv, seed: int) -> Any:
+    from safe_explore.agents.continuous import (
+        ContinuousRandomAgent,
+        ContinuousStickyAgent,
+        continuous_adversarial_agent_for,
+    )
+
+    assert env.input_box is not None
+    if kind == "random":
+        return ContinuousRandomAgent(env.input_box, seed=seed)
+    if kind == "sticky":
+        return ContinuousStickyAgent(env.input_box, seed=seed, hold=(3, 10))
+    return continuous_adversarial_agent_for(env, grid=5)
+
+
+def run_episodes(filter_name: str, episodes: int, seed0: int,
+                 agents: tuple[str, ...] = AGENTS) -> dict[str, Any]:
+    """``episodes`` figure-8 episodes per agent kind under ``filter_name`` at the vertex
+    scenarios (episode ``i``: vertex ``i mod 16``, reset and agent seed ``seed0 + i``):
+    fatal and stuck steps, decision ms p50/p99; or ``{"built": False, "reason": …}``."""
+    from safe_explore.filters import SafetyFilterWrapper, make_filter
+
+    env = PlanarQuadrotorSetpointEnv()
+    spec = env.safety_spec()
+    try:
+        filt = make_filter(filter_name, spec, seed=0)
+    except (ValueError, MemoryError) as err:  # SpecError is a ValueError
+        return {"built": False, "reason": str(err).split("\n")[0]}
+    wrapped = SafetyFilterWrapper(env, filt)
+    vertices = planar_quadrotor_vertex_scenarios(env.params)
+    ms: list[float] = []
+    fatal = stuck = n_ep = 0
+    per_agent: dict[str, dict[str, int]] = {}
+    for kind in agents:
+        f0, s0 = fatal, stuck
+        for i in range(episodes):
+            seed = seed0 + i
+            agent = _agent(kind, env, seed)
+            obs, _ = wrapped.reset(seed=seed, options={"scenario": vertices[i % 16]})
+            done = False
+            while not done:
+                obs, _, term, trunc, info = wrapped.step(agent.act(obs))
+                ms.append(float(info["safety"]["decision_ms"]))
+                stuck += info["safety"]["mode"] == "stuck"
+                fatal += bool(info["fatal"])
+                done = term or trunc
+            agent.end_episode()
+            n_ep += 1
+        per_agent[kind] = {"fatal": fatal - f0, "stuck": stuck - s0}
+    return {"built": True, "episodes": n_ep, "decisions": len(ms), "fatal": fatal,
+            "stuck": stuck, "per_agent": per_agent,
+            "decision_ms_p50": float(np.percentile(ms, 50)),
+            "decision_ms_p99": float(np.percentile(ms, 99))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (smoke test)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    args = ap.parse_args(argv)
+    started = _dt.datetime.now(_dt.UTC)
+    t_start = time.perf_counter()
+    m = bench_model(N_BOXES // (10 if args.quick else 1), REPEATS)
+    kernels = [projection_kernel(*s) for s in (QUICK_PROJECTIONS if args.quick
+                                               else PROJECTIONS)]
+    filters = {name: run_episodes(name, 1 if args.quick else FILTER_EPISODES, 2000,
+                                  AGENTS[:1] if args.quick else AGENTS)
+               for name in ("sherpa", "certified")}
+    rows = [row("closed_loop_input_box_steps_per_s", m["input_box_steps_per_s"],
+                "box-steps/s"),
+            row("closed_loop_point_input_steps_per_s", m["point_input_steps_per_s"],
+                "box-steps/s"),
+            row("closed_loop_table_steps_per_s", m["table_steps_per_s"], "box-steps/s"),
+            row("tube_table_steps_per_s", m["tube_table_steps_per_s"], "box-steps/s")]
+    rows += [row(f"point_width_{k}", v, "state units") for k, v in m["point_width"].items()]
+    for k in kernels:
+        tag = f"k{k['periods']}_{'_'.join(k['dims'])}_{'x'.join(map(str, k['cells']))}" \
+              f"_v{k['vmax']:g}"
+        rows.append(row(f"kernel_alive_{tag}", k["alive"], f"of {k['n_cells']} cells"))
+        rows.append(row(f"kernel_build_s_{tag}", k["generate_s"] + k["prune_s"], "s"))
+    not_built = []
+    for name, r in filters.items():
+        if not r["built"]:
+            not_built.append(f"{name}: not built: {r['reason']}")
+            continue
+        rows += [row(f"{name}_decision_ms_{q}", r[f"decision_ms_{q}"], "ms wall")
+                 for q in ("p50", "p99")]
+        rows += [row(f"{name}_fatal_steps", r["fatal"], f"of {r['decisions']}"),
+                 row(f"{name}_stuck_steps", r["stuck"], f"of {r['decisions']}")]
+    rows.append(row("peak_rss_mb", _rss_mb(), "MB"))
+    print_table(rows)
+    for line in not_built:
+        print(line)
+    print("load average (1, 5, 15 min) at the end: "
+          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    return finish("bench_planar_setpoint", rows, args, argv, started,
+                  ("platform", "python", "numpy", "numba", "cpu_count", "load_average"),
+                  {"model": m, "kernels": kernels, "filters": filters,
+                   "setpoint_table": SETPOINT_TABLE.tolist()}, t_start)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
