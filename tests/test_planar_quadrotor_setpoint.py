@@ -225,6 +225,21 @@ def test_env_check_env_and_spec():
     assert len(planar_quadrotor_vertex_scenarios(P)) == 16
 
 
+def test_env_gym_make_local_registration():
+    """Registered locally under its id (the package registers it in envs/__init__.py):
+    ``gym.make`` builds it and steps."""
+    import gymnasium as gym
+
+    env_id = PlanarQuadrotorSetpointEnv.ENV_ID
+    if env_id not in gym.registry:
+        gym.register(id=env_id, entry_point=PlanarQuadrotorSetpointEnv)
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    _, _, term, trunc, info = env.step(env.action_space.sample())
+    assert info["t"] == 1 and not term and not trunc
+    env.close()
+
+
 def test_env_step_matches_physics_and_seeds():
     """A step is ``periods`` control periods of setpoint_physics (no gusts under a
     scenario's wind); same seed, same numbers."""
