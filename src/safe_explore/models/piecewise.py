@@ -457,6 +457,22 @@ class PiecewiseIntervalModel(BoundingModel):
         return (self._kernel_args is not None and cls._pairs is _BASE_PAIRS
                 and cls._image is _BASE_IMAGE)
 
+    def kernel_arrays(self) -> tuple[Any, ...] | None:
+        """``(dims, edges, n_edges, known, am, ar, dlo, dhi, unk, gamma, rel, absw)``: what
+        :func:`_piecewise_rollout_kernel` steps with (``unk`` ``(2, n)``: the unknown box's
+        ``lo, hi``; ``gamma, rel, absw``: the cells' rounding factor and widening
+        constants), for a kernel elsewhere that writes the same step out (the filters'
+        fused validation); None when the compiled path does not run (:meth:`_compiled`)."""
+        if not self._compiled():
+            return None
+        assert self._kernel_args is not None  # _compiled() checked it
+        unk = self.__dict__.get("_unknown2")
+        if unk is None:  # cached (an instance unpickled from an older version lacks it)
+            unk = self._unknown2 = read_only_array(np.stack([self.unknown_lo,
+                                                             self.unknown_hi]))
+        gamma, rel, absw = next(c for c in self.cells if c is not None).kernel_arrays()[4:]
+        return (*self._kernel_args, unk, gamma, rel, absw)
+
     def step_arrays(self, lo, hi, action_idx):
         a = np.asarray(action_idx, dtype=np.int64).reshape(-1)
         if self._compiled():

@@ -24,10 +24,12 @@ never trusted unverified (``tests/test_sherpa_planar_backups.py``).
 
 All candidates are rolled out as one batch; a candidate's backup is its shortest valid
 prefix. Sequences are padded to ``L_max`` by repeating their last action. For an
-interval-linear model and the planar quadrotor's enclosure (Numba backend) the rollout and
-the validation are one fused kernel that stops each candidate at its verdict
-(:mod:`~safe_explore.filters.sherpa.validation`, :func:`fused_rollout`); other models are
-rolled out whole first. Both give the same verdicts and the same computed boxes.
+interval-linear model, the planar quadrotor's enclosure (Numba backend) and a piecewise
+interval-linear model on its compiled path (also when the run-time monitor has inflated it)
+the rollout and the validation are one fused kernel that stops each candidate at its
+verdict (:mod:`~safe_explore.filters.sherpa.validation`, :func:`fused_rollout`); other
+models are rolled out whole first. Both give the same verdicts and the same computed
+boxes.
 """
 
 from __future__ import annotations
@@ -45,9 +47,11 @@ from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.filters.sherpa.validation import (
     NO_CUT,
     NO_LINEAR,
+    NO_PIECEWISE,
     NO_QUADROTOR,
     NO_ROLLOUT,
     ROLL_LINEAR,
+    ROLL_PIECEWISE,
     ROLL_QUADROTOR,
     Rollout,
     cut_widths,
@@ -55,7 +59,9 @@ from safe_explore.filters.sherpa.validation import (
 )
 from safe_explore.geometry.grid import INDEX_TOL
 from safe_explore.models.base import BoundingModel
+from safe_explore.models.inflated import InflatedModel
 from safe_explore.models.linear import LinearIntervalModel
+from safe_explore.models.piecewise import PiecewiseIntervalModel
 from safe_explore.models.planar_quadrotor_model import PlanarQuadrotorModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 
@@ -80,24 +86,40 @@ def _piecewise_constant(u, draws, p_switch, out):
 def fused_rollout(model: BoundingModel) -> tuple[int, tuple, bool] | None:
     """``(roll, step arguments, widening)`` of :func:`validate_tubes` when ``model``'s
     rollout can be fused with the validation (its boxes computed by the model's own
-    compiled step, bit for bit): an interval-linear model, or the planar quadrotor's
+    compiled step, bit for bit): an interval-linear model, the planar quadrotor's
     enclosure on its Numba backend, whose rollout (and, for the quadrotor, ``step_inputs``
-    and ``step_arrays``) a subclass does not override; None otherwise (the model is rolled
-    out whole first). ``widening``: no component of a box is narrower than the box it
-    came from (the quadrotor's enclosure: every component of the image is the
-    component's own interval plus other intervals, rounded outward; a linear model may
-    contract), so a too-wide box ends a scan
+    and ``step_arrays``) a subclass does not override, or a piecewise model on its
+    compiled path whose ``step_arrays`` and rollout a subclass does not override, also
+    wrapped in the run-time monitor's :class:`~safe_explore.models.inflated.InflatedModel`
+    (exactly that class: each step the base's, grown by the pads and rounded outward);
+    None otherwise (the model is rolled out whole first). ``widening``: no component of
+    a box is narrower than the box it came from (the quadrotor's enclosure: every
+    component of the image is the component's own interval plus other intervals, rounded
+    outward; a linear model may contract, and so may a piecewise one), so a too-wide box
+    ends a scan
     (:func:`~safe_explore.filters.sherpa.validation.cut_widths`)."""
     cls = type(model)
     if isinstance(model, LinearIntervalModel) and (
             cls.rollout_arrays is LinearIntervalModel.rollout_arrays):
-        return ROLL_LINEAR, (*model.kernel_arrays(), *NO_QUADROTOR), False
+        return ROLL_LINEAR, (*model.kernel_arrays(), *NO_QUADROTOR, *NO_PIECEWISE), False
     if (isinstance(model, PlanarQuadrotorModel) and model.backend == "numba"
             and cls.rollout_arrays is BoundingModel.rollout_arrays
             and cls.step_arrays is BoundingModel.step_arrays
             and cls.step_inputs is PlanarQuadrotorModel.step_inputs):
-        return (ROLL_QUADROTOR, (*NO_LINEAR, model.actions, model._consts, model.substeps),
-                True)
+        return (ROLL_QUADROTOR, (*NO_LINEAR, model.actions, model._consts, model.substeps,
+                                 *NO_PIECEWISE), True)
+    pads = NO_PIECEWISE[-1]
+    if isinstance(model, InflatedModel) and cls is InflatedModel:
+        pads = np.stack([model.pad_lo, model.pad_hi]).astype(np.float64)
+        model = model.base
+        cls = type(model)
+    if (isinstance(model, PiecewiseIntervalModel)
+            and cls.step_arrays is PiecewiseIntervalModel.step_arrays
+            and cls.rollout_arrays is PiecewiseIntervalModel.rollout_arrays):
+        ka = model.kernel_arrays()
+        if ka is not None:
+            return (ROLL_PIECEWISE, (*NO_LINEAR[:4], *ka[9:], *NO_QUADROTOR, *ka[:9], pads),
+                    False)
     return None
 
 
@@ -367,14 +389,20 @@ class BackupSearch:
             lo, hi = model.rollout_arrays(repeat_rows(lo0.repeat(per, axis=0), c),
                                           repeat_rows(hi0.repeat(per, axis=0), c), seqs)
             roll = NO_ROLLOUT
-        sat, strides = self._flat_sat()
-        v = self.visited
         length = np.empty(c, dtype=np.int64)
         safe = np.empty(c, dtype=np.int64)
+        self._validate(lo, hi, roll, stop_first, length, safe, cut)
+        return BackupEvaluation(sequences, lo, hi, length, safe)
+
+    def _validate(self, lo: np.ndarray, hi: np.ndarray, roll: Rollout, stop_first: bool,
+                  length: np.ndarray, safe: np.ndarray, cut: np.ndarray) -> None:
+        """:func:`validate_tubes` of tubes ``lo, hi`` ``(C, L, n)`` (or rolled out by
+        ``roll``) against the map, the limits and ``V``, into ``length, safe`` ``(C,)``."""
+        sat, strides = self._flat_sat()
+        v = self.visited
         validate_tubes(lo, hi, *roll, self.dims, *self._grid_args, sat, strides,
                        self.limits.lo, self.limits.hi, v.points, v.dims, v.eps_constrained,
                        self.min_length, stop_first, length, safe, INDEX_TOL, cut)
-        return BackupEvaluation(sequences, lo, hi, length, safe)
 
     def _cut_widths(self) -> np.ndarray:
         """:func:`cut_widths` of ``V``'s radii and the state limits (computed once)."""

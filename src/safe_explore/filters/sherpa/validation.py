@@ -13,7 +13,9 @@ so the boxes are bit-identical to ``rollout_arrays``: for an interval-linear mod
 (:data:`ROLL_LINEAR`) by :func:`~safe_explore.models.linear.box_step`, for the planar
 quadrotor's validated enclosure (:data:`ROLL_QUADROTOR`) by its kernel
 ``_enclose_kernel`` on the one box (each box of that kernel is computed on its own, so a
-one-box call gives the same bits as the batched ``step_arrays``). A candidate's boxes are
+one-box call gives the same bits as the batched ``step_arrays``), for a piecewise
+interval-linear model (:data:`ROLL_PIECEWISE`, with the run-time monitor's pads when it is
+inflated) by the step of its compiled rollout, written out in the loop. A candidate's boxes are
 then computed only up to its verdict, about 30 % of a full rollout's boxes on the
 continuous quadrotor (measured: 0.80 ms instead of 2.0 ms for 512 tubes × 20 boxes, and
 0.06 ms instead of 1.6 ms with ``stop_first`` when the first candidate is valid).
@@ -28,12 +30,14 @@ functions made the kernel about 8x slower in Numba (measured: 1.3 ms vs 0.17 ms 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
 
 from safe_explore.boxes import read_only_array
 from safe_explore.models.linear import box_mid_rad, box_step
+from safe_explore.models.piecewise import _cells_along
 from safe_explore.models.planar_quadrotor_model import _enclose_kernel
 
 #: ``roll`` of :func:`validate_tubes`: the tubes are given
@@ -42,12 +46,16 @@ ROLL_NONE = 0
 ROLL_LINEAR = 1
 #: ``roll``: rolled out by the planar quadrotor enclosure's compiled kernel
 ROLL_QUADROTOR = 2
+#: ``roll``: rolled out by a piecewise interval-linear model's compiled step (with the
+#: monitor's pads when it is inflated)
+ROLL_PIECEWISE = 3
 
 
 @nb.njit(cache=True)
 def validate_tubes(lo, hi, roll, lo0, hi0, seqs, am, ar, dlo, dhi, gamma, rel, absw, acts, qc,
-                   qsub, dims, origin, cell, shape, sat, strides, lim_lo, lim_hi, pts, vdims,
-                   eps, min_len, stop_first, out_len, out_safe, tol, wide):
+                   qsub, pdims, edges, n_edges, known, pam, par, pdlo, pdhi, unk, pads, dims,
+                   origin, cell, shape, sat, strides, lim_lo, lim_hi, pts, vdims, eps, min_len,
+                   stop_first, out_len, out_safe, tol, wide):
     """Fill ``out_len[c]`` (shortest valid backup length, 0 = none, -1 = not scanned) and
     ``out_safe[c]`` (number of leading safe boxes) for tubes ``lo, hi`` ``(C, L, n)``.
 
@@ -61,7 +69,12 @@ def validate_tubes(lo, hi, roll, lo0, hi0, seqs, am, ar, dlo, dhi, gamma, rel, a
     :data:`ROLL_LINEAR` steps with ``am, ar, dlo, dhi, gamma, rel, absw`` (with ``K = C``
     and ``seqs``, the arguments of ``models.linear._rollout_kernel``);
     :data:`ROLL_QUADROTOR` with the action table ``acts`` ``(n_actions, 2)``, the
-    enclosure's constants ``qc`` and its RK4 sub-steps ``qsub``. ``wide`` ``(len(vdims),)``
+    enclosure's constants ``qc`` and its RK4 sub-steps ``qsub``; :data:`ROLL_PIECEWISE`
+    with a piecewise model's arrays ``pdims .. unk`` and ``gamma, rel, absw``
+    (:meth:`~safe_explore.models.piecewise.PiecewiseIntervalModel.kernel_arrays`) and the
+    monitor's ``pads`` ``(2, n)`` (empty: none), the step of
+    ``models.piecewise._piecewise_rollout_kernel`` written out here (the same operations
+    in the same order: the same bits, tested; edit both together). ``wide`` ``(len(vdims),)``
     or empty: a candidate's scan also ends (no backup) at a safe box wider than
     ``wide[k]`` on closeness component ``vdims[k]``, a box no later box can be ε-close
     after when the model's box widths never shrink along a rollout and ``wide[k]`` exceeds
@@ -82,6 +95,14 @@ def validate_tubes(lo, hi, roll, lo0, hi0, seqs, am, ar, dlo, dhi, gamma, rel, a
     b_lo = np.empty((1, n))  # scratch one-box batch of the quadrotor kernel
     b_hi = np.empty((1, n))
     b_u = np.empty((1, m_in))
+    pd = pdims.shape[0]  # piecewise scratch: cell ranges, the clipped box, a cell's image
+    p_first = np.empty(pd, np.int64)
+    p_count = np.empty(pd, np.int64)
+    p_clo = np.empty((1, n))
+    p_chi = np.empty((1, n))
+    p_tlo = np.empty((1, 1, n))
+    p_thi = np.empty((1, 1, n))
+    padded = pads.shape[0] > 0
     n_start = lo0.shape[0]
     done = np.zeros(n_c, np.int64)  # boxes computed per candidate (roll)
     g_first = 0  # the first candidate of the current start box's group
@@ -143,6 +164,60 @@ def validate_tubes(lo, hi, roll, lo0, hi0, seqs, am, ar, dlo, dhi, gamma, rel, a
                     for k in range(n):
                         lo[c, j, k] = nlo[0, k]
                         hi[c, j, k] = nhi[0, k]
+                    n_done = j + 1
+                elif roll == ROLL_PIECEWISE:  # the hull of the images of the cells met
+                    outside = False
+                    per = 1
+                    for t in range(pd):
+                        dim = pdims[t]
+                        lj = lo0[q0, dim] if j == 0 else lo[c, j - 1, dim]
+                        hj = hi0[q0, dim] if j == 0 else hi[c, j - 1, dim]
+                        p_first[t], p_count[t], out_t = _cells_along(edges[t], n_edges[t],
+                                                                     lj, hj)
+                        outside = outside or out_t
+                        per *= p_count[t]
+                    if outside:
+                        per = 1
+                    for p in range(per):
+                        rem = p
+                        flat = 0
+                        mult = 1
+                        unknown = outside
+                        for k in range(n):
+                            p_clo[0, k] = lo0[q0, k] if j == 0 else lo[c, j - 1, k]
+                            p_chi[0, k] = hi0[q0, k] if j == 0 else hi[c, j - 1, k]
+                        if not outside:
+                            for t in range(pd - 1, -1, -1):
+                                cnt = p_count[t]
+                                idx = p_first[t] + rem % cnt
+                                rem = rem // cnt
+                                flat += idx * mult
+                                mult *= n_edges[t] - 1
+                                dim = pdims[t]
+                                el = edges[t, idx]
+                                eh = edges[t, idx + 1]
+                                p_clo[0, dim] = p_clo[0, dim] if p_clo[0, dim] >= el else el
+                                p_chi[0, dim] = p_chi[0, dim] if p_chi[0, dim] <= eh else eh
+                            unknown = not known[flat]
+                        if unknown:
+                            for k in range(n):
+                                p_tlo[0, 0, k] = unk[0, k]
+                                p_thi[0, 0, k] = unk[1, k]
+                        else:
+                            box_mid_rad(p_clo, p_chi, 0, p_tlo, p_thi, 0, 0, sm, sr)
+                            box_step(sm, sr, pam[flat], par[flat], pdlo[flat], pdhi[flat],
+                                     seqs[c, j], gamma, rel, absw, p_tlo, p_thi, 0, 0)
+                        for k in range(n):
+                            if p == 0 or p_tlo[0, 0, k] < lo[c, j, k]:
+                                lo[c, j, k] = p_tlo[0, 0, k]
+                            if p == 0 or p_thi[0, 0, k] > hi[c, j, k]:
+                                hi[c, j, k] = p_thi[0, 0, k]
+                    if padded:  # InflatedModel: widen(hull_lo - pads[0], hull_hi + pads[1])
+                        for k in range(n):
+                            x = lo[c, j, k] - pads[0, k]
+                            y = hi[c, j, k] + pads[1, k]
+                            lo[c, j, k] = x if math.isinf(x) else x - (abs(x) * rel + absw)
+                            hi[c, j, k] = y if math.isinf(y) else y + (abs(y) * rel + absw)
                     n_done = j + 1
                 # --- state limits (written as the NumPy test: a NaN bound fails) ---
                 ok = True
@@ -246,9 +321,9 @@ def cut_widths(eps: np.ndarray, vdims: np.ndarray, lim_lo: np.ndarray,
 
 
 #: the rollout arguments of :func:`validate_tubes`: ``roll, lo0, hi0, seqs, am, ar, dlo,
-#: dhi, gamma, rel, absw, acts, qc, qsub``
-Rollout = tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                np.ndarray, float, float, float, np.ndarray, np.ndarray, int]
+#: dhi, gamma, rel, absw, acts, qc, qsub, pdims, edges, n_edges, known, pam, par, pdlo, pdhi,
+#: unk, pads``
+Rollout = tuple[Any, ...]
 
 _RO = read_only_array(np.zeros((0, 0)))  # an empty array typed as a model's arrays
 _NO_CONSTS = np.zeros(0)
@@ -256,8 +331,12 @@ _NO_CONSTS = np.zeros(0)
 NO_LINEAR = (_RO, _RO, _RO, _RO, 0.0, 0.0, 0.0)
 #: the quadrotor's step arguments, unused (a linear rollout or none)
 NO_QUADROTOR = (_RO, _NO_CONSTS, 0)
+#: the piecewise model's step arguments and pads, unused (typed as the model's arrays)
+NO_PIECEWISE = (np.zeros(0, np.int64), np.zeros((0, 0)), np.zeros(0, np.int64),
+                read_only_array(np.zeros(0, bool)), np.zeros((0, 0, 0)), np.zeros((0, 0, 0)),
+                np.zeros((0, 0, 0)), np.zeros((0, 0, 0)), _RO, np.zeros((0, 0)))
 #: the rollout arguments of :func:`validate_tubes` with ``roll`` :data:`ROLL_NONE`: empty
 #: arrays typed as in a rollout (writable start boxes and sequences, the model's read-only
 #: arrays), so one compiled version serves every mode
 NO_ROLLOUT: Rollout = (ROLL_NONE, np.zeros((0, 0)), np.zeros((0, 0)),
-                       np.zeros((0, 0), np.int64), *NO_LINEAR, *NO_QUADROTOR)
+                       np.zeros((0, 0), np.int64), *NO_LINEAR, *NO_QUADROTOR, *NO_PIECEWISE)
