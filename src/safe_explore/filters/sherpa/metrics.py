@@ -78,23 +78,51 @@ class MarginMetric:
         self._sampling = g.cell_size / scale  # cell size in distance units
         #: cell diagonal in distance units (subtracted in full, see the module docstring)
         self._diag = float(np.linalg.norm(self._sampling))
-        self._version = -1
+        self._v_notfree = self._v_fatal = -1  # the map versions the tables are of
         self._d_notfree = self._d_fatal = np.zeros(g.shape)
 
     def _tables(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._version != self.map.version:
+        """Both tables, ``(not-free, fatal)`` (each brought up to date on its own, see
+        :meth:`_notfree_table`, :meth:`_fatal_table`)."""
+        return self._notfree_table(), self._fatal_table()
+
+    def _notfree_table(self) -> np.ndarray:
+        """Distances to the nearest not-free cell (or the outside ring), cached per map
+        version. Computed on the smallest window holding every free cell and one ring of
+        cells around it, not-free ones all (the rest of the map, or the padding ring):
+        for a cell ``C`` in the window and a target ``T`` outside it, the target ``T'``
+        that clamps ``T`` to the window is nearer to ``C`` on every axis, strictly on one,
+        so the nearest targets all lie in the window; a cell outside it is not free
+        (distance 0). The same table as the transform of the whole padded map (tested)."""
+        if self._v_notfree != self.map.version:
             status = self.map.status
-            h = self._sampling
-            # one ring of not-free cells: the outside of the grid is unknown
-            free = np.pad(status == FREE, 1, constant_values=False)
-            inner = tuple(slice(1, -1) for _ in range(status.ndim))
-            self._d_notfree = distance_transform_edt(free, sampling=h)[inner]
-            # no ring: outside the grid is not perceived fatal
-            fatal = status == FATAL
-            self._d_fatal = (distance_transform_edt(~fatal, sampling=h) if fatal.any()
-                             else np.full(status.shape, np.inf))
-            self._version = self.map.version
-        return self._d_notfree, self._d_fatal
+            free = status == FREE
+            out = np.zeros(status.shape)
+            if free.any():
+                # the free cells' extent; padded by one not-free ring (inside the map or
+                # the ring beyond it: both not free)
+                win = []
+                for k in range(free.ndim):
+                    on = np.flatnonzero(free.any(axis=tuple(a for a in range(free.ndim)
+                                                            if a != k)))
+                    win.append(slice(int(on[0]), int(on[-1]) + 1))
+                sub = np.pad(free[tuple(win)], 1, constant_values=False)
+                inner = tuple(slice(1, -1) for _ in range(status.ndim))
+                out[tuple(win)] = distance_transform_edt(sub, sampling=self._sampling)[inner]
+            self._d_notfree = out
+            self._v_notfree = self.map.version
+        return self._d_notfree
+
+    def _fatal_table(self) -> np.ndarray:
+        """Distances to the nearest perceived fatal cell (``inf`` while none is known),
+        cached per map version; computed only when a query needs it (the evasion
+        metric)."""
+        if self._v_fatal != self.map.version:
+            fatal = self.map.status == FATAL
+            self._d_fatal = (distance_transform_edt(~fatal, sampling=self._sampling)
+                             if fatal.any() else np.full(fatal.shape, np.inf))
+            self._v_fatal = self.map.version
+        return self._d_fatal
 
     def _clearance(self, table: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         g = self.map.grid
@@ -110,8 +138,7 @@ class MarginMetric:
 
     def safety(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Normalised safety margin of each box, ``(N,)`` (negative: touches danger)."""
-        d_notfree, _ = self._tables()
-        m = self._clearance(d_notfree, lo, hi)
+        m = self._clearance(self._notfree_table(), lo, hi)
         if self._finite.any():
             f = self._finite
             lim = np.minimum((lo[:, f] - self.limits.lo[f]) / self.limit_scale[f],
@@ -121,5 +148,4 @@ class MarginMetric:
 
     def evasion(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Normalised clearance to the nearest perceived fatal cell, ``(N,)``."""
-        _, d_fatal = self._tables()
-        return self._clearance(d_fatal, lo, hi)
+        return self._clearance(self._fatal_table(), lo, hi)
