@@ -273,6 +273,18 @@ def _speed_env(c: np.ndarray) -> np.ndarray:
     return np.sqrt(np.sum(c[:, d:] ** 2, axis=1)) < 1.8
 
 
+def _speed_envelope(grid: Grid) -> np.ndarray:
+    """``envelope_from_predicate(grid, _speed_env)`` (speed < 1.8 m/s at the cell centre)
+    from the velocity axes alone: the predicate on the velocity sub-grid's centres (the same
+    floats), repeated over the position cells (the velocity axes are the trailing, fastest
+    ones in flat C order). ``_memory_row`` checks it against the predicate on the ``n = 5``
+    grid first; bool ``(V,)``."""
+    d = grid.ndim // 2
+    vel = Grid(grid.origin[d:], grid.cell_size[d:], tuple(grid.shape[d:]))
+    ev = envelope_from_predicate(vel, lambda c: np.sqrt(np.sum(c ** 2, axis=1)) < 1.8)
+    return np.tile(ev, int(np.prod(grid.shape[:d])))
+
+
 def _memory_row(n: int, path: str, case: str) -> None:
     import json
     import resource
@@ -291,8 +303,10 @@ def _memory_row(n: int, path: str, case: str) -> None:
     small = make_grid(3)
     ones = np.ones(small.n_cells, bool)
     prune(generate_hypergraph(model, small), ones)  # numba warm-up
-    prune_compact(compact_hypergraph(model, small), ones)
-    envelope_from_predicate(small, _speed_env, chunk=1 << 16)
+    check = make_grid(5)  # large enough for the block-separable build (numba warm-up)
+    prune_compact(compact_hypergraph(model, check), np.ones(check.n_cells, bool))
+    if not np.array_equal(_speed_envelope(check), envelope_from_predicate(check, _speed_env)):
+        raise AssertionError("the velocity-only envelope differs from the predicate's")
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     grid = make_grid(n)
     c0 = time.process_time()
@@ -301,8 +315,10 @@ def _memory_row(n: int, path: str, case: str) -> None:
         graph = generate_hypergraph(model, grid)
         lut = (graph.lo.nbytes + graph.hi.nbytes + graph.out.nbytes) / grid.n_cells
         word = "lut"
+        c_graph = None
     else:
         graph = compact_hypergraph(model, grid)
+        c_graph = time.process_time() - c0
         index = build_compact_index(graph)
         lut = 0.0
         word = str(index.words.dtype)
@@ -312,7 +328,7 @@ def _memory_row(n: int, path: str, case: str) -> None:
     c0 = time.process_time()
     t0 = time.perf_counter()
     env = (envelope_from_predicate(grid, _speed_env) if path == "lut"
-           else envelope_from_predicate(grid, _speed_env, chunk=1 << 16))
+           else _speed_envelope(grid))
     t_env = time.perf_counter() - t0
     c_env = time.process_time() - c0
     c0 = time.process_time()
@@ -331,7 +347,8 @@ def _memory_row(n: int, path: str, case: str) -> None:
     print(json.dumps({"n": n, "case": case, "path": path, "vertices": v,
                       "actions": model.n_actions, "generate_s": t_gen, "envelope_s": t_env,
                       "prune_s": t_prune, "total_s": t_gen + t_env + t_prune,
-                      "generate_cpu_s": c_gen, "envelope_cpu_s": c_env, "prune_cpu_s": c_prune,
+                      "generate_cpu_s": c_gen, "graph_cpu_s": c_graph,
+                      "envelope_cpu_s": c_env, "prune_cpu_s": c_prune,
                       "total_cpu_s": c_gen + c_env + c_prune,
                       "baseline_rss_bytes": base, "generate_peak_rss_bytes": gen_peak,
                       "peak_rss_bytes": peak,
