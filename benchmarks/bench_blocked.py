@@ -18,12 +18,21 @@ Usage::
     python benchmarks/bench_blocked.py --full     # adds n = 56 (9.8e6 vertices) and 72 (2.7e7)
     python benchmarks/bench_blocked.py --ray      # adds the store pruned by Ray tasks (local)
 
+Generated blocks (issue 24 item 4; nothing stored, the driver holds 6 B per vertex)::
+
+    python benchmarks/bench_blocked.py --generated --n 56 --compare   # 9.8e6, vs prune
+    python benchmarks/bench_blocked.py --generated --n 100 [--ray --workers 2] [--spill DIR]
+    python benchmarks/bench_blocked.py --generated --n 178 --probe    # one block of 1e9
+    # SLOW (hours; a cluster job): 10^9 vertices, resumable from its checkpoint
+    python benchmarks/bench_blocked.py --generated --vertices 1e9 --ray --address auto
+        --checkpoint DIR --json results/bench_blocked_1e9.json   # (one command line)
+
 Sizes: ``n^4`` vertices, ``n = 32`` (1.05e6) by default, ``--quick`` ``n = 18``; ``--full``
 also 56 and 72 (minutes; several GB for the in-memory row). 10^9 vertices is a cluster
-job (``ray start --head`` + workers mounting the store's directory, then
-``prune_blocks(BlockStore(dir), env, ray=True)`` after ``ray.init(address="auto")``): do
-not run it on a shared 2-core machine. The script exits 0 even when a target is missed,
-unless ``--check``.
+job (``ray start --head`` on the head node, ``ray start --address=HEAD:6379`` on each
+worker, then the ``--generated --vertices 1e9 --ray --address auto`` command above): do
+not run it on a shared 2-core machine (about 2 hours of one core there, measured rate).
+The script exits 0 even when a target is missed, unless ``--check``.
 """
 
 import sys
