@@ -223,3 +223,23 @@ def test_bad_input_is_named():
         prune_blocks(GeneratedBlocks(model, grid, (2, 1, 1, 1)), lambda c: c[:, 0])
     with pytest.raises(ValueError, match="window must be None or an integer >= 1"):
         blocked._window(_ShuffledRunner(None), 0)
+
+
+@pytest.mark.slow
+def test_generated_quadrotor_1e6_equals_prune_with_and_without_ray():
+    """The benchmark's 4-D graph at n = 32 (1.05e6 vertices, layout (2, 2, 1, 1) and a finer
+    (4, 4, 2, 2)): generated blocks, one process and a local Ray with 4 workers, equal
+    ``prune`` bit for bit and pass the checker."""
+    ray = pytest.importorskip("ray")
+    model, grid, speed = _quad_case(32)
+    g = generate_hypergraph(model, grid)
+    env = envelope_from_predicate(grid, speed)
+    ref = prune(g, env)
+    res = prune_blocks(GeneratedBlocks(model, grid, (2, 2, 1, 1)), speed)
+    assert _same(res, ref, g.n_actions) and check_pruned_graph(res.to_pruned(g, env)).ok
+    ray.init(num_cpus=4, include_dashboard=False)
+    try:
+        got = prune_blocks(GeneratedBlocks(model, grid, (4, 4, 2, 2)), speed, ray=True)
+    finally:
+        ray.shutdown()
+    assert _same(got, ref, g.n_actions) and check_pruned_graph(got.to_pruned(g, env)).ok

@@ -269,6 +269,10 @@ class GeneratedBlocks:
         """Whether every block's halo box is known."""
         return all(h is not None for h in self._halo)
 
+    def missing_halos(self) -> list[int]:
+        """The blocks whose halo box is not known yet."""
+        return [i for i, h in enumerate(self._halo) if h is None]
+
     @property
     def halos(self) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
         """Every block's halo box (generating the blocks whose box is not known yet)."""

@@ -99,7 +99,7 @@ class RayBlockRunner:
         if not isinstance(src, GeneratedBlocks) or src.has_halos:
             return
         ray = self._ray
-        queue = [i for i in range(len(src.blocks)) if src._halo[i] is None][::-1]
+        queue = src.missing_halos()[::-1]
         pending: dict[Any, int] = {}
         while queue or pending:
             while queue and len(pending) < window:
