@@ -77,8 +77,7 @@ logger = logging.getLogger(__name__)
 
 
 __all__ = ["TOP", "Block", "BlockedResult", "BlockSource", "GeneratedBlocks", "GraphBlocks",
-           "block_layout",
-           "halo_box", "prune_blocked", "prune_blocks", "solve_block"]
+           "block_layout", "halo_box", "prune_blocked", "prune_blocks", "solve_block"]
 
 
 
