@@ -69,8 +69,10 @@ N_BOXES = 20_000
 REPEATS = 3
 NAMES = ("x", "x_dot", "z", "z_dot", "theta", "theta_dot")
 #: (control periods per agent step, projected components, cells per component, speed
-#: range ±v of the velocity components): the grids tried (docs/planar_quadrotor.md)
-PROJECTIONS: list[tuple[int, tuple[int, ...], tuple[int, ...], float]] = [
+#: range ±v of the velocity components): the grids tried (docs/planar_quadrotor.md). The
+#: ``(z, ż)`` rows hold the attitude level at every step: a slice, not a projection bound
+#: (``z̈`` depends on ``θ``); the others are exact projections (module docstring)
+PROJECTIONS: list[tuple[Any, ...]] = [
     (5, (4, 5), (8, 8), 2.0), (5, (1, 4, 5), (8, 8, 8), 2.0),
     (5, (1, 4, 5), (16, 16, 16), 2.0), (5, (1, 4, 5), (8, 12, 12), 1.0),
     (5, (2, 3), (8, 16), 2.0), (5, (2, 3), (8, 24), 2.0),
@@ -78,6 +80,8 @@ PROJECTIONS: list[tuple[int, tuple[int, ...], tuple[int, ...], float]] = [
     (5, (0, 1, 4, 5), (40, 16, 12, 12), 2.0), (5, (0, 1, 4, 5), (80, 16, 12, 12), 2.0),
     (20, (0, 1, 4, 5), (20, 16, 12, 12), 2.0), (20, (0, 1, 4, 5), (40, 16, 12, 12), 2.0),
     (20, (2, 3, 4, 5), (20, 16, 12, 12), 2.0), (20, (2, 3, 4, 5), (20, 24, 12, 12), 2.0),
+    # 8 pieces of [a_lo, a_hi] instead of the default 4 (the 5th field: n_sub)
+    (20, (0, 1, 4, 5), (40, 16, 12, 12), 2.0, 8), (20, (2, 3, 4, 5), (20, 24, 12, 12), 2.0, 8),
 ]
 QUICK_PROJECTIONS = PROJECTIONS[:3]
 FILTER_EPISODES = 2  # per agent kind, at the first vertex scenarios
@@ -101,6 +105,30 @@ class Projection(BoundingModel):
         full_lo[:, self.dims], full_hi[:, self.dims] = lo, hi
         a, b = self.model.step_inputs(full_lo, full_hi, u_lo, u_hi)
         return a[:, self.dims].copy(), b[:, self.dims].copy()
+
+
+def gain_sweep(omegas: tuple[float, ...] = (6, 8, 10, 12, 15, 20),
+               zetas: tuple[float, ...] = (0.7, 0.9, 1.0)) -> list[dict[str, float]]:
+    """The gain rule (docs/planar_quadrotor.md): per ``(ωn, ζ)``, ``kθ = ωn²``, ``kω = 2 ζ
+    ωn``, the worst case over ``a ∈ {a_lo, 1, a_hi}`` of ``‖S M(a)⁵ S⁻¹‖∞`` (``S`` =
+    diag(1/0.2, 1/1): the figure-8's attitude limits), sorted best first."""
+    env = PlanarQuadrotorSetpointEnv()
+    a_lo, a_hi = env.bounding_model.a_bounds
+    d = env.params.dt
+    scale = np.diag([1 / 0.2, 1.0])
+    out = []
+    for wn in omegas:
+        for z in zetas:
+            kt, kw = wn * wn, 2 * z * wn
+            worst = 0.0
+            for a in (a_lo, 1.0, a_hi):
+                m = np.array([[1 - a * d * d * kt / 2, d - a * d * d * kw / 2],
+                              [-a * d * kt, 1 - a * d * kw]])
+                m5 = scale @ np.linalg.matrix_power(m, 5) @ np.linalg.inv(scale)
+                worst = max(worst, float(np.abs(m5).sum(axis=1).max()))
+            out.append({"omega_n": wn, "zeta": z, "k_theta": kt, "k_omega": kw,
+                        "norm_M5": worst})
+    return sorted(out, key=lambda r: r["norm_M5"])
 
 
 def _rss_mb() -> float:
@@ -132,9 +160,10 @@ def bench_model(n: int, repeats: int) -> dict[str, Any]:
 
 
 def projection_kernel(periods: int, dims: tuple[int, ...], cells: tuple[int, ...],
-                      vmax: float) -> dict[str, Any]:
-    """The greatest viability kernel of one projection (module docstring, item 2)."""
-    env = PlanarQuadrotorSetpointEnv(periods=periods)
+                      vmax: float, n_sub: int = 4) -> dict[str, Any]:
+    """The greatest viability kernel of one projection (module docstring, item 2);
+    ``n_sub``: pieces of ``I_nom/I_yy``'s interval in the model."""
+    env = PlanarQuadrotorSetpointEnv(periods=periods, n_sub=n_sub)
     lo = np.array([-2.0, -vmax, 0.0, -vmax, -0.2, -1.0])
     hi = np.array([2.0, vmax, 2.0, vmax, 0.2, 1.0])
     d = list(dims)
@@ -146,7 +175,8 @@ def projection_kernel(periods: int, dims: tuple[int, ...], cells: tuple[int, ...
     pruned = prune(graph, np.ones(grid.n_cells, dtype=bool))
     t2 = time.perf_counter()
     return {"periods": periods, "dims": [NAMES[k] for k in dims], "cells": list(cells),
-            "vmax": vmax, "alive": int(pruned.alive_vertex.sum()), "n_cells": grid.n_cells,
+            "vmax": vmax, "n_sub": n_sub, "alive": int(pruned.alive_vertex.sum()),
+            "n_cells": grid.n_cells,
             "n_actions": model.n_actions, "generate_s": t1 - t0, "prune_s": t2 - t1,
             "peak_rss_mb": _rss_mb()}
 
@@ -214,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     started = _dt.datetime.now(_dt.UTC)
     t_start = time.perf_counter()
+    gains = gain_sweep()
     m = bench_model(N_BOXES // (10 if args.quick else 1), REPEATS)
     kernels = [projection_kernel(*s) for s in (QUICK_PROJECTIONS if args.quick
                                                else PROJECTIONS)]
@@ -227,9 +258,11 @@ def main(argv: list[str] | None = None) -> int:
             row("closed_loop_table_steps_per_s", m["table_steps_per_s"], "box-steps/s"),
             row("tube_table_steps_per_s", m["tube_table_steps_per_s"], "box-steps/s")]
     rows += [row(f"point_width_{k}", v, "state units") for k, v in m["point_width"].items()]
+    rows += [row(f"gain_norm_M5_wn{g['omega_n']:g}_zeta{g['zeta']:g}", g["norm_M5"], "")
+             for g in gains[:3]]
     for k in kernels:
         tag = f"k{k['periods']}_{'_'.join(k['dims'])}_{'x'.join(map(str, k['cells']))}" \
-              f"_v{k['vmax']:g}"
+              f"_v{k['vmax']:g}_sub{k['n_sub']}"
         rows.append(row(f"kernel_alive_{tag}", k["alive"], f"of {k['n_cells']} cells"))
         rows.append(row(f"kernel_build_s_{tag}", k["generate_s"] + k["prune_s"], "s"))
     not_built = []
@@ -249,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     return finish("bench_planar_setpoint", rows, args, argv, started,
                   ("platform", "python", "numpy", "numba", "cpu_count", "load_average"),
-                  {"model": m, "kernels": kernels, "filters": filters,
+                  {"model": m, "gains": gains, "kernels": kernels, "filters": filters,
                    "setpoint_table": SETPOINT_TABLE.tolist()}, t_start)
 
 
