@@ -225,14 +225,15 @@ def test_env_check_env_and_spec():
     assert len(planar_quadrotor_vertex_scenarios(P)) == 16
 
 
-def test_env_gym_make_local_registration():
-    """Registered locally under its id (the package registers it in envs/__init__.py):
-    ``gym.make`` builds it and steps."""
+def test_env_gym_make_registered_id():
+    """The package registers the env under its id (envs/__init__.py): ``gym.make``
+    builds it and steps."""
     import gymnasium as gym
 
+    import safe_explore.envs  # noqa: F401  (registers the ids)
+
     env_id = PlanarQuadrotorSetpointEnv.ENV_ID
-    if env_id not in gym.registry:
-        gym.register(id=env_id, entry_point=PlanarQuadrotorSetpointEnv)
+    assert env_id == "safe_explore/PlanarQuadrotorSetpoint-v0" and env_id in gym.registry
     env = gym.make(env_id)
     env.reset(seed=0)
     _, _, term, trunc, info = env.step(env.action_space.sample())

@@ -50,6 +50,8 @@ ENV_REGISTRATIONS: tuple[tuple[str, str, dict], ...] = (
     ("safe_explore/PlanarQuadrotorContinuous-v0",
      "safe_explore.envs.planar_quadrotor:PlanarQuadrotorEnv",
      {"continuous": True, "backup_table": "full"}),
+    ("safe_explore/PlanarQuadrotorSetpoint-v0",
+     "safe_explore.envs.planar_quadrotor_setpoint:PlanarQuadrotorSetpointEnv", {}),
     ("safe_explore/RotorpyRoom-v0", "safe_explore.envs.rotorpy_room:RotorpyRoomEnv", {}),
     ("safe_explore/RotorpyRoomContinuous-v0", "safe_explore.envs.rotorpy_room:RotorpyRoomEnv",
      {"continuous": True}),
