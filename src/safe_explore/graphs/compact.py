@@ -936,47 +936,38 @@ def _cx_init(inmask, envelope, value, alive, cap, seeds):
 
 
 @nb.njit(cache=True, inline="always")
-def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, cb2, cw2):
-    """The corner bitset of :func:`.pruning._mark_corners` (the frontier ``fb`` dilated
-    backwards by the widths, ``cw[:nc]`` its non-zero words; returns ``nc``), one axis at
-    a time: the last axis's bits, then each row axis in turn from one buffer into the other
-    (``cb2, cw2``, left zero), so that a dense frontier costs ``Σ_q width_q`` updates per
-    word instead of ``Π_q width_q``. The box is the product of the axes' ranges (each
-    clipped at index 0), so the set is the same."""
-    nr = geom[0]
-    wbit = geom[2]
-    wpr = geom[3]
-    src, sw = (cb, cw) if nr % 2 == 0 else (cb2, cw2)
-    dst, dw = (cb2, cw2) if nr % 2 == 0 else (cb, cw)
-    n = 0
-    for i in range(nf):
-        wi = fw[i]
-        x = fb[wi]
-        j = wi % wpr
-        low = x
-        high = np.uint64(0)
-        for s in range(1, wbit):
-            low |= x >> np.uint64(s)
-            high |= x << np.uint64(64 - s)
-        old = src[wi]
-        if old == 0:
-            sw[n] = wi
-            n += 1
-        src[wi] = old | low
-        if j != 0 and high != 0:
-            old = src[wi - 1]
-            if old == 0:
-                sw[n] = wi - 1
-                n += 1
-            src[wi - 1] = old | high
-    for q in range(nr - 1, -1, -1):
-        step = rstr[q] * wpr
-        m = 0
-        for i in range(n):
-            t = sw[i]
-            x = src[t]
+def _dilate_pass(q, amt, src, sw, n, dst, dw, wpr, rshape, rstr, clear):
+    """One axis of the backward dilation: the words ``src[sw[:n]]`` OR-ed into ``dst``
+    (``dw`` gets its new non-zero words; returns their number), along row axis ``q``
+    (``amt`` rows back, clipped at index 0) or, for ``q < 0``, along the bits (``amt``
+    back, carried into the previous word of the row); ``clear`` zeroes the
+    source words read. Source and destination differ, so the order does not matter."""
+    m = 0
+    for i in range(n):
+        t = sw[i]
+        x = src[t]
+        if clear:
             src[t] = 0
-            reach = min(rwid[q] - 1, ((t // wpr) // rstr[q]) % rshape[q])
+        if q < 0:
+            low = x
+            high = np.uint64(0)
+            for s in range(1, amt + 1):
+                low |= x >> np.uint64(s)
+                high |= x << np.uint64(64 - s)
+            old = dst[t]
+            if old == 0:
+                dw[m] = t
+                m += 1
+            dst[t] = old | low
+            if t % wpr != 0 and high != 0:
+                old = dst[t - 1]
+                if old == 0:
+                    dw[m] = t - 1
+                    m += 1
+                dst[t - 1] = old | high
+        else:
+            step = rstr[q] * wpr
+            reach = min(amt, ((t // wpr) // rstr[q]) % rshape[q])
             u = t
             for _ in range(reach + 1):
                 old = dst[u]
@@ -985,9 +976,57 @@ def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, cb2, cw2):
                     m += 1
                 dst[u] = old | x
                 u -= step
-        n = m
+    return m
+
+
+@nb.njit(cache=True, inline="always")
+def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, least, sc):
+    """The corner bitset of :func:`.pruning._mark_corners` — the frontier ``fb`` dilated
+    backwards by the widths, ``cw[:nc]`` its non-zero words — one axis at a time, from
+    one buffer into the other (``cb2``, left zero), so that a dense frontier costs
+    ``Σ_q width_q`` updates per word instead of ``Π_q width_q`` (the box is the product
+    of the axes' ranges, each clipped at index 0, so the set is the same). The dilation by
+    the least extents ``least (nr + 1,)`` (every in-grid image's extent along each row
+    axis, then the bits, is at least this) comes first and is kept in ``fx``
+    (``fxw[:nfx]`` its words): an image box ``[c, c + e]`` holds a frontier cell iff the
+    box ``[c, c + e - least]`` holds one of ``fx``. Returns ``(nc, nfx)``; ``nfx = -1`` when
+    every least extent is 0 (``fx`` unused: ``fb``)."""
+    fb_, cb, fw_, cw, dead, cb2, cw2, fx, fxw = sc
+    nr = geom[0]
+    wbit = geom[2]
+    wpr = geom[3]
+    some = least[nr] > 0
+    n_pass = 1 + (1 if wbit - 1 - least[nr] > 0 else 0)
+    for q in range(nr):
+        if least[q] > 0:
+            n_pass += 1
+            some = True
+        if rwid[q] - 1 - least[q] > 0:
+            n_pass += 1
+    src, sw = (cb, cw) if n_pass % 2 == 1 else (cb2, cw2)
+    dst, dw = (cb2, cw2) if n_pass % 2 == 1 else (cb, cw)
+    n = _dilate_pass(-1, least[nr], fb, fw, nf, src, sw, wpr, rshape, rstr, False)
+    for q in range(nr - 1, -1, -1):
+        if least[q] > 0:
+            n = _dilate_pass(q, least[q], src, sw, n, dst, dw, wpr, rshape, rstr, True)
+            src, sw, dst, dw = dst, dw, src, sw
+    nfx = -1
+    if some:
+        for i in range(n):
+            t = sw[i]
+            fx[t] = src[t]
+            fxw[i] = t
+        nfx = n
+    if wbit - 1 - least[nr] > 0:
+        n = _dilate_pass(-1, wbit - 1 - least[nr], src, sw, n, dst, dw, wpr, rshape, rstr,
+                         True)
         src, sw, dst, dw = dst, dw, src, sw
-    return n
+    for q in range(nr - 1, -1, -1):
+        if rwid[q] - 1 - least[q] > 0:
+            n = _dilate_pass(q, rwid[q] - 1 - least[q], src, sw, n, dst, dw, wpr, rshape,
+                             rstr, True)
+            src, sw, dst, dw = dst, dw, src, sw
+    return n, nfx
 
 
 @nb.njit(cache=True)
@@ -1001,7 +1040,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     the seeds, or -1 when a level reached ``cap`` (the value type is too small)."""
     (strd, offsets, words, minv, bpred, rmin, rad, rcode, geom, rshape, rstr, rwid, xmin,
      xrad, xcode) = ix
-    fb, cb, fw, cw, dead, cb2, cw2 = sc
+    fb, cb, fw, cw, dead, cb2, cw2, fx, fxw = sc
     shape = P[8]
     d = shape.shape[0]
     nr = geom[0]
@@ -1032,6 +1071,12 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
             xsz[q] = (xcode // xrad[q]) if q == 0 else xrad[q - 1] // xrad[q]
     xmk = xsz - 1
     nzj, nnz = _nonzeros(minv)
+    # every in-grid image's least extent per row axis, then along the bits
+    least = np.zeros(nr + 1, dtype=np.int64)
+    for q in range(nr):
+        least[q] = min(max(xmin[q], 0), rwid[q] - 1)
+    if nr < d:
+        least[nr] = min(max(xmin[d - 1], 0), geom[2] - 1)
     if pow2:
         while (np.int64(1) << ash) < rcode:
             ash += 1
@@ -1051,7 +1096,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
         while end < tail and np.int64(value[queue[end]]) == k:
             end += 1
         nf = _mark_frontier(queue, head, end, nbit, wpr, fb, fw)
-        nc = _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, cb, cw, cb2, cw2)
+        nc, nfx = _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, least, sc)
         cw[:nc].sort()  # the buckets in memory order (the same kills in any order)
         nxt = k + 1
         for i in range(nc):
@@ -1121,7 +1166,15 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                             if mutant == 3:
                                 ext[:] = 0
                                 eb = 0
-                            if not _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr):
+                                hit = _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr)
+                            elif nfx >= 0:  # fx: the frontier dilated by the least extents
+                                for q in range(nr):
+                                    ext[q] -= least[q]
+                                hit = _box_hit(fx, r, p, eb - least[nr], ext, o, nr, rstr,
+                                               wpr)
+                            else:
+                                hit = _box_hit(fb, r, p, eb, ext, o, nr, rstr, wpr)
+                            if not hit:
                                 e += 1
                                 continue
                         alive[v, ja] = np.uint64(alive[v, ja]) & ~bit
@@ -1141,6 +1194,8 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                 dead[c] = offsets[c + 1] - stop_e
         for i in range(nf):
             fb[fw[i]] = 0
+        for i in range(nfx):
+            fx[fxw[i]] = 0
         head = end
     return tail - n_seeds
 
@@ -1268,6 +1323,8 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
     cw = np.empty(n_words, dtype=wid)
     cb2 = np.zeros(n_words, dtype=np.uint64)
     cw2 = np.empty(n_words, dtype=wid)
+    fx = np.zeros(n_words, dtype=np.uint64)
+    fxw = np.empty(n_words, dtype=wid)
     queue = np.empty(v, dtype=_id_dtype(v))
     big = index.max_bucket
     dead = np.zeros(v, dtype=np.uint8 if big < 256 else np.uint16 if big < 65536 else np.uint32)
@@ -1281,10 +1338,11 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
         value = np.empty(v, dtype=dt)
         n = _cx_init(index.inmask, env, value, alive, cap, queue)
         dead.fill(0)
-        if _cx_sweep(cap, queue, n, value, alive, P, ix, (fb, cb, fw, cw, dead, cb2, cw2),
+        if _cx_sweep(cap, queue, n, value, alive, P, ix, (fb, cb, fw, cw, dead, cb2, cw2, fx, fxw),
                      int(_mutant)) >= 0:
             return CompactPrunedGraph(graph, env, value, alive)
         del value
         fb.fill(0)
         cb.fill(0)
+        fx.fill(0)
     raise AssertionError("int32 levels overflowed")  # pragma: no cover - levels <= V
