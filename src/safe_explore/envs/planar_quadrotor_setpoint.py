@@ -39,12 +39,15 @@ from safe_explore.envs.planar_quadrotor import (
     planar_quadrotor_physics,
 )
 from safe_explore.envs.planar_quadrotor_params import Task
+from safe_explore.models.base import BoundingModel
 from safe_explore.models.held_input import HeldTubeModel
 from safe_explore.models.planar_quadrotor_setpoint import SetpointClosedLoopModel, SetpointLaw
+from safe_explore.models.planar_quadrotor_velocity import VelocityLinearModel, VelocitySetpointLaw
 from safe_explore.spec import SafetySpec
 
 __all__ = ["SETPOINT_TABLE", "PlanarQuadrotorSetpointEnv", "SetpointBrake",
-           "setpoint_law", "setpoint_physics"]
+           "VelocityHold", "setpoint_law", "setpoint_physics", "velocity_law",
+           "velocity_linear_model"]
 
 #: the setpoint action table (normalised): 5 θ_ref × 3 a_z, index ``3 i + j``; row 7 is
 #: level hover ``(0, 0)``
@@ -60,13 +63,50 @@ def setpoint_law(p: PlanarQuadrotorParams, **gains: float) -> SetpointLaw:
                        t_max=p.t_max, **gains)
 
 
+def velocity_law(p: PlanarQuadrotorParams, theta_ref_max: float = 0.2, a_z_max: float = 3.0,
+                 **gains: float) -> VelocitySetpointLaw:
+    """The velocity law (:class:`VelocitySetpointLaw`) around :func:`setpoint_law` of
+    ``p`` with the clips ``θ_c = theta_ref_max`` (rad), ``a_c = a_z_max`` (m/s²);
+    ``gains``: any field of :class:`VelocitySetpointLaw` (``k_vx``, ``k_vz``, ``vx_max``,
+    ``vz_max``)."""
+    return VelocitySetpointLaw(setpoint_law(p, theta_ref_max=theta_ref_max, a_z_max=a_z_max),
+                               **gains)
+
+
+def velocity_linear_model(p: PlanarQuadrotorParams, law: VelocitySetpointLaw, periods: int,
+                          **kw: Any) -> VelocityLinearModel:
+    """The interval-linear closed loop of ``law`` over the declared bounds of ``p``
+    (``kw``: ``theta_max``, ``omega_max``, ``n_a``, ``n_rho``, ``nominal``); the valid
+    region's ``θ``, ``θ̇`` bounds default to the figure-8's."""
+    kw.setdefault("theta_max", float(p.constraint_hi[4]))
+    kw.setdefault("omega_max", float(p.constraint_hi[5]))
+    return VelocityLinearModel(law, p.dt, p.physics_dt, p.mass_bounds, p.inertia_bounds,
+                               p.wind_max, periods, **kw)
+
+
+class VelocityHold:
+    """Backup for velocity setpoints (``SafetySpec.backup_controller``): the table row
+    nearest ``(vx_ref, vz_ref) = (0, 0)`` (stop and hover), whatever the state."""
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions = np.asarray(actions, dtype=np.float64)
+        self.row = int(np.argmin(np.abs(self.actions).sum(axis=1)))
+
+    def __call__(self, state: np.ndarray) -> int:
+        """The table row (index) of the hold command."""
+        return self.row
+
+
 def setpoint_physics(states: np.ndarray, u: np.ndarray, mass: np.ndarray,
                      inertia: np.ndarray, wind: np.ndarray, p: PlanarQuadrotorParams,
-                     law: SetpointLaw, periods: int) -> tuple[np.ndarray, np.ndarray]:
+                     law: SetpointLaw | VelocitySetpointLaw, periods: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """``periods`` control periods of the plant under the law, batched: ``states``
     ``(N, 6)``, normalised setpoints ``u`` ``(N, 2)``, ``mass``, ``inertia`` ``(N,)``,
     wind ``(N, 2)`` (N, held; or ``(N, periods, 2)``, one per period) -> the states
-    ``(N, periods, 6)`` after each period and the thrusts ``(N, periods, 2)`` (N)."""
+    ``(N, periods, 6)`` after each period and the thrusts ``(N, periods, 2)`` (N). ``law``:
+    attitude setpoints (:class:`SetpointLaw`) or velocity setpoints
+    (:class:`VelocitySetpointLaw`), both read the state every period."""
     s = np.array(states, dtype=np.float64)
     r = law.setpoint(np.asarray(u, dtype=np.float64).reshape(-1, 2))
     w = np.asarray(wind, dtype=np.float64)
@@ -110,28 +150,44 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         task: ``"figure8"`` or ``"room"``.
         params: :class:`PlanarQuadrotorParams` (the plant and its declared bounds).
         periods: control periods per agent step (>= 1, default 5).
-        law: the attitude law; None: :func:`setpoint_law` of ``params``.
+        law: the law; None: :func:`setpoint_law` of ``params`` (attitude setpoints) or
+            :func:`velocity_law` (velocity setpoints).
         max_steps: truncation in agent steps (default: the task's duration).
         n_sub: pieces of the inertia ratio in the spec's model
             (:class:`SetpointClosedLoopModel`).
         render_mode: None only.
+        setpoints: ``"attitude"`` (default: ``u`` is ``(θ_ref, a_z)``) or ``"velocity"``
+            (``u`` is ``(vx_ref, vz_ref)``, :class:`VelocitySetpointLaw`; ``law`` then a
+            :class:`VelocitySetpointLaw`, default :func:`velocity_law`). With velocity
+            setpoints the spec's model is the interval-linear agent-step map
+            (:attr:`velocity_model`, a ``LinearIntervalModel``) and the spec's limits the
+            task's box intersected with the model's valid region; its premise (every
+            period start in that region) is what :meth:`velocity_envelope` checks.
     """
 
     ENV_ID = "safe_explore/PlanarQuadrotorSetpoint-v0"
 
     def __init__(self, task: Task = "figure8", params: PlanarQuadrotorParams | None = None,
-                 periods: int = 5, law: SetpointLaw | None = None,
+                 periods: int = 5, law: SetpointLaw | VelocitySetpointLaw | None = None,
                  max_steps: int | None = None, n_sub: int = 4,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, setpoints: str = "attitude") -> None:
         if isinstance(periods, bool) or int(periods) != periods or periods < 1:
             raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
         p = params if params is not None else PlanarQuadrotorParams()
         super().__init__(task=task, params=p, max_steps=1, continuous=True,
                          render_mode=render_mode)
         self.periods = int(periods)
-        self.law = setpoint_law(self.params) if law is None else law
-        if not isinstance(self.law, SetpointLaw):
-            raise ValueError(f"law must be a SetpointLaw, got {type(self.law).__name__}")
+        if setpoints not in ("attitude", "velocity"):
+            raise ValueError(f"unknown setpoints {setpoints!r}; choose 'attitude' or "
+                             "'velocity'")
+        self.setpoints = setpoints
+        want = SetpointLaw if setpoints == "attitude" else VelocitySetpointLaw
+        self.law: SetpointLaw | VelocitySetpointLaw = (
+            (setpoint_law(self.params) if setpoints == "attitude" else velocity_law(self.params))
+            if law is None else law)
+        if not isinstance(self.law, want):
+            raise ValueError(f"setpoints={setpoints!r} needs law to be a {want.__name__}, got "
+                             f"{type(self.law).__name__}")
         agent_dt = self.periods * p.dt
         default = p.episode_s if task == "figure8" else p.room_episode_s
         steps = int(round(default / agent_dt)) if max_steps is None else max_steps
@@ -140,6 +196,17 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         self.max_steps = int(steps)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.input_box = Box(-np.ones(2), np.ones(2))
+        self.metadata = {"render_modes": [], "render_fps": round(1.0 / agent_dt)}
+        if isinstance(self.law, VelocitySetpointLaw):
+            #: the interval-linear closed loop (velocity setpoints)
+            self.velocity_model = velocity_linear_model(p, self.law, self.periods)
+            self.bounding_model = self.velocity_model.agent_model(  # type: ignore[assignment]
+                SETPOINT_TABLE)
+            vm = self.velocity_model
+            self.spec_limits = Box(np.maximum(self.state_limits.lo, vm.valid_lo),
+                                   np.minimum(self.state_limits.hi, vm.valid_hi))
+            self.backup_controller = VelocityHold(SETPOINT_TABLE)  # type: ignore[assignment]
+            return
         closed = SetpointClosedLoopModel(planar_quadrotor_model(p), self.law, self.periods,
                                          SETPOINT_TABLE, n_sub=n_sub)
         #: the sound closed-loop model over one agent period
@@ -150,7 +217,6 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         self.tube_model = HeldTubeModel(closed, self.perceived_dims,
                                         self.state_limits.lo, self.state_limits.hi)
         self.backup_controller = SetpointBrake(self.law, SETPOINT_TABLE)  # type: ignore[assignment]
-        self.metadata = {"render_modes": [], "render_fps": round(1.0 / agent_dt)}
 
     def safety_spec(self) -> SafetySpec:
         """The closed loop's tube abstraction over one agent period (:attr:`tube_model`:
@@ -160,7 +226,13 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         period; no presets."""
         p = self.params
         name = self.ENV_ID if self.task == "figure8" else f"{self.ENV_ID}[room]"
-        return SafetySpec(model=self.tube_model, state_limits=self.state_limits,
+        model: BoundingModel
+        if self.setpoints == "velocity":
+            name += "[velocity]"
+            model, limits = self.bounding_model, self.spec_limits
+        else:
+            model, limits = self.tube_model, self.state_limits
+        return SafetySpec(model=model, state_limits=limits,
                           dt=self.periods * p.dt, map_grid=self.map_grid,
                           perceived_dims=self.perceived_dims,
                           sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
