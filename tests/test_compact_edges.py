@@ -324,3 +324,21 @@ def test_coupled_axes_are_not_taken_for_separable():
         assert_same_index(build_compact_index(cg), build_compact_index(cg, _path="rows"))
     with pytest.raises(ValueError, match="_path"):
         build_compact_index(cg, _path="fast")
+
+
+def test_mutant_block_split_of_a_coupled_model_gives_a_wrong_index(monkeypatch):
+    """Mutant: the dependence test removed (a model coupled by 0.05 split into its blocks
+    anyway): the tables miss the coupling and the index is not the model's, so the
+    separability test is what keeps the block build exact."""
+    import safe_explore.graphs.compact as compact
+
+    grid = Grid(np.array([-1.1, -0.9, -1.3, -1.0]), np.array([0.17, 0.15, 0.2, 0.16]),
+                (13, 12, 13, 12))
+    cg = compact_hypergraph(block_system(11, coupling=0.05), grid)
+    rows = build_compact_index(cg, _path="rows")
+    assert compact._axis_blocks(cg, rows.minv) is None
+    monkeypatch.setattr(compact, "_axis_blocks",
+                        lambda g, minv: [np.array([0, 2]), np.array([1, 3])])
+    bad = build_compact_index(cg, _path="blocks")
+    assert not (np.array_equal(bad.offsets, rows.offsets)
+                and np.array_equal(bad.words, rows.words))
