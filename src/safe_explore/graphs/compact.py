@@ -26,11 +26,15 @@ random systems) with, per vertex (``A`` actions, ``E`` in-grid edges per vertex)
   otherwise it recomputes them from the model). ``inmask``: the in-grid actions per vertex
   (a bitmask, :func:`.pruning.alive_dtype`). The build makes two passes (count, place),
   one row of cells (the last axis) at a time: the row's ranges, predictions, words in
-  loops the compiler vectorises, then the bucket updates in C order;
+  loops the compiler vectorises, then the bucket updates in C order. A block-separable
+  model (:func:`_axis_blocks`: decoupled groups of axes) has each group's part of every
+  entry tabulated once over the group's cells, and the passes only add table entries
+  (the same index, byte for byte);
 * the sweep state: levels in the smallest unsigned type (``uint8``: levels up to 254,
   the type's maximum standing for "alive"; a run that reaches it is repeated with
   ``uint16``, then ``int32``), the alive-action bitmask, the level queue (4 B) and the
-  per-bucket dead-entry count (1 B);
+  per-bucket dead-entry count (1 B); the frontier, corner and least-extent bitsets (one
+  bit per cell each, :func:`_dilate_corners`);
 * nothing transient over all vertices: no float arrays, no ``(V, A)`` arrays.
 
 The result (:class:`CompactPrunedGraph`) keeps the envelope, the levels in their small
