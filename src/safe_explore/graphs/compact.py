@@ -33,8 +33,9 @@ random systems) with, per vertex (``A`` actions, ``E`` in-grid edges per vertex)
 * the sweep state: levels in the smallest unsigned type (``uint8``: levels up to 254,
   the type's maximum standing for "alive"; a run that reaches it is repeated with
   ``uint16``, then ``int32``), the alive-action bitmask, the level queue (4 B) and the
-  per-bucket dead-entry count (1 B); the frontier, corner and least-extent bitsets (one
-  bit per cell each, :func:`_dilate_corners`);
+  per-bucket dead-entry count (1 B); the frontier bitset, two corner bitsets and the
+  least-extent one (one bit per cell, rows of the last axis padded to 64-bit words; with
+  their word lists ~1.5 B per vertex for the 6-D graph, :func:`_dilate_corners`);
 * nothing transient over all vertices: no float arrays, no ``(V, A)`` arrays.
 
 The result (:class:`CompactPrunedGraph`) keeps the envelope, the levels in their small
