@@ -35,7 +35,7 @@ random systems) with, per vertex (``A`` actions, ``E`` in-grid edges per vertex)
   ``uint16``, then ``int32``), the alive-action bitmask, the level queue (4 B) and the
   per-bucket dead-entry count (1 B); the frontier bitset, two corner bitsets and the
   least-extent one (one bit per cell, rows of the last axis padded to 64-bit words; with
-  their word lists ~1.5 B per vertex for the 6-D graph, :func:`_dilate_corners`);
+  their word lists 2.2 B per vertex on the 6-D ``22^6`` grid, :func:`_dilate_corners`);
 * nothing transient over all vertices: no float arrays, no ``(V, A)`` arrays.
 
 The result (:class:`CompactPrunedGraph`) keeps the envelope, the levels in their small
