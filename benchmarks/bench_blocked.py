@@ -31,7 +31,7 @@ Sizes: ``n^4`` vertices, ``n = 32`` (1.05e6) by default, ``--quick`` ``n = 18``;
 also 56 and 72 (minutes; several GB for the in-memory row). 10^9 vertices is a cluster
 job (``ray start --head`` on the head node, ``ray start --address=HEAD:6379`` on each
 worker, then the ``--generated --vertices 1e9 --ray --address auto`` command above): do
-not run it on a shared 2-core machine (about 2 hours of one core there, measured rate).
+not run it on a shared 2-core machine (about 1 hour of one core there when quiet, 2 loaded).
 The script exits 0 even when a target is missed, unless ``--check``.
 """
 
