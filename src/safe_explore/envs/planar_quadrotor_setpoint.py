@@ -63,7 +63,7 @@ def setpoint_law(p: PlanarQuadrotorParams, **gains: float) -> SetpointLaw:
                        t_max=p.t_max, **gains)
 
 
-def velocity_law(p: PlanarQuadrotorParams, theta_ref_max: float = 0.2, a_z_max: float = 3.0,
+def velocity_law(p: PlanarQuadrotorParams, theta_ref_max: float = 0.2, a_z_max: float = 4.8,
                  **gains: float) -> VelocitySetpointLaw:
     """The velocity law (:class:`VelocitySetpointLaw`) around :func:`setpoint_law` of
     ``p`` with the clips ``θ_c = theta_ref_max`` (rad), ``a_c = a_z_max`` (m/s²);

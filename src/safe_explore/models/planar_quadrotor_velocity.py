@@ -82,10 +82,10 @@ class VelocitySetpointLaw:
     """
 
     attitude: SetpointLaw
-    k_vx: float = 0.1
+    k_vx: float = 0.2
     k_vz: float = 4.0
-    vx_max: float = 0.5
-    vz_max: float = 0.4
+    vx_max: float = 0.3
+    vz_max: float = 0.5
     kind: str = field(default="velocity", init=False)
 
     def __post_init__(self) -> None:
@@ -174,7 +174,7 @@ class VelocityLinearModel:
     def __init__(self, law: VelocitySetpointLaw, dt: float, physics_dt: float,
                  mass_bounds: tuple[float, float], inertia_bounds: tuple[float, float],
                  wind_max: float, periods: int = 5, theta_max: float = 0.2,
-                 omega_max: float = 1.0, n_a: int = 2, n_rho: int = 2,
+                 omega_max: float = 1.0, n_a: int = 8, n_rho: int = 2,
                  nominal: bool = False) -> None:
         if not isinstance(law, VelocitySetpointLaw):
             raise ValueError(f"law must be a VelocitySetpointLaw, got {type(law).__name__}")
@@ -232,6 +232,8 @@ class VelocityLinearModel:
             # structural zeros (the horizontal and vertical blocks do not couple, inputs act
             # on their own block): exactly zero in every realisation, so kept at 0 instead
             # of the ±1e-300 that outward rounding of 0 · x leaves
+            # (the symbolic zeros of one period are exactly those below 1e-200: its true
+            # coefficients are >= 1e-12 in magnitude)
             mask = np.maximum(np.abs(step.lo), np.abs(step.hi)) > 1e-200
             struct = np.eye(9, dtype=bool)
             cur = Interval(np.eye(9), np.eye(9))
