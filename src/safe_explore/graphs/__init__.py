@@ -10,6 +10,7 @@ from safe_explore.graphs.anchor import (
     in_kernel,
     kernel_area,
 )
+from safe_explore.graphs.block_generate import GeneratedBlocks
 from safe_explore.graphs.block_store import BlockStore, generate_block_store, write_block_store
 from safe_explore.graphs.blocked import prune_blocked, prune_blocks
 from safe_explore.graphs.cache import CachedGraph, cached_hypergraph, graph_cache_key
@@ -39,6 +40,7 @@ __all__ = [
     "CheckReport",
     "CompactHypergraph",
     "CompactPrunedGraph",
+    "GeneratedBlocks",
     "GraphSettings",
     "Hypergraph",
     "OnlinePruner",
