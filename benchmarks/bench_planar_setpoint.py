@@ -20,10 +20,22 @@ issue 24 item 5; docs/planar_quadrotor.md, "Setpoint actions").
    (wall). The certified filter's row says whether ``make_filter("certified", spec)``
    builds (today: refused, docs/planar_quadrotor.md).
 
+4. ``--velocity`` (only this section): velocity setpoints (``setpoints="velocity"``,
+   ``VelocityLinearModel``, docs "Velocity setpoints"). The agent-step map is one
+   ``LinearIntervalModel`` whose horizontal ``(x, ẋ, θ, θ̇)`` / vertical ``(z, ż)`` blocks
+   do not couple (the action table is their product), so the 6-D kernel is the product
+   of the two sub-systems' kernels (exact, not a bound). Each kernel: the compact path
+   (``compact_hypergraph`` + ``prune_compact``) over the sub-system's own table rows,
+   the envelope the cells whose period-start boxes (every table row, every period) lie
+   in the valid region ∩ the figure-8's box (``valid_boxes``). The 6-D row builds the
+   product grid directly on the compact path (the issue-24 showcase: build s, peak RSS)
+   and checks its alive count against the product of the sub-kernels. Also the model's
+   box-steps/s and the point-state image widths against the sampled spread.
+
 Usage::
 
     python benchmarks/bench_planar_setpoint.py [--json results/bench_planar_setpoint.json]
-                                               [--quick] [--check]
+                                               [--quick] [--check] [--velocity]
 
 Exit 0 even when a target is missed (``MISSED``), unless ``--check``.
 """
@@ -181,6 +193,187 @@ def projection_kernel(periods: int, dims: tuple[int, ...], cells: tuple[int, ...
             "peak_rss_mb": _rss_mb()}
 
 
+#: velocity setpoints: (periods, components, cells) of the sub-system kernels tried, in
+#: the order of the grid rule (docs): the vertical and the velocity/attitude projection
+#: first, then positions at the attitude resolution where those live
+VELOCITY_KERNELS: list[tuple[int, tuple[int, ...], tuple[int, ...]]] = [
+    (5, (2, 3), (10, 20)), (5, (2, 3), (20, 28)), (5, (2, 3), (40, 28)),
+    (5, (1, 4, 5), (24, 16, 16)), (5, (1, 4, 5), (48, 32, 32)), (5, (1, 4, 5), (48, 48, 48)),
+    (5, (0, 1, 4, 5), (20, 48, 48, 48)), (5, (0, 1, 4, 5), (40, 48, 48, 48)),
+    (20, (0, 1, 4, 5), (20, 24, 24, 24)), (20, (2, 3), (20, 28)),
+]
+#: the 6-D compact-path row (x, ẋ, z, ż, θ, θ̇)
+VELOCITY_6D = (20, 24, 10, 20, 24, 24)
+
+
+def _velocity_envelope(vm: Any, dims: tuple[int, ...], inp: int, grid: Grid,
+                       acts: np.ndarray, lim_lo: np.ndarray, lim_hi: np.ndarray,
+                       chunk: int = 200_000) -> np.ndarray:
+    from safe_explore.geometry.tiling import multi_cell_bounds, multi_index
+
+    env = np.empty(grid.n_cells, dtype=bool)
+    for c0 in range(0, grid.n_cells, chunk):
+        cells = np.arange(c0, min(c0 + chunk, grid.n_cells))
+        clo, chi = multi_cell_bounds(grid, multi_index(grid, cells))
+        env[cells] = vm.valid_boxes(clo, chi, acts, lim_lo, lim_hi, dims, (inp,)).all(axis=1)
+    return env
+
+
+def velocity_kernel(periods: int, dims: tuple[int, ...], cells: tuple[int, ...],
+                    **law: float) -> dict[str, Any]:
+    """The greatest viability kernel of a velocity-setpoint sub-system (module docstring,
+    item 4) on the compact path; ``law``: :func:`velocity_law` overrides."""
+    from safe_explore.envs.planar_quadrotor_setpoint import velocity_law
+    from safe_explore.graphs.compact import compact_hypergraph, prune_compact
+
+    env = PlanarQuadrotorSetpointEnv(setpoints="velocity", periods=periods,
+                                     law=velocity_law(PlanarQuadrotorSetpointEnv().params,
+                                                      **law))
+    vm = env.velocity_model
+    lim = env.spec_limits
+    d = list(dims)
+    inp = 1 if dims == (2, 3) else 0
+    acts = np.unique(SETPOINT_TABLE[:, inp]).reshape(-1, 1)
+    grid = Grid(lim.lo[d].copy(), (lim.hi[d] - lim.lo[d]) / np.asarray(cells, dtype=float),
+                cells)
+    t0 = time.perf_counter()
+    envelope = _velocity_envelope(vm, dims, inp, grid, acts, lim.lo[d], lim.hi[d])
+    t1 = time.perf_counter()
+    row_: dict[str, Any] = {"periods": periods, "dims": [NAMES[k] for k in dims],
+                            "cells": list(cells), "n_cells": grid.n_cells,
+                            "envelope": int(envelope.sum()), "envelope_s": t1 - t0}
+    try:
+        graph = compact_hypergraph(vm.period_model(periods, acts, dims, (inp,)), grid)
+        pruned = prune_compact(graph, envelope)
+        row_["alive"] = int(pruned.alive_vertex.sum())
+    except ValueError as e:  # the compact index cannot hold the edges
+        row_["alive"], row_["error"] = None, str(e)
+    row_["build_s"] = time.perf_counter() - t1
+    row_["peak_rss_mb"] = _rss_mb()
+    return row_
+
+
+def velocity_gain_scan() -> list[dict[str, Any]]:
+    """The gain rule (docs "Velocity setpoints"): vertical ``(kvz, vz_max)`` in scan order
+    with ``a_c = kvz (vz_max + 0.7)`` (so ``|ż| <= 0.7`` is unclipped) on ``(z, ż)``
+    40×28; horizontal ``kv`` (``vx_max`` so that ``vx_ok >= 0.35``) on ``(ẋ, θ, θ̇)``
+    48³; the first live setting of each is the default."""
+    out = []
+    for kvz, vzm in ((3.0, 0.4), (3.0, 0.5), (4.0, 0.4), (4.0, 0.5), (6.0, 0.4)):
+        r = velocity_kernel(5, (2, 3), (40, 28), k_vz=kvz, vz_max=vzm,
+                            a_z_max=kvz * (vzm + 0.7))
+        out.append({"k_vz": kvz, "vz_max": vzm, **r})
+    for kv, vxm in ((0.1, 0.3), (0.2, 0.3), (0.3, 0.2), (0.4, 0.15)):
+        r = velocity_kernel(5, (1, 4, 5), (48, 48, 48), k_vx=kv, vx_max=vxm)
+        out.append({"k_vx": kv, "vx_max": vxm, **r})
+    return out
+
+
+def velocity_6d(cells: tuple[int, ...] = VELOCITY_6D) -> dict[str, Any]:
+    """The 6-D kernel on the compact path (module docstring, item 4), the envelope the
+    product of the sub-systems' (the period-start check separates)."""
+    from safe_explore.graphs.compact import compact_hypergraph, prune_compact
+
+    env = PlanarQuadrotorSetpointEnv(setpoints="velocity")
+    vm = env.velocity_model
+    lim = env.spec_limits
+    grid = Grid(lim.lo.copy(), (lim.hi - lim.lo) / np.asarray(cells, dtype=float), cells)
+    t0 = time.perf_counter()
+    sub = {}
+    for dims, inp in (((0, 1, 4, 5), 0), ((2, 3), 1)):
+        d = list(dims)
+        g = Grid(grid.origin[d].copy(), grid.cell_size[d].copy(), tuple(cells[k] for k in d))
+        acts = np.unique(SETPOINT_TABLE[:, inp]).reshape(-1, 1)
+        sub[inp] = (_velocity_envelope(vm, dims, inp, g, acts, lim.lo[d], lim.hi[d])
+                    .reshape(g.shape), g, acts, dims)
+    e4, e2 = sub[0][0], sub[1][0]
+    envelope = (e4[:, :, None, None, :, :] & e2[None, None, :, :, None, None]).reshape(-1)
+    t1 = time.perf_counter()
+    graph = compact_hypergraph(env.bounding_model, grid)
+    pruned = prune_compact(graph, envelope)
+    alive = int(pruned.alive_vertex.sum())
+    t2 = time.perf_counter()
+    prod = []
+    for inp in (0, 1):
+        e, g, acts, dims = sub[inp]
+        pr = prune_compact(compact_hypergraph(vm.period_model(5, acts, dims, (inp,)), g),
+                           e.reshape(-1))
+        prod.append(int(pr.alive_vertex.sum()))
+    return {"cells": list(cells), "n_cells": grid.n_cells, "n_actions": graph.n_actions,
+            "envelope": int(envelope.sum()), "envelope_s": t1 - t0, "build_s": t2 - t1,
+            "alive": alive, "product_of_sub_kernels": prod[0] * prod[1],
+            "sub_alive": prod, "peak_rss_mb": _rss_mb()}
+
+
+def velocity_model_rates(n: int, repeats: int) -> dict[str, Any]:
+    """Box-steps/s of the velocity agent-step model; point-state image widths of the
+    model vs the sampled spread of the plant (vertices of the declared box)."""
+    from safe_explore.envs.planar_quadrotor_setpoint import setpoint_physics
+
+    env = PlanarQuadrotorSetpointEnv(setpoints="velocity")
+    model, p = env.bounding_model, env.params
+    rng = np.random.default_rng(0)
+    lim = env.spec_limits
+    c = rng.uniform(lim.lo, lim.hi, (n, 6))
+    a = rng.integers(0, model.n_actions, n)
+    model.step_arrays(c[:10], c[:10], a[:10])
+    t = best_of(lambda: model.step_arrays(c, c, a), repeats)
+    widths = {}
+    for name, s0 in (("hover", np.array([0, 0, 1, 0, 0, 0.0])),
+                     ("moving", np.array([0, 0.2, 1, 0.3, 0.05, 0.3]))):
+        u = np.array([-1.0, 0.0])
+        lo, hi = model.step_inputs(s0[None], s0[None], u[None], u[None])
+        k = 4000
+        traj, _ = setpoint_physics(np.repeat(s0[None], k, 0), np.repeat(u[None], k, 0),
+                                   rng.choice(p.mass_bounds, k), rng.choice(p.inertia_bounds, k),
+                                   rng.choice([-p.wind_max, p.wind_max], (k, 1, 2)).repeat(
+                                       env.periods, 1), p, env.law, env.periods)
+        e = traj[:, -1]
+        widths[name] = {"model": (hi[0] - lo[0]).tolist(),
+                        "sampled": (e.max(0) - e.min(0)).tolist()}
+    return {"table_steps_per_s": n / t, "widths": widths}
+
+
+def velocity_main(args: argparse.Namespace, argv: list[str] | None) -> int:
+    """``--velocity``: item 4 only."""
+    started = _dt.datetime.now(_dt.UTC)
+    t_start = time.perf_counter()
+    rates = velocity_model_rates(N_BOXES * 5, REPEATS)
+    kernels = [velocity_kernel(*s) for s in (VELOCITY_KERNELS[:4] if args.quick
+                                             else VELOCITY_KERNELS)]
+    scan = [] if args.quick else velocity_gain_scan()
+    six = velocity_6d((4, 6, 4, 10, 8, 8) if args.quick else VELOCITY_6D)
+    rows = [row("velocity_model_table_steps_per_s", rates["table_steps_per_s"],
+                "box-steps/s")]
+    for k in kernels:
+        tag = f"k{k['periods']}_{'_'.join(k['dims'])}_{'x'.join(map(str, k['cells']))}"
+        rows.append(row(f"velocity_kernel_alive_{tag}",
+                        -1 if k["alive"] is None else k["alive"], f"of {k['n_cells']} cells"))
+        rows.append(row(f"velocity_kernel_build_s_{tag}", k["envelope_s"] + k["build_s"],
+                        "s"))
+    for g in scan:
+        gain = (f"kvz{g['k_vz']:g}_vz{g['vz_max']:g}" if "k_vz" in g
+                else f"kv{g['k_vx']:g}_vx{g['vx_max']:g}")
+        rows.append(row(f"velocity_scan_alive_{gain}_{'_'.join(g['dims'])}", g["alive"],
+                        f"of {g['n_cells']} cells"))
+    tag = "x".join(map(str, six["cells"]))
+    rows += [row(f"velocity_6d_alive_{tag}", six["alive"], f"of {six['n_cells']} cells"),
+             row(f"velocity_6d_build_s_{tag}", six["build_s"], "s (compact graph + prune)"),
+             row(f"velocity_6d_envelope_s_{tag}", six["envelope_s"], "s"),
+             row("peak_rss_mb", _rss_mb(), "MB")]
+    print_table(rows)
+    for k in kernels:
+        if k.get("error"):
+            print(f"{k['dims']} {k['cells']} ({k['periods']} periods): {k['error']}")
+    print("load average (1, 5, 15 min) at the end: "
+          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    return finish("bench_planar_setpoint_velocity", rows, args, argv, started,
+                  ("platform", "python", "numpy", "numba", "cpu_count", "load_average"),
+                  {"rates": rates, "kernels": kernels, "six_d": six, "gain_scan": scan,
+                   "law": PlanarQuadrotorSetpointEnv(setpoints="velocity").law.describe()},
+                  t_start)
+
+
 def _agent(kind: str, env: PlanarQuadrotorSetpointEnv, seed: int) -> Any:
     from safe_explore.agents.continuous import (
         ContinuousRandomAgent,
@@ -241,7 +434,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
     ap.add_argument("--quick", action="store_true", help="smaller sizes (smoke test)")
     ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    ap.add_argument("--velocity", action="store_true",
+                    help="only the velocity-setpoint section (module docstring, item 4)")
     args = ap.parse_args(argv)
+    if args.velocity:
+        return velocity_main(args, argv)
     started = _dt.datetime.now(_dt.UTC)
     t_start = time.perf_counter()
     gains = gain_sweep()

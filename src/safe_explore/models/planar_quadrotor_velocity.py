@@ -82,7 +82,7 @@ class VelocitySetpointLaw:
     """
 
     attitude: SetpointLaw
-    k_vx: float = 0.2
+    k_vx: float = 0.1
     k_vz: float = 4.0
     vx_max: float = 0.3
     vz_max: float = 0.5
