@@ -253,6 +253,56 @@ def velocity_kernel(periods: int, dims: tuple[int, ...], cells: tuple[int, ...],
     return row_
 
 
+def velocity_diagnostics() -> dict[str, Any]:
+    """Why the position projection dies (docs): (a) the ``(x, ẋ, θ, θ̇)`` kernel with the
+    whole grid as envelope (the premise check dropped: unsound, diagnostic only); (b) with
+    no wind, nominal ``m``, ``I_yy`` and ``a_c = 0.3`` (almost no uncertainty); (c) the
+    ``ẋ`` images of the ``(ẋ, θ, θ̇)`` 48³ cell at ``ẋ ∈ [0, h]``, ``θ, θ̇ ∈ [0, h]`` under
+    each row, following the cell of the largest image corner of the brake row 4 steps."""
+    from safe_explore.envs.planar_quadrotor import PlanarQuadrotorParams
+    from safe_explore.envs.planar_quadrotor_setpoint import velocity_law, velocity_linear_model
+    from safe_explore.graphs.compact import compact_hypergraph, prune_compact
+
+    acts = np.array([[-1.0], [-0.5], [0.0], [0.5], [1.0]])
+    out: dict[str, Any] = {}
+    cases = {"no_premise": (PlanarQuadrotorParams(), {}),
+             "no_uncertainty": (PlanarQuadrotorParams(
+                 wind_mean_max=0.0, wind_gust_max=0.0, mass_bounds=(0.027, 0.027),
+                 inertia_bounds=(1.4e-5, 1.4e-5)), {"a_z_max": 0.3, "k_vz": 0.5,
+                                                    "vz_max": 0.1})}
+    for name, (p, law) in cases.items():
+        vm = velocity_linear_model(p, velocity_law(p, **law), 5)
+        lo = np.maximum(np.array(p.constraint_lo), vm.valid_lo)
+        hi = np.minimum(np.array(p.constraint_hi), vm.valid_hi)
+        for shape in ((20, 24, 16, 16), (20, 48, 48, 48)):
+            g = Grid(lo[[0, 1, 4, 5]], (hi[[0, 1, 4, 5]] - lo[[0, 1, 4, 5]]) / np.array(shape),
+                     shape)
+            pr = prune_compact(compact_hypergraph(vm.period_model(5, acts, (0, 1, 4, 5), (0,)),
+                                                  g), np.ones(g.n_cells, dtype=bool))
+            out[f"{name}_{'x'.join(map(str, shape))}"] = [int(pr.alive_vertex.sum()),
+                                                          g.n_cells]
+    env = PlanarQuadrotorSetpointEnv(setpoints="velocity")
+    vm, lim = env.velocity_model, env.spec_limits
+    d, shape = [1, 4, 5], (48, 48, 48)
+    g = Grid(lim.lo[d], (lim.hi[d] - lim.lo[d]) / np.array(shape), shape)
+    mdl = vm.period_model(5, acts, (1, 4, 5), (0,))
+    clo = np.zeros(3)
+    trace = []
+    for _ in range(4):
+        chi = clo + g.cell_size
+        olo, ohi = mdl.step_arrays(np.repeat(clo[None], 5, 0), np.repeat(chi[None], 5, 0),
+                                   np.arange(5))
+        trace.append({"cell_x_dot": [float(clo[0]), float(chi[0])],
+                      "image_x_dot": [[float(a), float(b)] for a, b in zip(olo[:, 0],
+                                                                           ohi[:, 0],
+                                                                           strict=True)]})
+        i = np.minimum(np.floor((ohi[0] - g.origin) / g.cell_size).astype(int),
+                       np.array(shape) - 1)
+        clo = g.origin + i * g.cell_size
+    out["ratchet_trace"] = trace
+    return out
+
+
 def velocity_gain_scan() -> list[dict[str, Any]]:
     """The gain rule (docs "Velocity setpoints"): vertical ``(kvz, vz_max)`` in scan order
     with ``a_c = kvz (vz_max + 0.7)`` (so ``|ż| <= 0.7`` is unclipped) on ``(z, ż)``
@@ -342,6 +392,7 @@ def velocity_main(args: argparse.Namespace, argv: list[str] | None) -> int:
     kernels = [velocity_kernel(*s) for s in (VELOCITY_KERNELS[:4] if args.quick
                                              else VELOCITY_KERNELS)]
     scan = [] if args.quick else velocity_gain_scan()
+    diag = {} if args.quick else velocity_diagnostics()
     six = velocity_6d((4, 6, 4, 10, 8, 8) if args.quick else VELOCITY_6D)
     rows = [row("velocity_model_table_steps_per_s", rates["table_steps_per_s"],
                 "box-steps/s")]
@@ -356,6 +407,13 @@ def velocity_main(args: argparse.Namespace, argv: list[str] | None) -> int:
                 else f"kv{g['k_vx']:g}_vx{g['vx_max']:g}")
         rows.append(row(f"velocity_scan_alive_{gain}_{'_'.join(g['dims'])}", g["alive"],
                         f"of {g['n_cells']} cells"))
+    for k, v in diag.items():
+        if k != "ratchet_trace":
+            rows.append(row(f"velocity_diag_alive_{k}", v[0], f"of {v[1]} cells"))
+    for j, t in enumerate(diag.get("ratchet_trace", [])):
+        rows.append(row(f"velocity_diag_ratchet_step{j}_image_x_dot_hi_brake",
+                        t["image_x_dot"][0][1], f"m/s (cell {t['cell_x_dot'][0]:.3f}.."
+                                                f"{t['cell_x_dot'][1]:.3f})"))
     tag = "x".join(map(str, six["cells"]))
     rows += [row(f"velocity_6d_alive_{tag}", six["alive"], f"of {six['n_cells']} cells"),
              row(f"velocity_6d_build_s_{tag}", six["build_s"], "s (compact graph + prune)"),
@@ -370,6 +428,7 @@ def velocity_main(args: argparse.Namespace, argv: list[str] | None) -> int:
     return finish("bench_planar_setpoint_velocity", rows, args, argv, started,
                   ("platform", "python", "numpy", "numba", "cpu_count", "load_average"),
                   {"rates": rates, "kernels": kernels, "six_d": six, "gain_scan": scan,
+                   "diagnostics": diag,
                    "law": PlanarQuadrotorSetpointEnv(setpoints="velocity").law.describe()},
                   t_start)
 
