@@ -161,12 +161,14 @@ class VelocityLinearModel:
         law: the velocity law.
         dt: the control period ``Δ`` (s).
         physics_dt: the plant's RK4 step ``h`` (s).
-        mass_bounds, inertia_bounds: the declared ``m`` (kg), ``I_yy`` (kg m²) intervals.
+        mass_bounds: the declared ``m`` interval (kg).
+        inertia_bounds: the declared ``I_yy`` interval (kg m²).
         wind_max: ``|F_i|`` bound (N).
         periods: ``k >= 1``.
         theta_max: ``|θ|`` bound (rad) of the valid region (default 0.2, the figure-8's).
         omega_max: ``|θ̇|`` bound (rad/s) of the valid region (default 1).
-        n_a, n_rho: pieces of ``[a]`` and ``[ρ]`` (>= 1).
+        n_a: pieces of ``[a]`` (>= 1).
+        n_rho: pieces of ``[ρ]`` (>= 1).
         nominal: mutants only: ``K``, ``q`` and ``a`` at their nominal values, no
             disturbance (unsound; the soundness tests must catch it).
     """
