@@ -142,9 +142,13 @@ def test_velocity_env_checks_and_is_seeded():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the unbounded observation space
         check_env(env, skip_render_check=True)
-    spec = env.safety_spec()
-    assert spec.model.state_dim == 6 and spec.dt == pytest.approx(0.1)
-    assert np.allclose(spec.state_limits.hi, LIM_HI)
+    from safe_explore.spec import SpecError
+
+    with pytest.raises(SpecError, match="valid region"):
+        env.safety_spec()  # the model's premise is not one the filters check
+    assert env.bounding_model.state_dim == 6 and env.periods * env.params.dt == \
+        pytest.approx(0.1)
+    assert np.allclose(env.spec_limits.hi, LIM_HI)
 
     def run(seed: int) -> np.ndarray:
         env.reset(seed=seed)

@@ -43,7 +43,7 @@ from safe_explore.models.base import BoundingModel
 from safe_explore.models.held_input import HeldTubeModel
 from safe_explore.models.planar_quadrotor_setpoint import SetpointClosedLoopModel, SetpointLaw
 from safe_explore.models.planar_quadrotor_velocity import VelocityLinearModel, VelocitySetpointLaw
-from safe_explore.spec import SafetySpec
+from safe_explore.spec import SafetySpec, SpecError
 
 __all__ = ["SETPOINT_TABLE", "PlanarQuadrotorSetpointEnv", "SetpointBrake",
            "VelocityHold", "setpoint_law", "setpoint_physics", "velocity_law",
@@ -159,10 +159,12 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         setpoints: ``"attitude"`` (default: ``u`` is ``(θ_ref, a_z)``) or ``"velocity"``
             (``u`` is ``(vx_ref, vz_ref)``, :class:`VelocitySetpointLaw`; ``law`` then a
             :class:`VelocitySetpointLaw`, default :func:`velocity_law`). With velocity
-            setpoints the spec's model is the interval-linear agent-step map
-            (:attr:`velocity_model`, a ``LinearIntervalModel``) and the spec's limits the
-            task's box intersected with the model's valid region; its premise (every
-            period start in that region) is what :meth:`velocity_envelope` checks.
+            setpoints :attr:`bounding_model` is the interval-linear agent-step map (a
+            ``LinearIntervalModel``, from :attr:`velocity_model`) and
+            :attr:`spec_limits` the task's box intersected with the model's valid region;
+            its premise (every period start in that region) is what
+            :meth:`velocity_envelope` checks, and :meth:`safety_spec` raises (the filters
+            do not check it).
     """
 
     ENV_ID = "safe_explore/PlanarQuadrotorSetpoint-v0"
@@ -223,15 +225,24 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
         a filter that keeps its boxes in known-safe cells keeps every control period's
         state there), the task's constraint box, the map grid and sensor radius, the
         setpoint brake, the room's goal, ``input_box = [-1, 1]²``, ``dt`` the agent
-        period; no presets."""
+        period; no presets.
+
+        Velocity setpoints: a :class:`~safe_explore.spec.SpecError`. Their
+        interval-linear model (:attr:`bounding_model`) holds only while every control
+        period starts in its valid region, a premise the filters do not check (it is
+        checked on the graph route, :meth:`velocity_envelope`), so no spec is offered to
+        a filter."""
         p = self.params
         name = self.ENV_ID if self.task == "figure8" else f"{self.ENV_ID}[room]"
         model: BoundingModel
         if self.setpoints == "velocity":
-            name += "[velocity]"
-            model, limits = self.bounding_model, self.spec_limits
-        else:
-            model, limits = self.tube_model, self.state_limits
+            raise SpecError(
+                f"{name}[velocity]: no safety spec for velocity setpoints: the interval-"
+                "linear model holds only while every 20 ms period starts in its valid "
+                f"region ({self.velocity_model.valid_lo.tolist()} .. "
+                f"{self.velocity_model.valid_hi.tolist()}), which the filters do not check; "
+                "use velocity_envelope() with the graph route, or setpoints='attitude'")
+        model, limits = self.tube_model, self.state_limits
         return SafetySpec(model=model, state_limits=limits,
                           dt=self.periods * p.dt, map_grid=self.map_grid,
                           perceived_dims=self.perceived_dims,
