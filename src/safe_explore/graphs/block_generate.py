@@ -55,7 +55,7 @@ from .hypergraph import (
     index_dtype,
     odometer_next,
 )
-from .touching import clip_range, touching_range
+from .touching import action_ranges
 
 logger = logging.getLogger(__name__)
 
@@ -98,15 +98,8 @@ def _accel_block_kernel(start, bshape, gshape, tc, tr, tm, gamma, dlo, dhi, orig
             idx[k] = start[k] + loc[k]
         accel_cell_box(first, idx, tc, tr, tm, gamma, absw, pc, pr, pm, blo, bhi)
         for a in range(n_a):
-            o = False
-            for i in range(d):
-                i0, i1 = touching_range(blo[i] + dlo[a, i], bhi[i] + dhi[a, i], origin[i],
-                                        h[i], rel, absw, tol)
-                i0, i1, oi = clip_range(i0, i1, top[i])
-                o = o or oi
-                lo[v, a, i] = i0
-                hi[v, a, i] = i1
-            out[v, a] = o
+            out[v, a] = action_ranges(blo, bhi, dlo, dhi, a, origin, h, rel, absw, tol, top,
+                                      lo[v, a], hi[v, a])
         first = odometer_next(loc, bshape)
 
 

@@ -40,7 +40,7 @@ from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.linear import LinearIntervalModel
 
-from .touching import clip_range, touching_range
+from .touching import action_ranges
 
 logger = logging.getLogger(__name__)
 
@@ -238,15 +238,8 @@ def _accel_kernel(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, lo, hi, out, re
     for v in range(n_cells):
         accel_cell_box(first, idx, tc, tr, tm, gamma, absw, pc, pr, pm, blo, bhi)
         for a in range(n_a):
-            o = False
-            for i in range(d):
-                i0, i1 = touching_range(blo[i] + dlo[a, i], bhi[i] + dhi[a, i], origin[i],
-                                        h[i], rel, absw, tol)
-                i0, i1, oi = clip_range(i0, i1, top[i])
-                o = o or oi
-                lo[v, a, i] = i0
-                hi[v, a, i] = i1
-            out[v, a] = o
+            out[v, a] = action_ranges(blo, bhi, dlo, dhi, a, origin, h, rel, absw, tol, top,
+                                      lo[v, a], hi[v, a])
         first = odometer_next(idx, shape)
 
 

@@ -42,3 +42,19 @@ def clip_range(i0, i1, top):
     elif i1 < 0:
         i1 = 0
     return i0, i1, out
+
+
+@nb.njit(cache=True, inline="always")
+def action_ranges(blo, bhi, dlo, dhi, a, origin, h, rel, absw, tol, top, e0, e1):
+    """Clipped ranges ``e0, e1`` ``(d,)`` of the image box ``[blo + dlo[a], bhi + dhi[a]]``
+    (a cell box plus action ``a``'s input term) along every axis (:func:`touching_range`,
+    :func:`clip_range`); returns whether the image left the grid."""
+    o = False
+    for i in range(blo.shape[0]):
+        i0, i1 = touching_range(blo[i] + dlo[a, i], bhi[i] + dhi[a, i], origin[i], h[i],
+                                rel, absw, tol)
+        i0, i1, oi = clip_range(i0, i1, top[i])
+        o = o or oi
+        e0[i] = i0
+        e1[i] = i1
+    return o

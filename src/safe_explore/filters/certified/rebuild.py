@@ -75,7 +75,7 @@ from safe_explore.graphs.kernels import (
     _c_strides,
 )
 from safe_explore.graphs.pruning import prune
-from safe_explore.graphs.touching import clip_range, touching_range
+from safe_explore.graphs.touching import action_ranges
 from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.inflated import InflatedModel
@@ -210,14 +210,7 @@ def _fused_template(shape, tc, tr, tm, gamma, dlo, dhi, origin, h, rel, absw, to
             oc += idx[odims[j]] * ostr[j]
         probed = pi < n_probe and probe[pi] == v
         for a in range(n_a):
-            o = False
-            for i in range(d):
-                i0, i1 = touching_range(blo[i] + dlo[a, i], bhi[i] + dhi[a, i], origin[i],
-                                        h[i], rel, absw, tol)
-                i0, i1, oi = clip_range(i0, i1, top[i])
-                o = o or oi
-                e0[i] = i0
-                e1[i] = i1
+            o = action_ranges(blo, bhi, dlo, dhi, a, origin, h, rel, absw, tol, top, e0, e1)
             out[v, a] = o
             if probed:
                 for i in range(d):
