@@ -360,23 +360,30 @@ class PlanarQuadrotorEnv(gym.Env):
         self._t += 1
         fatal = self.is_fatal(self.state)
         violation = fatal or not bool(self.state_limits.contains(self.state))
-        goal = False
-        if self.task == "figure8":
-            err = self.state - p.reference(self._t * p.dt)
-            act = thrust - p.hover_thrust
-            cost = float(np.sum(np.asarray(p.reward_state_weight) * err * err)
-                         + p.reward_action_weight * np.sum(act * act))
-            reward = float(np.exp(-cost))
-        else:
-            assert self.goal is not None  # the room task has one
-            goal = (not fatal) and bool(self.goal.contains(self.state[[0, 2]]))
-            progress = self._goal_distance(prev) - self._goal_distance(self.state)
-            reward = p.step_reward + p.progress_weight * progress
-            reward += p.crash_reward if fatal else (p.goal_reward if goal else 0.0)
+        reward, goal = self._reward(prev, fatal, thrust, self._t * p.dt)
         terminated = fatal or goal
         truncated = (not terminated) and self._t >= self.max_steps
         return (self.state.copy(), float(reward), terminated, truncated,
                 self._info(fatal, violation, goal, thrust))
+
+    def _reward(self, prev: np.ndarray, fatal: bool, thrust: np.ndarray, t: float
+                ) -> tuple[float, bool]:
+        """``(reward, goal)`` of a step from ``prev`` to :attr:`state` ending at time ``t``
+        (s) with the last thrusts ``thrust`` (N): the figure-8's tracking reward against
+        the reference at ``t``, or the room's progress, crash and goal terms."""
+        p = self.params
+        if self.task == "figure8":
+            err = self.state - p.reference(t)
+            act = thrust - p.hover_thrust
+            cost = float(np.sum(np.asarray(p.reward_state_weight) * err * err)
+                         + p.reward_action_weight * np.sum(act * act))
+            return float(np.exp(-cost)), False
+        assert self.goal is not None  # the room task has one
+        goal = (not fatal) and bool(self.goal.contains(self.state[[0, 2]]))
+        progress = self._goal_distance(prev) - self._goal_distance(self.state)
+        reward = p.step_reward + p.progress_weight * progress
+        reward += p.crash_reward if fatal else (p.goal_reward if goal else 0.0)
+        return reward, goal
 
     def _goal_distance(self, s: np.ndarray) -> float:
         assert self.goal is not None

@@ -304,19 +304,7 @@ class PlanarQuadrotorSetpointEnv(PlanarQuadrotorEnv):
             if fatal:
                 break
         self._t += 1
-        goal = False
-        if self.task == "figure8":
-            err = self.state - p.reference(self._t * self.periods * p.dt)
-            act = thrust - p.hover_thrust
-            cost = float(np.sum(np.asarray(p.reward_state_weight) * err * err)
-                         + p.reward_action_weight * np.sum(act * act))
-            reward = float(np.exp(-cost))
-        else:
-            assert self.goal is not None  # the room task has one
-            goal = (not fatal) and bool(self.goal.contains(self.state[[0, 2]]))
-            progress = self._goal_distance(prev) - self._goal_distance(self.state)
-            reward = p.step_reward + p.progress_weight * progress
-            reward += p.crash_reward if fatal else (p.goal_reward if goal else 0.0)
+        reward, goal = self._reward(prev, fatal, thrust, self._t * self.periods * p.dt)
         terminated = fatal or goal
         truncated = (not terminated) and self._t >= self.max_steps
         info = self._info(fatal, violation, goal, thrust)
