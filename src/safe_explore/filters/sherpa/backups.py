@@ -55,8 +55,8 @@ from safe_explore.filters.sherpa.validation import (
     ROLL_QUADROTOR,
     Rollout,
     cut_widths,
-    validate_tubes,
 )
+from safe_explore.filters.sherpa.validation import validate_tubes as _validate_tubes
 from safe_explore.geometry.grid import INDEX_TOL
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.inflated import InflatedModel
@@ -64,6 +64,10 @@ from safe_explore.models.linear import LinearIntervalModel
 from safe_explore.models.piecewise import PiecewiseIntervalModel
 from safe_explore.models.planar_quadrotor_model import PlanarQuadrotorModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
+
+#: the fused kernel, called with the rollout tuples star-unpacked (``Rollout``: their length
+#: depends on the model kind, which the type checker cannot count against the signature)
+validate_tubes: Callable[..., None] = _validate_tubes
 
 #: probability that a random candidate switches action at a step (candidates, item 5)
 P_SWITCH = 0.3
