@@ -184,6 +184,55 @@ def test_checkpoint_resumes_to_the_same_result(tmp_path):
         prune_blocks(GeneratedBlocks(model, grid, (3, 3, 1, 1)), ~env, checkpoint=ck)
 
 
+def test_checkpoint_mid_round_resumes_to_the_same_result(tmp_path):
+    """A run stopped between two solves of its first round (``checkpoint_every=0``: the
+    state saved after every solve) resumes from the blocks still to solve to the result
+    of ``prune``; a checkpoint that dropped the blocks still to solve would not (the
+    mutant: those blocks keep the initial state, so vertices survive that prune removes)."""
+    model, grid, speed = _quad_case(8)
+    g = generate_hypergraph(model, grid)
+    env = envelope_from_predicate(grid, speed)
+    ref = prune(g, env)
+
+    class Stop(Exception):
+        pass
+
+    def stopping(after: int) -> GeneratedBlocks:
+        src = GeneratedBlocks(model, grid, (3, 3, 1, 1))
+        real, calls = src.arrays, [-len(src.blocks)]  # the halo pass generates each once
+
+        def arrays(i):
+            calls[0] += 1
+            if calls[0] > after:
+                raise Stop
+            return real(i)
+
+        src.arrays = arrays  # type: ignore[method-assign]
+        return src
+
+    ck = tmp_path / "ck"
+    with pytest.raises(Stop):
+        prune_blocks(stopping(4), env, checkpoint=ck, checkpoint_every=0.0)
+    import json
+
+    prog = json.loads((ck / "progress.json").read_text())
+    assert prog["rounds"] == 0 and prog["solves"] == 4 and len(prog["dirty"]) >= 5
+    import shutil
+
+    ck2 = tmp_path / "ck2"
+    shutil.copytree(ck, ck2)
+    res = prune_blocks(GeneratedBlocks(model, grid, (3, 3, 1, 1)), env, checkpoint=ck)
+    assert _same(res, ref, g.n_actions)
+    assert check_pruned_graph(res.to_pruned(g, env)).ok
+
+    prog["dirty"] = []  # mutant: the blocks still to solve forgotten
+    (ck2 / "progress.json").write_text(json.dumps(prog))
+    bad = prune_blocks(GeneratedBlocks(model, grid, (3, 3, 1, 1)), env, checkpoint=ck2)
+    assert not _same(bad, ref, g.n_actions)
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        prune_blocks(GeneratedBlocks(model, grid, (3, 3, 1, 1)), env, checkpoint_every=-1)
+
+
 def test_mutants_no_exchange_and_stale_halo_fail(monkeypatch):
     """Without the boundary exchange, or with halos that still hold the initial state (a
     wrong halo), survivors remain that the fixed point prunes; the checker catches both."""

@@ -52,6 +52,7 @@ import hashlib
 import json
 import logging
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -232,10 +233,12 @@ def _env_digest(state: np.ndarray) -> str:
 def _save_checkpoint(path: Path, key: dict[str, Any], state: np.ndarray, alive: np.ndarray,
                      rounds: int, solves: int, dirty: set[int],
                      halos: list[tuple[tuple[int, ...], tuple[int, ...]]]) -> None:
-    """The state after a finished round: arrays first (new names), then the progress file
-    naming them (atomic rename), then the old arrays are removed."""
+    """The state after a finished round, or between two solves of a round (``dirty``:
+    every block still to solve): arrays first (names new to this save), then the progress
+    file naming them (atomic rename), then the old arrays are removed."""
     path.mkdir(parents=True, exist_ok=True)
-    names = {"state": f"state.r{rounds}.npy", "alive": f"alive.r{rounds}.npy"}
+    tag = f"r{rounds}.s{solves}"
+    names = {"state": f"state.{tag}.npy", "alive": f"alive.{tag}.npy"}
     for k, arr in (("state", state), ("alive", alive)):
         atomic_write_with(path / names[k], functools.partial(_save_npy, arr))
     prog = dict(key, rounds=rounds, solves=solves, dirty=sorted(dirty),
@@ -275,7 +278,7 @@ def _window(runner: Any, window: int | None) -> int:
 def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
                  max_rounds: int | None = None, window: int | None = None,
                  checkpoint: str | os.PathLike | None = None,
-                 runner: Any = None) -> BlockedResult:
+                 checkpoint_every: float = 600.0, runner: Any = None) -> BlockedResult:
     """Prune the graph of ``source`` against ``envelope`` in blocks, to the fixed point of
     :func:`~safe_explore.graphs.pruning.prune` (same levels, alive vertices and edges;
     module docstring).
@@ -290,7 +293,11 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
     ``max_rounds``: RuntimeError when the exchange has not settled after that many rounds
     (None: no limit; it always settles, each round lowering some value). ``checkpoint``: a
     directory where the state after each finished round is written (atomically) and from
-    which a run of the same source and envelope resumes. ``runner``: another executor with
+    which a run of the same source and envelope resumes; one process also writes it between
+    two solves once ``checkpoint_every`` seconds have passed since the last write (a round of
+    a 10^9-vertex graph takes hours on one core), saving the blocks still to solve, and
+    resumes from there with them (the fixed point does not depend on the order of solves, so
+    the result is the same; the round and solve counts may differ). ``runner``: another executor with
     the Ray runner's interface (``n_cpus``, ``submit(i, state_nd)``, ``wait(refs)``,
     ``get(ref)``; optional ``prepare(window)``, ``close()``), run like ``ray=True``.
 
@@ -305,6 +312,9 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
     alive = np.zeros((state.size, nw), dtype=wdt)
     dirty = set(range(len(source.blocks)))
     rounds = solves = 0
+    if isinstance(checkpoint_every, bool) or not checkpoint_every >= 0:
+        raise ValueError(f"checkpoint_every must be a number of seconds >= 0, got "
+                         f"{checkpoint_every!r}")
     ck = None if checkpoint is None else Path(checkpoint)
     key: dict[str, Any] = {}
     if ck is not None:
@@ -341,6 +351,7 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
                 solves += _ray_round(runner, source, readers, todo, dirty, state_nd, alive_nd,
                                      _window(runner, window))
             else:
+                saved = time.monotonic()
                 for i in todo:  # Gauss-Seidel: each solve sees the newest state
                     dirty.discard(i)  # (marked by a solve earlier in this round: seen now)
                     b = source.blocks[i]
@@ -351,6 +362,12 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
                     del lo, hi, out
                     solves += 1
                     dirty |= _exchange(source, readers, i, _apply(state_nd, alive_nd, b, *r))
+                    if ck is not None and dirty and \
+                            time.monotonic() - saved >= checkpoint_every:
+                        # mid-round: resumed as a round over ``dirty`` (this one's rest)
+                        _save_checkpoint(ck, key, state, alive, rounds - 1, solves, dirty,
+                                         [source.halo(b.index) for b in source.blocks])
+                        saved = time.monotonic()
             if ck is not None:
                 _save_checkpoint(ck, key, state, alive, rounds, solves, dirty,
                                  [source.halo(b.index) for b in source.blocks])
