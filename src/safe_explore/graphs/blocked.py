@@ -297,8 +297,8 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
     two solves once ``checkpoint_every`` seconds have passed since the last write (a round of
     a 10^9-vertex graph takes hours on one core), saving the blocks still to solve, and
     resumes from there with them (the fixed point does not depend on the order of solves, so
-    the result is the same; the round and solve counts may differ). ``runner``: another executor with
-    the Ray runner's interface (``n_cpus``, ``submit(i, state_nd)``, ``wait(refs)``,
+    the result is the same; the round and solve counts may differ). ``runner``: another
+    executor with the Ray runner's interface (``n_cpus``, ``submit(i, state_nd)``, ``wait(refs)``,
     ``get(ref)``; optional ``prepare(window)``, ``close()``), run like ``ray=True``.
 
     Driver memory: the state (int32, 4 B per vertex; it also carries the envelope: 0 iff
