@@ -338,6 +338,20 @@ def _row_ranges(P, pcd, prd, pmd, blo, bhi, r0, r1, minv, bpred, nzj, nnz, pred)
                 pred[q, a, t] = np.int64(np.floor(acc[t] + bq + 0.5))
 
 
+@nb.njit(cache=True, inline="always")
+def _finish_offsets(phase, offsets):
+    """After a build pass: phase 0 turns the bucket counts (at ``c + 1``) into start
+    offsets by a prefix sum; phase 1, whose fill advanced each start to its end, shifts
+    them back so that ``offsets[c]`` is bucket ``c``'s start again."""
+    if phase == 0:
+        for i in range(1, offsets.shape[0]):
+            offsets[i] += offsets[i - 1]
+    else:
+        for i in range(offsets.shape[0] - 1, 0, -1):
+            offsets[i] = offsets[i - 1]
+        offsets[0] = 0
+
+
 @nb.njit(cache=True)
 def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets, words,
               inmask, stats):
@@ -467,13 +481,7 @@ def _cx_build(phase, P, strd, minv, bpred, rmin, rad, rcode, xmin, xrad, offsets
             idx[k] = 0
             k -= 1
         first = max(k, 0)
-    if phase == 0:
-        for i in range(1, offsets.shape[0]):
-            offsets[i] += offsets[i - 1]
-    else:
-        for i in range(offsets.shape[0] - 1, 0, -1):
-            offsets[i] = offsets[i - 1]
-        offsets[0] = 0
+    _finish_offsets(phase, offsets)
 
 
 @nb.njit(cache=True)
@@ -810,13 +818,7 @@ def _cx_build_blocks(phase, shape, bst_full, toff, cT, wT, offsets, words, inmas
                 break
             idx[k] = 0
             k -= 1
-    if phase == 0:
-        for i in range(1, offsets.shape[0]):
-            offsets[i] += offsets[i - 1]
-    else:
-        for i in range(offsets.shape[0] - 1, 0, -1):
-            offsets[i] = offsets[i - 1]
-        offsets[0] = 0
+    _finish_offsets(phase, offsets)
 
 
 def build_compact_index(graph: CompactHypergraph, _path: str = "auto") -> CompactIndex:
