@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -31,7 +31,7 @@ from safe_explore.models.base import BoundingModel
 
 from .block_generate import generate_block_arrays
 from .block_solve import Block, block_layout, halo_box
-from .hypergraph import Hypergraph, index_dtype
+from .hypergraph import METHODS, Hypergraph, Method, _accelerated_applies, index_dtype
 from .io import array_sha256, metadata_sha256
 
 FORMAT = "safe_explore.graphs.blocks"
@@ -39,7 +39,7 @@ VERSION = 1
 MANIFEST = "manifest.json"
 CHUNKS = ("lo", "hi", "out")
 
-__all__ = ["BlockStore", "generate_block_store", "write_block_store"]
+__all__ = ["BlockStore", "generate_block_store", "write_block_arrays", "write_block_store"]
 
 
 def _save_chunk(directory: Path, name: str, arr: np.ndarray) -> dict[str, Any]:
@@ -79,6 +79,22 @@ def _write(directory: str | os.PathLike, grid: Grid, n_actions: int, dt: float,
     return BlockStore(path)
 
 
+def write_block_arrays(directory: str | os.PathLike, grid: Grid, n_actions: int,
+                       blocks: Sequence[int],
+                       block_arrays: Callable[[Block], tuple[np.ndarray, np.ndarray, np.ndarray]],
+                       *, dt: float = 1.0, description: dict[str, Any] | None = None,
+                       actions: np.ndarray | None = None) -> BlockStore:
+    """Write a graph given block by block to ``directory``: ``block_arrays(block)`` returns
+    the block's ``lo, hi (n, A, d)`` (global cell indices, ``index_dtype(grid)``) and
+    ``out (n, A)`` in its C order; only one block is in memory at a time (e.g. the window
+    graph of a certified kernel, :func:`~safe_explore.filters.certified.rebuild.build_kernel_set`
+    with ``blocks`` and ``store``). ``blocks``: counts per axis (:func:`block_layout`)."""
+    if not isinstance(grid, Grid):
+        raise ValueError(f"grid must be a Grid, got {type(grid).__name__}")
+    return _write(directory, grid, int(n_actions), dt, dict(description or {}), actions,
+                  blocks, block_arrays)
+
+
 def layout_counts(blocks: Sequence[int]) -> tuple[int, ...]:
     """The block counts as plain ints."""
     return tuple(int(b) for b in blocks)
@@ -101,25 +117,31 @@ def write_block_store(directory: str | os.PathLike, graph: Hypergraph,
 
 
 def generate_block_store(directory: str | os.PathLike, model: BoundingModel, grid: Grid,
-                         blocks: Sequence[int], batch_size: int = 1 << 16) -> BlockStore:
+                         blocks: Sequence[int], batch_size: int = 1 << 16,
+                         method: Method = "standard") -> BlockStore:
     """Generate the hypergraph of ``model`` over ``grid`` block by block straight to disk
     (only one block's look-up matrices in memory): the standard method of
     :func:`~safe_explore.graphs.hypergraph.generate_hypergraph` (``model.step_arrays`` on
     each cell box, ``batch_size`` hyperedges per batch,
     :func:`~safe_explore.graphs.block_generate.generate_block_arrays`), so the chunks equal
     the rows of ``generate_hypergraph(model, grid)`` bit for bit (the accelerated method is
-    bit-identical to the standard one)."""
+    bit-identical to the standard one). ``method="accelerated"``: the tabulated kernel per
+    block for a linear interval model (sample-checked per block, as there)."""
     if model.state_dim != grid.ndim:
         raise ValueError(f"model has state dimension {model.state_dim}, grid has "
                          f"{grid.ndim} dimensions")
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
 
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+
     def arrays(b: Block):
-        return generate_block_arrays(model, grid, b, batch_size, "standard")
+        return generate_block_arrays(model, grid, b, batch_size, method)
 
     desc = dict(model.describe())
-    desc["generation"] = "standard"
+    desc["generation"] = ("accelerated" if method == "accelerated"
+                          and _accelerated_applies(model) else "standard")
     return _write(directory, grid, model.n_actions, model.dt, desc, np.array(model.actions),
                   blocks, arrays)
 

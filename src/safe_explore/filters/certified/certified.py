@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -72,6 +73,7 @@ from safe_explore.filters.certified.rebuild import (
     background_jobs,
     build_kernel_set,
     building_in_background,
+    check_kernel_blocks,
     empty_kernels,
     model_contains,
     sign_control_grid,
@@ -132,6 +134,13 @@ class CertifiedConfig:
     periods (docs/certified.md, "Held plans"); ``horizon`` should be ``>= k``.
     ``held_actions``: rows ``(A, m)`` of the action table the held plans and backups use
     (model input units; continuous-action specs only); None: the model's table.
+    ``kernel_blocks``: build the kernels **in blocks** (docs/certified.md, "Kernels built in
+    blocks"; :func:`~safe_explore.filters.certified.rebuild.build_kernel_set`): an int
+    ``n >= 1`` (about ``n`` blocks per graph) or one count ``>= 1`` per state component; the
+    same kernels bit for bit, with no whole graph in memory; None: in memory.
+    ``kernel_store``: a directory for the graphs' chunk files while they are built (needs
+    ``kernel_blocks``); None: blocks generated per solve. ``kernel_ray``: block solves as
+    Ray tasks (needs ``kernel_blocks`` and the ``[distributed]`` extra).
     """
 
     cell: tuple[float, ...] | None = None
@@ -141,6 +150,9 @@ class CertifiedConfig:
     horizon: int = 5
     periods: int = 1
     held_actions: tuple[tuple[float, ...], ...] | None = None
+    kernel_blocks: int | tuple[int, ...] | None = None
+    kernel_store: str | None = None
+    kernel_ray: bool = False
 
     def __post_init__(self) -> None:
         if self.cell is not None:
@@ -195,6 +207,29 @@ class CertifiedConfig:
                                  f"rows (A, m), got {self.held_actions!r}")
             object.__setattr__(self, "held_actions",
                                tuple(tuple(float(x) for x in r) for r in rows))
+        if self.kernel_blocks is not None:
+            object.__setattr__(self, "kernel_blocks", check_kernel_blocks(self.kernel_blocks))
+        if self.kernel_store is not None:
+            if isinstance(self.kernel_store, bool) or \
+                    not isinstance(self.kernel_store, str | os.PathLike) or not self.kernel_store:
+                raise ValueError(f"kernel_store must be a directory path or None, got "
+                                 f"{self.kernel_store!r}")
+            object.__setattr__(self, "kernel_store", os.fspath(self.kernel_store))
+        if not isinstance(self.kernel_ray, bool | np.bool_):
+            raise ValueError(f"kernel_ray must be True or False, got {self.kernel_ray!r}")
+        object.__setattr__(self, "kernel_ray", bool(self.kernel_ray))
+        if self.kernel_blocks is None and (self.kernel_store is not None or self.kernel_ray):
+            raise ValueError("kernel_store and kernel_ray need kernel_blocks (the kernels "
+                             "are built in memory without it)")
+
+    @property
+    def kernel_options(self) -> dict[str, Any]:
+        """The keyword arguments of ``build_kernel_set`` for the blocked build (empty: in
+        memory)."""
+        if self.kernel_blocks is None:
+            return {}
+        return {"blocks": self.kernel_blocks, "store": self.kernel_store,
+                "ray": self.kernel_ray}
 
     @property
     def bound_pairs(self) -> tuple[tuple[float, float], ...] | None:
@@ -498,7 +533,8 @@ _KERNEL_MEMO: OrderedDict[tuple, tuple[TranslationTemplate, list[Kernel]]] = Ord
 
 
 def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
-                      radii: Sequence[int]) -> TranslatedKernels:
+                      radii: Sequence[int], options: dict[str, Any] | None = None
+                      ) -> TranslatedKernels:
     """A fresh :class:`TranslatedKernels` (no free space yet) for ``model`` over ``grid``.
 
     The graph, template and kernels depend on the model and grid only; they are built once
@@ -506,16 +542,19 @@ def certified_kernels(model: BoundingModel, grid: Grid, perceived_dims: Sequence
     :data:`KERNEL_MEMO_SIZE` most recently used sets. Inside
     :func:`~safe_explore.filters.certified.rebuild.building_in_background` a set not in
     the memo is queued on the background builder instead (``(key, future)`` appended to
-    the block's job list) and an empty set (``C = ∅``) returned meanwhile."""
+    the block's job list) and an empty set (``C = ∅``) returned meanwhile. ``options``:
+    ``build_kernel_set``'s blocked-build arguments (:attr:`CertifiedConfig.kernel_options`;
+    the same kernels, so the memo key ignores them)."""
+    opts = dict(options or {})
     key = (graph_cache_key(model, grid, GraphSettings()), tuple(perceived_dims),
            tuple(sorted(set(radii))))
     if key not in _KERNEL_MEMO:
         jobs = background_jobs()
         if jobs is not None:
-            jobs.append((key, BUILDER.submit(model, grid, perceived_dims, radii)))
+            jobs.append((key, BUILDER.submit(model, grid, perceived_dims, radii, opts)))
             return empty_kernels(grid, perceived_dims, radii, model.n_actions,
                                  dict(model.describe()))
-        memoise_kernels(key, *build_kernel_set(model, grid, perceived_dims, radii))
+        memoise_kernels(key, *build_kernel_set(model, grid, perceived_dims, radii, **opts))
     _KERNEL_MEMO.move_to_end(key)
     template, kernels = _KERNEL_MEMO[key]
     proto = _PROTO_MEMO.get(key)
@@ -675,7 +714,7 @@ class CertifiedFilter(SafetyFilter):
             self.kernel_model = HeldTubeModel(HeldInputModel(model, cfg.periods),
                                               spec.perceived_dims, lim.lo, lim.hi)
         self.kernels = certified_kernels(self.kernel_model, grid, spec.perceived_dims,
-                                         cfg.radii)
+                                         cfg.radii, cfg.kernel_options)
         pshape = self.kernels.template.pshape
         pidx = np.indices(pshape).reshape(len(pshape), -1).T
         h = grid.cell_size[self._pd]

@@ -39,9 +39,11 @@ import atexit
 import contextvars
 import os
 import pickle
+import shutil
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import Counter
@@ -49,6 +51,7 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import IO, Any
 
 import numba as nb
@@ -56,6 +59,10 @@ import numpy as np
 
 from safe_explore.geometry.grid import INDEX_TOL, Grid
 from safe_explore.geometry.tiling import multi_cell_bounds, multi_index, strides
+from safe_explore.graphs.block_generate import GeneratedBlocks
+from safe_explore.graphs.block_solve import block_layout, halo_box
+from safe_explore.graphs.block_store import generate_block_store, write_block_arrays
+from safe_explore.graphs.blocked import prune_blocks
 from safe_explore.graphs.hypergraph import (
     GraphSettings,
     Hypergraph,
@@ -74,7 +81,7 @@ from safe_explore.graphs.kernels import (
     _bad_positions,
     _c_strides,
 )
-from safe_explore.graphs.pruning import prune
+from safe_explore.graphs.pruning import alive_dtype, prune
 from safe_explore.graphs.touching import action_ranges
 from safe_explore.interval import ABS_WIDEN, REL_WIDEN
 from safe_explore.models.base import BoundingModel
@@ -82,9 +89,11 @@ from safe_explore.models.inflated import InflatedModel
 from safe_explore.models.linear import LinearIntervalModel
 
 __all__ = ["BUILDER", "REFINE_FACTORS", "WARM_HISTORY", "BuiltSet", "KernelBuilder",
-           "RebindState", "background_jobs", "build_kernel_set", "building_in_background",
-           "empty_kernels", "model_contains", "same_grid", "sign_control_grid",
-           "translation_template", "warm_start_for", "window_kernel"]
+           "RebindState", "WindowBlocks", "background_jobs", "blocked_template",
+           "blocked_window_kernel", "build_kernel_set", "building_in_background",
+           "check_kernel_blocks", "empty_kernels", "kernel_block_counts", "model_contains",
+           "same_grid", "sign_control_grid", "translation_template", "warm_start_for",
+           "window_kernel"]
 
 #: multiples of the configured cell count tried, in order, on an axis that fails the sign
 #: test of :func:`sign_control_grid` (each rounded up to an even count, so 0 stays a cell
@@ -526,11 +535,21 @@ def window_kernel(template: TranslationTemplate, radius: int,
         env = env.reshape(-1)
     pruned = prune(graph, env)
     del graph, lo, hi, out
-    alive = pruned.alive_vertex.reshape(wshape)
     first = np.where(pruned.alive_vertex, np.argmax(pruned.alive_edge, axis=1), -1)
+    return _assemble_kernel(r, npd, n_o, wshape, pruned.alive_vertex, first)
+
+
+def _assemble_kernel(r: int, npd: int, n_o: int, wshape: tuple[int, ...],
+                     alive_vertex: np.ndarray, first: np.ndarray) -> Kernel:
+    """The :class:`Kernel` of a pruned window graph: ``alive_vertex`` bool ``(V,)`` and
+    ``first`` (the least alive action of each alive vertex, -1 elsewhere), ``(V,)``, over
+    the window ``wshape`` in C order."""
+    w = 2 * r + 1
+    n_q = w ** npd
+    alive = alive_vertex.reshape(wshape)
     action = first.astype(np.int16).reshape(wshape)
     q = np.indices((w,) * npd).reshape(npd, -1).T
-    av = pruned.alive_vertex.reshape(n_q, n_o)
+    av = alive_vertex.reshape(n_q, n_o)
     counts = av.sum(axis=0)
     start_csr = np.zeros(n_o + 1, dtype=np.int64)
     np.cumsum(counts, out=start_csr[1:])
@@ -543,7 +562,9 @@ def window_kernel(template: TranslationTemplate, radius: int,
 
 
 def build_kernel_set(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
-                     radii: Sequence[int], warm: Sequence[Kernel] | None = None
+                     radii: Sequence[int], warm: Sequence[Kernel] | None = None, *,
+                     blocks: int | Sequence[int] | None = None,
+                     store: str | os.PathLike | None = None, ray: bool = False
                      ) -> tuple[TranslationTemplate, list[Kernel]]:
     """The translation template of ``model``'s hypergraph over ``grid``
     (:func:`translation_template`) and its kernels for ``radii`` (ascending, distinct;
@@ -551,14 +572,387 @@ def build_kernel_set(model: BoundingModel, grid: Grid, perceived_dims: Sequence[
     array to the graph path (``generate_hypergraph``, ``TranslationTemplate.from_graph``,
     ``build_kernel``). ``warm``: kernels to start each radius's fixed point from (one per
     radius, the same radii; :func:`warm_start_for` picks them so that the result is the
-    cold one); None: cold."""
-    template = translation_template(model, grid, perceived_dims)
+    cold one); None: cold.
+
+    ``blocks`` (None: in memory): build **in blocks** (:func:`blocked_template`,
+    :func:`blocked_window_kernel`), the same arrays bit for bit with no whole graph in
+    memory: an int ``n`` (about ``n`` blocks per graph, :func:`kernel_block_counts`) or one
+    count per grid axis (clipped to each graph's cells on that axis). ``store``: a
+    directory under which the graphs are written as checksummed chunk files
+    (:mod:`~safe_explore.graphs.block_store`, in a fresh sub-directory removed after the
+    build) and pruned from disk; None: each block generated when it is solved.
+    ``ray``: the block solves as Ray tasks (``[distributed]`` extra). ValueError on a bad
+    count, an unwritable ``store``, or ``store``/``ray`` without ``blocks``."""
     rs = sorted({int(r) for r in radii})
     if warm is not None and [k.radius for k in warm] != rs:
         raise ValueError(f"warm-start kernels have radii {[k.radius for k in warm]}, the "
                          f"build needs {rs}")
-    return template, [window_kernel(template, r, None if warm is None else warm[i].alive)
-                      for i, r in enumerate(rs)]
+    if not isinstance(ray, bool | np.bool_):
+        raise ValueError(f"ray must be True or False, got {ray!r}")
+    if blocks is None:
+        if store is not None or ray:
+            raise ValueError("a kernel store or ray needs blocks (build_kernel_set(..., "
+                             "blocks=n)); without blocks the kernels are built in memory")
+        template = translation_template(model, grid, perceived_dims)
+        return template, [window_kernel(template, r, None if warm is None else warm[i].alive)
+                          for i, r in enumerate(rs)]
+    check_kernel_blocks(blocks, grid.ndim)
+    scratch = None if store is None else _scratch_dir(store)
+    try:
+        template = blocked_template(model, grid, perceived_dims, blocks,
+                                    None if scratch is None else scratch / "graph")
+        kernels = [blocked_window_kernel(template, r, blocks,
+                                         None if warm is None else warm[i].alive,
+                                         None if scratch is None else scratch / f"window-r{r}",
+                                         ray=bool(ray))
+                   for i, r in enumerate(rs)]
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return template, kernels
+
+
+# --- kernels built in blocks ---------------------------------------------------------------
+def check_kernel_blocks(blocks: Any, ndim: int | None = None) -> int | tuple[int, ...]:
+    """``blocks`` of :func:`build_kernel_set` checked: an int ``>= 1`` or a sequence of
+    ints ``>= 1`` (``ndim`` of them, when given); ValueError naming the problem."""
+    def bad(x: Any) -> bool:
+        return bool(isinstance(x, bool | np.bool_) or not isinstance(x, int | np.integer)
+                    or x < 1)
+
+    if isinstance(blocks, int | np.integer) and not isinstance(blocks, bool | np.bool_):
+        if blocks < 1:
+            raise ValueError(f"kernel blocks must be a positive integer or one positive "
+                             f"count per grid axis, got {blocks!r}")
+        return int(blocks)
+    if isinstance(blocks, str) or not isinstance(blocks, Sequence) or not blocks \
+            or any(bad(b) for b in blocks):
+        raise ValueError(f"kernel blocks must be a positive integer or one positive count "
+                         f"per grid axis, got {blocks!r}")
+    if ndim is not None and len(blocks) != ndim:
+        raise ValueError(f"kernel blocks give {len(blocks)} counts, the grid has {ndim} "
+                         f"axes: {tuple(blocks)!r}")
+    return tuple(int(b) for b in blocks)
+
+
+def kernel_block_counts(shape: Sequence[int], blocks: int | Sequence[int]) -> tuple[int, ...]:
+    """Block counts per axis for a graph over a grid of ``shape``: a sequence is clipped to
+    each axis's cells; an int ``n`` cuts, one more block at a time, the axis with the most
+    cells per block (the lowest such axis on a tie) until there are ``>= n`` blocks or every
+    axis is cut into single cells. Deterministic: the same shape and ``blocks``, the same
+    layout."""
+    shape = [int(x) for x in shape]
+    b = check_kernel_blocks(blocks, len(shape))
+    if isinstance(b, tuple):
+        return tuple(min(c, n) for c, n in zip(b, shape, strict=True))
+    counts = [1] * len(shape)
+    while int(np.prod(counts)) < b:
+        k = max((k for k in range(len(shape)) if counts[k] < shape[k]),
+                key=lambda k: (shape[k] / counts[k], -k), default=None)
+        if k is None:
+            break
+        counts[k] += 1
+    return tuple(counts)
+
+
+def _scratch_dir(store: str | os.PathLike) -> Path:
+    """A fresh sub-directory of ``store`` (created if needed) for one build's chunk files;
+    ValueError when ``store`` cannot be created or written."""
+    if isinstance(store, bool) or not isinstance(store, str | os.PathLike):
+        raise ValueError(f"kernel store must be a directory path, got {store!r}")
+    root = Path(store)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix="kernels-", dir=root))
+    except OSError as exc:
+        raise ValueError(f"kernel store {os.fspath(root)!r} is not a writable directory: "
+                         f"{exc}") from exc
+
+
+@nb.njit(cache=True)
+def _template_block(lo, hi, out, start, bshape, pdims, odims, ostr, tlo, thi, tin):
+    """``kernels._template_pass`` over one block's rows (the block's C order, global cell
+    indices): the same union (a min/max, so any order of blocks gives the same arrays)."""
+    n_v, n_a, d = lo.shape
+    npd = pdims.shape[0]
+    nod = odims.shape[0]
+    loc = np.zeros(d, dtype=np.int64)
+    idx = np.empty(d, dtype=np.int64)
+    for v in range(n_v):
+        for k in range(d):
+            idx[k] = start[k] + loc[k]
+        o = 0
+        for j in range(nod):
+            o += idx[odims[j]] * ostr[j]
+        for a in range(n_a):
+            if out[v, a]:
+                continue
+            tin[o, a] = True
+            for j in range(npd):
+                k = pdims[j]
+                rl = np.int64(lo[v, a, k]) - idx[k]
+                rh = np.int64(hi[v, a, k]) - idx[k]
+                if rl < tlo[o, a, j]:
+                    tlo[o, a, j] = rl
+                if rh > thi[o, a, j]:
+                    thi[o, a, j] = rh
+            for j in range(nod):
+                k = odims[j]
+                al = np.int64(lo[v, a, k])
+                ah = np.int64(hi[v, a, k])
+                if al < tlo[o, a, npd + j]:
+                    tlo[o, a, npd + j] = al
+                if ah > thi[o, a, npd + j]:
+                    thi[o, a, npd + j] = ah
+        odometer_next(loc, bshape)
+
+
+@nb.njit(cache=True)
+def _bad_block(out, start, bshape, pdims, odims, ostr, ppstr, tin, bad):
+    """``kernels._bad_positions`` over one block's out flags (its C order)."""
+    d = bshape.shape[0]
+    n_a = out.shape[1]
+    loc = np.zeros(d, dtype=np.int64)
+    for v in range(out.shape[0]):
+        o = 0
+        for j in range(odims.shape[0]):
+            o += (start[odims[j]] + loc[odims[j]]) * ostr[j]
+        p = 0
+        for j in range(pdims.shape[0]):
+            p += (start[pdims[j]] + loc[pdims[j]]) * ppstr[j]
+        for a in range(n_a):
+            if out[v, a] and tin[o, a]:
+                bad[p] = True
+                break
+        odometer_next(loc, bshape)
+
+
+def _axes(perceived_dims: Sequence[int], d: int) -> tuple[np.ndarray, np.ndarray]:
+    pd = np.asarray(sorted(int(k) for k in perceived_dims), dtype=np.int64)
+    if pd.size == 0 or len(set(pd.tolist())) != pd.size or pd.min() < 0 or pd.max() >= d:
+        raise ValueError(f"translation axes {tuple(perceived_dims)} must be distinct axes of "
+                         f"the {d}-D grid")
+    od = np.asarray([k for k in range(d) if k not in set(pd.tolist())], dtype=np.int64)
+    return pd, od
+
+
+def blocked_template(model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
+                     blocks: int | Sequence[int], store: str | os.PathLike | None = None,
+                     settings: GraphSettings | None = None) -> TranslationTemplate:
+    """:func:`translation_template` (equal array for array) with the graph in blocks: a
+    separable linear interval model needs no graph (the per-axis tables, as there); any
+    other model's graph is generated block by block
+    (:func:`~safe_explore.graphs.block_generate.generate_block_arrays`, or written to the
+    chunk store ``store`` first, :func:`~safe_explore.graphs.block_store.generate_block_store`)
+    and folded into the template one block at a time. Memory: one block's look-up
+    matrices, the template, and the out flags bit-packed (``V·A/8`` B; read back from the
+    store instead when there is one) for the bad positions, which need the final
+    ``usable``."""
+    settings = settings or GraphSettings()
+    if model.state_dim != grid.ndim:
+        raise ValueError(f"model has state dimension {model.state_dim}, grid has "
+                         f"{grid.ndim} dimensions")
+    d = grid.ndim
+    pd, od = _axes(perceived_dims, d)
+    accel = settings.method == "accelerated" and _accelerated_applies(model)
+    desc = dict(model.describe())
+    desc["generation"] = "accelerated" if accel else "standard"
+    if accel and isinstance(model, LinearIntervalModel):
+        tc, tr, tm = accel_tables(model, grid)
+        sep = _separable_template(model, grid, pd, od, tc, tr, tm)
+        n_probe = min(int(settings.verify_cells), grid.n_cells)
+        probe = (np.unique(np.linspace(0, grid.n_cells - 1, n_probe).round().astype(np.int64))
+                 if n_probe else np.zeros(0, dtype=np.int64))
+        if sep is not None and (not probe.size
+                                or _probe_matches(model, grid, probe, *sep[4])):
+            return TranslationTemplate(grid, pd, od, sep[0], sep[1], sep[2], sep[3], desc)
+    counts = kernel_block_counts(grid.shape, blocks)
+    source: Any
+    if store is None:
+        source = GeneratedBlocks(model, grid, counts, batch_size=settings.batch_size,
+                                 method=settings.method)
+    else:
+        source = generate_block_store(store, model, grid, counts, settings.batch_size,
+                                      settings.method)
+    shape = grid.shape
+    oshape = tuple(int(shape[k]) for k in od)
+    pshape = tuple(int(shape[k]) for k in pd)
+    n_o = int(np.prod(oshape)) if oshape else 1
+    n_a = model.n_actions
+    big = np.iinfo(np.int64).max // 4
+    tlo = np.full((n_o, n_a, d), big, dtype=np.int64)
+    thi = np.full((n_o, n_a, d), -big, dtype=np.int64)
+    tin = np.zeros((n_o, n_a), dtype=bool)
+    ostr = _c_strides(oshape) if oshape else np.zeros(0, dtype=np.int64)
+    packed: list[np.ndarray] = []
+    for b in source.blocks:
+        lo, hi, out = source.arrays(b.index)
+        st, bs = np.asarray(b.start, dtype=np.int64), np.asarray(b.shape, dtype=np.int64)
+        _template_block(lo, hi, out, st, bs, pd, od, ostr, tlo, thi, tin)
+        if store is None:
+            packed.append(np.packbits(out))
+        del lo, hi, out
+    bad = np.zeros(int(np.prod(pshape)), dtype=bool)
+    ppstr = _c_strides(pshape)
+    for b in source.blocks:
+        if store is None:
+            out = np.unpackbits(packed[b.index], count=b.n_cells * n_a).view(bool)
+            out = out.reshape(b.n_cells, n_a)
+            packed[b.index] = np.zeros(0, np.uint8)
+        else:
+            out = source.arrays(b.index)[2]
+        _bad_block(out, np.asarray(b.start, dtype=np.int64),
+                   np.asarray(b.shape, dtype=np.int64), pd, od, ostr, ppstr, tin, bad)
+    tlo[~tin] = 0
+    thi[~tin] = 0
+    return TranslationTemplate(grid, pd, od, tlo, thi, tin, bad, desc)
+
+
+@nb.njit(cache=True)
+def _window_block_edges(tlo, thi, usable, npd, w, upper, start, bshape, ostr, lo, hi, out):
+    """:func:`_window_edges` on one block of the window grid (its C order): the same
+    arithmetic on the block's global window multi-indices (translation axes first, then
+    the other axes, whose flat index with strides ``ostr`` is the other-cell ``o``)."""
+    n_a = tlo.shape[1]
+    d = tlo.shape[2]
+    nod = d - npd
+    loc = np.zeros(d, dtype=np.int64)
+    idx = np.empty(d, dtype=np.int64)
+    for v in range(lo.shape[0]):
+        for k in range(d):
+            idx[k] = start[k] + loc[k]
+        o = 0
+        for j in range(nod):
+            o += idx[npd + j] * ostr[j]
+        for a in range(n_a):
+            ov = not usable[o, a]
+            for j in range(d):
+                if j < npd:
+                    lj = idx[j] + tlo[o, a, j]
+                    hj = idx[j] + thi[o, a, j]
+                    if lj < 0 or hj > w - 1:
+                        ov = True
+                else:
+                    lj = tlo[o, a, j]
+                    hj = thi[o, a, j]
+                lo[v, a, j] = min(max(lj, 0), upper[j])
+                hi[v, a, j] = min(max(hj, 0), upper[j])
+            out[v, a] = ov
+        odometer_next(loc, bshape)
+
+
+class WindowBlocks:
+    """The window graph of :func:`window_kernel` (``template``, ``radius``) as a
+    :class:`~safe_explore.graphs.block_solve.BlockSource`: each block's rows generated
+    when asked (:func:`_window_block_edges`, equal to those rows of the in-memory window
+    graph); nothing stored but the halo boxes. ``blocks``: counts per axis of the window
+    grid ``(2r+1,)·|P| + oshape`` (:func:`kernel_block_counts`)."""
+
+    def __init__(self, template: TranslationTemplate, radius: int,
+                 blocks: int | Sequence[int]) -> None:
+        r = int(radius)
+        if r < 0:
+            raise ValueError(f"kernel radius must be >= 0, got {radius!r}")
+        self.template = template
+        self.radius = r
+        self.npd = int(template.pdims.size)
+        self.w = 2 * r + 1
+        self.wshape = (self.w,) * self.npd + template.oshape
+        d = len(self.wshape)
+        self.grid = Grid(np.zeros(d), np.ones(d), self.wshape)
+        self.dtype = index_dtype(self.grid)
+        self.counts = kernel_block_counts(self.wshape, blocks)
+        self.blocks = block_layout(self.wshape, self.counts)
+        oshape = template.oshape
+        self._ostr = _c_strides(oshape) if oshape else np.zeros(0, dtype=np.int64)
+        self._upper = np.asarray(self.wshape, dtype=np.int64) - 1
+        self._halo: list[tuple[tuple[int, ...], tuple[int, ...]] | None] = \
+            [None] * len(self.blocks)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The window grid's shape."""
+        return self.wshape
+
+    @property
+    def n_actions(self) -> int:
+        """Actions per vertex."""
+        return int(self.template.usable.shape[1])
+
+    def arrays(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Block ``i``'s ``lo, hi (n, A, d)``, ``out (n, A)`` (window cell indices)."""
+        b = self.blocks[i]
+        n_a, d = self.n_actions, len(self.wshape)
+        lo = np.empty((b.n_cells, n_a, d), dtype=self.dtype)
+        hi = np.empty_like(lo)
+        out = np.empty((b.n_cells, n_a), dtype=bool)
+        t = self.template
+        _window_block_edges(t.lo, t.hi, t.usable, self.npd, self.w, self._upper,
+                            np.asarray(b.start, dtype=np.int64),
+                            np.asarray(b.shape, dtype=np.int64), self._ostr, lo, hi, out)
+        return lo, hi, out
+
+    def halo(self, i: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """``(start, stop)`` of block ``i``'s halo box (generating the block once)."""
+        h = self._halo[i]
+        if h is None:
+            h = self._halo[i] = halo_box(self.blocks[i], *self.arrays(i))
+        return h
+
+
+@nb.njit(cache=True)
+def _first_alive(level, alive, bpw, first):
+    """``first[v]``: the least action whose bit is set in ``alive[v]`` for a surviving
+    vertex (``level == -1``), else -1: ``argmax`` of the alive-edge row."""
+    for v in range(level.shape[0]):
+        first[v] = -1
+        if level[v] != -1:
+            continue
+        first[v] = 0
+        for j in range(alive.shape[1]):
+            x = np.uint64(alive[v, j])
+            if x != 0:
+                b = 0
+                while (x >> np.uint64(b)) & np.uint64(1) == 0:
+                    b += 1
+                first[v] = j * bpw + b
+                break
+
+
+def blocked_window_kernel(template: TranslationTemplate, radius: int,
+                          blocks: int | Sequence[int], start: np.ndarray | None = None,
+                          store: str | os.PathLike | None = None, *,
+                          ray: bool = False) -> Kernel:
+    """:func:`window_kernel` (the same :class:`Kernel`, array for array) with the window
+    graph pruned block by block (:func:`~safe_explore.graphs.blocked.prune_blocks`, halo
+    exchange until the fixed point): its blocks generated per solve (:class:`WindowBlocks`)
+    or, with ``store``, written there first as checksummed chunk files
+    (:func:`~safe_explore.graphs.block_store.write_block_arrays`) and memory-mapped one
+    block at a time. ``start``: a warm start as in :func:`window_kernel`. ``ray``: block
+    solves as Ray tasks. Memory: the prune state (4 B per window vertex), the alive bitmask,
+    the kernel's own arrays and one block's local graph."""
+    src = WindowBlocks(template, radius, blocks)
+    n_v = src.grid.n_cells
+    if start is None:
+        env = np.ones(n_v, dtype=bool)
+    else:
+        env = np.asarray(start)
+        if env.dtype != np.bool_ or env.size != n_v:
+            raise ValueError(f"a warm start must be a boolean mask of the {n_v} window "
+                             f"vertices {src.wshape}, got {env.dtype} {env.shape}")
+        env = env.reshape(-1)
+    source: Any = src
+    if store is not None:
+        source = write_block_arrays(store, src.grid, src.n_actions, src.counts,
+                                    lambda b: src.arrays(b.index),
+                                    description={"kind": "translation-kernel",
+                                                 "radius": src.radius})
+    res = prune_blocks(source, env, ray=ray)
+    wdt, _ = alive_dtype(src.n_actions)
+    first = np.empty(n_v, dtype=np.int64)
+    _first_alive(res.level, res.alive, 8 * wdt.itemsize, first)
+    n_o = int(template.usable.shape[0])
+    return _assemble_kernel(src.radius, src.npd, n_o, src.wshape, res.alive_vertex, first)
 
 
 def same_grid(a: Grid, b: Grid) -> bool:
@@ -646,7 +1040,7 @@ WARM_HISTORY = 4
 
 
 def _serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
-    """The worker's loop: ``(job, model, grid, perceived_dims, radii)`` in, ``(job, ok,
+    """The worker's loop: ``(job, model, grid, perceived_dims, radii[, options])`` in, ``(job, ok,
     (template, kernels, wall_ms, warm, translated) or an error message)`` out, until stdin
     closes (``translated``: the :class:`TranslatedKernels` of the set, whose concatenated
     arrays are then not built on the filter's decision path).
@@ -655,14 +1049,15 @@ def _serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
     history: list[BuiltSet] = []
     while True:
         try:
-            job, model, grid, pdims, radii = _receive(stdin)
+            job, model, grid, pdims, radii, *rest = _receive(stdin)
         except EOFError:
             return
         t0 = time.perf_counter()
         try:
             start = warm_start_for(model, grid, pdims, radii, history)
             template, kernels = build_kernel_set(model, grid, pdims, radii,
-                                                 None if start is None else start.kernels)
+                                                 None if start is None else start.kernels,
+                                                 **(rest[0] if rest else {}))
             history = [*history[-(WARM_HISTORY - 1):],
                        BuiltSet(model, grid, tuple(sorted(int(k) for k in pdims)),
                                 tuple(sorted({int(r) for r in radii})), kernels)]
@@ -762,12 +1157,13 @@ class KernelBuilder:
                 fut.set_exception(RuntimeError("the kernel builder process ended"))
 
     def submit(self, model: BoundingModel, grid: Grid, perceived_dims: Sequence[int],
-               radii: Sequence[int]) -> Future:
+               radii: Sequence[int], options: dict[str, Any] | None = None) -> Future:
         """Request a build (latest wins, class docstring); the future's result is
-        ``(template, kernels, build_ms)``."""
+        ``(template, kernels, build_ms)``. ``options``: :func:`build_kernel_set`'s
+        blocked-build keywords (``blocks``, ``store``, ``ray``)."""
         fut: Future = Future()
         request = (model, grid, tuple(int(k) for k in perceived_dims),
-                   tuple(int(r) for r in radii))
+                   tuple(int(r) for r in radii), dict(options or {}))
         with self._lock:
             proc = self._start()
             job = self._next
