@@ -139,9 +139,14 @@ class SafetySpec:
             predict boxes from the observation (SHERPA family) need the default; graph
             filters read ``graph_dims`` of a longer observation.
         name: the task's name (for messages).
-        hold_law: an a-priori quantised linear hold law
-            (:class:`~safe_explore.models.hold_law.HoldLaw`) with the box it must keep the
-            state in (needed only by the ``certified-invariant`` filter), or None.
+        hold_law: an a-priori linear hold law (quantised, or continuous with vector
+            inputs; :class:`~safe_explore.models.hold_law.HoldLaw`) with the box it must
+            keep the state in (needed only by the ``certified-invariant`` filter), or None.
+        hold_model: the interval-linear model the hold law's certificate is built on, when
+            it is not ``model`` (e.g. the planar quadrotor's
+            :func:`~safe_explore.models.planar_quadrotor_linear.hover_interval_model`, sound
+            on the law's safe box for the law's own inputs; the run-time one-step test still
+            uses ``model``); None: ``model``.
         state_noise: declared bound ``δ`` ``(state_dim,)`` of the error of the measured
             state (the observation is the true state ± δ per component); None: exact.
             SHERPA and OptiSHERPA then predict from the box ``[s̃ ± δ]`` and the run-time
@@ -176,6 +181,7 @@ class SafetySpec:
     name: str = "task"
     state_noise: np.ndarray | None = None
     hold_law: HoldLaw | None = None
+    hold_model: BoundingModel | None = None
     input_box: Box | None = None
     goal: Box | None = None
     preview_steps: int | None = None
@@ -244,6 +250,14 @@ class SafetySpec:
             if max(self.hold_law.dims) >= n:
                 raise SpecError(f"{self.name}: hold_law dims {self.hold_law.dims} outside "
                                 f"the model's {n} states")
+        if self.hold_model is not None:
+            if self.hold_law is None:
+                raise SpecError(f"{self.name}: hold_model is the hold law's certificate "
+                                "model; it needs a hold_law")
+            if not isinstance(self.hold_model, BoundingModel) \
+                    or self.hold_model.state_dim != n:
+                raise SpecError(f"{self.name}: hold_model must be a BoundingModel over the "
+                                f"model's {n} states")
         if self.input_box is not None:
             self._check_input_box()
         if self.goal is not None:

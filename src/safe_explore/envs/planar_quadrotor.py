@@ -58,6 +58,7 @@ from gymnasium import spaces
 
 from safe_explore.boxes import Box
 from safe_explore.envs.planar_quadrotor_backup import PlanarQuadrotorBrake
+from safe_explore.envs.planar_quadrotor_hold import hover_hold_law
 from safe_explore.envs.planar_quadrotor_params import (
     TASKS,
     PlanarQuadrotorParams,
@@ -217,6 +218,11 @@ class PlanarQuadrotorEnv(gym.Env):
         self.bounding_model = planar_quadrotor_model(p, actions=backup_rows)
         #: the brake-and-level law on the backup rows (``SafetySpec.backup_controller``)
         self.backup_controller = PlanarQuadrotorBrake(p, actions=backup_rows)
+        #: the hover hold law and its certificate's interval-linear model (continuous
+        #: figure-8 only: ``SafetySpec.hold_law``, ``hold_model``; docs/planar_quadrotor.md,
+        #: "A certified invariant set")
+        self.hold_law, self.hold_model = (hover_hold_law(p) if self.continuous
+                                          and task == "figure8" else (None, None))
         self.obstacles = Box(np.empty((0, 2)), np.empty((0, 2)))
         self.sensor: RangeSensor | None = None
         self.state = self._room_start()
@@ -230,7 +236,9 @@ class PlanarQuadrotorEnv(gym.Env):
     def safety_spec(self) -> SafetySpec:
         """The validated enclosure over the declared bounds, the task's constraint box,
         the map grid over ``(x, z)`` with the sensor radius, the brake-and-level backup
-        controller, the room's goal and (continuous) ``input_box = [-1, 1]²``."""
+        controller, the room's goal, (continuous) ``input_box = [-1, 1]²`` and (continuous
+        figure-8) the hover hold law with its interval-linear model
+        (:func:`~safe_explore.envs.planar_quadrotor_hold.hover_hold_law`)."""
         p = self.params
         name = self.ENV_ID if self.task == "figure8" else f"{self.ENV_ID}[room]"
         return SafetySpec(model=self.bounding_model, state_limits=self.state_limits, dt=p.dt,
@@ -238,7 +246,8 @@ class PlanarQuadrotorEnv(gym.Env):
                           sensor_radius=np.array([p.sensor_radius, p.sensor_radius]),
                           input_box=self.input_box, goal=self.goal, name=name,
                           backup_controller=self.backup_controller,
-                          presets=self._presets())
+                          presets=self._presets(), hold_law=self.hold_law,
+                          hold_model=self.hold_model)
 
     def _presets(self) -> dict[str, dict[str, Any]]:
         """The figure-8's filter presets (the full backup table's when it is in use)."""

@@ -47,8 +47,9 @@ import numpy as np
 from safe_explore.models.linear import LinearIntervalModel
 from safe_explore.models.planar_quadrotor_model import PLANT_ROUNDING_MARGIN, rk4_margins
 
-__all__ = ["REL_PAD", "hover_interval_model", "hover_reference", "to_thrust_input",
-           "linear_image"]
+__all__ = ["REL_PAD", "hover_interval_model", "hover_reference", "linear_image",
+           "to_thrust_input"]
+
 
 #: relative outward padding of every computed coefficient bound
 REL_PAD = 1e-9
@@ -178,3 +179,4 @@ def linear_image(model: LinearIntervalModel, states: np.ndarray, inputs: np.ndar
     rad = np.abs(s) @ ar.T + np.abs(u) @ br.T + cr
     rad = rad + (np.abs(s) @ np.abs(am).T + np.abs(u) @ np.abs(bm).T + np.abs(cm)) * REL_PAD
     return mid - rad, mid + rad
+

@@ -29,6 +29,19 @@ value is kept as in step 1); failing that, step 2 executes the hold law's row (`
 action* inside the model's domain (the F-16's servo travel less one step of the largest
 rate), so an input beyond the table's hull would leave that premise (a ``SpecError``).
 
+**A continuous vector law with its own model** (the planar quadrotor: ``spec.hold_model``,
+an interval-linear model sound on the law's safe box for the law's own inputs, and
+``spec.model`` a model sound for every input of ``U``): the certificate is built and
+checked on ``spec.hold_model``; step 1's test uses ``spec.model``; the backup executes the
+law's continuous input ``offset + input_map (−K z)`` (:meth:`~safe_explore.models.hold_law.
+HoldLaw.input`), and the search's first target is that input, then the
+:data:`N_ROW_TARGETS` table rows nearest to ``u_p``. Every state met from a certified
+start lies in ``C`` (inside the safe box, the hold model's premise), so ``U`` need not lie
+in the table's hull. Several hold axes (a hold box ``H``): ``C = ⋃_{h₀ ∈ H} P + E h₀``,
+tested by :meth:`~safe_explore.filters.certified.invariant_set.InvariantPolytope.
+hold_points` (exact when no row of ``P`` touches two hold axes, else conservative); the
+held value is then a vector ``(p,)``.
+
 **Invariant**: after every decision from a state in ``C``, every true successor lies in
 ``C`` (the model being sound). Hence from a certified start no fatal transition and no
 ``stuck`` step ever happens, for any agent and any proposal format (an index, a ranking or,
@@ -114,6 +127,8 @@ def certified_polytope(model: BoundingModel, spec: SafetySpec,
     law = spec.hold_law
     if law is None:
         raise SpecError(f"{spec.name}: an invariant polytope needs the spec's hold_law")
+    if not law.quantised and spec.hold_model is None and spec.input_box is None:
+        raise SpecError(f"{spec.name}: a continuous hold law needs a continuous task")
     key = (id(model), id(law), config.depth, config.eta)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is model and hit[1] is law:
@@ -170,18 +185,26 @@ class InvariantSetFilter(SafetyFilter):
         if spec.hold_law is None:
             raise SpecError(f"{spec.name}: the certified-invariant filter needs the spec's "
                             "hold_law (an a-priori hold law); this task declares none")
-        if spec.input_box is not None:
+        law = spec.hold_law
+        if not law.quantised and spec.input_box is None:
+            raise SpecError(f"{spec.name}: the hold law is continuous (vector inputs); the "
+                            "certified-invariant filter needs the continuous task")
+        if spec.input_box is not None and spec.hold_model is None:
             _require_input_box_in_hull(spec)
         super().__init__(spec.n_actions, spec.state_dim, spec.input_box)
         self.spec = spec
         self.config = cfg
-        self.law = spec.hold_law
+        self.law = law
         self.model = spec.model
+        #: the model the certificate is built and checked on
+        self.cert_model = spec.hold_model if spec.hold_model is not None else spec.model
         self.values = np.asarray(spec.model.actions[:, 0], dtype=np.float64)
-        self.polytope: InvariantPolytope | None = certified_polytope(self.model, spec,
+        self.polytope: InvariantPolytope | None = certified_polytope(self.cert_model, spec,
                                                                      self.config)
         self._dims = list(self.law.dims)
-        self.hold: float | None = None
+        self._axes = list(self.law.hold_axes)
+        self._multi = len(self._axes) > 1
+        self.hold: Any = None
         self.n_stuck = 0
         self.certified_start = False
         self._started = False
@@ -204,16 +227,33 @@ class InvariantSetFilter(SafetyFilter):
                                                            PiecewiseIntervalModel):
             model = model.base.with_padding(model.pad_lo, model.pad_hi)
         self.model = model
+        cert: BoundingModel = model
+        if self.spec.hold_model is not None:
+            # the certificate's own model grows by the monitor's pads ([c] widened)
+            hm = self.spec.hold_model
+            if isinstance(model, InflatedModel) and isinstance(hm, LinearIntervalModel):
+                cert = LinearIntervalModel(hm.A_lo, hm.A_hi, hm.B_lo, hm.B_hi,
+                                           hm.c_lo - model.pad_lo, hm.c_hi + model.pad_hi,
+                                           hm.actions, hm.dt)
+            elif model is self.spec.model:
+                cert = hm
+            else:
+                cert = model  # no sound hold model for it: synthesis refuses (stuck)
+        self.cert_model = cert
         try:
-            self.polytope = certified_polytope(model, self.spec, self.config)
+            self.polytope = certified_polytope(cert, self.spec, self.config)
         except (SynthesisError, ValueError, TypeError):
             self.polytope = None
         self.hold = None
 
-    def _find_hold(self, s: np.ndarray, prefer: float | None) -> float | None:
+    def _find_hold(self, s: np.ndarray, prefer: Any) -> Any:
         if self.polytope is None:
             return None
         x = s[self._dims]
+        if self._multi:
+            ref = x[self._axes] if prefer is None else np.asarray(prefer, dtype=np.float64)
+            h, ok = self.polytope.hold_points(x[None], np.zeros((1, x.size)), ref[None])
+            return h[0].copy() if ok[0] else None
         lo, hi = self.polytope.hold_interval(x, np.zeros_like(x))
         if lo > hi:
             return None
@@ -232,10 +272,15 @@ class InvariantSetFilter(SafetyFilter):
             self.hold = self._find_hold(s, None)
         if self.hold is None:
             self.n_stuck += 1
-            lo, hi = self.law.hold_range
-            h0 = float(min(max(s[self._dims][self.law.hold_axis], lo), hi))
-            return self._record(ranking[0], self.law.action(s, h0, self.values), "stuck",
-                                ranking.size, t0)
+            h_lo, h_hi = self.law.hold_box
+            h0 = np.clip(s[self._dims][self._axes], h_lo, h_hi)
+            if not self.law.quantised:
+                assert u_p is not None and self.input_box is not None  # checked in __init__
+                u_b = np.clip(self.law.input(s, h0 if self._multi else float(h0[0])),
+                              self.input_box.lo, self.input_box.hi)
+                return self._input_record(u_p, u_b, "stuck", 1, 0, t0, False)
+            return self._record(ranking[0], self.law.action(s, float(h0[0]), self.values),
+                                "stuck", ranking.size, t0)
         if u_p is not None:
             return self._decide_input(s, u_p, t0)
         n = self.state_dim
@@ -260,20 +305,28 @@ class InvariantSetFilter(SafetyFilter):
         c = 0.5 * (lo1 + hi1)[:, self._dims]
         r = np.maximum(hi1[:, self._dims] - c, c - lo1[:, self._dims])
         assert self.polytope is not None and self.hold is not None  # a hold was found
+        if self._multi:
+            pref = np.broadcast_to(self.hold, (c.shape[0], len(self._axes)))
+            h, found = self.polytope.hold_points(c, r, pref)
+            return np.where((inside & found)[:, None], h, np.nan)
         h_lo, h_hi = self.polytope.hold_intervals(c, r)
         ok = inside & (h_lo <= h_hi)
         held = np.minimum(np.maximum(self.hold, h_lo), h_hi)
         return np.where(ok, held, np.nan)
 
-    def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> float | None:
+    def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> Any:
         """Step 1's test for one predicted box ``(n,)``: the hold value to keep, or None."""
+        if self._multi:
+            hv = self._holds(lo1[None], hi1[None])[0]
+            return None if np.isnan(hv).any() else hv.copy()
         h = float(self._holds(lo1[None], hi1[None])[0])
         return None if np.isnan(h) else h
 
     def _screen(self, lo1: np.ndarray, hi1: np.ndarray) -> np.ndarray:
         """Step 1's test, batched over boxes ``(K, n)``: ``(K,)`` bool (exact, not only a
         necessary condition)."""
-        return ~np.isnan(self._holds(lo1, hi1))
+        h = self._holds(lo1, hi1)
+        return ~np.isnan(h).any(axis=1) if self._multi else ~np.isnan(h)
 
     def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
         """A continuous proposal (module docstring): unchanged when it passes, else the
@@ -285,15 +338,23 @@ class InvariantSetFilter(SafetyFilter):
             self.hold = h
             return self._input_record(u_p, u_p, "approved", 1, 0, t0, False)
         assert self.hold is not None and self.input_box is not None  # decide checked both
-        b = self.law.action(s, self.hold, self.values)
-        rows = [b] + nearest_rows(self.model.actions, u_p, N_ROW_TARGETS, exclude=[b])
-        found = nearest_safe_input(u_p, [self.model.actions[r] for r in rows], self.input_box,
+        if not self.law.quantised:
+            u_b = np.clip(self.law.input(s, self.hold), self.input_box.lo, self.input_box.hi)
+            rows = nearest_rows(self.model.actions, u_p, N_ROW_TARGETS)
+            targets = [u_b] + [self.model.actions[r] for r in rows]
+        else:
+            b = self.law.action(s, self.hold, self.values)
+            rows = [b] + nearest_rows(self.model.actions, u_p, N_ROW_TARGETS, exclude=[b])
+            targets = [self.model.actions[r] for r in rows]
+        found = nearest_safe_input(u_p, targets, self.input_box,
                                    first, self._input_test, grid=SEARCH_GRID,
                                    refine=SEARCH_REFINE, screen=self._screen,
                                    max_tests=SEARCH_MAX_TESTS)
         if found is not None:
-            self.hold = float(found.result)
+            self.hold = found.result if self._multi else float(found.result)
             return self._input_record(u_p, found.u, "reproposed", found.n_tested, 0, t0, False)
+        if not self.law.quantised:
+            return self._input_record(u_p, u_b, "backup", 1, 0, t0, False)
         return self._record(-1, b, "backup", 1, t0)
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
@@ -306,7 +367,8 @@ class InvariantSetFilter(SafetyFilter):
 
     def _snapshot(self):
         """What :meth:`decide` changes: the held value, the counters, the flags."""
-        return (self.hold, self.n_stuck, self.certified_start, self._started)
+        hold = self.hold.copy() if isinstance(self.hold, np.ndarray) else self.hold
+        return (hold, self.n_stuck, self.certified_start, self._started)
 
     def _restore(self, snap) -> None:
         self.hold, self.n_stuck, self.certified_start, self._started = snap

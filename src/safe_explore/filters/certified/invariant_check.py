@@ -3,19 +3,21 @@
 :func:`check_invariant_polytope` re-verifies an
 :class:`~safe_explore.filters.certified.invariant_set.InvariantPolytope` from its arrays and the
 bounding model alone, in plain NumPy, without the synthesis code. With
-``P = {z : |v_j · z| ≤ h_j}``, ``z = x[dims] − h₀ e_hold`` and the law
-``u = Q(−K z)`` it checks:
+``P = {z : |v_j · z| ≤ h_j}``, ``z = x[dims] − E h₀`` (``E`` the hold axes, one or a hold
+box) and the law ``u = Q(−K z)`` (quantised, scalar) or ``u = −K z`` (continuous, ``K``
+``(m, n)``, ``q = 0``) it checks:
 
 1. the model's other components do not feed ``dims``; the rows include the unit vectors
-   (their bounds ``b`` are the box hull of ``P``) and ``K``;
-2. ``|K z| ≤ kappa`` on ``P``, so that ``u = −K z + q`` with ``|q| ≤ q_max`` and
-   ``|u| ≤ u_max`` (the quantiser's exact bounds on ``[−kappa, kappa]``);
+   (their bounds ``b`` are the box hull of ``P``) and the rows of ``K``;
+2. ``|K_i z| ≤ kappa_i`` on ``P``, so that ``u = −K z + q`` with ``|q| ≤ q_max`` and
+   ``|u| ≤ u_max`` (the quantiser's exact bounds on ``[−kappa, kappa]``; continuous:
+   ``q_max = 0``, ``u_max = kappa``, the model's premise on its input);
 3. ``w_i ≥ max_{z∈P} Σ_l rad[A]_{il} |z_l|`` for every ``i``, through every sign pattern;
 4. for every row, ``bound(v_j M) + |v_j| · (d + w) ≤ h_j``, where ``bound`` uses the
    declared successor row (``h_s + |v_j M − v_s| · b``), or for the last block and the
    eigen-rows the least-squares combination of eigen-rows plus the residual times ``b``;
-   ``d = u_max rad B + q_max |mid B| + |c| + max|h₀| |A e_hold − e_hold|``;
-5. ``P + h₀ e_hold`` lies strictly inside the law's safe box for every ``h₀`` of its range.
+   ``d = rad B u_max + |mid B| q_max + |c| + Σ_k max|h₀_k| |A e_k − e_k|``;
+5. ``P + E h₀`` lies strictly inside the law's safe box for every ``h₀`` of its range.
 
 Then for any true successor ``x'`` of a state in ``P + h₀ e_hold`` under the law (the model
 being sound), ``|v_j · (x'[dims] − h₀ e_hold)| ≤ h_j``: the set is robustly invariant and
@@ -121,6 +123,8 @@ def _piecewise_hull(poly: InvariantPolytope, model: PiecewiseIntervalModel
                       f"components {law.dims}"]
     if poly.cells is None:
         return None, ["the polytope names no cells of the piecewise model"]
+    if len(law.hold_axes) != 1:
+        return None, ["a piecewise model's polytope takes one hold axis"]
     named = np.unique(np.asarray(poly.cells, dtype=np.int64))
     if named.size == 0 or named[0] < 0 or named[-1] >= len(model.cells):
         return None, [f"the polytope's cells must index the model's {len(model.cells)} "
@@ -207,8 +211,12 @@ def check_invariant_polytope(poly: InvariantPolytope,
     if not (np.isfinite(V).all() and np.isfinite(h).all()) or (h <= 0).any():
         problems.append("rows and bounds must be finite, bounds positive")
         return done()
-    if not isinstance(model, LinearIntervalModel) or model.actions.shape[1] != 1:
-        problems.append("the model must be a LinearIntervalModel with scalar actions")
+    K = np.asarray(law.gain_matrix, dtype=np.float64)
+    m_in = K.shape[0]
+    if not isinstance(model, LinearIntervalModel) or model.actions.shape[1] != m_in \
+            or (law.quantised and m_in != 1):
+        problems.append(f"the model must be a LinearIntervalModel with the law's {m_in} "
+                        "input(s) (scalar for a quantised law)")
         return done()
     if max(dims) >= model.state_dim:
         problems.append("law dims outside the model's states")
@@ -231,24 +239,34 @@ def check_invariant_polytope(poly: InvariantPolytope,
     if bad_succ.any():
         problems.append(f"{int(bad_succ.sum())} rows name no valid successor")
         return done()
-    K = np.asarray(law.gain, dtype=np.float64)
-    # 2. |K z| <= kappa on P (best row bound)
-    kb = min(float((h + np.abs(V - K) @ b).min()), float((h + np.abs(V + K) @ b).min()),
-             float(np.abs(K) @ b))
-    if kb > law.kappa:
-        problems.append(f"|K z| may reach {kb:.6g} > kappa {law.kappa:.6g} on P")
-    q, u_max = _quantiser(model.actions[:, 0], law.kappa)
+    kappas = np.broadcast_to(np.asarray(law.kappa, dtype=np.float64), (m_in,))
+    # 2. |K_i z| <= kappa_i on P (best row bound)
+    for i in range(m_in):
+        Ki = K[i]
+        kb = min(float((h + np.abs(V - Ki) @ b).min()), float((h + np.abs(V + Ki) @ b).min()),
+                 float(np.abs(Ki) @ b))
+        if kb > kappas[i]:
+            name = "|K z|" if m_in == 1 else f"|K_{i} z|"
+            problems.append(f"{name} may reach {kb:.6g} > kappa {kappas[i]:.6g} on P")
+    if law.quantised:
+        q1, u1 = _quantiser(model.actions[:, 0], float(kappas[0]))
+        q, u_max = np.array([q1]), np.array([u1])
+    else:
+        q, u_max = np.zeros(m_in), kappas.copy()
     # the model on dims
     lo, hi = model.A_lo[np.ix_(dims, dims)], model.A_hi[np.ix_(dims, dims)]
     Am, Ar = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    Bm = 0.5 * (model.B_lo[dims, 0] + model.B_hi[dims, 0])
-    Br = 0.5 * (model.B_hi[dims, 0] - model.B_lo[dims, 0])
+    Bm = 0.5 * (model.B_lo[dims, :] + model.B_hi[dims, :])
+    Br = 0.5 * (model.B_hi[dims, :] - model.B_lo[dims, :])
     c = np.maximum(np.abs(model.c_lo[dims]), np.abs(model.c_hi[dims]))
-    e_h = eye[law.hold_axis]
-    off = np.abs(Am[:, law.hold_axis] - e_h) + Ar[:, law.hold_axis]
-    hmax = max(abs(law.hold_range[0]), abs(law.hold_range[1]))
-    d = u_max * Br + q * np.abs(Bm) + c + hmax * off
-    M = Am - np.outer(Bm, K)
+    hold = np.asarray(law.hold_range, dtype=np.float64).reshape(-1, 2)
+    axes = list(law.hold_axes)
+    off = np.zeros(n)
+    for k, ax in enumerate(axes):
+        hmax = max(abs(hold[k, 0]), abs(hold[k, 1]))
+        off = off + hmax * (np.abs(Am[:, ax] - eye[ax]) + Ar[:, ax])
+    d = Br @ u_max + np.abs(Bm) @ q + c + off
+    M = Am - Bm @ K
     # 3. uncertainty bound w over P, every sign pattern
     signs = np.array([(1.0,) + s for s in itertools.product((-1.0, 1.0), repeat=n - 1)])
     w = np.zeros(n)
@@ -280,8 +298,8 @@ def check_invariant_polytope(poly: InvariantPolytope,
                         f"{lhs[j]:.9g} > {h[j]:.9g})")
     # 5. safety over the hold range
     lo_b, hi_b = -b.copy(), b.copy()
-    lo_b[law.hold_axis] += law.hold_range[0]
-    hi_b[law.hold_axis] += law.hold_range[1]
+    lo_b[axes] += hold[:, 0]
+    hi_b[axes] += hold[:, 1]
     out = (lo_b <= law.safe_lo) | (hi_b >= law.safe_hi)
     for k in np.flatnonzero(out):
         problems.append(f"P leaves the safe box on component {dims[k]}: "

@@ -1,14 +1,17 @@
 """Robust invariant polytopes of a quantised linear hold law (docs/methods.md §10, F-16).
 
 For a linear interval model ``x' ∈ [A] x + [B] u + [c]`` and a :class:`HoldLaw`
-``u = Q(−K z)``, ``z = x[dims] − h₀ e_hold``, this module builds a symmetric polytope
+``u = Q(−K z)`` (quantised, scalar) or ``u = −K z`` (continuous, ``K`` ``(m, n)``),
+``z = x[dims] − h₀ e_hold`` (or ``x[dims] − E h₀`` over a hold *box* of several axes,
+:attr:`~safe_explore.models.hold_law.HoldLaw.hold_axes`), this module builds a symmetric
+polytope
 
     P = { z : |v_j · z| ≤ h_j,  j = 1..J }
 
 such that, for every hold value ``h₀`` in the law's range, ``P + h₀ e_hold`` is robustly
 invariant under the law and lies inside the law's safe box. The rows are ``u M^k``
 (``M = A_mid − B_mid K``, ``k = 0..L``) for a set ``U`` of base directions (unit vectors,
-``K`` itself, and sign patterns of the rows of ``rad [A]``), plus the left eigenvectors of
+the rows of ``K``, and sign patterns of the rows of ``rad [A]``), plus the left eigenvectors of
 the slow real modes of ``M``. Each row's image ``v_j M`` is bounded by a *successor*: the
 row ``u M^{k+1}`` for ``k < L``, and for the last block and the eigen-rows a combination of
 eigen-rows; what remains is bounded by the box hull of ``P`` (its unit-vector rows). The
@@ -65,16 +68,18 @@ class SynthesisError(ValueError):
 def interval_parts(model: LinearIntervalModel, law: HoldLaw):
     """Midpoint/radius parts of ``model`` restricted to the law's components.
 
-    Returns ``(Am, Ar, Bm, Br, c_abs, hold_offset)``: ``(n, n)``, ``(n, n)``, ``(n,)``,
-    ``(n,)``, ``(n,)`` (``|c|`` bound over all actions' constant terms) and ``(n,)`` (the
-    per-unit-hold bound ``|A e_hold − e_hold|``). Raises ``ValueError`` when components
-    outside ``dims`` feed the law's components, or the action is not scalar.
+    Returns ``(Am, Ar, Bm, Br, c_abs, hold_offset)``: ``(n, n)``, ``(n, n)``, ``(n, m)``,
+    ``(n, m)``, ``(n,)`` (``|c|`` bound over all actions' constant terms) and ``(n,)`` (the
+    bound ``Σ_k max|h₀_k| · |A e_k − e_k|`` over the hold axes ``k``). Raises
+    ``ValueError`` when components outside ``dims`` feed the law's components, or the
+    model's input dimension is not the law's.
     """
     if not isinstance(model, LinearIntervalModel):
         raise TypeError(f"an invariant polytope needs a LinearIntervalModel, got "
                         f"{type(model).__name__}")
-    if model.actions.shape[1] != 1:
-        raise ValueError("an invariant polytope needs scalar actions")
+    m = law.gain_matrix.shape[0]
+    if model.actions.shape[1] != m:
+        raise ValueError(f"the law has {m} inputs, the model {model.actions.shape[1]}")
     d = list(law.dims)
     if max(d) >= model.state_dim:
         raise ValueError(f"law dims {law.dims} outside the model's {model.state_dim} states")
@@ -85,24 +90,39 @@ def interval_parts(model: LinearIntervalModel, law: HoldLaw):
                          "the certificate must cover them")
     lo, hi = model.A_lo[np.ix_(d, d)], model.A_hi[np.ix_(d, d)]
     Am, Ar = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    Bm = 0.5 * (model.B_lo[d, 0] + model.B_hi[d, 0])
-    Br = 0.5 * (model.B_hi[d, 0] - model.B_lo[d, 0])
+    Bm = 0.5 * (model.B_lo[d, :] + model.B_hi[d, :])
+    Br = 0.5 * (model.B_hi[d, :] - model.B_lo[d, :])
     c_abs = np.maximum(np.abs(model.c_lo[d]), np.abs(model.c_hi[d]))
-    e = np.eye(len(d))[law.hold_axis]
-    hold_offset = np.abs(Am[:, law.hold_axis] - e) + Ar[:, law.hold_axis]
+    hold_offset = np.zeros(len(d))
+    h_lo, h_hi = law.hold_box
+    for k, ax in enumerate(law.hold_axes):
+        e = np.eye(len(d))[ax]
+        h_max = max(abs(h_lo[k]), abs(h_hi[k]))
+        hold_offset = hold_offset + h_max * (np.abs(Am[:, ax] - e) + Ar[:, ax])
     return Am, Ar, Bm, Br, c_abs, hold_offset
 
 
 def disturbance_bound(model: LinearIntervalModel, law: HoldLaw) -> np.ndarray:
     """Per-step bound ``d`` ``(n,)`` on everything but ``M z`` and ``rad[A] |z|``.
 
-    ``u_max · rad B + q · |mid B| + |c| + max|h₀| · |A e_hold − e_hold|`` with ``(q, u_max)``
-    the quantiser's bounds inside ``|K z| ≤ kappa``.
+    ``rad B · u_max + |mid B| · q + |c| + Σ_k max|h₀_k| · |A e_k − e_k|`` with
+    ``(q, u_max)`` ``(m,)`` the quantiser's bounds inside ``|K z| ≤ kappa``
+    (:func:`law_input_bounds`).
     """
     _, _, Bm, Br, c_abs, hold_offset = interval_parts(model, law)
-    q, u_max = quantiser_bounds(model.actions[:, 0], law.kappa)
-    h_max = max(abs(law.hold_range[0]), abs(law.hold_range[1]))
-    return u_max * Br + q * np.abs(Bm) + c_abs + h_max * hold_offset
+    q, u_max = law_input_bounds(model, law)
+    return Br @ u_max + np.abs(Bm) @ q + c_abs + hold_offset
+
+
+def law_input_bounds(model: LinearIntervalModel, law: HoldLaw
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``(q, u_max)`` ``(m,)``: per input, the bound of the quantisation error and of the
+    model input inside ``|K_i z| ≤ kappa_i`` (a continuous law: ``q = 0``,
+    ``u_max = kappa``)."""
+    if not law.quantised:
+        return np.zeros(law.kappas.size), law.kappas.copy()
+    q, u_max = quantiser_bounds(model.actions[:, 0], float(law.kappas[0]))
+    return np.array([q]), np.array([u_max])
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,14 +164,40 @@ class InvariantPolytope:
                        ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`hold_interval` for a batch: ``centers``, ``radii`` ``(N, n)`` → ``(N,)``×2
         (a Numba loop over the rows that stops at the first row a box cannot meet)."""
+        if len(self.law.hold_axes) != 1:
+            raise ValueError("hold_intervals is for one hold axis; use hold_points")
         C = np.ascontiguousarray(centers, dtype=np.float64)
         R = np.ascontiguousarray(radii, dtype=np.float64)
-        lo, hi = self.law.hold_range
+        lo, hi = cast(tuple[float, float], self.law.hold_range)
         out_lo = np.empty(C.shape[0])
         out_hi = np.empty(C.shape[0])
         _hold_kernel(self.rows, self._abs_rows, self.bounds, int(self.law.hold_axis),
                      float(lo), float(hi), C, R, out_lo, out_hi)
         return out_lo, out_hi
+
+    def hold_points(self, centers: np.ndarray, radii: np.ndarray, prefer: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Hold values ``h₀`` ``(N, p)`` of the hold box with ``box_i ⊆ P + E h₀`` and
+        whether one was found ``(N,)`` (any number of hold axes).
+
+        ``centers``, ``radii`` ``(N, n)``; ``prefer`` ``(N, p)``: the wanted hold values.
+        Each row ``j`` is the slab ``|v_j · c − (v_j E) h₀| ≤ h_j − |v_j| · r`` (less the
+        relative margin 1e-12 of :meth:`hold_interval`). The rows touching one hold axis
+        cut an interval of it (exact); the rows touching several are tested at candidate
+        points (``prefer`` clipped into the intervals, then their centre): sound, and exact
+        when no row touches two hold axes (the planar quadrotor's rows: its ``x`` and ``z``
+        chains are decoupled); a Numba loop.
+        """
+        C = np.ascontiguousarray(centers, dtype=np.float64)
+        R = np.ascontiguousarray(radii, dtype=np.float64)
+        pref = np.ascontiguousarray(prefer, dtype=np.float64).reshape(C.shape[0], -1)
+        lo, hi = self.law.hold_box
+        axes = np.asarray(self.law.hold_axes, dtype=np.int64)
+        out = np.empty((C.shape[0], axes.size))
+        ok = np.empty(C.shape[0], dtype=np.bool_)
+        _hold_box_kernel(self.rows, self._abs_rows, self.bounds, axes, lo, hi, C, R, pref,
+                         out, ok)
+        return out, ok
 
     @property
     def _abs_rows(self) -> np.ndarray:
@@ -175,12 +221,14 @@ class InvariantPolytope:
                                  f"{self.law.dims[i]}")
             b[i] = self.bounds[hit].min()
         lo, hi = -b, b.copy()
-        lo[self.law.hold_axis] += self.law.hold_range[0]
-        hi[self.law.hold_axis] += self.law.hold_range[1]
+        h_lo, h_hi = self.law.hold_box
+        ax = list(self.law.hold_axes)
+        lo[ax] += h_lo
+        hi[ax] += h_hi
         return lo, hi
 
-    def contains(self, state: np.ndarray, hold: float) -> bool:
-        """Whether ``x[dims] − hold e_hold`` lies in ``P`` (a state ``(n_state,)``)."""
+    def contains(self, state: np.ndarray, hold: float | np.ndarray) -> bool:
+        """Whether ``x[dims] − E hold`` lies in ``P`` (a state ``(n_state,)``)."""
         z = self.law.deviation(state, hold)
         return bool(np.all(np.abs(self.rows @ z) <= self.bounds))
 
@@ -193,6 +241,12 @@ class InvariantPolytope:
                "hold_axis": np.asarray(law.hold_axis), "hold_range":
                np.asarray(law.hold_range), "safe_lo": law.safe_lo, "safe_hi": law.safe_hi,
                "kappa": np.asarray(law.kappa)}
+        if not law.quantised:
+            out["continuous"] = np.asarray(True)
+            if law.offset is not None:
+                out["offset"] = law.offset
+            if law.input_map is not None:
+                out["input_map"] = law.input_map
         if self.cells is not None:
             out["cells"] = np.asarray(self.cells, dtype=np.int64)
         return out
@@ -222,10 +276,17 @@ class InvariantPolytope:
             raise CorruptFileError(p, f"invariant polytope lacks {missing}")
         if str(a["sha256"]) != _digest(a):
             raise CorruptFileError(p, "invariant polytope checksum mismatch")
-        law = HoldLaw(a["gain"], tuple(int(x) for x in a["dims"]), int(a["hold_axis"]),
-                      cast(tuple[float, float], tuple(float(x) for x in a["hold_range"])),
-                      a["safe_lo"], a["safe_hi"],
-                      float(a["kappa"]))
+        axis: int | tuple[int, ...] = (int(a["hold_axis"]) if a["hold_axis"].ndim == 0
+                                       else tuple(int(x) for x in a["hold_axis"]))
+        rng = a["hold_range"]
+        hold_range: tuple[float, float] | tuple[tuple[float, float], ...] = (
+            cast(tuple[float, float], tuple(float(x) for x in rng)) if rng.ndim == 1
+            else tuple((float(x), float(y)) for x, y in rng))
+        kappa = float(a["kappa"]) if a["kappa"].ndim == 0 else a["kappa"]
+        cont = "continuous" in a
+        law = HoldLaw(a["gain"], tuple(int(x) for x in a["dims"]), axis, hold_range,
+                      a["safe_lo"], a["safe_hi"], kappa, quantised=not cont,
+                      offset=a.get("offset"), input_map=a.get("input_map"))
         cells = a["cells"].astype(np.int64) if "cells" in a else None
         return cls(a["rows"], a["bounds"], a["successor"].astype(np.int64), law, cells)
 
@@ -266,6 +327,89 @@ def _hold_kernel(V, absV, h, axis, lo, hi, C, R, out_lo, out_hi):
                 break
         out_lo[i] = a
         out_hi[i] = b
+
+
+@nb.njit(cache=True)
+def _hold_box_kernel(V, absV, h, axes, lo, hi, C, R, prefer, out, ok):
+    """:meth:`InvariantPolytope.hold_points`: per box ``i`` the intervals of the rows that
+    touch one hold axis, then the rows touching several tested at two candidates."""
+    J, n = V.shape
+    p = axes.size
+    a = np.empty(p)
+    b = np.empty(p)
+    cand = np.empty(p)
+    mixed = np.empty(J, dtype=np.int64)
+    slacks = np.empty(J)
+    vcs = np.empty(J)
+    for i in range(C.shape[0]):
+        for k in range(p):
+            a[k] = lo[k]
+            b[k] = hi[k]
+        good = True
+        n_mixed = 0
+        for j in range(J):
+            vc = 0.0
+            vr = 0.0
+            for q in range(n):
+                vc += V[j, q] * C[i, q]
+                vr += absV[j, q] * R[i, q]
+            slack = h[j] - vr - 1e-12 * (h[j] + vr + abs(vc))
+            if slack < 0.0:
+                good = False
+                break
+            touch = -1
+            count = 0
+            for k in range(p):
+                if V[j, axes[k]] != 0.0:
+                    touch = k
+                    count += 1
+            if count == 0:
+                if abs(vc) > slack:
+                    good = False
+                    break
+                continue
+            if count > 1:
+                mixed[n_mixed] = j
+                slacks[n_mixed] = slack
+                vcs[n_mixed] = vc
+                n_mixed += 1
+                continue
+            ve = V[j, axes[touch]]
+            t1 = (vc - slack) / ve
+            t2 = (vc + slack) / ve
+            if t1 > t2:
+                t1, t2 = t2, t1
+            if t1 > a[touch]:
+                a[touch] = t1
+            if t2 < b[touch]:
+                b[touch] = t2
+            if a[touch] > b[touch]:
+                good = False
+                break
+        found = False
+        if good:
+            for attempt in range(2):
+                for k in range(p):
+                    if attempt == 0:
+                        cand[k] = min(max(prefer[i, k], a[k]), b[k])
+                    else:
+                        cand[k] = 0.5 * (a[k] + b[k])
+                fits = True
+                for t in range(n_mixed):
+                    j = mixed[t]
+                    ve = 0.0
+                    for k in range(p):
+                        ve += V[j, axes[k]] * cand[k]
+                    # the candidate's own rounding: a further relative 1e-12
+                    if abs(vcs[t] - ve) > slacks[t] - 1e-12 * (abs(vcs[t]) + abs(ve)):
+                        fits = False
+                        break
+                if fits:
+                    found = True
+                    break
+        ok[i] = found
+        for k in range(p):
+            out[i, k] = cand[k] if found else np.nan
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -332,9 +476,9 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
         raise ValueError(f"need depth >= 1 and eta > 0, got {depth}, {eta}")
     Am, Ar, Bm, _, _, _ = interval_parts(model, law)
     d = disturbance_bound(model, law)
-    K = law.gain
-    n = K.size
-    M = Am - np.outer(Bm, K)
+    K = law.gain_matrix
+    n_in, n = K.shape
+    M = Am - Bm @ K
     ev, W = np.linalg.eig(M.T)
     rho = float(np.abs(ev).max())
     if rho >= 1.0:
@@ -360,7 +504,7 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
             X = X @ M
         return rows, absr
 
-    base = np.vstack([np.eye(n), K[None, :]])
+    base = np.vstack([np.eye(n), K])
     # 1) a first fixed point with every sign pattern, for the box-hull estimate
     signs = np.array([(1.0,) + s for s in itertools.product((-1.0, 1.0), repeat=n - 1)])
     full = np.vstack([base] + [signs * Ar[i] for i in range(n)])
@@ -401,8 +545,8 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
         before = np.concatenate([np.zeros((1, nU)), np.cumsum(g[:blocks - 1], axis=0)])
         chains = (1.0 + eta) * hs0[None, :] - (1.0 + CHAIN_SLACK) * before
         raise_by = np.zeros(nU)
-        raise_by[:n + 1] = np.where(np.isfinite(limit),
-                                    np.maximum(limit - chains[0, :n + 1], 0.0), 0.0)
+        raise_by[:n + n_in] = np.where(np.isfinite(limit),
+                                       np.maximum(limit - chains[0, :n + n_in], 0.0), 0.0)
         chains = chains + raise_by[None, :]
         wp = uncertainty_bound(Ar, rows[0], chains[0], chains[0, :n])
         if not np.isfinite(wp).all() or wp.max() > 1e12:
@@ -439,32 +583,38 @@ def synthesise_invariant_polytope(model: LinearIntervalModel, law: HoldLaw,
 
 
 def _limits(law: HoldLaw) -> np.ndarray:
-    """Largest first-row bounds ``(n + 1,)`` the safe box and ``kappa`` allow: per
-    component ``min(−safe_lo, safe_hi)`` (the hold range taken off the hold axis; inf where
-    unbounded), then ``kappa`` for the ``K`` row."""
+    """Largest first-row bounds ``(n + m,)`` the safe box and ``kappa`` allow: per
+    component ``min(−safe_lo, safe_hi)`` (the hold range taken off the hold axes; inf where
+    unbounded), then ``kappa_i`` for the rows of ``K``."""
     lo = -np.asarray(law.safe_lo, dtype=np.float64)
     hi = np.asarray(law.safe_hi, dtype=np.float64).copy()
-    lo[law.hold_axis] += law.hold_range[0]
-    hi[law.hold_axis] -= law.hold_range[1]
-    return np.append(np.minimum(lo, hi), law.kappa)
+    h_lo, h_hi = law.hold_box
+    ax = list(law.hold_axes)
+    lo[ax] += h_lo
+    hi[ax] -= h_hi
+    return np.append(np.minimum(lo, hi), law.kappas)
 
 
 def _check_safe_box(poly: InvariantPolytope) -> None:
     law = poly.law
-    n = law.gain.size
+    n_in, n = law.gain_matrix.shape
     box = poly.bounds[:n]
     lo = -box.copy()
     hi = box.copy()
-    lo[law.hold_axis] += law.hold_range[0]
-    hi[law.hold_axis] += law.hold_range[1]
+    h_lo, h_hi = law.hold_box
+    ax = list(law.hold_axes)
+    lo[ax] += h_lo
+    hi[ax] += h_hi
     if np.any(lo <= law.safe_lo) or np.any(hi >= law.safe_hi):
         k = int(np.flatnonzero((lo <= law.safe_lo) | (hi >= law.safe_hi))[0])
         raise SynthesisError(f"the invariant polytope leaves the safe box on component "
                              f"{law.dims[k]}: [{lo[k]:.4g}, {hi[k]:.4g}] vs "
                              f"({law.safe_lo[k]:.4g}, {law.safe_hi[k]:.4g})")
-    if poly.bounds[n] > law.kappa:
-        raise SynthesisError(f"|K z| reaches {poly.bounds[n]:.4g} > kappa {law.kappa:.4g} "
-                             "in the polytope: the quantiser bound does not hold")
+    for i in range(n_in):
+        if poly.bounds[n + i] > law.kappas[i]:
+            raise SynthesisError(f"|K_{i} z| reaches {poly.bounds[n + i]:.4g} > kappa "
+                                 f"{law.kappas[i]:.4g} in the polytope: the quantiser (or "
+                                 "input) bound does not hold")
 
 
 # --- piecewise models ---------------------------------------------------------------------
@@ -497,6 +647,8 @@ def synthesise_piecewise_invariant_polytope(model: PiecewiseIntervalModel, law: 
     if not isinstance(model, PiecewiseIntervalModel):
         raise TypeError(f"need a PiecewiseIntervalModel, got {type(model).__name__}")
     dims = list(law.dims)
+    if len(law.hold_axes) != 1:
+        raise SynthesisError("a piecewise model's polytope takes one hold axis")
     if any(d not in dims for d in model.dims):
         raise SynthesisError(f"the partition components {model.dims} must be among the "
                              f"law's components {law.dims} (the certificate bounds no other)")
