@@ -204,6 +204,7 @@ class InvariantSetFilter(SafetyFilter):
         self._dims = list(self.law.dims)
         self._axes = list(self.law.hold_axes)
         self._multi = len(self._axes) > 1
+        self._last_screen: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.hold: Any = None
         self.n_stuck = 0
         self.certified_start = False
@@ -306,17 +307,27 @@ class InvariantSetFilter(SafetyFilter):
         r = np.maximum(hi1[:, self._dims] - c, c - lo1[:, self._dims])
         assert self.polytope is not None and self.hold is not None  # a hold was found
         if self._multi:
-            pref = np.broadcast_to(self.hold, (c.shape[0], len(self._axes)))
+            pref = np.empty((c.shape[0], len(self._axes)))
+            pref[:] = self.hold
             h, found = self.polytope.hold_points(c, r, pref)
-            return np.where((inside & found)[:, None], h, np.nan)
+            h[~(inside & found)] = np.nan
+            return h
         h_lo, h_hi = self.polytope.hold_intervals(c, r)
         ok = inside & (h_lo <= h_hi)
         held = np.minimum(np.maximum(self.hold, h_lo), h_hi)
         return np.where(ok, held, np.nan)
 
     def _input_test(self, lo1: np.ndarray, hi1: np.ndarray) -> Any:
-        """Step 1's test for one predicted box ``(n,)``: the hold value to keep, or None."""
+        """Step 1's test for one predicted box ``(n,)``: the hold value to keep, or None
+        (several hold axes: a box the last :meth:`_screen` tested reuses its result, the
+        screen being this same test)."""
         if self._multi:
+            last = self._last_screen
+            if last is not None:
+                k = np.flatnonzero((last[0] == lo1).all(axis=1) & (last[1] == hi1).all(axis=1))
+                if k.size:
+                    hv = last[2][k[0]]
+                    return None if np.isnan(hv[0]) else hv.copy()
             hv = self._holds(lo1[None], hi1[None])[0]
             return None if np.isnan(hv).any() else hv.copy()
         h = float(self._holds(lo1[None], hi1[None])[0])
@@ -326,12 +337,16 @@ class InvariantSetFilter(SafetyFilter):
         """Step 1's test, batched over boxes ``(K, n)``: ``(K,)`` bool (exact, not only a
         necessary condition)."""
         h = self._holds(lo1, hi1)
-        return ~np.isnan(h).any(axis=1) if self._multi else ~np.isnan(h)
+        if self._multi:
+            self._last_screen = (lo1, hi1, h)
+            return ~np.isnan(h[:, 0])
+        return ~np.isnan(h)
 
     def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
         """A continuous proposal (module docstring): unchanged when it passes, else the
         nearest passing input, else the hold law's row."""
         first = first_boxes_of(self.model, s, s)
+        self._last_screen = None
         lo1, hi1 = first(u_p[None])
         h = self._input_test(lo1[0], hi1[0])
         if h is not None:

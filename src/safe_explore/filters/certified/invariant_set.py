@@ -186,18 +186,40 @@ class InvariantPolytope:
         cut an interval of it (exact); the rows touching several are tested at candidate
         points (``prefer`` clipped into the intervals, then their centre): sound, and exact
         when no row touches two hold axes (the planar quadrotor's rows: its ``x`` and ``z``
-        chains are decoupled); a Numba loop.
+        chains are decoupled); a Numba loop. Rows implied by the box hull
+        (``|v_j| · b ≤ h_j (1 − 1e-9)``, ``b`` the unit rows' bounds, which are kept) are
+        skipped: a box meeting the unit rows meets them.
         """
         C = np.ascontiguousarray(centers, dtype=np.float64)
         R = np.ascontiguousarray(radii, dtype=np.float64)
         pref = np.ascontiguousarray(prefer, dtype=np.float64).reshape(C.shape[0], -1)
-        lo, hi = self.law.hold_box
-        axes = np.asarray(self.law.hold_axes, dtype=np.int64)
-        out = np.empty((C.shape[0], axes.size))
+        V, absV, h, touch, lo, hi = self._box_rows
+        out = np.empty((C.shape[0], lo.size))
         ok = np.empty(C.shape[0], dtype=np.bool_)
-        _hold_box_kernel(self.rows, self._abs_rows, self.bounds, axes, lo, hi, C, R, pref,
-                         out, ok)
+        _hold_box_kernel(V, absV, h, touch, np.asarray(self.law.hold_axes, dtype=np.int64),
+                         lo, hi, C, R, pref, out, ok)
         return out, ok
+
+    @property
+    def _box_rows(self):
+        """:meth:`hold_points`' rows (those not implied by the box hull), their ``|v|``,
+        bounds, the hold axis each touches (−1: none, −2: several) and the hold box."""
+        c = self.__dict__.get("_box_cache")
+        if c is None:
+            n = len(self.law.dims)
+            eye = np.eye(n)
+            b = np.array([self.bounds[np.all(self.rows == eye[i], axis=1)].min()
+                          for i in range(n)])
+            keep = ~(np.abs(self.rows) @ b <= self.bounds * (1.0 - 1e-9))
+            V = np.ascontiguousarray(self.rows[keep])
+            nz = V[:, list(self.law.hold_axes)] != 0.0
+            touch = np.where(nz.sum(axis=1) == 0, -1,
+                             np.where(nz.sum(axis=1) > 1, -2, np.argmax(nz, axis=1)))
+            lo, hi = self.law.hold_box
+            c = (V, np.abs(V), np.ascontiguousarray(self.bounds[keep]),
+                 touch.astype(np.int64), lo, hi)
+            object.__setattr__(self, "_box_cache", c)
+        return c
 
     @property
     def _abs_rows(self) -> np.ndarray:
@@ -330,9 +352,10 @@ def _hold_kernel(V, absV, h, axis, lo, hi, C, R, out_lo, out_hi):
 
 
 @nb.njit(cache=True)
-def _hold_box_kernel(V, absV, h, axes, lo, hi, C, R, prefer, out, ok):
+def _hold_box_kernel(V, absV, h, touches, axes, lo, hi, C, R, prefer, out, ok):
     """:meth:`InvariantPolytope.hold_points`: per box ``i`` the intervals of the rows that
-    touch one hold axis, then the rows touching several tested at two candidates."""
+    touch one hold axis (``touches[j]``), then the rows touching several (``-2``) tested
+    at two candidates."""
     J, n = V.shape
     p = axes.size
     a = np.empty(p)
@@ -357,18 +380,13 @@ def _hold_box_kernel(V, absV, h, axes, lo, hi, C, R, prefer, out, ok):
             if slack < 0.0:
                 good = False
                 break
-            touch = -1
-            count = 0
-            for k in range(p):
-                if V[j, axes[k]] != 0.0:
-                    touch = k
-                    count += 1
-            if count == 0:
+            touch = touches[j]
+            if touch == -1:
                 if abs(vc) > slack:
                     good = False
                     break
                 continue
-            if count > 1:
+            if touch == -2:
                 mixed[n_mixed] = j
                 slacks[n_mixed] = slack
                 vcs[n_mixed] = vc
