@@ -41,7 +41,7 @@ import numba as nb
 import numpy as np
 
 from safe_explore.boxes import Box, read_only_array
-from safe_explore.interval import widen
+from safe_explore.interval import ABS_WIDEN, EPS, REL_WIDEN, widen
 from safe_explore.io import atomic_write_json, read_json_file, with_checksum
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.identification import (
@@ -54,9 +54,11 @@ from safe_explore.models.identification import (
 )
 from safe_explore.models.linear import (
     LinearIntervalModel,
+    _input_mid_rad,
+    _input_term_tail,
+    _mid_rad,
     box_mid_rad,
     box_step,
-    input_term,
 )
 
 logger = logging.getLogger(__name__)
@@ -204,6 +206,103 @@ def _cells_met_kernel(lo, hi, dims, edges, n_edges, shape_strides, met):
                 flat += (first[t] + rem % c) * shape_strides[t]
                 rem = rem // c
             met[q, flat] = True
+
+
+@nb.njit(cache=True)
+def _first_parts_kernel(s_lo, s_hi, dims, edges, n_edges, known, am, ar, gamma, absw,
+                        flat_out, pre_lo, pre_hi):
+    """The part of :func:`_piecewise_rollout_kernel`'s step of the one box ``s_lo, s_hi``
+    ``(n,)`` that does not depend on the input: per cell met ``p`` (in the kernel's order;
+    returns their number, 0 when the box leaves the domain along a partition component),
+    ``flat_out[p]`` its flat index (-1: unknown) and ``pre_lo[p], pre_hi[p]`` ``(n,)``
+    the values ``c - r - err`` and ``c + r + err`` of ``box_step`` on the box clipped to
+    it, before the input row is added (the same operations in the same order:
+    :func:`_first_step_kernel` completes the step bit for bit; edit with
+    ``models/linear.py``'s ``box_step``, and clear the Numba cache after)."""
+    n = s_lo.shape[0]
+    d = dims.shape[0]
+    first = np.empty(d, dtype=np.int64)
+    count = np.empty(d, dtype=np.int64)
+    clo = np.empty((1, n))
+    chi = np.empty((1, n))
+    sm = np.empty(n)
+    sr = np.empty(n)
+    outside = False
+    per = 1
+    for t in range(d):
+        dim = dims[t]
+        first[t], count[t], out_t = _cells_along(edges[t], n_edges[t], s_lo[dim], s_hi[dim])
+        outside = outside or out_t
+        per *= count[t]
+    if outside:
+        return 0
+    for p in range(per):
+        rem = p
+        flat = 0
+        mult = 1
+        for k in range(n):
+            clo[0, k] = s_lo[k]
+            chi[0, k] = s_hi[k]
+        for t in range(d - 1, -1, -1):
+            c = count[t]
+            idx = first[t] + rem % c
+            rem = rem // c
+            flat += idx * mult
+            mult *= n_edges[t] - 1
+            dim = dims[t]
+            el = edges[t, idx]
+            eh = edges[t, idx + 1]
+            clo[0, dim] = clo[0, dim] if clo[0, dim] >= el else el
+            chi[0, dim] = chi[0, dim] if chi[0, dim] <= eh else eh
+        if not known[flat]:
+            flat_out[p] = -1
+            continue
+        flat_out[p] = flat
+        box_mid_rad(clo, chi, 0, clo, chi, 0, 0, sm, sr)
+        for i in range(n):  # box_step up to its input row
+            c = 0.0
+            r = 0.0
+            mag = 0.0
+            for k in range(n):
+                asm = abs(sm[k])
+                aam = abs(am[flat, i, k])
+                c += am[flat, i, k] * sm[k]
+                r += aam * sr[k] + ar[flat, i, k] * (asm + sr[k])
+                mag += aam * asm
+            err = gamma * (mag + r) + absw
+            pre_lo[p, i] = c - r - err
+            pre_hi[p, i] = c + r + err
+    return per
+
+
+@nb.njit(cache=True)
+def _first_step_kernel(n_met, flat, pre_lo, pre_hi, slot, dlo, dhi, rel, absw, unk_lo, unk_hi,
+                       out_lo, out_hi):
+    """``out_lo, out_hi`` ``(K, n)``: the step :func:`_first_parts_kernel` began, for ``K``
+    input terms ``dlo, dhi`` ``(S, K, n)`` (cell met ``p`` takes slot ``slot[p]``): the
+    input row added, rounded outward, the hull over the cells met in order (the unknown box
+    for an unknown cell; for every input when ``n_met`` is 0)."""
+    n_in, n = out_lo.shape
+    for q in range(n_in):
+        if n_met == 0:
+            for i in range(n):
+                out_lo[q, i] = unk_lo[i]
+                out_hi[q, i] = unk_hi[i]
+            continue
+        for p in range(n_met):
+            for i in range(n):
+                if flat[p] < 0:
+                    a = unk_lo[i]
+                    b = unk_hi[i]
+                else:
+                    lo = pre_lo[p, i] + dlo[slot[p], q, i]
+                    hi = pre_hi[p, i] + dhi[slot[p], q, i]
+                    a = lo - (abs(lo) * rel + absw)
+                    b = hi + (abs(hi) * rel + absw)
+                if p == 0 or a < out_lo[q, i]:
+                    out_lo[q, i] = a
+                if p == 0 or b > out_hi[q, i]:
+                    out_hi[q, i] = b
 
 
 class PiecewiseIntervalModel(BoundingModel):
@@ -513,11 +612,14 @@ class PiecewiseIntervalModel(BoundingModel):
 
     def step_inputs(self, lo, hi, u_lo, u_hi):
         """``F̄`` under input boxes ``(N, m)``. With every known cell a
-        :class:`LinearIntervalModel`: each known cell's input term
-        (:func:`~safe_explore.models.linear.input_term`) on the boxes that meet it, in box
-        order (the rows the per-cell path hands that cell), then the compiled step of
-        :meth:`rollout_arrays` (each box its own input row): the same bits as the per-cell
-        path."""
+        :class:`LinearIntervalModel`: each known cell's input term on the boxes that meet
+        it, in box order (the rows the per-cell path hands that cell), then the compiled
+        step of :meth:`rollout_arrays` (each box its own input row): the same bits as the
+        per-cell path. The input term is :func:`~safe_explore.models.linear.input_term`'s
+        operations on the same operands in the same order (its matrix products by NumPy,
+        with the cell's ``[B]`` midpoint and radius and the inputs' midpoint and radius
+        computed once, :meth:`_input_parts`), so a decision's several first-box calls
+        (SHERPA on a continuous input, ~7 per decision) cost less."""
         ulo = np.asarray(u_lo, dtype=np.float64).reshape(-1, self.input_dim)
         uhi = np.asarray(u_hi, dtype=np.float64).reshape(-1, self.input_dim)
         args = self._kernel_args
@@ -530,23 +632,131 @@ class PiecewiseIntervalModel(BoundingModel):
             return self._image(lo, hi,
                                lambda m, sl, sh, b: m.step_inputs(sl, sh, ulo[b], uhi[b]))
         dims, edges, n_edges, known, am, ar, _dlo, _dhi = args
+        parts, steps = self._input_parts()
+        n = self.state_dim
         met = np.zeros((N, self.n_cells), dtype=bool)
         _cells_met_kernel(lo2, hi2, dims, edges, n_edges, self._strides, met)
-        dlo = np.zeros((self.n_cells, N, self.state_dim))
+        dlo = np.zeros((self.n_cells, N, n))
         dhi = np.zeros_like(dlo)
-        for k in np.flatnonzero(met.any(axis=0) & self.known):
-            c = self.cells[int(k)]
-            assert c is not None
+        hit = np.flatnonzero(met.any(axis=0) & self.known)
+        if hit.size:
+            # the inputs' midpoint and radius, as input_term computes them (elementwise: a
+            # row's values do not depend on the other rows)
+            ulo_c = np.ascontiguousarray(ulo)
+            uhi_c = np.ascontiguousarray(uhi)
+            um = np.empty_like(ulo_c)
+            ur = np.empty_like(ulo_c)
+            aum = np.empty_like(ulo_c)
+            _input_mid_rad(ulo_c, uhi_c, 1.0 + 4.0 * EPS, ABS_WIDEN, um, ur, aum)
+        for k in hit:
+            bm_t, abm_t, br_t, s_t, c_lo, c_hi, g = parts[int(k)]
             rows = np.flatnonzero(met[:, k])
-            dlo[k, rows], dhi[k, rows] = input_term(c.B_lo, c.B_hi, c.c_lo, c.c_hi,
-                                                    ulo[rows], uhi[rows])
-        gamma, rel, absw = next(c for c in self.cells if c is not None).kernel_arrays()[4:]
-        out_lo = np.empty((N, 1, self.state_dim))
+            whole = rows.size == N
+            um_k, ur_k, aum_k = (um, ur, aum) if whole else (um[rows], ur[rows], aum[rows])
+            centre = um_k @ bm_t
+            p1 = ur_k @ abm_t
+            p2 = aum_k @ br_t
+            p3 = aum_k @ s_t
+            if whole:  # into the cell's rows directly (C-contiguous views)
+                _input_term_tail(centre, p1, p2, p3, g, c_lo, c_hi, REL_WIDEN, ABS_WIDEN,
+                                 dlo[k], dhi[k])
+            else:
+                t_lo = np.empty_like(centre)
+                t_hi = np.empty_like(centre)
+                _input_term_tail(centre, p1, p2, p3, g, c_lo, c_hi, REL_WIDEN, ABS_WIDEN,
+                                 t_lo, t_hi)
+                dlo[k, rows], dhi[k, rows] = t_lo, t_hi
+        gamma, rel, absw = steps
+        out_lo = np.empty((N, 1, n))
         out_hi = np.empty_like(out_lo)
         _piecewise_rollout_kernel(lo2, hi2, np.arange(N, dtype=np.int64).reshape(-1, 1),
                                   dims, edges, n_edges, known, am, ar, dlo, dhi, gamma, rel,
                                   absw, self.unknown_lo, self.unknown_hi, out_lo, out_hi)
         return out_lo[:, 0], out_hi[:, 0]
+
+    def first_boxes(self, s_lo: np.ndarray, s_hi: np.ndarray
+                    ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+        """``u (K, m) -> (lo, hi)`` ``(K, n)``: the boxes predicted from the one state box
+        ``[s_lo, s_hi]`` ``(n,)`` under each point input ``u`` — bit for bit
+        ``step_inputs(s_lo, s_hi, u, u)`` with the state box repeated per row (tested), the
+        work that does not depend on ``u`` (the cells met, each one's ``[A]`` term) done
+        once here, so the first boxes of a decision's many tested inputs cost little. None
+        when the compiled path does not run or a subclass overrides :meth:`step_inputs`
+        (then use ``step_inputs``)."""
+        if not self._compiled() or type(self).step_inputs is not _BASE_STEP_INPUTS:
+            return None
+        n, m = self.state_dim, self.input_dim
+        slo = np.ascontiguousarray(s_lo, dtype=np.float64).reshape(-1)
+        shi = np.ascontiguousarray(s_hi, dtype=np.float64).reshape(-1)
+        if slo.shape != (n,) or shi.shape != (n,):
+            raise ValueError(f"first_boxes needs a state box of shape ({n},), got "
+                             f"{np.shape(s_lo)} and {np.shape(s_hi)}")
+        assert self._kernel_args is not None  # _compiled() checked it
+        dims, edges, n_edges, known, am, ar, _dlo, _dhi = self._kernel_args
+        parts, (gamma, rel, absw) = self._input_parts()
+        n_max = int(np.prod(self.shape))
+        flat = np.empty(n_max, dtype=np.int64)
+        pre_lo = np.empty((n_max, n))
+        pre_hi = np.empty((n_max, n))
+        n_met = _first_parts_kernel(slo, shi, dims, edges, n_edges, known, am, ar, gamma,
+                                    absw, flat, pre_lo, pre_hi)
+        cells = [int(k) for k in dict.fromkeys(flat[:n_met].tolist()) if k >= 0]
+        slot = np.zeros(max(n_met, 1), dtype=np.int64)
+        for p in range(n_met):
+            if flat[p] >= 0:
+                slot[p] = cells.index(int(flat[p]))
+        unk_lo, unk_hi = self.unknown_lo, self.unknown_hi
+
+        def first(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            uc = np.ascontiguousarray(u, dtype=np.float64)
+            if uc.ndim != 2 or uc.shape[1] != m:
+                raise ValueError(f"inputs must have shape (K, {m}), got {np.shape(u)}")
+            k_in = uc.shape[0]
+            dlo = np.empty((max(len(cells), 1), k_in, n))
+            dhi = np.empty_like(dlo)
+            if cells:  # the input term of each cell met, as step_inputs computes it
+                um = np.empty_like(uc)
+                ur = np.empty_like(uc)
+                aum = np.empty_like(uc)
+                _input_mid_rad(uc, uc, 1.0 + 4.0 * EPS, ABS_WIDEN, um, ur, aum)
+                for j, k in enumerate(cells):
+                    part = parts[k]
+                    assert part is not None  # a known cell
+                    bm_t, abm_t, br_t, s_t, c_lo, c_hi, g = part
+                    _input_term_tail(um @ bm_t, ur @ abm_t, aum @ br_t, aum @ s_t, g, c_lo,
+                                     c_hi, REL_WIDEN, ABS_WIDEN, dlo[j], dhi[j])
+            out_lo = np.empty((k_in, n))
+            out_hi = np.empty_like(out_lo)
+            _first_step_kernel(n_met, flat, pre_lo, pre_hi, slot, dlo, dhi, rel, absw,
+                               unk_lo, unk_hi, out_lo, out_hi)
+            return out_lo, out_hi
+
+        return first
+
+    def _input_parts(self) -> tuple[list[tuple[Any, ...] | None], tuple[float, float, float]]:
+        """Per cell, what :func:`~safe_explore.models.linear.input_term` derives from its
+        ``[B], [c]`` on every call (None for an unknown cell): ``(bm.T, |bm|.T, br.T,
+        (|bm| + br).T, c_lo, c_hi, 2 (m + 3) eps)`` with ``bm, br`` the midpoint and radius
+        of ``[B]`` ``(n, m)`` (the transposes are views, as input_term multiplies by), and
+        the cells' ``(gamma, rel, absw)``. Computed once per model (a model's cells do not
+        change; :meth:`with_padding` builds a new model)."""
+        cached = self.__dict__.get("_input_parts_cache")
+        if cached is not None:
+            return cached
+        parts: list[tuple[Any, ...] | None] = []
+        g = 2 * (self.input_dim + 3) * EPS
+        for c in self.cells:
+            if c is None:
+                parts.append(None)
+                continue
+            bm, br = _mid_rad(c.B_lo, c.B_hi)
+            abm = np.abs(bm)
+            parts.append((bm.T, abm.T, br.T, (abm + br).T, np.ascontiguousarray(c.c_lo),
+                          np.ascontiguousarray(c.c_hi), g))
+        known = next(c for c in self.cells if c is not None)
+        gamma, rel, absw = known.kernel_arrays()[4:]
+        cached = self._input_parts_cache = (parts, (gamma, rel, absw))
+        return cached
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
@@ -559,6 +769,7 @@ class PiecewiseIntervalModel(BoundingModel):
 
 
 _BASE_PAIRS = PiecewiseIntervalModel._pairs
+_BASE_STEP_INPUTS = PiecewiseIntervalModel.step_inputs
 _BASE_IMAGE = PiecewiseIntervalModel._image
 
 

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from safe_explore.filters.search import first_boxes_of, nearest_rows, segment_inputs
-from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig
+from safe_explore.filters.search import nearest_rows, segment_inputs
+from safe_explore.filters.sherpa.sherpa import Sherpa, SherpaConfig, first_boxes
 from safe_explore.spec import SafetySpec
 
 #: points of each segment from the proposal to a neighbouring row (continuous actions)
@@ -112,7 +112,7 @@ class OptiSherpa(Sherpa):
         if self.continuous:
             U, row_of = self.restricted_inputs(ranking)
             k = U.shape[0]
-            lo1, hi1 = first_boxes_of(self.model, s_lo, s_hi)(U)
+            lo1, hi1 = first_boxes(self.model, s_lo, s_hi)(U)
             prefs = np.arange(k)  # nearest to the proposal first (the proposal itself: 0)
         else:
             cands = self.restricted_set(ranking)

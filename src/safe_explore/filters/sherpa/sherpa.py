@@ -52,11 +52,18 @@ from safe_explore.filters.base import (
     validate_reading,
     validate_state,
 )
-from safe_explore.filters.search import first_boxes_of, nearest_rows, nearest_safe_input
+from safe_explore.filters.search import (
+    FirstBoxes,
+    first_boxes_of,
+    nearest_rows,
+    nearest_safe_input,
+)
 from safe_explore.filters.sherpa.backups import BackupSearch, pad
 from safe_explore.filters.sherpa.closeness import VisitedSet
 from safe_explore.filters.sherpa.metrics import MarginMetric
+from safe_explore.interval import widen
 from safe_explore.models.base import BoundingModel
+from safe_explore.models.inflated import InflatedModel
 from safe_explore.perception.knowledge_map import KnowledgeMap
 from safe_explore.perception.sensor import SensorReading
 from safe_explore.spec import SafetySpec
@@ -138,6 +145,31 @@ def default_epsilon(spec: SafetySpec) -> tuple[float, ...]:
     grid = spec.require_map_grid("sherpa")
     eps[list(spec.perceived_dims)] = EPSILON_CELLS * grid.cell_size
     return tuple(float(e) for e in eps)
+
+
+def first_boxes(model: BoundingModel, s_lo: np.ndarray, s_hi: np.ndarray) -> FirstBoxes:
+    """:func:`~safe_explore.filters.search.first_boxes_of` (``u (K, m) -> (lo, hi)``, the
+    boxes predicted from the state box ``[s_lo, s_hi]`` ``(n,)`` under point inputs), by
+    the model's own ``first_boxes`` where it offers one (a piecewise model on its compiled
+    path: the same bits, the work that does not depend on ``u`` done once per decision),
+    also inside the run-time monitor's :class:`~safe_explore.models.inflated.InflatedModel`
+    (exactly that class: its ``step_inputs``, the base's grown by the pads)."""
+    base, pads = model, None
+    if type(model) is InflatedModel:
+        base, pads = model.base, (model.pad_lo, model.pad_hi)
+    make = getattr(base, "first_boxes", None)
+    fast = make(s_lo, s_hi) if make is not None else None
+    if fast is None:
+        return first_boxes_of(model, s_lo, s_hi)
+    if pads is None:
+        return fast
+    pad_lo, pad_hi = pads
+
+    def inflated(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = fast(u)
+        return widen(lo - pad_lo, hi + pad_hi)
+
+    return inflated
 
 
 class Sherpa(SafetyFilter):
@@ -349,7 +381,7 @@ class Sherpa(SafetyFilter):
 
     def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
         """A continuous proposal (module docstring): unchanged, nearest passing, fallback."""
-        first = first_boxes_of(self.model, *self.spec.state_box(s))
+        first = first_boxes(self.model, *self.spec.state_box(s))
         lo1, hi1 = first(u_p[None])
         b = self._input_test(lo1[0], hi1[0])
         if b is not None:
