@@ -11,6 +11,7 @@ import pytest
 from safe_explore.agents import StickyRandomAgent
 from safe_explore.envs.quadrotor2d import Quadrotor2DEnv
 from safe_explore.filters.certified import certified as certified_mod
+from safe_explore.filters.certified import rebuild
 from safe_explore.filters.certified.certificate import check_certificate
 from safe_explore.filters.certified.certified import (
     CertifiedConfig,
@@ -148,6 +149,46 @@ def test_without_the_boundary_exchange_the_kernels_differ(monkeypatch):
     bad = build_kernel_set(spec.model, grid, spec.perceived_dims, radii, blocks=(3, 3, 2, 2))
     assert bad[1][0].n_alive > ref[1][0].n_alive
     assert not _same_set(bad, ref)
+
+
+def test_a_template_fold_that_skips_a_block_differs(monkeypatch):
+    """The second mutant: the fold of a generic model's graph leaves out its last block (a
+    quarter of the velocity cells), so the union over positions misses that block's images
+    and the template differs."""
+    model, grid, pd, radii, _ = _random_case(7)  # an InflatedModel: the graph is folded
+    assert isinstance(model, InflatedModel)
+    ref = build_kernel_set(model, grid, pd, radii)
+    real = rebuild._template_block
+    calls = []
+
+    def skip_last(lo, hi, out, start, *rest):
+        calls.append(tuple(start))
+        if len(calls) == 4:
+            return None  # the 4th of the 4 blocks is not folded
+        return real(lo, hi, out, start, *rest)
+
+    assert _same_set(build_kernel_set(model, grid, pd, radii, blocks=(1, 1, 2, 2)), ref)
+    monkeypatch.setattr(rebuild, "_template_block", skip_last)
+    bad = build_kernel_set(model, grid, pd, radii, blocks=(1, 1, 2, 2))
+    assert len(calls) == 4
+    assert not _same_set(bad, ref)
+
+
+def test_the_background_builder_takes_the_blocked_options(tmp_path):
+    """The worker process builds with ``blocks`` and ``store`` (forwarded by ``submit``),
+    to the in-memory kernels."""
+    model, grid, pd, radii, _ = _random_case(2)
+    ref = build_kernel_set(model, grid, pd, radii)
+    builder = rebuild.KernelBuilder()
+    try:
+        template, kernels, *_ = builder.submit(model, grid, pd, radii,
+                                               {"blocks": 5, "store": str(tmp_path)}
+                                               ).result(timeout=120)
+        assert _same_set((template, kernels), ref)
+        with pytest.raises(RuntimeError, match="positive integer"):
+            builder.submit(model, grid, pd, radii, {"blocks": 0}).result(timeout=120)
+    finally:
+        builder.close()
 
 
 def test_certificate_of_a_filter_with_blocked_kernels_passes(tmp_path):
