@@ -581,8 +581,11 @@ def build_kernel_set(model: BoundingModel, grid: Grid, perceived_dims: Sequence[
     directory under which the graphs are written as checksummed chunk files
     (:mod:`~safe_explore.graphs.block_store`, in a fresh sub-directory removed after the
     build) and pruned from disk; None: each block generated when it is solved.
-    ``ray``: the block solves as Ray tasks (``[distributed]`` extra). ValueError on a bad
-    count, an unwritable ``store``, or ``store``/``ray`` without ``blocks``."""
+    ``ray``: the window graphs' block solves as Ray tasks (``[distributed]`` extra; the
+    template fold runs in this process); with a ``store`` the workers read the chunk files
+    (on a cluster, a directory every node mounts at the same path), without one each block
+    is generated here and put in Ray's object store once. ValueError on a bad count, an
+    unwritable ``store``, or ``store``/``ray`` without ``blocks``."""
     rs = sorted({int(r) for r in radii})
     if warm is not None and [k.radius for k in warm] != rs:
         raise ValueError(f"warm-start kernels have radii {[k.radius for k in warm]}, the "
