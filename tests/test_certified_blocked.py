@@ -251,13 +251,23 @@ def test_bad_settings_are_named(tmp_path):
         build_kernel_set(spec.model, grid, spec.perceived_dims, (2,), store=tmp_path)
     with pytest.raises(ValueError, match="needs blocks"):
         build_kernel_set(spec.model, grid, spec.perceived_dims, (2,), ray=True)
-    with pytest.raises(ValueError, match="positive integer"):
-        CertifiedConfig(kernel_blocks=0)
-    with pytest.raises(ValueError, match="need kernel_blocks"):
-        CertifiedConfig(kernel_store=str(tmp_path))
+    for bad in (0, -2, "0", "x", "2,0", (2, -1)):
+        with pytest.raises(ValueError, match="positive"):
+            CertifiedConfig(kernel_blocks=bad)
     with pytest.raises(ValueError, match="kernel_ray must be"):
         CertifiedConfig(kernel_blocks=2, kernel_ray="yes")
+    with pytest.raises(ValueError, match="kernel_store must be"):
+        CertifiedConfig(kernel_store="")
     assert CertifiedConfig(kernel_blocks=[2, 2, 1, 1]).kernel_blocks == (2, 2, 1, 1)
+    assert CertifiedConfig(kernel_blocks="2,2,4,4").kernel_blocks == (2, 2, 4, 4)
+    assert CertifiedConfig(kernel_blocks="64").kernel_blocks == 64
+    assert CertifiedConfig().kernel_options == {}  # one block: in memory
+    assert CertifiedConfig(kernel_store=str(tmp_path)).kernel_options == {
+        "blocks": 1, "store": str(tmp_path), "ray": False}
+    certified_mod._KERNEL_MEMO.clear()  # a filter with a store it cannot write: named
+    with pytest.raises(ValueError, match="not a writable directory"):
+        CertifiedFilter(spec, CertifiedConfig(**{**spec.preset("certified"),
+                                                 "kernel_store": str(afile / "sub")}))
 
 
 @pytest.mark.slow

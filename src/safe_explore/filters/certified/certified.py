@@ -136,11 +136,12 @@ class CertifiedConfig:
     (model input units; continuous-action specs only); None: the model's table.
     ``kernel_blocks``: build the kernels **in blocks** (docs/certified.md, "Kernels built in
     blocks"; :func:`~safe_explore.filters.certified.rebuild.build_kernel_set`): an int
-    ``n >= 1`` (about ``n`` blocks per graph) or one count ``>= 1`` per state component; the
-    same kernels bit for bit, with no whole graph in memory; None: in memory.
-    ``kernel_store``: a directory for the graphs' chunk files while they are built (needs
-    ``kernel_blocks``); None: blocks generated per solve. ``kernel_ray``: block solves as
-    Ray tasks (needs ``kernel_blocks`` and the ``[distributed]`` extra).
+    ``n >= 1`` (about ``n`` blocks per graph) or one count ``>= 1`` per state component
+    (``--set certified.kernel_blocks=2,2,4,4``); the same kernels bit for bit, with no
+    whole graph in memory; 1 (one block, the default): in memory, unless ``kernel_store``
+    or ``kernel_ray`` is set. ``kernel_store``: a directory for the graphs' chunk files
+    while they are built; None: blocks generated per solve. ``kernel_ray``: block solves as
+    Ray tasks (the ``[distributed]`` extra).
     """
 
     cell: tuple[float, ...] | None = None
@@ -150,7 +151,7 @@ class CertifiedConfig:
     horizon: int = 5
     periods: int = 1
     held_actions: tuple[tuple[float, ...], ...] | None = None
-    kernel_blocks: int | tuple[int, ...] | None = None
+    kernel_blocks: int | tuple[int, ...] = 1
     kernel_store: str | None = None
     kernel_ray: bool = False
 
@@ -207,8 +208,15 @@ class CertifiedConfig:
                                  f"rows (A, m), got {self.held_actions!r}")
             object.__setattr__(self, "held_actions",
                                tuple(tuple(float(x) for x in r) for r in rows))
-        if self.kernel_blocks is not None:
-            object.__setattr__(self, "kernel_blocks", check_kernel_blocks(self.kernel_blocks))
+        kb: Any = self.kernel_blocks
+        if isinstance(kb, str):  # from the command line: "64" or "2,2,4,4"
+            try:
+                parts = [int(x) for x in kb.split(",") if x.strip()]
+            except ValueError:
+                raise ValueError(f"kernel_blocks must be a positive integer or one positive "
+                                 f"count per state component, got {kb!r}") from None
+            kb = parts[0] if len(parts) == 1 and "," not in kb else tuple(parts)
+        object.__setattr__(self, "kernel_blocks", check_kernel_blocks(kb))
         if self.kernel_store is not None:
             if isinstance(self.kernel_store, bool) or \
                     not isinstance(self.kernel_store, str | os.PathLike) or not self.kernel_store:
@@ -218,15 +226,12 @@ class CertifiedConfig:
         if not isinstance(self.kernel_ray, bool | np.bool_):
             raise ValueError(f"kernel_ray must be True or False, got {self.kernel_ray!r}")
         object.__setattr__(self, "kernel_ray", bool(self.kernel_ray))
-        if self.kernel_blocks is None and (self.kernel_store is not None or self.kernel_ray):
-            raise ValueError("kernel_store and kernel_ray need kernel_blocks (the kernels "
-                             "are built in memory without it)")
 
     @property
     def kernel_options(self) -> dict[str, Any]:
         """The keyword arguments of ``build_kernel_set`` for the blocked build (empty: in
-        memory)."""
-        if self.kernel_blocks is None:
+        memory: one block, no store, no Ray)."""
+        if self.kernel_blocks == 1 and self.kernel_store is None and not self.kernel_ray:
             return {}
         return {"blocks": self.kernel_blocks, "store": self.kernel_store,
                 "ray": self.kernel_ray}
