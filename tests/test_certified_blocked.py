@@ -285,3 +285,23 @@ def test_blocked_kernels_on_a_local_ray_equal_the_in_memory_build():
     finally:
         ray.shutdown()
     assert _same_set(got, ref)
+
+
+@pytest.mark.slow
+def test_bench_certified_kernel_rows(tmp_path):
+    """``bench_certified.py --only-kernels --quick``: the preset's kernels built in memory,
+    in blocks and through a store, each in a fresh process; the blocked arrays hash equal."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "k.json"
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_certified.py"
+    proc = subprocess.run([sys.executable, str(bench), "--only-kernels", "--quick", "--json",
+                           str(out)], capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr
+    metrics = {m["metric"]: m["value"] for m in json.loads(out.read_text())["metrics"]}
+    assert metrics["kernels_quadrotor_blocked_equal"] == 1
+    assert metrics["kernels_quadrotor_store_equal"] == 1
+    assert metrics["kernels_quadrotor_memory_build_s"] > 0
