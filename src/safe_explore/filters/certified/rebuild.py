@@ -577,7 +577,8 @@ def build_kernel_set(model: BoundingModel, grid: Grid, perceived_dims: Sequence[
     ``blocks`` (None: in memory): build **in blocks** (:func:`blocked_template`,
     :func:`blocked_window_kernel`), the same arrays bit for bit with no whole graph in
     memory: an int ``n`` (about ``n`` blocks per graph, :func:`kernel_block_counts`) or one
-    count per grid axis (clipped to each graph's cells on that axis). ``store``: a
+    count per grid axis (clipped to each graph's cells on that axis; a window graph's axes
+    are the translation axes, then the others, each in grid order). ``store``: a
     directory under which the graphs are written as checksummed chunk files
     (:mod:`~safe_explore.graphs.block_store`, in a fresh sub-directory removed after the
     build) and pruned from disk; None: each block generated when it is solved.
