@@ -15,21 +15,23 @@ random systems) with, per vertex (``A`` actions, ``E`` in-grid edges per vertex)
 
 * the reverse index (:class:`CompactIndex`): every in-grid edge as one word in the bucket of
   its image's lowest corner ``c`` (a counting sort, ``offsets`` 4 B per vertex). The word
-  holds the action and the source's *residual*: the source ``v`` is predicted from ``c``
-  and the action by inverting the model's mid-point map in index units
-  (``v ≈ M⁻¹ (c - b_a)``, the same float operations at build and scan) and only
-  ``v - prediction`` per axis is stored, in bit fields (mixed radix when only that fits
-  the word); for the quadrotor graph the
-  residuals span 2–4 cells per axis, so the word is ``uint16`` (2 B per edge; ``uint32`` /
-  ``uint64`` when the codes do not fit). The image's extents (1–2 values per axis) go in
-  the word's spare low bits when they fit the same word (then the sweep decodes them;
-  otherwise it recomputes them from the model). ``inmask``: the in-grid actions per vertex
-  (a bitmask, :func:`.pruning.alive_dtype`). The build makes two passes (count, place),
-  one row of cells (the last axis) at a time: the row's ranges, predictions, words in
-  loops the compiler vectorises, then the bucket updates in C order. A block-separable
-  model (:func:`_axis_blocks`: decoupled groups of axes) has each group's part of every
-  entry tabulated once over the group's cells, and the passes only add table entries
-  (the same index, byte for byte);
+  holds the action and the source's *residual*: the source ``v`` is predicted from ``c`` and
+  the action by inverting the model's mid-point map in index units (``v ≈ M⁻¹ (c - b_a)``,
+  the same float operations at build and scan) and only ``v - prediction`` per axis is
+  stored, in bit fields (mixed radix when only that fits the word); for the quadrotor graph
+  the residuals span 2–4 cells per axis, so the word is ``uint16`` (2 B per edge; ``uint32``
+  / ``uint64`` when the codes do not fit). When the map is ill-conditioned the residuals
+  span many cells (hundreds to ``~1/det`` per axis): where their codes would need a wider
+  word than the source's own indices (``Π shape · A`` codes), or more than 64 bits, the
+  predictor is zero and the residual is the source index itself. The image's extents (1–2
+  values per axis) go in the word's spare low bits when they fit the same word (then the
+  sweep decodes them; otherwise it recomputes them from the model). ``inmask``: the in-grid
+  actions per vertex (a bitmask, :func:`.pruning.alive_dtype`). The build makes two passes
+  (count, place), one row of cells (the last axis) at a time: the row's ranges, predictions,
+  words in loops the compiler vectorises, then the bucket updates in C order. A
+  block-separable model (:func:`_axis_blocks`: decoupled groups of axes) has each group's
+  part of every entry tabulated once over the group's cells, and the passes only add table
+  entries (the same index, byte for byte);
 * the sweep state: levels in the smallest unsigned type (``uint8``: levels up to 254,
   the type's maximum standing for "alive"; a run that reaches it is repeated with
   ``uint16``, then ``int32``), the alive-action bitmask, the level queue (4 B) and the
@@ -563,13 +565,16 @@ def _predictor(graph: CompactHypergraph) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _word_dtype(codes: int) -> type[np.unsignedinteger[Any]]:
+    """The smallest word holding ``codes`` values (``uint64``: up to ``2^63``, the sweep
+    reads words as int64); ValueError beyond."""
     if codes <= 1 << 16:
         return np.uint16
     if codes <= 1 << 32:
         return np.uint32
     if codes <= 1 << 63:
         return np.uint64
-    raise ValueError("hyperedge codes too large for the compact index")  # pragma: no cover
+    raise ValueError(f"hyperedge codes too large for the compact index: {codes} codes "
+                     f"(about 2^{codes.bit_length() - 1}) exceed the 2^63 of a 64-bit word")
 
 
 def _radix(size: np.ndarray, low: int, bits: bool) -> tuple[np.ndarray, int]:
@@ -824,6 +829,10 @@ def _cx_build_blocks(phase, shape, bst_full, toff, cT, wT, offsets, words, inmas
 def build_compact_index(graph: CompactHypergraph, _path: str = "auto") -> CompactIndex:
     """The :class:`CompactIndex` of ``graph`` (two passes recomputing every edge).
 
+    The words hold the residuals from the predicted source unless the source's own indices
+    need a narrower word (or the residuals more than 64 bits: an ill-conditioned map), then
+    the predictor is zero (``minv``, ``bpred`` zeros, ``rmin`` 0: module docstring).
+
     When the model is block-separable (:func:`_axis_blocks`: e.g. decoupled axes) each
     block's part of every index entry is tabulated once over the block's own cells and the
     passes only add table entries; otherwise each row of cells is recomputed from the
@@ -881,8 +890,25 @@ def build_compact_index(graph: CompactHypergraph, _path: str = "auto") -> Compac
     if n == 0:
         stats[1:] = 0
     rmin, xmin = stats[1].copy(), stats[3].copy()
-    rad, xrad, rcode, xcode, wdt = _word_layout(stats[2] - stats[1] + 1,
-                                                stats[0] - stats[3] + 1, graph.n_actions)
+    xsize = stats[0] - stats[3] + 1
+    try:
+        layout = _word_layout(stats[2] - stats[1] + 1, xsize, graph.n_actions)
+    except ValueError:  # the residuals span too many cells for one 64-bit word
+        layout = None
+    # the source's own indices as the residual (no prediction: ``Π shape · A`` codes)
+    try:
+        flat = _word_layout(shape.copy(), xsize, graph.n_actions)
+    except ValueError as e:  # pragma: no cover - V · A > 2^63 does not fit in memory
+        raise ValueError(f"{e}: {graph.n_vertices} vertices x {graph.n_actions} actions; "
+                         f"use generate_hypergraph and prune") from None
+    if layout is None or np.dtype(flat[4]).itemsize < np.dtype(layout[4]).itemsize:
+        layout = flat
+        minv, bpred = np.zeros((d, d)), np.zeros((graph.n_actions, d))
+        rmin = np.zeros(d, dtype=np.int64)
+        if blocks is not None:  # the tables' residuals with the zero predictor
+            nzj, nnz = _nonzeros(minv)
+            _block_tables(P, strd, minv, bpred, nzj, nnz, axes, bst, bsize, toff, cT, rT, eT)
+    rad, xrad, rcode, xcode, wdt = layout
     words = np.empty(n, dtype=wdt)
     if blocks is not None:
         wT = np.zeros_like(cT)
@@ -1036,6 +1062,11 @@ def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, least, sc):
     return n, nfx
 
 
+#: the sweep reads the corner bitset in order instead of sorting its word list when the
+#: list holds more than this fraction (1 / ratio) of the bitset's words
+_SCAN_RATIO = 32
+
+
 @nb.njit(cache=True)
 def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     """The level engine's sweep (:func:`.pruning._levels`, ``MODE_SWEEP``) on a
@@ -1095,6 +1126,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                     xsh[q] += 1
     blo = np.empty(d)
     bhi = np.empty(d)
+    n_words = cb.shape[0]
     head = 0
     tail = n_seeds
     while head < tail:
@@ -1104,7 +1136,17 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
             end += 1
         nf = _mark_frontier(queue, head, end, nbit, wpr, fb, fw)
         nc, nfx = _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, least, sc)
-        cw[:nc].sort()  # the buckets in memory order (the same kills in any order)
+        # the buckets in memory order (the same kills in any order): a sort of the word
+        # list, or, when the words are dense (a sort's ``nc log nc`` above a scan of the
+        # whole bitset), the bitset's non-zero words read in order (the same list)
+        if nc * _SCAN_RATIO > n_words:
+            nc = 0
+            for t in range(n_words):
+                if cb[t] != 0:
+                    cw[nc] = t
+                    nc += 1
+        else:
+            cw[:nc].sort()
         nxt = k + 1
         for i in range(nc):
             t = cw[i]
