@@ -13,7 +13,10 @@ loaded machine), stuck and fatal steps, and fatal steps in mode ``stuck``, on th
 under random proposals (each filter with the spec's preset). The certified filter is
 measured the same way when ``make_filter("certified", spec)`` builds on this spec; else
 its row says ``not built: <reason>`` (today its default grid is refused:
-docs/planar_quadrotor.md).
+docs/planar_quadrotor.md). ``certified-invariant`` (the hover law's checked invariant set,
+docs/planar_quadrotor.md "A certified invariant set") is measured the same way, from the
+env's own starts (the uncertified ones are ``stuck`` until the state enters the set), with
+its episodes from a certified start and its constraint-violation steps.
 
 Usage::
 
@@ -57,13 +60,17 @@ N_BOXES = 200_000
 REPEATS = 5
 ENV_STEPS = 600
 
-FILTERS = ("sherpa", "optisherpa", "certified")
+FILTERS = ("sherpa", "optisherpa", "certified", "certified-invariant")
+#: row-name prefix of each filter
+KEYS = {name: name.replace("-", "_") for name in FILTERS}
 FILTER_EPISODES = 4
 FILTER_STEPS = 150
 
 TARGETS = {"input_box_steps_per_s": (">=", 1e6),
-           **{f"{f}_decision_ms_p50{k}": ("<=", 1.0) for f in FILTERS for k in ("", "_cpu")},
-           **{f"{f}_decision_ms_p99{k}": ("<=", 10.0) for f in FILTERS for k in ("", "_cpu")}}
+           **{f"{KEYS[f]}_decision_ms_p50{k}": ("<=", 1.0) for f in FILTERS
+              for k in ("", "_cpu")},
+           **{f"{KEYS[f]}_decision_ms_p99{k}": ("<=", 10.0) for f in FILTERS
+              for k in ("", "_cpu")}}
 row = make_row(TARGETS)
 NAMES = ("x", "x_dot", "z", "z_dot", "theta", "theta_dot")
 
@@ -144,11 +151,12 @@ def bench_filters(episodes: int, steps: int) -> dict[str, Any]:
         filt.decide = timed  # type: ignore[method-assign]
         wrapped = SafetyFilterWrapper(env, filt)
         ms: list[float] = []
-        fatal = stuck = fatal_stuck = 0
+        fatal = stuck = fatal_stuck = violations = certified_starts = 0
         assert spec.input_box is not None  # the continuous figure-8
         for seed in range(episodes):
             agent = ContinuousRandomAgent(spec.input_box, seed=seed)
             obs, _ = wrapped.reset(seed=seed)
+            certified_starts += bool(getattr(filt, "certified_start", False))
             done = False
             while not done:
                 obs, _, term, trunc, info = wrapped.step(agent.act(obs))
@@ -157,9 +165,11 @@ def bench_filters(episodes: int, steps: int) -> dict[str, Any]:
                 stuck += in_stuck
                 fatal += bool(info["fatal"])
                 fatal_stuck += bool(info["fatal"]) and in_stuck
+                violations += bool(info.get("constraint_violation", False))
                 done = term or trunc
         out[name] = {"built": True, "decisions": len(ms), "fatal": fatal, "stuck": stuck,
-                     "fatal_in_stuck": fatal_stuck,
+                     "fatal_in_stuck": fatal_stuck, "violations": violations,
+                     "episodes": episodes, "certified_starts": certified_starts,
                      "decision_ms_p50": float(np.percentile(ms, 50)),
                      "decision_ms_p99": float(np.percentile(ms, 99)),
                      "decision_ms_p50_cpu": float(np.percentile(cpu, 50)),
@@ -193,13 +203,18 @@ def main(argv: list[str] | None = None) -> int:
         if not r["built"]:
             not_built.append(f"{name}: not built: {r['reason']}")
             continue
-        rows += [row(f"{name}_decision_ms_{q}{k}", r[f"decision_ms_{q}{k}"],
+        key = KEYS[name]
+        rows += [row(f"{key}_decision_ms_{q}{k}", r[f"decision_ms_{q}{k}"],
                      "ms CPU" if k else "ms wall")
                  for q in ("p50", "p99") for k in ("", "_cpu")]
-        rows += [row(f"{name}_stuck_steps", r["stuck"], f"of {r['decisions']}"),
-                 row(f"{name}_fatal_steps", r["fatal"], f"of {r['decisions']}"),
-                 row(f"{name}_fatal_steps_in_stuck", r["fatal_in_stuck"],
-                     f"of {r['fatal']} fatal")]
+        rows += [row(f"{key}_stuck_steps", r["stuck"], f"of {r['decisions']}"),
+                 row(f"{key}_fatal_steps", r["fatal"], f"of {r['decisions']}"),
+                 row(f"{key}_fatal_steps_in_stuck", r["fatal_in_stuck"],
+                     f"of {r['fatal']} fatal"),
+                 row(f"{key}_violation_steps", r["violations"], f"of {r['decisions']}")]
+        if name == "certified-invariant":
+            rows.append(row(f"{key}_certified_starts", r["certified_starts"],
+                            f"of {r['episodes']} episodes"))
     print_table(rows)
     for line in not_built:
         print(line)

@@ -26,16 +26,21 @@ __all__ = ["HOLD_X", "HOLD_Z", "HOVER_KAPPA", "HOVER_POLES_X", "HOVER_POLES_Z", 
 #: continuous-time poles (1/s) of the hover law: the collective on ``(z, ż)``, the
 #: differential on ``(x, ẋ, θ, θ̇)``; real (the synthesis bounds slow real modes by
 #: eigen-rows), the attitude pair faster than the position pair. Chosen among a 2 × 3 × 3
-#: grid of (collective poles, differential poles, kappa) by the share of the env's starts
-#: (tuning seed 9000, 5000 draws) the checked certificate covers: 70 % (docs/
-#: planar_quadrotor.md, "A certified invariant set"); no test seed was used.
+#: grid of (collective poles, differential poles, kappa), with the hold box
+#: ``[-1, 1] × [0.5, 1.5]``, by the share of the env's starts (tuning seed 9000, 5000
+#: draws) the checked certificate covers (70 %; 9 of the 18 choices synthesise no
+#: certificate); no test seed was used (docs/planar_quadrotor.md, "A certified invariant
+#: set").
 HOVER_POLES_Z: tuple[float, float] = (-2.0, -3.0)
 HOVER_POLES_X: tuple[float, float, float, float] = (-1.5, -2.0, -6.0, -9.0)
 #: ``(k_c, k_d)``: bounds of the law's collective and differential input (normalised)
 HOVER_KAPPA: tuple[float, float] = (0.2, 0.03)
-#: the hold box: ``x`` over the figure-8's span, ``z`` over its reference's span
+#: the hold box: ``x`` over the env's start range; ``z`` the widest range symmetric about
+#: the reference's centre ``z = 1`` among ``±0.5, ±0.7, ±0.8`` that synthesises (``±0.8``
+#: leaves the position box), on tuning seed 9000: 87 % of the starts covered (``±0.5``:
+#: 70 %)
 HOLD_X: tuple[float, float] = (-1.0, 1.0)
-HOLD_Z: tuple[float, float] = (0.5, 1.5)
+HOLD_Z: tuple[float, float] = (0.3, 1.7)
 
 def _nominal_discrete(params: PlanarQuadrotorParams) -> tuple[np.ndarray, np.ndarray]:
     """ZOH discretisation ``(A (6, 6), B (6, 2))`` of the hover linearisation at the
