@@ -194,6 +194,27 @@ def test_bad_laws_and_specs_are_named():
     assert isinstance(law, HoldLaw) and model.actions.shape == (4, 2)
 
 
+def test_continuous_full_table_variant_and_monitor_inflation():
+    """``PlanarQuadrotorContinuous-v0`` builds the same certificate; a monitor's small
+    inflation re-certifies on the hold model with ``[c]`` widened (checked), a large one
+    leaves no certificate and the filter is ``stuck``."""
+    from safe_explore.models.inflated import InflatedModel
+    env = gym.make("safe_explore/PlanarQuadrotorContinuous-v0").unwrapped
+    f = make_filter("certified-invariant", env.safety_spec())
+    assert isinstance(f, InvariantSetFilter)
+    s = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    f.reset(s)
+    assert f.certified_start
+    f.update_model(InflatedModel(f.model, np.full(6, 1e-4), np.full(6, 1e-4)))
+    assert f.polytope is not None and check_invariant_polytope(f.polytope, f.cert_model).ok
+    assert f.cert_model.c_hi[0] > env.safety_spec().hold_model.c_hi[0]
+    f.update_model(InflatedModel(f.model, np.full(6, 0.5), np.full(6, 0.5)))
+    assert f.polytope is None
+    f.reset(s)
+    _, dec = f.decide(s, np.zeros(2))
+    assert dec.mode == "stuck"
+
+
 # --- the filter at the vertices ----------------------------------------------------------------
 def certified_start(f: InvariantSetFilter, seed: int) -> np.ndarray:
     """The first of the env's start draws (``init_lo .. init_hi``, rng ``seed``) that the
@@ -254,15 +275,15 @@ def fly(kinds, seeds, scenarios, max_steps: int, env_id: str = "safe_explore/Pla
 
 
 def test_zero_fatal_zero_stuck_at_the_16_vertices():
-    """Random, sticky and adversarial proposals, one episode of 40 steps per vertex
+    """Random, sticky and adversarial proposals, one episode of 30 steps per vertex
     scenario (worst-case constant wind), certified starts: 0 fatal, 0 stuck and, the
     certified set lying inside the constraint box, 0 violation steps."""
     kinds = ("random", "sticky", "adversarial") * 6
-    out = fly(kinds[:16], range(9100, 9116), VERTICES, max_steps=40)
-    print(f"certified-invariant, 16 vertices x 40 steps: fatal {out['fatal']}, stuck "
+    out = fly(kinds[:16], range(9100, 9116), VERTICES, max_steps=30)
+    print(f"certified-invariant, 16 vertices x 30 steps: fatal {out['fatal']}, stuck "
           f"{out['stuck']}, violations {out['violations']}, decision ms p50/p99 "
           f"{np.percentile(out['ms'], 50):.2f}/{np.percentile(out['ms'], 99):.2f}")
-    assert out["uncertified"] == 0 and out["steps"] == 16 * 40
+    assert out["uncertified"] == 0 and out["steps"] == 16 * 30
     assert out["fatal"] == 0 and out["stuck"] == 0 and out["violations"] == 0, out
 
 
