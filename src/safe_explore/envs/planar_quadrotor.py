@@ -68,6 +68,8 @@ from safe_explore.envs.planar_quadrotor_params import (
 )
 from safe_explore.envs.scenarios import draw_plant, sample_planar_layout
 from safe_explore.geometry import Grid
+from safe_explore.models.hold_law import HoldLaw
+from safe_explore.models.linear import LinearIntervalModel
 from safe_explore.models.planar_quadrotor_model import PlanarQuadrotorModel
 from safe_explore.perception import RangeSensor, fatal_cells_of
 from safe_explore.spec import INFO_READING, SafetySpec
@@ -221,8 +223,10 @@ class PlanarQuadrotorEnv(gym.Env):
         #: the hover hold law and its certificate's interval-linear model (continuous
         #: figure-8 only: ``SafetySpec.hold_law``, ``hold_model``; docs/planar_quadrotor.md,
         #: "A certified invariant set")
-        self.hold_law, self.hold_model = (hover_hold_law(p) if self.continuous
-                                          and task == "figure8" else (None, None))
+        self.hold_law: HoldLaw | None = None
+        self.hold_model: LinearIntervalModel | None = None
+        if self.continuous and task == "figure8":
+            self.hold_law, self.hold_model = hover_hold_law(p)
         self.obstacles = Box(np.empty((0, 2)), np.empty((0, 2)))
         self.sensor: RangeSensor | None = None
         self.state = self._room_start()

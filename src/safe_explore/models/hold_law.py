@@ -19,6 +19,7 @@ A certificate built on the law (:mod:`safe_explore.filters.certified.invariant_s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -97,8 +98,9 @@ class HoldLaw:
                              f"{dims}, got {self.gain!r}")
         if len(set(dims)) != len(dims) or min(dims, default=0) < 0:
             raise ValueError(f"dims must be distinct non-negative indices, got {dims}")
-        multi = not isinstance(self.hold_axis, (int, np.integer))
-        axes = tuple(int(a) for a in (self.hold_axis if multi else (self.hold_axis,)))
+        raw: Any = self.hold_axis
+        multi = not isinstance(raw, (int, np.integer))
+        axes = tuple(int(a) for a in (raw if multi else (raw,)))
         if not axes or len(set(axes)) != len(axes) or \
                 any(not 0 <= a < len(dims) for a in axes):
             raise ValueError(f"hold_axis must index dims (0..{len(dims) - 1}), distinct, got "

@@ -262,8 +262,8 @@ def check_invariant_polytope(poly: InvariantPolytope,
     hold = np.asarray(law.hold_range, dtype=np.float64).reshape(-1, 2)
     axes = list(law.hold_axes)
     off = np.zeros(n)
-    for k, ax in enumerate(axes):
-        hmax = max(abs(hold[k, 0]), abs(hold[k, 1]))
+    for i_ax, ax in enumerate(axes):
+        hmax = max(abs(hold[i_ax, 0]), abs(hold[i_ax, 1]))
         off = off + hmax * (np.abs(Am[:, ax] - eye[ax]) + Ar[:, ax])
     d = Br @ u_max + np.abs(Bm) @ q + c + off
     M = Am - Bm @ K

@@ -171,7 +171,7 @@ class InvariantPolytope:
         lo, hi = cast(tuple[float, float], self.law.hold_range)
         out_lo = np.empty(C.shape[0])
         out_hi = np.empty(C.shape[0])
-        _hold_kernel(self.rows, self._abs_rows, self.bounds, int(self.law.hold_axis),
+        _hold_kernel(self.rows, self._abs_rows, self.bounds, self.law.hold_axes[0],
                      float(lo), float(hi), C, R, out_lo, out_hi)
         return out_lo, out_hi
 
@@ -672,7 +672,8 @@ def synthesise_piecewise_invariant_polytope(model: PiecewiseIntervalModel, law: 
                              f"law's components {law.dims} (the certificate bounds no other)")
     lo = np.where(np.isin(np.arange(model.state_dim), dims), 0.0, model.domain.lo)
     hi = np.where(np.isin(np.arange(model.state_dim), dims), 0.0, model.domain.hi)
-    lo[dims[law.hold_axis]], hi[dims[law.hold_axis]] = law.hold_range
+    ax = dims[law.hold_axes[0]]
+    lo[ax], hi[ax] = cast(tuple[float, float], law.hold_range)
     region = set(int(k) for k in model.cells_meeting(lo, hi))
     flo: np.ndarray | None = None
     fhi: np.ndarray | None = None
