@@ -409,8 +409,12 @@ class Sherpa(SafetyFilter):
             return self._record(ranking[0], a, "backup", n_props, t0)
         # backup exhausted: recovery from the current state itself
         box = self.spec.state_box(s)
+        # with a backup controller the stuck action is its own (below), so the safe steps
+        # are not read: a candidate's scan may end at a box too wide to be ε-close (the
+        # same lengths, so the same recovery backup; BackupSearch.evaluate)
         ev = self.search.evaluate(*box, self.search.candidates(
-            self.backup, cfg.n_candidates * cfg.recovery_factor, start=box))
+            self.backup, cfg.n_candidates * cfg.recovery_factor, start=box),
+            safe_steps=self.search.controller is None)
         c = ev.first_valid()
         if c is not None:
             b = ev.backup(c)
