@@ -316,12 +316,14 @@ def _memory_row(n: int, path: str, case: str) -> None:
         lut = (graph.lo.nbytes + graph.hi.nbytes + graph.out.nbytes) / grid.n_cells
         word = "lut"
         c_graph = None
+        n_index = -1  # counted after the timings
     else:
         graph = compact_hypergraph(model, grid)
         c_graph = time.process_time() - c0
         index = build_compact_index(graph)
         lut = 0.0
         word = str(index.words.dtype)
+        n_index = int(index.words.shape[0])
     t_gen = time.perf_counter() - t0
     c_gen = time.process_time() - c0
     gen_peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
@@ -344,6 +346,8 @@ def _memory_row(n: int, path: str, case: str) -> None:
     c_prune = time.process_time() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     v = grid.n_cells
+    if path == "lut":  # the in-grid edges, without a (V, A) temporary
+        n_index = int(graph.n_edges - np.count_nonzero(graph.out))
     print(json.dumps({"n": n, "case": case, "path": path, "vertices": v,
                       "actions": model.n_actions, "generate_s": t_gen, "envelope_s": t_env,
                       "prune_s": t_prune, "total_s": t_gen + t_env + t_prune,
@@ -354,6 +358,7 @@ def _memory_row(n: int, path: str, case: str) -> None:
                       "peak_rss_bytes": peak,
                       "peak_rss_bytes_per_vertex": (peak - base) / v,
                       "lookup_bytes_per_vertex": lut, "index_word": word,
+                      "in_grid_edges": n_index, "edges_per_vertex": n_index / v,
                       "alive": alive, "max_level": max_level,
                       "load_average": list(__import__("os").getloadavg())}))
 
@@ -472,6 +477,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row(f"{tag}_prune_s", r["prune_s"], "s"))
             rows.append(row(f"{tag}_total_s", r["total_s"], "s"))
             rows.append(row(f"{tag}_total_cpu_s", r["total_cpu_s"], "s (process CPU)"))
+            rows.append(row(f"{tag}_edges_per_vertex", r["edges_per_vertex"], "in-grid"))
         for p in paths:
             sel = [r for r in mem if r["path"] == p]
             if len(sel) > 1:
@@ -481,6 +487,11 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(row(f"mem{args.case}_{p}_cpu_slope", _slope(
                     [{"vertices": r["vertices"], "seconds": r["total_cpu_s"]} for r in sel]),
                     "log-log (CPU)"))
+                # the in-grid edges against the vertices: a time proportional to the edges
+                # has this slope (images near the grid's faces leave it; fewer at larger N)
+                rows.append(row(f"mem{args.case}_{p}_edge_slope", _slope(
+                    [{"vertices": r["vertices"], "seconds": r["in_grid_edges"]} for r in sel]),
+                    "log-log (edges)"))
         print_table(rows)
         return finish("bench_graphs", rows, args, argv, started, MACHINE_FIELDS,
                       {"memory_4d": mem}, t_start=t_start)
