@@ -154,26 +154,26 @@ def main(argv: list[str] | None = None) -> int:
             groups[f"vertices_{a}"] = [e for e in eps if e["scenario"] != "nominal" and
                                        e["agent"] == a]
     stats = {g: _stats(v) for g, v in groups.items() if v}
-    a = stats["all"]
-    rows = [row("decision_ms_p50", a["decision_ms_p50"], "ms"),
-            row("decision_ms_p99", a["decision_ms_p99"], "ms"),
-            row("decision_cpu_ms_p50", a["decision_cpu_ms_p50"], "CPU ms"),
-            row("decision_cpu_ms_p99", a["decision_cpu_ms_p99"], "CPU ms"),
-            row("decision_ms_max", a["decision_ms_max"], "ms"),
-            row("share_over_10ms", a["share_over_10ms"], "of decisions"),
-            row("decisions", a["decisions"], "decisions")]
+    tot: dict[str, Any] = stats["all"]
+    rows = [row("decision_ms_p50", tot["decision_ms_p50"], "ms"),
+            row("decision_ms_p99", tot["decision_ms_p99"], "ms"),
+            row("decision_cpu_ms_p50", tot["decision_cpu_ms_p50"], "CPU ms"),
+            row("decision_cpu_ms_p99", tot["decision_cpu_ms_p99"], "CPU ms"),
+            row("decision_ms_max", tot["decision_ms_max"], "ms"),
+            row("share_over_10ms", tot["share_over_10ms"], "of decisions"),
+            row("decisions", tot["decisions"], "decisions")]
     for m in MODES:
-        if f"{m}_cpu_ms_p99" in a:
-            rows.append(row(f"{m}_cpu_ms_p99", a[f"{m}_cpu_ms_p99"],
-                            f"CPU ms ({a[f'{m}_decisions']} decisions)"))
+        if f"{m}_cpu_ms_p99" in tot:
+            rows.append(row(f"{m}_cpu_ms_p99", tot[f"{m}_cpu_ms_p99"],
+                            f"CPU ms ({tot[f'{m}_decisions']} decisions)"))
     for g, s in stats.items():
         if g == "all":
             continue
         rows += [row(f"{g}_decision_ms_p50", s["decision_ms_p50"], "ms"),
                  row(f"{g}_decision_ms_p99", s["decision_ms_p99"], "ms"),
                  row(f"{g}_decision_cpu_ms_p99", s["decision_cpu_ms_p99"], "CPU ms")]
-    rows += [row("fatal_episodes", a["fatal_episodes"], f"of {a['episodes']} episodes"),
-             row("stuck", a["stuck"], "steps")]
+    rows += [row("fatal_episodes", tot["fatal_episodes"], f"of {tot['episodes']} episodes"),
+             row("stuck", tot["stuck"], "steps")]
     print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} "
           f"(1 min); {len(eps)} episodes, scenarios {', '.join(scenarios)}")
     print_table(rows)
