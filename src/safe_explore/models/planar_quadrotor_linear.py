@@ -79,7 +79,8 @@ def hover_interval_model(params: Any, theta_max: float, rate_max: float,
         kappa: ``(k_c, k_d)`` bounds of the input deviation (normalised units).
         a_ref: reference normalised thrust (default: nominal hover,
             :func:`hover_reference`).
-        jacobian_radius, remainder: False only for mutation tests.
+        jacobian_radius: False drops the mean-value radius (a mutant for the tests).
+        remainder: False drops the RK4 error and the wind (a mutant for the tests).
 
     Returns a ``LinearIntervalModel`` with input ``(u_c, u_d)`` and the 4 corner inputs
     of the kappa box as its action table.
