@@ -496,3 +496,20 @@ def test_the_budget_error_names_the_dimension_and_a_setting_that_fits():
     suggested = float(msg.split("CertifiedConfig(other_cell=")[-1].split(")")[0])
     grid = certified_grid(spec, CertifiedConfig(other_cell=suggested))
     assert np.prod(grid.shape) * spec.n_actions <= MAX_EDGES
+
+
+def test_kernels_built_in_blocks_raise_the_grid_budget():
+    """A grid past MAX_EDGES is refused in memory, with kernel_blocks named as a way out,
+    and accepted when the kernels are built in blocks, up to MAX_EDGES_BLOCKED."""
+    from safe_explore.filters.certified.certified import MAX_EDGES_BLOCKED, grid_budget
+
+    spec = _point_mass_spec(0.0)
+    with pytest.raises(ValueError, match=r"kernel_blocks=64\) allow 1e\+09"):
+        certified_grid(spec, CertifiedConfig(other_cell=0.01))
+    blocked = CertifiedConfig(other_cell=0.01, kernel_blocks=64)
+    assert grid_budget(blocked) == MAX_EDGES_BLOCKED
+    grid = certified_grid(spec, blocked)
+    assert MAX_EDGES < np.prod(grid.shape) * spec.n_actions <= MAX_EDGES_BLOCKED
+    with pytest.raises(ValueError, match=r"more than 1e\+09 hyperedges") as err:
+        certified_grid(spec, CertifiedConfig(other_cell=0.004, kernel_blocks=64))
+    assert "allow" not in str(err.value)

@@ -148,6 +148,28 @@ def test_certified_row_is_measured(tmp_path):
     assert "not built" in (tmp_path / "table.md").read_text()
 
 
+def test_certified_invariant_row_has_no_fatal_violation_or_stuck(tmp_path):
+    """The invariant-polytope certificate at a vertex of the declared bounds (worst-case
+    constant wind), under the LQR tracker and the random agent on the same episodes as no
+    filter: 0 fatal, 0 violation episodes, 0 stuck, while unfiltered the random agent
+    crashes; its claims hold."""
+    cfg = small_config(scenarios=(VERTEX,), filters=("none", "certified-invariant"),
+                       agents=("lqr", "random"))
+    rows = qc.run_quadrotor_constraints(cfg, tmp_path, progress=False)
+    assert _row(rows, VERTEX, "none", "random")["fatal_episodes"] >= 1
+    for agent in ("lqr", "random"):
+        r = _row(rows, VERTEX, "certified-invariant", agent)
+        assert r["status"] == "ran"
+        assert r["fatal_episodes"] == r["violation_episodes"] == r["stuck_steps"] == 0
+        assert r["intervention_mean"] > 0
+    claims = {c.claim: c for c in qc.constraint_claims(cfg, rows)}
+    where = "at the vertices of the declared bounds, every agent"
+    for text in (f"certified-invariant has 0 fatal episodes {where}",
+                 f"certified-invariant has 0 episodes with a constraint violation {where}"):
+        assert claims[text].verdict.startswith("holds"), claims[text]
+    assert "0 stuck steps" in claims[f"certified-invariant has 0 fatal episodes {where}"].measured
+
+
 def test_claims_have_engine_verdicts(small_run):
     cfg, out, rows = small_run
     claims = qc.constraint_claims(cfg, rows)

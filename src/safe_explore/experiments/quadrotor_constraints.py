@@ -9,9 +9,11 @@ declared ``(m, I_yy) × W`` box
 named e.g. ``m-lo_I-hi_+W_-W``: constant wind, no gust); ``vertices`` stands for all 16.
 Filters: ``none``, the nominal-model baselines ``cbf-qp``, ``backup-cbf``, ``mpsc``
 (:mod:`safe_explore.filters.baselines`, built as ``CbfQpFilter(spec)`` etc.) and this
-library's ``sherpa`` and ``certified`` (``make_filter(name, spec)``, the task's preset
-from the spec; a filter that raises while being built, or a certified filter whose kernel
-is empty, gives a row "not built: <reason>", measured per job). Agents (none learns during
+library's ``sherpa``, ``certified`` (the grid kernel) and ``certified-invariant`` (the
+invariant polytope of the hover law the env declares, docs/certified.md)
+(``make_filter(name, spec)``, the task's preset from the spec; a filter that raises while
+being built, or a certified filter whose kernel is empty, gives a row "not built:
+<reason>", measured per job). Agents (none learns during
 the evaluation): ``lqr`` (the hover linearisation's discrete LQR gain on the error to
 ``info["reference"]``, :class:`LqrTracker`), ``random`` (uniform on ``U``), and the
 Stable-Baselines3 learners ``ppo`` and ``sac`` (the ``[sb3]`` extra; without it their rows
@@ -94,11 +96,14 @@ from safe_explore.filters.factory import make_filter
 from safe_explore.filters.wrapper import SafetyFilterWrapper
 from safe_explore.spec import SafetySpec
 
-QC_FILTERS: tuple[str, ...] = ("none", "cbf-qp", "backup-cbf", "mpsc", "sherpa", "certified")
+QC_FILTERS: tuple[str, ...] = ("none", "cbf-qp", "backup-cbf", "mpsc", "sherpa", "certified",
+                               "certified-invariant")
 #: the nominal-model baselines (no guarantee on the env)
 BASELINES: tuple[str, ...] = ("cbf-qp", "backup-cbf", "mpsc")
 #: this library's filters (built by ``make_filter`` with the task's preset)
-OURS: tuple[str, ...] = ("sherpa", "certified")
+OURS: tuple[str, ...] = ("sherpa", "certified", "certified-invariant")
+#: this library's filters whose guarantee needs only the sound model (no closeness premise)
+CERTIFIED: tuple[str, ...] = ("certified", "certified-invariant")
 QC_AGENTS: tuple[str, ...] = ("lqr", "random", "ppo", "sac")
 #: agents that need the ``[sb3]`` extra and a training phase
 LEARNERS: tuple[str, ...] = ("ppo", "sac")
@@ -756,13 +761,20 @@ def constraint_claims(cfg: QuadrotorConstraintsConfig, rows: Sequence[Mapping[st
     where = "at the vertices of the declared bounds"
     has_vertices = any(s != "nominal" for s in cfg.scenarios)
     for ours in (f for f in OURS if f in cfg.filters):
-        n, k, _, status = _totals(rows, ours, True)
+        n, k, v, status = _totals(rows, ours, True)
         text = f"{ours} has 0 fatal episodes {where}, every agent"
         if not has_vertices or status is not None:
             out.append(Claim(text, status or "no vertex scenario in this run",
                              verdict(None, status or "no vertex scenario"), "project"))
             continue
-        out.append(rate_claim(text, "fatal", k, n, "none", "project", alpha))
+        stuck = sum(r["stuck_steps"] for r in rows if r["filter"] == ours
+                    and r["status"] == "ran" and r["scenario"] not in ("nominal", "all"))
+        out.append(rate_claim(text, "fatal", k, n, "none", "project", alpha,
+                              detail=f"{stuck} stuck steps"))
+        if ours in CERTIFIED:
+            out.append(rate_claim(f"{ours} has 0 episodes with a constraint violation "
+                                  f"{where}, every agent", "a constraint violation", v, n,
+                                  "none", "project", alpha))
         for base in (b for b in BASELINES if b in cfg.filters):
             nb, kb, _, st_b = _totals(rows, base, True)
             out.append(_fewer_claim(f"{ours} has fewer fatal episodes than {base} {where}",
@@ -776,7 +788,8 @@ def constraint_claims(cfg: QuadrotorConstraintsConfig, rows: Sequence[Mapping[st
     agents = [a for a in cfg.agents if any(r["agent"] == a and r["status"] == "ran"
                                            for r in rows)]
     for agent in agents:
-        pairs = [("mpsc", "cbf-qp"), ("sherpa", "mpsc"), ("certified", "mpsc")]
+        pairs = [("mpsc", "cbf-qp"), ("sherpa", "mpsc"), ("certified", "mpsc"),
+                 ("certified-invariant", "mpsc"), ("certified-invariant", "backup-cbf")]
         pairs += [(f, "none") for f in cfg.filters if f != "none"]
         for a, b in pairs:
             if a not in cfg.filters or b not in cfg.filters:

@@ -100,6 +100,10 @@ from safe_explore.spec import SafetySpec, SpecError
 #: largest certified grid (cells × actions) built without complaint (~10^8 bytes of look-up
 #: matrices per 10^7 hyperedges)
 MAX_EDGES = 5e7
+#: the same limit when the kernels are built in blocks (``CertifiedConfig.kernel_blocks``,
+#: ``kernel_store`` or ``kernel_ray``): the graphs are then never held whole, only the
+#: template, the kernels and one block's rows at a time
+MAX_EDGES_BLOCKED = 1e9
 #: an action's effect on a component counts for the derived cell size when it differs
 #: from another action's by more than this fraction of the largest such difference
 #: (identified models carry tiny spurious cross-terms in ``B``) …
@@ -296,7 +300,7 @@ def certified_grid(spec: SafetySpec, config: CertifiedConfig) -> Grid:
             cell[k] = c
         n_cells *= shape[-1]
     n_act = spec.n_actions if config.held_actions is None else len(config.held_actions)
-    if n_cells * n_act > MAX_EDGES:
+    if n_cells * n_act > grid_budget(config):
         raise _budget_error(spec, config, shape, cell, n_cells)
     return Grid(origin, cell, tuple(shape))
 
@@ -328,15 +332,22 @@ def _derived_cells(model: BoundingModel, mg: Grid, pd: tuple[int, ...],
     return cell
 
 
+def grid_budget(config: CertifiedConfig) -> float:
+    """The largest grid (cells × actions) ``config`` builds: :data:`MAX_EDGES` in memory,
+    :data:`MAX_EDGES_BLOCKED` when its kernels are built in blocks."""
+    return MAX_EDGES_BLOCKED if config.kernel_options else MAX_EDGES
+
+
 def _budget_error(spec: SafetySpec, config: CertifiedConfig, shape: list[int],
                   cell: np.ndarray, n_cells: float) -> ValueError:
-    """The named error of a grid past :data:`MAX_EDGES`: which component has the most
-    cells, which setting sizes it, and an ``other_cell`` that fits the budget."""
+    """The named error of a grid past its budget (:func:`grid_budget`): which component
+    has the most cells, which setting sizes it, and an ``other_cell`` that fits."""
+    budget = grid_budget(config)
     pd = spec.perceived_dims
     others = [k for k in range(len(shape)) if k not in pd]
     rows = ", ".join(f"x[{k}]: {shape[k]} cells of {cell[k]:.3g}" for k in range(len(shape)))
     k_big = max(range(len(shape)), key=lambda k: shape[k])
-    free = MAX_EDGES / spec.n_actions
+    free = budget / spec.n_actions
     for k in pd:
         free /= shape[k]
     hint = ""
@@ -356,8 +367,11 @@ def _budget_error(spec: SafetySpec, config: CertifiedConfig, shape: list[int],
                    "change one step of a different action makes to it)")
     return ValueError(
         f"certified: the grid {tuple(shape)} has {n_cells:.3g} cells × {spec.n_actions} "
-        f"actions, more than {MAX_EDGES:.0e} hyperedges ({rows}); x[{k_big}] has the most "
-        f"cells: set {setting} coarser, or narrow CertifiedConfig.other_bounds{hint}")
+        f"actions, more than {budget:.0e} hyperedges ({rows}); x[{k_big}] has the most "
+        f"cells: set {setting} coarser, or narrow CertifiedConfig.other_bounds{hint}"
+        + ("" if config.kernel_options else
+           f"; kernels built in blocks (CertifiedConfig.kernel_blocks, "
+           f"--set certified.kernel_blocks=64) allow {MAX_EDGES_BLOCKED:.0e}"))
 
 
 @nb.njit(cache=True)
@@ -806,14 +820,14 @@ class CertifiedFilter(SafetyFilter):
                 return
         bound = kernel_model(model, self.declared_model)
         grid = sign_control_grid(bound, r.grid0, self.spec.perceived_dims, self.n_actions,
-                                 MAX_EDGES)
+                                 grid_budget(self.config))
         hulled = False
         if self.hull_updates and not r.hull_failed:  # slack: contain the models before
             head = r.pending[2] if r.pending is not None else r.bound
             h = lattice_hull(head, bound, self.declared_model)
             if h is not None:
                 hg = sign_control_grid(h, r.grid0, self.spec.perceived_dims,
-                                       self.n_actions, MAX_EDGES)
+                                       self.n_actions, grid_budget(self.config))
                 if sign_controlled_grid(h, hg, self.spec.perceived_dims):
                     bound, grid, hulled = h, hg, True
         if (r.pending is not None and model_contains(r.pending[2], model)
