@@ -16,12 +16,15 @@ its row says ``not built: <reason>`` (today its default grid is refused:
 docs/planar_quadrotor.md). ``certified-invariant`` (the hover law's checked invariant set,
 docs/planar_quadrotor.md "A certified invariant set") is measured the same way, from the
 env's own starts (the uncertified ones are ``stuck`` until the state enters the set), with
-its episodes from a certified start and its constraint-violation steps.
+its episodes from a certified start and its constraint-violation steps; also the share of
+the figure-8's start draws its certificate covers (``COVERAGE_DRAWS``, seed 0, by
+``|θ|``) and, with ``--vertex-starts``, its record from the env's own starts at the 16
+vertex scenarios (seeds 0-63, random proposals, 300 steps).
 
 Usage::
 
     python benchmarks/bench_planar_quadrotor.py [--json results/bench_planar_quadrotor.json]
-                                                [--quick] [--check]
+                                                [--quick] [--check] [--vertex-starts]
 
 Exit 0 even when a target is missed (``MISSED``), unless ``--check``.
 """
@@ -177,11 +180,71 @@ def bench_filters(episodes: int, steps: int) -> dict[str, Any]:
     return out
 
 
+COVERAGE_DRAWS = 100_000
+
+
+def bench_invariant_coverage(draws: int) -> dict[str, Any]:
+    """Share of the figure-8's start draws (``init_lo .. init_hi``, rng seed 0) inside the
+    ``certified-invariant`` filter's certified set, overall, by ``|θ|`` band and for
+    ``z > 1.9``."""
+    from safe_explore.filters import make_filter
+
+    env = PlanarQuadrotorEnv()
+    poly = make_filter("certified-invariant", env.safety_spec()).certificate()
+    p = env.params
+    s = np.random.default_rng(0).uniform(p.init_lo, p.init_hi, (draws, 6))
+    _, ok = poly.hold_points(s, np.zeros_like(s), s[:, [0, 2]])
+    th = np.abs(s[:, 4])
+    out: dict[str, Any] = {"all": float(ok.mean()), "rows": poly.n_rows}
+    for a, b in ((0.0, 0.05), (0.05, 0.1), (0.1, 0.15), (0.15, 0.2)):
+        m = (th >= a) & (th < b)
+        out[f"theta_{a:g}_{b:g}"] = float(ok[m].mean())
+    out["z_above_1.9"] = float(ok[s[:, 2] > 1.9].mean())
+    return out
+
+
+def bench_invariant_vertex_starts(rounds: int = 4, steps: int = 300) -> dict[str, Any]:
+    """``certified-invariant`` from the env's own starts at the 16 vertex scenarios,
+    ``rounds`` times (reset and agent seeds ``0 .. 16 rounds - 1``), uniform-random
+    proposals: certified starts, fatal episodes, stuck and violation steps, and how many
+    uncertified episodes ended with the state in the certified set."""
+    from safe_explore.agents.continuous import ContinuousRandomAgent
+    from safe_explore.envs.planar_quadrotor import planar_quadrotor_vertex_scenarios
+    from safe_explore.filters import SafetyFilterWrapper, make_filter
+
+    out = dict.fromkeys(("episodes", "certified_starts", "fatal", "stuck", "violations",
+                         "steps", "uncertified_entered"), 0)
+    for k, scn in enumerate(planar_quadrotor_vertex_scenarios() * rounds):
+        env = PlanarQuadrotorEnv(max_steps=steps)
+        filt = make_filter("certified-invariant", env.safety_spec(), seed=k)
+        wrapped = SafetyFilterWrapper(env, filt)
+        assert env.input_box is not None
+        agent = ContinuousRandomAgent(env.input_box, seed=k)
+        obs, _ = wrapped.reset(seed=k, options={"scenario": scn})
+        cert = bool(getattr(filt, "certified_start", False))
+        done = fatal = False
+        while not done:
+            obs, _, term, trunc, info = wrapped.step(agent.act(obs))
+            out["stuck"] += info["safety"]["mode"] == "stuck"
+            out["violations"] += bool(info.get("constraint_violation", False))
+            out["steps"] += 1
+            fatal = fatal or bool(info["fatal"])
+            done = term or trunc
+        out["episodes"] += 1
+        out["certified_starts"] += cert
+        out["fatal"] += fatal
+        out["uncertified_entered"] += (not cert) and getattr(filt, "hold", None) is not None
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the results JSON here (atomically)")
     ap.add_argument("--quick", action="store_true", help="~10x smaller sizes (smoke test)")
     ap.add_argument("--check", action="store_true", help="exit 1 if any target is missed")
+    ap.add_argument("--vertex-starts", action="store_true",
+                    help="also run certified-invariant from the env's starts at the 16 "
+                         "vertex scenarios (64 episodes of 300 steps)")
     args = ap.parse_args(argv)
     div = 10 if args.quick else 1
     started = _dt.datetime.now(_dt.UTC)
@@ -215,6 +278,13 @@ def main(argv: list[str] | None = None) -> int:
         if name == "certified-invariant":
             rows.append(row(f"{key}_certified_starts", r["certified_starts"],
                             f"of {r['episodes']} episodes"))
+    cov = bench_invariant_coverage(COVERAGE_DRAWS // div)
+    rows += [row(f"certified_invariant_starts_certified_{k}", v, "share of draws")
+             for k, v in cov.items() if k != "rows"]
+    vtx = bench_invariant_vertex_starts() if args.vertex_starts else None
+    if vtx is not None:
+        rows += [row(f"certified_invariant_vertex_starts_{k}", v, "count")
+                 for k, v in vtx.items()]
     print_table(rows)
     for line in not_built:
         print(line)
@@ -222,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     return finish("bench_planar_quadrotor", rows, args, argv, started,
                   ("platform", "python", "numpy", "numba", "cpu_count", "load_average"),
-                  {"model": m, "env": e, "filters": f}, t_start)
+                  {"model": m, "env": e, "filters": f, "invariant_coverage": cov,
+                   "invariant_vertex_starts": vtx}, t_start)
 
 
 if __name__ == "__main__":
