@@ -1024,7 +1024,7 @@ def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, least, sc):
     (``fxw[:nfx]`` its words): an image box ``[c, c + e]`` holds a frontier cell iff the
     box ``[c, c + e - least]`` holds one of ``fx``. Returns ``(nc, nfx)``; ``nfx = -1`` when
     every least extent is 0 (``fx`` unused: ``fb``)."""
-    fb_, cb, fw_, cw, dead, cb2, cw2, fx, fxw = sc
+    fb_, cb, fw_, cw, dead, cb2, cw2, fx, fxw, _live = sc
     nr = geom[0]
     wbit = geom[2]
     wpr = geom[3]
@@ -1062,6 +1062,16 @@ def _dilate_corners(fb, fw, nf, geom, rshape, rstr, rwid, least, sc):
     return n, nfx
 
 
+@nb.njit(cache=True)
+def _pack_live(value, cap, live):
+    """``live``: one bit per vertex (``v >> 6``, bit ``v & 63``), set iff ``value[v] ==
+    cap`` (a vertex with an alive edge; the sweep clears the bit when the vertex falls)."""
+    live[:] = 0
+    for v in range(value.shape[0]):
+        if value[v] == cap:
+            live[v >> 6] |= np.uint64(1) << np.uint64(v & 63)
+
+
 #: the sweep reads the corner bitset in order instead of sorting its word list when the
 #: list holds more than this fraction (1 / ratio) of the bitset's words
 _SCAN_RATIO = 32
@@ -1078,7 +1088,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
     the seeds, or -1 when a level reached ``cap`` (the value type is too small)."""
     (strd, offsets, words, minv, bpred, rmin, rad, rcode, geom, rshape, rstr, rwid, xmin,
      xrad, xcode) = ix
-    fb, cb, fw, cw, dead, cb2, cw2, fx, fxw = sc
+    fb, cb, fw, cw, dead, cb2, cw2, fx, fxw, live = sc
     shape = P[8]
     d = shape.shape[0]
     nr = geom[0]
@@ -1188,7 +1198,10 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                             v += vmu[q] * strd[q]
                     ja = a // bpw
                     bit = np.uint64(1) << np.uint64(a - ja * bpw)
-                    if np.uint64(alive[v, ja]) & bit:
+                    lbit = np.uint64(1) << np.uint64(v & 63)
+                    # the packed live bit first (L3-sized: 1 bit per vertex), then the
+                    # alive byte: a source outside the envelope is rejected by the bit
+                    if (live[v >> 6] & lbit) != 0 and np.uint64(alive[v, ja]) & bit:
                         if mutant == 2:
                             e += 1
                             continue
@@ -1234,6 +1247,7 @@ def _cx_sweep(cap, queue, n_seeds, value, alive, P, ix, sc, mutant):
                         if fell:
                             if nxt >= cap:
                                 return -1
+                            live[v >> 6] &= ~lbit
                             value[v] = nxt
                             queue[tail] = v
                             tail += 1
@@ -1378,6 +1392,7 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
     big = index.max_bucket
     dead = np.zeros(v, dtype=np.uint8 if big < 256 else np.uint16 if big < 65536 else np.uint32)
     alive = np.empty_like(index.inmask)
+    live = np.empty((v + 63) // 64, dtype=np.uint64)
     ix = (index.strd, index.offsets, index.words, index.minv, index.bpred, index.rmin,
           index.rad, np.int64(index.rcode), index.geom, index.rshape, index.rstr, index.rwid,
           index.xmin, index.xrad, np.int64(index.xcode))
@@ -1386,9 +1401,10 @@ def prune_compact(graph: CompactHypergraph, envelope, index: CompactIndex | None
         cap = int(np.iinfo(dt).max)
         value = np.empty(v, dtype=dt)
         n = _cx_init(index.inmask, env, value, alive, cap, queue)
+        _pack_live(value, cap, live)
         dead.fill(0)
-        if _cx_sweep(cap, queue, n, value, alive, P, ix, (fb, cb, fw, cw, dead, cb2, cw2, fx, fxw),
-                     int(_mutant)) >= 0:
+        if _cx_sweep(cap, queue, n, value, alive, P, ix,
+                     (fb, cb, fw, cw, dead, cb2, cw2, fx, fxw, live), int(_mutant)) >= 0:
             return CompactPrunedGraph(graph, env, value, alive)
         del value
         fb.fill(0)
