@@ -3,6 +3,9 @@ levels, alive vertices and alive edges as ``prune`` bit for bit, single-process,
 window of out-of-order results, and on a local Ray with >= 4 workers; the independent
 checker passes on each output; without the boundary exchange, or with a stale halo, not."""
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 
@@ -22,6 +25,7 @@ from safe_explore.graphs.block_generate import (
 )
 from safe_explore.graphs.block_solve import TOP, solve_block
 from safe_explore.graphs.blocked import prune_blocks
+from safe_explore.io import CorruptFileError, with_checksum
 from safe_explore.models.linear import LinearIntervalModel
 
 
@@ -213,12 +217,8 @@ def test_checkpoint_mid_round_resumes_to_the_same_result(tmp_path):
     ck = tmp_path / "ck"
     with pytest.raises(Stop):
         prune_blocks(stopping(4), env, checkpoint=ck, checkpoint_every=0.0)
-    import json
-
     prog = json.loads((ck / "progress.json").read_text())
     assert prog["rounds"] == 0 and prog["solves"] == 4 and len(prog["dirty"]) >= 5
-    import shutil
-
     ck2 = tmp_path / "ck2"
     shutil.copytree(ck, ck2)
     res = prune_blocks(GeneratedBlocks(model, grid, (3, 3, 1, 1)), env, checkpoint=ck)
@@ -226,7 +226,7 @@ def test_checkpoint_mid_round_resumes_to_the_same_result(tmp_path):
     assert check_pruned_graph(res.to_pruned(g, env)).ok
 
     prog["dirty"] = []  # mutant: the blocks still to solve forgotten
-    (ck2 / "progress.json").write_text(json.dumps(prog))
+    (ck2 / "progress.json").write_text(json.dumps(with_checksum(prog)))
     bad = prune_blocks(GeneratedBlocks(model, grid, (3, 3, 1, 1)), env, checkpoint=ck2)
     assert not _same(bad, ref, g.n_actions)
     with pytest.raises(ValueError, match="checkpoint_every"):
@@ -292,3 +292,176 @@ def test_generated_quadrotor_1e6_equals_prune_with_and_without_ray():
     finally:
         ray.shutdown()
     assert _same(got, ref, g.n_actions) and check_pruned_graph(got.to_pruned(g, env)).ok
+
+
+# --- checkpoints of the halo pass and of windowed (Ray) rounds -------------------------------
+class _Stop(Exception):
+    pass
+
+
+def _counting(model, grid, layout, stop_after=None):
+    """GeneratedBlocks whose ``arrays`` raises :class:`_Stop` on call ``stop_after + 1``
+    (the test hook that interrupts a run), counting the calls in ``src.calls``."""
+    src = GeneratedBlocks(model, grid, layout)
+    real = src.arrays
+    src.calls = 0  # type: ignore[attr-defined]
+
+    def arrays(i):
+        if stop_after is not None and src.calls >= stop_after:
+            raise _Stop
+        src.calls += 1
+        return real(i)
+
+    src.arrays = arrays  # type: ignore[method-assign]
+    return src
+
+
+def test_halo_pass_checkpoint_resumes_where_it_stopped(tmp_path, monkeypatch):
+    """A run stopped after 4 of the 9 halo generations (``checkpoint_every=0``) resumes
+    generating only the other 5 and ends at ``prune``'s result; with the default 600 s no
+    save was due, so nothing was written. Mutant: a save that forgets the finished blocks
+    makes the resumed run generate all 9 again (the work the checkpoint exists to keep)."""
+    model, grid, speed = _quad_case(8)
+    g = generate_hypergraph(model, grid)
+    env = envelope_from_predicate(grid, speed)
+    ref = prune(g, env)
+    layout = (3, 3, 1, 1)
+    with pytest.raises(_Stop):
+        prune_blocks(_counting(model, grid, layout, 4), env, checkpoint=tmp_path / "none")
+    assert not (tmp_path / "none" / "progress.json").exists()  # 600 s not passed
+    ck = tmp_path / "ck"
+    with pytest.raises(_Stop):
+        prune_blocks(_counting(model, grid, layout, 4), env, checkpoint=ck,
+                     checkpoint_every=0.0)
+    prog = json.loads((ck / "progress.json").read_text())
+    assert prog["phase"] == "halos" and prog["files"] == {}
+    assert sum(h is not None for h in prog["halos"]) == 4
+    shutil.copytree(ck, tmp_path / "ck2")
+    src = _counting(model, grid, layout)
+    res = prune_blocks(src, env, checkpoint=ck, checkpoint_every=0.0)
+    assert _same(res, ref, g.n_actions) and check_pruned_graph(res.to_pruned(g, env)).ok
+    assert src.calls == 5 + res.solves  # the 4 finished halo boxes were not regenerated
+    full = _counting(model, grid, layout)
+    assert _same(prune_blocks(full, env), ref, g.n_actions)
+    assert (res.rounds, res.solves) == (prune_blocks(GeneratedBlocks(model, grid, layout),
+                                                     env).rounds, full.calls - 9)
+
+    monkeypatch.setattr(blocked, "_known_halos", lambda s: [None] * len(s.blocks))
+    with pytest.raises(_Stop):  # mutant: the finished blocks forgotten
+        prune_blocks(_counting(model, grid, layout, 4), env, checkpoint=tmp_path / "m",
+                     checkpoint_every=0.0)
+    monkeypatch.undo()
+    bad = _counting(model, grid, layout)
+    again = prune_blocks(bad, env, checkpoint=tmp_path / "m")
+    assert bad.calls == 9 + again.solves != src.calls
+
+
+class _StopRunner(_ShuffledRunner):
+    """:class:`_ShuffledRunner` that raises :class:`_Stop` when asked for result
+    ``stop_after + 1`` (the test hook interrupting a windowed round)."""
+
+    def __init__(self, source, stop_after):
+        super().__init__(source)
+        self.got, self.stop_after = 0, stop_after
+
+    def get(self, ref):
+        if self.got >= self.stop_after:
+            raise _Stop
+        self.got += 1
+        return super().get(ref)
+
+
+def _interrupt_windowed(src, env, ck, stop_after):
+    with pytest.raises(_Stop):
+        prune_blocks(src, env, runner=_StopRunner(src, stop_after), window=2, checkpoint=ck,
+                     checkpoint_every=0.0)
+    return json.loads((ck / "progress.json").read_text())
+
+
+def _resume_windowed(src, env, ck):
+    return prune_blocks(src, env, runner=_ShuffledRunner(src), window=2, checkpoint=ck)
+
+
+def test_windowed_round_checkpoint_mid_round_resumes(tmp_path, monkeypatch):
+    """The windowed (Ray) round with a runner without Ray (results out of order): stopped
+    after 5 results of round 1, the checkpoint written after the second completed window
+    (4 results) names the blocks still to solve; the resumed run ends at ``prune``'s
+    result, on the quadrotor and on 4 random models stopped after 2 or 5 results. Mutant:
+    a save that forgets the blocks in flight (their results are lost with the run) ends
+    elsewhere on some of the random cases (a forgotten block is solved again only if a
+    neighbour changes after the resume)."""
+    model, grid, speed = _quad_case(8)
+    g = generate_hypergraph(model, grid)
+    env = envelope_from_predicate(grid, speed)
+    ref = prune(g, env)
+    layout = (3, 3, 1, 1)
+    prog = _interrupt_windowed(GeneratedBlocks(model, grid, layout), env, tmp_path / "q", 5)
+    assert prog["phase"] == "rounds" and prog["rounds"] == 0 and prog["solves"] == 4
+    assert len(prog["dirty"]) >= 5  # 5 not finished, plus any changed after being sent
+    res = _resume_windowed(GeneratedBlocks(model, grid, layout), env, tmp_path / "q")
+    assert _same(res, ref, g.n_actions) and check_pruned_graph(res.to_pruned(g, env)).ok
+
+    mutant_differs = 0
+    for seed in range(4):
+        model, grid, env, blocks = _random_case(seed)
+        g = generate_hypergraph(model, grid)
+        ref = prune(g, env)
+        for k in (2, 5):
+            for mutant in (False, True):
+                ck = tmp_path / f"r{seed}.{k}.{mutant}"
+                with monkeypatch.context() as m:
+                    if mutant:
+                        m.setattr(blocked, "_unfinished", lambda d, q, p: set(d) | set(q))
+                    try:
+                        _interrupt_windowed(GeneratedBlocks(model, grid, blocks), env, ck, k)
+                    except pytest.fail.Exception:
+                        break  # finished in fewer than k results: nothing to resume
+                same = _same(_resume_windowed(GeneratedBlocks(model, grid, blocks), env, ck),
+                             ref, g.n_actions)
+                if mutant:
+                    mutant_differs += not same
+                else:
+                    assert same, (seed, k)
+    assert mutant_differs >= 1
+
+
+def test_checkpoint_of_another_run_or_modified_is_refused(tmp_path):
+    """A checkpoint names its source (the generated blocks' fingerprint: model, grid,
+    layout), layout and envelope; another run's is refused with a ValueError naming what
+    differs, a modified progress file or array with a CorruptFileError naming the file."""
+    model, grid, speed = _quad_case(6)
+    env = envelope_from_predicate(grid, speed)
+    ck = tmp_path / "ck"
+    with pytest.raises(RuntimeError, match="did not settle"):
+        prune_blocks(GeneratedBlocks(model, grid, (2, 2, 1, 1)), env, max_rounds=1,
+                     checkpoint=ck)
+    other = quadrotor_linear_model(QuadrotorParams(dt=0.25))
+    with pytest.raises(ValueError, match=r"for another run \(source differs"):
+        prune_blocks(GeneratedBlocks(other, grid, (2, 2, 1, 1)), env, checkpoint=ck)
+    with pytest.raises(ValueError, match=r"for another run \(blocks differs"):
+        prune_blocks(GeneratedBlocks(model, grid, (2, 1, 1, 1)), env, checkpoint=ck)
+    with pytest.raises(ValueError, match=r"for another run \(envelope_sha256 differs"):
+        prune_blocks(GeneratedBlocks(model, grid, (2, 2, 1, 1)), ~env, checkpoint=ck)
+    for name in ("progress", "array"):
+        bad = tmp_path / name
+        shutil.copytree(ck, bad)
+        prog = json.loads((bad / "progress.json").read_text())
+        if name == "progress":
+            prog["dirty"] = []  # edited without its checksum
+            (bad / "progress.json").write_text(json.dumps(prog))
+            match = "progress.json: the checkpoint's progress file does not match"
+        else:
+            f = bad / prog["files"]["state"]
+            arr = np.load(f)
+            arr[arr.size // 2] -= 1
+            np.save(f, arr)
+            match = "state.r1.*npy: the checkpoint's array does not match its SHA-256"
+        with pytest.raises(CorruptFileError, match=match):
+            prune_blocks(GeneratedBlocks(model, grid, (2, 2, 1, 1)), env, checkpoint=bad)
+    prog = json.loads((ck / "progress.json").read_text())
+    prog["version"] = 1
+    (ck / "progress.json").write_text(json.dumps(with_checksum(prog)))
+    with pytest.raises(ValueError, match="format version 1, this version reads 2"):
+        prune_blocks(GeneratedBlocks(model, grid, (2, 2, 1, 1)), env, checkpoint=ck)
+    with pytest.raises(ValueError, match="checkpoint_every must be a number"):
+        prune_blocks(GeneratedBlocks(model, grid, (2, 2, 1, 1)), env, checkpoint_every="1")

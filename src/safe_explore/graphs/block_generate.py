@@ -266,6 +266,10 @@ class GeneratedBlocks:
         """The blocks whose halo box is not known yet."""
         return [i for i, h in enumerate(self._halo) if h is None]
 
+    def known_halos(self) -> list[tuple[tuple[int, ...], tuple[int, ...]] | None]:
+        """Each block's halo box if known, else None (nothing is generated)."""
+        return list(self._halo)
+
     @property
     def halos(self) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
         """Every block's halo box (generating the blocks whose box is not known yet)."""

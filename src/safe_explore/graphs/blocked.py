@@ -61,11 +61,18 @@ from typing import Any
 import numpy as np
 
 from safe_explore.geometry.grid import Grid
-from safe_explore.io import atomic_write_text, atomic_write_with
+from safe_explore.io import (
+    CorruptFileError,
+    atomic_write_text,
+    atomic_write_with,
+    verify_checksum,
+    with_checksum,
+)
 
 from .block_generate import GeneratedBlocks, block_envelope
 from .block_solve import TOP, Block, BlockSource, _halo_values, block_layout, halo_box, solve_block
 from .hypergraph import Hypergraph
+from .io import array_sha256
 from .pruning import (
     LEVEL_ALIVE,
     PrunedGraph,
@@ -215,12 +222,14 @@ def _block_env(state_nd: np.ndarray, b: Block) -> np.ndarray:
 
 # --- checkpoints --------------------------------------------------------------------------
 CHECKPOINT_FORMAT = "safe_explore.graphs.blocked_checkpoint"
+#: 2: ``progress.json`` checksummed (``sha256``), the arrays' SHA-256 in it, halo-pass saves
+CHECKPOINT_VERSION = 2
 
 
 def _source_key(source: BlockSource, env_digest: str) -> dict[str, Any]:
     fp = getattr(source, "fingerprint", None)
-    return {"format": CHECKPOINT_FORMAT, "version": 1, "shape": list(source.shape),
-            "n_actions": int(source.n_actions),
+    return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+            "shape": list(source.shape), "n_actions": int(source.n_actions),
             "blocks": [[list(b.start), list(b.stop)] for b in source.blocks],
             "source": fp() if callable(fp) else type(source).__name__,
             "envelope_sha256": env_digest}
@@ -230,20 +239,34 @@ def _env_digest(state: np.ndarray) -> str:
     return hashlib.sha256(np.packbits(state != 0).data).hexdigest()
 
 
-def _save_checkpoint(path: Path, key: dict[str, Any], state: np.ndarray, alive: np.ndarray,
-                     rounds: int, solves: int, dirty: set[int],
-                     halos: list[tuple[tuple[int, ...], tuple[int, ...]]]) -> None:
-    """The state after a finished round, or between two solves of a round (``dirty``:
-    every block still to solve): arrays first (names new to this save), then the progress
-    file naming them (atomic rename), then the old arrays are removed."""
+Halos = Sequence["tuple[Sequence[int], Sequence[int]] | None"]
+
+
+def _save_checkpoint(path: Path, key: dict[str, Any], state: np.ndarray | None,
+                     alive: np.ndarray | None, rounds: int, solves: int, dirty: set[int],
+                     halos: Halos) -> None:
+    """Write a checkpoint: the state after a finished round, or between two solves of a
+    round (``dirty``: every block still to solve, those in flight included), or, with
+    ``state=None``, during the halo pass (``halos``: the boxes found so far, None for the
+    others; nothing else has changed from the initial state then).
+
+    Arrays first (names new to this save, each ``.npy`` written atomically and its
+    SHA-256 recorded), then ``progress.json`` naming them, checksummed and renamed into
+    place atomically, then the older arrays are removed: a run stopped at any moment
+    leaves the last complete checkpoint."""
     path.mkdir(parents=True, exist_ok=True)
-    tag = f"r{rounds}.s{solves}"
-    names = {"state": f"state.{tag}.npy", "alive": f"alive.{tag}.npy"}
-    for k, arr in (("state", state), ("alive", alive)):
-        atomic_write_with(path / names[k], functools.partial(_save_npy, arr))
-    prog = dict(key, rounds=rounds, solves=solves, dirty=sorted(dirty),
-                halos=[[list(h0), list(h1)] for h0, h1 in halos], files=names)
-    atomic_write_text(path / "progress.json", json.dumps(prog, sort_keys=True))
+    names: dict[str, str] = {}
+    digests: dict[str, str] = {}
+    if state is not None and alive is not None:
+        tag = f"r{rounds}.s{solves}"
+        names = {"state": f"state.{tag}.npy", "alive": f"alive.{tag}.npy"}
+        for k, arr in (("state", state), ("alive", alive)):
+            atomic_write_with(path / names[k], functools.partial(_save_npy, arr))
+            digests[k] = array_sha256(k, arr)
+    prog = dict(key, phase="halos" if state is None else "rounds", rounds=rounds,
+                solves=solves, dirty=sorted(dirty), files=names, arrays_sha256=digests,
+                halos=[None if h is None else [list(h[0]), list(h[1])] for h in halos])
+    atomic_write_text(path / "progress.json", json.dumps(with_checksum(prog), sort_keys=True))
     for f in path.glob("*.r*.npy"):
         if f.name not in names.values():
             f.unlink(missing_ok=True)
@@ -254,17 +277,54 @@ def _save_npy(arr: np.ndarray, fh: Any) -> None:
 
 
 def _load_checkpoint(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint in ``path`` (None if there is none). ValueError if it is another
+    run's (source, layout or envelope differ: the key names which);
+    :class:`~safe_explore.io.CorruptFileError` if ``progress.json`` or an array does not
+    match its checksum."""
     pfile = path / "progress.json"
     if not pfile.is_file():
         return None
-    prog = json.loads(pfile.read_text())
+    try:
+        prog = json.loads(pfile.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CorruptFileError(pfile, f"the checkpoint's progress file is not JSON ({exc})") \
+            from exc
+    if isinstance(prog, dict) and prog.get("version") != key["version"]:
+        raise ValueError(f"checkpoint {path} has format version {prog.get('version')!r}, "
+                         f"this version reads {key['version']}: remove it or pass another "
+                         "directory")
+    verify_checksum(prog, pfile, "the checkpoint's progress file")
     for k, v in key.items():
         if prog.get(k) != v:
-            raise ValueError(f"checkpoint {path} is for another run ({k} differs): remove it "
+            raise ValueError(f"checkpoint {path} is for another run ({k} differs: "
+                             f"{_short(prog.get(k))} there, {_short(v)} here): remove it "
                              "or pass another directory")
-    prog["state"] = np.load(path / prog["files"]["state"], allow_pickle=False)
-    prog["alive"] = np.load(path / prog["files"]["alive"], allow_pickle=False)
+    for k, name in prog["files"].items():
+        arr = np.load(path / name, allow_pickle=False)
+        if array_sha256(k, arr) != prog["arrays_sha256"][k]:
+            raise CorruptFileError(path / name, "the checkpoint's array does not match its "
+                                   "SHA-256 in progress.json (modified or corrupt)")
+        prog[k] = arr
     return prog
+
+
+def _short(v: Any) -> str:
+    t = json.dumps(v)
+    return t if len(t) <= 60 else t[:57] + "..."
+
+
+def _known_halos(source: BlockSource) -> list[Any]:
+    """Each block's halo box if known without generating it, else None."""
+    known = getattr(source, "known_halos", None)
+    if callable(known):
+        return list(known())
+    return [source.halo(b.index) for b in source.blocks]
+
+
+def _unfinished(dirty: set[int], queue: list[int], pending: dict[Any, int]) -> set[int]:
+    """The blocks a mid-round Ray checkpoint must resume with: those marked dirty, those
+    not sent yet and those in flight (their results are lost with the run)."""
+    return set(dirty) | set(queue) | set(pending.values())
 
 
 def _window(runner: Any, window: int | None) -> int:
@@ -291,15 +351,23 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
     ``window`` in flight (None: twice the cluster's CPUs), each sent the newest state; a
     block changed by a result while in flight is solved again in the next round.
     ``max_rounds``: RuntimeError when the exchange has not settled after that many rounds
-    (None: no limit; it always settles, each round lowering some value). ``checkpoint``: a
-    directory where the state after each finished round is written (atomically) and from
-    which a run of the same source and envelope resumes; one process also writes it between
-    two solves once ``checkpoint_every`` seconds have passed since the last write (a round of
-    a 10^9-vertex graph takes hours on one core), saving the blocks still to solve, and
-    resumes from there with them (the fixed point does not depend on the order of solves, so
-    the result is the same; the round and solve counts may differ). ``runner``: another
-    executor with the Ray runner's interface (``n_cpus``, ``submit(i, state_nd)``, ``wait(refs)``,
-    ``get(ref)``; optional ``prepare(window)``, ``close()``), run like ``ray=True``.
+    (None: no limit; it always settles, each round lowering some value).
+
+    ``checkpoint``: a directory where progress is written (atomically, checksummed) and
+    from which a run of the same source, layout and envelope resumes (another run's
+    checkpoint is refused with a ValueError naming what differs). Written: after each
+    finished round; during the halo pass of a source that finds its halo boxes by
+    generating its blocks (:class:`GeneratedBlocks`: one generation per block before round
+    1), once ``checkpoint_every`` seconds have passed since the last write, the boxes found
+    so far (resumed: only the others are generated); between two solves of a round, once
+    ``checkpoint_every`` seconds have passed, the state and the blocks still to solve (on
+    Ray: checked after each completed window of tasks; the blocks not sent yet and those in
+    flight count as still to solve). A resumed run continues with those blocks; the fixed
+    point does not depend on the order of solves, so the result is the same bit for bit
+    (the round and solve counts may differ). ``checkpoint_every``: seconds ``>= 0`` (0: a
+    write at every opportunity). ``runner``: another executor with the Ray runner's
+    interface (``n_cpus``, ``submit(i, state_nd)``, ``wait(refs)``, ``get(ref)``; optional
+    ``prepare(window, on_halo)``, ``close()``), run like ``ray=True``.
 
     Driver memory: the state (int32, 4 B per vertex; it also carries the envelope: 0 iff
     outside ``E``) and the alive bitmask (1–8 B per vertex, 2 B for 9 actions), plus
@@ -307,29 +375,48 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
     shape = tuple(source.shape)
     if max_rounds is not None and (isinstance(max_rounds, bool) or int(max_rounds) < 1):
         raise ValueError(f"max_rounds must be None or an integer >= 1, got {max_rounds!r}")
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int | float) \
+            or not checkpoint_every >= 0:
+        raise ValueError(f"checkpoint_every must be a number of seconds >= 0, got "
+                         f"{checkpoint_every!r}")
     state = _initial_state(source, envelope)
     wdt, nw = alive_dtype(source.n_actions)
     alive = np.zeros((state.size, nw), dtype=wdt)
     dirty = set(range(len(source.blocks)))
     rounds = solves = 0
-    if isinstance(checkpoint_every, bool) or not checkpoint_every >= 0:
-        raise ValueError(f"checkpoint_every must be a number of seconds >= 0, got "
-                         f"{checkpoint_every!r}")
     ck = None if checkpoint is None else Path(checkpoint)
     key: dict[str, Any] = {}
     if ck is not None:
         key = _source_key(source, _env_digest(state))
         prog = _load_checkpoint(ck, key)
         if prog is not None:
-            state[...] = prog["state"]
-            alive[...] = prog["alive"]
-            rounds, solves, dirty = prog["rounds"], prog["solves"], set(prog["dirty"])
+            if prog["phase"] == "rounds":
+                state[...] = prog["state"]
+                alive[...] = prog["alive"]
+                rounds, solves, dirty = prog["rounds"], prog["solves"], set(prog["dirty"])
             if hasattr(source, "set_halo"):
-                for i, (h0, h1) in enumerate(prog["halos"]):
-                    source.set_halo(i, h0, h1)
-            logger.info("blocked pruning: resumed after round %d from %s", rounds, ck)
+                for i, h in enumerate(prog["halos"]):
+                    if h is not None:
+                        source.set_halo(i, h[0], h[1])
+            logger.info("blocked pruning: resumed from %s (%s, after round %d, %d solves)",
+                        ck, prog["phase"], rounds, solves)
     state_nd = state.reshape(shape)
     alive_nd = alive.reshape(shape + (nw,))
+    saved = [time.monotonic()]
+
+    def save_halos(force: bool = False) -> None:
+        """During the halo pass: the boxes found so far, when due."""
+        if ck is not None and (force or time.monotonic() - saved[0] >= checkpoint_every):
+            _save_checkpoint(ck, key, None, None, 0, 0, dirty, _known_halos(source))
+            saved[0] = time.monotonic()
+
+    def save_state(n_rounds: int, n_solves: int, todo: set[int], force: bool = False) -> None:
+        """The state and the blocks still to solve, when due (or ``force``)."""
+        if ck is not None and (force or time.monotonic() - saved[0] >= checkpoint_every):
+            _save_checkpoint(ck, key, state, alive, n_rounds, n_solves, todo,
+                             [source.halo(b.index) for b in source.blocks])
+            saved[0] = time.monotonic()
+
     owned = False
     if ray:
         if runner is not None:
@@ -338,8 +425,8 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
 
         runner, owned = RayBlockRunner(source), True
     try:
-        if runner is not None and hasattr(runner, "prepare"):
-            runner.prepare(_window(runner, window))  # halo boxes of generated blocks
+        _halo_pass(source, runner, None if runner is None else _window(runner, window),
+                   save_halos)
         readers = _readers(source)
         while dirty:
             if max_rounds is not None and rounds >= max_rounds:
@@ -348,10 +435,12 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
             rounds += 1
             todo = sorted(dirty)
             if runner is not None:
-                solves += _ray_round(runner, source, readers, todo, dirty, state_nd, alive_nd,
-                                     _window(runner, window))
+                base, r = solves, rounds
+                solves += _ray_round(
+                    runner, source, readers, todo, dirty, state_nd, alive_nd,
+                    _window(runner, window),
+                    lambda done, rest, b=base, r=r: save_state(r - 1, b + done, rest))
             else:
-                saved = time.monotonic()
                 for i in todo:  # Gauss-Seidel: each solve sees the newest state
                     dirty.discard(i)  # (marked by a solve earlier in this round: seen now)
                     b = source.blocks[i]
@@ -362,15 +451,9 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
                     del lo, hi, out
                     solves += 1
                     dirty |= _exchange(source, readers, i, _apply(state_nd, alive_nd, b, *r))
-                    if ck is not None and dirty and \
-                            time.monotonic() - saved >= checkpoint_every:
-                        # mid-round: resumed as a round over ``dirty`` (this one's rest)
-                        _save_checkpoint(ck, key, state, alive, rounds - 1, solves, dirty,
-                                         [source.halo(b.index) for b in source.blocks])
-                        saved = time.monotonic()
-            if ck is not None:
-                _save_checkpoint(ck, key, state, alive, rounds, solves, dirty,
-                                 [source.halo(b.index) for b in source.blocks])
+                    if dirty:  # mid-round: resumed as a round over ``dirty`` (this one's rest)
+                        save_state(rounds - 1, solves, dirty)
+            save_state(rounds, solves, dirty, force=True)
     finally:
         if owned:
             runner.close()
@@ -380,15 +463,36 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
     return BlockedResult(state, alive, rounds, solves)
 
 
+def _halo_pass(source: BlockSource, runner: Any, window: int | None,
+               save: Any) -> None:
+    """Find the halo boxes a source does not know yet (:meth:`GeneratedBlocks.
+    missing_halos`: each found by generating the block), one after another or by the
+    runner's ``prepare`` (Ray tasks, ``window`` in flight); ``save()`` is called after each
+    box is recorded (it writes a checkpoint when one is due) and ``save(True)`` at the end.
+    A source without ``missing_halos`` knows its boxes already (or finds them when asked)."""
+    missing = getattr(source, "missing_halos", None)
+    if not callable(missing) or not missing():
+        return
+    if runner is not None and hasattr(runner, "prepare"):
+        runner.prepare(window, on_halo=save)
+    else:
+        for i in missing():
+            source.halo(i)
+            save()
+    save(True)
+
+
 def _ray_round(runner: Any, source: BlockSource, readers: list[list[int]], todo: list[int],
                dirty: set[int], state_nd: np.ndarray, alive_nd: np.ndarray,
-               window: int) -> int:
+               window: int, save: Any = None) -> int:
     """One round on Ray: the blocks of ``todo`` sent with the newest state, at most
     ``window`` in flight; ``dirty`` is left holding the blocks to solve next round (those
-    changed after their task was sent). Returns the solves made."""
+    changed after their task was sent). After each completed window of results (``window``
+    applied since the last call) ``save(done, still_to_solve)`` is called (it writes a
+    mid-round checkpoint when one is due; :func:`_unfinished`). Returns the solves made."""
     pending: dict[Any, int] = {}
     queue = list(reversed(todo))
-    done_n = 0
+    done_n = since = 0
     while queue or pending:
         while queue and len(pending) < window:
             i = queue.pop()
@@ -398,8 +502,12 @@ def _ray_round(runner: Any, source: BlockSource, readers: list[list[int]], todo:
             i = pending.pop(ref)
             bval, balive = runner.get(ref)
             done_n += 1
+            since += 1
             dirty |= _exchange(source, readers, i,
                                _apply(state_nd, alive_nd, source.blocks[i], bval, balive))
+        if save is not None and since >= window and (queue or pending):
+            since = 0
+            save(done_n, _unfinished(dirty, queue, pending))
     return done_n
 
 

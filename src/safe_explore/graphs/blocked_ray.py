@@ -19,6 +19,7 @@ and left running.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -92,9 +93,10 @@ class RayBlockRunner:
         self._halo = ray.remote(num_cpus=1)(_halo_generated)
         self._refs: dict[int, Any] = {}
 
-    def prepare(self, window: int) -> None:
+    def prepare(self, window: int, on_halo: Callable[[], None] | None = None) -> None:
         """Find the halo boxes of a :class:`GeneratedBlocks` source not known yet, as tasks
-        (at most ``window`` in flight)."""
+        (at most ``window`` in flight); ``on_halo()`` is called after each box is recorded
+        (the driver's halo-pass checkpoint)."""
         src = self.source
         if not isinstance(src, GeneratedBlocks) or src.has_halos:
             return
@@ -108,6 +110,8 @@ class RayBlockRunner:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 src.set_halo(pending.pop(ref), *ray.get(ref))
+                if on_halo is not None:
+                    on_halo()
 
     def submit(self, i: int, state_nd: np.ndarray) -> Any:
         """Send block ``i``'s solve on the current ``state_nd`` (its halo box's values are
