@@ -138,7 +138,7 @@ def _met_cells(model: PiecewiseIntervalModel, flo: np.ndarray, fhi: np.ndarray) 
 
 
 def synthesise_hold_point_polytope(model: PiecewiseIntervalModel, law: HoldLaw,
-                                   depth: int = 60, eta: float = 0.002,
+                                   depth: int = 20, eta: float = 0.002,
                                    max_rounds: int = 12) -> InvariantPolytope:
     """A robust invariant polytope ``P`` of ``law`` (any number of hold axes) for a
     piecewise model partitioned over components of ``law.dims`` (module docstring, 1).
