@@ -274,6 +274,76 @@ def test_bad_input_is_named():
         blocked._window(_ShuffledRunner(None), 0)
 
 
+class _InterruptedRay:
+    """The Ray runner, interrupted (:class:`_Stop`) after ``halos`` halo boxes of the halo
+    pass or after ``results`` results of the rounds (None: not interrupted); counts both."""
+
+    def __init__(self, source, halos=None, results=None):
+        from safe_explore.graphs.blocked_ray import RayBlockRunner
+
+        self.inner = RayBlockRunner(source)
+        self.n_cpus = self.inner.n_cpus
+        self.halos, self.results = halos, results
+        self.n_halos = self.n_results = 0
+
+    def prepare(self, window, on_halo=None):
+        def hook():
+            on_halo()
+            self.n_halos += 1
+            if self.halos is not None and self.n_halos >= self.halos:
+                raise _Stop
+
+        self.inner.prepare(window, hook)
+
+    def submit(self, i, state_nd):
+        return self.inner.submit(i, state_nd)
+
+    def wait(self, refs):
+        return self.inner.wait(refs)
+
+    def get(self, ref):
+        if self.results is not None and self.n_results >= self.results:
+            raise _Stop
+        self.n_results += 1
+        return self.inner.get(ref)
+
+
+@pytest.mark.slow
+def test_ray_checkpoints_halo_pass_and_mid_round(tmp_path):
+    """On a local Ray with 4 CPUs: a run stopped after 3 of the 9 halo boxes, resumed
+    (6 halo tasks) and stopped again after 4 results of round 1 (window 2: saved after the
+    second window), then resumed with ``ray=True``, ends at ``prune``'s result bit for bit
+    (slow: 26 s here with Ray's start, load average ~3-4; the same driver code runs in the
+    default suite with a runner without Ray: the windowed-round test above)."""
+    ray = pytest.importorskip("ray")
+    model, grid, speed = _quad_case(8)
+    g = generate_hypergraph(model, grid)
+    env = envelope_from_predicate(grid, speed)
+    ref = prune(g, env)
+    layout, ck = (3, 3, 1, 1), tmp_path / "ck"
+    ray.init(num_cpus=4, include_dashboard=False)
+    try:
+        assert ray.cluster_resources().get("CPU", 0) >= 4
+        run = _InterruptedRay(GeneratedBlocks(model, grid, layout), halos=3)
+        with pytest.raises(_Stop):
+            prune_blocks(run.inner.source, env, runner=run, window=2, checkpoint=ck,
+                         checkpoint_every=0.0)
+        prog = json.loads((ck / "progress.json").read_text())
+        assert prog["phase"] == "halos" and sum(h is not None for h in prog["halos"]) == 3
+        run = _InterruptedRay(GeneratedBlocks(model, grid, layout), results=4)
+        with pytest.raises(_Stop):
+            prune_blocks(run.inner.source, env, runner=run, window=2, checkpoint=ck,
+                         checkpoint_every=0.0)
+        assert run.n_halos == 6  # the 3 boxes found before were not searched again
+        prog = json.loads((ck / "progress.json").read_text())
+        assert (prog["phase"], prog["rounds"], prog["solves"]) == ("rounds", 0, 4)
+        res = prune_blocks(GeneratedBlocks(model, grid, layout), speed, ray=True, window=2,
+                           checkpoint=ck)
+    finally:
+        ray.shutdown()
+    assert _same(res, ref, g.n_actions) and check_pruned_graph(res.to_pruned(g, env)).ok
+
+
 @pytest.mark.slow
 def test_generated_quadrotor_1e6_equals_prune_with_and_without_ray():
     """The benchmark's 4-D graph at n = 32 (1.05e6 vertices, layout (2, 2, 1, 1) and a finer
