@@ -148,6 +148,20 @@ def test_hold_points_find_every_translate_and_round_trip(cert, tmp_path):
     got, ok = poly.hold_points(s2, np.zeros_like(s2), np.zeros((200, 2)))
     for i in np.flatnonzero(ok):
         assert poly.contains(s2[i], got[i])
+    # the fused state-box path equals hold_points on the same centres and radii
+    lo1 = s2 - rng.uniform(0, 0.02, s2.shape)
+    hi1 = s2 + rng.uniform(0, 0.02, s2.shape)
+    lo1[:20, 5] += 0.95  # the rate near its limit: outside C
+    hi1[:20, 5] += 0.95
+    lo1[20:30, 4] -= 0.5  # outside the state limits
+    c = 0.5 * (lo1 + hi1)
+    r = np.maximum(hi1 - c, c - lo1)
+    ref, ok = poly.hold_points(c, r, np.broadcast_to(h[0], (200, 2)))
+    lim = f.spec.state_limits
+    ref[~(ok & np.all((lo1 >= lim.lo) & (hi1 <= lim.hi), axis=1))] = np.nan
+    got = poly.hold_points_of_states(lo1, hi1, lim.lo, lim.hi, h[0])
+    np.testing.assert_array_equal(got, ref)
+    assert np.isfinite(got).any() and np.isnan(got).any()
     back = InvariantPolytope.load(poly.save(tmp_path / "quad.npz"))
     assert back.law.hold_axes == (0, 2) and not back.law.quantised
     np.testing.assert_array_equal(back.law.offset, poly.law.offset)

@@ -205,6 +205,8 @@ class InvariantSetFilter(SafetyFilter):
         self._axes = list(self.law.hold_axes)
         self._multi = len(self._axes) > 1
         self._last_screen: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._lim_lo = np.ascontiguousarray(spec.state_limits.lo, dtype=np.float64)
+        self._lim_hi = np.ascontiguousarray(spec.state_limits.hi, dtype=np.float64)
         self.hold: Any = None
         self.n_stuck = 0
         self.certified_start = False
@@ -302,16 +304,13 @@ class InvariantSetFilter(SafetyFilter):
         the box inside the state limits and ``P + h₀' e_hold`` (the held value when it
         fits, else the nearest that does), NaN where none exists, ``(K,)``."""
         lim = self.spec.state_limits
+        assert self.polytope is not None and self.hold is not None  # a hold was found
+        if self._multi:
+            return self.polytope.hold_points_of_states(lo1, hi1, self._lim_lo, self._lim_hi,
+                                                       self.hold)
         inside = np.all((lo1 >= lim.lo) & (hi1 <= lim.hi), axis=1)
         c = 0.5 * (lo1 + hi1)[:, self._dims]
         r = np.maximum(hi1[:, self._dims] - c, c - lo1[:, self._dims])
-        assert self.polytope is not None and self.hold is not None  # a hold was found
-        if self._multi:
-            pref = np.empty((c.shape[0], len(self._axes)))
-            pref[:] = self.hold
-            h, found = self.polytope.hold_points(c, r, pref)
-            h[~(inside & found)] = np.nan
-            return h
         h_lo, h_hi = self.polytope.hold_intervals(c, r)
         ok = inside & (h_lo <= h_hi)
         held = np.minimum(np.maximum(self.hold, h_lo), h_hi)

@@ -200,6 +200,35 @@ class InvariantPolytope:
                          lo, hi, C, R, pref, out, ok)
         return out, ok
 
+    def hold_points_of_states(self, lo1: np.ndarray, hi1: np.ndarray, lim_lo: np.ndarray,
+                              lim_hi: np.ndarray, prefer: np.ndarray) -> np.ndarray:
+        """:meth:`hold_points` for state boxes ``[lo1, hi1]`` ``(K, n_state)`` (e.g. one-step
+        images), also requiring them inside the state limits ``[lim_lo, lim_hi]``
+        ``(n_state,)``: ``(K, p)`` hold values, NaN rows where none exists. ``prefer``
+        ``(p,)``: the wanted hold value. The centre and radius on the law's components are
+        those of :meth:`hold_interval`'s callers (``c = (lo + hi)/2``,
+        ``r = max(hi − c, c − lo)``), computed in one compiled pass."""
+        K = lo1.shape[0]
+        V, absV, h, touch, lo, hi = self._box_rows
+        dims = self.__dict__.get("_dims_arr")
+        if dims is None:
+            dims = np.asarray(self.law.dims, dtype=np.int64)
+            object.__setattr__(self, "_dims_arr", dims)
+        C = np.empty((K, dims.size))
+        R = np.empty((K, dims.size))
+        inside = np.empty(K, dtype=np.bool_)
+        pref = np.empty((K, lo.size))
+        _state_box_kernel(np.ascontiguousarray(lo1, dtype=np.float64),
+                          np.ascontiguousarray(hi1, dtype=np.float64), lim_lo, lim_hi, dims,
+                          np.asarray(prefer, dtype=np.float64).reshape(-1), C, R, inside,
+                          pref)
+        out = np.empty((K, lo.size))
+        ok = np.empty(K, dtype=np.bool_)
+        _hold_box_kernel(V, absV, h, touch, np.asarray(self.law.hold_axes, dtype=np.int64),
+                         lo, hi, C, R, pref, out, ok)
+        out[~(ok & inside)] = np.nan
+        return out
+
     @property
     def _box_rows(self):
         """:meth:`hold_points`' rows (those not implied by the box hull), their ``|v|``,
@@ -210,7 +239,11 @@ class InvariantPolytope:
             eye = np.eye(n)
             b = np.array([self.bounds[np.all(self.rows == eye[i], axis=1)].min()
                           for i in range(n)])
-            keep = ~(np.abs(self.rows) @ b <= self.bounds * (1.0 - 1e-9))
+            hull = np.abs(self.rows) @ b
+            keep = np.flatnonzero(~(hull <= self.bounds * (1.0 - 1e-9)))
+            # the rows cutting deepest into the box hull first (a box outside P fails
+            # sooner; the test's result does not depend on the order)
+            keep = keep[np.argsort(self.bounds[keep] / hull[keep], kind="stable")]
             V = np.ascontiguousarray(self.rows[keep])
             nz = V[:, list(self.law.hold_axes)] != 0.0
             touch = np.where(nz.sum(axis=1) == 0, -1,
@@ -428,6 +461,25 @@ def _hold_box_kernel(V, absV, h, touches, axes, lo, hi, C, R, prefer, out, ok):
         ok[i] = found
         for k in range(p):
             out[i, k] = cand[k] if found else np.nan
+
+
+@nb.njit(cache=True)
+def _state_box_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, C, R, inside, pref):
+    """Per state box: inside the limits, centre ``(lo + hi)/2`` and radius
+    ``max(hi − c, c − lo)`` on ``dims``, and the preferred hold value copied per box."""
+    for i in range(lo1.shape[0]):
+        ins = True
+        for q in range(lo1.shape[1]):
+            if not (lo1[i, q] >= lim_lo[q] and hi1[i, q] <= lim_hi[q]):
+                ins = False
+        inside[i] = ins
+        for k in range(dims.size):
+            d = dims[k]
+            c = 0.5 * (lo1[i, d] + hi1[i, d])
+            C[i, k] = c
+            R[i, k] = max(hi1[i, d] - c, c - lo1[i, d])
+        for k in range(prefer.size):
+            pref[i, k] = prefer[k]
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
