@@ -23,7 +23,8 @@ Generated blocks (issue 24 item 4; nothing stored, the driver holds 6 B per vert
     python benchmarks/bench_blocked.py --generated --n 56 --compare   # 9.8e6, vs prune
     python benchmarks/bench_blocked.py --generated --n 100 [--ray --workers 2] [--spill DIR]
     python benchmarks/bench_blocked.py --generated --n 178 --probe    # one block of 1e9
-    # SLOW (hours; a cluster job): 10^9 vertices, resumable from its checkpoint
+    # SLOW (hours; a cluster job): 10^9 vertices, resumable from its checkpoint (saved every
+    # --checkpoint-every s, default 600, in the halo pass and within rounds; rerun to resume)
     python benchmarks/bench_blocked.py --generated --vertices 1e9 --ray --address auto
         --checkpoint DIR --json results/bench_blocked_1e9.json   # (one command line)
 
@@ -187,7 +188,9 @@ def _generated_row(n: int, work: str, opts: dict[str, Any]) -> dict[str, Any]:
         else:
             _ray.init(num_cpus=int(opts.get("workers") or 2), include_dashboard=False)
     t0 = time.perf_counter()
-    res = prune_blocks(src, _speed_predicate, ray=ray, checkpoint=opts.get("checkpoint"))
+    every = opts.get("checkpoint_every")
+    res = prune_blocks(src, _speed_predicate, ray=ray, checkpoint=opts.get("checkpoint"),
+                       checkpoint_every=600.0 if every is None else float(every))
     prune_s = time.perf_counter() - t0
     cpus = None
     if ray:
@@ -286,7 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--address", help="--ray: connect to this cluster (e.g. auto)")
     ap.add_argument("--spill", metavar="DIR", help="--generated: spill blocks here")
     ap.add_argument("--checkpoint", metavar="DIR",
-                    help="--generated: write each finished round here; resume from it")
+                    help="--generated: checkpoint here (the halo pass and the rounds, "
+                         "mid-round too); rerun the same command to resume from it")
+    ap.add_argument("--checkpoint-every", type=float, metavar="S",
+                    help="--checkpoint: seconds between saves in the halo pass and within "
+                         "a round (default 600; each round's end is always saved)")
     ap.add_argument("--compare", action="store_true",
                     help="--generated: also prune in memory and compare bit for bit")
     ap.add_argument("--probe", action="store_true",
@@ -343,7 +350,7 @@ def _main_generated(args: Any, argv: list[str] | None, started: Any, t_start: fl
     blocks = [int(x) for x in args.blocks.split(",")] if args.blocks else None
     opts = {"blocks": blocks, "ray": bool(args.ray), "workers": args.workers,
             "address": args.address, "spill": args.spill, "checkpoint": args.checkpoint,
-            "compare": bool(args.compare)}
+            "checkpoint_every": args.checkpoint_every, "compare": bool(args.compare)}
     rows = []
     details: dict[str, Any] = {"n": n, "vertices": n ** 4, "options": opts}
     with tempfile.TemporaryDirectory(prefix="bench_blocked_") as work:

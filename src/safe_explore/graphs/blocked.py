@@ -435,11 +435,11 @@ def prune_blocks(source: BlockSource, envelope: Any, *, ray: bool = False,
             rounds += 1
             todo = sorted(dirty)
             if runner is not None:
-                base, r = solves, rounds
+                base, now = solves, rounds
                 solves += _ray_round(
                     runner, source, readers, todo, dirty, state_nd, alive_nd,
                     _window(runner, window),
-                    lambda done, rest, b=base, r=r: save_state(r - 1, b + done, rest))
+                    lambda done, rest, b=base, k=now: save_state(k - 1, b + done, rest))
             else:
                 for i in todo:  # Gauss-Seidel: each solve sees the newest state
                     dirty.discard(i)  # (marked by a solve earlier in this round: seen now)
