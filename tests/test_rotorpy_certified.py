@@ -122,6 +122,20 @@ def test_mutant_ignoring_the_map_crashes():
     assert r["fatal"] == 1
 
 
+class _NoOneStepTest(HoldPointFilter):
+    """Mutant: the one-step test removed (a held point accepts every image)."""
+
+    def _find(self, lo1, hi1, prefer):
+        return prefer.copy() if prefer is not None else super()._find(lo1, hi1, prefer)
+
+
+def test_mutant_without_the_one_step_test_crashes():
+    def factory(spec):
+        return _NoOneStepTest(spec, law=rotorpy_hold_law())
+    r = _run("adversarial", [100], 20, factory)
+    assert r["fatal"] == 1
+
+
 @pytest.mark.slow
 def test_many_episodes():
     """Test seeds 1000–1033 per agent (102 episodes), 30 control periods: 0 fatal and
