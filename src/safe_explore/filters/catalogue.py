@@ -80,7 +80,9 @@ FILTER_CATALOGUE: dict[str, FilterCard] = {card.name: card for card in (
                needs=("map_grid",)),
     FilterCard("certified", "certified", _SOUND, needs=("map_grid",)),
     FilterCard("certified-invariant", "certified",
-               f"{_SOUND} and the spec's a-priori hold law",
+               f"{_SOUND} and the spec's a-priori hold law (and its hold_model, when the spec "
+               "declares one: an interval-linear model sound on the law's safe box for the "
+               "law's own inputs)",
                needs=("hold_law",)),
     FilterCard("vertex-class", "measured",
                "a one-step screen only: per-obstacle levels do not compose, beliefs about "

@@ -97,7 +97,8 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     ``sherpa`` / ``optisherpa``: :class:`Sherpa` / :class:`OptiSherpa`; ``certified``:
     :class:`CertifiedFilter` (its guarantee needs no closeness premise);
     ``certified-invariant``: :class:`InvariantSetFilter` (the same guarantee for tasks with
-    an a-priori hold law, ``spec.hold_law``: the F-16's linear plant); ``vertex-class``:
+    an a-priori hold law, ``spec.hold_law``: the F-16's linear plant and the planar
+    quadrotor's continuous figure-8); ``vertex-class``:
     :class:`VertexClassFilter` (dissertation Ch. 6; it generates its graph over the state,
     seconds for 10^6 vertices).
 
