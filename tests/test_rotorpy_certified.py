@@ -4,6 +4,8 @@ the flying tests need the ``[rotorpy]`` extra (skipped without it)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ from safe_explore.filters.certified.certified_hold_points import (
     synthesise_hold_point_polytope,
 )
 from safe_explore.filters.certified.invariant_set import SynthesisError
+from safe_explore.filters.factory import make_filter
 from safe_explore.spec import SpecError
 
 #: a fixed layout for the short tests: one box 1 m from the start in x (the start's
@@ -83,9 +86,24 @@ def test_filter_refuses_what_it_cannot_certify():
     with pytest.raises(SpecError, match="continuous task"):
         HoldPointFilter(rotorpy_safety_spec(continuous=False), law=law)
     with pytest.raises(SpecError, match="hold law"):
-        HoldPointFilter(rotorpy_safety_spec(continuous=True))
+        HoldPointFilter(dataclasses.replace(rotorpy_safety_spec(continuous=True),
+                                            hold_law=None))
     with pytest.raises(ValueError, match="depth"):
         HoldPointConfig(depth=0)
+
+
+def test_the_continuous_spec_declares_the_law_and_make_filter_builds_it():
+    spec = rotorpy_safety_spec(continuous=True)
+    assert spec.hold_law is not None and spec.hold_law.hold_axes == (0, 1, 2)
+    assert rotorpy_safety_spec(continuous=True).hold_law is spec.hold_law   # cached
+    assert rotorpy_safety_spec(continuous=False).hold_law is None
+    f = make_filter("certified-hold-points", spec)
+    assert isinstance(f, HoldPointFilter)
+    assert check_hold_point_polytope(f.certificate(), spec.model).ok
+    with pytest.raises(SpecError, match="hold law"):   # the discrete room: no law
+        make_filter("certified-hold-points", rotorpy_safety_spec(continuous=False))
+    with pytest.raises(SpecError, match="one hold axis"):  # three hold axes, piecewise
+        make_filter("certified-invariant", spec)
 
 
 # --- flying (rotorpy) -------------------------------------------------------------------
@@ -104,6 +122,12 @@ def test_certified_start_no_fatal_no_stuck(agent):
     assert r["fatal"] == 0
     assert r["stuck"] == 0
     assert r["steps"] == 8
+
+
+def test_make_filter_by_name_flies_certified():
+    # stated before running: certified start, 0 fatal, 0 stuck (seed 100, 8 steps)
+    r = _run("random", [100], 8, lambda spec: make_filter("certified-hold-points", spec))
+    assert (r["certified_starts"], r["fatal"], r["stuck"], r["steps"]) == (1, 0, 0, 8)
 
 
 class _IgnoresMap(HoldPointFilter):

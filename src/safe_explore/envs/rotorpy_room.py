@@ -48,6 +48,7 @@ from gymnasium import spaces
 
 from safe_explore.boxes import Box
 from safe_explore.geometry import Grid
+from safe_explore.models.hold_law import HoldLaw
 from safe_explore.models.identification import Transitions
 from safe_explore.models.piecewise import (
     PiecewiseIdentificationResult,
@@ -413,7 +414,9 @@ def rotorpy_safety_spec(params: RotorpyRoomParams | None = None, continuous: boo
     """What a filter may assume on the room (:meth:`RotorpyRoomEnv.safety_spec`, built
     without rotorpy): the stored piecewise model, the speed limits on ``v``, the 3-D map
     grid of the position, the sensor radius (m), the presets, the goal and (continuous)
-    ``input_box = [-1, 1]³``."""
+    ``input_box = [-1, 1]³`` and the position-hold law ``hold_law``
+    (:func:`~safe_explore.envs.rotorpy_room_hold.rotorpy_hold_law`, hold axes the three
+    positions: the ``certified-hold-points`` filter's; cached per ``params`` object)."""
     p = params or RotorpyRoomParams()
     model, _ = rotorpy_model()
     v = np.asarray(p.speed_limit, dtype=np.float64)
@@ -424,7 +427,17 @@ def rotorpy_safety_spec(params: RotorpyRoomParams | None = None, continuous: boo
                       presets=ROTORPY_FILTER_PRESETS,
                       input_box=Box(-np.ones(3), np.ones(3)) if continuous else None,
                       goal=room_goal(p),
+                      hold_law=_hold_law(params) if continuous else None,
                       name=ROTORPY_CONTINUOUS_ENV_ID if continuous else ROTORPY_ENV_ID)
+
+
+@lru_cache(maxsize=8)
+def _hold_law(params: RotorpyRoomParams | None) -> HoldLaw:
+    """The continuous spec's hold law for ``params`` (None: the defaults), built once per
+    params object (an LQR solve, about 16 ms; the law is frozen, so specs share it)."""
+    # imported here: rotorpy_room_hold imports this module
+    from safe_explore.envs.rotorpy_room_hold import rotorpy_hold_law
+    return rotorpy_hold_law(params)
 
 
 class RotorpyRoomEnv(gym.Env):

@@ -84,6 +84,11 @@ FILTER_CATALOGUE: dict[str, FilterCard] = {card.name: card for card in (
                "declares one: an interval-linear model sound on the law's safe box for the "
                "law's own inputs)",
                needs=("hold_law",)),
+    FilterCard("certified-hold-points", "certified",
+               f"{_SOUND}, the spec's continuous position-hold law (hold axes = the perceived "
+               "components) under its piecewise model; certified from a start in a usable "
+               "P + E h (else stuck, reported)",
+               needs=("hold_law", "map_grid")),
     FilterCard("vertex-class", "measured",
                "a one-step screen only: per-obstacle levels do not compose, beliefs about "
                "unseen parts are heuristics",

@@ -23,6 +23,10 @@ from safe_explore.filters.baselines import (
 )
 from safe_explore.filters.catalogue import FILTER_CATALOGUE, UnguaranteedFilterWarning
 from safe_explore.filters.certified.certified import CertifiedConfig, CertifiedFilter
+from safe_explore.filters.certified.certified_hold_points import (
+    HoldPointConfig,
+    HoldPointFilter,
+)
 from safe_explore.filters.certified.certified_invariant import (
     InvariantSetConfig,
     InvariantSetFilter,
@@ -33,13 +37,14 @@ from safe_explore.filters.shields.vertex_class import VertexClassConfig, VertexC
 from safe_explore.spec import SafetySpec
 
 FILTER_NAMES = ("none", "penalty", "fixed-backup", "sherpa", "optisherpa", "certified",
-                "certified-invariant", "vertex-class")
+                "certified-invariant", "certified-hold-points", "vertex-class")
 
 #: the filter class behind each name (``supports_continuous``: takes a ``Box`` action space)
 FILTER_CLASSES: dict[str, type[SafetyFilter]] = {
     "none": NoFilter, "penalty": PenaltyFilter, "fixed-backup": FixedBackupFilter,
     "sherpa": Sherpa, "optisherpa": OptiSherpa, "certified": CertifiedFilter,
-    "certified-invariant": InvariantSetFilter, "vertex-class": VertexClassFilter,
+    "certified-invariant": InvariantSetFilter, "certified-hold-points": HoldPointFilter,
+    "vertex-class": VertexClassFilter,
 }
 
 #: filters that take a continuous action space (``SafetySpec.input_box``)
@@ -53,6 +58,7 @@ FILTER_CONFIGS: dict[str, type] = {
     "optisherpa": OptiSherpaConfig,
     "certified": CertifiedConfig,
     "certified-invariant": InvariantSetConfig,
+    "certified-hold-points": HoldPointConfig,
     "vertex-class": VertexClassConfig,
 }
 
@@ -98,7 +104,10 @@ def make_filter(name: str, spec: SafetySpec, settings: Any = None,
     :class:`CertifiedFilter` (its guarantee needs no closeness premise);
     ``certified-invariant``: :class:`InvariantSetFilter` (the same guarantee for tasks with
     an a-priori hold law, ``spec.hold_law``: the F-16's linear plant and the planar
-    quadrotor's continuous figure-8); ``vertex-class``:
+    quadrotor's continuous figure-8); ``certified-hold-points``: :class:`HoldPointFilter`
+    (the same guarantee over a library of free hold points, for a continuous position-hold
+    law whose hold axes are the perceived components, on a piecewise model: the continuous
+    rotorpy room); ``vertex-class``:
     :class:`VertexClassFilter` (dissertation Ch. 6; it generates its graph over the state,
     seconds for 10^6 vertices).
 
@@ -148,6 +157,8 @@ def _build(name: str, spec: SafetySpec, cfg: Any, seed: int | None) -> SafetyFil
         return CertifiedFilter(spec, cfg, seed=seed)
     if name == "certified-invariant":
         return InvariantSetFilter(spec, cfg)
+    if name == "certified-hold-points":
+        return HoldPointFilter(spec, cfg)
     if name == "vertex-class":
         return VertexClassFilter(spec, cfg)
     return OptiSherpa(spec, cfg, seed=seed)

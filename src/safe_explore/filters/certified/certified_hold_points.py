@@ -309,6 +309,10 @@ class HoldPointFilter(SafetyFilter):
                  law: HoldLaw | None = None) -> None:
         cfg = self.settings_from(spec, config, HoldPointConfig)
         spec.require_state_observation("the certified-hold-points filter")
+        # the map first, then the law: each refusal names the one missing field
+        if spec.map_grid is None or spec.perceived_dims is None:
+            raise SpecError(f"{spec.name}: the certified-hold-points filter needs a map grid "
+                            "over the hold axes (map_grid, perceived_dims)")
         law = law if law is not None else spec.hold_law
         if law is None:
             raise SpecError(f"{spec.name}: the certified-hold-points filter needs a hold law "
@@ -320,9 +324,6 @@ class HoldPointFilter(SafetyFilter):
             raise SpecError(f"{spec.name}: the certified-hold-points filter needs the "
                             "continuous task (input_box); the finite action set is not "
                             "supported")
-        if spec.map_grid is None or spec.perceived_dims is None:
-            raise SpecError(f"{spec.name}: the certified-hold-points filter needs a map grid "
-                            "over the hold axes (map_grid, perceived_dims)")
         hold_dims = tuple(law.dims[a] for a in law.hold_axes)
         if tuple(spec.perceived_dims) != hold_dims:
             raise SpecError(f"{spec.name}: the hold axes {hold_dims} must be the perceived "

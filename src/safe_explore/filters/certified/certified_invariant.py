@@ -189,6 +189,11 @@ class InvariantSetFilter(SafetyFilter):
         if not law.quantised and spec.input_box is None:
             raise SpecError(f"{spec.name}: the hold law is continuous (vector inputs); the "
                             "certified-invariant filter needs the continuous task")
+        cert = spec.hold_model if spec.hold_model is not None else spec.model
+        if isinstance(cert, PiecewiseIntervalModel) and len(law.hold_axes) > 1:
+            raise SpecError(f"{spec.name}: the hold law has {len(law.hold_axes)} hold axes "
+                            "on a piecewise model; the certified-invariant filter's piecewise "
+                            "synthesis takes one hold axis (use certified-hold-points)")
         if spec.input_box is not None and spec.hold_model is None:
             _require_input_box_in_hull(spec)
         super().__init__(spec.n_actions, spec.state_dim, spec.input_box)
