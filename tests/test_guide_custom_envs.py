@@ -123,7 +123,7 @@ def test_every_filter_builds_from_the_spec_alone(env_name):
     spec = ENVS[env_name]().safety_spec()
     assert spec.presets == {}
     for name in FILTER_NAMES:
-        if name == "certified-invariant":  # needs a declared hold law: named error
+        if name in ("certified-invariant", "certified-hold-points"):  # need a hold law
             with pytest.raises(SpecError, match=rf"{spec.name}.*hold_law"):
                 make_filter(name, spec, seed=0)
             continue

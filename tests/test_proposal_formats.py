@@ -33,6 +33,7 @@ from safe_explore.filters import (
 )
 from safe_explore.geometry.grid import Grid
 from safe_explore.graphs import generate_hypergraph, prune
+from safe_explore.spec import SpecError
 
 #: proposal formats, each derived from a best-first ranking of all actions
 FORMATS: dict[str, Callable[[np.ndarray], object]] = {
@@ -110,9 +111,12 @@ def _f16_case(name: str):
 
 #: filters that need a task's a-priori hold law (the F-16's), not the quadrotor's
 F16_ONLY = ("certified-invariant",)
+#: filters of continuous tasks only (no finite action set, so no index or ranking
+#: proposals): the continuous rotorpy room's hold points
+CONTINUOUS_ONLY = ("certified-hold-points",)
 #: every filter the library exposes, each on a task it suits
 CASES = {**{f"quadrotor/{name}": _quad_case(name) for name in FILTER_NAMES
-            if name not in F16_ONLY},
+            if name not in F16_ONLY + CONTINUOUS_ONLY},
          **{f"f16/{name}": _f16_case(name) for name in F16_ONLY},
          "quadrotor/graph-metric": _graph_metric_case,
          "corridor/graph-shield-fixed": _graph_shield_case,
@@ -185,3 +189,9 @@ def test_bad_proposals_are_named_by_every_filter(graphs, case):
     # a rejected proposal leaves the filter usable
     _, _, _, _, info = wrapped.step(0)
     assert info["safety"]["proposed"] == 0
+
+
+@pytest.mark.parametrize("name", CONTINUOUS_ONLY)
+def test_a_continuous_only_filter_refuses_a_finite_action_task(name):
+    with pytest.raises(SpecError, match=name):
+        make_filter(name, Quadrotor2DEnv().safety_spec(), seed=0)

@@ -45,6 +45,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy.linalg import solve_discrete_are
 
 from safe_explore.boxes import Box
 from safe_explore.geometry import Grid
@@ -63,7 +64,8 @@ __all__ = ["INSTALL_HINT", "MODEL_FILE", "ROTORPY_CONTINUOUS_ENV_ID", "ROTORPY_E
            "ROTORPY_FILTER_PRESETS", "CrazyflieLoop", "RotorpyRoomEnv", "RotorpyRoomParams",
            "collect_rotorpy_transitions", "identify_rotorpy_model", "room_fatal_cells",
            "room_goal", "room_map_grid", "room_sensor", "rotorpy_model", "rotorpy_safety_spec",
-           "sample_room_layout"]
+           "sample_room_layout", "HOLD_KAPPA", "HOLD_REACH", "HOLD_WEIGHTS",
+           "rotorpy_hold_gain", "rotorpy_hold_law"]
 
 ROTORPY_ENV_ID = "safe_explore/RotorpyRoom-v0"
 ROTORPY_CONTINUOUS_ENV_ID = "safe_explore/RotorpyRoomContinuous-v0"
@@ -415,7 +417,7 @@ def rotorpy_safety_spec(params: RotorpyRoomParams | None = None, continuous: boo
     without rotorpy): the stored piecewise model, the speed limits on ``v``, the 3-D map
     grid of the position, the sensor radius (m), the presets, the goal and (continuous)
     ``input_box = [-1, 1]³`` and the position-hold law ``hold_law``
-    (:func:`~safe_explore.envs.rotorpy_room_hold.rotorpy_hold_law`, hold axes the three
+    (:func:`rotorpy_hold_law`, hold axes the three
     positions: the ``certified-hold-points`` filter's; cached per ``params`` object)."""
     p = params or RotorpyRoomParams()
     model, _ = rotorpy_model()
@@ -435,9 +437,72 @@ def rotorpy_safety_spec(params: RotorpyRoomParams | None = None, continuous: boo
 def _hold_law(params: RotorpyRoomParams | None) -> HoldLaw:
     """The continuous spec's hold law for ``params`` (None: the defaults), built once per
     params object (an LQR solve, about 16 ms; the law is frozen, so specs share it)."""
-    # imported here: rotorpy_room_hold imports this module
-    from safe_explore.envs.rotorpy_room_hold import rotorpy_hold_law
     return rotorpy_hold_law(params)
+
+
+# --- the position-hold law of the certified-hold-points filter ----------------------------
+# (here, not in rotorpy_room_hold, which re-exports it: the spec declares it, and an import
+# of rotorpy_room_hold from this module would be a cycle)
+#: LQR state weights ``(position, velocity, acceleration)`` per axis and the input weight
+#: (1). Chosen on the model alone (no episode seed was used): among the 18 weight triples of
+#: ``{1, 3, 10} × {3, 10, 30} × {0.01, 0.3}`` (eta 0.02) none synthesised (docs/rotorpy.md);
+#: with eta 0.002 and depth 20, (10, 3, 0.3) did; the others tried at eta 0.002,
+#: (3, 10, 0.3), (10, 1, 1) and (10, 3, 1), did not
+HOLD_WEIGHTS: tuple[float, float, float] = (10.0, 3.0, 0.3)
+#: ``|K_i z| ≤ kappa``: the law's setpoint stays in the identified input range ``[−1, 1]``
+HOLD_KAPPA = 1.0
+#: half-width (m) per axis of the position box the certified set may span about its hold
+#: point (the law's safe box on the positions: the hold box widened by it; the synthesis
+#: raises the polytope's position rows to 98 % of it). Measured on the model (no seed):
+#: 0.3 m on x and 0.5 m on y are too small (the set reaches 0.352 m and 0.54 m)
+HOLD_REACH: tuple[float, float, float] = (0.4, 0.6, 0.2)
+
+
+def rotorpy_hold_gain(weights: tuple[float, float, float] = HOLD_WEIGHTS) -> np.ndarray:
+    """``K`` ``(3, 9)``: the discrete LQR gain of the midpoint model of the hull of the
+    stored model's cells, state weights ``weights`` per axis, input weight 1, then masked to
+    the per-axis structure (input ``i`` on ``p_i, v_i, a_i``)."""
+    model, _ = rotorpy_model()
+    hull = model.hull_model(np.flatnonzero(model.known))
+    A = 0.5 * (hull.A_lo + hull.A_hi)
+    B = 0.5 * (hull.B_lo + hull.B_hi)
+    wp, wv, wa = (float(w) for w in weights)
+    Q = np.diag([wp] * 3 + [wv] * 3 + [wa] * 3)
+    R = np.eye(3)
+    X = solve_discrete_are(A, B, Q, R)
+    K = np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+    mask = np.zeros((3, 9))
+    for i in range(3):
+        mask[i, [i, i + 3, i + 6]] = 1.0
+    return K * mask
+
+
+def rotorpy_hold_law(params: RotorpyRoomParams | None = None,
+                     weights: tuple[float, float, float] = HOLD_WEIGHTS,
+                     reach: float | tuple[float, float, float] = HOLD_REACH) -> HoldLaw:
+    """The position-hold law of the room (module docstring).
+
+    Hold box: the interior (the room shrunk by ``body_radius``) on the three positions;
+    safe box: the hold box widened by ``reach`` (m, one or per axis) on the positions
+    (kept inside the model's domain), the model's domain on the velocities
+    (``± speed_limit``, the spec's state limits) and accelerations (``± accel_bound``);
+    ``kappa`` :data:`HOLD_KAPPA`; continuous (no quantiser: the input is the normalised
+    setpoint itself).
+    """
+    p = params or RotorpyRoomParams()
+    r = np.broadcast_to(np.asarray(reach, dtype=np.float64), (3,))
+    if not (np.isfinite(r).all() and (r > 0).all()):
+        raise ValueError(f"reach must be positive metres (one, or one per axis), got "
+                         f"{reach!r}")
+    dom = model_domain(p)
+    inner = p.interior
+    lo = dom.lo.copy()
+    hi = dom.hi.copy()
+    lo[:3] = np.maximum(inner.lo - r, dom.lo[:3])
+    hi[:3] = np.minimum(inner.hi + r, dom.hi[:3])
+    hold = tuple((float(a), float(b)) for a, b in zip(inner.lo, inner.hi, strict=True))
+    return HoldLaw(rotorpy_hold_gain(weights), tuple(range(9)), (0, 1, 2), hold, lo, hi,
+                   np.full(3, HOLD_KAPPA), quantised=False)
 
 
 class RotorpyRoomEnv(gym.Env):
