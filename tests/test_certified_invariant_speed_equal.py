@@ -112,12 +112,13 @@ def test_the_record_covers_the_search_and_mutant_replays_differ(monkeypatch):
     assert {"approved", "reproposed"} <= seen
     assert not any(m == "stuck" for r in recs for m in r["modes"])
     # mutant: the polytope's rows dropped from the hold test (only the hold box is checked)
-    kern = inv._hold_box_kernel
+    rows = inv.InvariantPolytope._box_rows
 
-    def no_rows(V, absV, h, touch, *rest):
-        kern(V[:0], absV[:0], h[:0], touch[:0], *rest)
+    def no_rows(self):
+        V, absV, h, touch, lo, hi = rows.fget(self)
+        return V[:0], absV[:0], h[:0], touch[:0], lo, hi
 
-    monkeypatch.setattr(inv, "_hold_box_kernel", no_rows)
+    monkeypatch.setattr(inv.InvariantPolytope, "_box_rows", property(no_rows))
     assert not all(_same(r) for r in recs)
 
 

@@ -208,26 +208,19 @@ class InvariantPolytope:
         ``(p,)``: the wanted hold value. The centre and radius on the law's components are
         those of :meth:`hold_interval`'s callers (``c = (lo + hi)/2``,
         ``r = max(hi − c, c − lo)``), computed in one compiled pass."""
-        K = lo1.shape[0]
         V, absV, h, touch, lo, hi = self._box_rows
-        dims = self.__dict__.get("_dims_arr")
-        if dims is None:
-            dims = np.asarray(self.law.dims, dtype=np.int64)
-            object.__setattr__(self, "_dims_arr", dims)
-        C = np.empty((K, dims.size))
-        R = np.empty((K, dims.size))
-        inside = np.empty(K, dtype=np.bool_)
-        pref = np.empty((K, lo.size))
-        _state_box_kernel(np.ascontiguousarray(lo1, dtype=np.float64),
-                          np.ascontiguousarray(hi1, dtype=np.float64), lim_lo, lim_hi, dims,
-                          np.asarray(prefer, dtype=np.float64).reshape(-1), C, R, inside,
-                          pref)
-        out = np.empty((K, lo.size))
-        ok = np.empty(K, dtype=np.bool_)
-        _hold_box_kernel(V, absV, h, touch, np.asarray(self.law.hold_axes, dtype=np.int64),
-                         lo, hi, C, R, pref, out, ok)
-        out[~(ok & inside)] = np.nan
-        return out
+        consts = self.__dict__.get("_state_consts")
+        if consts is None:
+            consts = (np.asarray(self.law.dims, dtype=np.int64),
+                      np.asarray(self.law.hold_axes, dtype=np.int64))
+            object.__setattr__(self, "_state_consts", consts)
+        # one compiled call (no per-call NumPy temporaries): the same two kernels
+        return _states_hold_kernel(np.ascontiguousarray(lo1, dtype=np.float64),
+                                   np.ascontiguousarray(hi1, dtype=np.float64),
+                                   np.ascontiguousarray(lim_lo, dtype=np.float64),
+                                   np.ascontiguousarray(lim_hi, dtype=np.float64),
+                                   consts[0], np.asarray(prefer, dtype=np.float64).reshape(-1),
+                                   V, absV, h, touch, consts[1], lo, hi)
 
     @property
     def _box_rows(self):
@@ -241,9 +234,12 @@ class InvariantPolytope:
                           for i in range(n)])
             hull = np.abs(self.rows) @ b
             keep = np.flatnonzero(~(hull <= self.bounds * (1.0 - 1e-9)))
-            # the rows cutting deepest into the box hull first (a box outside P fails
-            # sooner; the test's result does not depend on the order)
-            keep = keep[np.argsort(self.bounds[keep] / hull[keep], kind="stable")]
+            # the unit rows first (most boxes outside P leave its box hull), then the rows
+            # cutting deepest into the box hull (a box outside P fails sooner; the test's
+            # result does not depend on the order: it takes minima and maxima of the rows'
+            # bounds and requires every row)
+            unit = np.array([bool(np.count_nonzero(self.rows[j]) == 1) for j in keep])
+            keep = keep[np.lexsort((self.bounds[keep] / hull[keep], ~unit))]
             V = np.ascontiguousarray(self.rows[keep])
             nz = V[:, list(self.law.hold_axes)] != 0.0
             touch = np.where(nz.sum(axis=1) == 0, -1,
@@ -480,6 +476,30 @@ def _state_box_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, C, R, inside, pref
             R[i, k] = max(hi1[i, d] - c, c - lo1[i, d])
         for k in range(prefer.size):
             pref[i, k] = prefer[k]
+
+
+@nb.njit(cache=True)
+def _states_hold_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, V, absV, h, touches, axes,
+                        lo, hi):
+    """:meth:`InvariantPolytope.hold_points_of_states` in one compiled call:
+    :func:`_state_box_kernel`, then :func:`_hold_box_kernel`, then NaN rows for the boxes
+    outside the limits or with no hold value; ``(K, p)``."""
+    K = lo1.shape[0]
+    n = dims.size
+    p = axes.size
+    C = np.empty((K, n))
+    R = np.empty((K, n))
+    inside = np.empty(K, dtype=np.bool_)
+    pref = np.empty((K, p))
+    _state_box_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, C, R, inside, pref)
+    out = np.empty((K, p))
+    ok = np.empty(K, dtype=np.bool_)
+    _hold_box_kernel(V, absV, h, touches, axes, lo, hi, C, R, pref, out, ok)
+    for i in range(K):
+        if not (ok[i] and inside[i]):
+            for k in range(p):
+                out[i, k] = np.nan
+    return out
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
