@@ -65,10 +65,11 @@ from safe_explore.filters.certified.invariant_check import check_invariant_polyt
 from safe_explore.filters.certified.invariant_set import (
     InvariantPolytope,
     SynthesisError,
+    box_row_index,
     synthesise_invariant_polytope,
     synthesise_piecewise_invariant_polytope,
 )
-from safe_explore.filters.search import first_boxes_of, nearest_rows, nearest_safe_input
+from safe_explore.filters.search import nearest_rows, nearest_safe_input, repeat_rows
 from safe_explore.models.base import BoundingModel
 from safe_explore.models.inflated import InflatedModel
 from safe_explore.models.linear import LinearIntervalModel
@@ -328,9 +329,9 @@ class InvariantSetFilter(SafetyFilter):
         if self._multi:
             last = self._last_screen
             if last is not None:
-                k = np.flatnonzero((last[0] == lo1).all(axis=1) & (last[1] == hi1).all(axis=1))
-                if k.size:
-                    hv = last[2][k[0]]
+                k = box_row_index(last[0], last[1], lo1, hi1)
+                if k >= 0:
+                    hv = last[2][k]
                     return None if np.isnan(hv[0]) else hv.copy()
             hv = self._holds(lo1[None], hi1[None])[0]
             return None if np.isnan(hv).any() else hv.copy()
@@ -349,7 +350,7 @@ class InvariantSetFilter(SafetyFilter):
     def _decide_input(self, s: np.ndarray, u_p: np.ndarray, t0: float):
         """A continuous proposal (module docstring): unchanged when it passes, else the
         nearest passing input, else the hold law's row."""
-        first = first_boxes_of(self.model, s, s)
+        first = self._first_boxes(s)
         self._last_screen = None
         lo1, hi1 = first(u_p[None])
         h = self._input_test(lo1[0], hi1[0])
@@ -375,6 +376,22 @@ class InvariantSetFilter(SafetyFilter):
         if not self.law.quantised:
             return self._input_record(u_p, u_b, "backup", 1, 0, t0, False)
         return self._record(-1, b, "backup", 1, t0)
+
+    def _first_boxes(self, s: np.ndarray):
+        """``u (K, m) -> (lo, hi)``: the model's boxes ``(K, n)`` from the point state ``s``
+        under each input (what :func:`~safe_explore.filters.search.first_boxes_of` gives;
+        the repeated state rows are built once per ``K`` and decision)."""
+        model = self.model
+        reps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+        def first(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            k = u.shape[0]
+            r = reps.get(k)
+            if r is None:
+                r = reps[k] = (repeat_rows(s, k), repeat_rows(s, k))
+            return model.step_inputs(r[0], r[1], u, u)
+
+        return first
 
     def _record(self, proposed: int, action: int, mode, n_props: int, t0: float):
         if self.continuous:  # a row of the action table, as an input vector

@@ -502,6 +502,21 @@ def _states_hold_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, V, absV, h, touc
     return out
 
 
+@nb.njit(cache=True)
+def box_row_index(lo: np.ndarray, hi: np.ndarray, lo1: np.ndarray, hi1: np.ndarray) -> int:
+    """The first ``k`` with ``lo[k] == lo1`` and ``hi[k] == hi1`` (``(K, n)``, ``(n,)``;
+    elementwise ``==``), or −1: a filter's lookup of a box it has just tested in a batch."""
+    for k in range(lo.shape[0]):
+        same = True
+        for q in range(lo.shape[1]):
+            if not (lo[k, q] == lo1[q] and hi[k, q] == hi1[q]):
+                same = False
+                break
+        if same:
+            return k
+    return -1
+
+
 def _digest(arrays: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256()
     for name in sorted(arrays):
