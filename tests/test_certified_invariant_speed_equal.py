@@ -115,11 +115,88 @@ def test_the_record_covers_the_search_and_mutant_replays_differ(monkeypatch):
     rows = inv.InvariantPolytope._box_rows
 
     def no_rows(self):
-        V, absV, h, touch, lo, hi = rows.fget(self)
-        return V[:0], absV[:0], h[:0], touch[:0], lo, hi
+        V, absV, VT, absVT, h, touch, lo, hi = rows.fget(self)
+        return V[:0], absV[:0], VT[:, :0], absVT[:, :0], h[:0], touch[:0], lo, hi
 
     monkeypatch.setattr(inv.InvariantPolytope, "_box_rows", property(no_rows))
     assert not all(_same(r) for r in recs)
+
+
+def _reference_hold_box(V, h, touches, axes, lo, hi, c, r, prefer):
+    """The hold test row by row in plain Python floats (the kernel before the blocked
+    products): the hold value ``(p,)`` or None."""
+    p = len(axes)
+    a, b = list(lo), list(hi)
+    mixed = []
+    for j in range(V.shape[0]):
+        vc = 0.0
+        vr = 0.0
+        for q in range(V.shape[1]):
+            vc += float(V[j, q]) * float(c[q])
+            vr += abs(float(V[j, q])) * float(r[q])
+        slack = h[j] - vr - 1e-12 * (h[j] + vr + abs(vc))
+        if slack < 0.0:
+            return None
+        t = touches[j]
+        if t == -1:
+            if abs(vc) > slack:
+                return None
+            continue
+        if t == -2:
+            mixed.append((j, slack, vc))
+            continue
+        ve = float(V[j, axes[t]])
+        t1, t2 = sorted(((vc - slack) / ve, (vc + slack) / ve))
+        a[t], b[t] = max(a[t], t1), min(b[t], t2)
+        if a[t] > b[t]:
+            return None
+    for attempt in range(2):
+        cand = [min(max(float(prefer[k]), a[k]), b[k]) if attempt == 0 else 0.5 * (a[k] + b[k])
+                for k in range(p)]
+        fits = True
+        for j, slack, vc in mixed:
+            ve = 0.0
+            for k in range(p):
+                ve += float(V[j, axes[k]]) * cand[k]
+            if abs(vc - ve) > slack - 1e-12 * (abs(vc) + abs(ve)):
+                fits = False
+                break
+        if fits:
+            return cand
+    return None
+
+
+def test_the_blocked_hold_kernel_equals_the_row_by_row_test_bit_for_bit():
+    from safe_explore.filters.certified import invariant_set as inv
+    rng = np.random.default_rng(7)
+    J, n = 77, 5  # not a multiple of the block: a partial last block
+    V = rng.normal(size=(J, n))
+    V[rng.random((J, n)) < 0.3] = 0.0
+    V[:n] = np.eye(n)
+    h = np.abs(V) @ np.ones(n) * rng.uniform(0.3, 1.0, J)
+    axes = np.array([0, 2], dtype=np.int64)
+    nz = V[:, axes] != 0.0
+    touches = np.where(nz.sum(1) == 0, -1, np.where(nz.sum(1) > 1, -2,
+                                                    np.argmax(nz, 1))).astype(np.int64)
+    lo, hi = np.array([-0.5, -0.4]), np.array([0.5, 0.6])
+    K = 400
+    C = rng.uniform(-0.6, 0.6, (K, n))
+    R = rng.uniform(0.0, 0.5, (K, n)) * (rng.random((K, 1)) < 0.7)
+    pref = rng.uniform(-0.7, 0.7, (K, 2))
+    out = np.empty((K, 2))
+    ok = np.empty(K, dtype=np.bool_)
+    absV = np.abs(V)
+    inv._hold_box_kernel(V, absV, np.ascontiguousarray(V.T), np.ascontiguousarray(absV.T), h,
+                         touches, axes, lo, hi, C, R, pref, out, ok)
+    n_ok = 0
+    for i in range(K):
+        ref = _reference_hold_box(V, h, touches, axes, lo, hi, C[i], R[i], pref[i])
+        assert bool(ok[i]) == (ref is not None), i
+        if ref is not None:
+            n_ok += 1
+            assert out[i].tolist() == ref, i  # floats compared exactly
+    assert 0.1 * K < n_ok < 0.9 * K  # both verdicts occur
+    assert (touches == -2).any() and (touches == -1).any()
 
 
 @pytest.mark.slow

@@ -193,11 +193,12 @@ class InvariantPolytope:
         C = np.ascontiguousarray(centers, dtype=np.float64)
         R = np.ascontiguousarray(radii, dtype=np.float64)
         pref = np.ascontiguousarray(prefer, dtype=np.float64).reshape(C.shape[0], -1)
-        V, absV, h, touch, lo, hi = self._box_rows
+        V, absV, VT, absVT, h, touch, lo, hi = self._box_rows
         out = np.empty((C.shape[0], lo.size))
         ok = np.empty(C.shape[0], dtype=np.bool_)
-        _hold_box_kernel(V, absV, h, touch, np.asarray(self.law.hold_axes, dtype=np.int64),
-                         lo, hi, C, R, pref, out, ok)
+        _hold_box_kernel(V, absV, VT, absVT, h, touch,
+                         np.asarray(self.law.hold_axes, dtype=np.int64), lo, hi, C, R, pref,
+                         out, ok)
         return out, ok
 
     def hold_points_of_states(self, lo1: np.ndarray, hi1: np.ndarray, lim_lo: np.ndarray,
@@ -208,7 +209,7 @@ class InvariantPolytope:
         ``(p,)``: the wanted hold value. The centre and radius on the law's components are
         those of :meth:`hold_interval`'s callers (``c = (lo + hi)/2``,
         ``r = max(hi − c, c − lo)``), computed in one compiled pass."""
-        V, absV, h, touch, lo, hi = self._box_rows
+        V, absV, VT, absVT, h, touch, lo, hi = self._box_rows
         consts = self.__dict__.get("_state_consts")
         if consts is None:
             consts = (np.asarray(self.law.dims, dtype=np.int64),
@@ -220,12 +221,13 @@ class InvariantPolytope:
                                    np.ascontiguousarray(lim_lo, dtype=np.float64),
                                    np.ascontiguousarray(lim_hi, dtype=np.float64),
                                    consts[0], np.asarray(prefer, dtype=np.float64).reshape(-1),
-                                   V, absV, h, touch, consts[1], lo, hi)
+                                   V, absV, VT, absVT, h, touch, consts[1], lo, hi)
 
     @property
     def _box_rows(self):
-        """:meth:`hold_points`' rows (those not implied by the box hull), their ``|v|``,
-        bounds, the hold axis each touches (−1: none, −2: several) and the hold box."""
+        """:meth:`hold_points`' rows ``V`` (those not implied by the box hull), ``|V|``, their
+        transposes (C order), the bounds, the hold axis each touches (−1: none, −2:
+        several) and the hold box."""
         c = self.__dict__.get("_box_cache")
         if c is None:
             n = len(self.law.dims)
@@ -245,8 +247,9 @@ class InvariantPolytope:
             touch = np.where(nz.sum(axis=1) == 0, -1,
                              np.where(nz.sum(axis=1) > 1, -2, np.argmax(nz, axis=1)))
             lo, hi = self.law.hold_box
-            c = (V, np.abs(V), np.ascontiguousarray(self.bounds[keep]),
-                 touch.astype(np.int64), lo, hi)
+            absV = np.abs(V)
+            c = (V, absV, np.ascontiguousarray(V.T), np.ascontiguousarray(absV.T),
+                 np.ascontiguousarray(self.bounds[keep]), touch.astype(np.int64), lo, hi)
             object.__setattr__(self, "_box_cache", c)
         return c
 
@@ -380,11 +383,17 @@ def _hold_kernel(V, absV, h, axis, lo, hi, C, R, out_lo, out_hi):
         out_hi[i] = b
 
 
+#: rows per block of :func:`_hold_box_kernel`'s products (computed column by column)
+_ROW_BLOCK = 32
+
+
 @nb.njit(cache=True)
-def _hold_box_kernel(V, absV, h, touches, axes, lo, hi, C, R, prefer, out, ok):
+def _hold_box_kernel(V, absV, VT, absVT, h, touches, axes, lo, hi, C, R, prefer, out, ok):
     """:meth:`InvariantPolytope.hold_points`: per box ``i`` the intervals of the rows that
     touch one hold axis (``touches[j]``), then the rows touching several (``-2``) tested
-    at two candidates."""
+    at two candidates. ``VT``, ``absVT`` ``(n, J)``: ``V.T``, ``|V|.T`` (C order): the
+    products ``v_j · c`` and ``|v_j| · r`` of a block of rows are summed column by column
+    (the same terms in the same order as row by row: the same bits), which vectorises."""
     J, n = V.shape
     p = axes.size
     a = np.empty(p)
@@ -393,46 +402,59 @@ def _hold_box_kernel(V, absV, h, touches, axes, lo, hi, C, R, prefer, out, ok):
     mixed = np.empty(J, dtype=np.int64)
     slacks = np.empty(J)
     vcs = np.empty(J)
+    vcb = np.empty(_ROW_BLOCK)
+    vrb = np.empty(_ROW_BLOCK)
     for i in range(C.shape[0]):
         for k in range(p):
             a[k] = lo[k]
             b[k] = hi[k]
         good = True
         n_mixed = 0
-        for j in range(J):
-            vc = 0.0
-            vr = 0.0
+        j0 = 0
+        while good and j0 < J:
+            m = min(_ROW_BLOCK, J - j0)
+            for t in range(m):
+                vcb[t] = 0.0
+                vrb[t] = 0.0
             for q in range(n):
-                vc += V[j, q] * C[i, q]
-                vr += absV[j, q] * R[i, q]
-            slack = h[j] - vr - 1e-12 * (h[j] + vr + abs(vc))
-            if slack < 0.0:
-                good = False
-                break
-            touch = touches[j]
-            if touch == -1:
-                if abs(vc) > slack:
+                cq = C[i, q]
+                rq = R[i, q]
+                for t in range(m):
+                    vcb[t] += VT[q, j0 + t] * cq
+                    vrb[t] += absVT[q, j0 + t] * rq
+            for t in range(m):
+                j = j0 + t
+                vc = vcb[t]
+                vr = vrb[t]
+                slack = h[j] - vr - 1e-12 * (h[j] + vr + abs(vc))
+                if slack < 0.0:
                     good = False
                     break
-                continue
-            if touch == -2:
-                mixed[n_mixed] = j
-                slacks[n_mixed] = slack
-                vcs[n_mixed] = vc
-                n_mixed += 1
-                continue
-            ve = V[j, axes[touch]]
-            t1 = (vc - slack) / ve
-            t2 = (vc + slack) / ve
-            if t1 > t2:
-                t1, t2 = t2, t1
-            if t1 > a[touch]:
-                a[touch] = t1
-            if t2 < b[touch]:
-                b[touch] = t2
-            if a[touch] > b[touch]:
-                good = False
-                break
+                touch = touches[j]
+                if touch == -1:
+                    if abs(vc) > slack:
+                        good = False
+                        break
+                    continue
+                if touch == -2:
+                    mixed[n_mixed] = j
+                    slacks[n_mixed] = slack
+                    vcs[n_mixed] = vc
+                    n_mixed += 1
+                    continue
+                ve = V[j, axes[touch]]
+                t1 = (vc - slack) / ve
+                t2 = (vc + slack) / ve
+                if t1 > t2:
+                    t1, t2 = t2, t1
+                if t1 > a[touch]:
+                    a[touch] = t1
+                if t2 < b[touch]:
+                    b[touch] = t2
+                if a[touch] > b[touch]:
+                    good = False
+                    break
+            j0 += m
         found = False
         if good:
             for attempt in range(2):
@@ -479,8 +501,8 @@ def _state_box_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, C, R, inside, pref
 
 
 @nb.njit(cache=True)
-def _states_hold_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, V, absV, h, touches, axes,
-                        lo, hi):
+def _states_hold_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, V, absV, VT, absVT, h,
+                        touches, axes, lo, hi):
     """:meth:`InvariantPolytope.hold_points_of_states` in one compiled call:
     :func:`_state_box_kernel`, then :func:`_hold_box_kernel`, then NaN rows for the boxes
     outside the limits or with no hold value; ``(K, p)``."""
@@ -494,7 +516,7 @@ def _states_hold_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, V, absV, h, touc
     _state_box_kernel(lo1, hi1, lim_lo, lim_hi, dims, prefer, C, R, inside, pref)
     out = np.empty((K, p))
     ok = np.empty(K, dtype=np.bool_)
-    _hold_box_kernel(V, absV, h, touches, axes, lo, hi, C, R, pref, out, ok)
+    _hold_box_kernel(V, absV, VT, absVT, h, touches, axes, lo, hi, C, R, pref, out, ok)
     for i in range(K):
         if not (ok[i] and inside[i]):
             for k in range(p):
