@@ -123,18 +123,20 @@ def bench_env(steps: int) -> dict[str, Any]:
             "step_ms_p99": 1e3 * float(np.percentile(times, 99))}
 
 
-def bench_filters(episodes: int, steps: int) -> dict[str, Any]:
+def bench_filters(episodes: int, steps: int,
+                  names: tuple[str, ...] = FILTERS) -> dict[str, Any]:
     """Decision times, wall (``info["safety"]["decision_ms"]``) and CPU (ms of
     ``time.thread_time`` around the filter's ``decide``), fatal steps, stuck steps and
     fatal steps in mode ``stuck`` of each filter of :data:`FILTERS` (its preset) on the
     figure-8 under uniform-random proposals, env and agent seeds ``0 .. episodes-1``,
     ``steps`` periods each. A filter that ``make_filter`` refuses on this spec gets
-    ``{"built": False, "reason": ...}``."""
+    ``{"built": False, "reason": ...}``. ``names``: the filters measured (a subset of
+    :data:`FILTERS`)."""
     from safe_explore.agents.continuous import ContinuousRandomAgent
     from safe_explore.filters import SafetyFilterWrapper, make_filter
 
     out: dict[str, Any] = {}
-    for name in FILTERS:
+    for name in names:
         env = PlanarQuadrotorEnv(max_steps=steps)
         spec = env.safety_spec()
         try:
@@ -245,14 +247,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vertex-starts", action="store_true",
                     help="also run certified-invariant from the env's starts at the 16 "
                          "vertex scenarios (64 episodes of 300 steps)")
+    ap.add_argument("--filters", default=",".join(FILTERS), metavar="NAMES",
+                    help="comma-separated filters to time (default: all of "
+                         f"{', '.join(FILTERS)})")
     args = ap.parse_args(argv)
+    names = tuple(n for n in args.filters.split(",") if n)
+    unknown = [n for n in names if n not in FILTERS]
+    if unknown or not names:
+        ap.error(f"--filters: unknown filter(s) {unknown}; choose from {', '.join(FILTERS)}")
     div = 10 if args.quick else 1
     started = _dt.datetime.now(_dt.UTC)
     t_start = time.perf_counter()
     m = bench_model(N_BOXES // div, REPEATS)
     e = bench_env(max(60, ENV_STEPS // div))
     f = bench_filters(max(1, FILTER_EPISODES // (4 if args.quick else 1)),
-                      FILTER_STEPS // (3 if args.quick else 1))
+                      FILTER_STEPS // (3 if args.quick else 1), names)
     rows = [row("input_box_steps_per_s", m["input_box_steps_per_s"], "box-steps/s"),
             row("point_input_steps_per_s", m["point_input_steps_per_s"], "box-steps/s"),
             row("table_steps_per_s", m["table_steps_per_s"], "box-steps/s"),
