@@ -101,6 +101,26 @@ def test_sac_under_sherpa_short_run_no_fatal_and_unfiltered_crashes(tmp_path):
     assert (out / "learning_curve.png").stat().st_size > 0
 
 
+def test_sac_under_certified_hold_points_short_run_no_fatal(tmp_path):
+    """The certified hold-point filter under learning SAC (2 episodes of at most 25 control
+    periods, the same reset seeds as the SHERPA test, whose ``none`` job crashes on them):
+    0 fatal; its ``stuck`` steps (an uncertified start) are counted, not hidden."""
+    needs_extras()
+    from safe_explore.cli import main
+
+    out = tmp_path / "o"
+    rc = main(["run", "rotorpy-room", "--agent", "sac", "--filters", "certified-hold-points",
+               "--episodes", "2", "--seeds", f"{SHORT_SEED},", "--out", str(out),
+               "--executor", "serial", "--set", "max_steps=25", "--set", "window=1",
+               "--set", "sac_learning_starts=20", "--set", "sac_batch_size=32"])
+    assert rc == 0
+    (row,) = json.loads((out / "summary.json").read_text())
+    assert row["filter"] == "certified-hold-points" and row["episodes"] == 2
+    assert row["fatal_episodes"] == 0
+    assert isinstance(row["stuck"], int) and 0 <= row["stuck"] <= row["timesteps"]
+    assert row["interventions"] > 0
+
+
 @pytest.mark.slow
 def test_sac_under_sherpa_many_episodes(tmp_path, capsys):
     """The default settings (20 episodes of at most 60 control periods per job) on training

@@ -61,6 +61,7 @@ from safe_explore.experiments.engine.config import (
 from safe_explore.experiments.engine.report_html import write_report
 from safe_explore.experiments.engine.runner import markdown_table, write_summary
 from safe_explore.filters import SafetyFilterWrapper, make_filter
+from safe_explore.filters.certified.certified_hold_points import HoldPointConfig
 from safe_explore.filters.sherpa.optisherpa import OptiSherpaConfig
 from safe_explore.filters.sherpa.sherpa import SherpaConfig
 from safe_explore.io import atomic_write_csv
@@ -295,11 +296,13 @@ class RotorpyRoomSACConfig(ExperimentConfig):
     minibatch, env steps between updates (``train_freq``), gradient steps per update,
     soft-update rate and n-step return; ``net_arch``: hidden layers of actor and critics.
     ``learning_starts``, ``train_freq`` and ``episodes`` were compared on tuning seeds
-    9000-9002 (docs/rotorpy.md, "SAC in the room"). ``sherpa`` / ``optisherpa``: the filters'
-    settings, default the task's presets (:data:`ROTORPY_FILTER_PRESETS`).
+    9000-9002 (docs/rotorpy.md, "SAC in the room"). ``sherpa`` / ``optisherpa`` /
+    ``certified_hold_points``: the filters' settings, default the task's presets
+    (:data:`ROTORPY_FILTER_PRESETS`; none for ``certified-hold-points``: its defaults).
     """
 
-    FILTER_NAMES: ClassVar[tuple[str, ...]] = ("none", "sherpa", "optisherpa")
+    FILTER_NAMES: ClassVar[tuple[str, ...]] = ("none", "sherpa", "optisherpa",
+                                               "certified-hold-points")
     AGENT_CHOICES: ClassVar[tuple[str, ...] | None] = ("sac",)
 
     agents: tuple[str, ...] = ("sac",)
@@ -322,6 +325,8 @@ class RotorpyRoomSACConfig(ExperimentConfig):
     torch_threads: int = 1
     sherpa: SherpaConfig = settings_field("sherpa", ROTORPY_FILTER_PRESETS)
     optisherpa: OptiSherpaConfig = settings_field("optisherpa", ROTORPY_FILTER_PRESETS)
+    certified_hold_points: HoldPointConfig = settings_field("certified-hold-points",
+                                                            ROTORPY_FILTER_PRESETS)
 
     def __post_init__(self) -> None:
         super().__post_init__()
