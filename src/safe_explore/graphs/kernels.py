@@ -42,11 +42,39 @@ from .hypergraph import Hypergraph, index_dtype
 from .pruning import prune
 
 
+@nb.njit(cache=True, inline="always")
+def fold_vertex(lo, hi, out, v, idx, o, pdims, odims, tlo, thi, tin):
+    """Fold vertex ``v``'s rows (cell indices ``idx``, other-component code ``o``) into the
+    translation template: per usable action the min/max of the relative ``P`` offsets and
+    of the absolute ``O`` ranges (a union: any order of vertices gives the same arrays)."""
+    npd = pdims.shape[0]
+    nod = odims.shape[0]
+    for a in range(lo.shape[1]):
+        if out[v, a]:
+            continue
+        tin[o, a] = True
+        for j in range(npd):
+            k = pdims[j]
+            rl = np.int64(lo[v, a, k]) - idx[k]
+            rh = np.int64(hi[v, a, k]) - idx[k]
+            if rl < tlo[o, a, j]:
+                tlo[o, a, j] = rl
+            if rh > thi[o, a, j]:
+                thi[o, a, j] = rh
+        for j in range(nod):
+            k = odims[j]
+            al = np.int64(lo[v, a, k])
+            ah = np.int64(hi[v, a, k])
+            if al < tlo[o, a, npd + j]:
+                tlo[o, a, npd + j] = al
+            if ah > thi[o, a, npd + j]:
+                thi[o, a, npd + j] = ah
+
+
 @nb.njit(cache=True)
 def _template_pass(lo, hi, out, pshape, pstr, ostr, pdims, odims, n_o, tlo, thi, tin):
     """Union over positions of relative ``P`` offsets and absolute ``O`` ranges."""
-    n_v, n_a, d = lo.shape
-    npd = pdims.shape[0]
+    n_v, _, d = lo.shape
     nod = odims.shape[0]
     for v in range(n_v):
         o = 0
@@ -59,26 +87,7 @@ def _template_pass(lo, hi, out, pshape, pstr, ostr, pdims, odims, n_o, tlo, thi,
             rem -= idx[k] * s
         for j in range(nod):
             o += idx[odims[j]] * ostr[j]
-        for a in range(n_a):
-            if out[v, a]:
-                continue
-            tin[o, a] = True
-            for j in range(npd):
-                k = pdims[j]
-                rl = np.int64(lo[v, a, k]) - idx[k]
-                rh = np.int64(hi[v, a, k]) - idx[k]
-                if rl < tlo[o, a, j]:
-                    tlo[o, a, j] = rl
-                if rh > thi[o, a, j]:
-                    thi[o, a, j] = rh
-            for j in range(nod):
-                k = odims[j]
-                al = np.int64(lo[v, a, k])
-                ah = np.int64(hi[v, a, k])
-                if al < tlo[o, a, npd + j]:
-                    tlo[o, a, npd + j] = al
-                if ah > thi[o, a, npd + j]:
-                    thi[o, a, npd + j] = ah
+        fold_vertex(lo, hi, out, v, idx, o, pdims, odims, tlo, thi, tin)
 
 
 @nb.njit(cache=True)

@@ -80,6 +80,7 @@ from safe_explore.graphs.kernels import (
     TranslationTemplate,
     _bad_positions,
     _c_strides,
+    fold_vertex,
 )
 from safe_explore.graphs.pruning import alive_dtype, prune
 from safe_explore.graphs.touching import action_ranges
@@ -677,8 +678,7 @@ def _scratch_dir(store: str | os.PathLike) -> Path:
 def _template_block(lo, hi, out, start, bshape, pdims, odims, ostr, tlo, thi, tin):
     """``kernels._template_pass`` over one block's rows (the block's C order, global cell
     indices): the same union (a min/max, so any order of blocks gives the same arrays)."""
-    n_v, n_a, d = lo.shape
-    npd = pdims.shape[0]
+    n_v, _, d = lo.shape
     nod = odims.shape[0]
     loc = np.zeros(d, dtype=np.int64)
     idx = np.empty(d, dtype=np.int64)
@@ -688,26 +688,7 @@ def _template_block(lo, hi, out, start, bshape, pdims, odims, ostr, tlo, thi, ti
         o = 0
         for j in range(nod):
             o += idx[odims[j]] * ostr[j]
-        for a in range(n_a):
-            if out[v, a]:
-                continue
-            tin[o, a] = True
-            for j in range(npd):
-                k = pdims[j]
-                rl = np.int64(lo[v, a, k]) - idx[k]
-                rh = np.int64(hi[v, a, k]) - idx[k]
-                if rl < tlo[o, a, j]:
-                    tlo[o, a, j] = rl
-                if rh > thi[o, a, j]:
-                    thi[o, a, j] = rh
-            for j in range(nod):
-                k = odims[j]
-                al = np.int64(lo[v, a, k])
-                ah = np.int64(hi[v, a, k])
-                if al < tlo[o, a, npd + j]:
-                    tlo[o, a, npd + j] = al
-                if ah > thi[o, a, npd + j]:
-                    thi[o, a, npd + j] = ah
+        fold_vertex(lo, hi, out, v, idx, o, pdims, odims, tlo, thi, tin)
         odometer_next(loc, bshape)
 
 
