@@ -99,6 +99,28 @@ def _cells_along(e, ne, lj, hj):
     return a, max(b - a + 1, 1), outside
 
 
+@nb.njit(cache=True, inline="always")
+def _clip_to_cell(p, first, count, n_edges, dims, edges, clo, chi):
+    """The flat index of the ``p``-th cell met (C order over the partition components'
+    ranges ``first, count`` ``(d,)``), with the box ``clo, chi`` ``(1, n)`` clipped to it in
+    place along the partition components ``dims``."""
+    rem = p
+    flat = 0
+    mult = 1
+    for t in range(dims.shape[0] - 1, -1, -1):
+        c = count[t]
+        idx = first[t] + rem % c
+        rem = rem // c
+        flat += idx * mult
+        mult *= n_edges[t] - 1
+        dim = dims[t]
+        el = edges[t, idx]
+        eh = edges[t, idx + 1]
+        clo[0, dim] = clo[0, dim] if clo[0, dim] >= el else el
+        chi[0, dim] = chi[0, dim] if chi[0, dim] <= eh else eh
+    return flat
+
+
 @nb.njit(cache=True)
 def _piecewise_rollout_kernel(lo0, hi0, seqs, dims, edges, n_edges, known, am, ar, dlo, dhi,
                               gamma, rel, absw, unk_lo, unk_hi, out_lo, out_hi):
@@ -140,25 +162,13 @@ def _piecewise_rollout_kernel(lo0, hi0, seqs, dims, edges, n_edges, known, am, a
             if outside:
                 per = 1
             for p in range(per):
-                rem = p
                 flat = 0
-                mult = 1
                 unknown = outside
                 for k in range(n):
                     clo[0, k] = lo0[q, k] if j == 0 else out_lo[q, j - 1, k]
                     chi[0, k] = hi0[q, k] if j == 0 else out_hi[q, j - 1, k]
                 if not outside:
-                    for t in range(d - 1, -1, -1):
-                        c = count[t]
-                        idx = first[t] + rem % c
-                        rem = rem // c
-                        flat += idx * mult
-                        mult *= n_edges[t] - 1
-                        dim = dims[t]
-                        el = edges[t, idx]
-                        eh = edges[t, idx + 1]
-                        clo[0, dim] = clo[0, dim] if clo[0, dim] >= el else el
-                        chi[0, dim] = chi[0, dim] if chi[0, dim] <= eh else eh
+                    flat = _clip_to_cell(p, first, count, n_edges, dims, edges, clo, chi)
                     unknown = not known[flat]
                 if unknown:
                     for k in range(n):
@@ -237,23 +247,10 @@ def _first_parts_kernel(s_lo, s_hi, dims, edges, n_edges, known, am, ar, gamma, 
     if outside:
         return 0
     for p in range(per):
-        rem = p
-        flat = 0
-        mult = 1
         for k in range(n):
             clo[0, k] = s_lo[k]
             chi[0, k] = s_hi[k]
-        for t in range(d - 1, -1, -1):
-            c = count[t]
-            idx = first[t] + rem % c
-            rem = rem // c
-            flat += idx * mult
-            mult *= n_edges[t] - 1
-            dim = dims[t]
-            el = edges[t, idx]
-            eh = edges[t, idx + 1]
-            clo[0, dim] = clo[0, dim] if clo[0, dim] >= el else el
-            chi[0, dim] = chi[0, dim] if chi[0, dim] <= eh else eh
+        flat = _clip_to_cell(p, first, count, n_edges, dims, edges, clo, chi)
         if not known[flat]:
             flat_out[p] = -1
             continue
