@@ -43,7 +43,10 @@ import numpy as np
 
 from safe_explore.filters.base import Decision, SafetyFilter, validate_reading, validate_state
 from safe_explore.filters.certified.certificate import CertificateReport
-from safe_explore.filters.certified.invariant_check import check_invariant_polytope
+from safe_explore.filters.certified.invariant_check import (
+    check_invariant_polytope,
+    footprint_cells,
+)
 from safe_explore.filters.certified.invariant_set import (
     EIGEN,
     POLYGON,
@@ -231,21 +234,10 @@ def check_hold_point_polytope(poly: InvariantPolytope,
     axes = list(law.hold_axes)
     lo[axes] += h_lo
     hi[axes] += h_hi
-    dlo, dhi = model.domain.lo[dims], model.domain.hi[dims]
-    for k in np.flatnonzero((lo < dlo) | (hi > dhi)):
-        problems.append(f"the certified set leaves the model's domain on component "
-                        f"{dims[k]}: [{lo[k]:.6g}, {hi[k]:.6g}] vs [{dlo[k]:.6g}, "
-                        f"{dhi[k]:.6g}]")
-    ranges = []
-    for d, edges in zip(model.dims, model.edges, strict=True):
-        j = dims.index(d)
-        e = np.asarray(edges, dtype=np.float64)
-        ranges.append(np.flatnonzero((e[:-1] <= hi[j]) & (e[1:] >= lo[j])))
-    if any(r.size == 0 for r in ranges):
-        problems.append("the certified set meets no cell of the model")
+    met, _, found = footprint_cells(model, dims, lo, hi)
+    problems += found
+    if met is None:
         return fail()
-    shape = tuple(len(e) - 1 for e in model.edges)
-    met = np.unique(np.ravel_multi_index(np.meshgrid(*ranges, indexing="ij"), shape))
     missing = np.setdiff1d(met, named)
     if missing.size:
         problems.append(f"the certified set meets {missing.size} cells the polytope was not "

@@ -112,6 +112,31 @@ def _modal_bounds(V: np.ndarray, h: np.ndarray, succ: np.ndarray, X: np.ndarray,
     return out + np.abs(R) @ b
 
 
+def footprint_cells(model: PiecewiseIntervalModel, dims: list[int], lo: np.ndarray,
+                    hi: np.ndarray) -> tuple[np.ndarray | None, tuple[int, ...], list[str]]:
+    """The cells of ``model`` that the box ``[lo, hi]`` over the law's components ``dims``
+    (a certified set's footprint) meets, closed ranges: ``(flat indices, grid shape,
+    problems)``; the problems name every component on which the box leaves the model's
+    domain, and the indices are None when the box meets no cell."""
+    problems = []
+    dlo, dhi = model.domain.lo[dims], model.domain.hi[dims]
+    for k in np.flatnonzero((lo < dlo) | (hi > dhi)):
+        problems.append(f"the certified set leaves the model's domain on component "
+                        f"{dims[k]}: [{lo[k]:.6g}, {hi[k]:.6g}] vs [{dlo[k]:.6g}, "
+                        f"{dhi[k]:.6g}]")
+    ranges = []
+    for d, edges in zip(model.dims, model.edges, strict=True):
+        j = dims.index(d)
+        e = np.asarray(edges, dtype=np.float64)
+        ranges.append(np.flatnonzero((e[:-1] <= hi[j]) & (e[1:] >= lo[j])))
+    shape = tuple(len(e) - 1 for e in model.edges)
+    if any(r.size == 0 for r in ranges):
+        problems.append("the certified set meets no cell of the model")
+        return None, shape, problems
+    met = np.unique(np.ravel_multi_index(np.meshgrid(*ranges, indexing="ij"), shape))
+    return met, shape, problems
+
+
 def _piecewise_hull(poly: InvariantPolytope, model: PiecewiseIntervalModel
                     ) -> tuple[LinearIntervalModel | None, list[str]]:
     """Check 0 (module docstring) and the interval hull of the polytope's cells."""
@@ -141,22 +166,10 @@ def _piecewise_hull(poly: InvariantPolytope, model: PiecewiseIntervalModel
     lo, hi = -b, b.copy()
     lo[law.hold_axis] += law.hold_range[0]
     hi[law.hold_axis] += law.hold_range[1]
-    dlo, dhi = model.domain.lo[dims], model.domain.hi[dims]
-    for k in np.flatnonzero((lo < dlo) | (hi > dhi)):
-        problems.append(f"the certified set leaves the model's domain on component "
-                        f"{dims[k]}: [{lo[k]:.6g}, {hi[k]:.6g}] vs [{dlo[k]:.6g}, "
-                        f"{dhi[k]:.6g}]")
-    # the cells the footprint meets (closed ranges), grid index per partition component
-    ranges = []
-    for d, edges in zip(model.dims, model.edges, strict=True):
-        j = dims.index(d)
-        e = np.asarray(edges, dtype=np.float64)
-        ranges.append(np.flatnonzero((e[:-1] <= hi[j]) & (e[1:] >= lo[j])))
-    if any(r.size == 0 for r in ranges):
-        problems.append("the certified set meets no cell of the model")
+    met, shape, found = footprint_cells(model, dims, lo, hi)
+    problems += found
+    if met is None:
         return None, problems
-    shape = tuple(len(e) - 1 for e in model.edges)
-    met = np.unique(np.ravel_multi_index(np.meshgrid(*ranges, indexing="ij"), shape))
     missing = np.setdiff1d(met, named)
     if missing.size:
         grid = [tuple(int(i) for i in np.unravel_index(int(c), shape)) for c in missing[:6]]

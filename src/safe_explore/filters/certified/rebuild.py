@@ -465,6 +465,29 @@ def translation_template(model: BoundingModel, grid: Grid, perceived_dims: Seque
     return TranslationTemplate(grid, pd, od, tlo, thi, tin, bad, desc)
 
 
+@nb.njit(cache=True, inline="always")
+def _window_vertex(pos, o, v, tlo, thi, usable, npd, w, upper, lo, hi, out):
+    """Window-graph vertex ``v`` (window position ``pos[:npd]``, other cell ``o``): per
+    action the offsets ``pos + [tlo, thi]`` along the translation axes and the absolute
+    ``[tlo, thi]`` along the others, clipped to the window; out when ``(o, a)`` is unusable
+    or the image leaves the window."""
+    n_a, d = tlo.shape[1], tlo.shape[2]
+    for a in range(n_a):
+        ov = not usable[o, a]
+        for j in range(d):
+            if j < npd:
+                lj = pos[j] + tlo[o, a, j]
+                hj = pos[j] + thi[o, a, j]
+                if lj < 0 or hj > w - 1:
+                    ov = True
+            else:
+                lj = tlo[o, a, j]
+                hj = thi[o, a, j]
+            lo[v, a, j] = min(max(lj, 0), upper[j])
+            hi[v, a, j] = min(max(hj, 0), upper[j])
+        out[v, a] = ov
+
+
 @nb.njit(cache=True)
 def _window_edges(tlo, thi, usable, npd, w, upper, lo, hi, out):
     """The hyperedges of :func:`~safe_explore.graphs.kernels.build_kernel`'s window graph,
@@ -472,7 +495,7 @@ def _window_edges(tlo, thi, usable, npd, w, upper, lo, hi, out):
     (``q`` the flat window cell, C order), action ``a``: offsets ``q + [tlo, thi]`` along
     the translation axes, the absolute ``[tlo, thi]`` along the others, clipped to the
     window; out when ``(o, a)`` is unusable or the image leaves the window."""
-    n_o, n_a, d = tlo.shape
+    n_o = tlo.shape[0]
     n_q = w ** npd
     q = np.empty(npd, dtype=np.int64)
     for qf in range(n_q):
@@ -481,21 +504,7 @@ def _window_edges(tlo, thi, usable, npd, w, upper, lo, hi, out):
             q[j] = rem % w
             rem //= w
         for o in range(n_o):
-            v = qf * n_o + o
-            for a in range(n_a):
-                ov = not usable[o, a]
-                for j in range(d):
-                    if j < npd:
-                        lj = q[j] + tlo[o, a, j]
-                        hj = q[j] + thi[o, a, j]
-                        if lj < 0 or hj > w - 1:
-                            ov = True
-                    else:
-                        lj = tlo[o, a, j]
-                        hj = thi[o, a, j]
-                    lo[v, a, j] = min(max(lj, 0), upper[j])
-                    hi[v, a, j] = min(max(hj, 0), upper[j])
-                out[v, a] = ov
+            _window_vertex(q, o, qf * n_o + o, tlo, thi, usable, npd, w, upper, lo, hi, out)
 
 
 def window_kernel(template: TranslationTemplate, radius: int,
@@ -798,7 +807,6 @@ def _window_block_edges(tlo, thi, usable, npd, w, upper, start, bshape, ostr, lo
     """:func:`_window_edges` on one block of the window grid (its C order): the same
     arithmetic on the block's global window multi-indices (translation axes first, then
     the other axes, whose flat index with strides ``ostr`` is the other-cell ``o``)."""
-    n_a = tlo.shape[1]
     d = tlo.shape[2]
     nod = d - npd
     loc = np.zeros(d, dtype=np.int64)
@@ -809,20 +817,7 @@ def _window_block_edges(tlo, thi, usable, npd, w, upper, start, bshape, ostr, lo
         o = 0
         for j in range(nod):
             o += idx[npd + j] * ostr[j]
-        for a in range(n_a):
-            ov = not usable[o, a]
-            for j in range(d):
-                if j < npd:
-                    lj = idx[j] + tlo[o, a, j]
-                    hj = idx[j] + thi[o, a, j]
-                    if lj < 0 or hj > w - 1:
-                        ov = True
-                else:
-                    lj = tlo[o, a, j]
-                    hj = thi[o, a, j]
-                lo[v, a, j] = min(max(lj, 0), upper[j])
-                hi[v, a, j] = min(max(hj, 0), upper[j])
-            out[v, a] = ov
+        _window_vertex(idx, o, v, tlo, thi, usable, npd, w, upper, lo, hi, out)
         odometer_next(loc, bshape)
 
 
